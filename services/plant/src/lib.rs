@@ -1,0 +1,30 @@
+//! The TMS plant of a PEMFC propulsion unit (MODEL.md sections 1-4 and 7).
+//!
+//! Pure: no I/O, no globals; the scenario noise is deterministic given a seed.
+
+pub mod linearise;
+pub mod model;
+pub mod params;
+pub mod scenario;
+
+pub use linearise::{ContinuousJacobians, Linearisation, Matrix6x2, Matrix6x4};
+pub use model::{idx, Fault, Matrix6, TmsPlant, Vector2, Vector4, Vector6};
+pub use params::{OperatingPoint, PlantParams};
+pub use scenario::{FaultInjection, Integrator, Measurement, ScenarioConfig, Simulation};
+
+/// Channel names of y in the canonical order (also the canonical CSV's columns).
+pub const CHANNELS: [&str; 6] = ["T_fc", "T_h_out", "T_c_out", "w_pump", "I_pump", "w_fan"];
+/// SI units of the six channels.
+pub const CHANNEL_UNITS: [&str; 6] = ["K", "K", "K", "rad/s", "A", "rad/s"];
+
+#[derive(Debug, thiserror::Error, PartialEq)]
+pub enum PlantError {
+    #[error("plant parameter `{name}` = {value}: {why}")]
+    InvalidParameter {
+        name: &'static str,
+        value: f64,
+        why: &'static str,
+    },
+    #[error("no equilibrium: {0}")]
+    NoEquilibrium(&'static str),
+}

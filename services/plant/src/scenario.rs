@@ -1,0 +1,167 @@
+//! The reference scenario (MODEL.md 7): the plant starts at x0, a heat step at k = 2000,
+//! an optional fault from k_inj, Gaussian sensor noise from a seed.
+
+use crate::linearise::Linearisation;
+use crate::model::{Fault, TmsPlant, Vector2, Vector4, Vector6};
+use rand::SeedableRng;
+use rand_distr::{Distribution, StandardNormal};
+use rand_xoshiro::Xoshiro256PlusPlus;
+use serde::{Deserialize, Serialize};
+
+/// How the simulated plant integrates one sample.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum Integrator {
+    /// Forward Euler at t_s: the reference plant g, the model the observers are built on.
+    #[default]
+    Euler,
+    /// RK4 with sub-steps: a model-mismatch stress option, never the reference.
+    Rk4,
+}
+
+/// Scenario settings; defaults are the reference scenario.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ScenarioConfig {
+    /// Samples per run N.
+    pub n_samples: usize,
+    /// First sample k whose disturbance includes the heat step.
+    pub heat_step_k: usize,
+    /// Disturbance step [dQ_pemfc, dQ_cond] [W].
+    pub heat_step_w: [f64; 2],
+    /// First sample k whose fault vector is non-zero, k_inj.
+    pub k_inj: usize,
+    pub integrator: Integrator,
+    /// RK4 sub-steps per sample (only with `integrator = "rk4"`).
+    pub rk4_substeps: usize,
+}
+
+impl Default for ScenarioConfig {
+    fn default() -> Self {
+        Self {
+            n_samples: 10_000,
+            heat_step_k: 2000,
+            heat_step_w: [50e3, 0.0],
+            k_inj: 2000,
+            integrator: Integrator::Euler,
+            rk4_substeps: 4,
+        }
+    }
+}
+
+/// One fault of one magnitude, acting on f_k for k >= k_inj.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FaultInjection {
+    pub fault: Fault,
+    pub magnitude: f64,
+    pub k_inj: usize,
+}
+
+/// One measured sample as the sensors deliver it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Measurement {
+    /// 0-based sample index.
+    pub k: usize,
+    pub t_s: f64,
+    pub y: Vector6,
+    pub u: Vector2,
+}
+
+/// A running simulation of one scenario: an iterator of measurements.
+#[derive(Debug, Clone)]
+pub struct Simulation<'a> {
+    plant: &'a TmsPlant,
+    cfg: &'a ScenarioConfig,
+    fault: Option<FaultInjection>,
+    x: Vector6,
+    u: Vector2,
+    d0: Vector2,
+    sigma: Vector6,
+    k: usize,
+    rng: Xoshiro256PlusPlus,
+}
+
+impl<'a> Simulation<'a> {
+    /// Starts at the equilibrium x0 of `lin`, with commands u0 throughout.
+    pub fn new(
+        plant: &'a TmsPlant,
+        lin: &Linearisation,
+        cfg: &'a ScenarioConfig,
+        fault: Option<FaultInjection>,
+        seed: u64,
+    ) -> Self {
+        Self {
+            plant,
+            cfg,
+            fault,
+            x: lin.x0,
+            u: lin.u0,
+            d0: lin.d0,
+            sigma: Vector6::from(plant.p.sigma_y),
+            k: 0,
+            rng: Xoshiro256PlusPlus::seed_from_u64(seed),
+        }
+    }
+
+    /// The true (noise-free) state x_k of the next sample to be emitted.
+    pub fn state(&self) -> &Vector6 {
+        &self.x
+    }
+
+    /// Disturbance acting on sample k.
+    pub fn disturbance(&self, k: usize) -> Vector2 {
+        let mut d = self.d0;
+        if k >= self.cfg.heat_step_k {
+            d += Vector2::from(self.cfg.heat_step_w);
+        }
+        d
+    }
+
+    /// Fault vector acting on sample k.
+    pub fn fault_vector(&self, k: usize) -> Vector4 {
+        let mut f = Vector4::zeros();
+        if let Some(inj) = self.fault {
+            if k >= inj.k_inj {
+                f[inj.fault as usize] = inj.magnitude;
+            }
+        }
+        f
+    }
+}
+
+impl Iterator for Simulation<'_> {
+    type Item = Measurement;
+
+    #[inline]
+    fn next(&mut self) -> Option<Measurement> {
+        if self.k >= self.cfg.n_samples {
+            return None;
+        }
+        let k = self.k;
+        let mut y = self.x;
+        for i in 0..6 {
+            let n: f64 = StandardNormal.sample(&mut self.rng);
+            y[i] += self.sigma[i] * n;
+        }
+        let d = self.disturbance(k);
+        let f = self.fault_vector(k);
+        self.x = match self.cfg.integrator {
+            Integrator::Euler => self.plant.step(&self.x, &self.u, &d, &f),
+            Integrator::Rk4 => self
+                .plant
+                .step_rk4(&self.x, &self.u, &d, &f, self.cfg.rk4_substeps),
+        };
+        self.k += 1;
+        Some(Measurement {
+            k,
+            t_s: k as f64 * self.plant.p.t_s,
+            y,
+            u: self.u,
+        })
+    }
+
+    fn size_hint(&self) -> (usize, Option<usize>) {
+        let n = self.cfg.n_samples.saturating_sub(self.k);
+        (n, Some(n))
+    }
+}

@@ -1,0 +1,229 @@
+//! The running observer bank: one step per sample, no allocation.
+
+use crate::design::{BankDesign, ObserverForm};
+use tms_plant::{Matrix6, TmsPlant, Vector2, Vector4, Vector6};
+
+/// Residuals of the four observers for one sample.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct BankOutput {
+    /// Projected residual r_j = W_j (y - C xhat_j).
+    pub r: [f64; 4],
+    /// Raw innovation 2-norm ||y - C xhat_j||.
+    pub innovation_norm: [f64; 4],
+}
+
+/// How the bank computes its residuals.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Evaluation {
+    /// The general matrix form of MODEL.md 5 (any C, any gains).
+    Matrix,
+    /// The parity identity r_k = lambda r_{k-1} + W (y_k - g(y_{k-1}, u_{k-1})): valid for
+    /// C = I, F = lambda I and a one-dimensional residual space (T = W^T W); one model
+    /// evaluation per sample serves all four observers.
+    Parity,
+}
+
+/// The one-step prediction of the state from the measurements, shared by both paths:
+/// g(y, u, d0, 0) for the output-injection form, its linearisation for the linear form.
+#[derive(Debug, Clone)]
+struct Predictor {
+    plant: TmsPlant,
+    form: ObserverForm,
+    x0: Vector6,
+    u0: Vector2,
+    d0: Vector2,
+    a: Matrix6,
+    b: tms_plant::Matrix6x2,
+}
+
+impl Predictor {
+    fn new(plant: &TmsPlant, d: &BankDesign) -> Self {
+        Self {
+            plant: plant.clone(),
+            form: d.form,
+            x0: d.lin.x0,
+            u0: d.lin.u0,
+            d0: d.lin.d0,
+            a: d.lin.a,
+            b: d.lin.b,
+        }
+    }
+
+    /// x0 + A dy + B du + phi(y, u).
+    #[inline]
+    fn predict(&self, y: &Vector6, u: &Vector2) -> Vector6 {
+        match self.form {
+            ObserverForm::OutputInjection => self.plant.step(y, u, &self.d0, &Vector4::zeros()),
+            ObserverForm::Linear => self.x0 + self.a * (y - self.x0) + self.b * (u - self.u0),
+        }
+    }
+
+    /// phi(y, u): what the linearisation misses (zero for the linear form).
+    #[inline]
+    fn phi(&self, y: &Vector6, u: &Vector2) -> Vector6 {
+        match self.form {
+            ObserverForm::OutputInjection => {
+                self.plant.step(y, u, &self.d0, &Vector4::zeros())
+                    - self.x0
+                    - self.a * (y - self.x0)
+                    - self.b * (u - self.u0)
+            }
+            ObserverForm::Linear => Vector6::zeros(),
+        }
+    }
+}
+
+/// Four unknown-input observers run side by side on one measurement stream.
+#[derive(Debug, Clone)]
+pub struct ObserverBank {
+    design: BankDesign,
+    predictor: Predictor,
+    evaluation: Evaluation,
+    /// Matrix path: observer states z_j (z_0 = 0, the observer starts at x0).
+    z: [Vector6; 4],
+    /// Parity path: previous residuals and the prediction of the current sample.
+    r: [f64; 4],
+    prediction: Vector6,
+    started: bool,
+}
+
+impl ObserverBank {
+    /// The bank with the fastest evaluation the design allows.
+    pub fn new(plant: &TmsPlant, design: BankDesign) -> Self {
+        let evaluation = if Self::parity_applies(&design) {
+            Evaluation::Parity
+        } else {
+            Evaluation::Matrix
+        };
+        Self::with_evaluation(plant, design, evaluation)
+    }
+
+    /// Forces an evaluation path (the matrix form always applies; parity is used only
+    /// where it is exact, otherwise the matrix form is kept).
+    pub fn with_evaluation(plant: &TmsPlant, design: BankDesign, evaluation: Evaluation) -> Self {
+        let evaluation = if evaluation == Evaluation::Parity && !Self::parity_applies(&design) {
+            Evaluation::Matrix
+        } else {
+            evaluation
+        };
+        let predictor = Predictor::new(plant, &design);
+        Self {
+            predictor,
+            evaluation,
+            z: [Vector6::zeros(); 4],
+            r: [0.0; 4],
+            prediction: design.lin.x0,
+            started: false,
+            design,
+        }
+    }
+
+    fn parity_applies(d: &BankDesign) -> bool {
+        let id = Matrix6::identity();
+        d.c == id
+            && d.observers.iter().all(|o| {
+                let wtw = o.w.transpose() * o.w;
+                (o.f - id * d.lambda).abs().max() < 1e-12 && (o.t - wtw).abs().max() < 1e-9
+            })
+    }
+
+    pub fn design(&self) -> &BankDesign {
+        &self.design
+    }
+
+    pub fn evaluation(&self) -> Evaluation {
+        self.evaluation
+    }
+
+    /// Back to the start state: every observer at x0, as after construction.
+    pub fn reset(&mut self) {
+        self.z = [Vector6::zeros(); 4];
+        self.r = [0.0; 4];
+        self.prediction = self.design.lin.x0;
+        self.started = false;
+    }
+
+    /// Consumes the measurement y_k and command u_k, returns the residuals r_{j,k}.
+    #[inline]
+    pub fn step(&mut self, y: &Vector6, u: &Vector2) -> BankOutput {
+        match self.evaluation {
+            Evaluation::Parity => self.step_parity(y, u),
+            Evaluation::Matrix => self.step_matrix(y, u),
+        }
+    }
+
+    #[inline]
+    fn step_parity(&mut self, y: &Vector6, u: &Vector2) -> BankOutput {
+        // q_0 = W (y_0 - x0); q_k = W (y_k - g(y_{k-1}, u_{k-1})).
+        let e = y - self.prediction;
+        let lambda = if self.started { self.design.lambda } else { 0.0 };
+        let mut out = BankOutput::default();
+        for (j, o) in self.design.observers.iter().enumerate() {
+            let q = o.w.dot(&e.transpose());
+            let r = lambda * self.r[j] + q;
+            self.r[j] = r;
+            out.r[j] = r;
+            // T = W^T W, so the innovation is r W^T and its norm is |r|.
+            out.innovation_norm[j] = r.abs();
+        }
+        self.prediction = self.predictor.predict(y, u);
+        self.started = true;
+        out
+    }
+
+    #[inline]
+    fn step_matrix(&mut self, y: &Vector6, u: &Vector2) -> BankOutput {
+        let d = &self.design;
+        let c = &d.c;
+        let dy = y - c * d.lin.x0;
+        let du = u - d.lin.u0;
+        let phi = self.predictor.phi(y, u);
+        let mut out = BankOutput::default();
+        for (j, o) in d.observers.iter().enumerate() {
+            let z = &mut self.z[j];
+            let dxhat = *z + o.h * dy;
+            let innovation = y - c * (d.lin.x0 + dxhat);
+            out.r[j] = o.w.dot(&innovation.transpose());
+            out.innovation_norm[j] = innovation.norm();
+            *z = o.f * *z + o.tb * du + o.k * dy + o.t * phi;
+        }
+        self.started = true;
+        out
+    }
+}
+
+/// The unstructured baseline (MODEL.md 5, Fig 6): one observer with F = lambda I and
+/// K = A - lambda I, no decoupling, scored by its innovation 1-norm. It detects, but a
+/// single residual cannot say which fault.
+#[derive(Debug, Clone)]
+pub struct PlainObserver {
+    predictor: Predictor,
+    lambda: f64,
+    /// Innovation y_k - xhat_k; obeys e_{k+1} = lambda e_k + (y_{k+1} - prediction(y_k, u_k)).
+    z: Vector6,
+}
+
+impl PlainObserver {
+    pub fn new(plant: &TmsPlant, design: &BankDesign) -> Self {
+        Self {
+            predictor: Predictor::new(plant, design),
+            lambda: design.lambda,
+            z: Vector6::zeros(),
+        }
+    }
+
+    pub fn reset(&mut self) {
+        self.z = Vector6::zeros();
+    }
+
+    /// ||y_k - xhat_k||_1. xhat = x0 + z with z_{k+1} = lambda z + B du + (A - lambda I) dy + phi.
+    #[inline]
+    pub fn step(&mut self, y: &Vector6, u: &Vector2) -> f64 {
+        let p = &self.predictor;
+        let innovation = y - (p.x0 + self.z);
+        let dy = y - p.x0;
+        // B du + A dy + phi = prediction - x0.
+        self.z = self.z * self.lambda + (p.predict(y, u) - p.x0) - dy * self.lambda;
+        innovation.abs().sum()
+    }
+}

@@ -1,0 +1,11 @@
+//! Unknown-input observer bank for the TMS (MODEL.md 5).
+//!
+//! Pure: no I/O, no bus, no globals. [`BankDesign`] builds and checks the four
+//! observers; [`ObserverBank`] runs them on a measurement stream, one allocation-free
+//! step per sample; [`PlainObserver`] is the non-decoupled baseline.
+
+pub mod bank;
+pub mod design;
+
+pub use bank::{BankOutput, Evaluation, ObserverBank, PlainObserver};
+pub use design::{BankDesign, ObserverConfig, ObserverError, ObserverForm, RowVector6, UioDesign};

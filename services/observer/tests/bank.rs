@@ -1,0 +1,243 @@
+//! The observer bank against the reference vectors, the noise-free decoupling of
+//! MODEL.md 5, and the equivalence of its two evaluation paths.
+
+use serde_json::Value;
+use tms_observer::{
+    BankDesign, Evaluation, ObserverBank, ObserverConfig, ObserverError, ObserverForm,
+};
+use tms_plant::{
+    Fault, FaultInjection, Linearisation, OperatingPoint, PlantParams, ScenarioConfig,
+    Simulation, TmsPlant,
+};
+
+fn setup(params: PlantParams) -> (TmsPlant, Linearisation) {
+    let plant = TmsPlant::new(params).unwrap();
+    let lin = plant.linearise(&OperatingPoint::default()).unwrap();
+    (plant, lin)
+}
+
+fn design(form: ObserverForm) -> (TmsPlant, BankDesign) {
+    let (plant, lin) = setup(PlantParams::default());
+    let cfg = ObserverConfig {
+        form,
+        ..ObserverConfig::default()
+    };
+    let d = BankDesign::new(&lin, plant.p.t_s, &cfg).unwrap();
+    (plant, d)
+}
+
+#[test]
+fn w_lambda_and_target_sensitivity_match_reference() {
+    let r: Value =
+        serde_json::from_str(include_str!("../../plant/tests/data/reference-design.json")).unwrap();
+    let (_, d) = design(ObserverForm::OutputInjection);
+    for (o, want) in d.observers.iter().zip(r["observers"].as_array().unwrap()) {
+        assert_eq!(o.fault.number() as u64, want["fault"].as_u64().unwrap());
+        for (i, w) in want["W"].as_array().unwrap().iter().enumerate() {
+            let w = w.as_f64().unwrap();
+            assert!((o.w[i] - w).abs() < 1e-6, "W_{}[{i}] = {} vs {w}", o.fault.number(), o.w[i]);
+        }
+        let lam = want["lambda"].as_f64().unwrap();
+        assert!((o.lambda - lam).abs() < 1e-12);
+        let ts = want["target_sensitivity"].as_f64().unwrap();
+        assert!(((o.target_sensitivity - ts) / ts).abs() < 1e-6);
+        assert!(o.decoupling_ok);
+        assert_eq!((o.rank_e_rem, o.rank_c_e_rem), (5, 5));
+        assert!(o.f_eigenvalues.iter().all(|e| (e.re - lam).abs() < 1e-9 && e.im.abs() < 1e-9));
+        for (i, c) in o.cross_sensitivity.iter().enumerate() {
+            if i == o.fault as usize {
+                assert!(*c > 0.0);
+            } else {
+                assert!(c.abs() < 1e-12 * o.target_sensitivity, "cross {i}: {c}");
+            }
+        }
+    }
+}
+
+fn noise_free() -> PlantParams {
+    PlantParams {
+        sigma_y: [0.0; 6],
+        ..PlantParams::default()
+    }
+}
+
+/// Runs the reference scenario (heat step at 4 s) with one fault and returns, per
+/// observer, max |r| after the injection.
+fn max_residuals(
+    plant: &TmsPlant,
+    d: &BankDesign,
+    fault: Option<(Fault, f64)>,
+    evaluation: Evaluation,
+    seed: u64,
+) -> [f64; 4] {
+    let cfg = ScenarioConfig::default();
+    let inj = fault.map(|(fault, magnitude)| FaultInjection {
+        fault,
+        magnitude,
+        k_inj: cfg.k_inj,
+    });
+    let mut bank = ObserverBank::with_evaluation(plant, d.clone(), evaluation);
+    let mut max = [0.0f64; 4];
+    for m in Simulation::new(plant, &d.lin, &cfg, inj, seed) {
+        let out = bank.step(&m.y, &m.u);
+        if m.k >= cfg.k_inj {
+            for j in 0..4 {
+                max[j] = max[j].max(out.r[j].abs());
+            }
+        }
+    }
+    max
+}
+
+#[test]
+fn output_injection_decouples_non_target_faults_exactly_noise_free() {
+    let (plant, lin) = setup(noise_free());
+    let d = BankDesign::new(&lin, plant.p.t_s, &ObserverConfig::default()).unwrap();
+    for evaluation in [Evaluation::Parity, Evaluation::Matrix] {
+        // The heat step alone moves no residual.
+        let healthy = max_residuals(&plant, &d, None, evaluation, 1);
+        assert!(healthy.iter().all(|r| *r < 1e-9), "{evaluation:?} heat step: {healthy:?}");
+        for f in Fault::ALL {
+            let max = max_residuals(&plant, &d, Some((f, f.reference_magnitude())), evaluation, 1);
+            for (j, r) in max.iter().enumerate() {
+                if j == f as usize {
+                    assert!(*r > 1e-3, "{evaluation:?} {f:?}: own residual only {r}");
+                } else {
+                    assert!(*r < 1e-9, "{evaluation:?} {f:?} moves observer {} by {r:e}", j + 1);
+                }
+            }
+        }
+    }
+}
+
+#[test]
+fn linear_form_cross_couples_through_the_pump_and_fan_nonlinearities() {
+    let (plant, lin) = setup(noise_free());
+    let cfg = ObserverConfig {
+        form: ObserverForm::Linear,
+        ..ObserverConfig::default()
+    };
+    let d = BankDesign::new(&lin, plant.p.t_s, &cfg).unwrap();
+    let pump = max_residuals(&plant, &d, Some((Fault::PumpDegradation, 0.2)), Evaluation::Matrix, 1);
+    let fan = max_residuals(&plant, &d, Some((Fault::FanDegradation, 0.2)), Evaluation::Matrix, 1);
+    // Observer 1 sees the pump-degradation fault through k_L w^2, observer 4 the fan fault
+    // through w_fan^1.5: far above rounding.
+    assert!(pump[0] > 1e-3, "{pump:?}");
+    assert!(fan[3] > 1e-5, "{fan:?}");
+}
+
+#[test]
+fn parity_path_equals_matrix_form_on_noisy_data() {
+    for form in [ObserverForm::OutputInjection, ObserverForm::Linear] {
+        let (plant, d) = design(form);
+        let cfg = ScenarioConfig::default();
+        let inj = Some(FaultInjection {
+            fault: Fault::CoolantLeak,
+            magnitude: 0.5,
+            k_inj: 2000,
+        });
+        let mut fast = ObserverBank::new(&plant, d.clone());
+        assert_eq!(fast.evaluation(), Evaluation::Parity);
+        let mut slow = ObserverBank::with_evaluation(&plant, d.clone(), Evaluation::Matrix);
+        let mut worst = 0.0f64;
+        for m in Simulation::new(&plant, &d.lin, &cfg, inj, 3) {
+            let a = fast.step(&m.y, &m.u);
+            let b = slow.step(&m.y, &m.u);
+            for j in 0..4 {
+                let scale = 1.0 + b.r[j].abs();
+                worst = worst.max((a.r[j] - b.r[j]).abs() / scale);
+                assert!((a.innovation_norm[j] - b.innovation_norm[j]).abs() < 1e-8 * scale);
+            }
+        }
+        assert!(worst < 1e-9, "{form:?}: parity vs matrix differ by {worst:e}");
+    }
+}
+
+#[test]
+fn reset_restarts_the_bank_identically() {
+    let (plant, d) = design(ObserverForm::OutputInjection);
+    let cfg = ScenarioConfig::default();
+    let samples: Vec<_> = Simulation::new(&plant, &d.lin, &cfg, None, 5).take(300).collect();
+    let mut bank = ObserverBank::new(&plant, d);
+    let first: Vec<_> = samples.iter().map(|m| bank.step(&m.y, &m.u)).collect();
+    bank.reset();
+    let second: Vec<_> = samples.iter().map(|m| bank.step(&m.y, &m.u)).collect();
+    assert_eq!(first, second);
+}
+
+#[test]
+fn missing_sensor_breaks_the_decoupling_condition_with_a_clear_error() {
+    let (plant, lin) = setup(PlantParams::default());
+    // No T_h,out sensor: the leak direction e2 becomes invisible, so observer 1, which
+    // must be blind to it, loses a rank.
+    let mut c = [[0.0; 6]; 6];
+    for (i, row) in c.iter_mut().enumerate() {
+        row[i] = if i == 1 { 0.0 } else { 1.0 };
+    }
+    let cfg = ObserverConfig {
+        form: ObserverForm::Linear,
+        c: Some(c),
+        ..ObserverConfig::default()
+    };
+    let err = BankDesign::new(&lin, plant.p.t_s, &cfg).unwrap_err();
+    assert!(
+        matches!(err, ObserverError::DecouplingCondition { fault: 1, rank_c_e: 4, rank_e: 5, .. }),
+        "{err:?}"
+    );
+    assert!(err.to_string().contains("rank(C E_rem) = 4"));
+}
+
+#[test]
+fn output_injection_refuses_a_non_identity_c() {
+    let (plant, lin) = setup(PlantParams::default());
+    let mut c = [[0.0; 6]; 6];
+    for (i, row) in c.iter_mut().enumerate() {
+        row[i] = 2.0;
+    }
+    let cfg = ObserverConfig {
+        c: Some(c),
+        ..ObserverConfig::default()
+    };
+    assert!(matches!(
+        BankDesign::new(&lin, plant.p.t_s, &cfg),
+        Err(ObserverError::Config(_))
+    ));
+}
+
+#[test]
+fn a_fault_with_no_effect_is_reported_undetectable() {
+    // Without pump drag (k_L = 0) a clog, which scales the drag, has no effect.
+    let (plant, lin) = setup(PlantParams {
+        k_l: 0.0,
+        ..PlantParams::default()
+    });
+    let err = BankDesign::new(&lin, plant.p.t_s, &ObserverConfig::default()).unwrap_err();
+    assert!(matches!(err, ObserverError::NotDetectable { fault: 1, .. }), "{err:?}");
+    assert!(err.to_string().contains("not detectable"));
+}
+
+#[test]
+fn general_c_keeps_decoupling_with_the_linear_form() {
+    // A scaled and mixed (but invertible) C: the matrix form must still be blind to
+    // the non-target faults, noise-free, in the linear model.
+    let (plant, lin) = setup(noise_free());
+    let mut c = [[0.0; 6]; 6];
+    for (i, row) in c.iter_mut().enumerate() {
+        row[i] = 1.0 + i as f64;
+    }
+    c[1][2] = 0.5;
+    let cfg = ObserverConfig {
+        form: ObserverForm::Linear,
+        c: Some(c),
+        ..ObserverConfig::default()
+    };
+    let d = BankDesign::new(&lin, plant.p.t_s, &cfg).unwrap();
+    let bank = ObserverBank::new(&plant, d.clone());
+    assert_eq!(bank.evaluation(), Evaluation::Matrix);
+    for o in &d.observers {
+        assert!(o.decoupling_ok);
+        let wc = o.w * d.c;
+        let r = wc * o.e_rem;
+        assert!(r.abs().max() < 1e-9 * o.e_rem.abs().max().max(1e-9));
+    }
+}

@@ -1,0 +1,239 @@
+//! The detector of one observer bank: conditioning, thresholds, persistence, isolation,
+//! and the raise/clear events a user sees.
+
+use crate::moving_average::MovingAverage;
+use crate::persistence::{Persistence, Transition};
+use crate::threshold::Threshold;
+use crate::{DetectionConfig, DetectionError, ObserverSet};
+use tms_plant::Fault;
+
+/// Where the thresholds come from.
+#[derive(Debug, Clone, PartialEq)]
+pub enum ThresholdSource {
+    /// The paper's protocol: the first `samples` conditioned residuals of the stream are
+    /// the baseline; detection starts at sample index `samples`.
+    Baseline { samples: usize },
+    /// Thresholds calibrated beforehand; detection starts at sample index `arm_at`.
+    Fixed { thresholds: [f64; 4], arm_at: usize },
+}
+
+/// What the set of detecting observers means (MODEL.md 6, isolation).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Diagnosis {
+    Healthy,
+    /// Exactly one observer detects: its fault.
+    Isolated(Fault),
+    /// Several observers detect; reported as the set, never as one guessed fault.
+    NotIsolated(ObserverSet),
+}
+
+impl Diagnosis {
+    pub fn from_set(set: ObserverSet) -> Self {
+        match set.single() {
+            _ if set.is_empty() => Diagnosis::Healthy,
+            Some(f) => Diagnosis::Isolated(f),
+            None => Diagnosis::NotIsolated(set),
+        }
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum EventKind {
+    /// The set of detecting observers changed and is not empty.
+    Raise,
+    /// The last detecting observer cleared.
+    Clear,
+}
+
+impl EventKind {
+    pub fn name(self) -> &'static str {
+        match self {
+            EventKind::Raise => "raise",
+            EventKind::Clear => "clear",
+        }
+    }
+}
+
+/// An alarm event: emitted whenever the set of detecting observers changes.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct AlarmEvent {
+    pub kind: EventKind,
+    /// 0-based index of the sample that completed the persistence rule.
+    pub k: u64,
+    /// The observers detecting after this event (empty for a clear).
+    pub observers: ObserverSet,
+    /// The isolated fault: Some only when exactly one observer detects.
+    pub fault: Option<Fault>,
+    /// Conditioned residuals m_j at k.
+    pub m: [f64; 4],
+    pub threshold: [f64; 4],
+}
+
+/// Result of one sample.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DetectorStep {
+    pub k: u64,
+    /// Conditioned residuals m_{j,k}.
+    pub m: [f64; 4],
+    /// Thresholds are known (baseline complete or fixed) and detection is armed.
+    pub armed: bool,
+    /// m_j > TH_j (false while not armed).
+    pub above: [bool; 4],
+    /// Observer j completed its persistence rule at this sample.
+    pub raised: [bool; 4],
+    pub event: Option<AlarmEvent>,
+}
+
+/// Detection for a bank of four observers, one residual sample at a time.
+#[derive(Debug, Clone)]
+pub struct Detector {
+    cfg: DetectionConfig,
+    source: ThresholdSource,
+    ma: [MovingAverage; 4],
+    baseline: [Vec<f64>; 4],
+    thresholds: Option<[Threshold; 4]>,
+    persistence: [Persistence; 4],
+    active: ObserverSet,
+    k: u64,
+}
+
+impl Detector {
+    pub fn new(cfg: &DetectionConfig, source: ThresholdSource) -> Result<Self, DetectionError> {
+        cfg.validate()?;
+        let (baseline, thresholds) = match &source {
+            ThresholdSource::Baseline { samples } => {
+                if *samples == 0 {
+                    return Err(DetectionError::Config(
+                        "baseline needs at least one sample".into(),
+                    ));
+                }
+                (
+                    std::array::from_fn(|_| Vec::with_capacity(*samples)),
+                    None,
+                )
+            }
+            ThresholdSource::Fixed { thresholds, .. } => {
+                if let Some((j, t)) = thresholds
+                    .iter()
+                    .enumerate()
+                    .find(|(_, t)| !(t.is_finite() && **t > 0.0))
+                {
+                    return Err(DetectionError::Config(format!(
+                        "threshold of observer {} = {t} must be finite and > 0",
+                        j + 1
+                    )));
+                }
+                (
+                    std::array::from_fn(|_| Vec::new()),
+                    Some(thresholds.map(Threshold::fixed)),
+                )
+            }
+        };
+        Ok(Self {
+            ma: std::array::from_fn(|_| MovingAverage::new(cfg.window_samples)),
+            persistence: [Persistence::new(cfg.persistence_samples, cfg.clear_samples()); 4],
+            cfg: cfg.clone(),
+            source,
+            baseline,
+            thresholds,
+            active: ObserverSet::EMPTY,
+            k: 0,
+        })
+    }
+
+    pub fn config(&self) -> &DetectionConfig {
+        &self.cfg
+    }
+
+    /// The thresholds, once the baseline is complete (or fixed).
+    pub fn thresholds(&self) -> Option<&[Threshold; 4]> {
+        self.thresholds.as_ref()
+    }
+
+    /// The observers currently detecting.
+    pub fn active(&self) -> ObserverSet {
+        self.active
+    }
+
+    pub fn diagnosis(&self) -> Diagnosis {
+        Diagnosis::from_set(self.active)
+    }
+
+    /// Sample index at which detection starts.
+    pub fn arm_at(&self) -> u64 {
+        match self.source {
+            ThresholdSource::Baseline { samples } => samples as u64,
+            ThresholdSource::Fixed { arm_at, .. } => arm_at as u64,
+        }
+    }
+
+    /// Consumes the residuals r_{j,k} of the next sample.
+    #[inline]
+    pub fn step(&mut self, r: &[f64; 4]) -> DetectorStep {
+        let k = self.k;
+        self.k += 1;
+        let mut m = [0.0; 4];
+        for j in 0..4 {
+            m[j] = self.ma[j].push(r[j].abs());
+        }
+        let mut out = DetectorStep {
+            k,
+            m,
+            armed: false,
+            above: [false; 4],
+            raised: [false; 4],
+            event: None,
+        };
+        if let ThresholdSource::Baseline { samples } = self.source {
+            if (k as usize) < samples {
+                for j in 0..4 {
+                    self.baseline[j].push(m[j]);
+                }
+                if k as usize + 1 == samples {
+                    let cfg = &self.cfg;
+                    let b = &mut self.baseline;
+                    self.thresholds =
+                        Some(std::array::from_fn(|j| Threshold::from_baseline(&mut b[j], cfg)));
+                    self.baseline = std::array::from_fn(|_| Vec::new());
+                }
+                return out;
+            }
+        }
+        let Some(th) = self.thresholds.as_ref() else {
+            return out;
+        };
+        if k < self.arm_at() {
+            return out;
+        }
+        out.armed = true;
+        let before = self.active;
+        for j in 0..4 {
+            let above = m[j] > th[j].threshold;
+            out.above[j] = above;
+            match self.persistence[j].update(above) {
+                Transition::Raised => {
+                    out.raised[j] = true;
+                    self.active = self.active.with(j);
+                }
+                Transition::Cleared => self.active = self.active.without(j),
+                Transition::None => {}
+            }
+        }
+        if self.active != before {
+            let kind = if self.active.is_empty() {
+                EventKind::Clear
+            } else {
+                EventKind::Raise
+            };
+            out.event = Some(AlarmEvent {
+                kind,
+                k,
+                observers: self.active,
+                fault: self.active.single(),
+                m,
+                threshold: th.map(|t| t.threshold),
+            });
+        }
+        out
+    }
+}

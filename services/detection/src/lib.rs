@@ -1,0 +1,137 @@
+//! Residual conditioning and detection (MODEL.md 6).
+//!
+//! Pure: no I/O, no globals. [`Detector`] turns the four residual streams of an
+//! observer bank into raise/clear [`AlarmEvent`]s; its parts ([`MovingAverage`],
+//! [`Threshold`], [`Persistence`]) are public for offline analysis.
+
+pub mod detector;
+pub mod moving_average;
+pub mod persistence;
+pub mod threshold;
+
+pub use detector::{AlarmEvent, Detector, DetectorStep, Diagnosis, EventKind, ThresholdSource};
+pub use moving_average::MovingAverage;
+pub use persistence::{Persistence, Transition};
+pub use threshold::{median, Threshold};
+
+use serde::{Deserialize, Serialize};
+use tms_plant::Fault;
+
+/// Detection settings; defaults are MODEL.md 6.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct DetectionConfig {
+    /// Moving-average window M [samples].
+    pub window_samples: usize,
+    /// Persistence L [samples]: consecutive samples above threshold to detect.
+    pub persistence_samples: usize,
+    /// Consecutive samples below threshold to clear (default: L).
+    pub clear_after_samples: Option<usize>,
+    pub kappa: f64,
+    pub c_mad: f64,
+    pub eps: f64,
+    pub threshold_min: f64,
+}
+
+impl Default for DetectionConfig {
+    fn default() -> Self {
+        Self {
+            window_samples: 500,
+            persistence_samples: 25,
+            clear_after_samples: None,
+            kappa: 15.0,
+            c_mad: 1.4826,
+            eps: 1e-12,
+            threshold_min: 1e-3,
+        }
+    }
+}
+
+impl DetectionConfig {
+    pub fn clear_samples(&self) -> usize {
+        self.clear_after_samples.unwrap_or(self.persistence_samples)
+    }
+
+    pub fn validate(&self) -> Result<(), DetectionError> {
+        let bad = |what: &str| Err(DetectionError::Config(what.to_string()));
+        if self.window_samples == 0 {
+            return bad("window_samples must be >= 1");
+        }
+        if self.persistence_samples == 0 {
+            return bad("persistence_samples must be >= 1");
+        }
+        if self.clear_after_samples == Some(0) {
+            return bad("clear_after_samples must be >= 1");
+        }
+        for (name, v) in [
+            ("kappa", self.kappa),
+            ("c_mad", self.c_mad),
+            ("eps", self.eps),
+            ("threshold_min", self.threshold_min),
+        ] {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(DetectionError::Config(format!(
+                    "{name} = {v} must be finite and >= 0"
+                )));
+            }
+        }
+        Ok(())
+    }
+}
+
+#[derive(Debug, thiserror::Error, PartialEq)]
+pub enum DetectionError {
+    #[error("detection config: {0}")]
+    Config(String),
+}
+
+/// A set of observers (1..4) as a bit mask.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default)]
+pub struct ObserverSet(u8);
+
+impl ObserverSet {
+    pub const EMPTY: ObserverSet = ObserverSet(0);
+
+    pub fn from_bits(bits: u8) -> Self {
+        ObserverSet(bits & 0x0f)
+    }
+
+    pub fn bits(self) -> u8 {
+        self.0
+    }
+
+    /// With observer `j` (0-based).
+    pub fn with(self, j: usize) -> Self {
+        ObserverSet(self.0 | (1 << j))
+    }
+
+    pub fn without(self, j: usize) -> Self {
+        ObserverSet(self.0 & !(1 << j))
+    }
+
+    pub fn contains(self, j: usize) -> bool {
+        self.0 & (1 << j) != 0
+    }
+
+    pub fn is_empty(self) -> bool {
+        self.0 == 0
+    }
+
+    pub fn len(self) -> usize {
+        self.0.count_ones() as usize
+    }
+
+    /// The fault of the only observer in the set.
+    pub fn single(self) -> Option<Fault> {
+        if self.len() == 1 {
+            Fault::from_number(self.0.trailing_zeros() as usize + 1)
+        } else {
+            None
+        }
+    }
+
+    /// 1-based observer numbers, ascending.
+    pub fn numbers(self) -> impl Iterator<Item = usize> {
+        (0..4).filter(move |&j| self.contains(j)).map(|j| j + 1)
+    }
+}

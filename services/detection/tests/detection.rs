@@ -1,0 +1,174 @@
+use proptest::prelude::*;
+use tms_detection::{
+    median, DetectionConfig, Detector, Diagnosis, EventKind, MovingAverage, ObserverSet,
+    Persistence, Threshold, ThresholdSource, Transition,
+};
+use tms_plant::Fault;
+
+fn naive_mean(v: &[f64], k: usize, m: usize) -> f64 {
+    let lo = (k + 1).saturating_sub(m);
+    v[lo..=k].iter().sum::<f64>() / (k + 1 - lo) as f64
+}
+
+proptest! {
+    #[test]
+    fn moving_average_is_the_windowed_mean(
+        v in prop::collection::vec(0.0f64..1e3, 1..400),
+        m in 1usize..50,
+    ) {
+        let mut ma = MovingAverage::new(m);
+        for k in 0..v.len() {
+            let got = ma.push(v[k]);
+            let want = naive_mean(&v, k, m);
+            prop_assert!((got - want).abs() <= 1e-9 * (1.0 + want.abs()), "k {k}: {got} vs {want}");
+        }
+    }
+
+    #[test]
+    fn median_matches_sorting(mut v in prop::collection::vec(-1e6f64..1e6, 1..200)) {
+        let mut s = v.clone();
+        s.sort_by(f64::total_cmp);
+        let n = s.len();
+        let want = if n % 2 == 1 { s[n / 2] } else { 0.5 * (s[n / 2 - 1] + s[n / 2]) };
+        prop_assert_eq!(median(&mut v), want);
+    }
+}
+
+/// After a huge transient the windowed mean of small values must come back exactly:
+/// a plain running sum keeps an error of order 1e10 * eps for ever.
+#[test]
+fn moving_average_does_not_drift_after_a_large_transient() {
+    let m = 500;
+    let mut ma = MovingAverage::new(m);
+    let mut naive_sum = 0.0f64;
+    let mut ring = vec![0.0f64; m];
+    let mut last = (0.0, 0.0);
+    for k in 0..2_000_000usize {
+        let x = if (1000..1010).contains(&k) {
+            1e10 + k as f64 * 0.37
+        } else {
+            1e-3 * (1.0 + ((k * 7919) % 13) as f64 / 13.0)
+        };
+        let got = ma.push(x);
+        // Naive running sum for contrast.
+        naive_sum += x - ring[k % m];
+        ring[k % m] = x;
+        last = (got, naive_sum / m as f64);
+    }
+    // Window of the last 500 values, exactly.
+    let exact: f64 = (2_000_000 - m..2_000_000)
+        .map(|k| 1e-3 * (1.0 + ((k * 7919) % 13) as f64 / 13.0))
+        .sum::<f64>()
+        / m as f64;
+    assert!((last.0 - exact).abs() < 1e-15, "drift {:e}", last.0 - exact);
+    // The naive sum is visibly wrong, which is why the split sum exists.
+    assert!((last.1 - exact).abs() > 1e-9, "naive sum unexpectedly exact");
+}
+
+#[test]
+fn threshold_is_median_plus_kappa_scaled_mad_with_a_floor() {
+    let cfg = DetectionConfig::default();
+    let mut m: Vec<f64> = (1..=5).map(|i| i as f64).collect(); // median 3, MAD 1
+    let t = Threshold::from_baseline(&mut m, &cfg);
+    assert_eq!(t.median, 3.0);
+    assert!((t.mad - (1.0 + cfg.eps)).abs() < 1e-15);
+    assert!((t.threshold - (3.0 + 15.0 * 1.4826 * (1.0 + 1e-12))).abs() < 1e-9);
+    let mut tiny = vec![1e-6; 10];
+    assert_eq!(Threshold::from_baseline(&mut tiny, &cfg).threshold, 1e-3);
+}
+
+#[test]
+fn persistence_needs_l_consecutive_samples_each_way() {
+    let mut p = Persistence::new(3, 2);
+    let seq = [true, true, false, true, true, true, false, true, false, false];
+    let got: Vec<_> = seq.iter().map(|&a| p.update(a)).collect();
+    use Transition::*;
+    assert_eq!(got, [None, None, None, None, None, Raised, None, None, None, Cleared]);
+}
+
+fn cfg(l: usize) -> DetectionConfig {
+    DetectionConfig {
+        window_samples: 1,
+        persistence_samples: l,
+        ..DetectionConfig::default()
+    }
+}
+
+#[test]
+fn detector_raises_isolates_and_clears() {
+    let mut d = Detector::new(
+        &cfg(3),
+        ThresholdSource::Fixed {
+            thresholds: [1.0; 4],
+            arm_at: 0,
+        },
+    )
+    .unwrap();
+    let mut events = vec![];
+    let mut feed = |r: [f64; 4], n: usize, d: &mut Detector| {
+        for _ in 0..n {
+            if let Some(e) = d.step(&r).event {
+                events.push(e);
+            }
+        }
+    };
+    feed([0.5, 0.5, 0.5, 0.5], 5, &mut d);
+    feed([0.5, 0.5, 0.5, 2.0], 3, &mut d); // observer 4 raises at the 3rd sample (k = 7)
+    feed([2.0, 0.5, 0.5, 2.0], 3, &mut d); // observer 1 joins at k = 10: not isolated
+    feed([0.5, 0.5, 0.5, 0.5], 3, &mut d); // both clear at k = 13
+    assert_eq!(events.len(), 3, "{events:?}");
+    assert_eq!((events[0].kind, events[0].k), (EventKind::Raise, 7));
+    assert_eq!(events[0].fault, Some(Fault::CoolantLeak));
+    assert_eq!(events[1].k, 10);
+    assert_eq!(events[1].fault, None);
+    assert_eq!(events[1].observers.numbers().collect::<Vec<_>>(), vec![1, 4]);
+    assert_eq!(
+        Diagnosis::from_set(events[1].observers),
+        Diagnosis::NotIsolated(ObserverSet::EMPTY.with(0).with(3))
+    );
+    assert_eq!((events[2].kind, events[2].k), (EventKind::Clear, 13));
+    assert!(events[2].observers.is_empty());
+}
+
+#[test]
+fn baseline_samples_never_vote_and_set_the_thresholds() {
+    let c = DetectionConfig {
+        window_samples: 1,
+        persistence_samples: 2,
+        kappa: 1.0,
+        c_mad: 1.0,
+        threshold_min: 0.0,
+        ..DetectionConfig::default()
+    };
+    let mut d = Detector::new(&c, ThresholdSource::Baseline { samples: 4 }).unwrap();
+    // A huge baseline value is in-sample: it moves the threshold, never raises.
+    for r in [1.0, 3.0, 100.0, 2.0] {
+        let s = d.step(&[r; 4]);
+        assert!(!s.armed && s.event.is_none());
+    }
+    let th = d.thresholds().unwrap()[0];
+    assert_eq!(th.median, 2.5);
+    assert!((th.threshold - (2.5 + 1.0 + 1e-12)).abs() < 1e-9); // MAD of {1.5,0.5,97.5,0.5} = 1
+    assert!(d.step(&[3.6; 4]).event.is_none());
+    let e = d.step(&[3.6; 4]).event.unwrap();
+    assert_eq!((e.k, e.observers.len()), (5, 4));
+}
+
+#[test]
+fn bad_detection_config_is_an_error() {
+    let c = DetectionConfig {
+        kappa: f64::NAN,
+        ..DetectionConfig::default()
+    };
+    let err = Detector::new(&c, ThresholdSource::Baseline { samples: 10 }).unwrap_err();
+    assert!(err.to_string().contains("kappa"));
+    let err = Detector::new(
+        &DetectionConfig::default(),
+        ThresholdSource::Fixed {
+            thresholds: [1.0, 0.0, 1.0, 1.0],
+            arm_at: 0,
+        },
+    )
+    .unwrap_err();
+    assert!(err.to_string().contains("observer 2"));
+}

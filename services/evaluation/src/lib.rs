@@ -1,0 +1,13 @@
+//! Offline evaluation of the observer bank (MODEL.md 7).
+//!
+//! Pure computation: a run is the reference scenario simulated, observed and detected
+//! with the same library code the live pipeline uses; a campaign is many such runs,
+//! deterministic given its seed whatever the number of threads.
+
+pub mod campaign;
+pub mod report;
+pub mod run;
+
+pub use campaign::{aggregate, run_campaign, CampaignResult, Case, CaseResult, ObserverStats};
+pub use report::markdown_table;
+pub use run::{run_scenario, ObserverRun, RunResult};

@@ -1,0 +1,130 @@
+//! Table 4 as markdown, for one observer form or several side by side.
+
+use crate::campaign::{CampaignResult, ObserverStats};
+use std::fmt::Write;
+
+fn ratio(x: f64) -> String {
+    if !x.is_finite() {
+        "-".into()
+    } else if x >= 100.0 {
+        format!("{x:.0}")
+    } else if x >= 10.0 {
+        format!("{x:.1}")
+    } else {
+        format!("{x:.2}")
+    }
+}
+
+fn delay(s: &ObserverStats) -> String {
+    match (s.delay_mean_s, s.delay_std_s) {
+        (Some(m), Some(sd)) => format!("{m:.3} ± {sd:.3}"),
+        _ => "-".into(),
+    }
+}
+
+/// Markdown Table 4. All results must come from the same cases (one per observer form).
+pub fn markdown_table(results: &[CampaignResult]) -> String {
+    let mut out = String::new();
+    let Some(first) = results.first() else {
+        return out;
+    };
+    let forms: Vec<&str> = results.iter().map(|r| r.observer_form).collect();
+    let _ = writeln!(
+        out,
+        "Table 4: R = {} runs per case, seeds {}..{}, fault at k_inj = {} ({} s); observer form{}: {}",
+        first.runs,
+        first.seed,
+        first.seed + first.runs.saturating_sub(1) as u64,
+        first.k_inj,
+        first.k_inj as f64 * first.t_s,
+        if forms.len() > 1 { "s" } else { "" },
+        forms.join(" | ")
+    );
+    let _ = writeln!(out);
+    let mut header = String::from("| case | magnitude | observer |");
+    let mut rule = String::from("|---|---|---|");
+    for f in &forms {
+        let p = if forms.len() > 1 {
+            format!("{f}: ")
+        } else {
+            String::new()
+        };
+        let _ = write!(header, " {p}detected [%] | {p}delay [s] | {p}Max/θ |");
+        rule.push_str("---:|---:|---:|");
+    }
+    let _ = writeln!(out, "{header}");
+    let _ = writeln!(out, "{rule}");
+    for (c, case) in first.cases.iter().enumerate() {
+        let label = if case.fault == 0 {
+            "fault-free".to_string()
+        } else {
+            format!("F{} {}", case.fault, case.fault_name)
+        };
+        let mag = if case.fault == 0 {
+            "-".to_string()
+        } else {
+            format!("{}", case.magnitude)
+        };
+        for j in 0..4 {
+            let own = if case.fault == j + 1 { " (own)" } else { "" };
+            let (l, m) = if j == 0 {
+                (label.as_str(), mag.as_str())
+            } else {
+                ("", "")
+            };
+            let _ = write!(out, "| {l} | {m} | {}{own} |", j + 1);
+            for r in results {
+                let s = &r.cases[c].per_observer[j];
+                let _ = write!(
+                    out,
+                    " {:.0} | {} | {} |",
+                    s.detected_pct,
+                    delay(s),
+                    ratio(s.max_over_threshold)
+                );
+            }
+            let _ = writeln!(out);
+        }
+        if results.iter().any(|r| r.cases[c].plain.is_some()) {
+            let _ = write!(out, "| | | plain |");
+            for r in results {
+                match &r.cases[c].plain {
+                    Some(s) => {
+                        let _ = write!(
+                            out,
+                            " {:.0} | {} | {} |",
+                            s.detected_pct,
+                            delay(s),
+                            ratio(s.max_over_threshold)
+                        );
+                    }
+                    None => out.push_str(" - | - | - |"),
+                }
+            }
+            let _ = writeln!(out);
+        }
+    }
+    let _ = writeln!(out);
+    for r in results {
+        let fa = r
+            .false_alarms()
+            .map_or("not run".to_string(), |n| format!("{n} of {} runs", r.runs));
+        let cross: Vec<String> = r
+            .cases
+            .iter()
+            .filter(|c| c.fault != 0)
+            .map(|c| format!("F{}@{} {}", c.fault, c.magnitude, c.runs_with_cross_detection))
+            .collect();
+        let _ = writeln!(
+            out,
+            "- {}: false alarms (fault-free runs with any detection): {fa}; runs with a cross-detection: {}",
+            r.observer_form,
+            if cross.is_empty() {
+                "-".to_string()
+            } else {
+                cross.join(", ")
+            }
+        );
+    }
+    out
+}

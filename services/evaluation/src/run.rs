@@ -1,0 +1,151 @@
+//! One run of the reference scenario through the bank and the detector.
+
+use tms_config::Setup;
+use tms_detection::{Detector, MovingAverage, Persistence, Threshold, ThresholdSource, Transition};
+use tms_observer::{ObserverBank, PlainObserver};
+use tms_plant::{FaultInjection, Simulation};
+
+/// What one observer did in one run.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ObserverRun {
+    /// First k >= k_inj completing the persistence rule.
+    pub k_detect: Option<usize>,
+    /// max_{k >= k_inj} m_k / TH.
+    pub max_over_threshold: f64,
+    pub threshold: f64,
+}
+
+/// What one run of the scenario gave.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RunResult {
+    pub seed: u64,
+    pub k_inj: usize,
+    pub observers: [ObserverRun; 4],
+    /// The plain (non-decoupled) observer, when asked for.
+    pub plain: Option<ObserverRun>,
+}
+
+/// Runs the configured scenario with an optional fault, seeded. Thresholds come from
+/// the run's own baseline k < k_inj (the paper's protocol).
+pub fn run_scenario(
+    setup: &Setup,
+    fault: Option<(tms_plant::Fault, f64)>,
+    seed: u64,
+    with_plain: bool,
+) -> RunResult {
+    let cfg = &setup.config;
+    let k_inj = cfg.scenario.k_inj;
+    let inj = fault.map(|(fault, magnitude)| FaultInjection {
+        fault,
+        magnitude,
+        k_inj,
+    });
+    let mut bank = ObserverBank::new(&setup.plant, setup.design.clone());
+    let Ok(mut det) = Detector::new(&cfg.detection, ThresholdSource::Baseline { samples: k_inj })
+    else {
+        unreachable!("detection config validated by Config::setup");
+    };
+    let mut plain = with_plain.then(|| PlainRun::new(setup, k_inj));
+    let mut obs = [ObserverRun {
+        k_detect: None,
+        max_over_threshold: 0.0,
+        threshold: f64::NAN,
+    }; 4];
+    let mut max_m = [0.0f64; 4];
+    for meas in Simulation::new(&setup.plant, &setup.design.lin, &cfg.scenario, inj, seed) {
+        let out = bank.step(&meas.y, &meas.u);
+        let s = det.step(&out.r);
+        if let Some(p) = plain.as_mut() {
+            p.step(setup, meas.k, &meas.y, &meas.u);
+        }
+        if !s.armed {
+            continue;
+        }
+        for j in 0..4 {
+            max_m[j] = max_m[j].max(s.m[j]);
+            if s.raised[j] && obs[j].k_detect.is_none() {
+                obs[j].k_detect = Some(meas.k);
+            }
+        }
+    }
+    if let Some(th) = det.thresholds() {
+        for j in 0..4 {
+            obs[j].threshold = th[j].threshold;
+            obs[j].max_over_threshold = max_m[j] / th[j].threshold;
+        }
+    }
+    RunResult {
+        seed,
+        k_inj,
+        observers: obs,
+        plain: plain.map(PlainRun::finish),
+    }
+}
+
+/// The plain observer scored like one observer of the bank: same window, threshold
+/// rule and persistence, on its innovation 1-norm.
+struct PlainRun {
+    obs: PlainObserver,
+    ma: MovingAverage,
+    baseline: Vec<f64>,
+    k_inj: usize,
+    threshold: Option<Threshold>,
+    persistence: Persistence,
+    result: ObserverRun,
+    max_m: f64,
+}
+
+impl PlainRun {
+    fn new(setup: &Setup, k_inj: usize) -> Self {
+        let d = &setup.config.detection;
+        Self {
+            obs: PlainObserver::new(&setup.plant, &setup.design),
+            ma: MovingAverage::new(d.window_samples),
+            baseline: Vec::with_capacity(k_inj),
+            k_inj,
+            threshold: None,
+            persistence: Persistence::new(d.persistence_samples, d.clear_samples()),
+            result: ObserverRun {
+                k_detect: None,
+                max_over_threshold: 0.0,
+                threshold: f64::NAN,
+            },
+            max_m: 0.0,
+        }
+    }
+
+    fn step(
+        &mut self,
+        setup: &Setup,
+        k: usize,
+        y: &tms_plant::Vector6,
+        u: &tms_plant::Vector2,
+    ) {
+        let m = self.ma.push(self.obs.step(y, u));
+        if k < self.k_inj {
+            self.baseline.push(m);
+            if k + 1 == self.k_inj {
+                self.threshold = Some(Threshold::from_baseline(
+                    &mut self.baseline,
+                    &setup.config.detection,
+                ));
+            }
+            return;
+        }
+        let Some(th) = self.threshold else { return };
+        self.max_m = self.max_m.max(m);
+        if self.persistence.update(m > th.threshold) == Transition::Raised
+            && self.result.k_detect.is_none()
+        {
+            self.result.k_detect = Some(k);
+        }
+    }
+
+    fn finish(mut self) -> ObserverRun {
+        if let Some(th) = self.threshold {
+            self.result.threshold = th.threshold;
+            self.result.max_over_threshold = self.max_m / th.threshold;
+        }
+        self.result
+    }
+}

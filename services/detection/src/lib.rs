@@ -7,11 +7,13 @@
 pub mod detector;
 pub mod moving_average;
 pub mod persistence;
+pub mod record;
 pub mod threshold;
 
 pub use detector::{AlarmEvent, Detector, DetectorStep, Diagnosis, EventKind, ThresholdSource};
 pub use moving_average::MovingAverage;
 pub use persistence::{Persistence, Transition};
+pub use record::AlarmRecord;
 pub use threshold::{median, Threshold};
 
 use serde::{Deserialize, Serialize};

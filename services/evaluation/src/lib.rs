@@ -9,5 +9,5 @@ pub mod report;
 pub mod run;
 
 pub use campaign::{aggregate, run_campaign, CampaignResult, Case, CaseResult, ObserverStats};
-pub use report::markdown_table;
+pub use report::{markdown_table, sweep_table};
 pub use run::{run_scenario, ObserverRun, RunResult};

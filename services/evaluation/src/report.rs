@@ -128,3 +128,63 @@ pub fn markdown_table(results: &[CampaignResult]) -> String {
     }
     out
 }
+
+/// A magnitude sweep of one fault: detection rate, delay, Max/theta on the matching
+/// observer and runs with a cross-detection, per magnitude (and per observer form).
+pub fn sweep_table(results: &[CampaignResult]) -> String {
+    let mut out = String::new();
+    let Some(first) = results.first() else {
+        return out;
+    };
+    let Some(case0) = first.cases.first() else {
+        return out;
+    };
+    let forms: Vec<&str> = results.iter().map(|r| r.observer_form).collect();
+    let _ = writeln!(
+        out,
+        "Sweep of F{} {}: R = {} runs per magnitude, seeds {}..{}; observer form{}: {}",
+        case0.fault,
+        case0.fault_name,
+        first.runs,
+        first.seed,
+        first.seed + first.runs.saturating_sub(1) as u64,
+        if forms.len() > 1 { "s" } else { "" },
+        forms.join(" | ")
+    );
+    let _ = writeln!(out);
+    let mut header = String::from("| magnitude |");
+    let mut rule = String::from("|---:|");
+    for f in &forms {
+        let p = if forms.len() > 1 {
+            format!("{f}: ")
+        } else {
+            String::new()
+        };
+        let _ = write!(
+            header,
+            " {p}detected [%] | {p}delay [s] | {p}Max/θ | {p}cross-detection runs |"
+        );
+        rule.push_str("---:|---:|---:|---:|");
+    }
+    let _ = writeln!(out, "{header}");
+    let _ = writeln!(out, "{rule}");
+    for (c, case) in first.cases.iter().enumerate() {
+        let _ = write!(out, "| {} |", case.magnitude);
+        for r in results {
+            let cr = &r.cases[c];
+            let own = cr.fault.saturating_sub(1).min(3);
+            let s = &cr.per_observer[own];
+            let _ = write!(
+                out,
+                " {:.0} | {} | {} | {} of {} |",
+                s.detected_pct,
+                delay(s),
+                ratio(s.max_over_threshold),
+                cr.runs_with_cross_detection,
+                r.runs
+            );
+        }
+        let _ = writeln!(out);
+    }
+    out
+}

@@ -2,6 +2,8 @@
 //!
 //! Pure: no I/O, no globals; the scenario noise is deterministic given a seed.
 
+pub use nalgebra;
+
 pub mod linearise;
 pub mod model;
 pub mod params;

@@ -1,0 +1,52 @@
+//! What every subcommand shares: the config file, fault names on the command line.
+
+use anyhow::{bail, Context, Result};
+use std::path::Path;
+use tms_config::{Config, Setup};
+use tms_plant::Fault;
+
+/// Reads and checks the config file (or the embedded defaults), designs the bank.
+pub fn load_setup(path: Option<&Path>) -> Result<Setup> {
+    let config = match path {
+        None => Config::default(),
+        Some(p) => {
+            let text = std::fs::read_to_string(p)
+                .with_context(|| format!("cannot read config file {}", p.display()))?;
+            Config::from_toml(&text)
+                .with_context(|| format!("invalid config file {}", p.display()))?
+        }
+    };
+    let what = path.map_or("the default configuration".to_string(), |p| {
+        format!("config file {}", p.display())
+    });
+    config.setup().with_context(|| format!("in {what}"))
+}
+
+/// A fault as typed: 0 / none for fault-free, 1..4 or a name.
+pub fn parse_fault(s: &str) -> Result<Option<Fault>, String> {
+    if s == "0" || s == "none" {
+        return Ok(None);
+    }
+    Fault::parse(s).map(Some).ok_or_else(|| {
+        format!(
+            "`{s}` is not a fault: use 0 (none), 1..4 or one of {}",
+            Fault::ALL.map(Fault::name).join(", ")
+        )
+    })
+}
+
+pub fn parse_magnitude(s: &str) -> Result<f64, String> {
+    let x: f64 = s.parse().map_err(|_| format!("`{s}` is not a number"))?;
+    if !(0.0..1.0).contains(&x) {
+        return Err(format!("magnitude {x} must be in [0, 1)"));
+    }
+    Ok(x)
+}
+
+pub fn ensure_fault_magnitude(fault: Option<Fault>, magnitude: Option<f64>) -> Result<f64> {
+    match (fault, magnitude) {
+        (None, Some(m)) if m != 0.0 => bail!("--magnitude {m} given without a fault (--fault 0)"),
+        (None, _) => Ok(0.0),
+        (Some(f), m) => Ok(m.unwrap_or_else(|| f.reference_magnitude())),
+    }
+}

@@ -1,0 +1,80 @@
+//! `launcher diagnose`: the observer bank and the detector on a recorded feed.
+
+use crate::common::load_setup;
+use anyhow::{bail, Context, Result};
+use std::io::Write;
+use std::path::PathBuf;
+use tms_detection::{AlarmRecord, Detector, ThresholdSource};
+use tms_observer::ObserverBank;
+
+#[derive(clap::Args, Debug)]
+pub struct Args {
+    /// Canonical sensor CSV (t,T_fc,T_h_out,T_c_out,w_pump,I_pump,w_fan,u_pump,u_fan).
+    pub file: PathBuf,
+    /// Thresholds from the first K samples (the paper's protocol); detection starts at K.
+    #[arg(long, default_value_t = 2000)]
+    pub baseline_samples: usize,
+    /// Print one JSON object per event (keys: event, k, t, fault, diagnosis, observers, m, threshold).
+    #[arg(long)]
+    pub json: bool,
+    /// TOML configuration.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+}
+
+pub fn run(args: Args) -> Result<()> {
+    let setup = load_setup(args.config.as_deref())?;
+    let name = args.file.display().to_string();
+    let file = std::fs::File::open(&args.file).with_context(|| format!("cannot open {name}"))?;
+    let reader = sensor_csv::CsvReader::new(std::io::BufReader::new(file))
+        .with_context(|| format!("{name}: bad header"))?;
+    let mut bank = ObserverBank::new(&setup.plant, setup.design.clone());
+    let mut det = Detector::new(
+        &setup.config.detection,
+        ThresholdSource::Baseline {
+            samples: args.baseline_samples,
+        },
+    )
+    .context("--baseline-samples")?;
+    let stdout = std::io::stdout();
+    let mut out = stdout.lock();
+    let mut n = 0usize;
+    let mut events = 0usize;
+    for row in reader {
+        // Events already printed stay printed: a bad row ends the run with an error.
+        let m = row.with_context(|| format!("{name}: rejected after {n} good samples"))?;
+        n += 1;
+        let r = bank.step(&m.y, &m.u);
+        if let Some(e) = det.step(&r.r).event {
+            events += 1;
+            let rec = AlarmRecord::new(&e, m.t_s);
+            if args.json {
+                writeln!(out, "{}", serde_json::to_string(&rec)?)?;
+            } else {
+                writeln!(out, "{}", rec.human())?;
+            }
+            out.flush()?;
+        }
+    }
+    let Some(th) = det.thresholds() else {
+        bail!(
+            "{name}: only {n} samples, the baseline needs {} (--baseline-samples)",
+            args.baseline_samples
+        );
+    };
+    let th: Vec<String> = th.iter().map(|t| format!("{:.4e}", t.threshold)).collect();
+    eprintln!(
+        "{name}: {n} samples, thresholds from samples 0..{} = [{}], {events} event(s), final state: {}",
+        args.baseline_samples,
+        th.join(", "),
+        match det.diagnosis() {
+            tms_detection::Diagnosis::Healthy => "healthy".to_string(),
+            tms_detection::Diagnosis::Isolated(f) => format!("{} isolated", f.name()),
+            tms_detection::Diagnosis::NotIsolated(s) => format!(
+                "not isolated, observers {}",
+                s.numbers().map(|o| o.to_string()).collect::<Vec<_>>().join(",")
+            ),
+        }
+    );
+    Ok(())
+}

@@ -1,0 +1,103 @@
+//! `launcher evaluate`: the Monte-Carlo Table 4 of MODEL.md 7, magnitude sweeps and the
+//! plain-observer comparison.
+
+use crate::common::{load_setup, parse_fault};
+
+fn parse_sweep_fault(s: &str) -> Result<Fault, String> {
+    parse_fault(s)?.ok_or_else(|| "a sweep needs a fault: 1..4 or a fault name".to_string())
+}
+use anyhow::Result;
+use std::path::PathBuf;
+use tms_evaluation::{markdown_table, run_campaign, sweep_table, CampaignResult, Case};
+use tms_observer::ObserverForm;
+use tms_plant::Fault;
+
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum FormChoice {
+    OutputInjection,
+    Linear,
+    /// Both forms side by side (with --json: an array of two objects).
+    Both,
+}
+
+#[derive(clap::Args, Debug)]
+pub struct Args {
+    /// Monte-Carlo runs per case R; run r is seeded S + r in every case.
+    #[arg(long, default_value_t = 20)]
+    pub runs: usize,
+    /// First seed S.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Observer form (default: the config's, output-injection).
+    #[arg(long, value_enum)]
+    pub observer: Option<FormChoice>,
+    /// Sweep one fault (1..4 or a name) instead of Table 4.
+    #[arg(long, value_parser = parse_sweep_fault)]
+    pub fault: Option<Fault>,
+    /// Magnitudes of the sweep, comma-separated (default: the fault's Table 2 value).
+    #[arg(long, value_delimiter = ',', requires = "fault")]
+    pub magnitudes: Vec<f64>,
+    /// Add the plain (non-decoupled) observer as an unstructured baseline.
+    #[arg(long)]
+    pub plain: bool,
+    /// Print JSON (an object with runs, seed, observer_form, cases) instead of markdown.
+    #[arg(long)]
+    pub json: bool,
+    /// Threads for the runs (default: all cores); the result does not depend on it.
+    #[arg(long)]
+    pub threads: Option<usize>,
+    /// TOML configuration.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+}
+
+pub fn run(args: Args) -> Result<()> {
+    anyhow::ensure!(args.runs >= 1, "--runs must be >= 1");
+    let base = load_setup(args.config.as_deref())?;
+    let cases: Vec<Case> = match args.fault {
+        None => Case::table4(),
+        Some(f) => {
+            let mags = if args.magnitudes.is_empty() {
+                vec![f.reference_magnitude()]
+            } else {
+                args.magnitudes.clone()
+            };
+            for m in &mags {
+                anyhow::ensure!(
+                    (0.0..1.0).contains(m) && *m > 0.0,
+                    "--magnitudes: {m} must be in (0, 1)"
+                );
+            }
+            mags.into_iter().map(|m| Case::fault(f, m)).collect()
+        }
+    };
+    let forms: Vec<ObserverForm> = match args.observer {
+        None => vec![base.config.observer.form],
+        Some(FormChoice::OutputInjection) => vec![ObserverForm::OutputInjection],
+        Some(FormChoice::Linear) => vec![ObserverForm::Linear],
+        Some(FormChoice::Both) => vec![ObserverForm::OutputInjection, ObserverForm::Linear],
+    };
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(args.threads.unwrap_or(0))
+        .build()?;
+    let mut results: Vec<CampaignResult> = Vec::new();
+    for form in forms {
+        let mut cfg = base.config.clone();
+        cfg.observer.form = form;
+        let setup = cfg.setup()?;
+        results.push(pool.install(|| run_campaign(&setup, &cases, args.runs, args.seed, args.plain)));
+    }
+    if args.json {
+        let text = if results.len() == 1 {
+            serde_json::to_string_pretty(&results[0])?
+        } else {
+            serde_json::to_string_pretty(&results)?
+        };
+        println!("{text}");
+    } else if args.fault.is_some() {
+        print!("{}", sweep_table(&results));
+    } else {
+        print!("{}", markdown_table(&results));
+    }
+    Ok(())
+}

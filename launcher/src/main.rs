@@ -1,0 +1,67 @@
+//! `launcher`: the command line of the TMS fault detection and diagnosis service.
+
+mod bench;
+mod common;
+mod design;
+mod diagnose;
+mod evaluate;
+mod simulate;
+
+use clap::{Parser, Subcommand};
+
+/// Fault detection and diagnosis for the thermal management system of a PEMFC propulsion
+/// unit: a bank of four unknown-input observers, each blind to the disturbances and to
+/// three of the four actuator faults (pump clog, pump degradation, fan degradation,
+/// coolant leak), so that only the matching observer fires.
+#[derive(Parser, Debug)]
+#[command(name = "launcher", version, about, long_about = None)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand, Debug)]
+enum Command {
+    /// Equilibrium, linearisation and the observer bank with its checks.
+    Design(design::Args),
+    /// Simulate the reference scenario and write the sensor feed as canonical CSV.
+    Simulate(simulate::Args),
+    /// Run the observer bank and detection on a recorded CSV feed; print alarm events.
+    Diagnose(diagnose::Args),
+    /// Monte-Carlo evaluation: the paper's Table 4, magnitude sweeps, plain baseline.
+    Evaluate(evaluate::Args),
+    /// Time the offline core on this machine (campaign wall time, ns per bank step).
+    Bench(bench::Args),
+}
+
+fn main() -> std::process::ExitCode {
+    tracing_subscriber::fmt()
+        .with_writer(std::io::stderr)
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn")),
+        )
+        .init();
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Design(a) => design::run(a),
+        Command::Simulate(a) => simulate::run(a),
+        Command::Diagnose(a) => diagnose::run(a),
+        Command::Evaluate(a) => evaluate::run(a),
+        Command::Bench(a) => bench::run(a),
+    };
+    match result {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            // Broken pipe (e.g. `| head`) is not an error worth a message.
+            if e.chain().any(|c| {
+                c.downcast_ref::<std::io::Error>()
+                    .is_some_and(|io| io.kind() == std::io::ErrorKind::BrokenPipe)
+            }) {
+                return std::process::ExitCode::SUCCESS;
+            }
+            eprintln!("error: {e:#}");
+            std::process::ExitCode::FAILURE
+        }
+    }
+}

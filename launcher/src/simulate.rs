@@ -1,0 +1,79 @@
+//! `launcher simulate`: the reference scenario as a canonical sensor CSV.
+
+use crate::common::{ensure_fault_magnitude, load_setup, parse_fault, parse_magnitude};
+use anyhow::{Context, Result};
+use std::io::Write;
+use std::path::PathBuf;
+use tms_plant::{Fault, FaultInjection, Simulation};
+
+#[derive(clap::Args, Debug)]
+pub struct Args {
+    /// Fault to inject: 0 (none), 1..4 or pump-clog, pump-degradation, fan-degradation, coolant-leak.
+    #[arg(long, value_parser = parse_fault, default_value = "0")]
+    pub fault: Option<Fault>,
+    /// Fault magnitude in [0, 1) (default: the spec's Table 2 value of the fault).
+    #[arg(long, value_parser = parse_magnitude)]
+    pub magnitude: Option<f64>,
+    /// Seed of the sensor noise.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// First faulty sample k_inj (default: scenario.k_inj of the config, 2000).
+    #[arg(long)]
+    pub inject: Option<usize>,
+    /// Number of samples N (default: scenario.n_samples of the config, 10000).
+    #[arg(long)]
+    pub steps: Option<usize>,
+    /// Output CSV file, or - for standard output.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// TOML configuration.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+}
+
+pub fn run(args: Args) -> Result<()> {
+    let mut setup = load_setup(args.config.as_deref())?;
+    let magnitude = ensure_fault_magnitude(args.fault, args.magnitude)?;
+    let sc = &mut setup.config.scenario;
+    if let Some(n) = args.steps {
+        anyhow::ensure!(n > 0, "--steps must be >= 1");
+        sc.n_samples = n;
+    }
+    let k_inj = args.inject.unwrap_or(sc.k_inj);
+    let inj = args.fault.map(|fault| FaultInjection {
+        fault,
+        magnitude,
+        k_inj,
+    });
+    let sim = Simulation::new(
+        &setup.plant,
+        &setup.design.lin,
+        &setup.config.scenario,
+        inj,
+        args.seed,
+    );
+    let to_stdout = args.out.as_os_str() == "-";
+    let sink: Box<dyn Write> = if to_stdout {
+        Box::new(std::io::stdout().lock())
+    } else {
+        Box::new(
+            std::fs::File::create(&args.out)
+                .with_context(|| format!("cannot create {}", args.out.display()))?,
+        )
+    };
+    sensor_csv::write_csv(std::io::BufWriter::new(sink), sim)
+        .with_context(|| format!("writing {}", args.out.display()))?;
+    if !to_stdout {
+        eprintln!(
+            "wrote {} samples to {} ({}, seed {})",
+            setup.config.scenario.n_samples,
+            args.out.display(),
+            match args.fault {
+                Some(f) => format!("{} = {magnitude} from k = {k_inj}", f.symbol()),
+                None => "no fault".into(),
+            },
+            args.seed
+        );
+    }
+    Ok(())
+}

@@ -1,0 +1,87 @@
+use proptest::prelude::*;
+use sensor_csv::{write_csv, CsvError, CsvReader};
+use tms_plant::{Measurement, Vector2, Vector6};
+
+fn sample(k: usize, base: f64) -> Measurement {
+    Measurement {
+        k,
+        t_s: k as f64 * 2e-3,
+        y: Vector6::new(base, base + 1.0 / 3.0, 320.1, 599.98, 32.6, 300.0),
+        u: Vector2::new(0.8, 0.75),
+    }
+}
+
+fn read_all(text: &str) -> Result<Vec<Measurement>, CsvError> {
+    CsvReader::new(text.as_bytes())?.collect()
+}
+
+#[test]
+fn round_trip_is_bit_exact() {
+    let rows: Vec<_> = (0..50).map(|k| sample(k, 353.0 + k as f64 * 1e-7)).collect();
+    let mut buf = Vec::new();
+    write_csv(&mut buf, rows.clone()).unwrap();
+    let text = String::from_utf8(buf).unwrap();
+    assert!(text.starts_with("t,T_fc,T_h_out,T_c_out,w_pump,I_pump,w_fan,u_pump,u_fan\n"));
+    assert_eq!(read_all(&text).unwrap(), rows);
+}
+
+#[test]
+fn columns_in_another_order_with_extras() {
+    let text = "u_fan,extra,t,T_fc,T_h_out,T_c_out,w_pump,I_pump,w_fan,u_pump\n0.75,x,0,353,343,320,600,32,300,0.8\n";
+    let rows = read_all(text).unwrap();
+    assert_eq!(rows[0].u, Vector2::new(0.8, 0.75));
+    assert_eq!(rows[0].y[0], 353.0);
+}
+
+#[test]
+fn missing_column_is_named() {
+    let text = "t,T_fc,T_h_out,T_c_out,w_pump,w_fan,u_pump,u_fan\n0,1,2,3,4,5,6,7\n";
+    let err = read_all(text).unwrap_err().to_string();
+    assert!(err.contains("missing column `I_pump`") && err.contains("line 1"), "{err}");
+}
+
+#[test]
+fn non_numeric_cell_names_line_and_column() {
+    let text = "t,T_fc,T_h_out,T_c_out,w_pump,I_pump,w_fan,u_pump,u_fan\n0,1,2,3,4,5,6,7,8\n0.002,1,2,abc,4,5,6,7,8\n";
+    let mut rdr = CsvReader::new(text.as_bytes()).unwrap();
+    assert!(rdr.next().unwrap().is_ok(), "the good row before the bad one is kept");
+    let err = rdr.next().unwrap().unwrap_err().to_string();
+    assert_eq!(err, "line 3, column `T_c_out`: `abc` is not a number");
+    assert!(rdr.next().is_none());
+}
+
+#[test]
+fn non_finite_value_is_rejected() {
+    for bad in ["NaN", "inf", "-inf"] {
+        let text = format!(
+            "t,T_fc,T_h_out,T_c_out,w_pump,I_pump,w_fan,u_pump,u_fan\n0,1,2,3,4,{bad},6,7,8\n"
+        );
+        let err = read_all(&text).unwrap_err().to_string();
+        assert!(err.contains("line 2, column `I_pump`") && err.contains("not finite"), "{err}");
+    }
+}
+
+#[test]
+fn short_row_and_empty_file() {
+    let text = "t,T_fc,T_h_out,T_c_out,w_pump,I_pump,w_fan,u_pump,u_fan\n0,1,2,3\n";
+    let err = read_all(text).unwrap_err().to_string();
+    assert!(err.contains("line 2: 4 fields, the header has 9"), "{err}");
+    assert!(matches!(read_all(""), Err(CsvError::Empty)));
+}
+
+proptest! {
+    /// Whatever bytes arrive, the reader returns rows or an error; it never panics.
+    #[test]
+    fn arbitrary_input_never_panics(bytes in prop::collection::vec(any::<u8>(), 0..400)) {
+        let head = b"t,T_fc,T_h_out,T_c_out,w_pump,I_pump,w_fan,u_pump,u_fan\n";
+        let mut input = head.to_vec();
+        input.extend(bytes);
+        if let Ok(r) = CsvReader::new(&input[..]) {
+            for row in r {
+                if let Ok(m) = row {
+                    prop_assert!(m.y.iter().all(|v| v.is_finite()));
+                }
+            }
+        }
+    }
+}

@@ -1,0 +1,361 @@
+//! End-to-end tests of the `launcher` binary: each runs the real executable as a child
+//! process and checks its exit code and output.
+
+use serde_json::Value;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+use tms_config::Config;
+use tms_evaluation::run_scenario;
+use tms_plant::Fault;
+
+fn launcher(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_launcher"))
+        .args(args)
+        .env("RUST_LOG", "warn")
+        .output()
+        .expect("launcher runs")
+}
+
+fn ok(args: &[&str]) -> String {
+    let out = launcher(args);
+    assert!(
+        out.status.success(),
+        "launcher {args:?} failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8(out.stdout).expect("utf-8 stdout")
+}
+
+/// Runs a command expected to fail; returns its stderr.
+fn fails(args: &[&str]) -> String {
+    let out = launcher(args);
+    assert!(
+        !out.status.success(),
+        "launcher {args:?} should have failed"
+    );
+    assert_eq!(
+        out.status.code(),
+        Some(1),
+        "an error, not a crash or a signal"
+    );
+    let err = String::from_utf8(out.stderr).expect("utf-8 stderr");
+    assert!(!err.contains("panicked"), "{err}");
+    err
+}
+
+fn p(path: &Path) -> &str {
+    path.to_str().expect("utf-8 temp path")
+}
+
+fn simulate(dir: &Path, name: &str, extra: &[&str]) -> PathBuf {
+    let file = dir.join(name);
+    let mut args = vec!["simulate", "--out", p(&file)];
+    args.extend_from_slice(extra);
+    ok(&args);
+    file
+}
+
+fn json_lines(s: &str) -> Vec<Value> {
+    s.lines()
+        .map(|l| serde_json::from_str(l).expect("each line is JSON"))
+        .collect()
+}
+
+#[test]
+fn design_json_has_the_documented_keys_and_values() {
+    let v: Value = serde_json::from_str(&ok(&["design", "--json"])).unwrap();
+    for key in ["x0", "u0", "d0", "A", "B", "E_d", "E_f", "observers"] {
+        assert!(v.get(key).is_some(), "missing key {key}");
+    }
+    assert_eq!(v["A"].as_array().unwrap().len(), 6);
+    assert_eq!(v["E_f"][0].as_array().unwrap().len(), 4);
+    let x0: Vec<f64> = serde_json::from_value(v["x0"].clone()).unwrap();
+    assert!((x0[0] - 353.1096793468081).abs() < 1e-6);
+    let obs = v["observers"].as_array().unwrap();
+    assert_eq!(obs.len(), 4);
+    for (j, o) in obs.iter().enumerate() {
+        assert_eq!(o["fault"], j + 1);
+        assert_eq!(o["decoupling_ok"], true);
+        assert_eq!(o["W"].as_array().unwrap().len(), 6);
+        assert_eq!(o["cross_sensitivity"].as_array().unwrap().len(), 4);
+        assert_eq!(o["F_eigenvalues"].as_array().unwrap().len(), 6);
+        assert!(o["target_sensitivity"].as_f64().unwrap() > 0.0);
+        assert!(o["name"].is_string());
+    }
+    assert!((obs[3]["W"][1].as_f64().unwrap() + 0.9992505421569231).abs() < 1e-9);
+    let text = ok(&["design"]);
+    assert!(text.contains("Observer 4 (coolant-leak"), "{text}");
+}
+
+#[test]
+fn simulate_writes_the_canonical_csv() {
+    let dir = tempfile::tempdir().unwrap();
+    let f = simulate(
+        dir.path(),
+        "h.csv",
+        &["--fault", "0", "--seed", "3", "--steps", "100"],
+    );
+    let text = std::fs::read_to_string(f).unwrap();
+    let mut lines = text.lines();
+    assert_eq!(
+        lines.next(),
+        Some("t,T_fc,T_h_out,T_c_out,w_pump,I_pump,w_fan,u_pump,u_fan")
+    );
+    assert_eq!(lines.count(), 100);
+}
+
+/// The same data gives the same alarm offline in memory (the evaluation) and through
+/// the CSV and `diagnose`: the leak raised at the very sample the evaluation found.
+#[test]
+fn diagnose_isolates_the_leak_at_the_sample_the_evaluation_finds() {
+    let dir = tempfile::tempdir().unwrap();
+    let f = simulate(dir.path(), "leak.csv", &["--fault", "4", "--seed", "7"]);
+    let events = json_lines(&ok(&["diagnose", p(&f), "--json"]));
+    assert!(!events.is_empty(), "no alarm for a 0.5 leak");
+    let first = &events[0];
+    assert_eq!(first["event"], "raise");
+    assert_eq!(first["fault"], 4);
+    assert_eq!(first["observers"], serde_json::json!([4]));
+    for key in ["k", "t", "m", "threshold"] {
+        assert!(first.get(key).is_some(), "missing {key}");
+    }
+    assert!(events
+        .iter()
+        .all(|e| e["fault"] == 4 || e["event"] == "clear"));
+    let setup = Config::default().setup().unwrap();
+    let run = run_scenario(&setup, Some((Fault::CoolantLeak, 0.5)), 7, false);
+    assert_eq!(
+        first["k"].as_u64(),
+        run.observers[3].k_detect.map(|k| k as u64)
+    );
+    let t = first["t"].as_f64().unwrap();
+    assert!((t - first["k"].as_f64().unwrap() * 2e-3).abs() < 1e-9);
+}
+
+#[test]
+fn diagnose_of_each_fault_names_only_that_fault() {
+    let dir = tempfile::tempdir().unwrap();
+    for j in 1..=3 {
+        let js = j.to_string();
+        let f = simulate(
+            dir.path(),
+            &format!("f{j}.csv"),
+            &["--fault", &js, "--seed", "2"],
+        );
+        let events = json_lines(&ok(&["diagnose", p(&f), "--json"]));
+        assert_eq!(events[0]["fault"], j, "{events:?}");
+        assert!(events
+            .iter()
+            .all(|e| e["observers"].as_array().unwrap().iter().all(|o| o == j)));
+    }
+}
+
+#[test]
+fn diagnose_of_a_healthy_feed_raises_nothing() {
+    let dir = tempfile::tempdir().unwrap();
+    let f = simulate(dir.path(), "healthy.csv", &["--fault", "0", "--seed", "5"]);
+    let out = launcher(&["diagnose", p(&f)]);
+    assert!(out.status.success());
+    assert!(
+        out.stdout.is_empty(),
+        "{}",
+        String::from_utf8_lossy(&out.stdout)
+    );
+    assert!(String::from_utf8_lossy(&out.stderr).contains("final state: healthy"));
+}
+
+#[test]
+fn unknown_config_key_names_the_file_and_the_key() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = dir.path().join("bad.toml");
+    std::fs::write(&cfg, "[detection]\nkappa = 12.0\nkapa = 1.0\n").unwrap();
+    let err = fails(&["design", "--config", p(&cfg)]);
+    assert!(
+        err.contains("bad.toml") && err.contains("kapa") && err.contains("line 3"),
+        "{err}"
+    );
+}
+
+#[test]
+fn a_config_the_design_rejects_is_a_clear_error() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = dir.path().join("nodrag.toml");
+    std::fs::write(&cfg, "[plant]\nk_l = 0.0\n").unwrap();
+    let err = fails(&["evaluate", "--runs", "1", "--config", p(&cfg)]);
+    assert!(
+        err.contains("not detectable") && err.contains("nodrag.toml"),
+        "{err}"
+    );
+}
+
+fn csv_with(dir: &Path, name: &str, f: impl Fn(&str) -> String) -> PathBuf {
+    let src = simulate(
+        dir,
+        &format!("src-{name}"),
+        &["--fault", "4", "--seed", "7"],
+    );
+    let text = std::fs::read_to_string(src).unwrap();
+    let path = dir.join(name);
+    std::fs::write(&path, f(&text)).unwrap();
+    path
+}
+
+#[test]
+fn csv_with_a_missing_column_is_named() {
+    let dir = tempfile::tempdir().unwrap();
+    let f = csv_with(dir.path(), "nocol.csv", |t| {
+        t.lines()
+            .map(|l| l.rsplit_once(',').unwrap().0.to_string() + "\n")
+            .collect()
+    });
+    let err = fails(&["diagnose", p(&f)]);
+    assert!(
+        err.contains("nocol.csv") && err.contains("missing column `u_fan`"),
+        "{err}"
+    );
+}
+
+/// A bad cell late in the file: the alarm raised before it is printed, then the error
+/// names the file, the line and the column.
+fn replace_cell(t: &str, line_no: usize, col: usize, with: &str) -> String {
+    t.lines()
+        .enumerate()
+        .map(|(i, l)| {
+            if i + 1 == line_no {
+                let mut cells: Vec<&str> = l.split(',').collect();
+                cells[col] = with;
+                cells.join(",") + "\n"
+            } else {
+                l.to_string() + "\n"
+            }
+        })
+        .collect()
+}
+
+#[test]
+fn csv_with_a_non_numeric_cell_keeps_earlier_alarms_and_names_line_and_column() {
+    let dir = tempfile::tempdir().unwrap();
+    let f = csv_with(dir.path(), "text.csv", |t| replace_cell(t, 9001, 3, "hot"));
+    let out = launcher(&["diagnose", p(&f), "--json"]);
+    assert_eq!(out.status.code(), Some(1));
+    let events = json_lines(&String::from_utf8(out.stdout).unwrap());
+    assert_eq!(events[0]["fault"], 4, "alarm before the bad line is kept");
+    let err = String::from_utf8(out.stderr).unwrap();
+    assert!(
+        err.contains("text.csv")
+            && err.contains("line 9001, column `T_c_out`: `hot` is not a number"),
+        "{err}"
+    );
+}
+
+#[test]
+fn csv_with_a_non_finite_value_is_rejected_with_its_position() {
+    let dir = tempfile::tempdir().unwrap();
+    for (i, bad) in ["NaN", "inf"].iter().enumerate() {
+        let name = format!("nan{i}.csv");
+        let f = csv_with(dir.path(), &name, |t| replace_cell(t, 50, 5, bad));
+        let err = fails(&["diagnose", p(&f)]);
+        assert!(
+            err.contains(&name)
+                && err.contains("line 50, column `I_pump`")
+                && err.contains("not finite"),
+            "{err}"
+        );
+    }
+}
+
+#[test]
+fn a_feed_shorter_than_the_baseline_is_an_error() {
+    let dir = tempfile::tempdir().unwrap();
+    let f = simulate(dir.path(), "short.csv", &["--steps", "100"]);
+    let err = fails(&["diagnose", p(&f)]);
+    assert!(err.contains("only 100 samples"), "{err}");
+}
+
+#[test]
+fn evaluate_json_has_the_documented_shape_and_pattern() {
+    let v: Value =
+        serde_json::from_str(&ok(&["evaluate", "--runs", "5", "--seed", "1", "--json"])).unwrap();
+    assert_eq!(v["runs"], 5);
+    assert_eq!(v["seed"], 1);
+    assert_eq!(v["observer_form"], "output-injection");
+    let cases = v["cases"].as_array().unwrap();
+    assert_eq!(cases.len(), 5);
+    for c in cases {
+        let fault = c["fault"].as_u64().unwrap() as usize;
+        assert!(c["magnitude"].is_number());
+        let per = c["per_observer"].as_array().unwrap();
+        assert_eq!(per.len(), 4);
+        for o in per {
+            let j = o["observer"].as_u64().unwrap() as usize;
+            let want = if j == fault { 100.0 } else { 0.0 };
+            assert_eq!(
+                o["detected_pct"].as_f64().unwrap(),
+                want,
+                "F{fault} observer {j}"
+            );
+            for key in ["delay_mean_s", "delay_std_s", "max_over_threshold"] {
+                assert!(o.get(key).is_some(), "missing {key}");
+            }
+        }
+    }
+}
+
+#[test]
+fn evaluate_sweep_and_both_forms_run() {
+    let sweep = ok(&[
+        "evaluate",
+        "--fault",
+        "4",
+        "--magnitudes",
+        "0.2,0.5",
+        "--runs",
+        "2",
+    ]);
+    assert!(
+        sweep.contains("| 0.2 |") && sweep.contains("| 0.5 |"),
+        "{sweep}"
+    );
+    let both: Value = serde_json::from_str(&ok(&[
+        "evaluate",
+        "--runs",
+        "2",
+        "--observer",
+        "both",
+        "--json",
+    ]))
+    .unwrap();
+    let forms: Vec<&str> = both
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|r| r["observer_form"].as_str().unwrap())
+        .collect();
+    assert_eq!(forms, ["output-injection", "linear"]);
+    let plain = ok(&["evaluate", "--runs", "2", "--plain"]);
+    assert!(plain.contains("plain"));
+}
+
+#[test]
+fn evaluate_result_does_not_depend_on_the_thread_count() {
+    let a = ok(&["evaluate", "--runs", "3", "--json", "--threads", "1"]);
+    let b = ok(&["evaluate", "--runs", "3", "--json", "--threads", "2"]);
+    assert_eq!(a, b);
+}
+
+#[test]
+fn bad_arguments_are_usage_errors() {
+    let out = launcher(&["simulate", "--fault", "7", "--out", "/dev/null"]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("is not a fault"));
+    let out = launcher(&[
+        "simulate",
+        "--fault",
+        "1",
+        "--magnitude",
+        "1.5",
+        "--out",
+        "/dev/null",
+    ]);
+    assert_eq!(out.status.code(), Some(2));
+}

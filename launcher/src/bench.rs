@@ -61,7 +61,10 @@ pub fn run(args: Args) -> Result<()> {
         1,
     )
     .collect();
-    for (name, eval) in [("parity", Evaluation::Parity), ("matrix", Evaluation::Matrix)] {
+    for (name, eval) in [
+        ("parity", Evaluation::Parity),
+        ("matrix", Evaluation::Matrix),
+    ] {
         let mut bank = ObserverBank::with_evaluation(&setup.plant, setup.design.clone(), eval);
         let reps = 200;
         let t = Instant::now();
@@ -76,7 +79,13 @@ pub fn run(args: Args) -> Result<()> {
     let t = Instant::now();
     let reps = 50;
     for s in 0..reps {
-        for m in Simulation::new(&setup.plant, &setup.design.lin, &setup.config.scenario, None, s) {
+        for m in Simulation::new(
+            &setup.plant,
+            &setup.design.lin,
+            &setup.config.scenario,
+            None,
+            s,
+        ) {
             black_box(m);
         }
     }

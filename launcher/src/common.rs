@@ -22,17 +22,23 @@ pub fn load_setup(path: Option<&Path>) -> Result<Setup> {
     config.setup().with_context(|| format!("in {what}"))
 }
 
+/// A fault as typed on the command line; None is fault-free.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct FaultChoice(pub Option<Fault>);
+
 /// A fault as typed: 0 / none for fault-free, 1..4 or a name.
-pub fn parse_fault(s: &str) -> Result<Option<Fault>, String> {
+pub fn parse_fault(s: &str) -> Result<FaultChoice, String> {
     if s == "0" || s == "none" {
-        return Ok(None);
+        return Ok(FaultChoice(None));
     }
-    Fault::parse(s).map(Some).ok_or_else(|| {
-        format!(
-            "`{s}` is not a fault: use 0 (none), 1..4 or one of {}",
-            Fault::ALL.map(Fault::name).join(", ")
-        )
-    })
+    Fault::parse(s)
+        .map(|f| FaultChoice(Some(f)))
+        .ok_or_else(|| {
+            format!(
+                "`{s}` is not a fault: use 0 (none), 1..4 or one of {}",
+                Fault::ALL.map(Fault::name).join(", ")
+            )
+        })
 }
 
 pub fn parse_magnitude(s: &str) -> Result<f64, String> {

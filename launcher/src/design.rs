@@ -27,7 +27,6 @@ fn rows<const R: usize, const C: usize>(m: &SMatrix<f64, R, C>) -> Value {
     )
 }
 
-
 pub fn to_json(s: &Setup) -> Value {
     let d = &s.design;
     let lin = &d.lin;
@@ -77,7 +76,11 @@ pub fn to_json(s: &Setup) -> Value {
     })
 }
 
-fn matrix_text<const R: usize, const C: usize>(out: &mut String, name: &str, m: &SMatrix<f64, R, C>) {
+fn matrix_text<const R: usize, const C: usize>(
+    out: &mut String,
+    name: &str,
+    m: &SMatrix<f64, R, C>,
+) {
     let _ = writeln!(out, "{name} =");
     for i in 0..R {
         let row: Vec<String> = (0..C).map(|j| format!("{:>12.5e}", m[(i, j)])).collect();
@@ -97,7 +100,11 @@ pub fn text(s: &Setup) -> String {
     );
     let _ = writeln!(out, "Equilibrium x0 (Newton, g(x0, u0, d0, 0) = x0):");
     for i in 0..6 {
-        let _ = writeln!(out, "  {:<8} {:>14.6} {}", CHANNELS[i], lin.x0[i], CHANNEL_UNITS[i]);
+        let _ = writeln!(
+            out,
+            "  {:<8} {:>14.6} {}",
+            CHANNELS[i], lin.x0[i], CHANNEL_UNITS[i]
+        );
     }
     let _ = writeln!(
         out,
@@ -105,7 +112,11 @@ pub fn text(s: &Setup) -> String {
         v["mdot_h"].as_f64().unwrap_or(f64::NAN),
         v["mdot_air"].as_f64().unwrap_or(f64::NAN)
     );
-    let _ = writeln!(out, "\nDiscrete linearisation at t_s = {} s:", s.plant.p.t_s);
+    let _ = writeln!(
+        out,
+        "\nDiscrete linearisation at t_s = {} s:",
+        s.plant.p.t_s
+    );
     matrix_text(&mut out, "A", &lin.a);
     matrix_text(&mut out, "B", &lin.b);
     matrix_text(&mut out, "E_d", &lin.e_d);
@@ -118,7 +129,13 @@ pub fn text(s: &Setup) -> String {
         v["evaluation"].as_str().unwrap_or("?")
     );
     for o in &d.observers {
-        let _ = writeln!(out, "\nObserver {} ({}, {}):", o.fault.number(), o.fault.name(), o.fault.symbol());
+        let _ = writeln!(
+            out,
+            "\nObserver {} ({}, {}):",
+            o.fault.number(),
+            o.fault.name(),
+            o.fault.symbol()
+        );
         let _ = writeln!(
             out,
             "  decoupling: rank(C E_rem) = {} = rank(E_rem) = {}, max |W C E_rem| (normalised) = {:.2e} -> {}",
@@ -141,8 +158,17 @@ pub fn text(s: &Setup) -> String {
         let _ = writeln!(out, "  eig(F) = [{}]", eig.join(", "));
         let w: Vec<String> = o.w.iter().map(|x| format!("{x:.6}")).collect();
         let _ = writeln!(out, "  W = [{}]", w.join(", "));
-        let _ = writeln!(out, "  target sensitivity W C E_f(:,{}) = {:.6e}", o.fault.number(), o.target_sensitivity);
-        let c: Vec<String> = o.cross_sensitivity.iter().map(|x| format!("{x:.3e}")).collect();
+        let _ = writeln!(
+            out,
+            "  target sensitivity W C E_f(:,{}) = {:.6e}",
+            o.fault.number(),
+            o.target_sensitivity
+        );
+        let c: Vec<String> = o
+            .cross_sensitivity
+            .iter()
+            .map(|x| format!("{x:.3e}"))
+            .collect();
         let _ = writeln!(out, "  W C E_f(:, 1..4) = [{}]", c.join(", "));
     }
     out

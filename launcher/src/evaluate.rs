@@ -4,7 +4,9 @@
 use crate::common::{load_setup, parse_fault};
 
 fn parse_sweep_fault(s: &str) -> Result<Fault, String> {
-    parse_fault(s)?.ok_or_else(|| "a sweep needs a fault: 1..4 or a fault name".to_string())
+    parse_fault(s)?
+        .0
+        .ok_or_else(|| "a sweep needs a fault: 1..4 or a fault name".to_string())
 }
 use anyhow::Result;
 use std::path::PathBuf;
@@ -85,7 +87,8 @@ pub fn run(args: Args) -> Result<()> {
         let mut cfg = base.config.clone();
         cfg.observer.form = form;
         let setup = cfg.setup()?;
-        results.push(pool.install(|| run_campaign(&setup, &cases, args.runs, args.seed, args.plain)));
+        results
+            .push(pool.install(|| run_campaign(&setup, &cases, args.runs, args.seed, args.plain)));
     }
     if args.json {
         let text = if results.len() == 1 {

@@ -1,16 +1,18 @@
 //! `launcher simulate`: the reference scenario as a canonical sensor CSV.
 
-use crate::common::{ensure_fault_magnitude, load_setup, parse_fault, parse_magnitude};
+use crate::common::{
+    ensure_fault_magnitude, load_setup, parse_fault, parse_magnitude, FaultChoice,
+};
 use anyhow::{Context, Result};
 use std::io::Write;
 use std::path::PathBuf;
-use tms_plant::{Fault, FaultInjection, Simulation};
+use tms_plant::{FaultInjection, Simulation};
 
 #[derive(clap::Args, Debug)]
 pub struct Args {
     /// Fault to inject: 0 (none), 1..4 or pump-clog, pump-degradation, fan-degradation, coolant-leak.
     #[arg(long, value_parser = parse_fault, default_value = "0")]
-    pub fault: Option<Fault>,
+    pub fault: FaultChoice,
     /// Fault magnitude in [0, 1) (default: the spec's Table 2 value of the fault).
     #[arg(long, value_parser = parse_magnitude)]
     pub magnitude: Option<f64>,
@@ -33,14 +35,14 @@ pub struct Args {
 
 pub fn run(args: Args) -> Result<()> {
     let mut setup = load_setup(args.config.as_deref())?;
-    let magnitude = ensure_fault_magnitude(args.fault, args.magnitude)?;
+    let magnitude = ensure_fault_magnitude(args.fault.0, args.magnitude)?;
     let sc = &mut setup.config.scenario;
     if let Some(n) = args.steps {
         anyhow::ensure!(n > 0, "--steps must be >= 1");
         sc.n_samples = n;
     }
     let k_inj = args.inject.unwrap_or(sc.k_inj);
-    let inj = args.fault.map(|fault| FaultInjection {
+    let inj = args.fault.0.map(|fault| FaultInjection {
         fault,
         magnitude,
         k_inj,
@@ -68,7 +70,7 @@ pub fn run(args: Args) -> Result<()> {
             "wrote {} samples to {} ({}, seed {})",
             setup.config.scenario.n_samples,
             args.out.display(),
-            match args.fault {
+            match args.fault.0 {
                 Some(f) => format!("{} = {magnitude} from k = {k_inj}", f.symbol()),
                 None => "no fault".into(),
             },

@@ -109,14 +109,21 @@ mod tests {
 
     #[test]
     fn unknown_section_is_named() {
-        let err = Config::from_toml("[detecton]\nkappa = 6.0\n").unwrap_err().to_string();
+        let err = Config::from_toml("[detecton]\nkappa = 6.0\n")
+            .unwrap_err()
+            .to_string();
         assert!(err.contains("detecton"), "{err}");
     }
 
     #[test]
     fn wrong_type_is_named() {
-        let err = Config::from_toml("[plant]\nua_w_per_k = \"big\"\n").unwrap_err().to_string();
-        assert!(err.contains("ua_w_per_k") || err.contains("line 2"), "{err}");
+        let err = Config::from_toml("[plant]\nua_w_per_k = \"big\"\n")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("ua_w_per_k") || err.contains("line 2"),
+            "{err}"
+        );
     }
 
     #[test]

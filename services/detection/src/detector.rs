@@ -107,10 +107,7 @@ impl Detector {
                         "baseline needs at least one sample".into(),
                     ));
                 }
-                (
-                    std::array::from_fn(|_| Vec::with_capacity(*samples)),
-                    None,
-                )
+                (std::array::from_fn(|_| Vec::with_capacity(*samples)), None)
             }
             ThresholdSource::Fixed { thresholds, .. } => {
                 if let Some((j, t)) = thresholds
@@ -192,8 +189,9 @@ impl Detector {
                 if k as usize + 1 == samples {
                     let cfg = &self.cfg;
                     let b = &mut self.baseline;
-                    self.thresholds =
-                        Some(std::array::from_fn(|j| Threshold::from_baseline(&mut b[j], cfg)));
+                    self.thresholds = Some(std::array::from_fn(|j| {
+                        Threshold::from_baseline(&mut b[j], cfg)
+                    }));
                     self.baseline = std::array::from_fn(|_| Vec::new());
                 }
                 return out;

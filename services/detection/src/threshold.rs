@@ -26,10 +26,7 @@ pub fn median(v: &mut [f64]) -> f64 {
         return hi;
     }
     // The largest of the lower half is the other middle value.
-    let lo = v[..n / 2]
-        .iter()
-        .copied()
-        .fold(f64::NEG_INFINITY, f64::max);
+    let lo = v[..n / 2].iter().copied().fold(f64::NEG_INFINITY, f64::max);
     0.5 * (lo + hi)
 }
 

@@ -62,7 +62,10 @@ fn moving_average_does_not_drift_after_a_large_transient() {
         / m as f64;
     assert!((last.0 - exact).abs() < 1e-15, "drift {:e}", last.0 - exact);
     // The naive sum is visibly wrong, which is why the split sum exists.
-    assert!((last.1 - exact).abs() > 1e-9, "naive sum unexpectedly exact");
+    assert!(
+        (last.1 - exact).abs() > 1e-9,
+        "naive sum unexpectedly exact"
+    );
 }
 
 #[test]
@@ -80,10 +83,15 @@ fn threshold_is_median_plus_kappa_scaled_mad_with_a_floor() {
 #[test]
 fn persistence_needs_l_consecutive_samples_each_way() {
     let mut p = Persistence::new(3, 2);
-    let seq = [true, true, false, true, true, true, false, true, false, false];
+    let seq = [
+        true, true, false, true, true, true, false, true, false, false,
+    ];
     let got: Vec<_> = seq.iter().map(|&a| p.update(a)).collect();
     use Transition::*;
-    assert_eq!(got, [None, None, None, None, None, Raised, None, None, None, Cleared]);
+    assert_eq!(
+        got,
+        [None, None, None, None, None, Raised, None, None, None, Cleared]
+    );
 }
 
 fn cfg(l: usize) -> DetectionConfig {
@@ -121,7 +129,10 @@ fn detector_raises_isolates_and_clears() {
     assert_eq!(events[0].fault, Some(Fault::CoolantLeak));
     assert_eq!(events[1].k, 10);
     assert_eq!(events[1].fault, None);
-    assert_eq!(events[1].observers.numbers().collect::<Vec<_>>(), vec![1, 4]);
+    assert_eq!(
+        events[1].observers.numbers().collect::<Vec<_>>(),
+        vec![1, 4]
+    );
     assert_eq!(
         Diagnosis::from_set(events[1].observers),
         Diagnosis::NotIsolated(ObserverSet::EMPTY.with(0).with(3))

@@ -27,7 +27,10 @@ fn benches(c: &mut Criterion) {
     )
     .collect();
     let mut g = c.benchmark_group("bank_step");
-    for (name, eval) in [("parity", Evaluation::Parity), ("matrix", Evaluation::Matrix)] {
+    for (name, eval) in [
+        ("parity", Evaluation::Parity),
+        ("matrix", Evaluation::Matrix),
+    ] {
         let mut bank = ObserverBank::with_evaluation(&setup.plant, setup.design.clone(), eval);
         let mut i = 0;
         g.bench_function(name, |b| {

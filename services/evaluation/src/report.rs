@@ -113,7 +113,12 @@ pub fn markdown_table(results: &[CampaignResult]) -> String {
             .cases
             .iter()
             .filter(|c| c.fault != 0)
-            .map(|c| format!("F{}@{} {}", c.fault, c.magnitude, c.runs_with_cross_detection))
+            .map(|c| {
+                format!(
+                    "F{}@{} {}",
+                    c.fault, c.magnitude, c.runs_with_cross_detection
+                )
+            })
             .collect();
         let _ = writeln!(
             out,

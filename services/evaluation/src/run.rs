@@ -114,13 +114,7 @@ impl PlainRun {
         }
     }
 
-    fn step(
-        &mut self,
-        setup: &Setup,
-        k: usize,
-        y: &tms_plant::Vector6,
-        u: &tms_plant::Vector2,
-    ) {
+    fn step(&mut self, setup: &Setup, k: usize, y: &tms_plant::Vector6, u: &tms_plant::Vector2) {
         let m = self.ma.push(self.obs.step(y, u));
         if k < self.k_inj {
             self.baseline.push(m);

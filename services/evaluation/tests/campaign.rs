@@ -15,13 +15,21 @@ fn output_injection_isolates_every_fault_with_no_false_alarm() {
     for case in r.cases.iter().filter(|c| c.fault != 0) {
         for s in &case.per_observer {
             let want = if s.observer == case.fault { 100.0 } else { 0.0 };
-            assert_eq!(s.detected_pct, want, "F{} on observer {}", case.fault, s.observer);
+            assert_eq!(
+                s.detected_pct, want,
+                "F{} on observer {}",
+                case.fault, s.observer
+            );
         }
         assert_eq!(case.runs_with_cross_detection, 0);
         let own = &case.per_observer[case.fault - 1];
         // Never below (L - 1) t_s, and well inside the 16 s after injection.
         let d = own.delay_mean_s.unwrap();
-        assert!(d >= 24.0 * 2e-3 - 1e-12 && d < 5.0, "F{} delay {d}", case.fault);
+        assert!(
+            (24.0 * 2e-3 - 1e-12..5.0).contains(&d),
+            "F{} delay {d}",
+            case.fault
+        );
         assert!(own.max_over_threshold > 1.0);
     }
 }
@@ -60,7 +68,13 @@ fn linear_form_cross_detects_pump_degradation_on_observer_1() {
     let mut cfg = Config::default();
     cfg.observer.form = ObserverForm::Linear;
     let setup = cfg.setup().unwrap();
-    let r = run_campaign(&setup, &[Case::fault(Fault::PumpDegradation, 0.2)], 3, 1, false);
+    let r = run_campaign(
+        &setup,
+        &[Case::fault(Fault::PumpDegradation, 0.2)],
+        3,
+        1,
+        false,
+    );
     eprintln!("{}", markdown_table(std::slice::from_ref(&r)));
     assert_eq!(r.cases[0].per_observer[1].detected_pct, 100.0);
     assert_eq!(r.cases[0].per_observer[0].detected_pct, 100.0);

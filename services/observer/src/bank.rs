@@ -156,7 +156,11 @@ impl ObserverBank {
     fn step_parity(&mut self, y: &Vector6, u: &Vector2) -> BankOutput {
         // q_0 = W (y_0 - x0); q_k = W (y_k - g(y_{k-1}, u_{k-1})).
         let e = y - self.prediction;
-        let lambda = if self.started { self.design.lambda } else { 0.0 };
+        let lambda = if self.started {
+            self.design.lambda
+        } else {
+            0.0
+        };
         let mut out = BankOutput::default();
         for (j, o) in self.design.observers.iter().enumerate() {
             let q = o.w.dot(&e.transpose());

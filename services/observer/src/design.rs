@@ -186,10 +186,8 @@ impl UioDesign {
         let name = fault.name();
         let mut e_rem = Matrix6x5::zeros();
         e_rem.fixed_view_mut::<6, 2>(0, 0).copy_from(&lin.e_d);
-        let mut col = 2;
-        for i in (0..4).filter(|&i| i != j) {
+        for (col, i) in (2..).zip((0..4).filter(|&i| i != j)) {
             e_rem.set_column(col, &lin.e_f.column(i));
-            col += 1;
         }
         let e_n = normalise_columns(&e_rem);
         let ce_n = c * e_n;
@@ -262,7 +260,7 @@ impl UioDesign {
         let decoupling_residual = (w * ce_n).abs().max();
         let f_eigenvalues: Vec<Complex<f64>> = f.complex_eigenvalues().iter().copied().collect();
         let radius = f_eigenvalues.iter().map(|e| e.norm()).fold(0.0, f64::max);
-        if !(radius < 1.0) {
+        if radius.is_nan() || radius >= 1.0 {
             return Err(ObserverError::Unstable {
                 fault: number,
                 name,

@@ -6,8 +6,8 @@ use tms_observer::{
     BankDesign, Evaluation, ObserverBank, ObserverConfig, ObserverError, ObserverForm,
 };
 use tms_plant::{
-    Fault, FaultInjection, Linearisation, OperatingPoint, PlantParams, ScenarioConfig,
-    Simulation, TmsPlant,
+    Fault, FaultInjection, Linearisation, OperatingPoint, PlantParams, ScenarioConfig, Simulation,
+    TmsPlant,
 };
 
 fn setup(params: PlantParams) -> (TmsPlant, Linearisation) {
@@ -35,7 +35,12 @@ fn w_lambda_and_target_sensitivity_match_reference() {
         assert_eq!(o.fault.number() as u64, want["fault"].as_u64().unwrap());
         for (i, w) in want["W"].as_array().unwrap().iter().enumerate() {
             let w = w.as_f64().unwrap();
-            assert!((o.w[i] - w).abs() < 1e-6, "W_{}[{i}] = {} vs {w}", o.fault.number(), o.w[i]);
+            assert!(
+                (o.w[i] - w).abs() < 1e-6,
+                "W_{}[{i}] = {} vs {w}",
+                o.fault.number(),
+                o.w[i]
+            );
         }
         let lam = want["lambda"].as_f64().unwrap();
         assert!((o.lambda - lam).abs() < 1e-12);
@@ -43,7 +48,10 @@ fn w_lambda_and_target_sensitivity_match_reference() {
         assert!(((o.target_sensitivity - ts) / ts).abs() < 1e-6);
         assert!(o.decoupling_ok);
         assert_eq!((o.rank_e_rem, o.rank_c_e_rem), (5, 5));
-        assert!(o.f_eigenvalues.iter().all(|e| (e.re - lam).abs() < 1e-9 && e.im.abs() < 1e-9));
+        assert!(o
+            .f_eigenvalues
+            .iter()
+            .all(|e| (e.re - lam).abs() < 1e-9 && e.im.abs() < 1e-9));
         for (i, c) in o.cross_sensitivity.iter().enumerate() {
             if i == o.fault as usize {
                 assert!(*c > 0.0);
@@ -96,14 +104,27 @@ fn output_injection_decouples_non_target_faults_exactly_noise_free() {
     for evaluation in [Evaluation::Parity, Evaluation::Matrix] {
         // The heat step alone moves no residual.
         let healthy = max_residuals(&plant, &d, None, evaluation, 1);
-        assert!(healthy.iter().all(|r| *r < 1e-9), "{evaluation:?} heat step: {healthy:?}");
+        assert!(
+            healthy.iter().all(|r| *r < 1e-9),
+            "{evaluation:?} heat step: {healthy:?}"
+        );
         for f in Fault::ALL {
-            let max = max_residuals(&plant, &d, Some((f, f.reference_magnitude())), evaluation, 1);
+            let max = max_residuals(
+                &plant,
+                &d,
+                Some((f, f.reference_magnitude())),
+                evaluation,
+                1,
+            );
             for (j, r) in max.iter().enumerate() {
                 if j == f as usize {
                     assert!(*r > 1e-3, "{evaluation:?} {f:?}: own residual only {r}");
                 } else {
-                    assert!(*r < 1e-9, "{evaluation:?} {f:?} moves observer {} by {r:e}", j + 1);
+                    assert!(
+                        *r < 1e-9,
+                        "{evaluation:?} {f:?} moves observer {} by {r:e}",
+                        j + 1
+                    );
                 }
             }
         }
@@ -118,8 +139,20 @@ fn linear_form_cross_couples_through_the_pump_and_fan_nonlinearities() {
         ..ObserverConfig::default()
     };
     let d = BankDesign::new(&lin, plant.p.t_s, &cfg).unwrap();
-    let pump = max_residuals(&plant, &d, Some((Fault::PumpDegradation, 0.2)), Evaluation::Matrix, 1);
-    let fan = max_residuals(&plant, &d, Some((Fault::FanDegradation, 0.2)), Evaluation::Matrix, 1);
+    let pump = max_residuals(
+        &plant,
+        &d,
+        Some((Fault::PumpDegradation, 0.2)),
+        Evaluation::Matrix,
+        1,
+    );
+    let fan = max_residuals(
+        &plant,
+        &d,
+        Some((Fault::FanDegradation, 0.2)),
+        Evaluation::Matrix,
+        1,
+    );
     // Observer 1 sees the pump-degradation fault through k_L w^2, observer 4 the fan fault
     // through w_fan^1.5: far above rounding.
     assert!(pump[0] > 1e-3, "{pump:?}");
@@ -149,7 +182,10 @@ fn parity_path_equals_matrix_form_on_noisy_data() {
                 assert!((a.innovation_norm[j] - b.innovation_norm[j]).abs() < 1e-8 * scale);
             }
         }
-        assert!(worst < 1e-9, "{form:?}: parity vs matrix differ by {worst:e}");
+        assert!(
+            worst < 1e-9,
+            "{form:?}: parity vs matrix differ by {worst:e}"
+        );
     }
 }
 
@@ -157,7 +193,9 @@ fn parity_path_equals_matrix_form_on_noisy_data() {
 fn reset_restarts_the_bank_identically() {
     let (plant, d) = design(ObserverForm::OutputInjection);
     let cfg = ScenarioConfig::default();
-    let samples: Vec<_> = Simulation::new(&plant, &d.lin, &cfg, None, 5).take(300).collect();
+    let samples: Vec<_> = Simulation::new(&plant, &d.lin, &cfg, None, 5)
+        .take(300)
+        .collect();
     let mut bank = ObserverBank::new(&plant, d);
     let first: Vec<_> = samples.iter().map(|m| bank.step(&m.y, &m.u)).collect();
     bank.reset();
@@ -181,7 +219,15 @@ fn missing_sensor_breaks_the_decoupling_condition_with_a_clear_error() {
     };
     let err = BankDesign::new(&lin, plant.p.t_s, &cfg).unwrap_err();
     assert!(
-        matches!(err, ObserverError::DecouplingCondition { fault: 1, rank_c_e: 4, rank_e: 5, .. }),
+        matches!(
+            err,
+            ObserverError::DecouplingCondition {
+                fault: 1,
+                rank_c_e: 4,
+                rank_e: 5,
+                ..
+            }
+        ),
         "{err:?}"
     );
     assert!(err.to_string().contains("rank(C E_rem) = 4"));
@@ -212,7 +258,10 @@ fn a_fault_with_no_effect_is_reported_undetectable() {
         ..PlantParams::default()
     });
     let err = BankDesign::new(&lin, plant.p.t_s, &ObserverConfig::default()).unwrap_err();
-    assert!(matches!(err, ObserverError::NotDetectable { fault: 1, .. }), "{err:?}");
+    assert!(
+        matches!(err, ObserverError::NotDetectable { fault: 1, .. }),
+        "{err:?}"
+    );
     assert!(err.to_string().contains("not detectable"));
 }
 

@@ -168,7 +168,9 @@ impl TmsPlant {
         for _ in 0..200 {
             let jac = self.continuous_jacobians(&x, u, d, &f0).a;
             let Some(dx) = jac.lu().solve(&(-res)) else {
-                return Err(PlantError::NoEquilibrium("singular Jacobian in Newton solve"));
+                return Err(PlantError::NoEquilibrium(
+                    "singular Jacobian in Newton solve",
+                ));
             };
             let mut step = 1.0;
             let mut accepted = false;
@@ -201,7 +203,7 @@ impl TmsPlant {
             .zip(x.iter())
             .map(|(r, xi)| (r / (1.0 + xi.abs())).abs())
             .fold(0.0, f64::max);
-        if !(worst.is_finite() && worst < 1e-9) || !x.iter().all(|v| v.is_finite()) {
+        if !(worst.is_finite() && worst < 1e-9 && x.iter().all(|v| v.is_finite())) {
             return Err(PlantError::NoEquilibrium(
                 "Newton did not converge to dx/dt = 0 (check the parameters and operating point)",
             ));

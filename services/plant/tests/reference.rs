@@ -13,7 +13,13 @@ fn rows(v: &Value) -> Vec<Vec<f64>> {
     v.as_array()
         .unwrap()
         .iter()
-        .map(|r| r.as_array().unwrap().iter().map(|x| x.as_f64().unwrap()).collect())
+        .map(|r| {
+            r.as_array()
+                .unwrap()
+                .iter()
+                .map(|x| x.as_f64().unwrap())
+                .collect()
+        })
         .collect()
 }
 
@@ -44,7 +50,10 @@ fn equilibrium_matches_reference_and_is_a_fixed_point_of_g() {
     // The spec's four-significant-digit check values.
     let expect = [353.1, 343.7, 320.4, 600.0, 32.60, 300.0];
     for i in 0..6 {
-        assert!(((lin.x0[i] - expect[i]) / expect[i]).abs() < 5e-4, "x0[{i}]");
+        assert!(
+            ((lin.x0[i] - expect[i]) / expect[i]).abs() < 5e-4,
+            "x0[{i}]"
+        );
     }
 }
 
@@ -54,10 +63,7 @@ fn jacobians_match_reference_vectors() {
     let lin = p.linearise(&OperatingPoint::default()).unwrap();
     let r = reference();
     let check = |name: &str, m: &dyn Fn(usize, usize) -> f64, want: Vec<Vec<f64>>| {
-        let scale = want
-            .iter()
-            .flatten()
-            .fold(0.0f64, |a, b| a.max(b.abs()));
+        let scale = want.iter().flatten().fold(0.0f64, |a, b| a.max(b.abs()));
         for (i, row) in want.iter().enumerate() {
             for (j, w) in row.iter().enumerate() {
                 assert_close(&format!("{name}[{i},{j}]"), m(i, j), *w, 1e-3 * scale);
@@ -155,9 +161,19 @@ fn analytic_jacobians_match_central_differences() {
 fn model_stays_finite_through_a_temperature_cross_and_a_stopped_pump() {
     let p = plant();
     let x = Vector6::new(300.0, 310.0, 330.0, 0.0, 0.0, -5.0);
-    let dx = p.derivative(&x, &Vector2::new(0.0, 0.0), &Vector2::new(1e5, 1e4), &Vector4::zeros());
+    let dx = p.derivative(
+        &x,
+        &Vector2::new(0.0, 0.0),
+        &Vector2::new(1e5, 1e4),
+        &Vector4::zeros(),
+    );
     assert!(dx.iter().all(|v| v.is_finite()), "{dx:?}");
-    let j = p.continuous_jacobians(&x, &Vector2::new(0.0, 0.0), &Vector2::new(1e5, 1e4), &Vector4::zeros());
+    let j = p.continuous_jacobians(
+        &x,
+        &Vector2::new(0.0, 0.0),
+        &Vector2::new(1e5, 1e4),
+        &Vector4::zeros(),
+    );
     assert!(j.a.iter().all(|v| v.is_finite()));
 }
 
@@ -202,7 +218,8 @@ fn scenario_is_deterministic_given_a_seed_and_starts_at_x0() {
     // The leak moves the coolant temperature leaving the HEX well beyond the noise,
     // relative to the same seed without the fault.
     let healthy: Vec<_> = Simulation::new(&p, &lin, &cfg, None, 7).collect();
-    let tail_mean = |v: &[tms_plant::Measurement]| v[9000..].iter().map(|m| m.y[1]).sum::<f64>() / 1000.0;
+    let tail_mean =
+        |v: &[tms_plant::Measurement]| v[9000..].iter().map(|m| m.y[1]).sum::<f64>() / 1000.0;
     assert!((tail_mean(&a) - tail_mean(&healthy)).abs() > 0.5);
     assert_eq!(a[..2001], healthy[..2001]);
 }

@@ -17,7 +17,9 @@ fn read_all(text: &str) -> Result<Vec<Measurement>, CsvError> {
 
 #[test]
 fn round_trip_is_bit_exact() {
-    let rows: Vec<_> = (0..50).map(|k| sample(k, 353.0 + k as f64 * 1e-7)).collect();
+    let rows: Vec<_> = (0..50)
+        .map(|k| sample(k, 353.0 + k as f64 * 1e-7))
+        .collect();
     let mut buf = Vec::new();
     write_csv(&mut buf, rows.clone()).unwrap();
     let text = String::from_utf8(buf).unwrap();
@@ -37,14 +39,20 @@ fn columns_in_another_order_with_extras() {
 fn missing_column_is_named() {
     let text = "t,T_fc,T_h_out,T_c_out,w_pump,w_fan,u_pump,u_fan\n0,1,2,3,4,5,6,7\n";
     let err = read_all(text).unwrap_err().to_string();
-    assert!(err.contains("missing column `I_pump`") && err.contains("line 1"), "{err}");
+    assert!(
+        err.contains("missing column `I_pump`") && err.contains("line 1"),
+        "{err}"
+    );
 }
 
 #[test]
 fn non_numeric_cell_names_line_and_column() {
     let text = "t,T_fc,T_h_out,T_c_out,w_pump,I_pump,w_fan,u_pump,u_fan\n0,1,2,3,4,5,6,7,8\n0.002,1,2,abc,4,5,6,7,8\n";
     let mut rdr = CsvReader::new(text.as_bytes()).unwrap();
-    assert!(rdr.next().unwrap().is_ok(), "the good row before the bad one is kept");
+    assert!(
+        rdr.next().unwrap().is_ok(),
+        "the good row before the bad one is kept"
+    );
     let err = rdr.next().unwrap().unwrap_err().to_string();
     assert_eq!(err, "line 3, column `T_c_out`: `abc` is not a number");
     assert!(rdr.next().is_none());
@@ -57,7 +65,10 @@ fn non_finite_value_is_rejected() {
             "t,T_fc,T_h_out,T_c_out,w_pump,I_pump,w_fan,u_pump,u_fan\n0,1,2,3,4,{bad},6,7,8\n"
         );
         let err = read_all(&text).unwrap_err().to_string();
-        assert!(err.contains("line 2, column `I_pump`") && err.contains("not finite"), "{err}");
+        assert!(
+            err.contains("line 2, column `I_pump`") && err.contains("not finite"),
+            "{err}"
+        );
     }
 }
 
@@ -77,10 +88,8 @@ proptest! {
         let mut input = head.to_vec();
         input.extend(bytes);
         if let Ok(r) = CsvReader::new(&input[..]) {
-            for row in r {
-                if let Ok(m) = row {
-                    prop_assert!(m.y.iter().all(|v| v.is_finite()));
-                }
+            for m in r.flatten() {
+                prop_assert!(m.y.iter().all(|v| v.is_finite()));
             }
         }
     }

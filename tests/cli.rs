@@ -359,3 +359,21 @@ fn bad_arguments_are_usage_errors() {
     ]);
     assert_eq!(out.status.code(), Some(2));
 }
+
+#[test]
+fn deploy_example_config_is_what_launcher_config_prints() {
+    let example = concat!(env!("CARGO_MANIFEST_DIR"), "/../deploy/example.toml");
+    let text = std::fs::read_to_string(example).unwrap();
+    let body: String = text
+        .lines()
+        .skip_while(|l| l.starts_with('#') || l.is_empty())
+        .map(|l| format!("{l}\n"))
+        .collect();
+    assert_eq!(
+        body,
+        ok(&["config"]),
+        "regenerate deploy/example.toml with `launcher config`"
+    );
+    assert_eq!(Config::from_toml(&text).unwrap(), Config::default());
+    ok(&["design", "--config", example]);
+}

@@ -32,6 +32,15 @@ enum Command {
     Evaluate(evaluate::Args),
     /// Time the offline core on this machine (campaign wall time, ns per bank step).
     Bench(bench::Args),
+    /// Print the effective configuration (defaults merged with --config) as TOML.
+    Config(ConfigArgs),
+}
+
+#[derive(clap::Args, Debug)]
+struct ConfigArgs {
+    /// TOML configuration to merge over the defaults.
+    #[arg(long)]
+    config: Option<std::path::PathBuf>,
 }
 
 fn main() -> std::process::ExitCode {
@@ -49,6 +58,9 @@ fn main() -> std::process::ExitCode {
         Command::Diagnose(a) => diagnose::run(a),
         Command::Evaluate(a) => evaluate::run(a),
         Command::Bench(a) => bench::run(a),
+        Command::Config(a) => common::load_setup(a.config.as_deref()).map(|s| {
+            print!("{}", s.config.to_toml());
+        }),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

@@ -59,7 +59,7 @@ impl Config {
     }
 
     pub fn to_toml(&self) -> String {
-        toml::to_string_pretty(self).unwrap_or_default()
+        toml::to_string(self).unwrap_or_default()
     }
 
     /// Validates every section and designs the bank (equilibrium, Jacobians, UIOs).

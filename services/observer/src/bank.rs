@@ -85,9 +85,19 @@ pub struct ObserverBank {
     r: [f64; 4],
     prediction: Vector6,
     started: bool,
+    /// Observers this bank runs (a UIO worker runs one); the others output 0.
+    members: [bool; 4],
 }
 
 impl ObserverBank {
+    /// One observer of the design alone (observer `j` = 0..3), as a UIO worker runs it.
+    /// Its residual is bit-identical to that observer's in the full bank.
+    pub fn single(plant: &TmsPlant, design: BankDesign, j: usize) -> Self {
+        let mut bank = Self::new(plant, design);
+        bank.members = std::array::from_fn(|i| i == j);
+        bank
+    }
+
     /// The bank with the fastest evaluation the design allows.
     pub fn new(plant: &TmsPlant, design: BankDesign) -> Self {
         let evaluation = if Self::parity_applies(&design) {
@@ -114,6 +124,7 @@ impl ObserverBank {
             r: [0.0; 4],
             prediction: design.lin.x0,
             started: false,
+            members: [true; 4],
             design,
         }
     }
@@ -163,6 +174,9 @@ impl ObserverBank {
         };
         let mut out = BankOutput::default();
         for (j, o) in self.design.observers.iter().enumerate() {
+            if !self.members[j] {
+                continue;
+            }
             let q = o.w.dot(&e.transpose());
             let r = lambda * self.r[j] + q;
             self.r[j] = r;
@@ -184,6 +198,9 @@ impl ObserverBank {
         let phi = self.predictor.phi(y, u);
         let mut out = BankOutput::default();
         for (j, o) in d.observers.iter().enumerate() {
+            if !self.members[j] {
+                continue;
+            }
             let z = &mut self.z[j];
             let dxhat = *z + o.h * dy;
             let innovation = y - c * (d.lin.x0 + dxhat);

@@ -290,3 +290,24 @@ fn general_c_keeps_decoupling_with_the_linear_form() {
         assert!(r.abs().max() < 1e-9 * o.e_rem.abs().max().max(1e-9));
     }
 }
+
+#[test]
+fn a_single_observer_is_bit_identical_to_its_place_in_the_bank() {
+    let (plant, d) = design(ObserverForm::OutputInjection);
+    let cfg = ScenarioConfig::default();
+    let inj = Some(FaultInjection {
+        fault: Fault::FanDegradation,
+        magnitude: 0.2,
+        k_inj: 2000,
+    });
+    let mut bank = ObserverBank::new(&plant, d.clone());
+    let mut singles: Vec<_> = (0..4).map(|j| ObserverBank::single(&plant, d.clone(), j)).collect();
+    for m in Simulation::new(&plant, &d.lin, &cfg, inj, 9) {
+        let all = bank.step(&m.y, &m.u);
+        for (j, s) in singles.iter_mut().enumerate() {
+            let one = s.step(&m.y, &m.u);
+            assert_eq!(one.r[j].to_bits(), all.r[j].to_bits());
+            assert!(one.r.iter().enumerate().all(|(i, r)| i == j || *r == 0.0));
+        }
+    }
+}

@@ -1,0 +1,220 @@
+//! Opening the pipeline's services with one set of QoS, so every process agrees.
+
+use crate::messages::*;
+use crate::qos;
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::*;
+use iceoryx2::service::port_factory::{event as event_factory, publish_subscribe};
+use std::fmt::Debug;
+use std::time::Duration;
+
+pub type Pubsub<T> = publish_subscribe::PortFactory<ipc::Service, T, ()>;
+pub type Event = event_factory::PortFactory<ipc::Service>;
+pub type Pub<T> = Publisher<ipc::Service, T, ()>;
+pub type Sub<T> = Subscriber<ipc::Service, T, ()>;
+pub type Lis = Listener<ipc::Service>;
+pub type Not = Notifier<ipc::Service>;
+
+#[derive(Debug, thiserror::Error)]
+pub enum BusError {
+    #[error("bus: {what}: {detail}")]
+    Iceoryx { what: String, detail: String },
+    #[error("bus: {0}")]
+    Config(String),
+}
+
+fn err<E: Debug>(what: impl Into<String>) -> impl FnOnce(E) -> BusError {
+    let what = what.into();
+    move |e| BusError::Iceoryx {
+        what,
+        detail: format!("{e:?}"),
+    }
+}
+
+/// One process's connection to one pipeline's bus.
+pub struct Bus {
+    pub node: Node<ipc::Service>,
+    pub pipeline: String,
+}
+
+impl Bus {
+    /// A node named `node_name` on pipeline `pipeline`. Signal handling stays with the
+    /// caller (the node installs no handler): every process has its own shutdown flag.
+    pub fn open(pipeline: &str, node_name: &str) -> Result<Self, BusError> {
+        crate::validate_pipeline_name(pipeline).map_err(BusError::Config)?;
+        iceoryx2::prelude::set_log_level_from_env_or(LogLevel::Error);
+        let mut config = Config::default();
+        config.global.prefix = FileName::new(crate::file_prefix(pipeline).as_bytes())
+            .map_err(err("pipeline file prefix"))?;
+        let name = NodeName::new(node_name).map_err(err("node name"))?;
+        let node = NodeBuilder::new()
+            .name(&name)
+            .config(&config)
+            .signal_handling_mode(SignalHandlingMode::Disabled)
+            .create::<ipc::Service>()
+            .map_err(err("create node"))?;
+        Ok(Self {
+            node,
+            pipeline: pipeline.to_string(),
+        })
+    }
+
+    fn service_name(&self, what: &str) -> Result<ServiceName, BusError> {
+        let s = format!("tms/{}/v{SCHEMA_VERSION}/{what}", self.pipeline);
+        ServiceName::new(&s).map_err(err(format!("service name {s}")))
+    }
+
+    /// A lossless stream: no safe overflow, a buffer that the credit window never fills.
+    fn stream<T: Debug + ZeroCopySend + Copy + 'static>(
+        &self,
+        what: &str,
+        subscribers: usize,
+        publishers: usize,
+    ) -> Result<Pubsub<T>, BusError> {
+        self.node
+            .service_builder(&self.service_name(what)?)
+            .publish_subscribe::<T>()
+            .enable_safe_overflow(false)
+            .subscriber_max_buffer_size(qos::STREAM_BUFFER)
+            .history_size(0)
+            .max_subscribers(subscribers)
+            .max_publishers(publishers)
+            .max_nodes(16)
+            .open_or_create()
+            .map_err(err(format!("open stream {what}")))
+    }
+
+    /// A "latest value" topic: safe overflow (a slow reader never blocks the writer) and
+    /// history, so a reader that joins late gets the last values.
+    fn latest<T: Debug + ZeroCopySend + Copy + 'static>(
+        &self,
+        what: &str,
+        history: usize,
+    ) -> Result<Pubsub<T>, BusError> {
+        self.node
+            .service_builder(&self.service_name(what)?)
+            .publish_subscribe::<T>()
+            .enable_safe_overflow(true)
+            .subscriber_max_buffer_size(history.max(1))
+            .history_size(history)
+            .max_subscribers(16)
+            .max_publishers(2)
+            .max_nodes(20)
+            .open_or_create()
+            .map_err(err(format!("open topic {what}")))
+    }
+
+    pub fn event(&self, what: &str) -> Result<Event, BusError> {
+        self.node
+            .service_builder(&self.service_name(what)?)
+            .event()
+            .max_listeners(16)
+            .max_notifiers(16)
+            .max_nodes(20)
+            .open_or_create()
+            .map_err(err(format!("open event {what}")))
+    }
+
+    /// Source -> workers.
+    pub fn samples(&self) -> Result<Pubsub<SensorSample>, BusError> {
+        self.stream("samples", 4 + qos::SAMPLE_TAPS, 1)
+    }
+
+    /// Worker j -> aggregator.
+    pub fn residuals(&self, observer: u32) -> Result<Pubsub<ResidualMsg>, BusError> {
+        self.stream(&format!("residuals/{observer}"), 2, 1)
+    }
+
+    /// Aggregator -> launcher, tail, log bridges.
+    pub fn alarms(&self) -> Result<Pubsub<AlarmMsg>, BusError> {
+        self.latest("alarms", qos::ALARM_HISTORY)
+    }
+
+    /// Aggregator -> source.
+    pub fn credit(&self) -> Result<Pubsub<Credit>, BusError> {
+        self.latest("credit", 1)
+    }
+
+    /// Heartbeat of one process (`source`, `worker-1`.., `aggregator`).
+    pub fn status(&self, process: &str) -> Result<Pubsub<ProcessStatus>, BusError> {
+        self.latest(&format!("status/{process}"), 1)
+    }
+
+    /// Removes what processes of this pipeline that died left behind.
+    pub fn cleanup_dead_nodes(&self) -> u64 {
+        self.node.try_cleanup_dead_nodes().cleanups
+    }
+}
+
+/// Port helpers with errors that say which port.
+pub fn publisher<T: Debug + ZeroCopySend + Copy + 'static>(
+    f: &Pubsub<T>,
+    what: &str,
+) -> Result<Pub<T>, BusError> {
+    f.publisher_builder()
+        .backpressure_strategy(BackpressureStrategy::DiscardData)
+        .create()
+        .map_err(err(format!("create publisher {what}")))
+}
+
+pub fn subscriber<T: Debug + ZeroCopySend + Copy + 'static>(
+    f: &Pubsub<T>,
+    what: &str,
+) -> Result<Sub<T>, BusError> {
+    f.subscriber_builder()
+        .create()
+        .map_err(err(format!("create subscriber {what}")))
+}
+
+pub fn notifier(f: &Event, what: &str) -> Result<Not, BusError> {
+    f.notifier_builder()
+        .create()
+        .map_err(err(format!("create notifier {what}")))
+}
+
+pub fn listener(f: &Event, what: &str) -> Result<Lis, BusError> {
+    f.listener_builder()
+        .create()
+        .map_err(err(format!("create listener {what}")))
+}
+
+/// Sends one message by copy (they are small and fixed-size).
+pub fn send<T: Debug + ZeroCopySend + Copy + 'static>(
+    p: &Pub<T>,
+    value: T,
+) -> Result<usize, BusError> {
+    p.send_copy(value).map_err(err("send"))
+}
+
+/// Next message, if any.
+pub fn receive<T: Debug + ZeroCopySend + Copy + 'static>(
+    s: &Sub<T>,
+) -> Result<Option<T>, BusError> {
+    match s.receive() {
+        Ok(Some(sample)) => Ok(Some(*sample.payload())),
+        Ok(None) => Ok(None),
+        Err(e) => Err(err("receive")(e)),
+    }
+}
+
+/// Sleeps until a notification arrives or `timeout` passes; consumes every pending
+/// notification (otherwise the next wait would return at once). Returns how many came.
+pub fn wait(l: &Lis, timeout: Duration) -> Result<u64, BusError> {
+    l.timed_wait(|_| {}, timeout).map_err(err("wait for notification"))
+}
+
+/// Wakes the listeners; a listener that went away is not an error.
+pub fn notify(n: &Not) {
+    let _ = n.notify();
+}
+
+/// Makes a port see the ports that appeared on its service since it was created.
+pub fn update_connections<P: iceoryx2::port::update_connections::UpdateConnections>(p: &P) {
+    let _ = p.update_connections();
+}
+
+pub use iceoryx2::port::update_connections::UpdateConnections;
+pub use iceoryx2::prelude::PortFactory as ServicePortFactory;

@@ -1,0 +1,58 @@
+//! The bus of the live pipeline (iceoryx2 shared memory): message types, service names,
+//! QoS, and the port helpers every process uses, so they all open the services alike.
+//!
+//! Isolation: every pipeline has a name; its iceoryx2 files carry the prefix
+//! `tms_<name>_` and its services are named `tms/<name>/v1/...`, so two pipelines on one
+//! host never see each other.
+
+pub mod bus;
+pub mod clock;
+pub mod messages;
+
+pub use bus::{Bus, BusError, Event, Pubsub};
+pub use iceoryx2;
+pub use messages::*;
+
+/// Quality-of-service constants shared by every process.
+pub mod qos {
+    /// Subscriber buffer of the sample and residual streams [messages].
+    pub const STREAM_BUFFER: usize = 2048;
+    /// Samples the source may have in flight beyond the aggregator's last credit. Below
+    /// the buffer size, so a lossless stream never meets a full buffer.
+    pub const CREDIT_WINDOW: u64 = 1024;
+    /// The aggregator returns credit at least every this many samples.
+    pub const CREDIT_EVERY: u64 = 128;
+    /// A publisher notifies its subscribers at least every this many messages
+    /// (a quarter of the window or less, against the relay deadlock of the notes).
+    pub const NOTIFY_EVERY: u64 = 64;
+    /// Alarm events kept for late subscribers (`launcher tail`).
+    pub const ALARM_HISTORY: usize = 64;
+    /// Heartbeat period of every process [ms].
+    pub const HEARTBEAT_MS: u64 = 200;
+    /// Longest a process sleeps before it checks for shutdown [ms].
+    pub const POLL_MS: u64 = 50;
+    /// Taps on the sample stream besides the four workers (recorder, monitors).
+    pub const SAMPLE_TAPS: usize = 4;
+}
+
+/// Checks a pipeline name: 1 to 32 of `[A-Za-z0-9_-]` (it becomes part of file names).
+pub fn validate_pipeline_name(name: &str) -> Result<(), String> {
+    if name.is_empty() || name.len() > 32 {
+        return Err(format!("pipeline name `{name}` must have 1 to 32 characters"));
+    }
+    if let Some(c) = name
+        .chars()
+        .find(|c| !(c.is_ascii_alphanumeric() || *c == '_' || *c == '-'))
+    {
+        return Err(format!(
+            "pipeline name `{name}` may only hold letters, digits, `_` and `-` (found `{c}`)"
+        ));
+    }
+    Ok(())
+}
+
+/// The iceoryx2 file prefix of a pipeline: every shared-memory and runtime file it makes
+/// starts with it.
+pub fn file_prefix(pipeline: &str) -> String {
+    format!("tms_{pipeline}_")
+}

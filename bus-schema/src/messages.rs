@@ -1,0 +1,164 @@
+//! The fixed-size messages of the pipeline. `#[repr(C)]`, plain numbers only, with an
+//! explicit type name carrying the schema version: a process built against another
+//! version fails to open the service instead of misreading bytes.
+
+use iceoryx2::prelude::ZeroCopySend;
+
+/// Bumped whenever a message layout changes; part of every type and service name.
+pub const SCHEMA_VERSION: u32 = 1;
+
+/// Flags of a [`SensorSample`] or a [`ResidualMsg`].
+pub mod flags {
+    /// The last message of a replay: no data, the stream ends after it.
+    pub const END_OF_STREAM: u32 = 1;
+    /// A worker announcing that its sample subscriber is connected (start handshake).
+    pub const READY: u32 = 2;
+}
+
+/// Validity mask with every channel (six outputs, two commands) valid.
+pub const ALL_VALID: u32 = 0xff;
+
+/// One 500 Hz sensor sample: the six measured channels and the two commands.
+/// SI units, as the canonical CSV (`T_fc, T_h_out, T_c_out` K, `w_pump` rad/s,
+/// `I_pump` A, `w_fan` rad/s, `u_pump, u_fan` fraction).
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[repr(C)]
+#[type_name("tms.v1.SensorSample")]
+pub struct SensorSample {
+    /// 0-based sample index of the stream; consecutive.
+    pub seq: u64,
+    /// Sample time of the feed [s].
+    pub t_s: f64,
+    /// CLOCK_MONOTONIC when the sample was published [ns] (latency measurement).
+    pub t_pub_ns: u64,
+    pub y: [f64; 6],
+    pub u: [f64; 2],
+    /// Bit i set: channel i valid (y0..y5, then u0, u1).
+    pub valid: u32,
+    pub flags: u32,
+}
+
+/// The residual of one observer for one sample.
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[repr(C)]
+#[type_name("tms.v1.Residual")]
+pub struct ResidualMsg {
+    /// Sequence number of the sample it was computed from.
+    pub seq: u64,
+    pub t_s: f64,
+    /// The sample's publish time, passed through [ns].
+    pub t_pub_ns: u64,
+    /// Observer 1..4.
+    pub observer: u32,
+    pub flags: u32,
+    /// Projected residual r = W (y - C xhat).
+    pub r: f64,
+    /// Conditioned residual (causal moving average of |r|).
+    pub m: f64,
+    /// Raw innovation norm ||y - C xhat||.
+    pub innovation_norm: f64,
+}
+
+/// Kinds of [`AlarmMsg`].
+pub mod alarm_kind {
+    pub const RAISE: u32 = 1;
+    pub const CLEAR: u32 = 2;
+    /// The stream ended and the aggregator drained it: no more events will come.
+    pub const END_OF_STREAM: u32 = 3;
+}
+
+/// An alarm event as published by the aggregator.
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[repr(C)]
+#[type_name("tms.v1.AlarmEvent")]
+pub struct AlarmMsg {
+    /// Event counter of this pipeline run, from 0.
+    pub event_seq: u64,
+    /// Sample index k the event was decided at.
+    pub k: u64,
+    pub t_s: f64,
+    pub kind: u32,
+    /// Isolated fault 1..4, 0 for none.
+    pub fault: u32,
+    /// Detecting observers as a bit mask (bit j: observer j + 1).
+    pub observers: u32,
+    pub _reserved: u32,
+    pub m: [f64; 4],
+    pub threshold: [f64; 4],
+}
+
+/// Credit returned by the aggregator to the source: flow control without spinning.
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[repr(C)]
+#[type_name("tms.v1.Credit")]
+pub struct Credit {
+    /// Samples the aggregator has fully processed (so seq < processed are done).
+    pub processed: u64,
+}
+
+/// Roles of the processes.
+pub mod role {
+    pub const SOURCE: u32 = 1;
+    pub const WORKER: u32 = 2;
+    pub const AGGREGATOR: u32 = 3;
+
+    pub fn name(role: u32) -> &'static str {
+        match role {
+            SOURCE => "source",
+            WORKER => "uio-worker",
+            AGGREGATOR => "aggregator",
+            _ => "unknown",
+        }
+    }
+}
+
+/// Process states reported in [`ProcessStatus`].
+pub mod state {
+    pub const STARTING: u32 = 1;
+    /// Waiting for the start handshake.
+    pub const WAITING: u32 = 2;
+    pub const RUNNING: u32 = 3;
+    /// Finished its stream normally.
+    pub const DONE: u32 = 4;
+    pub const FAILED: u32 = 5;
+
+    pub fn name(state: u32) -> &'static str {
+        match state {
+            STARTING => "starting",
+            WAITING => "waiting",
+            RUNNING => "running",
+            DONE => "done",
+            FAILED => "failed",
+            _ => "unknown",
+        }
+    }
+}
+
+/// A process's heartbeat with its counters (published a few times a second).
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[repr(C)]
+#[type_name("tms.v1.ProcessStatus")]
+pub struct ProcessStatus {
+    pub pid: u32,
+    pub role: u32,
+    /// Observer 1..4 for a worker, 0 otherwise.
+    pub index: u32,
+    pub state: u32,
+    pub samples_in: u64,
+    pub samples_out: u64,
+    /// Samples missing from the input stream (sequence gaps) or not delivered.
+    pub lost: u64,
+    /// Highest sequence number handled.
+    pub last_seq: u64,
+    /// Source: samples sent but not yet processed by the aggregator. Others: samples
+    /// waiting in the input buffer after the last drain.
+    pub lag: u64,
+    /// CLOCK_MONOTONIC of this heartbeat [ns].
+    pub heartbeat_ns: u64,
+    /// CPU time used so far (user + system) [ns].
+    pub cpu_ns: u64,
+    /// Peak resident set size [KiB].
+    pub max_rss_kib: u64,
+    /// Since the process started [ns].
+    pub uptime_ns: u64,
+}

@@ -203,7 +203,8 @@ pub fn receive<T: Debug + ZeroCopySend + Copy + 'static>(
 /// Sleeps until a notification arrives or `timeout` passes; consumes every pending
 /// notification (otherwise the next wait would return at once). Returns how many came.
 pub fn wait(l: &Lis, timeout: Duration) -> Result<u64, BusError> {
-    l.timed_wait(|_| {}, timeout).map_err(err("wait for notification"))
+    l.timed_wait(|_| {}, timeout)
+        .map_err(err("wait for notification"))
 }
 
 /// Wakes the listeners; a listener that went away is not an error.

@@ -5,13 +5,61 @@
 //! `tms_<name>_` and its services are named `tms/<name>/v1/...`, so two pipelines on one
 //! host never see each other.
 
+/// Where iceoryx2 keeps its runtime files besides `/dev/shm` (its default root path).
+pub const ICEORYX_ROOT: &str = "/tmp/iceoryx2";
+
+/// Every iceoryx2 file and directory of a pipeline (shared memory and runtime files).
+/// Empty once the pipeline's processes have all exited and `remove_files` ran.
+pub fn pipeline_files(pipeline: &str) -> Vec<std::path::PathBuf> {
+    let prefix = file_prefix(pipeline);
+    let mut found = Vec::new();
+    let mut stack = vec![
+        std::path::PathBuf::from("/dev/shm"),
+        std::path::PathBuf::from(ICEORYX_ROOT),
+    ];
+    while let Some(dir) = stack.pop() {
+        let Ok(entries) = std::fs::read_dir(&dir) else {
+            continue;
+        };
+        for e in entries.flatten() {
+            let path = e.path();
+            let ours = e.file_name().to_string_lossy().starts_with(&prefix);
+            if ours {
+                found.push(path);
+            } else if dir != std::path::Path::new("/dev/shm")
+                && e.file_type().is_ok_and(|t| t.is_dir())
+            {
+                stack.push(path);
+            }
+        }
+    }
+    found
+}
+
+/// Removes what [`pipeline_files`] finds. Only call it when no process of the pipeline
+/// is alive. Returns how many entries were removed.
+pub fn remove_files(pipeline: &str) -> usize {
+    let mut n = 0;
+    for p in pipeline_files(pipeline) {
+        let ok = if p.is_dir() {
+            std::fs::remove_dir_all(&p)
+        } else {
+            std::fs::remove_file(&p)
+        };
+        n += usize::from(ok.is_ok());
+    }
+    n
+}
+
 pub mod bus;
 pub mod clock;
 pub mod messages;
+pub mod process;
 
 pub use bus::{Bus, BusError, Event, Pubsub};
 pub use iceoryx2;
 pub use messages::*;
+pub use process::{Heartbeat, Shutdown};
 
 /// Quality-of-service constants shared by every process.
 pub mod qos {
@@ -35,17 +83,21 @@ pub mod qos {
     pub const SAMPLE_TAPS: usize = 4;
 }
 
-/// Checks a pipeline name: 1 to 32 of `[A-Za-z0-9_-]` (it becomes part of file names).
+/// Checks a pipeline name: 1 to 32 of `[A-Za-z0-9-]`. It becomes part of file names,
+/// and without `_` the prefix `tms_<name>_` of one pipeline is never the start of
+/// another's, so clean-up by prefix is exact.
 pub fn validate_pipeline_name(name: &str) -> Result<(), String> {
     if name.is_empty() || name.len() > 32 {
-        return Err(format!("pipeline name `{name}` must have 1 to 32 characters"));
+        return Err(format!(
+            "pipeline name `{name}` must have 1 to 32 characters"
+        ));
     }
     if let Some(c) = name
         .chars()
-        .find(|c| !(c.is_ascii_alphanumeric() || *c == '_' || *c == '-'))
+        .find(|c| !(c.is_ascii_alphanumeric() || *c == '-'))
     {
         return Err(format!(
-            "pipeline name `{name}` may only hold letters, digits, `_` and `-` (found `{c}`)"
+            "pipeline name `{name}` may only hold letters, digits and `-` (found `{c}`)"
         ));
     }
     Ok(())

@@ -1,25 +1,13 @@
 //! What every subcommand shares: the config file, fault names on the command line.
 
-use anyhow::{bail, Context, Result};
+use anyhow::{bail, Result};
 use std::path::Path;
 use tms_config::{Config, Setup};
 use tms_plant::Fault;
 
 /// Reads and checks the config file (or the embedded defaults), designs the bank.
 pub fn load_setup(path: Option<&Path>) -> Result<Setup> {
-    let config = match path {
-        None => Config::default(),
-        Some(p) => {
-            let text = std::fs::read_to_string(p)
-                .with_context(|| format!("cannot read config file {}", p.display()))?;
-            Config::from_toml(&text)
-                .with_context(|| format!("invalid config file {}", p.display()))?
-        }
-    };
-    let what = path.map_or("the default configuration".to_string(), |p| {
-        format!("config file {}", p.display())
-    });
-    config.setup().with_context(|| format!("in {what}"))
+    Ok(Config::load(path)?)
 }
 
 /// A fault as typed on the command line; None is fault-free.

@@ -5,7 +5,10 @@ mod common;
 mod design;
 mod diagnose;
 mod evaluate;
+mod pipeline;
+mod rundir;
 mod simulate;
+mod start;
 
 use clap::{Parser, Subcommand};
 
@@ -22,6 +25,19 @@ struct Cli {
 
 #[derive(Subcommand, Debug)]
 enum Command {
+    /// Start the live pipeline (replay source, four UIO workers, aggregator) and print its
+    /// alarm events. With no arguments: the reference scenario in real time with a
+    /// coolant leak of 0.5 at 4 s.
+    Start(start::StartArgs),
+    /// Print the alarm events of a running pipeline.
+    Tail(start::TailArgs),
+    /// The processes of a running pipeline: pid, state, counters, lag, CPU, memory.
+    Status(start::StatusArgs),
+    /// Stop a running pipeline.
+    Stop(start::StopArgs),
+    /// Run one pipeline process (the launcher starts these itself).
+    #[command(hide = true, subcommand)]
+    Service(Service),
     /// Equilibrium, linearisation and the observer bank with its checks.
     Design(design::Args),
     /// Simulate the reference scenario and write the sensor feed as canonical CSV.
@@ -34,6 +50,13 @@ enum Command {
     Bench(bench::Args),
     /// Print the effective configuration (defaults merged with --config) as TOML.
     Config(ConfigArgs),
+}
+
+#[derive(Subcommand, Debug)]
+enum Service {
+    Source(tms_replay::Args),
+    Worker(tms_uio_worker::Args),
+    Aggregator(tms_aggregator::Args),
 }
 
 #[derive(clap::Args, Debug)]
@@ -53,6 +76,13 @@ fn main() -> std::process::ExitCode {
         .init();
     let cli = Cli::parse();
     let result = match cli.command {
+        Command::Start(a) => start::start(a),
+        Command::Tail(a) => start::tail(a),
+        Command::Status(a) => start::status(a),
+        Command::Stop(a) => start::stop(a),
+        Command::Service(Service::Source(a)) => tms_replay::run(a),
+        Command::Service(Service::Worker(a)) => tms_uio_worker::run(a),
+        Command::Service(Service::Aggregator(a)) => tms_aggregator::run(a),
         Command::Design(a) => design::run(a),
         Command::Simulate(a) => simulate::run(a),
         Command::Diagnose(a) => diagnose::run(a),

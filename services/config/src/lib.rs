@@ -13,7 +13,7 @@
 //! k_inj = 2000
 //! ```
 //!
-//! Pure: parses text; reading the file is the caller's job.
+//! Parsing and checking are pure; [`Config::load`] is the one function that reads a file.
 
 use serde::{Deserialize, Serialize};
 use tms_detection::DetectionConfig;
@@ -43,6 +43,16 @@ pub enum ConfigError {
     Detection(#[from] tms_detection::DetectionError),
     #[error("scenario: {0}")]
     Scenario(String),
+    #[error("cannot read config file {path}: {source}")]
+    Io {
+        path: String,
+        source: std::io::Error,
+    },
+    #[error("invalid config file {path}: {source}")]
+    InFile {
+        path: String,
+        source: Box<ConfigError>,
+    },
 }
 
 /// The plant and the observer bank designed from a configuration, ready to run.
@@ -56,6 +66,25 @@ pub struct Setup {
 impl Config {
     pub fn from_toml(text: &str) -> Result<Self, ConfigError> {
         toml::from_str(text).map_err(|e| ConfigError::Parse(e.to_string()))
+    }
+
+    /// Reads a config file (the embedded defaults for None) and designs the bank.
+    /// Errors name the file.
+    pub fn load(path: Option<&std::path::Path>) -> Result<Setup, ConfigError> {
+        let Some(path) = path else {
+            return Config::default().setup();
+        };
+        let name = path.display().to_string();
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
+            path: name.clone(),
+            source,
+        })?;
+        Config::from_toml(&text)
+            .and_then(|c| c.setup())
+            .map_err(|e| ConfigError::InFile {
+                path: name,
+                source: Box::new(e),
+            })
     }
 
     pub fn to_toml(&self) -> String {

@@ -301,7 +301,9 @@ fn a_single_observer_is_bit_identical_to_its_place_in_the_bank() {
         k_inj: 2000,
     });
     let mut bank = ObserverBank::new(&plant, d.clone());
-    let mut singles: Vec<_> = (0..4).map(|j| ObserverBank::single(&plant, d.clone(), j)).collect();
+    let mut singles: Vec<_> = (0..4)
+        .map(|j| ObserverBank::single(&plant, d.clone(), j))
+        .collect();
     for m in Simulation::new(&plant, &d.lin, &cfg, inj, 9) {
         let all = bank.step(&m.y, &m.u);
         for (j, s) in singles.iter_mut().enumerate() {

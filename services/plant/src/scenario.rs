@@ -67,11 +67,12 @@ pub struct Measurement {
     pub u: Vector2,
 }
 
-/// A running simulation of one scenario: an iterator of measurements.
+/// A running simulation of one scenario: an iterator of measurements. Owns copies of
+/// the (small) plant and scenario, so it can outlive them.
 #[derive(Debug, Clone)]
-pub struct Simulation<'a> {
-    plant: &'a TmsPlant,
-    cfg: &'a ScenarioConfig,
+pub struct Simulation {
+    plant: TmsPlant,
+    cfg: ScenarioConfig,
     fault: Option<FaultInjection>,
     x: Vector6,
     u: Vector2,
@@ -81,18 +82,18 @@ pub struct Simulation<'a> {
     rng: Xoshiro256PlusPlus,
 }
 
-impl<'a> Simulation<'a> {
+impl Simulation {
     /// Starts at the equilibrium x0 of `lin`, with commands u0 throughout.
     pub fn new(
-        plant: &'a TmsPlant,
+        plant: &TmsPlant,
         lin: &Linearisation,
-        cfg: &'a ScenarioConfig,
+        cfg: &ScenarioConfig,
         fault: Option<FaultInjection>,
         seed: u64,
     ) -> Self {
         Self {
-            plant,
-            cfg,
+            plant: plant.clone(),
+            cfg: cfg.clone(),
             fault,
             x: lin.x0,
             u: lin.u0,
@@ -129,7 +130,7 @@ impl<'a> Simulation<'a> {
     }
 }
 
-impl Iterator for Simulation<'_> {
+impl Iterator for Simulation {
     type Item = Measurement;
 
     #[inline]

@@ -1,0 +1,335 @@
+//! `launcher start`: the pipeline's processes as children of the launcher.
+
+use crate::rundir::{self, PipelineFile, ProcessEntry};
+use anyhow::{bail, Context, Result};
+use nix::sys::signal::{kill, Signal};
+use nix::unistd::Pid;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+use tms_aggregator::alarm_record;
+use tms_bus_schema::bus::{self, receive, update_connections};
+use tms_bus_schema::{alarm_kind, AlarmMsg, Bus, Shutdown};
+use tms_detection::AlarmRecord;
+
+/// Everything that defines one pipeline run.
+#[derive(Debug, Clone)]
+pub struct Spec {
+    pub name: String,
+    /// The effective configuration, written to the run dir and given to every process.
+    pub config_toml: String,
+    pub input: Option<PathBuf>,
+    pub fault: String,
+    pub magnitude: Option<f64>,
+    pub inject_k: Option<usize>,
+    pub steps: Option<usize>,
+    pub seed: u64,
+    pub speed: String,
+    pub baseline_samples: usize,
+    pub alarm_log: Option<PathBuf>,
+    /// A human description of the source, for the banner and `status`.
+    pub source_text: String,
+}
+
+/// One child process.
+pub struct Proc {
+    pub name: String,
+    pub child: Child,
+    pub log: PathBuf,
+    pub exit: Option<std::process::ExitStatus>,
+}
+
+/// How a run ended.
+#[derive(Debug)]
+pub struct Outcome {
+    pub events: Vec<AlarmRecord>,
+    pub end_of_stream: bool,
+    pub interrupted: bool,
+    pub summary: Option<serde_json::Value>,
+    pub statuses: Vec<(String, tms_bus_schema::ProcessStatus)>,
+}
+
+fn stop_children(procs: &mut [Proc]) {
+    for p in procs.iter() {
+        if p.exit.is_none() {
+            let _ = kill(Pid::from_raw(p.child.id() as i32), Signal::SIGTERM);
+        }
+    }
+    let deadline = Instant::now() + Duration::from_secs(5);
+    while Instant::now() < deadline && procs.iter().any(|p| p.exit.is_none()) {
+        for p in procs.iter_mut() {
+            if p.exit.is_none() {
+                p.exit = p.child.try_wait().ok().flatten();
+            }
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    for p in procs.iter_mut() {
+        if p.exit.is_none() {
+            let _ = p.child.kill();
+            p.exit = p.child.wait().ok();
+        }
+    }
+}
+
+fn tail_of(path: &Path) -> String {
+    let text = std::fs::read_to_string(path).unwrap_or_default();
+    let lines: Vec<&str> = text.lines().collect();
+    lines[lines.len().saturating_sub(5)..].join("\n")
+}
+
+/// Stops what a crashed launcher left of pipeline `name`: its children and bus files.
+pub fn clean_stale(name: &str) -> Result<()> {
+    if let Some(f) = rundir::read(name)? {
+        if rundir::alive(f.launcher_pid) && f.launcher_pid != std::process::id() {
+            bail!(
+                "pipeline `{name}` is already running (launcher pid {}); `launcher stop --name {name}` first",
+                f.launcher_pid
+            );
+        }
+        for p in &f.processes {
+            if rundir::alive(p.pid) {
+                let _ = kill(Pid::from_raw(p.pid as i32), Signal::SIGKILL);
+            }
+        }
+        rundir::remove(name);
+    }
+    if let Ok(bus) = Bus::open(name, "janitor") {
+        bus.cleanup_dead_nodes();
+    }
+    Ok(())
+}
+
+/// Runs the pipeline to its end (replay done and drained), or until SIGINT/SIGTERM.
+/// `on_event` sees every alarm event as it comes. `extra_status` lists process names
+/// whose last heartbeats the outcome should carry (for `bench`).
+pub fn run(
+    spec: &Spec,
+    shutdown: &Shutdown,
+    mut on_event: impl FnMut(&AlarmRecord),
+    summary_path: Option<&Path>,
+) -> Result<Outcome> {
+    tms_bus_schema::validate_pipeline_name(&spec.name).map_err(anyhow::Error::msg)?;
+    clean_stale(&spec.name)?;
+    let dir = rundir::dir(&spec.name);
+    std::fs::create_dir_all(dir.join("logs"))
+        .with_context(|| format!("cannot create run dir {}", dir.display()))?;
+    let config_path = dir.join("config.toml");
+    std::fs::write(&config_path, &spec.config_toml)
+        .with_context(|| format!("cannot write {}", config_path.display()))?;
+    let alarm_log = spec
+        .alarm_log
+        .clone()
+        .unwrap_or_else(|| dir.join("alarms.jsonl"));
+
+    // Our own alarm subscriber exists before the aggregator starts; the aggregator waits
+    // for it, so no event is lost to a late start.
+    let bus = Bus::open(&spec.name, "launcher")?;
+    let alarms = bus.alarms()?;
+    let alarm_sub = bus::subscriber(&alarms, "alarms")?;
+    let alarm_events = bus::listener(&bus.event("alarms")?, "alarms")?;
+    let names = [
+        "source",
+        "worker-1",
+        "worker-2",
+        "worker-3",
+        "worker-4",
+        "aggregator",
+    ];
+    let status_subs = names
+        .iter()
+        .map(|n| bus.status(n).and_then(|t| bus::subscriber(&t, n)))
+        .collect::<Result<Vec<_>, _>>()?;
+
+    let exe = std::env::current_exe().context("cannot find the launcher executable")?;
+    let cfg = config_path.to_string_lossy().to_string();
+    let mut commands: Vec<(String, Vec<String>)> = Vec::new();
+    let mut agg = vec![
+        "aggregator".to_string(),
+        "--name".into(),
+        spec.name.clone(),
+        "--config".into(),
+        cfg.clone(),
+        "--baseline-samples".into(),
+        spec.baseline_samples.to_string(),
+        "--alarm-log".into(),
+        alarm_log.to_string_lossy().to_string(),
+        "--alarm-subscribers".into(),
+        "1".into(),
+    ];
+    if let Some(s) = summary_path {
+        agg.push("--summary".into());
+        agg.push(s.to_string_lossy().to_string());
+    }
+    commands.push(("aggregator".into(), agg));
+    for j in 1..=4 {
+        commands.push((
+            format!("worker-{j}"),
+            vec![
+                "worker".into(),
+                "--name".into(),
+                spec.name.clone(),
+                "--config".into(),
+                cfg.clone(),
+                "--observer".into(),
+                j.to_string(),
+            ],
+        ));
+    }
+    let mut src = vec![
+        "source".to_string(),
+        "--name".into(),
+        spec.name.clone(),
+        "--config".into(),
+        cfg.clone(),
+        "--speed".into(),
+        spec.speed.clone(),
+        "--seed".into(),
+        spec.seed.to_string(),
+        "--fault".into(),
+        spec.fault.clone(),
+    ];
+    if let Some(i) = &spec.input {
+        src.push("--input".into());
+        src.push(i.to_string_lossy().to_string());
+    }
+    if let Some(m) = spec.magnitude {
+        src.push("--magnitude".into());
+        src.push(m.to_string());
+    }
+    if let Some(k) = spec.inject_k {
+        src.push("--inject".into());
+        src.push(k.to_string());
+    }
+    if let Some(n) = spec.steps {
+        src.push("--steps".into());
+        src.push(n.to_string());
+    }
+    commands.push(("source".into(), src));
+
+    let mut procs: Vec<Proc> = Vec::new();
+    for (name, args) in commands {
+        let log = dir.join("logs").join(format!("{name}.log"));
+        let log_file = std::fs::File::create(&log)
+            .with_context(|| format!("cannot create {}", log.display()))?;
+        let spawned = Command::new(&exe)
+            .arg("service")
+            .args(&args)
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(log_file)
+            .spawn();
+        match spawned {
+            Ok(child) => procs.push(Proc {
+                name,
+                child,
+                log,
+                exit: None,
+            }),
+            Err(e) => {
+                stop_children(&mut procs);
+                return Err(e).with_context(|| format!("cannot start {name}"));
+            }
+        }
+    }
+    rundir::write(&PipelineFile {
+        name: spec.name.clone(),
+        launcher_pid: std::process::id(),
+        processes: procs
+            .iter()
+            .map(|p| ProcessEntry {
+                name: p.name.clone(),
+                pid: p.child.id(),
+            })
+            .collect(),
+        alarm_log: alarm_log.clone(),
+        config: config_path.clone(),
+        source: spec.source_text.clone(),
+        started_unix_s: std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map_or(0, |d| d.as_secs()),
+    })?;
+
+    let mut outcome = Outcome {
+        events: Vec::new(),
+        end_of_stream: false,
+        interrupted: false,
+        summary: None,
+        statuses: Vec::new(),
+    };
+    let mut last_status: Vec<Option<tms_bus_schema::ProcessStatus>> = vec![None; names.len()];
+    let mut failure: Option<String> = None;
+    let mut end_at: Option<Instant> = None;
+    loop {
+        update_connections(&alarm_sub);
+        let _ = bus::wait(&alarm_events, Duration::from_millis(20));
+        while let Some(m) = receive::<AlarmMsg>(&alarm_sub)? {
+            if m.kind == alarm_kind::END_OF_STREAM {
+                outcome.end_of_stream = true;
+                end_at.get_or_insert_with(Instant::now);
+                continue;
+            }
+            let rec = alarm_record(&m);
+            on_event(&rec);
+            outcome.events.push(rec);
+        }
+        for (i, s) in status_subs.iter().enumerate() {
+            update_connections(s);
+            while let Some(st) = receive(s)? {
+                last_status[i] = Some(st);
+            }
+        }
+        for p in procs.iter_mut() {
+            if p.exit.is_none() {
+                p.exit = p.child.try_wait().ok().flatten();
+                if let Some(st) = p.exit {
+                    if !st.success() && !shutdown.requested() && failure.is_none() {
+                        failure = Some(format!(
+                            "{} exited with {st}; its log {}:\n{}",
+                            p.name,
+                            p.log.display(),
+                            tail_of(&p.log)
+                        ));
+                    }
+                }
+            }
+        }
+        if shutdown.requested() {
+            outcome.interrupted = true;
+            break;
+        }
+        if failure.is_some() || procs.iter().all(|p| p.exit.is_some()) {
+            break;
+        }
+        // After the end of the stream the processes exit by themselves; give them time.
+        if end_at.is_some_and(|t| t.elapsed() > Duration::from_secs(15)) {
+            break;
+        }
+    }
+    stop_children(&mut procs);
+    drop(alarm_sub);
+    drop(status_subs);
+    drop(alarms);
+    drop(bus);
+    tms_bus_schema::remove_files(&spec.name);
+    rundir::remove(&spec.name);
+    outcome.statuses = names
+        .iter()
+        .zip(last_status)
+        .filter_map(|(n, s)| s.map(|s| (n.to_string(), s)))
+        .collect();
+    if let Some(p) = summary_path {
+        outcome.summary = std::fs::read_to_string(p)
+            .ok()
+            .and_then(|t| serde_json::from_str(&t).ok());
+    }
+    if let Some(f) = failure {
+        bail!("pipeline `{}` failed: {f}", spec.name);
+    }
+    if !outcome.interrupted && !outcome.end_of_stream {
+        bail!("pipeline `{}` ended before its stream did", spec.name);
+    }
+    let _ = std::io::stdout().flush();
+    Ok(outcome)
+}

@@ -1,0 +1,461 @@
+//! `launcher start | stop | status | tail`: the live pipeline as its users drive it.
+
+use crate::common::{load_setup, parse_fault, FaultChoice};
+use crate::pipeline::{self, Spec};
+use crate::rundir;
+use anyhow::{bail, Context, Result};
+use nix::sys::signal::{kill, Signal};
+use nix::unistd::Pid;
+use serde_json::json;
+use std::io::Write;
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+use tms_bus_schema::bus::{self, receive, update_connections};
+use tms_bus_schema::{alarm_kind, role, state, AlarmMsg, Bus, ProcessStatus, Shutdown};
+use tms_detection::AlarmRecord;
+use tms_plant::Fault;
+
+#[derive(clap::Args, Debug, Clone)]
+pub struct StartArgs {
+    /// TOML configuration (see deploy/example.toml).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Fault the simulated plant develops: 0 (none), 1..4 or a name
+    /// [default: coolant-leak, unless --input is given].
+    #[arg(long, value_parser = parse_fault)]
+    pub fault: Option<FaultChoice>,
+    /// Fault magnitude in [0, 1) [default: 0.5 for the default leak, else the fault's Table 2 value].
+    #[arg(long)]
+    pub magnitude: Option<f64>,
+    /// Time at which the fault starts [s] [default: scenario.k_inj x t_s = 4 s].
+    #[arg(long)]
+    pub inject_at: Option<f64>,
+    /// Sensor-noise seed of the simulated plant.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Samples to simulate [default: scenario.n_samples = 10000, 20 s].
+    #[arg(long)]
+    pub steps: Option<usize>,
+    /// Replay pacing: realtime, max, or a factor of real time such as 10.
+    #[arg(long, default_value = "realtime")]
+    pub speed: String,
+    /// Replay this canonical CSV instead of simulating the plant.
+    #[arg(long, conflicts_with_all = ["fault", "magnitude", "inject_at", "steps"])]
+    pub input: Option<PathBuf>,
+    /// Thresholds from the first K samples of the stream; detection starts at K.
+    #[arg(long, default_value_t = 2000)]
+    pub baseline_samples: usize,
+    /// Pipeline name: letters, digits, `-`; two pipelines with different names never see each other.
+    #[arg(long, default_value = "default")]
+    pub name: String,
+    /// Alarm log (JSON lines, append-only) [default: <run dir>/alarms.jsonl].
+    #[arg(long)]
+    pub alarm_log: Option<PathBuf>,
+    /// Print events as JSON lines (the keys of `diagnose --json`).
+    #[arg(long)]
+    pub json: bool,
+    /// Return once the pipeline is up; it runs on in the background.
+    #[arg(long)]
+    pub detach: bool,
+}
+
+impl StartArgs {
+    pub fn spec(&self) -> Result<Spec> {
+        tms_bus_schema::validate_pipeline_name(&self.name).map_err(anyhow::Error::msg)?;
+        self.speed
+            .parse::<tms_replay::Speed>()
+            .map_err(anyhow::Error::msg)?;
+        let setup = load_setup(self.config.as_deref())?;
+        let t_s = setup.plant.p.t_s;
+        let fault = match (&self.input, self.fault) {
+            (Some(_), _) => None,
+            (None, None) => Some(Fault::CoolantLeak),
+            (None, Some(FaultChoice(f))) => f,
+        };
+        let magnitude = match fault {
+            None => None,
+            Some(f) => Some(self.magnitude.unwrap_or_else(|| f.reference_magnitude())),
+        };
+        if let Some(m) = magnitude {
+            anyhow::ensure!((0.0..1.0).contains(&m), "--magnitude {m} must be in [0, 1)");
+        }
+        let inject_k = match self.inject_at {
+            Some(s) => {
+                anyhow::ensure!(s.is_finite() && s >= 0.0, "--inject-at {s} must be >= 0");
+                Some((s / t_s).round() as usize)
+            }
+            None => None,
+        };
+        let k_inj = inject_k.unwrap_or(setup.config.scenario.k_inj);
+        let source_text = match (&self.input, fault) {
+            (Some(p), _) => format!("replay of {}", p.display()),
+            (None, None) => format!(
+                "simulated plant, reference scenario, no fault, seed {}",
+                self.seed
+            ),
+            (None, Some(f)) => format!(
+                "simulated plant, reference scenario, {} {} = {} from t = {} s, seed {}",
+                f.name(),
+                f.symbol(),
+                magnitude.unwrap_or(0.0),
+                k_inj as f64 * t_s,
+                self.seed
+            ),
+        };
+        if let Some(i) = &self.input {
+            std::fs::metadata(i).with_context(|| format!("cannot read {}", i.display()))?;
+        }
+        Ok(Spec {
+            name: self.name.clone(),
+            config_toml: setup.config.to_toml(),
+            input: self
+                .input
+                .as_ref()
+                .map(|p| std::fs::canonicalize(p).unwrap_or_else(|_| p.clone())),
+            fault: fault.map_or("0".into(), |f| f.number().to_string()),
+            magnitude,
+            inject_k,
+            steps: self.steps,
+            seed: self.seed,
+            speed: self.speed.clone(),
+            baseline_samples: self.baseline_samples,
+            alarm_log: self.alarm_log.clone(),
+            source_text,
+        })
+    }
+}
+
+fn print_event(rec: &AlarmRecord, json: bool) {
+    let mut out = std::io::stdout().lock();
+    let line = if json {
+        serde_json::to_string(rec).unwrap_or_default()
+    } else {
+        rec.human()
+    };
+    let _ = writeln!(out, "{line}");
+    let _ = out.flush();
+}
+
+pub fn start(args: StartArgs) -> Result<()> {
+    let spec = args.spec()?;
+    if args.detach {
+        return detach(&args, &spec);
+    }
+    let shutdown = Shutdown::install()?;
+    eprintln!(
+        "pipeline `{}`: {} at speed {}; 4 UIO workers; aggregator (thresholds from the first {} samples). Ctrl-C stops.",
+        spec.name, spec.source_text, spec.speed, spec.baseline_samples
+    );
+    let summary = rundir::dir(&spec.name).join("summary.json");
+    let _ = std::fs::remove_file(&summary);
+    let json = args.json;
+    let outcome = pipeline::run(&spec, &shutdown, |r| print_event(r, json), Some(&summary))?;
+    if outcome.interrupted {
+        eprintln!("pipeline `{}` stopped", spec.name);
+        return Ok(());
+    }
+    if let Some(s) = outcome.summary {
+        eprintln!(
+            "replay done: {} samples, {} lost, {} event(s); decision latency p50 {} us",
+            s["samples"], s["lost"], s["events"], s["latency_us"]["p50"]
+        );
+    }
+    Ok(())
+}
+
+/// Starts a launcher of its own in the background (its own session, so a Ctrl-C in this
+/// terminal does not reach it) and returns once the aggregator runs.
+fn detach(args: &StartArgs, spec: &Spec) -> Result<()> {
+    pipeline::clean_stale(&spec.name)?;
+    let dir = rundir::dir(&spec.name);
+    std::fs::create_dir_all(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    let log = dir.join("launcher.log");
+    let exe = std::env::current_exe()?;
+    let argv: Vec<String> = std::env::args()
+        .skip(1)
+        .filter(|a| a != "--detach")
+        .collect();
+    let mut cmd = std::process::Command::new(exe);
+    cmd.args(&argv)
+        .stdin(std::process::Stdio::null())
+        .stdout(std::fs::File::create(&log)?)
+        .stderr(std::fs::File::create(dir.join("launcher.err"))?);
+    use std::os::unix::process::CommandExt;
+    cmd.process_group(0);
+    let mut child = cmd
+        .spawn()
+        .context("cannot start the background launcher")?;
+    let t0 = Instant::now();
+    loop {
+        if let Some(st) = child.try_wait()? {
+            bail!(
+                "the background launcher exited with {st}: {}",
+                std::fs::read_to_string(dir.join("launcher.err")).unwrap_or_default()
+            );
+        }
+        if let Some(statuses) = read_statuses(&spec.name, Duration::from_millis(100))? {
+            if statuses
+                .iter()
+                .any(|(n, s)| n == "aggregator" && s.is_some_and(|s| s.state == state::RUNNING))
+            {
+                break;
+            }
+        }
+        if t0.elapsed() > Duration::from_secs(20) {
+            bail!(
+                "pipeline `{}` did not come up within 20 s (see {})",
+                spec.name,
+                dir.display()
+            );
+        }
+    }
+    println!(
+        "pipeline `{}` running in the background (launcher pid {}); events: {}; `launcher tail --name {} --follow`, `launcher stop --name {}`",
+        spec.name,
+        child.id(),
+        log.display(),
+        spec.name,
+        spec.name
+    );
+    let _ = args;
+    Ok(())
+}
+
+const NAMES: [&str; 6] = [
+    "source",
+    "worker-1",
+    "worker-2",
+    "worker-3",
+    "worker-4",
+    "aggregator",
+];
+
+/// The latest heartbeat of each process, read for up to `wait`. None if no pipeline file.
+fn read_statuses(
+    name: &str,
+    wait: Duration,
+) -> Result<Option<Vec<(String, Option<ProcessStatus>)>>> {
+    if rundir::read(name)?.is_none() {
+        return Ok(None);
+    }
+    let bus = Bus::open(name, &format!("status-{}", std::process::id()))?;
+    let subs = NAMES
+        .iter()
+        .map(|n| bus.status(n).and_then(|t| bus::subscriber(&t, n)))
+        .collect::<Result<Vec<_>, _>>()?;
+    let mut latest: Vec<Option<ProcessStatus>> = vec![None; NAMES.len()];
+    let t0 = Instant::now();
+    while t0.elapsed() < wait {
+        for (i, s) in subs.iter().enumerate() {
+            update_connections(s);
+            while let Some(st) = receive(s)? {
+                latest[i] = Some(st);
+            }
+        }
+        if latest.iter().all(|s| s.is_some()) {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    Ok(Some(
+        NAMES.iter().map(|n| n.to_string()).zip(latest).collect(),
+    ))
+}
+
+#[derive(clap::Args, Debug)]
+pub struct StatusArgs {
+    #[arg(long, default_value = "default")]
+    pub name: String,
+    /// One JSON object with a `processes` array.
+    #[arg(long)]
+    pub json: bool,
+}
+
+pub fn status(args: StatusArgs) -> Result<()> {
+    let Some(file) = rundir::read(&args.name)? else {
+        bail!("no pipeline named `{}` is running", args.name);
+    };
+    let statuses = read_statuses(&args.name, Duration::from_millis(600))?.unwrap_or_default();
+    let now = tms_bus_schema::clock::monotonic_ns();
+    let mut rows = Vec::new();
+    for entry in &file.processes {
+        let st = statuses
+            .iter()
+            .find(|(n, _)| *n == entry.name)
+            .and_then(|(_, s)| *s);
+        let alive = rundir::alive(entry.pid);
+        let state_name = match (alive, st) {
+            (false, Some(s)) if s.state == state::DONE => "done".to_string(),
+            (false, _) => "exited".to_string(),
+            (true, Some(s)) => state::name(s.state).to_string(),
+            (true, None) => "no heartbeat".to_string(),
+        };
+        let s = st.unwrap_or_default();
+        let age_ms = if st.is_some() {
+            (now.saturating_sub(s.heartbeat_ns)) as f64 / 1e6
+        } else {
+            f64::NAN
+        };
+        let cpu_pct = if s.uptime_ns > 0 {
+            100.0 * s.cpu_ns as f64 / s.uptime_ns as f64
+        } else {
+            0.0
+        };
+        rows.push(json!({
+            "name": entry.name,
+            "role": role::name(s.role),
+            "pid": entry.pid,
+            "state": state_name,
+            "samples_in": s.samples_in,
+            "samples_out": s.samples_out,
+            "lost": s.lost,
+            "last_seq": s.last_seq,
+            "lag": s.lag,
+            "heartbeat_age_ms": if age_ms.is_finite() { json!(age_ms) } else { json!(null) },
+            "cpu_pct": cpu_pct,
+            "rss_mib": s.max_rss_kib as f64 / 1024.0,
+        }));
+    }
+    if args.json {
+        println!(
+            "{}",
+            serde_json::to_string_pretty(&json!({
+                "pipeline": file.name,
+                "launcher_pid": file.launcher_pid,
+                "source": file.source,
+                "alarm_log": file.alarm_log,
+                "processes": rows,
+            }))?
+        );
+        return Ok(());
+    }
+    println!(
+        "pipeline `{}` (launcher pid {}): {}\nalarm log: {}",
+        file.name,
+        file.launcher_pid,
+        file.source,
+        file.alarm_log.display()
+    );
+    println!(
+        "{:<11} {:>8} {:<12} {:>10} {:>10} {:>6} {:>6} {:>7} {:>8}",
+        "process", "pid", "state", "in", "out", "lost", "lag", "cpu %", "rss MiB"
+    );
+    for r in rows {
+        println!(
+            "{:<11} {:>8} {:<12} {:>10} {:>10} {:>6} {:>6} {:>7.2} {:>8.1}",
+            r["name"].as_str().unwrap_or(""),
+            r["pid"].as_u64().unwrap_or(0),
+            r["state"].as_str().unwrap_or(""),
+            r["samples_in"].as_u64().unwrap_or(0),
+            r["samples_out"].as_u64().unwrap_or(0),
+            r["lost"].as_u64().unwrap_or(0),
+            r["lag"].as_u64().unwrap_or(0),
+            r["cpu_pct"].as_f64().unwrap_or(0.0),
+            r["rss_mib"].as_f64().unwrap_or(0.0)
+        );
+    }
+    Ok(())
+}
+
+#[derive(clap::Args, Debug)]
+pub struct StopArgs {
+    #[arg(long, default_value = "default")]
+    pub name: String,
+}
+
+pub fn stop(args: StopArgs) -> Result<()> {
+    let Some(file) = rundir::read(&args.name)? else {
+        bail!("no pipeline named `{}` is running", args.name);
+    };
+    if rundir::alive(file.launcher_pid) {
+        let _ = kill(Pid::from_raw(file.launcher_pid as i32), Signal::SIGTERM);
+        let t0 = Instant::now();
+        while rundir::alive(file.launcher_pid) && t0.elapsed() < Duration::from_secs(10) {
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+    // A launcher that did not (or could not) stop its children: do it here.
+    for p in &file.processes {
+        if rundir::alive(p.pid) {
+            let _ = kill(Pid::from_raw(p.pid as i32), Signal::SIGTERM);
+        }
+    }
+    let t0 = Instant::now();
+    while file.processes.iter().any(|p| rundir::alive(p.pid))
+        && t0.elapsed() < Duration::from_secs(5)
+    {
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    for p in &file.processes {
+        if rundir::alive(p.pid) {
+            let _ = kill(Pid::from_raw(p.pid as i32), Signal::SIGKILL);
+        }
+    }
+    if !rundir::alive(file.launcher_pid) {
+        tms_bus_schema::remove_files(&args.name);
+        rundir::remove(&args.name);
+    }
+    eprintln!("pipeline `{}` stopped", args.name);
+    Ok(())
+}
+
+#[derive(clap::Args, Debug)]
+pub struct TailArgs {
+    #[arg(long, default_value = "default")]
+    pub name: String,
+    /// JSON lines (the keys of `diagnose --json`).
+    #[arg(long)]
+    pub json: bool,
+    /// Keep printing new events until the stream ends (or Ctrl-C).
+    #[arg(long)]
+    pub follow: bool,
+    /// Exit after N events.
+    #[arg(long)]
+    pub count: Option<usize>,
+    /// Exit after this many seconds.
+    #[arg(long)]
+    pub timeout: Option<f64>,
+}
+
+/// Prints the recent events (up to the alarm service's history) and, with --follow,
+/// new ones as they come.
+pub fn tail(args: TailArgs) -> Result<()> {
+    if rundir::read(&args.name)?.is_none() {
+        bail!("no pipeline named `{}` is running", args.name);
+    }
+    let shutdown = Shutdown::install()?;
+    let bus = Bus::open(&args.name, &format!("tail-{}", std::process::id()))?;
+    let alarms = bus.alarms()?;
+    let sub = bus::subscriber(&alarms, "alarms")?;
+    let events = bus::listener(&bus.event("alarms")?, "alarms")?;
+    let t0 = Instant::now();
+    let deadline = args
+        .timeout
+        .map(|s| t0 + Duration::from_secs_f64(s.max(0.0)));
+    let mut printed = 0usize;
+    // History arrives on connection: without --follow, read what comes within a moment.
+    let settle = Duration::from_millis(300);
+    loop {
+        update_connections(&sub);
+        while let Some(m) = receive::<AlarmMsg>(&sub)? {
+            if m.kind == alarm_kind::END_OF_STREAM {
+                return Ok(());
+            }
+            print_event(&tms_aggregator::alarm_record(&m), args.json);
+            printed += 1;
+            if args.count.is_some_and(|c| printed >= c) {
+                return Ok(());
+            }
+        }
+        if shutdown.requested()
+            || deadline.is_some_and(|d| Instant::now() >= d)
+            || (!args.follow && t0.elapsed() >= settle)
+        {
+            return Ok(());
+        }
+        if args.follow && rundir::read(&args.name)?.is_none() {
+            return Ok(());
+        }
+        let _ = bus::wait(&events, Duration::from_millis(50));
+    }
+}

@@ -1,0 +1,183 @@
+//! A UIO worker: one observer of the bank (MODEL.md 5) on the live sample stream.
+//!
+//! It publishes, per sample, the projected residual r, its causal moving average m and
+//! the raw innovation norm, tagged with the sample's sequence number. The observer is
+//! the library's `ObserverBank::single`, bit-identical to the offline bank.
+
+use anyhow::{bail, Result};
+use std::path::PathBuf;
+use std::time::Duration;
+use tms_bus_schema::bus::{self, receive, update_connections};
+use tms_bus_schema::clock::monotonic_ns;
+use tms_bus_schema::iceoryx2::prelude::PortFactory;
+use tms_bus_schema::{
+    flags, qos, role, state, Bus, Credit, Heartbeat, ResidualMsg, SensorSample, Shutdown,
+};
+use tms_config::Config;
+use tms_detection::MovingAverage;
+use tms_observer::ObserverBank;
+use tms_plant::{Vector2, Vector6};
+
+#[derive(clap::Args, Debug, Clone)]
+pub struct Args {
+    /// Pipeline name.
+    #[arg(long, default_value = "default")]
+    pub name: String,
+    /// Observer 1..4 (1 pump clog, 2 pump degradation, 3 fan degradation, 4 coolant leak).
+    #[arg(long, value_parser = clap::value_parser!(u32).range(1..=4))]
+    pub observer: u32,
+    /// TOML configuration.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Give up if the source has not appeared within this many seconds.
+    #[arg(long, default_value_t = 30.0)]
+    pub start_timeout_s: f64,
+}
+
+pub fn run(args: Args) -> Result<()> {
+    let shutdown = Shutdown::install()?;
+    let setup = Config::load(args.config.as_deref())?;
+    let j = args.observer;
+    let mut bank = ObserverBank::single(&setup.plant, setup.design.clone(), j as usize - 1);
+    let mut ma = MovingAverage::new(setup.config.detection.window_samples);
+
+    let process = format!("worker-{j}");
+    let bus = Bus::open(&args.name, &process)?;
+    let samples = bus.samples()?;
+    let sub = bus::subscriber(&samples, "samples")?;
+    let sample_events = bus::listener(&bus.event("samples")?, "samples")?;
+    let out = bus::publisher(&bus.residuals(j)?, &format!("residuals/{j}"))?;
+    let out_events = bus::notifier(&bus.event("residuals")?, "residuals")?;
+    let credit_topic = bus.credit()?;
+    let credit = bus::subscriber(&credit_topic, "credit")?;
+    let credit_events = bus::listener(&bus.event("credit")?, "credit")?;
+    let mut hb = Heartbeat::new(&bus, &process, role::WORKER, j)?;
+
+    // Start handshake, part 1: attach to the source's publisher once it exists (samples
+    // sent before a subscriber attaches are dropped, see the notes).
+    hb.set_state(state::WAITING);
+    let deadline = monotonic_ns() + (args.start_timeout_s * 1e9) as u64;
+    while samples.dynamic_config().number_of_publishers() == 0 {
+        if shutdown.requested() {
+            return Ok(());
+        }
+        if monotonic_ns() > deadline {
+            bail!(
+                "no source on pipeline `{}` within {} s",
+                args.name,
+                args.start_timeout_s
+            );
+        }
+        bus::wait(&sample_events, Duration::from_millis(5))?;
+        hb.tick();
+    }
+    update_connections(&sub);
+
+    let ready = ResidualMsg {
+        seq: u64::MAX,
+        observer: j,
+        flags: flags::READY,
+        ..ResidualMsg::default()
+    };
+    let mut expected: u64 = 0;
+    let mut since_notify: u64 = 0;
+    let mut first = true;
+    let mut end_seq: Option<u64> = None;
+    let process_sample =
+        |s: &SensorSample, bank: &mut ObserverBank, ma: &mut MovingAverage| -> ResidualMsg {
+            let y = Vector6::from(s.y);
+            let u = Vector2::from(s.u);
+            let o = bank.step(&y, &u);
+            let i = j as usize - 1;
+            ResidualMsg {
+                seq: s.seq,
+                t_s: s.t_s,
+                t_pub_ns: s.t_pub_ns,
+                observer: j,
+                flags: 0,
+                r: o.r[i],
+                m: ma.push(o.r[i].abs()),
+                innovation_norm: o.innovation_norm[i],
+            }
+        };
+    loop {
+        if shutdown.requested() {
+            break;
+        }
+        if first {
+            // Part 2: announce readiness until the first sample proves the source started
+            // (it starts only once the aggregator has heard all four workers).
+            update_connections(&out);
+            bus::send(&out, ready)?;
+            bus::notify(&out_events);
+            bus::wait(&sample_events, Duration::from_millis(10))?;
+        } else {
+            bus::wait(&sample_events, Duration::from_millis(qos::POLL_MS))?;
+        }
+        let mut sent_any = false;
+        while let Some(s) = receive(&sub)? {
+            if first {
+                first = false;
+                hb.set_state(state::RUNNING);
+            }
+            if s.flags & flags::END_OF_STREAM != 0 {
+                bus::send(
+                    &out,
+                    ResidualMsg {
+                        seq: s.seq,
+                        observer: j,
+                        flags: flags::END_OF_STREAM,
+                        ..ResidualMsg::default()
+                    },
+                )?;
+                end_seq = Some(s.seq);
+                sent_any = true;
+                break;
+            }
+            if s.seq != expected {
+                hb.status.lost += s.seq.saturating_sub(expected);
+            }
+            expected = s.seq + 1;
+            hb.status.samples_in += 1;
+            let r = process_sample(&s, &mut bank, &mut ma);
+            if bus::send(&out, r)? == 0 {
+                hb.status.lost += 1;
+            }
+            hb.status.samples_out += 1;
+            hb.status.last_seq = s.seq;
+            sent_any = true;
+            since_notify += 1;
+            if since_notify >= qos::NOTIFY_EVERY {
+                bus::notify(&out_events);
+                since_notify = 0;
+            }
+        }
+        if sent_any {
+            bus::notify(&out_events);
+            since_notify = 0;
+        }
+        hb.tick();
+        if end_seq.is_some() {
+            break;
+        }
+    }
+    // Stay until the aggregator has consumed our residuals (they live in our segment).
+    if let Some(end) = end_seq {
+        let mut idle_ms = 0;
+        update_connections(&credit);
+        let mut processed = 0;
+        while processed < end && idle_ms < 10_000 && !shutdown.requested() {
+            while let Some(Credit { processed: p }) = receive(&credit)? {
+                processed = processed.max(p);
+            }
+            if processed >= end {
+                break;
+            }
+            bus::wait(&credit_events, Duration::from_millis(qos::POLL_MS))?;
+            idle_ms += qos::POLL_MS;
+            hb.tick();
+        }
+        hb.set_state(state::DONE);
+    }
+    Ok(())
+}

@@ -1,1 +1,357 @@
+//! End-to-end tests of the live pipeline: the real `launcher` starts the real processes
+//! (source, four UIO workers, aggregator) over iceoryx2. Each test uses its own pipeline
+//! name and run directory, so tests run side by side; each checks that no process and
+//! no shared-memory file of its pipeline is left.
 
+use serde_json::Value;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Output, Stdio};
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::time::{Duration, Instant};
+
+static COUNTER: AtomicUsize = AtomicUsize::new(0);
+
+/// A pipeline name no other test (or test run) uses.
+fn unique_name(tag: &str) -> String {
+    format!(
+        "{tag}-{}-{}",
+        std::process::id(),
+        COUNTER.fetch_add(1, Ordering::SeqCst)
+    )
+}
+
+struct Env {
+    run_dir: tempfile::TempDir,
+}
+
+impl Env {
+    fn new() -> Self {
+        Self {
+            run_dir: tempfile::tempdir().expect("temp dir"),
+        }
+    }
+
+    fn cmd(&self, args: &[&str]) -> Command {
+        let mut c = Command::new(env!("CARGO_BIN_EXE_launcher"));
+        c.args(args).env("TMS_FDD_RUN_DIR", self.run_dir.path());
+        c
+    }
+
+    fn output(&self, args: &[&str]) -> Output {
+        self.cmd(args).output().expect("launcher runs")
+    }
+
+    fn ok(&self, args: &[&str]) -> String {
+        let out = self.output(args);
+        assert!(
+            out.status.success(),
+            "launcher {args:?} failed: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        String::from_utf8(out.stdout).expect("utf-8")
+    }
+}
+
+/// Kills the whole process group of a background launcher, and removes its pipeline's
+/// files, if a test fails midway.
+struct Group(Child, String);
+
+impl Drop for Group {
+    fn drop(&mut self) {
+        let pgid = nix::unistd::Pid::from_raw(self.0.id() as i32);
+        let _ = nix::sys::signal::killpg(pgid, nix::sys::signal::Signal::SIGKILL);
+        let _ = self.0.wait();
+        std::thread::sleep(Duration::from_millis(100));
+        tms_bus_schema::remove_files(&self.1);
+    }
+}
+
+fn events(stdout: &str) -> Vec<Value> {
+    stdout
+        .lines()
+        .map(|l| serde_json::from_str(l).expect("event line is JSON"))
+        .collect()
+}
+
+fn assert_nothing_left(name: &str, pids: &[u32]) {
+    for pid in pids {
+        assert!(
+            !Path::new(&format!("/proc/{pid}")).exists()
+                || std::fs::read_to_string(format!("/proc/{pid}/stat"))
+                    .is_ok_and(|s| s.contains(") Z")),
+            "process {pid} of pipeline {name} still runs"
+        );
+    }
+    let files = tms_bus_schema::pipeline_files(name);
+    assert!(files.is_empty(), "pipeline {name} left files: {files:?}");
+}
+
+/// Runs a replay at --speed max to its end and returns its events.
+fn run_max(env: &Env, name: &str, extra: &[&str]) -> Vec<Value> {
+    let mut args = vec!["start", "--speed", "max", "--json", "--name", name];
+    args.extend_from_slice(extra);
+    let out = env.ok(&args);
+    assert_nothing_left(name, &[]);
+    events(&out)
+}
+
+#[test]
+fn each_fault_is_isolated_by_its_own_observer_only() {
+    let env = Env::new();
+    for j in 1..=4 {
+        let name = unique_name("fault");
+        let js = j.to_string();
+        let ev = run_max(&env, &name, &["--fault", &js, "--seed", "3"]);
+        assert!(!ev.is_empty(), "fault {j} not detected");
+        assert_eq!(ev[0]["event"], "raise");
+        assert_eq!(ev[0]["fault"], j, "{ev:?}");
+        for e in &ev {
+            let obs = e["observers"].as_array().unwrap();
+            assert!(obs.iter().all(|o| o == j), "fault {j}: {e}");
+        }
+    }
+}
+
+#[test]
+fn a_fault_free_run_raises_nothing() {
+    let env = Env::new();
+    let name = unique_name("healthy");
+    let ev = run_max(&env, &name, &["--fault", "0", "--seed", "4"]);
+    assert!(ev.is_empty(), "{ev:?}");
+}
+
+#[test]
+fn replaying_a_csv_gives_exactly_the_events_of_diagnose() {
+    let env = Env::new();
+    let dir = tempfile::tempdir().unwrap();
+    for (j, seed) in [(1, "5"), (3, "6"), (4, "7")] {
+        let csv = dir.path().join(format!("f{j}.csv"));
+        let csv_s = csv.to_str().unwrap();
+        let js = j.to_string();
+        env.ok(&["simulate", "--fault", &js, "--seed", seed, "--out", csv_s]);
+        let offline = events(&env.ok(&["diagnose", csv_s, "--json"]));
+        let name = unique_name("csv");
+        let live = run_max(&env, &name, &["--input", csv_s]);
+        assert!(!offline.is_empty());
+        assert_eq!(live, offline, "fault {j}: live and offline events differ");
+    }
+}
+
+fn status_json(env: &Env, name: &str) -> Option<Value> {
+    let out = env.output(&["status", "--name", name, "--json"]);
+    out.status
+        .success()
+        .then(|| serde_json::from_str(&String::from_utf8_lossy(&out.stdout)).ok())
+        .flatten()
+}
+
+/// Waits until every process of the pipeline reports `running`; returns their pids.
+fn wait_running(env: &Env, name: &str) -> Vec<u32> {
+    let t0 = Instant::now();
+    loop {
+        if let Some(v) = status_json(env, name) {
+            let procs = v["processes"].as_array().unwrap();
+            if procs.len() == 6 && procs.iter().all(|p| p["state"] == "running") {
+                return procs
+                    .iter()
+                    .map(|p| p["pid"].as_u64().unwrap() as u32)
+                    .collect();
+            }
+        }
+        assert!(
+            t0.elapsed() < Duration::from_secs(20),
+            "pipeline {name} did not come up"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+fn spawn_group(env: &Env, name: &str, args: &[&str]) -> Group {
+    use std::os::unix::process::CommandExt;
+    let child = env
+        .cmd(args)
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .process_group(0)
+        .spawn()
+        .expect("launcher starts");
+    Group(child, name.to_string())
+}
+
+fn wait_exit(g: &mut Group, limit: Duration) -> std::process::ExitStatus {
+    let t0 = Instant::now();
+    loop {
+        if let Some(st) = g.0.try_wait().unwrap() {
+            return st;
+        }
+        assert!(
+            t0.elapsed() < limit,
+            "launcher did not exit within {limit:?}"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+#[test]
+fn ctrl_c_stops_every_process_and_leaves_no_shared_memory() {
+    let env = Env::new();
+    let name = unique_name("ctrlc");
+    let mut g = spawn_group(&env, &name, &["start", "--name", &name]);
+    let pids = wait_running(&env, &name);
+    // A terminal's Ctrl-C: SIGINT to the whole foreground process group.
+    let pgid = nix::unistd::Pid::from_raw(g.0.id() as i32);
+    nix::sys::signal::killpg(pgid, nix::sys::signal::Signal::SIGINT).unwrap();
+    let st = wait_exit(&mut g, Duration::from_secs(10));
+    assert!(st.success(), "launcher exit after Ctrl-C: {st}");
+    assert_nothing_left(&name, &pids);
+    assert!(status_json(&env, &name).is_none(), "pipeline still listed");
+}
+
+#[test]
+fn sigterm_to_the_launcher_alone_stops_its_children() {
+    let env = Env::new();
+    let name = unique_name("term");
+    let mut g = spawn_group(&env, &name, &["start", "--name", &name, "--fault", "0"]);
+    let pids = wait_running(&env, &name);
+    let pid = nix::unistd::Pid::from_raw(g.0.id() as i32);
+    nix::sys::signal::kill(pid, nix::sys::signal::Signal::SIGTERM).unwrap();
+    let st = wait_exit(&mut g, Duration::from_secs(10));
+    assert!(st.success(), "{st}");
+    assert_nothing_left(&name, &pids);
+}
+
+#[test]
+fn detach_tail_status_stop() {
+    let env = Env::new();
+    let name = unique_name("detach");
+    let out = env.ok(&["start", "--detach", "--name", &name, "--speed", "2"]);
+    assert!(out.contains("running in the background"), "{out}");
+    let pids = wait_running(&env, &name);
+    let v = status_json(&env, &name).unwrap();
+    for p in v["processes"].as_array().unwrap() {
+        for key in [
+            "name",
+            "pid",
+            "state",
+            "samples_in",
+            "lost",
+            "lag",
+            "cpu_pct",
+            "rss_mib",
+        ] {
+            assert!(p.get(key).is_some(), "status lacks {key}");
+        }
+    }
+    // The default leak is isolated about 0.5 s of feed time after 4 s: at speed 2, ~2.3 s.
+    let tail = env.ok(&[
+        "tail",
+        "--name",
+        &name,
+        "--json",
+        "--follow",
+        "--count",
+        "1",
+        "--timeout",
+        "20",
+    ]);
+    let ev = events(&tail);
+    assert_eq!(ev.len(), 1, "{tail}");
+    assert_eq!(ev[0]["fault"], 4);
+    env.ok(&["stop", "--name", &name]);
+    assert_nothing_left(&name, &pids);
+    let out = env.output(&["status", "--name", &name]);
+    assert!(!out.status.success());
+}
+
+#[test]
+fn two_pipelines_at_once_do_not_cross_talk() {
+    let env = Env::new();
+    let a = unique_name("pa");
+    let b = unique_name("pb");
+    let mut ga = spawn_group(
+        &env,
+        &a,
+        &[
+            "start", "--json", "--speed", "5", "--name", &a, "--fault", "1",
+        ],
+    );
+    let mut gb = spawn_group(
+        &env,
+        &b,
+        &[
+            "start", "--json", "--speed", "5", "--name", &b, "--fault", "3",
+        ],
+    );
+    wait_running(&env, &a);
+    wait_running(&env, &b);
+    let read = |g: &mut Group| -> Vec<Value> {
+        let st = wait_exit(g, Duration::from_secs(30));
+        assert!(st.success());
+        let mut s = String::new();
+        use std::io::Read;
+        g.0.stdout.take().unwrap().read_to_string(&mut s).unwrap();
+        events(&s)
+    };
+    let ea = read(&mut ga);
+    let eb = read(&mut gb);
+    assert!(
+        !ea.is_empty() && ea.iter().all(|e| e["observers"] == serde_json::json!([1])),
+        "{ea:?}"
+    );
+    assert!(
+        !eb.is_empty() && eb.iter().all(|e| e["observers"] == serde_json::json!([3])),
+        "{eb:?}"
+    );
+    assert_nothing_left(&a, &[]);
+    assert_nothing_left(&b, &[]);
+}
+
+#[test]
+fn a_second_start_of_a_running_pipeline_is_refused() {
+    let env = Env::new();
+    let name = unique_name("twice");
+    let _g = spawn_group(&env, &name, &["start", "--name", &name, "--fault", "0"]);
+    let pids = wait_running(&env, &name);
+    let out = env.output(&["start", "--name", &name, "--speed", "max"]);
+    assert_eq!(out.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("already running"));
+    env.ok(&["stop", "--name", &name]);
+    assert_nothing_left(&name, &pids);
+}
+
+#[test]
+fn bad_pipeline_name_and_missing_input_are_clear_errors() {
+    let env = Env::new();
+    let out = env.output(&["start", "--name", "a_b"]);
+    assert_eq!(out.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("pipeline name"));
+    let missing = PathBuf::from("/nonexistent/feed.csv");
+    let out = env.output(&[
+        "start",
+        "--input",
+        missing.to_str().unwrap(),
+        "--name",
+        &unique_name("x"),
+    ]);
+    assert_eq!(out.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("feed.csv"));
+}
+
+#[test]
+fn start_after_a_sigkilled_launcher_cleans_up_and_runs() {
+    let env = Env::new();
+    let name = unique_name("crash");
+    let mut g = spawn_group(&env, &name, &["start", "--name", &name, "--fault", "0"]);
+    let pids = wait_running(&env, &name);
+    // The launcher dies without a word; its children are orphaned.
+    nix::sys::signal::kill(
+        nix::unistd::Pid::from_raw(g.0.id() as i32),
+        nix::sys::signal::Signal::SIGKILL,
+    )
+    .unwrap();
+    let _ = g.0.wait();
+    let ev = run_max(&env, &name, &["--fault", "2"]);
+    assert_eq!(ev[0]["fault"], 2);
+    assert_nothing_left(&name, &pids);
+}

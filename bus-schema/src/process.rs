@@ -82,6 +82,8 @@ impl Heartbeat {
         self.status.cpu_ns = cpu;
         self.status.max_rss_kib = rss;
         self.last_ns = now;
+        // Deliver the history to readers that joined since (`launcher status`).
+        crate::bus::update_connections(&self.publisher);
         let _ = send(&self.publisher, self.status);
     }
 }

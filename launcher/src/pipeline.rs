@@ -93,11 +93,19 @@ pub fn clean_stale(name: &str) -> Result<()> {
                 let _ = kill(Pid::from_raw(p.pid as i32), Signal::SIGKILL);
             }
         }
+        let t0 = Instant::now();
+        while f.processes.iter().any(|p| rundir::alive(p.pid))
+            && t0.elapsed() < Duration::from_secs(2)
+        {
+            std::thread::sleep(Duration::from_millis(10));
+        }
         rundir::remove(name);
     }
+    // Nothing of this pipeline runs now: what is left on the bus is stale.
     if let Ok(bus) = Bus::open(name, "janitor") {
         bus.cleanup_dead_nodes();
     }
+    tms_bus_schema::remove_files(name);
     Ok(())
 }
 

@@ -72,10 +72,7 @@ impl StartArgs {
             (None, None) => Some(Fault::CoolantLeak),
             (None, Some(FaultChoice(f))) => f,
         };
-        let magnitude = match fault {
-            None => None,
-            Some(f) => Some(self.magnitude.unwrap_or_else(|| f.reference_magnitude())),
-        };
+        let magnitude = fault.map(|f| self.magnitude.unwrap_or_else(|| f.reference_magnitude()));
         if let Some(m) = magnitude {
             anyhow::ensure!((0.0..1.0).contains(&m), "--magnitude {m} must be in [0, 1)");
         }
@@ -221,6 +218,9 @@ fn detach(args: &StartArgs, spec: &Spec) -> Result<()> {
     Ok(())
 }
 
+/// The latest heartbeat of each process, by name.
+type Statuses = Vec<(String, Option<ProcessStatus>)>;
+
 const NAMES: [&str; 6] = [
     "source",
     "worker-1",
@@ -231,10 +231,7 @@ const NAMES: [&str; 6] = [
 ];
 
 /// The latest heartbeat of each process, read for up to `wait`. None if no pipeline file.
-fn read_statuses(
-    name: &str,
-    wait: Duration,
-) -> Result<Option<Vec<(String, Option<ProcessStatus>)>>> {
+fn read_statuses(name: &str, wait: Duration) -> Result<Option<Statuses>> {
     if rundir::read(name)?.is_none() {
         return Ok(None);
     }

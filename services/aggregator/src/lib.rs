@@ -185,9 +185,11 @@ pub fn run(args: Args) -> Result<()> {
     let mut finished = false;
     while !finished && !shutdown.requested() {
         bus::wait(&events_in, Duration::from_millis(qos::POLL_MS))?;
-        // A subscriber that joined late (`launcher tail`) gets the history on our side's
-        // connection update.
+        // A subscriber that joined late (`launcher tail`, a source whose credit subscriber
+        // came up after the first credit) gets the history on our side's connection update.
         update_connections(&alarm_pub);
+        update_connections(&credit_pub);
+        let processed_before = processed;
         loop {
             let mut got = false;
             for (j, s) in subs.iter().enumerate() {
@@ -252,6 +254,11 @@ pub fn run(args: Args) -> Result<()> {
             if !got || finished {
                 break;
             }
+        }
+        if processed == processed_before {
+            // Idle wake: repeat the credit, so a source that missed it cannot stall.
+            give_credit(processed)?;
+            credited = processed;
         }
         hb.tick();
     }

@@ -230,7 +230,7 @@ pub fn run(args: Args) -> Result<()> {
         hb.status.samples_in = seq;
         hb.status.samples_out = seq;
         hb.status.last_seq = seq - 1;
-        if pace.is_some() || seq % qos::NOTIFY_EVERY == 0 {
+        if pace.is_some() || seq.is_multiple_of(qos::NOTIFY_EVERY) {
             bus::notify(&notifier);
             credits.drain()?;
             hb.status.lag = seq - credits.processed.unwrap_or(0);

@@ -1,22 +1,36 @@
-//! `launcher bench`: wall-clock figures of the offline core on this machine.
-//! (Criterion has the careful version: `cargo bench -p tms-evaluation`.)
+//! `launcher bench`: figures of the offline core and of the live pipeline on this
+//! machine. (Criterion has the careful offline version: `cargo bench -p tms-evaluation`.)
 
-use anyhow::Result;
+use crate::pipeline::{self, Spec};
+use anyhow::{Context, Result};
+use serde_json::{json, Value};
 use std::hint::black_box;
 use std::path::PathBuf;
 use std::time::Instant;
+use tms_bus_schema::Shutdown;
+use tms_config::Setup;
+use tms_detection::{Detector, MovingAverage, ThresholdSource};
 use tms_evaluation::{run_campaign, Case};
 use tms_observer::{Evaluation, ObserverBank};
 use tms_plant::Simulation;
 
 #[derive(clap::Args, Debug)]
 pub struct Args {
-    /// Repetitions of the campaign; the median is reported.
-    #[arg(long, default_value_t = 7)]
+    /// Samples pushed through the pipeline at --speed max for the throughput figure.
+    #[arg(long, default_value_t = 1_000_000)]
+    pub samples: usize,
+    /// Samples at 500 Hz real time for the latency, CPU and memory figures (20,000 = 40 s).
+    #[arg(long, default_value_t = 20_000)]
+    pub latency_samples: usize,
+    /// Repetitions of the throughput run and of the offline campaign; medians are reported.
+    #[arg(long, default_value_t = 3)]
     pub repeat: usize,
-    /// Monte-Carlo runs per case R of the timed campaign.
-    #[arg(long, default_value_t = 20)]
-    pub runs: usize,
+    /// Only the offline figures (no pipeline).
+    #[arg(long)]
+    pub offline_only: bool,
+    /// One JSON object instead of text.
+    #[arg(long)]
+    pub json: bool,
     /// TOML configuration.
     #[arg(long)]
     pub config: Option<PathBuf>,
@@ -27,32 +41,63 @@ fn median(mut v: Vec<f64>) -> f64 {
     v[v.len() / 2]
 }
 
-pub fn run(args: Args) -> Result<()> {
-    let setup = crate::common::load_setup(args.config.as_deref())?;
+/// The pipeline's computation in one thread: plant, four single observers (as the
+/// workers run them), moving averages, detector (as the aggregator runs it).
+fn in_process_rate(setup: &Setup, samples: usize) -> f64 {
+    let mut scenario = setup.config.scenario.clone();
+    scenario.n_samples = samples;
+    let mut workers: Vec<ObserverBank> = (0..4)
+        .map(|j| ObserverBank::single(&setup.plant, setup.design.clone(), j))
+        .collect();
+    let mut mas: Vec<MovingAverage> = (0..4)
+        .map(|_| MovingAverage::new(setup.config.detection.window_samples))
+        .collect();
+    let Ok(mut det) = Detector::new(
+        &setup.config.detection,
+        ThresholdSource::Baseline { samples: 2000 },
+    ) else {
+        return f64::NAN;
+    };
+    let t = Instant::now();
+    for m in Simulation::new(&setup.plant, &setup.design.lin, &scenario, None, 1) {
+        let mut r = [0.0; 4];
+        for j in 0..4 {
+            r[j] = workers[j].step(&m.y, &m.u).r[j];
+            black_box(mas[j].push(r[j].abs()));
+        }
+        black_box(det.step(&r));
+    }
+    samples as f64 / t.elapsed().as_secs_f64()
+}
+
+fn pipeline_spec(setup: &Setup, name: &str, steps: usize, speed: &str) -> Spec {
+    Spec {
+        name: name.to_string(),
+        config_toml: setup.config.to_toml(),
+        input: None,
+        fault: "0".into(),
+        magnitude: None,
+        inject_k: None,
+        steps: Some(steps),
+        seed: 1,
+        speed: speed.into(),
+        baseline_samples: 2000,
+        alarm_log: None,
+        source_text: format!("bench: {steps} samples at {speed}"),
+    }
+}
+
+fn offline(setup: &Setup, repeat: usize) -> Value {
     let cases = Case::table4();
     let threads = rayon::current_num_threads();
-    let samples = cases.len() * args.runs * setup.config.scenario.n_samples;
-    // Warm-up (thread pool, page faults), then timed repetitions.
-    black_box(run_campaign(&setup, &cases, args.runs.min(2), 1, false));
-    let times: Vec<f64> = (0..args.repeat.max(1))
+    black_box(run_campaign(setup, &cases, 2, 1, false));
+    let times: Vec<f64> = (0..repeat.max(1))
         .map(|_| {
             let t = Instant::now();
-            black_box(run_campaign(&setup, &cases, args.runs, 1, false));
+            black_box(run_campaign(setup, &cases, 20, 1, false));
             t.elapsed().as_secs_f64()
         })
         .collect();
-    let wall = median(times.clone());
-    println!(
-        "evaluate --runs {}: {} runs x {} samples x 4 observers on {threads} threads: median {:.3} s (min {:.3}, max {:.3}), {:.1} M samples/s, {:.0} ns per sample per thread",
-        args.runs,
-        cases.len() * args.runs,
-        setup.config.scenario.n_samples,
-        wall,
-        times.iter().copied().fold(f64::INFINITY, f64::min),
-        times.iter().copied().fold(0.0, f64::max),
-        samples as f64 / wall / 1e6,
-        wall * threads as f64 / samples as f64 * 1e9
-    );
     let meas: Vec<_> = Simulation::new(
         &setup.plant,
         &setup.design.lin,
@@ -61,12 +106,10 @@ pub fn run(args: Args) -> Result<()> {
         1,
     )
     .collect();
-    for (name, eval) in [
-        ("parity", Evaluation::Parity),
-        ("matrix", Evaluation::Matrix),
-    ] {
+    let mut step_ns = serde_json::Map::new();
+    for (name, eval) in [("parity", Evaluation::Parity), ("matrix", Evaluation::Matrix)] {
         let mut bank = ObserverBank::with_evaluation(&setup.plant, setup.design.clone(), eval);
-        let reps = 200;
+        let reps = 100;
         let t = Instant::now();
         for _ in 0..reps {
             for m in &meas {
@@ -74,22 +117,112 @@ pub fn run(args: Args) -> Result<()> {
             }
         }
         let ns = t.elapsed().as_secs_f64() / (reps * meas.len()) as f64 * 1e9;
-        println!("bank step ({name} evaluation, 4 observers): {ns:.1} ns per sample");
+        step_ns.insert(name.into(), json!(ns));
     }
-    let t = Instant::now();
-    let reps = 50;
-    for s in 0..reps {
-        for m in Simulation::new(
-            &setup.plant,
-            &setup.design.lin,
-            &setup.config.scenario,
-            None,
-            s,
-        ) {
-            black_box(m);
+    json!({
+        "evaluate_runs20_s": median(times),
+        "evaluate_threads": threads,
+        "bank_step_ns": step_ns,
+    })
+}
+
+pub fn run(args: Args) -> Result<()> {
+    let setup = crate::common::load_setup(args.config.as_deref())?;
+    let mut report = json!({ "offline": offline(&setup, args.repeat) });
+    if !args.offline_only {
+        let shutdown = Shutdown::install()?;
+        let name = format!("bench-{}", std::process::id());
+        // (1) Lossless throughput at --speed max.
+        let mut rates = Vec::new();
+        let mut lost_total = 0u64;
+        let mut wall = Vec::new();
+        for _ in 0..args.repeat.max(1) {
+            let spec = pipeline_spec(&setup, &name, args.samples, "max");
+            let summary_path = crate::rundir::dir(&name).join("summary.json");
+            let t = Instant::now();
+            let out = pipeline::run(&spec, &shutdown, |_| {}, Some(&summary_path))
+                .context("throughput run")?;
+            wall.push(t.elapsed().as_secs_f64());
+            let s = out.summary.context("no summary from the aggregator")?;
+            let samples = s["samples"].as_f64().unwrap_or(0.0);
+            rates.push(samples / s["wall_s"].as_f64().unwrap_or(f64::NAN));
+            lost_total += s["lost"].as_u64().unwrap_or(0)
+                + out.statuses.iter().map(|(_, st)| st.lost).sum::<u64>()
+                + (args.samples as u64).saturating_sub(samples as u64);
         }
+        let throughput = median(rates.clone());
+        let in_process = in_process_rate(&setup, args.samples.min(1_000_000));
+        // (2) Latency, CPU and memory at 500 Hz.
+        let spec = pipeline_spec(&setup, &name, args.latency_samples, "realtime");
+        let summary_path = crate::rundir::dir(&name).join("summary.json");
+        let out = pipeline::run(&spec, &shutdown, |_| {}, Some(&summary_path))
+            .context("latency run")?;
+        let s = out.summary.context("no summary from the aggregator")?;
+        let procs: Vec<Value> = out
+            .statuses
+            .iter()
+            .map(|(n, st)| {
+                json!({
+                    "name": n,
+                    "cpu_pct": if st.uptime_ns > 0 { 100.0 * st.cpu_ns as f64 / st.uptime_ns as f64 } else { f64::NAN },
+                    "rss_mib": st.max_rss_kib as f64 / 1024.0,
+                    "samples_in": st.samples_in,
+                    "lost": st.lost,
+                })
+            })
+            .collect();
+        let obj = report.as_object_mut().context("report")?;
+        obj.insert("throughput_samples_per_s".into(), json!(throughput));
+        obj.insert("throughput_runs_samples_per_s".into(), json!(rates));
+        obj.insert("throughput_wall_s".into(), json!(wall));
+        obj.insert("samples".into(), json!(args.samples));
+        obj.insert("samples_lost".into(), json!(lost_total));
+        obj.insert("in_process_samples_per_s".into(), json!(in_process));
+        obj.insert("pipeline_over_in_process".into(), json!(throughput / in_process));
+        obj.insert("latency_samples".into(), json!(args.latency_samples));
+        obj.insert("latency_us".into(), s["latency_us"].clone());
+        obj.insert("latency_run_lost".into(), s["lost"].clone());
+        obj.insert("processes".into(), json!(procs));
     }
-    let ns = t.elapsed().as_secs_f64() / (reps as usize * meas.len()) as f64 * 1e9;
-    println!("plant simulation with sensor noise: {ns:.1} ns per sample");
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&report)?);
+        return Ok(());
+    }
+    let o = &report["offline"];
+    println!(
+        "offline: evaluate --runs 20 (100 runs x 10,000 samples x 4 observers, {} threads): median {:.3} s",
+        o["evaluate_threads"], o["evaluate_runs20_s"].as_f64().unwrap_or(f64::NAN)
+    );
+    println!(
+        "offline: bank step, 4 observers: parity {:.1} ns, matrix form {:.1} ns per sample",
+        o["bank_step_ns"]["parity"].as_f64().unwrap_or(f64::NAN),
+        o["bank_step_ns"]["matrix"].as_f64().unwrap_or(f64::NAN)
+    );
+    if args.offline_only {
+        return Ok(());
+    }
+    println!(
+        "pipeline throughput at --speed max: {:.0} samples/s (median of {}), {} lost of {} x {}; in-process {:.0} samples/s; ratio {:.3}",
+        report["throughput_samples_per_s"].as_f64().unwrap_or(0.0),
+        args.repeat.max(1),
+        report["samples_lost"],
+        args.samples,
+        args.repeat.max(1),
+        report["in_process_samples_per_s"].as_f64().unwrap_or(0.0),
+        report["pipeline_over_in_process"].as_f64().unwrap_or(0.0)
+    );
+    let l = &report["latency_us"];
+    println!(
+        "pipeline latency at 500 Hz over {} samples (sample publish -> aggregator decision): p50 {} us, p99 {} us, p99.9 {} us, max {} us",
+        l["samples"], l["p50"], l["p99"], l["p999"], l["max"]
+    );
+    for p in report["processes"].as_array().into_iter().flatten() {
+        println!(
+            "  {:<11} cpu {:>5.2} % of a core, peak RSS {:>5.1} MiB",
+            p["name"].as_str().unwrap_or(""),
+            p["cpu_pct"].as_f64().unwrap_or(f64::NAN),
+            p["rss_mib"].as_f64().unwrap_or(f64::NAN)
+        );
+    }
     Ok(())
 }

@@ -361,19 +361,26 @@ fn bad_arguments_are_usage_errors() {
 }
 
 #[test]
-fn deploy_example_config_is_what_launcher_config_prints() {
-    let example = concat!(env!("CARGO_MANIFEST_DIR"), "/../deploy/example.toml");
-    let text = std::fs::read_to_string(example).unwrap();
-    let body: String = text
-        .lines()
-        .skip_while(|l| l.starts_with('#') || l.is_empty())
-        .map(|l| format!("{l}\n"))
-        .collect();
-    assert_eq!(
-        body,
-        ok(&["config"]),
-        "regenerate deploy/example.toml with `launcher config`"
-    );
+fn deploy_default_config_is_the_embedded_default_and_names_every_key() {
+    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../deploy/default.toml");
+    let text = std::fs::read_to_string(path).unwrap();
     assert_eq!(Config::from_toml(&text).unwrap(), Config::default());
-    ok(&["design", "--config", example]);
+    // Every key the code knows is documented (commented-out optional keys count).
+    for line in ok(&["config"]).lines() {
+        if let Some((key, _)) = line.split_once(" = ") {
+            assert!(
+                text.lines()
+                    .any(|l| l.trim_start_matches("# ").starts_with(&format!("{key} "))),
+                "deploy/default.toml does not document `{key}`"
+            );
+        }
+    }
+    ok(&["design", "--config", path]);
+}
+
+#[test]
+fn deploy_replay_csv_config_parses() {
+    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../deploy/replay-csv.toml");
+    let c = Config::from_toml(&std::fs::read_to_string(path).unwrap()).unwrap();
+    assert_eq!(c.pipeline.source, tms_config::SourceKind::Csv);
 }

@@ -355,3 +355,45 @@ fn start_after_a_sigkilled_launcher_cleans_up_and_runs() {
     assert_eq!(ev[0]["fault"], 2);
     assert_nothing_left(&name, &pids);
 }
+
+#[test]
+fn the_replay_csv_config_replays_its_recording() {
+    let env = Env::new();
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = dir.path().join("replay-csv.toml");
+    let shipped = std::fs::read_to_string(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../deploy/replay-csv.toml"
+    ))
+    .unwrap();
+    let name = unique_name("cfg");
+    // Same file, its own pipeline name and full speed for the test.
+    let text = shipped
+        .replace("name = \"replay\"", &format!("name = \"{name}\""))
+        .replace("speed = \"realtime\"", "speed = \"max\"");
+    std::fs::write(&cfg, text).unwrap();
+    let csv = dir.path().join("recording.csv");
+    env.ok(&[
+        "simulate",
+        "--fault",
+        "4",
+        "--seed",
+        "7",
+        "--out",
+        csv.to_str().unwrap(),
+    ]);
+    let offline = events(&env.ok(&["diagnose", csv.to_str().unwrap(), "--json"]));
+    // Run from another directory: the input path is relative to the config file.
+    let out = env
+        .cmd(&["start", "--json", "--config", cfg.to_str().unwrap()])
+        .current_dir("/")
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert_eq!(events(&String::from_utf8(out.stdout).unwrap()), offline);
+    assert_nothing_left(&name, &[]);
+}

@@ -107,7 +107,10 @@ fn offline(setup: &Setup, repeat: usize) -> Value {
     )
     .collect();
     let mut step_ns = serde_json::Map::new();
-    for (name, eval) in [("parity", Evaluation::Parity), ("matrix", Evaluation::Matrix)] {
+    for (name, eval) in [
+        ("parity", Evaluation::Parity),
+        ("matrix", Evaluation::Matrix),
+    ] {
         let mut bank = ObserverBank::with_evaluation(&setup.plant, setup.design.clone(), eval);
         let reps = 100;
         let t = Instant::now();
@@ -155,8 +158,8 @@ pub fn run(args: Args) -> Result<()> {
         // (2) Latency, CPU and memory at 500 Hz.
         let spec = pipeline_spec(&setup, &name, args.latency_samples, "realtime");
         let summary_path = crate::rundir::dir(&name).join("summary.json");
-        let out = pipeline::run(&spec, &shutdown, |_| {}, Some(&summary_path))
-            .context("latency run")?;
+        let out =
+            pipeline::run(&spec, &shutdown, |_| {}, Some(&summary_path)).context("latency run")?;
         let s = out.summary.context("no summary from the aggregator")?;
         let procs: Vec<Value> = out
             .statuses
@@ -178,7 +181,10 @@ pub fn run(args: Args) -> Result<()> {
         obj.insert("samples".into(), json!(args.samples));
         obj.insert("samples_lost".into(), json!(lost_total));
         obj.insert("in_process_samples_per_s".into(), json!(in_process));
-        obj.insert("pipeline_over_in_process".into(), json!(throughput / in_process));
+        obj.insert(
+            "pipeline_over_in_process".into(),
+            json!(throughput / in_process),
+        );
         obj.insert("latency_samples".into(), json!(args.latency_samples));
         obj.insert("latency_us".into(), s["latency_us"].clone());
         obj.insert("latency_run_lost".into(), s["lost"].clone());

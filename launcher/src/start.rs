@@ -12,42 +12,43 @@ use std::path::PathBuf;
 use std::time::{Duration, Instant};
 use tms_bus_schema::bus::{self, receive, update_connections};
 use tms_bus_schema::{alarm_kind, role, state, AlarmMsg, Bus, ProcessStatus, Shutdown};
+use tms_config::SourceKind;
 use tms_detection::AlarmRecord;
-use tms_plant::Fault;
 
+/// Every flag overrides the `[pipeline]` key of the same name in the config file.
 #[derive(clap::Args, Debug, Clone)]
 pub struct StartArgs {
-    /// TOML configuration (see deploy/example.toml).
+    /// TOML configuration (see deploy/default.toml and deploy/replay-csv.toml).
     #[arg(long)]
     pub config: Option<PathBuf>,
-    /// Fault the simulated plant develops: 0 (none), 1..4 or a name
-    /// [default: coolant-leak, unless --input is given].
+    /// Fault the simulated plant develops: 0 (none), 1..4 or a name [default: coolant-leak].
     #[arg(long, value_parser = parse_fault)]
     pub fault: Option<FaultChoice>,
-    /// Fault magnitude in [0, 1) [default: 0.5 for the default leak, else the fault's Table 2 value].
+    /// Fault magnitude in [0, 1) [default: the fault's Table 2 value, 0.5 for the leak].
     #[arg(long)]
     pub magnitude: Option<f64>,
     /// Time at which the fault starts [s] [default: scenario.k_inj x t_s = 4 s].
     #[arg(long)]
     pub inject_at: Option<f64>,
-    /// Sensor-noise seed of the simulated plant.
-    #[arg(long, default_value_t = 1)]
-    pub seed: u64,
+    /// Sensor-noise seed of the simulated plant [default: 1].
+    #[arg(long)]
+    pub seed: Option<u64>,
     /// Samples to simulate [default: scenario.n_samples = 10000, 20 s].
     #[arg(long)]
     pub steps: Option<usize>,
-    /// Replay pacing: realtime, max, or a factor of real time such as 10.
-    #[arg(long, default_value = "realtime")]
-    pub speed: String,
+    /// Replay pacing: realtime, max, or a factor of real time such as 10 [default: realtime].
+    #[arg(long)]
+    pub speed: Option<String>,
     /// Replay this canonical CSV instead of simulating the plant.
-    #[arg(long, conflicts_with_all = ["fault", "magnitude", "inject_at", "steps"])]
+    #[arg(long, conflicts_with_all = ["fault", "magnitude", "inject_at", "steps", "seed"])]
     pub input: Option<PathBuf>,
-    /// Thresholds from the first K samples of the stream; detection starts at K.
-    #[arg(long, default_value_t = 2000)]
-    pub baseline_samples: usize,
-    /// Pipeline name: letters, digits, `-`; two pipelines with different names never see each other.
-    #[arg(long, default_value = "default")]
-    pub name: String,
+    /// Thresholds from the first K samples of the stream; detection starts at K [default: 2000].
+    #[arg(long)]
+    pub baseline_samples: Option<usize>,
+    /// Pipeline name: letters, digits, `-`; pipelines with different names never see each
+    /// other [default: default].
+    #[arg(long)]
+    pub name: Option<String>,
     /// Alarm log (JSON lines, append-only) [default: <run dir>/alarms.jsonl].
     #[arg(long)]
     pub alarm_log: Option<PathBuf>,
@@ -61,62 +62,79 @@ pub struct StartArgs {
 
 impl StartArgs {
     pub fn spec(&self) -> Result<Spec> {
-        tms_bus_schema::validate_pipeline_name(&self.name).map_err(anyhow::Error::msg)?;
-        self.speed
+        let setup = load_setup(self.config.as_deref())?;
+        let pc = &setup.config.pipeline;
+        let name = self.name.clone().unwrap_or_else(|| pc.name.clone());
+        tms_bus_schema::validate_pipeline_name(&name).map_err(anyhow::Error::msg)?;
+        let speed = self.speed.clone().unwrap_or_else(|| pc.speed.clone());
+        speed
             .parse::<tms_replay::Speed>()
             .map_err(anyhow::Error::msg)?;
-        let setup = load_setup(self.config.as_deref())?;
         let t_s = setup.plant.p.t_s;
-        let fault = match (&self.input, self.fault) {
-            (Some(_), _) => None,
-            (None, None) => Some(Fault::CoolantLeak),
-            (None, Some(FaultChoice(f))) => f,
+        // The source: a CSV named on the command line, a fault asked for on it (the
+        // plant), or whatever the config says.
+        let input = match (&self.input, self.fault) {
+            (Some(i), _) => Some(i.clone()),
+            (None, Some(_)) => None,
+            (None, None) => match pc.source {
+                SourceKind::Csv => Some(pc.input.clone().context(
+                    "[pipeline] source = \"csv\" needs `input`, the CSV file to replay",
+                )?),
+                SourceKind::Plant => None,
+            },
         };
-        let magnitude = fault.map(|f| self.magnitude.unwrap_or_else(|| f.reference_magnitude()));
+        let fault = match (&input, self.fault) {
+            (Some(_), _) => None,
+            (None, Some(FaultChoice(f))) => f,
+            (None, None) => {
+                parse_fault(&pc.fault)
+                    .map_err(|e| anyhow::anyhow!("[pipeline] fault: {e}"))?
+                    .0
+            }
+        };
+        let magnitude = fault.map(|f| {
+            self.magnitude
+                .or(pc.magnitude)
+                .unwrap_or_else(|| f.reference_magnitude())
+        });
         if let Some(m) = magnitude {
-            anyhow::ensure!((0.0..1.0).contains(&m), "--magnitude {m} must be in [0, 1)");
+            anyhow::ensure!((0.0..1.0).contains(&m), "magnitude {m} must be in [0, 1)");
         }
-        let inject_k = match self.inject_at {
+        let inject_k = match self.inject_at.or(pc.inject_at_s) {
             Some(s) => {
-                anyhow::ensure!(s.is_finite() && s >= 0.0, "--inject-at {s} must be >= 0");
+                anyhow::ensure!(s.is_finite() && s >= 0.0, "inject-at {s} must be >= 0");
                 Some((s / t_s).round() as usize)
             }
             None => None,
         };
+        let seed = self.seed.unwrap_or(pc.seed);
         let k_inj = inject_k.unwrap_or(setup.config.scenario.k_inj);
-        let source_text = match (&self.input, fault) {
+        let source_text = match (&input, fault) {
             (Some(p), _) => format!("replay of {}", p.display()),
-            (None, None) => format!(
-                "simulated plant, reference scenario, no fault, seed {}",
-                self.seed
-            ),
+            (None, None) => format!("simulated plant, reference scenario, no fault, seed {seed}"),
             (None, Some(f)) => format!(
-                "simulated plant, reference scenario, {} {} = {} from t = {} s, seed {}",
+                "simulated plant, reference scenario, {} {} = {} from t = {} s, seed {seed}",
                 f.name(),
                 f.symbol(),
                 magnitude.unwrap_or(0.0),
                 k_inj as f64 * t_s,
-                self.seed
             ),
         };
-        if let Some(i) = &self.input {
+        if let Some(i) = &input {
             std::fs::metadata(i).with_context(|| format!("cannot read {}", i.display()))?;
         }
         Ok(Spec {
-            name: self.name.clone(),
+            name,
             config_toml: setup.config.to_toml(),
-            input: self
-                .input
-                .as_ref()
-                .map(|p| std::fs::canonicalize(p).unwrap_or_else(|_| p.clone())),
+            input: input.map(|p| std::fs::canonicalize(&p).unwrap_or(p)),
             fault: fault.map_or("0".into(), |f| f.number().to_string()),
             magnitude,
             inject_k,
-            steps: self.steps,
-            seed: self.seed,
-            speed: self.speed.clone(),
-            baseline_samples: self.baseline_samples,
-            alarm_log: self.alarm_log.clone(),
+            steps: self.steps.or(pc.steps),
+            seed,
+            speed,
+            baseline_samples: self.baseline_samples.unwrap_or(pc.baseline_samples),
+            alarm_log: self.alarm_log.clone().or_else(|| pc.alarm_log.clone()),
             source_text,
         })
     }

@@ -28,6 +28,63 @@ pub struct Config {
     pub observer: ObserverConfig,
     pub detection: DetectionConfig,
     pub scenario: ScenarioConfig,
+    pub pipeline: PipelineConfig,
+}
+
+/// Where the live pipeline's samples come from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum SourceKind {
+    /// The plant model running the reference scenario.
+    #[default]
+    Plant,
+    /// A canonical-CSV recording (`input`).
+    Csv,
+}
+
+/// `launcher start` settings; each is overridden by the command-line flag of the same name.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct PipelineConfig {
+    /// Pipeline name: letters, digits and `-`.
+    pub name: String,
+    pub source: SourceKind,
+    /// CSV to replay with `source = "csv"`; relative to the config file.
+    pub input: Option<std::path::PathBuf>,
+    /// "realtime", "max" or a factor of real time such as "10".
+    pub speed: String,
+    /// Fault the simulated plant develops: "none", "1".."4" or a fault name.
+    pub fault: String,
+    /// Fault magnitude; default: the fault's Table 2 value (0.5 for the leak).
+    pub magnitude: Option<f64>,
+    /// Fault start [s]; default: scenario.k_inj x t_s (4 s).
+    pub inject_at_s: Option<f64>,
+    /// Sensor-noise seed of the simulated plant.
+    pub seed: u64,
+    /// Samples to simulate; default: scenario.n_samples.
+    pub steps: Option<usize>,
+    /// Thresholds from the first K samples of the stream.
+    pub baseline_samples: usize,
+    /// Alarm log (JSON lines); default: <run dir>/alarms.jsonl; relative to the config file.
+    pub alarm_log: Option<std::path::PathBuf>,
+}
+
+impl Default for PipelineConfig {
+    fn default() -> Self {
+        Self {
+            name: "default".into(),
+            source: SourceKind::Plant,
+            input: None,
+            speed: "realtime".into(),
+            fault: "coolant-leak".into(),
+            magnitude: None,
+            inject_at_s: None,
+            seed: 1,
+            steps: None,
+            baseline_samples: 2000,
+            alarm_log: None,
+        }
+    }
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -79,7 +136,23 @@ impl Config {
             path: name.clone(),
             source,
         })?;
+        let base = path
+            .parent()
+            .map(std::path::Path::to_path_buf)
+            .unwrap_or_default();
         Config::from_toml(&text)
+            .map(|mut c| {
+                // Paths in a config file are relative to the file, not to the caller.
+                for p in [&mut c.pipeline.input, &mut c.pipeline.alarm_log]
+                    .into_iter()
+                    .flatten()
+                {
+                    if p.is_relative() {
+                        *p = base.join(&*p);
+                    }
+                }
+                c
+            })
             .and_then(|c| c.setup())
             .map_err(|e| ConfigError::InFile {
                 path: name,

@@ -384,3 +384,52 @@ fn deploy_replay_csv_config_parses() {
     let c = Config::from_toml(&std::fs::read_to_string(path).unwrap()).unwrap();
     assert_eq!(c.pipeline.source, tms_config::SourceKind::Csv);
 }
+
+#[test]
+fn calibrate_then_diagnose_with_the_calibration() {
+    let dir = tempfile::tempdir().unwrap();
+    let healthy = simulate(
+        dir.path(),
+        "healthy.csv",
+        &["--fault", "0", "--seed", "100", "--steps", "30000"],
+    );
+    let cal = dir.path().join("cal.toml");
+    let out = launcher(&["calibrate", "--from", p(&healthy), "--out", p(&cal)]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let text = String::from_utf8(out.stdout).unwrap();
+    assert!(text.contains("59 independent 500-sample windows"), "{text}");
+    assert!(!String::from_utf8_lossy(&out.stderr).contains("warning"));
+    let leak = simulate(dir.path(), "leak.csv", &["--fault", "4", "--seed", "8"]);
+    let ev = json_lines(&ok(&[
+        "diagnose",
+        p(&leak),
+        "--calibration",
+        p(&cal),
+        "--json",
+    ]));
+    assert_eq!(ev[0]["fault"], 4, "{ev:?}");
+    let fine = simulate(dir.path(), "fine.csv", &["--fault", "0", "--seed", "9"]);
+    assert!(ok(&["diagnose", p(&fine), "--calibration", p(&cal)]).is_empty());
+}
+
+#[test]
+fn a_short_calibration_recording_warns_and_a_bad_file_is_named() {
+    let dir = tempfile::tempdir().unwrap();
+    let short = simulate(
+        dir.path(),
+        "short.csv",
+        &["--fault", "0", "--steps", "3000"],
+    );
+    let cal = dir.path().join("short.toml");
+    let out = launcher(&["calibrate", "--from", p(&short), "--out", p(&cal)]);
+    assert!(out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("warning: only 5 independent"));
+    let bad = dir.path().join("bad.toml");
+    std::fs::write(&bad, "source = \"x\"\n").unwrap();
+    let err = fails(&["diagnose", p(&short), "--calibration", p(&bad)]);
+    assert!(err.contains("bad.toml"), "{err}");
+}

@@ -14,6 +14,10 @@ pub struct Args {
     /// Thresholds from the first K samples (the paper's protocol); detection starts at K.
     #[arg(long, default_value_t = 2000)]
     pub baseline_samples: usize,
+    /// Thresholds from this calibration file (`launcher calibrate`) instead of a baseline;
+    /// detection is armed once the first window is full.
+    #[arg(long, conflicts_with = "baseline_samples")]
+    pub calibration: Option<PathBuf>,
     /// Print one JSON object per event (keys: event, k, t, fault, diagnosis, observers, m, threshold).
     #[arg(long)]
     pub json: bool,
@@ -29,13 +33,16 @@ pub fn run(args: Args) -> Result<()> {
     let reader = sensor_csv::CsvReader::new(std::io::BufReader::new(file))
         .with_context(|| format!("{name}: bad header"))?;
     let mut bank = ObserverBank::new(&setup.plant, setup.design.clone());
-    let mut det = Detector::new(
-        &setup.config.detection,
-        ThresholdSource::Baseline {
+    let source = match &args.calibration {
+        Some(p) => ThresholdSource::Fixed {
+            thresholds: crate::calibrate::load(p, &setup.config.detection)?.thresholds(),
+            arm_at: setup.config.detection.window_samples,
+        },
+        None => ThresholdSource::Baseline {
             samples: args.baseline_samples,
         },
-    )
-    .context("--baseline-samples")?;
+    };
+    let mut det = Detector::new(&setup.config.detection, source).context("thresholds")?;
     let stdout = std::io::stdout();
     let mut out = stdout.lock();
     let mut n = 0usize;
@@ -63,16 +70,22 @@ pub fn run(args: Args) -> Result<()> {
         );
     };
     let th: Vec<String> = th.iter().map(|t| format!("{:.4e}", t.threshold)).collect();
+    let from = match &args.calibration {
+        Some(p) => format!("from {}", p.display()),
+        None => format!("from samples 0..{}", args.baseline_samples),
+    };
     eprintln!(
-        "{name}: {n} samples, thresholds from samples 0..{} = [{}], {events} event(s), final state: {}",
-        args.baseline_samples,
+        "{name}: {n} samples, thresholds {from} = [{}], {events} event(s), final state: {}",
         th.join(", "),
         match det.diagnosis() {
             tms_detection::Diagnosis::Healthy => "healthy".to_string(),
             tms_detection::Diagnosis::Isolated(f) => format!("{} isolated", f.name()),
             tms_detection::Diagnosis::NotIsolated(s) => format!(
                 "not isolated, observers {}",
-                s.numbers().map(|o| o.to_string()).collect::<Vec<_>>().join(",")
+                s.numbers()
+                    .map(|o| o.to_string())
+                    .collect::<Vec<_>>()
+                    .join(",")
             ),
         }
     );

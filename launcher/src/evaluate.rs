@@ -10,7 +10,9 @@ fn parse_sweep_fault(s: &str) -> Result<Fault, String> {
 }
 use anyhow::Result;
 use std::path::PathBuf;
-use tms_evaluation::{markdown_table, run_campaign, sweep_table, CampaignResult, Case};
+use tms_evaluation::{
+    markdown_table, run_campaign_with, sweep_table, CampaignResult, Case, ThresholdPolicy,
+};
 use tms_observer::ObserverForm;
 use tms_plant::Fault;
 
@@ -45,6 +47,22 @@ pub struct Args {
     /// Print JSON (an object with runs, seed, observer_form, cases) instead of markdown.
     #[arg(long)]
     pub json: bool,
+    /// Thresholds from this calibration file for every run (instead of each run's own
+    /// 4 s baseline); detection armed from the first full window, so an alarm before the
+    /// fault counts as a false alarm.
+    #[arg(long, conflicts_with = "calibrate_seconds")]
+    pub calibration: Option<PathBuf>,
+    /// Calibrate first on a simulated healthy recording of this many seconds (seed
+    /// --calibration-seed, not one of the runs' seeds), then run with those thresholds.
+    #[arg(long)]
+    pub calibrate_seconds: Option<f64>,
+    /// Seed of the simulated calibration recording.
+    #[arg(long, default_value_t = 1_000_000)]
+    pub calibration_seed: u64,
+    /// With calibrated thresholds: one campaign per kappa, comma-separated (the statistics
+    /// stay, the threshold factor changes).
+    #[arg(long, value_delimiter = ',')]
+    pub kappa: Vec<f64>,
     /// Threads for the runs (default: all cores); the result does not depend on it.
     #[arg(long)]
     pub threads: Option<usize>,
@@ -82,13 +100,62 @@ pub fn run(args: Args) -> Result<()> {
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(args.threads.unwrap_or(0))
         .build()?;
+    let calibrated = args.calibration.is_some() || args.calibrate_seconds.is_some();
+    anyhow::ensure!(
+        args.kappa.is_empty() || calibrated,
+        "--kappa needs calibrated thresholds (--calibration or --calibrate-seconds)"
+    );
     let mut results: Vec<CampaignResult> = Vec::new();
     for form in forms {
         let mut cfg = base.config.clone();
         cfg.observer.form = form;
         let setup = cfg.setup()?;
-        results
-            .push(pool.install(|| run_campaign(&setup, &cases, args.runs, args.seed, args.plain)));
+        let cal = match (&args.calibration, args.calibrate_seconds) {
+            (Some(p), _) => Some(crate::calibrate::load(p, &setup.config.detection)?),
+            (None, Some(secs)) => {
+                anyhow::ensure!(secs > 0.0, "--calibrate-seconds must be > 0");
+                Some(tms_evaluation::calibrate_simulated(
+                    &setup,
+                    secs,
+                    args.calibration_seed,
+                )?)
+            }
+            (None, None) => None,
+        };
+        let campaign = |policy| {
+            pool.install(|| {
+                run_campaign_with(&setup, &cases, args.runs, args.seed, args.plain, policy)
+            })
+        };
+        let Some(cal) = cal else {
+            results.push(campaign(ThresholdPolicy::RunBaseline));
+            continue;
+        };
+        let kappas = if args.kappa.is_empty() {
+            vec![cal.kappa]
+        } else {
+            args.kappa.clone()
+        };
+        for k in kappas {
+            anyhow::ensure!(k.is_finite() && k > 0.0, "--kappa {k} must be > 0");
+            let c = cal.with_kappa(k);
+            if !args.json {
+                eprintln!(
+                    "{} thresholds, kappa {k}: {} ({} samples, {} independent windows): [{}]",
+                    form.name(),
+                    c.source,
+                    c.samples_used,
+                    c.independent_windows,
+                    c.thresholds().map(|t| format!("{t:.4e}")).join(", ")
+                );
+                for w in c.warnings() {
+                    eprintln!("warning: {w}");
+                }
+            }
+            let mut r = campaign(ThresholdPolicy::Fixed(c.thresholds()));
+            r.thresholds = Some(format!("calibrated, kappa {k}"));
+            results.push(r);
+        }
     }
     if args.json {
         let text = if results.len() == 1 {

@@ -1,6 +1,7 @@
 //! `launcher`: the command line of the TMS fault detection and diagnosis service.
 
 mod bench;
+mod calibrate;
 mod common;
 mod design;
 mod diagnose;
@@ -46,6 +47,8 @@ enum Command {
     Diagnose(diagnose::Args),
     /// Monte-Carlo evaluation: the paper's Table 4, magnitude sweeps, plain baseline.
     Evaluate(evaluate::Args),
+    /// Thresholds from a healthy recording, with the statistics they rest on.
+    Calibrate(calibrate::Args),
     /// Time the offline core on this machine (campaign wall time, ns per bank step).
     Bench(bench::Args),
     /// Print the effective configuration (defaults merged with --config) as TOML.
@@ -87,6 +90,7 @@ fn main() -> std::process::ExitCode {
         Command::Simulate(a) => simulate::run(a),
         Command::Diagnose(a) => diagnose::run(a),
         Command::Evaluate(a) => evaluate::run(a),
+        Command::Calibrate(a) => calibrate::run(a),
         Command::Bench(a) => bench::run(a),
         Command::Config(a) => common::load_setup(a.config.as_deref()).map(|s| {
             print!("{}", s.config.to_toml());

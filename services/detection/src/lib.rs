@@ -4,12 +4,14 @@
 //! observer bank into raise/clear [`AlarmEvent`]s; its parts ([`MovingAverage`],
 //! [`Threshold`], [`Persistence`]) are public for offline analysis.
 
+pub mod calibration;
 pub mod detector;
 pub mod moving_average;
 pub mod persistence;
 pub mod record;
 pub mod threshold;
 
+pub use calibration::{Calibration, CalibrationError, ObserverCalibration};
 pub use detector::{AlarmEvent, Detector, DetectorStep, Diagnosis, EventKind, ThresholdSource};
 pub use moving_average::MovingAverage;
 pub use persistence::{Persistence, Transition};

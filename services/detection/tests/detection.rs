@@ -183,3 +183,51 @@ fn bad_detection_config_is_an_error() {
     .unwrap_err();
     assert!(err.to_string().contains("observer 2"));
 }
+
+mod calibration {
+    use tms_detection::{Calibration, CalibrationError, DetectionConfig};
+
+    fn cal(n: usize) -> Result<Calibration, CalibrationError> {
+        let cfg = DetectionConfig {
+            window_samples: 10,
+            ..DetectionConfig::default()
+        };
+        let m: [Vec<f64>; 4] = std::array::from_fn(|j| {
+            (0..n)
+                .map(|i| (j + 1) as f64 + (i % 7) as f64 * 0.01)
+                .collect()
+        });
+        Calibration::from_conditioned(m, &cfg, 10, "test")
+    }
+
+    #[test]
+    fn round_trips_and_warns_when_short() {
+        let c = cal(100).unwrap();
+        assert_eq!(c.independent_windows, 10);
+        assert!(!c.warnings().is_empty(), "10 windows must warn");
+        assert!(cal(1000).unwrap().warnings().is_empty());
+        assert_eq!(Calibration::from_toml(&c.to_toml()).unwrap(), c);
+        assert!(c.with_kappa(5.0).thresholds()[0] < c.thresholds()[0]);
+    }
+
+    #[test]
+    fn too_short_and_bad_files_are_errors() {
+        assert!(matches!(cal(5), Err(CalibrationError::TooShort { .. })));
+        let mut text = cal(100).unwrap().to_toml();
+        text = text.replacen("threshold = ", "threshold = -", 1);
+        let err = Calibration::from_toml(&text).unwrap_err().to_string();
+        assert!(
+            err.contains("observer 1") && err.contains("threshold"),
+            "{err}"
+        );
+        let err = Calibration::from_toml("source = 1")
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("calibration file"), "{err}");
+        let c = cal(100).unwrap();
+        assert!(matches!(
+            c.check_against(&DetectionConfig::default()),
+            Err(CalibrationError::WindowMismatch { cal: 10, cfg: 500 })
+        ));
+    }
+}

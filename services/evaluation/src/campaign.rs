@@ -2,7 +2,7 @@
 //! every case, spread over the cores, aggregated in run order so the result does not
 //! depend on the thread count.
 
-use crate::run::{run_scenario, ObserverRun, RunResult};
+use crate::run::{run_scenario_with, ObserverRun, RunResult, ThresholdPolicy};
 use rayon::prelude::*;
 use serde::Serialize;
 use tms_config::Setup;
@@ -71,6 +71,8 @@ pub struct CaseResult {
     pub runs_with_detection: usize,
     /// Runs in which an observer other than the matching one detected.
     pub runs_with_cross_detection: usize,
+    /// Runs in which an observer raised before the fault (fixed thresholds only).
+    pub runs_with_early_alarm: usize,
     pub plain: Option<ObserverStats>,
 }
 
@@ -81,16 +83,18 @@ pub struct CampaignResult {
     pub observer_form: &'static str,
     pub t_s: f64,
     pub k_inj: usize,
+    /// None: each run's own baseline k < k_inj; otherwise how they were calibrated.
+    pub thresholds: Option<String>,
     pub cases: Vec<CaseResult>,
 }
 
 impl CampaignResult {
-    /// Fault-free runs with any detection.
+    /// Fault-free runs with any detection, before or after k_inj.
     pub fn false_alarms(&self) -> Option<usize> {
         self.cases
             .iter()
             .find(|c| c.fault == 0)
-            .map(|c| c.runs_with_detection)
+            .map(|c| c.runs_with_detection.max(c.runs_with_early_alarm))
     }
 }
 
@@ -135,6 +139,25 @@ pub fn run_campaign(
     seed: u64,
     with_plain: bool,
 ) -> CampaignResult {
+    run_campaign_with(
+        setup,
+        cases,
+        runs,
+        seed,
+        with_plain,
+        ThresholdPolicy::RunBaseline,
+    )
+}
+
+/// [`run_campaign`] with a choice of thresholds.
+pub fn run_campaign_with(
+    setup: &Setup,
+    cases: &[Case],
+    runs: usize,
+    seed: u64,
+    with_plain: bool,
+    policy: ThresholdPolicy,
+) -> CampaignResult {
     let jobs: Vec<(usize, usize)> = (0..cases.len())
         .flat_map(|c| (0..runs).map(move |r| (c, r)))
         .collect();
@@ -142,11 +165,12 @@ pub fn run_campaign(
         .par_iter()
         .map(|&(c, r)| {
             let case = cases[c];
-            run_scenario(
+            run_scenario_with(
                 setup,
                 case.fault.map(|f| (f, case.magnitude)),
                 seed.wrapping_add(r as u64),
                 with_plain,
+                policy,
             )
         })
         .collect();
@@ -187,6 +211,10 @@ pub fn aggregate(
                     .iter()
                     .filter(|r| (0..4).any(|j| Some(j) != own && detects(r, j)))
                     .count(),
+                runs_with_early_alarm: rs
+                    .iter()
+                    .filter(|r| r.observers.iter().any(|o| o.raised_before_inj))
+                    .count(),
                 plain: (!plain.is_empty()).then(|| stats(0, &plain, k_inj, t_s)),
             }
         })
@@ -197,6 +225,7 @@ pub fn aggregate(
         observer_form: setup.design.form.name(),
         t_s,
         k_inj,
+        thresholds: None,
         cases,
     }
 }

@@ -4,10 +4,14 @@
 //! with the same library code the live pipeline uses; a campaign is many such runs,
 //! deterministic given its seed whatever the number of threads.
 
+pub mod calibrate;
 pub mod campaign;
 pub mod report;
 pub mod run;
 
-pub use campaign::{aggregate, run_campaign, CampaignResult, Case, CaseResult, ObserverStats};
+pub use calibrate::{calibrate, calibrate_simulated};
+pub use campaign::{
+    aggregate, run_campaign, run_campaign_with, CampaignResult, Case, CaseResult, ObserverStats,
+};
 pub use report::{markdown_table, sweep_table};
-pub use run::{run_scenario, ObserverRun, RunResult};
+pub use run::{run_scenario, run_scenario_with, ObserverRun, RunResult, ThresholdPolicy};

@@ -28,7 +28,13 @@ pub fn markdown_table(results: &[CampaignResult]) -> String {
     let Some(first) = results.first() else {
         return out;
     };
-    let forms: Vec<&str> = results.iter().map(|r| r.observer_form).collect();
+    let forms: Vec<String> = results
+        .iter()
+        .map(|r| match &r.thresholds {
+            Some(t) => format!("{} ({t})", r.observer_form),
+            None => r.observer_form.to_string(),
+        })
+        .collect();
     let _ = writeln!(
         out,
         "Table 4: R = {} runs per case, seeds {}..{}, fault at k_inj = {} ({} s); observer form{}: {}",
@@ -105,10 +111,11 @@ pub fn markdown_table(results: &[CampaignResult]) -> String {
         }
     }
     let _ = writeln!(out);
-    for r in results {
+    for (r, form) in results.iter().zip(&forms) {
         let fa = r
             .false_alarms()
             .map_or("not run".to_string(), |n| format!("{n} of {} runs", r.runs));
+        let early: usize = r.cases.iter().map(|c| c.runs_with_early_alarm).sum();
         let cross: Vec<String> = r
             .cases
             .iter()
@@ -122,8 +129,7 @@ pub fn markdown_table(results: &[CampaignResult]) -> String {
             .collect();
         let _ = writeln!(
             out,
-            "- {}: false alarms (fault-free runs with any detection): {fa}; runs with a cross-detection: {}",
-            r.observer_form,
+            "- {form}: false alarms (fault-free runs with any detection): {fa}; runs with a cross-detection: {}; runs with an alarm before the fault: {early}",
             if cross.is_empty() {
                 "-".to_string()
             } else {

@@ -5,11 +5,22 @@ use tms_detection::{Detector, MovingAverage, Persistence, Threshold, ThresholdSo
 use tms_observer::{ObserverBank, PlainObserver};
 use tms_plant::{FaultInjection, Simulation};
 
+/// Where a run's thresholds come from.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum ThresholdPolicy {
+    /// The paper's protocol: each run's own samples k < k_inj.
+    RunBaseline,
+    /// Calibrated beforehand; detection armed once the first window is full (k >= M).
+    Fixed([f64; 4]),
+}
+
 /// What one observer did in one run.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ObserverRun {
     /// First k >= k_inj completing the persistence rule.
     pub k_detect: Option<usize>,
+    /// The observer raised before k_inj (possible with fixed thresholds only): a false alarm.
+    pub raised_before_inj: bool,
     /// max_{k >= k_inj} m_k / TH.
     pub max_over_threshold: f64,
     pub threshold: f64,
@@ -33,6 +44,17 @@ pub fn run_scenario(
     seed: u64,
     with_plain: bool,
 ) -> RunResult {
+    run_scenario_with(setup, fault, seed, with_plain, ThresholdPolicy::RunBaseline)
+}
+
+/// [`run_scenario`] with a choice of thresholds.
+pub fn run_scenario_with(
+    setup: &Setup,
+    fault: Option<(tms_plant::Fault, f64)>,
+    seed: u64,
+    with_plain: bool,
+    policy: ThresholdPolicy,
+) -> RunResult {
     let cfg = &setup.config;
     let k_inj = cfg.scenario.k_inj;
     let inj = fault.map(|(fault, magnitude)| FaultInjection {
@@ -41,13 +63,20 @@ pub fn run_scenario(
         k_inj,
     });
     let mut bank = ObserverBank::new(&setup.plant, setup.design.clone());
-    let Ok(mut det) = Detector::new(&cfg.detection, ThresholdSource::Baseline { samples: k_inj })
-    else {
-        unreachable!("detection config validated by Config::setup");
+    let source = match policy {
+        ThresholdPolicy::RunBaseline => ThresholdSource::Baseline { samples: k_inj },
+        ThresholdPolicy::Fixed(thresholds) => ThresholdSource::Fixed {
+            thresholds,
+            arm_at: cfg.detection.window_samples,
+        },
+    };
+    let Ok(mut det) = Detector::new(&cfg.detection, source) else {
+        unreachable!("detection config validated by Config::setup, thresholds by the calibration");
     };
     let mut plain = with_plain.then(|| PlainRun::new(setup, k_inj));
     let mut obs = [ObserverRun {
         k_detect: None,
+        raised_before_inj: false,
         max_over_threshold: 0.0,
         threshold: f64::NAN,
     }; 4];
@@ -62,6 +91,10 @@ pub fn run_scenario(
             continue;
         }
         for j in 0..4 {
+            if meas.k < k_inj {
+                obs[j].raised_before_inj |= s.raised[j];
+                continue;
+            }
             max_m[j] = max_m[j].max(s.m[j]);
             if s.raised[j] && obs[j].k_detect.is_none() {
                 obs[j].k_detect = Some(meas.k);
@@ -107,6 +140,7 @@ impl PlainRun {
             persistence: Persistence::new(d.persistence_samples, d.clear_samples()),
             result: ObserverRun {
                 k_detect: None,
+                raised_before_inj: false,
                 max_over_threshold: 0.0,
                 threshold: f64::NAN,
             },

@@ -97,3 +97,22 @@ fn plain_observer_detects_with_one_residual_that_cannot_isolate() {
     assert_eq!(plain.detected_pct, 100.0);
     assert_eq!(r.cases[1].plain.unwrap().detected_pct, 0.0);
 }
+
+/// Thresholds calibrated on a 60 s healthy recording of another seed: every fault
+/// isolated, no false alarm, no alarm before the fault (reduced R; the full study is
+/// `launcher evaluate --runs 500 --calibrate-seconds 60 --kappa 15,8,6`).
+#[test]
+fn calibrated_thresholds_isolate_every_fault_without_false_alarms() {
+    let setup = Config::default().setup().unwrap();
+    let cal = tms_evaluation::calibrate_simulated(&setup, 60.0, 1_000_000).unwrap();
+    assert_eq!(cal.independent_windows, 59);
+    assert!(cal.warnings().is_empty());
+    let policy = tms_evaluation::ThresholdPolicy::Fixed(cal.thresholds());
+    let r = tms_evaluation::run_campaign_with(&setup, &Case::table4(), 5, 1, false, policy);
+    assert_eq!(r.false_alarms(), Some(0));
+    for case in r.cases.iter().filter(|c| c.fault != 0) {
+        assert_eq!(case.runs_with_early_alarm, 0);
+        assert_eq!(case.runs_with_cross_detection, 0);
+        assert_eq!(case.per_observer[case.fault - 1].detected_pct, 100.0);
+    }
+}

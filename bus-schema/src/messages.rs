@@ -101,10 +101,12 @@ pub mod role {
     pub const SOURCE: u32 = 1;
     pub const WORKER: u32 = 2;
     pub const AGGREGATOR: u32 = 3;
+    pub const INGEST: u32 = 4;
 
     pub fn name(role: u32) -> &'static str {
         match role {
             SOURCE => "source",
+            INGEST => "ingest",
             WORKER => "uio-worker",
             AGGREGATOR => "aggregator",
             _ => "unknown",
@@ -161,4 +163,18 @@ pub struct ProcessStatus {
     pub max_rss_kib: u64,
     /// Since the process started [ns].
     pub uptime_ns: u64,
+    /// Gaps in the input stream (each one or more missing samples).
+    pub gaps: u64,
+    /// Input lines rejected, by reason: see [`REJECT_REASONS`].
+    pub rejected: [u64; 6],
 }
+
+/// The reasons of `ProcessStatus::rejected`, in order.
+pub const REJECT_REASONS: [&str; 6] = [
+    "malformed",
+    "not_a_number",
+    "non_finite",
+    "out_of_range",
+    "repeated_time",
+    "backwards_time",
+];

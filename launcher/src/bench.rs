@@ -83,6 +83,8 @@ fn pipeline_spec(setup: &Setup, name: &str, steps: usize, speed: &str) -> Spec {
         speed: speed.into(),
         baseline_samples: 2000,
         alarm_log: None,
+        feed: None,
+        calibration: None,
         source_text: format!("bench: {steps} samples at {speed}"),
     }
 }

@@ -47,12 +47,24 @@ pub fn run(args: Args) -> Result<()> {
     let mut out = stdout.lock();
     let mut n = 0usize;
     let mut events = 0usize;
+    let mut seqs = sensor_csv::Sequencer::new(setup.plant.p.t_s);
+    let mut gaps = 0usize;
     for row in reader {
         // Events already printed stay printed: a bad row ends the run with an error.
         let m = row.with_context(|| format!("{name}: rejected after {n} good samples"))?;
+        let (seq, missing) = seqs
+            .place_strict(m.t_s)
+            .map_err(anyhow::Error::msg)
+            .with_context(|| format!("{name}: data row {}", m.k + 1))?;
         n += 1;
+        if missing > 0 {
+            // Across a gap the observers restart and the detector re-arms after a window
+            // (the live pipeline does the same).
+            gaps += 1;
+            bank.reset();
+        }
         let r = bank.step(&m.y, &m.u);
-        if let Some(e) = det.step(&r.r).event {
+        if let Some(e) = det.step_seq(seq, &r.r).event {
             events += 1;
             let rec = AlarmRecord::new(&e, m.t_s);
             if args.json {
@@ -75,7 +87,7 @@ pub fn run(args: Args) -> Result<()> {
         None => format!("from samples 0..{}", args.baseline_samples),
     };
     eprintln!(
-        "{name}: {n} samples, thresholds {from} = [{}], {events} event(s), final state: {}",
+        "{name}: {n} samples, {gaps} gap(s), thresholds {from} = [{}], {events} event(s), final state: {}",
         th.join(", "),
         match det.diagnosis() {
             tms_detection::Diagnosis::Healthy => "healthy".to_string(),

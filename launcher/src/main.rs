@@ -58,6 +58,7 @@ enum Command {
 #[derive(Subcommand, Debug)]
 enum Service {
     Source(tms_replay::Args),
+    Ingest(tms_ingest::Args),
     Worker(tms_uio_worker::Args),
     Aggregator(tms_aggregator::Args),
 }
@@ -84,6 +85,7 @@ fn main() -> std::process::ExitCode {
         Command::Status(a) => start::status(a),
         Command::Stop(a) => start::stop(a),
         Command::Service(Service::Source(a)) => tms_replay::run(a),
+        Command::Service(Service::Ingest(a)) => tms_ingest::run(a),
         Command::Service(Service::Worker(a)) => tms_uio_worker::run(a),
         Command::Service(Service::Aggregator(a)) => tms_aggregator::run(a),
         Command::Design(a) => design::run(a),

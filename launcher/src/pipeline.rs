@@ -28,6 +28,10 @@ pub struct Spec {
     pub speed: String,
     pub baseline_samples: usize,
     pub alarm_log: Option<PathBuf>,
+    /// A live feed for the ingest process instead of replay.
+    pub feed: Option<String>,
+    /// Calibrated thresholds instead of the baseline.
+    pub calibration: Option<PathBuf>,
     /// A human description of the source, for the banner and `status`.
     pub source_text: String,
 }
@@ -109,6 +113,35 @@ pub fn clean_stale(name: &str) -> Result<()> {
     Ok(())
 }
 
+fn replay_args(spec: &Spec, cfg: &str) -> Vec<String> {
+    let mut src = vec![
+        "source".to_string(),
+        "--name".into(),
+        spec.name.clone(),
+        "--config".into(),
+        cfg.to_string(),
+        "--speed".into(),
+        spec.speed.clone(),
+        "--seed".into(),
+        spec.seed.to_string(),
+        "--fault".into(),
+        spec.fault.clone(),
+    ];
+    if let Some(m) = spec.magnitude {
+        src.push("--magnitude".into());
+        src.push(m.to_string());
+    }
+    if let Some(k) = spec.inject_k {
+        src.push("--inject".into());
+        src.push(k.to_string());
+    }
+    if let Some(n) = spec.steps {
+        src.push("--steps".into());
+        src.push(n.to_string());
+    }
+    src
+}
+
 /// Runs the pipeline to its end (replay done and drained), or until SIGINT/SIGTERM.
 /// `on_event` sees every alarm event as it comes. `extra_status` lists process names
 /// whose last heartbeats the outcome should carry (for `bench`).
@@ -170,6 +203,10 @@ pub fn run(
         agg.push("--summary".into());
         agg.push(s.to_string_lossy().to_string());
     }
+    if let Some(c) = &spec.calibration {
+        agg.push("--calibration".into());
+        agg.push(c.to_string_lossy().to_string());
+    }
     commands.push(("aggregator".into(), agg));
     for j in 1..=4 {
         commands.push((
@@ -185,34 +222,24 @@ pub fn run(
             ],
         ));
     }
-    let mut src = vec![
-        "source".to_string(),
-        "--name".into(),
-        spec.name.clone(),
-        "--config".into(),
-        cfg.clone(),
-        "--speed".into(),
-        spec.speed.clone(),
-        "--seed".into(),
-        spec.seed.to_string(),
-        "--fault".into(),
-        spec.fault.clone(),
-    ];
-    if let Some(i) = &spec.input {
-        src.push("--input".into());
-        src.push(i.to_string_lossy().to_string());
-    }
-    if let Some(m) = spec.magnitude {
-        src.push("--magnitude".into());
-        src.push(m.to_string());
-    }
-    if let Some(k) = spec.inject_k {
-        src.push("--inject".into());
-        src.push(k.to_string());
-    }
-    if let Some(n) = spec.steps {
-        src.push("--steps".into());
-        src.push(n.to_string());
+    let mut src = if let Some(feed) = &spec.feed {
+        vec![
+            "ingest".to_string(),
+            "--name".into(),
+            spec.name.clone(),
+            "--config".into(),
+            cfg.clone(),
+            "--feed".into(),
+            feed.clone(),
+        ]
+    } else {
+        replay_args(spec, &cfg)
+    };
+    if spec.feed.is_none() {
+        if let Some(i) = &spec.input {
+            src.push("--input".into());
+            src.push(i.to_string_lossy().to_string());
+        }
     }
     commands.push(("source".into(), src));
 
@@ -221,10 +248,21 @@ pub fn run(
         let log = dir.join("logs").join(format!("{name}.log"));
         let log_file = std::fs::File::create(&log)
             .with_context(|| format!("cannot create {}", log.display()))?;
+        // An ingest of stdin reads the launcher's own standard input.
+        let stdin = if name == "source"
+            && spec
+                .feed
+                .as_deref()
+                .is_some_and(|f| f == "stdin" || f == "-")
+        {
+            Stdio::inherit()
+        } else {
+            Stdio::null()
+        };
         let spawned = Command::new(&exe)
             .arg("service")
             .args(&args)
-            .stdin(Stdio::null())
+            .stdin(stdin)
             .stdout(Stdio::null())
             .stderr(log_file)
             .spawn();

@@ -42,6 +42,18 @@ pub struct StartArgs {
     /// Replay this canonical CSV instead of simulating the plant.
     #[arg(long, conflicts_with_all = ["fault", "magnitude", "inject_at", "steps", "seed"])]
     pub input: Option<PathBuf>,
+    /// Where the samples come from: replay (the plant or --input) or ingest (a live
+    /// feed, --feed or [ingest] feed) [default: [pipeline] source].
+    #[arg(long, value_enum)]
+    pub source: Option<SourceChoice>,
+    /// A live feed for the ingest process: stdin, file:PATH, udp://HOST:PORT,
+    /// tcp://HOST:PORT; columns and units from the config's [ingest] section.
+    #[arg(long, conflicts_with_all = ["input", "fault", "magnitude", "inject_at", "steps", "seed", "speed"])]
+    pub feed: Option<String>,
+    /// Thresholds from a calibration file (`launcher calibrate`) instead of the first
+    /// --baseline-samples of the stream.
+    #[arg(long, conflicts_with = "baseline_samples")]
+    pub calibration: Option<PathBuf>,
     /// Thresholds from the first K samples of the stream; detection starts at K [default: 2000].
     #[arg(long)]
     pub baseline_samples: Option<usize>,
@@ -60,10 +72,35 @@ pub struct StartArgs {
     pub detach: bool,
 }
 
+#[derive(clap::ValueEnum, Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SourceChoice {
+    Replay,
+    Ingest,
+}
+
 impl StartArgs {
     pub fn spec(&self) -> Result<Spec> {
         let setup = load_setup(self.config.as_deref())?;
         let pc = &setup.config.pipeline;
+        let ingest = self.source == Some(SourceChoice::Ingest)
+            || self.feed.is_some()
+            || (self.source.is_none()
+                && self.input.is_none()
+                && self.fault.is_none()
+                && pc.source == SourceKind::Ingest);
+        let feed = if ingest {
+            let f = self.feed.clone().or_else(|| setup.config.ingest.feed.clone()).context(
+                "the ingest source needs a feed: --feed stdin|file:PATH|udp://HOST:PORT|tcp://HOST:PORT, or [ingest] feed",
+            )?;
+            tms_ingest::Feed::parse(&f, setup.config.ingest.follow)?;
+            Some(f)
+        } else {
+            None
+        };
+        let calibration = self.calibration.clone().or_else(|| pc.calibration.clone());
+        if let Some(c) = &calibration {
+            crate::calibrate::load(c, &setup.config.detection)?;
+        }
         let name = self.name.clone().unwrap_or_else(|| pc.name.clone());
         tms_bus_schema::validate_pipeline_name(&name).map_err(anyhow::Error::msg)?;
         let speed = self.speed.clone().unwrap_or_else(|| pc.speed.clone());
@@ -77,10 +114,10 @@ impl StartArgs {
             (Some(i), _) => Some(i.clone()),
             (None, Some(_)) => None,
             (None, None) => match pc.source {
-                SourceKind::Csv => Some(pc.input.clone().context(
+                SourceKind::Csv if !ingest => Some(pc.input.clone().context(
                     "[pipeline] source = \"csv\" needs `input`, the CSV file to replay",
                 )?),
-                SourceKind::Plant => None,
+                _ => None,
             },
         };
         let fault = match (&input, self.fault) {
@@ -109,7 +146,10 @@ impl StartArgs {
         };
         let seed = self.seed.unwrap_or(pc.seed);
         let k_inj = inject_k.unwrap_or(setup.config.scenario.k_inj);
+        let fault = if ingest { None } else { fault };
+        let magnitude = if ingest { None } else { magnitude };
         let source_text = match (&input, fault) {
+            _ if ingest => format!("ingest of feed {}", feed.as_deref().unwrap_or("?")),
             (Some(p), _) => format!("replay of {}", p.display()),
             (None, None) => format!("simulated plant, reference scenario, no fault, seed {seed}"),
             (None, Some(f)) => format!(
@@ -135,6 +175,8 @@ impl StartArgs {
             speed,
             baseline_samples: self.baseline_samples.unwrap_or(pc.baseline_samples),
             alarm_log: self.alarm_log.clone().or_else(|| pc.alarm_log.clone()),
+            feed,
+            calibration: calibration.map(|p| std::fs::canonicalize(&p).unwrap_or(p)),
             source_text,
         })
     }
@@ -157,9 +199,21 @@ pub fn start(args: StartArgs) -> Result<()> {
         return detach(&args, &spec);
     }
     let shutdown = Shutdown::install()?;
+    let pace = if spec.feed.is_some() {
+        String::new()
+    } else {
+        format!(" at speed {}", spec.speed)
+    };
+    let thresholds = match &spec.calibration {
+        Some(c) => format!("thresholds from {}", c.display()),
+        None => format!(
+            "thresholds from the first {} samples",
+            spec.baseline_samples
+        ),
+    };
     eprintln!(
-        "pipeline `{}`: {} at speed {}; 4 UIO workers; aggregator (thresholds from the first {} samples). Ctrl-C stops.",
-        spec.name, spec.source_text, spec.speed, spec.baseline_samples
+        "pipeline `{}`: {}{pace}; 4 UIO workers; aggregator ({thresholds}). Ctrl-C stops.",
+        spec.name, spec.source_text
     );
     let summary = rundir::dir(&spec.name).join("summary.json");
     let _ = std::fs::remove_file(&summary);
@@ -171,9 +225,26 @@ pub fn start(args: StartArgs) -> Result<()> {
     }
     if let Some(s) = outcome.summary {
         eprintln!(
-            "replay done: {} samples, {} lost, {} event(s); decision latency p50 {} us",
+            "stream done: {} samples decided, {} missing, {} event(s); decision latency p50 {} us",
             s["samples"], s["lost"], s["events"], s["latency_us"]["p50"]
         );
+    }
+    if let Some((_, st)) = outcome.statuses.iter().find(|(n, _)| n == "source") {
+        if st.role == tms_bus_schema::role::INGEST {
+            let reasons: Vec<String> = tms_bus_schema::REJECT_REASONS
+                .iter()
+                .zip(st.rejected)
+                .map(|(r, n)| format!("{r} {n}"))
+                .collect();
+            eprintln!(
+                "ingest: {} lines, {} samples published, rejected: {}; {} gap(s), {} missing samples",
+                st.samples_in,
+                st.samples_out,
+                reasons.join(", "),
+                st.gaps,
+                st.lost
+            );
+        }
     }
     Ok(())
 }

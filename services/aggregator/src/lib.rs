@@ -39,6 +39,10 @@ pub struct Args {
     /// that prints the events counts as one).
     #[arg(long, default_value_t = 0)]
     pub alarm_subscribers: usize,
+    /// Thresholds from this calibration file instead of the baseline; detection armed
+    /// once the first window is full.
+    #[arg(long)]
+    pub calibration: Option<PathBuf>,
     /// Write a JSON summary (counters, thresholds, latency percentiles) here at the end.
     #[arg(long)]
     pub summary: Option<PathBuf>,
@@ -105,12 +109,23 @@ pub struct Summary {
 pub fn run(args: Args) -> Result<()> {
     let shutdown = Shutdown::install()?;
     let setup = Config::load(args.config.as_deref())?;
-    let mut detector = Detector::new(
-        &setup.config.detection,
-        ThresholdSource::Baseline {
+    let source = match &args.calibration {
+        Some(p) => {
+            let text = std::fs::read_to_string(p)
+                .with_context(|| format!("cannot read calibration {}", p.display()))?;
+            let cal = tms_detection::Calibration::from_toml(&text)
+                .with_context(|| format!("in {}", p.display()))?;
+            cal.check_against(&setup.config.detection)?;
+            ThresholdSource::Fixed {
+                thresholds: cal.thresholds(),
+                arm_at: setup.config.detection.window_samples,
+            }
+        }
+        None => ThresholdSource::Baseline {
             samples: args.baseline_samples,
         },
-    )?;
+    };
+    let mut detector = Detector::new(&setup.config.detection, source)?;
     if let Some(dir) = args.alarm_log.parent() {
         std::fs::create_dir_all(dir).ok();
     }
@@ -223,11 +238,14 @@ pub fn run(args: Args) -> Result<()> {
                     q.pop_front();
                 }
                 if lowest > next_seq {
+                    // A gap in the feed (all four skip it): the detector restarts its
+                    // windows and re-arms after one (`Detector::step_seq`).
                     lost += lowest - next_seq;
+                    hb.status.gaps += 1;
                 }
                 next_seq = lowest + 1;
                 let r = heads.map(|h| h.r);
-                let step = detector.step(&r);
+                let step = detector.step_seq(lowest, &r);
                 processed += 1;
                 let now = monotonic_ns();
                 let _ = hist.record(now.saturating_sub(heads[0].t_pub_ns).max(1000) / 1000);

@@ -29,6 +29,33 @@ pub struct Config {
     pub detection: DetectionConfig,
     pub scenario: ScenarioConfig,
     pub pipeline: PipelineConfig,
+    pub ingest: IngestConfig,
+}
+
+/// Where the ingest process takes a sample's time from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum TimestampSource {
+    /// The feed's time column: gaps, repeats and time going backwards are detected.
+    #[default]
+    Feed,
+    /// The arrival time: every accepted line is the next sample (no gap detection).
+    Arrival,
+}
+
+/// A real sensor feed (`source = "ingest"`): where it comes from and how to read it.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct IngestConfig {
+    /// `stdin`, `file:PATH`, `udp://HOST:PORT` or `tcp://HOST:PORT` (ingest listens).
+    pub feed: Option<String>,
+    /// With `file:`: keep reading as the file grows, like `tail -f`.
+    pub follow: bool,
+    pub timestamp: TimestampSource,
+    /// End the stream after this many seconds without data (UDP/TCP/follow); none: never.
+    pub end_after_idle_s: Option<f64>,
+    /// Column names, units and plausible ranges of the feed (default: canonical CSV).
+    pub format: sensor_csv::FeedFormat,
 }
 
 /// Where the live pipeline's samples come from.
@@ -40,6 +67,8 @@ pub enum SourceKind {
     Plant,
     /// A canonical-CSV recording (`input`).
     Csv,
+    /// A live feed read by the ingest process (`[ingest] feed`).
+    Ingest,
 }
 
 /// `launcher start` settings; each is overridden by the command-line flag of the same name.
@@ -67,6 +96,9 @@ pub struct PipelineConfig {
     pub baseline_samples: usize,
     /// Alarm log (JSON lines); default: <run dir>/alarms.jsonl; relative to the config file.
     pub alarm_log: Option<std::path::PathBuf>,
+    /// Thresholds from this calibration file (`launcher calibrate`) instead of the
+    /// baseline; relative to the config file.
+    pub calibration: Option<std::path::PathBuf>,
 }
 
 impl Default for PipelineConfig {
@@ -83,6 +115,7 @@ impl Default for PipelineConfig {
             steps: None,
             baseline_samples: 2000,
             alarm_log: None,
+            calibration: None,
         }
     }
 }

@@ -95,6 +95,8 @@ pub struct Detector {
     persistence: [Persistence; 4],
     active: ObserverSet,
     k: u64,
+    /// After a gap the windows refill before anyone votes again: armed from this sample.
+    rearm_at: u64,
 }
 
 impl Detector {
@@ -135,6 +137,7 @@ impl Detector {
             thresholds,
             active: ObserverSet::EMPTY,
             k: 0,
+            rearm_at: 0,
         })
     }
 
@@ -167,8 +170,24 @@ impl Detector {
     /// Consumes the residuals r_{j,k} of the next sample.
     #[inline]
     pub fn step(&mut self, r: &[f64; 4]) -> DetectorStep {
-        let k = self.k;
-        self.k += 1;
+        self.step_seq(self.k, r)
+    }
+
+    /// Consumes the residuals of sample `seq` (a sequence number on the nominal sample
+    /// grid). A jump over missing samples is a gap: the moving averages restart empty and
+    /// nobody votes until a whole window has refilled (`window_samples`); alarms already
+    /// raised hold their state through it. The observers must be restarted too
+    /// (`ObserverBank::reset`): a one-step residual across a gap is meaningless.
+    #[inline]
+    pub fn step_seq(&mut self, seq: u64, r: &[f64; 4]) -> DetectorStep {
+        if seq > self.k {
+            for ma in &mut self.ma {
+                ma.reset();
+            }
+            self.rearm_at = seq + self.cfg.window_samples as u64;
+        }
+        let k = seq.max(self.k);
+        self.k = k + 1;
         let mut m = [0.0; 4];
         for j in 0..4 {
             m[j] = self.ma[j].push(r[j].abs());
@@ -182,11 +201,15 @@ impl Detector {
             event: None,
         };
         if let ThresholdSource::Baseline { samples } = self.source {
-            if (k as usize) < samples {
-                for j in 0..4 {
-                    self.baseline[j].push(m[j]);
+            if self.thresholds.is_none() {
+                let in_baseline = (k as usize) < samples;
+                if in_baseline {
+                    for j in 0..4 {
+                        self.baseline[j].push(m[j]);
+                    }
                 }
-                if k as usize + 1 == samples {
+                // The baseline ends at sample K, or earlier if a gap jumped over K.
+                if (!in_baseline || k as usize + 1 == samples) && !self.baseline[0].is_empty() {
                     let cfg = &self.cfg;
                     let b = &mut self.baseline;
                     self.thresholds = Some(std::array::from_fn(|j| {
@@ -194,13 +217,15 @@ impl Detector {
                     }));
                     self.baseline = std::array::from_fn(|_| Vec::new());
                 }
-                return out;
+                if in_baseline {
+                    return out;
+                }
             }
         }
         let Some(th) = self.thresholds.as_ref() else {
             return out;
         };
-        if k < self.arm_at() {
+        if k < self.arm_at() || k < self.rearm_at {
             return out;
         }
         out.armed = true;

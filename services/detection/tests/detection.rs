@@ -231,3 +231,36 @@ mod calibration {
         ));
     }
 }
+
+#[test]
+fn a_gap_restarts_the_windows_and_suspends_voting_for_a_window() {
+    let c = DetectionConfig {
+        window_samples: 4,
+        persistence_samples: 2,
+        ..DetectionConfig::default()
+    };
+    let mut d = Detector::new(
+        &c,
+        ThresholdSource::Fixed {
+            thresholds: [1.0; 4],
+            arm_at: 0,
+        },
+    )
+    .unwrap();
+    for k in 0..10 {
+        d.step_seq(k, &[0.1; 4]);
+    }
+    // Samples 10..19 missing; the first after the gap is 20. Large residuals right
+    // after the gap do not vote until the window has refilled (k >= 24).
+    for k in 20..24 {
+        let s = d.step_seq(k, &[5.0; 4]);
+        assert!(!s.armed && s.event.is_none(), "k {k}");
+        if k == 20 {
+            assert_eq!(s.m, [5.0; 4], "the window restarted empty");
+        }
+    }
+    let s = d.step_seq(24, &[5.0; 4]);
+    assert!(s.armed && s.event.is_none());
+    let e = d.step_seq(25, &[5.0; 4]).event.unwrap();
+    assert_eq!(e.k, 25);
+}

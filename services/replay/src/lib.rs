@@ -176,6 +176,8 @@ pub fn run(args: Args) -> Result<()> {
     let start_ns = monotonic_ns();
     let mut first_t: Option<f64> = None;
     let mut seq: u64 = 0;
+    let mut sent: u64 = 0;
+    let mut sequencer = sensor_csv::Sequencer::new(config.plant.t_s);
     let mut failure = None;
     loop {
         if shutdown.requested() {
@@ -186,6 +188,15 @@ pub fn run(args: Args) -> Result<()> {
             Some(Ok(m)) => m,
             Some(Err(e)) => {
                 failure = Some(e);
+                break;
+            }
+        };
+        // Sequence numbers from the timestamps, as `diagnose` numbers them: a gap in a
+        // recording reaches the workers as a jump.
+        let seq_here = match sequencer.place_strict(m.t_s) {
+            Ok((s, _)) => s,
+            Err(e) => {
+                failure = Some(anyhow::anyhow!("sample {}: {e}", m.k));
                 break;
             }
         };
@@ -204,15 +215,20 @@ pub fn run(args: Args) -> Result<()> {
             }
         }
         // Flow control: sleep on the credit event while the window is full.
-        while seq - credits.processed.unwrap_or(0) >= qos::CREDIT_WINDOW {
+        while sent.saturating_sub(credits.processed.unwrap_or(0)) >= qos::CREDIT_WINDOW {
             if shutdown.requested() {
                 break;
             }
             bus::notify(&notifier);
             credits.wait(Duration::from_millis(qos::POLL_MS))?;
-            hb.status.lag = seq - credits.processed.unwrap_or(0);
+            hb.status.lag = sent.saturating_sub(credits.processed.unwrap_or(0));
             hb.tick();
         }
+        if seq_here > seq {
+            hb.status.gaps += 1;
+            hb.status.lost += seq_here - seq;
+        }
+        seq = seq_here;
         let s = SensorSample {
             seq,
             t_s: m.t_s,
@@ -227,13 +243,14 @@ pub fn run(args: Args) -> Result<()> {
             hb.status.lost += 1;
         }
         seq += 1;
-        hb.status.samples_in = seq;
-        hb.status.samples_out = seq;
+        sent += 1;
+        hb.status.samples_in = sent;
+        hb.status.samples_out = sent;
         hb.status.last_seq = seq - 1;
-        if pace.is_some() || seq.is_multiple_of(qos::NOTIFY_EVERY) {
+        if pace.is_some() || sent.is_multiple_of(qos::NOTIFY_EVERY) {
             bus::notify(&notifier);
             credits.drain()?;
-            hb.status.lag = seq - credits.processed.unwrap_or(0);
+            hb.status.lag = sent.saturating_sub(credits.processed.unwrap_or(0));
             hb.tick();
         }
     }
@@ -249,7 +266,7 @@ pub fn run(args: Args) -> Result<()> {
     )?;
     bus::notify(&notifier);
     let mut idle_ms = 0;
-    while credits.processed.unwrap_or(0) < seq && !shutdown.requested() && idle_ms < 10_000 {
+    while credits.processed.unwrap_or(0) < sent && !shutdown.requested() && idle_ms < 10_000 {
         let before = credits.processed;
         credits.wait(Duration::from_millis(qos::POLL_MS))?;
         idle_ms = if credits.processed == before {
@@ -259,7 +276,7 @@ pub fn run(args: Args) -> Result<()> {
         };
         hb.tick();
     }
-    hb.status.lag = seq - credits.processed.unwrap_or(0).min(seq);
+    hb.status.lag = sent.saturating_sub(credits.processed.unwrap_or(0));
     match failure {
         Some(e) => {
             hb.set_state(state::FAILED);
@@ -267,9 +284,9 @@ pub fn run(args: Args) -> Result<()> {
         }
         None => {
             hb.set_state(state::DONE);
-            if credits.processed.unwrap_or(0) < seq && !shutdown.requested() {
+            if credits.processed.unwrap_or(0) < sent && !shutdown.requested() {
                 bail!(
-                    "the aggregator stopped processing at sample {:?} of {seq}",
+                    "the aggregator processed {:?} of {sent} samples, then stopped",
                     credits.processed
                 );
             }

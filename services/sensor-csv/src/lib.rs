@@ -6,6 +6,12 @@
 //! ignored. Values are written in Rust's shortest round-trip form, so a simulated feed
 //! read back is bit-identical to the one in memory.
 
+pub mod mapping;
+
+pub use mapping::{
+    ColumnSource, FeedFormat, FormatError, LineParser, Placement, RowError, Sequencer, Unit,
+};
+
 use std::io::{Read, Write};
 use tms_plant::{Measurement, Vector2, Vector6};
 

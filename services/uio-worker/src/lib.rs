@@ -134,8 +134,13 @@ pub fn run(args: Args) -> Result<()> {
                 sent_any = true;
                 break;
             }
-            if s.seq != expected {
-                hb.status.lost += s.seq.saturating_sub(expected);
+            if s.seq > expected {
+                // A gap: a one-step residual across it means nothing. Restart the
+                // observer (at x0) and the window, as `diagnose` does.
+                hb.status.lost += s.seq - expected;
+                hb.status.gaps += 1;
+                bank.reset();
+                ma.reset();
             }
             expected = s.seq + 1;
             hb.status.samples_in += 1;

@@ -1,0 +1,391 @@
+//! The ingest source: a real sensor feed onto the sample stream, in place of replay.
+//!
+//! A reader thread blocks on the feed (stdin, a file, a UDP or TCP socket) and hands
+//! batches of lines to the main thread, which sleeps on that channel when the feed is
+//! quiet. Each line is parsed with the configured column names and units; a line that is
+//! malformed, not numeric, not finite or implausible is rejected and counted, never
+//! published. Timestamps place each sample on the t_s grid: a repeated or backwards time
+//! is rejected, a jump is a gap whose missing samples carry sequence numbers, so the
+//! workers and the aggregator restart their windows across it (see `Detector::step_seq`).
+//! The start handshake and credit flow control are the replay's.
+
+use anyhow::{bail, Context, Result};
+use sensor_csv::{LineParser, Placement, RowError, Sequencer};
+use std::io::BufRead;
+use std::path::PathBuf;
+use std::sync::mpsc::{sync_channel, Receiver, RecvTimeoutError, SyncSender};
+use std::time::{Duration, Instant};
+use tms_bus_schema::bus::{self, receive, update_connections};
+use tms_bus_schema::clock::monotonic_ns;
+use tms_bus_schema::{
+    flags, qos, role, state, Bus, Credit, Heartbeat, SensorSample, Shutdown, ALL_VALID,
+};
+use tms_config::{Config, TimestampSource};
+
+#[derive(clap::Args, Debug, Clone)]
+pub struct Args {
+    /// Pipeline name.
+    #[arg(long, default_value = "default")]
+    pub name: String,
+    /// TOML configuration (its [ingest] section: feed, format, timestamps).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Feed: stdin, file:PATH, udp://HOST:PORT or tcp://HOST:PORT (overrides [ingest] feed).
+    #[arg(long)]
+    pub feed: Option<String>,
+}
+
+/// Where the lines come from.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Feed {
+    Stdin,
+    File { path: PathBuf, follow: bool },
+    Udp(String),
+    Tcp(String),
+}
+
+impl Feed {
+    pub fn parse(s: &str, follow: bool) -> Result<Self> {
+        if s == "stdin" || s == "-" {
+            return Ok(Feed::Stdin);
+        }
+        if let Some(p) = s.strip_prefix("file:") {
+            return Ok(Feed::File {
+                path: PathBuf::from(p),
+                follow,
+            });
+        }
+        if let Some(a) = s.strip_prefix("udp://") {
+            return Ok(Feed::Udp(a.to_string()));
+        }
+        if let Some(a) = s.strip_prefix("tcp://") {
+            return Ok(Feed::Tcp(a.to_string()));
+        }
+        bail!("feed `{s}`: use stdin, file:PATH, udp://HOST:PORT or tcp://HOST:PORT")
+    }
+}
+
+/// A batch of lines from the reader thread; `None` is the end of the feed.
+type Batch = Option<Vec<String>>;
+
+fn send_lines(tx: &SyncSender<Batch>, lines: Vec<String>) -> bool {
+    lines.is_empty() || tx.send(Some(lines)).is_ok()
+}
+
+fn read_lines<R: BufRead>(mut r: R, tx: &SyncSender<Batch>, follow: bool) {
+    let mut batch = Vec::with_capacity(256);
+    let mut line = String::new();
+    loop {
+        line.clear();
+        match r.read_line(&mut line) {
+            Ok(0) => {
+                if !send_lines(tx, std::mem::take(&mut batch)) {
+                    return;
+                }
+                if !follow {
+                    let _ = tx.send(None);
+                    return;
+                }
+                // A growing file: look again shortly (like `tail -f`).
+                std::thread::sleep(Duration::from_millis(50));
+            }
+            Ok(_) => {
+                batch.push(line.trim_end_matches(['\n', '\r']).to_string());
+                if batch.len() >= 256 && !send_lines(tx, std::mem::take(&mut batch)) {
+                    return;
+                }
+            }
+            Err(_) => {
+                // Not UTF-8: pass a marker line that the parser rejects as malformed.
+                batch.push("\u{fffd}".to_string());
+                let mut skip = Vec::new();
+                let _ = r.read_until(b'\n', &mut skip);
+            }
+        }
+    }
+}
+
+/// Opens the feed (binding sockets now, so nothing sent during the start handshake is
+/// lost beyond the kernel's buffer) and starts the reader thread.
+fn open_feed(feed: &Feed) -> Result<Receiver<Batch>> {
+    let (tx, rx) = sync_channel::<Batch>(1024);
+    match feed.clone() {
+        Feed::Stdin => {
+            std::thread::spawn(move || read_lines(std::io::stdin().lock(), &tx, false));
+        }
+        Feed::File { path, follow } => {
+            let f = std::fs::File::open(&path)
+                .with_context(|| format!("cannot open feed file {}", path.display()))?;
+            std::thread::spawn(move || read_lines(std::io::BufReader::new(f), &tx, follow));
+        }
+        Feed::Udp(addr) => {
+            let sock = std::net::UdpSocket::bind(&addr)
+                .with_context(|| format!("cannot bind UDP {addr}"))?;
+            std::thread::spawn(move || {
+                let mut buf = vec![0u8; 65536];
+                loop {
+                    let Ok(n) = sock.recv(&mut buf) else { continue };
+                    let lines: Vec<String> = match std::str::from_utf8(&buf[..n]) {
+                        Ok(text) => text
+                            .lines()
+                            .filter(|l| !l.is_empty())
+                            .map(str::to_string)
+                            .collect(),
+                        Err(_) => vec!["\u{fffd}".to_string()],
+                    };
+                    if !send_lines(&tx, lines) {
+                        return;
+                    }
+                }
+            });
+        }
+        Feed::Tcp(addr) => {
+            let listener = std::net::TcpListener::bind(&addr)
+                .with_context(|| format!("cannot listen on TCP {addr}"))?;
+            std::thread::spawn(move || {
+                // One sender at a time; when it disconnects, wait for the next.
+                for conn in listener.incoming() {
+                    let Ok(conn) = conn else { continue };
+                    let mut reader = std::io::BufReader::new(conn);
+                    let mut batch = Vec::new();
+                    let mut line = String::new();
+                    loop {
+                        line.clear();
+                        match reader.read_line(&mut line) {
+                            Ok(0) | Err(_) => break,
+                            Ok(_) => batch.push(line.trim_end_matches(['\n', '\r']).to_string()),
+                        }
+                        let more = reader.buffer().contains(&b'\n');
+                        if (!more || batch.len() >= 256)
+                            && !send_lines(&tx, std::mem::take(&mut batch))
+                        {
+                            return;
+                        }
+                    }
+                    if !send_lines(&tx, std::mem::take(&mut batch)) {
+                        return;
+                    }
+                }
+            });
+        }
+    }
+    Ok(rx)
+}
+
+struct Credits {
+    sub: bus::Sub<Credit>,
+    listener: bus::Lis,
+    processed: Option<u64>,
+}
+
+impl Credits {
+    fn wait(&mut self, timeout: Duration) -> Result<()> {
+        bus::wait(&self.listener, timeout)?;
+        while let Some(c) = receive(&self.sub)? {
+            self.processed = Some(self.processed.map_or(c.processed, |p| p.max(c.processed)));
+        }
+        Ok(())
+    }
+}
+
+fn reject_index(e: &RowError) -> usize {
+    match e {
+        RowError::FieldCount { .. } | RowError::NotText => 0,
+        RowError::NotANumber { .. } => 1,
+        RowError::NonFinite { .. } => 2,
+        RowError::OutOfRange { .. } => 3,
+    }
+}
+
+pub fn run(args: Args) -> Result<()> {
+    let shutdown = Shutdown::install()?;
+    let setup = Config::load(args.config.as_deref())?;
+    let ing = &setup.config.ingest;
+    let feed_text = args
+        .feed
+        .clone()
+        .or_else(|| ing.feed.clone())
+        .context("no feed: give --feed or [ingest] feed")?;
+    let feed = Feed::parse(&feed_text, ing.follow)?;
+    let t_s = setup.plant.p.t_s;
+    let lines = open_feed(&feed)?;
+
+    let bus = Bus::open(&args.name, "source")?;
+    bus.cleanup_dead_nodes();
+    let publisher = bus::publisher(&bus.samples()?, "samples")?;
+    let notifier = bus::notifier(&bus.event("samples")?, "samples")?;
+    let mut credits = Credits {
+        sub: bus::subscriber(&bus.credit()?, "credit")?,
+        listener: bus::listener(&bus.event("credit")?, "credit")?,
+        processed: None,
+    };
+    let mut hb = Heartbeat::new(&bus, "source", role::INGEST, 0)?;
+    hb.set_state(state::WAITING);
+    while credits.processed.is_none() {
+        if shutdown.requested() {
+            return Ok(());
+        }
+        update_connections(&credits.sub);
+        credits.wait(Duration::from_millis(10))?;
+        hb.tick();
+    }
+    update_connections(&publisher);
+    hb.set_state(state::RUNNING);
+
+    let mut parser: Option<LineParser> = match &ing.format.header {
+        Some(h) => {
+            let h: Vec<&str> = h.iter().map(String::as_str).collect();
+            Some(LineParser::new(&ing.format, &h)?)
+        }
+        None => None,
+    };
+    let mut sequencer = Sequencer::new(t_s);
+    let start = Instant::now();
+    let mut last_data = Instant::now();
+    let mut next_seq: u64 = 0;
+    let mut published: u64 = 0;
+    let mut last_reported = [0u64; 6];
+    'feed: loop {
+        if shutdown.requested() {
+            break;
+        }
+        let batch = match lines.recv_timeout(Duration::from_millis(qos::POLL_MS)) {
+            Ok(Some(b)) => b,
+            Ok(None) | Err(RecvTimeoutError::Disconnected) => break,
+            Err(RecvTimeoutError::Timeout) => {
+                hb.tick();
+                if ing
+                    .end_after_idle_s
+                    .is_some_and(|s| published > 0 && last_data.elapsed().as_secs_f64() > s)
+                {
+                    break;
+                }
+                continue;
+            }
+        };
+        last_data = Instant::now();
+        for line in batch {
+            hb.status.samples_in += 1;
+            if line.trim().is_empty() {
+                continue;
+            }
+            let Some(p) = parser.as_ref() else {
+                let header: Vec<&str> = line.split(ing.format.separator).map(str::trim).collect();
+                parser = Some(
+                    LineParser::new(&ing.format, &header)
+                        .with_context(|| format!("feed {feed_text}: header line `{line}`"))?,
+                );
+                continue;
+            };
+            let m = match p.parse(&line) {
+                Ok(m) => m,
+                Err(e) => {
+                    hb.status.rejected[reject_index(&e)] += 1;
+                    continue;
+                }
+            };
+            let seq = match ing.timestamp {
+                TimestampSource::Arrival => {
+                    let s = next_seq;
+                    next_seq += 1;
+                    s
+                }
+                TimestampSource::Feed => match sequencer.place(m.t_s) {
+                    Placement::Next { seq, missing } => {
+                        if missing > 0 {
+                            hb.status.gaps += 1;
+                            hb.status.lost += missing;
+                        }
+                        seq
+                    }
+                    Placement::Repeat => {
+                        hb.status.rejected[4] += 1;
+                        continue;
+                    }
+                    Placement::Backwards => {
+                        hb.status.rejected[5] += 1;
+                        continue;
+                    }
+                },
+            };
+            let t = match ing.timestamp {
+                TimestampSource::Feed => m.t_s,
+                TimestampSource::Arrival => start.elapsed().as_secs_f64(),
+            };
+            while published.saturating_sub(credits.processed.unwrap_or(0)) >= qos::CREDIT_WINDOW {
+                if shutdown.requested() {
+                    break 'feed;
+                }
+                bus::notify(&notifier);
+                credits.wait(Duration::from_millis(qos::POLL_MS))?;
+                hb.tick();
+            }
+            bus::send(
+                &publisher,
+                SensorSample {
+                    seq,
+                    t_s: t,
+                    t_pub_ns: monotonic_ns(),
+                    y: m.y.into(),
+                    u: m.u.into(),
+                    valid: ALL_VALID,
+                    flags: 0,
+                },
+            )?;
+            published += 1;
+            hb.status.samples_out = published;
+            hb.status.last_seq = seq;
+            if published.is_multiple_of(qos::NOTIFY_EVERY) {
+                bus::notify(&notifier);
+            }
+        }
+        bus::notify(&notifier);
+        hb.status.lag = published.saturating_sub(credits.processed.unwrap_or(0));
+        if hb.status.rejected != last_reported {
+            last_reported = hb.status.rejected;
+            eprintln!(
+                "ingest: {} lines, {} published, rejected {:?} ({}), {} gaps, {} missing samples",
+                hb.status.samples_in,
+                published,
+                hb.status.rejected,
+                tms_bus_schema::REJECT_REASONS.join("/"),
+                hb.status.gaps,
+                hb.status.lost
+            );
+        }
+        hb.tick();
+    }
+    let end_seq = hb.status.last_seq + u64::from(published > 0);
+    bus::send(
+        &publisher,
+        SensorSample {
+            seq: end_seq,
+            flags: flags::END_OF_STREAM,
+            t_pub_ns: monotonic_ns(),
+            ..SensorSample::default()
+        },
+    )?;
+    bus::notify(&notifier);
+    let mut idle_ms = 0;
+    while credits.processed.unwrap_or(0) < published && !shutdown.requested() && idle_ms < 10_000 {
+        let before = credits.processed;
+        credits.wait(Duration::from_millis(qos::POLL_MS))?;
+        idle_ms = if credits.processed == before {
+            idle_ms + qos::POLL_MS
+        } else {
+            0
+        };
+        hb.tick();
+    }
+    eprintln!(
+        "ingest: end of feed: {} lines, {} published, rejected {:?} ({}), {} gaps, {} missing samples",
+        hb.status.samples_in,
+        published,
+        hb.status.rejected,
+        tms_bus_schema::REJECT_REASONS.join("/"),
+        hb.status.gaps,
+        hb.status.lost
+    );
+    hb.set_state(state::DONE);
+    Ok(())
+}

@@ -25,6 +25,9 @@ pub struct Args {
     /// Repetitions of the throughput run and of the offline campaign; medians are reported.
     #[arg(long, default_value_t = 3)]
     pub repeat: usize,
+    /// Lines of the canonical-CSV file fed through the ingest process (file: feed).
+    #[arg(long, default_value_t = 1_000_000)]
+    pub ingest_lines: usize,
     /// Only the offline figures (no pipeline).
     #[arg(long)]
     pub offline_only: bool,
@@ -176,7 +179,52 @@ pub fn run(args: Args) -> Result<()> {
                 })
             })
             .collect();
+        // (3) Ingest of a canonical-CSV file, parsed and published, through the pipeline.
+        let csv = crate::rundir::base().join(format!("bench-ingest-{}.csv", std::process::id()));
+        let mut scenario = setup.config.scenario.clone();
+        scenario.n_samples = args.ingest_lines;
+        sensor_csv::write_csv(
+            std::io::BufWriter::new(std::fs::File::create(&csv)?),
+            Simulation::new(&setup.plant, &setup.design.lin, &scenario, None, 1),
+        )?;
+        let parse_rate = {
+            let text = std::fs::read_to_string(&csv)?;
+            let mut lines = text.lines();
+            let header: Vec<&str> = lines.next().unwrap_or_default().split(',').collect();
+            let p = sensor_csv::LineParser::new(&sensor_csv::FeedFormat::default(), &header)?;
+            let t = Instant::now();
+            let mut n = 0usize;
+            for l in lines {
+                n += usize::from(black_box(p.parse(l)).is_ok());
+            }
+            n as f64 / t.elapsed().as_secs_f64()
+        };
+        let mut spec = pipeline_spec(&setup, &name, args.ingest_lines, "max");
+        spec.feed = Some(format!("file:{}", csv.display()));
+        let summary_path = crate::rundir::dir(&name).join("summary.json");
+        let out =
+            pipeline::run(&spec, &shutdown, |_| {}, Some(&summary_path)).context("ingest run")?;
+        let _ = std::fs::remove_file(&csv);
+        let s_ing = out.summary.context("no summary from the aggregator")?;
+        let src = out
+            .statuses
+            .iter()
+            .find(|(n, _)| n == "source")
+            .map(|(_, st)| *st)
+            .unwrap_or_default();
+        let ingest_rate = src.samples_out as f64 / (src.uptime_ns as f64 * 1e-9);
         let obj = report.as_object_mut().context("report")?;
+        obj.insert(
+            "ingest".into(),
+            json!({
+                "lines": args.ingest_lines,
+                "published": src.samples_out,
+                "rejected": src.rejected.iter().sum::<u64>(),
+                "lines_per_s_end_to_end": s_ing["samples"].as_f64().unwrap_or(0.0) / s_ing["wall_s"].as_f64().unwrap_or(f64::NAN),
+                "lines_per_s_ingest_lifetime": ingest_rate,
+                "parse_only_lines_per_s": parse_rate,
+            }),
+        );
         obj.insert("throughput_samples_per_s".into(), json!(throughput));
         obj.insert("throughput_runs_samples_per_s".into(), json!(rates));
         obj.insert("throughput_wall_s".into(), json!(wall));
@@ -223,6 +271,15 @@ pub fn run(args: Args) -> Result<()> {
     println!(
         "pipeline latency at 500 Hz over {} samples (sample publish -> aggregator decision): p50 {} us, p99 {} us, p99.9 {} us, max {} us",
         l["samples"], l["p50"], l["p99"], l["p999"], l["max"]
+    );
+    let i = &report["ingest"];
+    println!(
+        "ingest of a {}-line canonical CSV (file: feed, through the pipeline): {:.0} lines/s end to end, {} published, {} rejected; parsing alone {:.0} lines/s",
+        i["lines"],
+        i["lines_per_s_end_to_end"].as_f64().unwrap_or(0.0),
+        i["published"],
+        i["rejected"],
+        i["parse_only_lines_per_s"].as_f64().unwrap_or(0.0)
     );
     for p in report["processes"].as_array().into_iter().flatten() {
         println!(

@@ -105,9 +105,21 @@ fn read_lines<R: BufRead>(mut r: R, tx: &SyncSender<Batch>, follow: bool) {
     }
 }
 
+type Direct = std::io::BufReader<std::fs::File>;
+
 /// Opens the feed (binding sockets now, so nothing sent during the start handshake is
-/// lost beyond the kernel's buffer) and starts the reader thread.
-fn open_feed(feed: &Feed) -> Result<Receiver<Batch>> {
+/// lost beyond the kernel's buffer) and starts the reader thread; a plain file (not
+/// followed) is returned to be read directly instead.
+fn open_feed(feed: &Feed) -> Result<(Option<Receiver<Batch>>, Option<Direct>)> {
+    if let Feed::File {
+        path,
+        follow: false,
+    } = feed
+    {
+        let f = std::fs::File::open(path)
+            .with_context(|| format!("cannot open feed file {}", path.display()))?;
+        return Ok((None, Some(std::io::BufReader::with_capacity(1 << 18, f))));
+    }
     let (tx, rx) = sync_channel::<Batch>(1024);
     match feed.clone() {
         Feed::Stdin => {
@@ -116,7 +128,9 @@ fn open_feed(feed: &Feed) -> Result<Receiver<Batch>> {
         Feed::File { path, follow } => {
             let f = std::fs::File::open(&path)
                 .with_context(|| format!("cannot open feed file {}", path.display()))?;
-            std::thread::spawn(move || read_lines(std::io::BufReader::new(f), &tx, follow));
+            std::thread::spawn(move || {
+                read_lines(std::io::BufReader::with_capacity(1 << 18, f), &tx, follow)
+            });
         }
         Feed::Udp(addr) => {
             let sock = std::net::UdpSocket::bind(&addr)
@@ -169,7 +183,7 @@ fn open_feed(feed: &Feed) -> Result<Receiver<Batch>> {
             });
         }
     }
-    Ok(rx)
+    Ok((Some(rx), None))
 }
 
 struct Credits {
@@ -197,6 +211,125 @@ fn reject_index(e: &RowError) -> usize {
     }
 }
 
+fn report(hb: &Heartbeat, what: &str) {
+    eprintln!(
+        "ingest: {what}{} lines, {} published, rejected {:?} ({}), {} gaps, {} missing samples",
+        hb.status.samples_in,
+        hb.status.samples_out,
+        hb.status.rejected,
+        tms_bus_schema::REJECT_REASONS.join("/"),
+        hb.status.gaps,
+        hb.status.lost
+    );
+}
+
+/// The ports and counters a line needs.
+struct Ctx<'a> {
+    publisher: &'a bus::Pub<SensorSample>,
+    notifier: &'a bus::Not,
+    credits: &'a mut Credits,
+    hb: &'a mut Heartbeat,
+    shutdown: &'a Shutdown,
+    format: &'a sensor_csv::FeedFormat,
+    feed: &'a str,
+}
+
+/// Parsing and sequencing state of the feed.
+struct Ingestor {
+    parser: Option<LineParser>,
+    sequencer: Sequencer,
+    timestamp: TimestampSource,
+    separator: char,
+    start: Instant,
+    next_seq: u64,
+    published: u64,
+}
+
+impl Ingestor {
+    /// One line of the feed; false when shutdown interrupted a wait for credit.
+    fn line(&mut self, line: &str, ctx: &mut Ctx) -> Result<bool> {
+        let hb = &mut *ctx.hb;
+        hb.status.samples_in += 1;
+        if line.trim().is_empty() {
+            return Ok(true);
+        }
+        let Some(p) = self.parser.as_ref() else {
+            let header: Vec<&str> = line.split(self.separator).map(str::trim).collect();
+            self.parser = Some(
+                LineParser::new(ctx.format, &header)
+                    .with_context(|| format!("feed {}: header line `{line}`", ctx.feed))?,
+            );
+            return Ok(true);
+        };
+        let m = match p.parse(line) {
+            Ok(m) => m,
+            Err(e) => {
+                hb.status.rejected[reject_index(&e)] += 1;
+                return Ok(true);
+            }
+        };
+        let (seq, t) = match self.timestamp {
+            TimestampSource::Arrival => {
+                let s = self.next_seq;
+                self.next_seq += 1;
+                (s, self.start.elapsed().as_secs_f64())
+            }
+            TimestampSource::Feed => match self.sequencer.place(m.t_s) {
+                Placement::Next { seq, missing } => {
+                    if missing > 0 {
+                        hb.status.gaps += 1;
+                        hb.status.lost += missing;
+                    }
+                    (seq, m.t_s)
+                }
+                Placement::Repeat => {
+                    hb.status.rejected[4] += 1;
+                    return Ok(true);
+                }
+                Placement::Backwards => {
+                    hb.status.rejected[5] += 1;
+                    return Ok(true);
+                }
+            },
+        };
+        while self
+            .published
+            .saturating_sub(ctx.credits.processed.unwrap_or(0))
+            >= qos::CREDIT_WINDOW
+        {
+            if ctx.shutdown.requested() {
+                return Ok(false);
+            }
+            bus::notify(ctx.notifier);
+            ctx.credits.wait(Duration::from_millis(qos::POLL_MS))?;
+            ctx.hb.tick();
+        }
+        let hb = &mut *ctx.hb;
+        bus::send(
+            ctx.publisher,
+            SensorSample {
+                seq,
+                t_s: t,
+                t_pub_ns: monotonic_ns(),
+                y: m.y.into(),
+                u: m.u.into(),
+                valid: ALL_VALID,
+                flags: 0,
+            },
+        )?;
+        self.published += 1;
+        hb.status.samples_out = self.published;
+        hb.status.last_seq = seq;
+        hb.status.lag = self
+            .published
+            .saturating_sub(ctx.credits.processed.unwrap_or(0));
+        if self.published.is_multiple_of(qos::NOTIFY_EVERY) {
+            bus::notify(ctx.notifier);
+        }
+        Ok(true)
+    }
+}
+
 pub fn run(args: Args) -> Result<()> {
     let shutdown = Shutdown::install()?;
     let setup = Config::load(args.config.as_deref())?;
@@ -208,7 +341,7 @@ pub fn run(args: Args) -> Result<()> {
         .context("no feed: give --feed or [ingest] feed")?;
     let feed = Feed::parse(&feed_text, ing.follow)?;
     let t_s = setup.plant.p.t_s;
-    let lines = open_feed(&feed)?;
+    let (lines, direct) = open_feed(&feed)?;
 
     let bus = Bus::open(&args.name, "source")?;
     bus.cleanup_dead_nodes();
@@ -232,129 +365,98 @@ pub fn run(args: Args) -> Result<()> {
     update_connections(&publisher);
     hb.set_state(state::RUNNING);
 
-    let mut parser: Option<LineParser> = match &ing.format.header {
-        Some(h) => {
-            let h: Vec<&str> = h.iter().map(String::as_str).collect();
-            Some(LineParser::new(&ing.format, &h)?)
-        }
-        None => None,
+    let mut ing_state = Ingestor {
+        parser: match &ing.format.header {
+            Some(h) => {
+                let h: Vec<&str> = h.iter().map(String::as_str).collect();
+                Some(LineParser::new(&ing.format, &h)?)
+            }
+            None => None,
+        },
+        sequencer: Sequencer::new(t_s),
+        timestamp: ing.timestamp,
+        separator: ing.format.separator,
+        start: Instant::now(),
+        next_seq: 0,
+        published: 0,
     };
-    let mut sequencer = Sequencer::new(t_s);
-    let start = Instant::now();
     let mut last_data = Instant::now();
-    let mut next_seq: u64 = 0;
-    let mut published: u64 = 0;
     let mut last_reported = [0u64; 6];
-    'feed: loop {
-        if shutdown.requested() {
-            break;
-        }
-        let batch = match lines.recv_timeout(Duration::from_millis(qos::POLL_MS)) {
-            Ok(Some(b)) => b,
-            Ok(None) | Err(RecvTimeoutError::Disconnected) => break,
-            Err(RecvTimeoutError::Timeout) => {
-                hb.tick();
-                if ing
-                    .end_after_idle_s
-                    .is_some_and(|s| published > 0 && last_data.elapsed().as_secs_f64() > s)
-                {
-                    break;
+    let mut ctx = Ctx {
+        publisher: &publisher,
+        notifier: &notifier,
+        credits: &mut credits,
+        hb: &mut hb,
+        shutdown: &shutdown,
+        format: &ing.format,
+        feed: &feed_text,
+    };
+    match direct {
+        // A plain file is read here, line by line into one buffer: no thread, no copies.
+        Some(mut reader) => {
+            let mut line = String::new();
+            loop {
+                line.clear();
+                match reader.read_line(&mut line) {
+                    Ok(0) => break,
+                    Ok(_) => {
+                        if !ing_state.line(line.trim_end_matches(['\n', '\r']), &mut ctx)? {
+                            break;
+                        }
+                    }
+                    Err(_) => {
+                        ctx.hb.status.samples_in += 1;
+                        ctx.hb.status.rejected[0] += 1;
+                        let mut skip = Vec::new();
+                        let _ = reader.read_until(b'\n', &mut skip);
+                    }
                 }
-                continue;
+                if ing_state.published.is_multiple_of(1024) {
+                    ctx.hb.tick();
+                }
             }
-        };
-        last_data = Instant::now();
-        for line in batch {
-            hb.status.samples_in += 1;
-            if line.trim().is_empty() {
-                continue;
+        }
+        None => loop {
+            if shutdown.requested() {
+                break;
             }
-            let Some(p) = parser.as_ref() else {
-                let header: Vec<&str> = line.split(ing.format.separator).map(str::trim).collect();
-                parser = Some(
-                    LineParser::new(&ing.format, &header)
-                        .with_context(|| format!("feed {feed_text}: header line `{line}`"))?,
-                );
-                continue;
-            };
-            let m = match p.parse(&line) {
-                Ok(m) => m,
-                Err(e) => {
-                    hb.status.rejected[reject_index(&e)] += 1;
+            let batch = match lines
+                .as_ref()
+                .map(|l| l.recv_timeout(Duration::from_millis(qos::POLL_MS)))
+            {
+                Some(Ok(Some(b))) => b,
+                Some(Ok(None)) | Some(Err(RecvTimeoutError::Disconnected)) | None => break,
+                Some(Err(RecvTimeoutError::Timeout)) => {
+                    ctx.hb.tick();
+                    if ing.end_after_idle_s.is_some_and(|s| {
+                        ing_state.published > 0 && last_data.elapsed().as_secs_f64() > s
+                    }) {
+                        break;
+                    }
                     continue;
                 }
             };
-            let seq = match ing.timestamp {
-                TimestampSource::Arrival => {
-                    let s = next_seq;
-                    next_seq += 1;
-                    s
+            last_data = Instant::now();
+            let mut go_on = true;
+            for line in batch {
+                if !ing_state.line(&line, &mut ctx)? {
+                    go_on = false;
+                    break;
                 }
-                TimestampSource::Feed => match sequencer.place(m.t_s) {
-                    Placement::Next { seq, missing } => {
-                        if missing > 0 {
-                            hb.status.gaps += 1;
-                            hb.status.lost += missing;
-                        }
-                        seq
-                    }
-                    Placement::Repeat => {
-                        hb.status.rejected[4] += 1;
-                        continue;
-                    }
-                    Placement::Backwards => {
-                        hb.status.rejected[5] += 1;
-                        continue;
-                    }
-                },
-            };
-            let t = match ing.timestamp {
-                TimestampSource::Feed => m.t_s,
-                TimestampSource::Arrival => start.elapsed().as_secs_f64(),
-            };
-            while published.saturating_sub(credits.processed.unwrap_or(0)) >= qos::CREDIT_WINDOW {
-                if shutdown.requested() {
-                    break 'feed;
-                }
-                bus::notify(&notifier);
-                credits.wait(Duration::from_millis(qos::POLL_MS))?;
-                hb.tick();
             }
-            bus::send(
-                &publisher,
-                SensorSample {
-                    seq,
-                    t_s: t,
-                    t_pub_ns: monotonic_ns(),
-                    y: m.y.into(),
-                    u: m.u.into(),
-                    valid: ALL_VALID,
-                    flags: 0,
-                },
-            )?;
-            published += 1;
-            hb.status.samples_out = published;
-            hb.status.last_seq = seq;
-            if published.is_multiple_of(qos::NOTIFY_EVERY) {
-                bus::notify(&notifier);
+            bus::notify(&notifier);
+            if ctx.hb.status.rejected != last_reported {
+                last_reported = ctx.hb.status.rejected;
+                report(ctx.hb, "");
             }
-        }
-        bus::notify(&notifier);
-        hb.status.lag = published.saturating_sub(credits.processed.unwrap_or(0));
-        if hb.status.rejected != last_reported {
-            last_reported = hb.status.rejected;
-            eprintln!(
-                "ingest: {} lines, {} published, rejected {:?} ({}), {} gaps, {} missing samples",
-                hb.status.samples_in,
-                published,
-                hb.status.rejected,
-                tms_bus_schema::REJECT_REASONS.join("/"),
-                hb.status.gaps,
-                hb.status.lost
-            );
-        }
-        hb.tick();
+            ctx.hb.tick();
+            if !go_on {
+                break;
+            }
+        },
     }
+    bus::notify(&notifier);
+    let published = ing_state.published;
     let end_seq = hb.status.last_seq + u64::from(published > 0);
     bus::send(
         &publisher,
@@ -377,15 +479,7 @@ pub fn run(args: Args) -> Result<()> {
         };
         hb.tick();
     }
-    eprintln!(
-        "ingest: end of feed: {} lines, {} published, rejected {:?} ({}), {} gaps, {} missing samples",
-        hb.status.samples_in,
-        published,
-        hb.status.rejected,
-        tms_bus_schema::REJECT_REASONS.join("/"),
-        hb.status.gaps,
-        hb.status.lost
-    );
+    report(&hb, "end of feed: ");
     hb.set_state(state::DONE);
     Ok(())
 }

@@ -382,3 +382,55 @@ fn a_feed_whose_header_lacks_a_column_is_a_clear_error() {
     assert!(err.contains("no column `T_h_out`"), "{err}");
     assert!(tms_bus_schema::pipeline_files(&name).is_empty());
 }
+
+/// `start --record` captures the stream from its first sample; the capture exports to
+/// the very CSV that was simulated, and replays with the same events.
+#[test]
+fn record_export_and_replay_a_capture() {
+    let env = Env::new();
+    let name = unique_name("rec");
+    let cap = env.path("run.cap");
+    let live = events(&env.ok(&[
+        "start",
+        "--speed",
+        "max",
+        "--fault",
+        "3",
+        "--seed",
+        "25",
+        "--json",
+        "--name",
+        &name,
+        "--record",
+        s(&cap),
+    ]));
+    assert_eq!(live[0]["fault"], 3);
+    let csv = env.path("exported.csv");
+    env.ok(&["export", s(&cap), "--csv", "--out", s(&csv)]);
+    let simulated = env.simulate("sim.csv", &["--fault", "3", "--seed", "25"]);
+    assert_eq!(
+        std::fs::read(&csv).unwrap(),
+        std::fs::read(&simulated).unwrap()
+    );
+    assert_eq!(events(&env.ok(&["diagnose", s(&cap), "--json"])), live);
+    let name2 = unique_name("recplay");
+    let replayed = events(&env.ok(&[
+        "start",
+        "--speed",
+        "max",
+        "--json",
+        "--name",
+        &name2,
+        "--input",
+        s(&cap),
+    ]));
+    assert_eq!(replayed, live);
+    // A damaged capture is a clear error, not a panic.
+    let mut bytes = std::fs::read(&cap).unwrap();
+    bytes.truncate(20);
+    let bad = env.path("bad.cap");
+    std::fs::write(&bad, &bytes).unwrap();
+    let out = env.cmd(&["diagnose", s(&bad)]).output().unwrap();
+    assert_eq!(out.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("bad.cap"));
+}

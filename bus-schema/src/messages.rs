@@ -102,11 +102,13 @@ pub mod role {
     pub const WORKER: u32 = 2;
     pub const AGGREGATOR: u32 = 3;
     pub const INGEST: u32 = 4;
+    pub const RECORDER: u32 = 5;
 
     pub fn name(role: u32) -> &'static str {
         match role {
             SOURCE => "source",
             INGEST => "ingest",
+            RECORDER => "recorder",
             WORKER => "uio-worker",
             AGGREGATOR => "aggregator",
             _ => "unknown",

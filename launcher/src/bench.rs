@@ -88,6 +88,7 @@ fn pipeline_spec(setup: &Setup, name: &str, steps: usize, speed: &str) -> Spec {
         alarm_log: None,
         feed: None,
         calibration: None,
+        record: None,
         source_text: format!("bench: {steps} samples at {speed}"),
     }
 }

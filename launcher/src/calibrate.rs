@@ -7,7 +7,7 @@ use tms_detection::Calibration;
 
 #[derive(clap::Args, Debug)]
 pub struct Args {
-    /// Healthy recording: a canonical sensor CSV.
+    /// Healthy recording: a canonical sensor CSV or a capture file.
     #[arg(long)]
     pub from: PathBuf,
     /// Where to write the calibration (TOML).
@@ -39,12 +39,9 @@ pub fn run(args: Args) -> Result<()> {
         setup.config.detection.kappa = k;
     }
     let name = args.from.display().to_string();
-    let file = std::fs::File::open(&args.from).with_context(|| format!("cannot open {name}"))?;
-    let reader = sensor_csv::CsvReader::new(std::io::BufReader::new(file))
-        .with_context(|| format!("{name}: bad header"))?;
-    let rows: Vec<_> = reader
-        .collect::<Result<_, _>>()
-        .with_context(|| format!("{name}: rejected"))?;
+    let rows: Vec<_> = sensor_csv::open_recording(&args.from)
+        .and_then(|r| r.collect::<Result<_, _>>())
+        .map_err(anyhow::Error::msg)?;
     let cal = tms_evaluation::calibrate(&setup, rows, &name)?;
     std::fs::write(
         &args.out,

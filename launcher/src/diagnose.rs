@@ -9,7 +9,8 @@ use tms_observer::ObserverBank;
 
 #[derive(clap::Args, Debug)]
 pub struct Args {
-    /// Canonical sensor CSV (t,T_fc,T_h_out,T_c_out,w_pump,I_pump,w_fan,u_pump,u_fan).
+    /// Recording: a canonical sensor CSV (t,T_fc,T_h_out,T_c_out,w_pump,I_pump,w_fan,u_pump,u_fan)
+    /// or a capture file from `launcher record`.
     pub file: PathBuf,
     /// Thresholds from the first K samples (the paper's protocol); detection starts at K.
     #[arg(long, default_value_t = 2000)]
@@ -29,9 +30,7 @@ pub struct Args {
 pub fn run(args: Args) -> Result<()> {
     let setup = load_setup(args.config.as_deref())?;
     let name = args.file.display().to_string();
-    let file = std::fs::File::open(&args.file).with_context(|| format!("cannot open {name}"))?;
-    let reader = sensor_csv::CsvReader::new(std::io::BufReader::new(file))
-        .with_context(|| format!("{name}: bad header"))?;
+    let reader = sensor_csv::open_recording(&args.file).map_err(anyhow::Error::msg)?;
     let mut bank = ObserverBank::new(&setup.plant, setup.design.clone());
     let source = match &args.calibration {
         Some(p) => ThresholdSource::Fixed {
@@ -51,7 +50,9 @@ pub fn run(args: Args) -> Result<()> {
     let mut gaps = 0usize;
     for row in reader {
         // Events already printed stay printed: a bad row ends the run with an error.
-        let m = row.with_context(|| format!("{name}: rejected after {n} good samples"))?;
+        let m = row
+            .map_err(anyhow::Error::msg)
+            .with_context(|| format!("rejected after {n} good samples"))?;
         let (seq, missing) = seqs
             .place_strict(m.t_s)
             .map_err(anyhow::Error::msg)

@@ -7,6 +7,7 @@ mod design;
 mod diagnose;
 mod evaluate;
 mod pipeline;
+mod record;
 mod rundir;
 mod simulate;
 mod start;
@@ -36,6 +37,10 @@ enum Command {
     Status(start::StatusArgs),
     /// Stop a running pipeline.
     Stop(start::StopArgs),
+    /// Record the live sample stream of a running pipeline to a capture file.
+    Record(record::RecordArgs),
+    /// Convert a capture file to canonical CSV.
+    Export(record::ExportArgs),
     /// Run one pipeline process (the launcher starts these itself).
     #[command(hide = true, subcommand)]
     Service(Service),
@@ -61,6 +66,7 @@ enum Service {
     Ingest(tms_ingest::Args),
     Worker(tms_uio_worker::Args),
     Aggregator(tms_aggregator::Args),
+    Recorder(record::RecordArgs),
 }
 
 #[derive(clap::Args, Debug)]
@@ -84,6 +90,9 @@ fn main() -> std::process::ExitCode {
         Command::Tail(a) => start::tail(a),
         Command::Status(a) => start::status(a),
         Command::Stop(a) => start::stop(a),
+        Command::Record(a) => record::record(a),
+        Command::Export(a) => record::export(a),
+        Command::Service(Service::Recorder(a)) => record::record(a),
         Command::Service(Service::Source(a)) => tms_replay::run(a),
         Command::Service(Service::Ingest(a)) => tms_ingest::run(a),
         Command::Service(Service::Worker(a)) => tms_uio_worker::run(a),

@@ -32,6 +32,8 @@ pub struct Spec {
     pub feed: Option<String>,
     /// Calibrated thresholds instead of the baseline.
     pub calibration: Option<PathBuf>,
+    /// Record the stream to this capture file (a recorder in the start handshake).
+    pub record: Option<PathBuf>,
     /// A human description of the source, for the banner and `status`.
     pub source_text: String,
 }
@@ -206,6 +208,20 @@ pub fn run(
     if let Some(c) = &spec.calibration {
         agg.push("--calibration".into());
         agg.push(c.to_string_lossy().to_string());
+    }
+    if let Some(r) = &spec.record {
+        agg.push("--wait-recorder".into());
+        commands.push((
+            "recorder".into(),
+            vec![
+                "recorder".into(),
+                "--name".into(),
+                spec.name.clone(),
+                "--out".into(),
+                r.to_string_lossy().to_string(),
+                "--handshake".into(),
+            ],
+        ));
     }
     commands.push(("aggregator".into(), agg));
     for j in 1..=4 {

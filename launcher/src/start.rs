@@ -64,6 +64,10 @@ pub struct StartArgs {
     /// Alarm log (JSON lines, append-only) [default: <run dir>/alarms.jsonl].
     #[arg(long)]
     pub alarm_log: Option<PathBuf>,
+    /// Record the sample stream, from its first sample, to this capture file
+    /// (`launcher export F --csv` converts it; `--input F` replays it).
+    #[arg(long)]
+    pub record: Option<PathBuf>,
     /// Print events as JSON lines (the keys of `diagnose --json`).
     #[arg(long)]
     pub json: bool,
@@ -177,6 +181,15 @@ impl StartArgs {
             alarm_log: self.alarm_log.clone().or_else(|| pc.alarm_log.clone()),
             feed,
             calibration: calibration.map(|p| std::fs::canonicalize(&p).unwrap_or(p)),
+            record: self.record.as_ref().map(|p| {
+                if p.is_relative() {
+                    std::env::current_dir()
+                        .map(|d| d.join(p))
+                        .unwrap_or_else(|_| p.clone())
+                } else {
+                    p.clone()
+                }
+            }),
             source_text,
         })
     }

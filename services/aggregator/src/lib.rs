@@ -43,6 +43,9 @@ pub struct Args {
     /// once the first window is full.
     #[arg(long)]
     pub calibration: Option<PathBuf>,
+    /// Wait for a recorder (`launcher start --record`) before starting the stream.
+    #[arg(long)]
+    pub wait_recorder: bool,
     /// Write a JSON summary (counters, thresholds, latency percentiles) here at the end.
     #[arg(long)]
     pub summary: Option<PathBuf>,
@@ -157,7 +160,13 @@ pub fn run(args: Args) -> Result<()> {
     let mut queues: [VecDeque<ResidualMsg>; 4] =
         std::array::from_fn(|_| VecDeque::with_capacity(qos::STREAM_BUFFER));
     let mut ready = [false; 4];
+    let recorder_status = bus::subscriber(&bus.status("recorder")?, "status/recorder")?;
+    let mut recorder_ready = !args.wait_recorder;
     loop {
+        update_connections(&recorder_status);
+        while let Some(st) = receive(&recorder_status)? {
+            recorder_ready |= st.state == state::RUNNING;
+        }
         if shutdown.requested() {
             return Ok(());
         }
@@ -173,6 +182,7 @@ pub fn run(args: Args) -> Result<()> {
         }
         update_connections(&alarm_pub);
         if ready.iter().all(|r| *r)
+            && recorder_ready
             && alarms.dynamic_config().number_of_subscribers() >= args.alarm_subscribers
         {
             break;

@@ -63,7 +63,7 @@ pub struct Args {
     /// TOML configuration (plant, operating point, scenario).
     #[arg(long)]
     pub config: Option<PathBuf>,
-    /// Replay this canonical CSV instead of simulating the plant.
+    /// Replay this recording (canonical CSV or capture file) instead of simulating the plant.
     #[arg(long)]
     pub input: Option<PathBuf>,
     /// Fault of the simulated scenario: 0..4 or a fault name.
@@ -112,13 +112,8 @@ type Feed = Box<dyn Iterator<Item = Result<Measurement>>>;
 
 fn feed(args: &Args, config: &Config) -> Result<Feed> {
     if let Some(path) = &args.input {
-        let name = path.display().to_string();
-        let file = std::fs::File::open(path).with_context(|| format!("cannot open {name}"))?;
-        let reader = sensor_csv::CsvReader::new(std::io::BufReader::new(file))
-            .with_context(|| format!("{name}: bad header"))?;
-        return Ok(Box::new(
-            reader.map(move |r| r.with_context(|| format!("{name}: bad row"))),
-        ));
+        let reader = sensor_csv::open_recording(path).map_err(anyhow::Error::msg)?;
+        return Ok(Box::new(reader.map(|r| r.map_err(anyhow::Error::msg))));
     }
     let setup = config.setup()?;
     let mut scenario = config.scenario.clone();

@@ -6,6 +6,7 @@
 //! ignored. Values are written in Rust's shortest round-trip form, so a simulated feed
 //! read back is bit-identical to the one in memory.
 
+pub mod capture;
 pub mod mapping;
 
 pub use mapping::{
@@ -199,4 +200,28 @@ impl<R: Read> Iterator for CsvReader<R> {
             }
         }
     }
+}
+
+/// A recording on disk, canonical CSV or capture file (told apart by the capture magic).
+pub type Recording = Box<dyn Iterator<Item = Result<Measurement, String>>>;
+
+/// Opens a recording; every error names the file.
+pub fn open_recording(path: &std::path::Path) -> Result<Recording, String> {
+    let name = path.display().to_string();
+    let mut file = std::fs::File::open(path).map_err(|e| format!("cannot open {name}: {e}"))?;
+    let mut magic = [0u8; 8];
+    let n = file.read(&mut magic).map_err(|e| format!("{name}: {e}"))?;
+    let file = std::fs::File::open(path).map_err(|e| format!("cannot open {name}: {e}"))?;
+    let buf = std::io::BufReader::with_capacity(1 << 16, file);
+    if capture::is_capture(&magic[..n]) {
+        let r = capture::CaptureReader::new(buf).map_err(|e| format!("{name}: {e}"))?;
+        return Ok(Box::new(r.enumerate().map(move |(k, rec)| {
+            rec.map(|r| r.measurement(k))
+                .map_err(|e| format!("{}: {e}", name.clone()))
+        })));
+    }
+    let r = CsvReader::new(buf).map_err(|e| format!("{name}: bad header: {e}"))?;
+    Ok(Box::new(r.map(move |row| {
+        row.map_err(|e| format!("{}: {e}", name.clone()))
+    })))
 }

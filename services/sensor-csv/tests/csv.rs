@@ -94,3 +94,62 @@ proptest! {
         }
     }
 }
+
+mod capture {
+    use proptest::prelude::*;
+    use sensor_csv::capture::{
+        CaptureError, CaptureHeader, CaptureReader, CaptureRecord, CaptureWriter,
+    };
+
+    fn capture(n: usize) -> Vec<u8> {
+        let mut w =
+            CaptureWriter::new(Vec::new(), &CaptureHeader::new(2e-3, "p", "[plant]\n", 0)).unwrap();
+        for i in 0..n {
+            w.write(&CaptureRecord {
+                seq: i as u64,
+                t_s: i as f64 * 2e-3,
+                y: [350.0 + i as f64; 6],
+                u: [0.8, 0.75],
+                valid: 0xff,
+            })
+            .unwrap();
+        }
+        w.finish().unwrap()
+    }
+
+    #[test]
+    fn round_trip_and_header() {
+        let bytes = capture(100);
+        let r = CaptureReader::new(&bytes[..]).unwrap();
+        assert_eq!(r.header.channels[1], "T_fc");
+        assert_eq!(r.header.config_toml, "[plant]\n");
+        let recs: Vec<_> = r.collect::<Result<_, _>>().unwrap();
+        assert_eq!(recs.len(), 100);
+        assert_eq!(recs[99].y[0], 449.0);
+    }
+
+    #[test]
+    fn not_a_capture_is_named() {
+        assert!(matches!(
+            CaptureReader::new(&b"t,T_fc\n1,2\n"[..]),
+            Err(CaptureError::NotACapture)
+        ));
+    }
+
+    proptest! {
+        /// Any damage to a capture gives records and then an end or an error; no panic.
+        #[test]
+        fn damaged_captures_never_panic(cut in 0usize..3000, flip in 0usize..3000, byte in any::<u8>()) {
+            let mut bytes = capture(60);
+            if flip < bytes.len() {
+                bytes[flip] ^= byte;
+            }
+            bytes.truncate(cut.min(bytes.len()));
+            if let Ok(r) = CaptureReader::new(&bytes[..]) {
+                for rec in r.take(1000).flatten() {
+                    prop_assert!(rec.t_s.is_finite());
+                }
+            }
+        }
+    }
+}

@@ -434,3 +434,97 @@ fn record_export_and_replay_a_capture() {
     assert_eq!(out.status.code(), Some(1));
     assert!(String::from_utf8_lossy(&out.stderr).contains("bad.cap"));
 }
+
+/// A program of the user's own publishes the samples through `SampleFeed`.
+#[test]
+fn an_external_program_publishes_through_sample_feed() {
+    let env = Env::new();
+    let cal = env.calibration();
+    let csv = env.simulate(
+        "f4x.csv",
+        &[
+            "--fault", "4", "--seed", "26", "--inject", "1000", "--steps", "3000",
+        ],
+    );
+    let offline = events(&env.ok(&["diagnose", s(&csv), "--calibration", s(&cal), "--json"]));
+    let name = unique_name("ext");
+    let child = env
+        .cmd(&[
+            "start",
+            "--source",
+            "external",
+            "--calibration",
+            s(&cal),
+            "--json",
+            "--name",
+            &name,
+        ])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut feed =
+        tms_bus_schema::feed::SampleFeed::connect(&name, Duration::from_secs(20)).unwrap();
+    for (k, m) in sensor_csv::open_recording(&csv).unwrap().enumerate() {
+        let m = m.unwrap();
+        feed.publish(k as u64, m.t_s, m.y.into(), m.u.into())
+            .unwrap();
+    }
+    feed.finish().unwrap();
+    let (live, _) = finish(child.wait_with_output().unwrap(), &name);
+    assert_eq!(live, offline);
+}
+
+#[test]
+fn tcp_feed_is_diagnosed_exactly_as_diagnose() {
+    let env = Env::new();
+    let cal = env.calibration();
+    let csv = env.simulate(
+        "f3t.csv",
+        &[
+            "--fault", "3", "--seed", "27", "--inject", "1000", "--steps", "2000",
+        ],
+    );
+    let offline = events(&env.ok(&["diagnose", s(&csv), "--calibration", s(&cal), "--json"]));
+    let port = std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port();
+    let cfg = env.path("tcp.toml");
+    std::fs::write(&cfg, "[ingest]\nend_after_idle_s = 1.0\n").unwrap();
+    let name = unique_name("tcp");
+    let feed = format!("tcp://127.0.0.1:{port}");
+    let child = env
+        .cmd(&[
+            "start",
+            "--config",
+            s(&cfg),
+            "--feed",
+            &feed,
+            "--calibration",
+            s(&cal),
+            "--json",
+            "--name",
+            &name,
+        ])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let t0 = Instant::now();
+    let mut conn = loop {
+        if let Ok(c) = std::net::TcpStream::connect(("127.0.0.1", port)) {
+            break c;
+        }
+        assert!(
+            t0.elapsed() < Duration::from_secs(20),
+            "ingest did not listen"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    conn.write_all(&std::fs::read(&csv).unwrap()).unwrap();
+    drop(conn);
+    let (live, _) = finish(child.wait_with_output().unwrap(), &name);
+    assert_eq!(live, offline);
+}

@@ -53,6 +53,7 @@ pub fn remove_files(pipeline: &str) -> usize {
 
 pub mod bus;
 pub mod clock;
+pub mod feed;
 pub mod messages;
 pub mod process;
 

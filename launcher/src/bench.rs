@@ -87,6 +87,7 @@ fn pipeline_spec(setup: &Setup, name: &str, steps: usize, speed: &str) -> Spec {
         baseline_samples: 2000,
         alarm_log: None,
         feed: None,
+        external: false,
         calibration: None,
         record: None,
         source_text: format!("bench: {steps} samples at {speed}"),

@@ -30,6 +30,8 @@ pub struct Spec {
     pub alarm_log: Option<PathBuf>,
     /// A live feed for the ingest process instead of replay.
     pub feed: Option<String>,
+    /// No source process: an external program publishes (`SampleFeed`).
+    pub external: bool,
     /// Calibrated thresholds instead of the baseline.
     pub calibration: Option<PathBuf>,
     /// Record the stream to this capture file (a recorder in the start handshake).
@@ -106,12 +108,13 @@ pub fn clean_stale(name: &str) -> Result<()> {
             std::thread::sleep(Duration::from_millis(10));
         }
         rundir::remove(name);
+        // Nothing the crashed launcher started runs now: its bus files are stale.
+        tms_bus_schema::remove_files(name);
     }
-    // Nothing of this pipeline runs now: what is left on the bus is stale.
+    // Files of dead nodes only: an external source may already be connected.
     if let Ok(bus) = Bus::open(name, "janitor") {
         bus.cleanup_dead_nodes();
     }
-    tms_bus_schema::remove_files(name);
     Ok(())
 }
 
@@ -235,6 +238,9 @@ pub fn run(
                 cfg.clone(),
                 "--observer".into(),
                 j.to_string(),
+                // An external source may come up whenever its user starts it.
+                "--start-timeout-s".into(),
+                if spec.external { "86400" } else { "30" }.into(),
             ],
         ));
     }
@@ -257,7 +263,9 @@ pub fn run(
             src.push(i.to_string_lossy().to_string());
         }
     }
-    commands.push(("source".into(), src));
+    if !spec.external {
+        commands.push(("source".into(), src));
+    }
 
     let mut procs: Vec<Proc> = Vec::new();
     for (name, args) in commands {

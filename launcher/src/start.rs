@@ -42,8 +42,9 @@ pub struct StartArgs {
     /// Replay this canonical CSV instead of simulating the plant.
     #[arg(long, conflicts_with_all = ["fault", "magnitude", "inject_at", "steps", "seed"])]
     pub input: Option<PathBuf>,
-    /// Where the samples come from: replay (the plant or --input) or ingest (a live
-    /// feed, --feed or [ingest] feed) [default: [pipeline] source].
+    /// Where the samples come from: replay (the plant or --input), ingest (a live feed,
+    /// --feed or [ingest] feed) or external (your program publishes them through
+    /// `tms_bus_schema::feed::SampleFeed`) [default: [pipeline] source].
     #[arg(long, value_enum)]
     pub source: Option<SourceChoice>,
     /// A live feed for the ingest process: stdin, file:PATH, udp://HOST:PORT,
@@ -80,12 +81,16 @@ pub struct StartArgs {
 pub enum SourceChoice {
     Replay,
     Ingest,
+    /// No source process: a program of yours publishes the samples
+    /// (`tms_bus_schema::feed::SampleFeed`).
+    External,
 }
 
 impl StartArgs {
     pub fn spec(&self) -> Result<Spec> {
         let setup = load_setup(self.config.as_deref())?;
         let pc = &setup.config.pipeline;
+        let external = self.source == Some(SourceChoice::External);
         let ingest = self.source == Some(SourceChoice::Ingest)
             || self.feed.is_some()
             || (self.source.is_none()
@@ -150,9 +155,13 @@ impl StartArgs {
         };
         let seed = self.seed.unwrap_or(pc.seed);
         let k_inj = inject_k.unwrap_or(setup.config.scenario.k_inj);
-        let fault = if ingest { None } else { fault };
-        let magnitude = if ingest { None } else { magnitude };
+        let fault = if ingest || external { None } else { fault };
+        let magnitude = if ingest || external { None } else { magnitude };
+        let input = if external { None } else { input };
         let source_text = match (&input, fault) {
+            _ if external => format!(
+                "external source (a program publishing through SampleFeed on pipeline `{name}`)"
+            ),
             _ if ingest => format!("ingest of feed {}", feed.as_deref().unwrap_or("?")),
             (Some(p), _) => format!("replay of {}", p.display()),
             (None, None) => format!("simulated plant, reference scenario, no fault, seed {seed}"),
@@ -180,6 +189,7 @@ impl StartArgs {
             baseline_samples: self.baseline_samples.unwrap_or(pc.baseline_samples),
             alarm_log: self.alarm_log.clone().or_else(|| pc.alarm_log.clone()),
             feed,
+            external,
             calibration: calibration.map(|p| std::fs::canonicalize(&p).unwrap_or(p)),
             record: self.record.as_ref().map(|p| {
                 if p.is_relative() {

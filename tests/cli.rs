@@ -379,10 +379,16 @@ fn deploy_default_config_is_the_embedded_default_and_names_every_key() {
 }
 
 #[test]
-fn deploy_replay_csv_config_parses() {
+fn deploy_replay_csv_and_ingest_configs_parse() {
     let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../deploy/replay-csv.toml");
     let c = Config::from_toml(&std::fs::read_to_string(path).unwrap()).unwrap();
     assert_eq!(c.pipeline.source, tms_config::SourceKind::Csv);
+    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../deploy/ingest-udp.toml");
+    let c = Config::from_toml(&std::fs::read_to_string(path).unwrap()).unwrap();
+    assert_eq!(c.pipeline.source, tms_config::SourceKind::Ingest);
+    let header: Vec<String> = c.ingest.format.header.clone().unwrap();
+    let header: Vec<&str> = header.iter().map(String::as_str).collect();
+    sensor_csv::LineParser::new(&c.ingest.format, &header).unwrap();
 }
 
 #[test]

@@ -397,3 +397,45 @@ fn the_replay_csv_config_replays_its_recording() {
     assert_eq!(events(&String::from_utf8(out.stdout).unwrap()), offline);
     assert_nothing_left(&name, &[]);
 }
+
+/// A recording with missing rows: the replay and `diagnose` restart the observers across
+/// the gap and re-arm after a window in the same way, so their events agree.
+#[test]
+fn a_recording_with_a_gap_gives_the_same_events_live_and_offline() {
+    let env = Env::new();
+    let dir = tempfile::tempdir().unwrap();
+    let src = dir.path().join("leak.csv");
+    env.ok(&[
+        "simulate",
+        "--fault",
+        "4",
+        "--seed",
+        "31",
+        "--out",
+        src.to_str().unwrap(),
+    ]);
+    let text = std::fs::read_to_string(&src).unwrap();
+    let gapped: String = text
+        .lines()
+        .enumerate()
+        .filter(|(i, _)| !(2301..2351).contains(i))
+        .map(|(_, l)| format!("{l}\n"))
+        .collect();
+    let csv = dir.path().join("gapped.csv");
+    std::fs::write(&csv, gapped).unwrap();
+    let out = env.output(&["diagnose", csv.to_str().unwrap(), "--json"]);
+    assert!(out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("1 gap(s)"));
+    let offline = events(&String::from_utf8(out.stdout).unwrap());
+    assert!(!offline.is_empty());
+    // No decision inside the re-arm window after the gap (samples 2350..2850).
+    assert!(
+        offline
+            .iter()
+            .all(|e| !(2350..2850).contains(&e["k"].as_u64().unwrap())),
+        "{offline:?}"
+    );
+    let name = unique_name("gap");
+    let live = run_max(&env, &name, &["--input", csv.to_str().unwrap()]);
+    assert_eq!(live, offline);
+}

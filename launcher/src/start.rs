@@ -6,7 +6,7 @@ use crate::rundir;
 use anyhow::{bail, Context, Result};
 use nix::sys::signal::{kill, Signal};
 use nix::unistd::Pid;
-use serde_json::json;
+use serde_json::{json, Value};
 use std::io::Write;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
@@ -55,7 +55,9 @@ pub struct StartArgs {
     /// --baseline-samples of the stream.
     #[arg(long, conflicts_with = "baseline_samples")]
     pub calibration: Option<PathBuf>,
-    /// Thresholds from the first K samples of the stream; detection starts at K [default: 2000].
+    /// Online calibration: thresholds from the first K samples of the stream, detection
+    /// from K on [default: 2000]. Risk: a fault already present in those samples raises
+    /// the thresholds and is masked; prefer --calibration on healthy data.
     #[arg(long)]
     pub baseline_samples: Option<usize>,
     /// Pipeline name: letters, digits, `-`; pipelines with different names never see each
@@ -420,6 +422,13 @@ pub fn status(args: StatusArgs) -> Result<()> {
             "lost": s.lost,
             "last_seq": s.last_seq,
             "lag": s.lag,
+            "gaps": s.gaps,
+            "rejected": s.rejected.iter().sum::<u64>(),
+            "rejected_by_reason": tms_bus_schema::REJECT_REASONS
+                .iter()
+                .zip(s.rejected)
+                .map(|(r, n)| (r.to_string(), json!(n)))
+                .collect::<serde_json::Map<String, Value>>(),
             "heartbeat_age_ms": if age_ms.is_finite() { json!(age_ms) } else { json!(null) },
             "cpu_pct": cpu_pct,
             "rss_mib": s.max_rss_kib as f64 / 1024.0,
@@ -446,18 +455,30 @@ pub fn status(args: StatusArgs) -> Result<()> {
         file.alarm_log.display()
     );
     println!(
-        "{:<11} {:>8} {:<12} {:>10} {:>10} {:>6} {:>6} {:>7} {:>8}",
-        "process", "pid", "state", "in", "out", "lost", "lag", "cpu %", "rss MiB"
+        "{:<11} {:>8} {:<12} {:>10} {:>10} {:>6} {:>6} {:>8} {:>6} {:>7} {:>8}",
+        "process",
+        "pid",
+        "state",
+        "in",
+        "out",
+        "lost",
+        "gaps",
+        "rejected",
+        "lag",
+        "cpu %",
+        "rss MiB"
     );
     for r in rows {
         println!(
-            "{:<11} {:>8} {:<12} {:>10} {:>10} {:>6} {:>6} {:>7.2} {:>8.1}",
+            "{:<11} {:>8} {:<12} {:>10} {:>10} {:>6} {:>6} {:>8} {:>6} {:>7.2} {:>8.1}",
             r["name"].as_str().unwrap_or(""),
             r["pid"].as_u64().unwrap_or(0),
             r["state"].as_str().unwrap_or(""),
             r["samples_in"].as_u64().unwrap_or(0),
             r["samples_out"].as_u64().unwrap_or(0),
             r["lost"].as_u64().unwrap_or(0),
+            r["gaps"].as_u64().unwrap_or(0),
+            r["rejected"].as_u64().unwrap_or(0),
             r["lag"].as_u64().unwrap_or(0),
             r["cpu_pct"].as_f64().unwrap_or(0.0),
             r["rss_mib"].as_f64().unwrap_or(0.0)

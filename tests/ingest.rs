@@ -95,6 +95,49 @@ fn decisions(ev: &[Value]) -> Vec<(u64, Value, Value)> {
         .collect()
 }
 
+/// A launcher started in the background, in its own process group: if the test fails
+/// before it ends, the whole group is killed and the pipeline's files removed.
+struct Running {
+    child: Option<std::process::Child>,
+    name: String,
+}
+
+impl Running {
+    fn spawn(mut cmd: Command, name: &str) -> Self {
+        use std::os::unix::process::CommandExt;
+        let child = cmd
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .process_group(0)
+            .spawn()
+            .unwrap();
+        Self {
+            child: Some(child),
+            name: name.to_string(),
+        }
+    }
+
+    fn stdin(&mut self) -> std::process::ChildStdin {
+        self.child.as_mut().unwrap().stdin.take().unwrap()
+    }
+
+    fn wait(mut self) -> Output {
+        self.child.take().unwrap().wait_with_output().unwrap()
+    }
+}
+
+impl Drop for Running {
+    fn drop(&mut self) {
+        if let Some(mut c) = self.child.take() {
+            let pgid = nix::unistd::Pid::from_raw(c.id() as i32);
+            let _ = nix::sys::signal::killpg(pgid, nix::sys::signal::Signal::SIGKILL);
+            let _ = c.wait();
+            std::thread::sleep(Duration::from_millis(100));
+            tms_bus_schema::remove_files(&self.name);
+        }
+    }
+}
+
 fn finish(out: Output, name: &str) -> (Vec<Value>, String) {
     let err = String::from_utf8_lossy(&out.stderr).to_string();
     assert!(out.status.success(), "{err}");
@@ -118,25 +161,26 @@ fn stdin_feed_is_diagnosed_exactly_as_diagnose() {
     let offline = events(&env.ok(&["diagnose", s(&csv), "--calibration", s(&cal), "--json"]));
     assert_eq!(offline[0]["fault"], 2);
     let name = unique_name("stdin");
-    let mut child = env
-        .cmd(&[
-            "start",
-            "--feed",
-            "stdin",
-            "--calibration",
-            s(&cal),
-            "--json",
-            "--name",
-            &name,
-        ])
-        .stdin(Stdio::piped())
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
+    let mut child = Running::spawn(
+        {
+            let mut c = env.cmd(&[
+                "start",
+                "--feed",
+                "stdin",
+                "--calibration",
+                s(&cal),
+                "--json",
+                "--name",
+                &name,
+            ]);
+            c.stdin(Stdio::piped());
+            c
+        },
+        &name,
+    );
     let text = std::fs::read(&csv).unwrap();
-    child.stdin.take().unwrap().write_all(&text).unwrap();
-    let (live, _) = finish(child.wait_with_output().unwrap(), &name);
+    child.stdin().write_all(&text).unwrap();
+    let (live, _) = finish(child.wait(), &name);
     assert_eq!(
         live, offline,
         "bit-identical events (m and thresholds included)"
@@ -164,23 +208,24 @@ fn udp_feed_at_500_hz_is_diagnosed_exactly_as_diagnose() {
     std::fs::write(&cfg, "[ingest]\nend_after_idle_s = 1.0\n").unwrap();
     let name = unique_name("udp");
     let feed = format!("udp://127.0.0.1:{port}");
-    let child = env
-        .cmd(&[
-            "start",
-            "--config",
-            s(&cfg),
-            "--feed",
-            &feed,
-            "--calibration",
-            s(&cal),
-            "--json",
-            "--name",
-            &name,
-        ])
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
+    let child = Running::spawn(
+        {
+            let mut c = env.cmd(&[
+                "start",
+                "--config",
+                s(&cfg),
+                "--feed",
+                &feed,
+                "--calibration",
+                s(&cal),
+                "--json",
+                "--name",
+                &name,
+            ]);
+            c
+        },
+        &name,
+    );
     // Wait until the pipeline runs, then send one line per datagram every 2 ms.
     let t0 = Instant::now();
     loop {
@@ -216,7 +261,7 @@ fn udp_feed_at_500_hz_is_diagnosed_exactly_as_diagnose() {
         }
         sock.send_to(line.as_bytes(), ("127.0.0.1", port)).unwrap();
     }
-    let (live, err) = finish(child.wait_with_output().unwrap(), &name);
+    let (live, err) = finish(child.wait(), &name);
     assert!(
         err.contains("0 gap(s)"),
         "datagrams lost on loopback? {err}"
@@ -448,21 +493,22 @@ fn an_external_program_publishes_through_sample_feed() {
     );
     let offline = events(&env.ok(&["diagnose", s(&csv), "--calibration", s(&cal), "--json"]));
     let name = unique_name("ext");
-    let child = env
-        .cmd(&[
-            "start",
-            "--source",
-            "external",
-            "--calibration",
-            s(&cal),
-            "--json",
-            "--name",
-            &name,
-        ])
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
+    let child = Running::spawn(
+        {
+            let mut c = env.cmd(&[
+                "start",
+                "--source",
+                "external",
+                "--calibration",
+                s(&cal),
+                "--json",
+                "--name",
+                &name,
+            ]);
+            c
+        },
+        &name,
+    );
     let mut feed =
         tms_bus_schema::feed::SampleFeed::connect(&name, Duration::from_secs(20)).unwrap();
     for (k, m) in sensor_csv::open_recording(&csv).unwrap().enumerate() {
@@ -471,7 +517,7 @@ fn an_external_program_publishes_through_sample_feed() {
             .unwrap();
     }
     feed.finish().unwrap();
-    let (live, _) = finish(child.wait_with_output().unwrap(), &name);
+    let (live, _) = finish(child.wait(), &name);
     assert_eq!(live, offline);
 }
 
@@ -495,23 +541,24 @@ fn tcp_feed_is_diagnosed_exactly_as_diagnose() {
     std::fs::write(&cfg, "[ingest]\nend_after_idle_s = 1.0\n").unwrap();
     let name = unique_name("tcp");
     let feed = format!("tcp://127.0.0.1:{port}");
-    let child = env
-        .cmd(&[
-            "start",
-            "--config",
-            s(&cfg),
-            "--feed",
-            &feed,
-            "--calibration",
-            s(&cal),
-            "--json",
-            "--name",
-            &name,
-        ])
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
+    let child = Running::spawn(
+        {
+            let mut c = env.cmd(&[
+                "start",
+                "--config",
+                s(&cfg),
+                "--feed",
+                &feed,
+                "--calibration",
+                s(&cal),
+                "--json",
+                "--name",
+                &name,
+            ]);
+            c
+        },
+        &name,
+    );
     let t0 = Instant::now();
     let mut conn = loop {
         if let Ok(c) = std::net::TcpStream::connect(("127.0.0.1", port)) {
@@ -525,6 +572,6 @@ fn tcp_feed_is_diagnosed_exactly_as_diagnose() {
     };
     conn.write_all(&std::fs::read(&csv).unwrap()).unwrap();
     drop(conn);
-    let (live, _) = finish(child.wait_with_output().unwrap(), &name);
+    let (live, _) = finish(child.wait(), &name);
     assert_eq!(live, offline);
 }

@@ -210,7 +210,7 @@ fn udp_feed_at_500_hz_is_diagnosed_exactly_as_diagnose() {
     let feed = format!("udp://127.0.0.1:{port}");
     let child = Running::spawn(
         {
-            let mut c = env.cmd(&[
+            let c = env.cmd(&[
                 "start",
                 "--config",
                 s(&cfg),
@@ -495,7 +495,7 @@ fn an_external_program_publishes_through_sample_feed() {
     let name = unique_name("ext");
     let child = Running::spawn(
         {
-            let mut c = env.cmd(&[
+            let c = env.cmd(&[
                 "start",
                 "--source",
                 "external",
@@ -543,7 +543,7 @@ fn tcp_feed_is_diagnosed_exactly_as_diagnose() {
     let feed = format!("tcp://127.0.0.1:{port}");
     let child = Running::spawn(
         {
-            let mut c = env.cmd(&[
+            let c = env.cmd(&[
                 "start",
                 "--config",
                 s(&cfg),

@@ -24,6 +24,9 @@ pub enum BusError {
     Iceoryx { what: String, detail: String },
     #[error("bus: {0}")]
     Config(String),
+    /// SIGINT or SIGTERM arrived while waiting.
+    #[error("interrupted by a termination signal")]
+    Interrupted,
 }
 
 fn err<E: Debug>(what: impl Into<String>) -> impl FnOnce(E) -> BusError {

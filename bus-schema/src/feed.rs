@@ -1,5 +1,6 @@
-//! Publishing samples from a program of your own: the source side of the pipeline's
-//! protocol (start handshake, credit flow control, end of stream) behind three calls.
+//! The source side of the pipeline's protocol (start handshake, credit flow control,
+//! end of stream) behind a few calls. The replay and ingest processes use it, and so can
+//! a program of your own.
 //!
 //! ```no_run
 //! use tms_bus_schema::feed::SampleFeed;
@@ -17,7 +18,7 @@
 
 use crate::bus::{self, receive, update_connections, BusError, Lis, Not, Pub, Sub};
 use crate::clock::monotonic_ns;
-use crate::{flags, qos, role, state, Bus, Credit, Heartbeat, SensorSample, ALL_VALID};
+use crate::{flags, qos, role, state, Bus, Credit, Heartbeat, SensorSample, Shutdown, ALL_VALID};
 use std::time::{Duration, Instant};
 
 /// A connection to a pipeline's sample stream, as its only source.
@@ -30,24 +31,45 @@ pub struct SampleFeed {
     processed: u64,
     sent: u64,
     last_seq: Option<u64>,
-    hb: Heartbeat,
+    unnotified: u64,
+    /// Wake the workers after every sample (low latency) or every `qos::NOTIFY_EVERY`
+    /// (throughput; call [`SampleFeed::flush`] when a batch ends).
+    pub notify_each: bool,
+    shutdown: Option<Shutdown>,
+    /// This source's heartbeat; its counters are the caller's to fill beyond the ones
+    /// `publish` keeps (samples out, last seq, lag).
+    pub hb: Heartbeat,
 }
 
 impl SampleFeed {
     /// Connects to pipeline `pipeline` and waits (up to `timeout`) until its workers and
     /// aggregator are ready, so no sample is lost.
     pub fn connect(pipeline: &str, timeout: Duration) -> Result<Self, BusError> {
+        Self::connect_as(pipeline, role::SOURCE, timeout, None)
+    }
+
+    /// [`SampleFeed::connect`] for a pipeline process: its role on the status topic, and a
+    /// shutdown flag that ends every wait with [`BusError::Interrupted`].
+    pub fn connect_as(
+        pipeline: &str,
+        source_role: u32,
+        timeout: Duration,
+        shutdown: Option<Shutdown>,
+    ) -> Result<Self, BusError> {
         let bus = Bus::open(pipeline, "source")?;
         bus.cleanup_dead_nodes();
         let publisher = bus::publisher(&bus.samples()?, "samples")?;
         let notifier = bus::notifier(&bus.event("samples")?, "samples")?;
         let credit = bus::subscriber(&bus.credit()?, "credit")?;
         let credit_events = bus::listener(&bus.event("credit")?, "credit")?;
-        let mut hb = Heartbeat::new(&bus, "source", role::SOURCE, 0)?;
+        let mut hb = Heartbeat::new(&bus, "source", source_role, 0)?;
         hb.set_state(state::WAITING);
         let t0 = Instant::now();
         let mut got = None;
         while got.is_none() {
+            if shutdown.as_ref().is_some_and(Shutdown::requested) {
+                return Err(BusError::Interrupted);
+            }
             if t0.elapsed() > timeout {
                 return Err(BusError::Config(format!(
                     "pipeline `{pipeline}` did not become ready within {timeout:?} (is it started with --source external?)"
@@ -71,6 +93,9 @@ impl SampleFeed {
             processed: got.unwrap_or(0),
             sent: 0,
             last_seq: None,
+            unnotified: 0,
+            notify_each: true,
+            shutdown,
             hb,
         })
     }
@@ -80,6 +105,33 @@ impl SampleFeed {
             self.processed = self.processed.max(c.processed);
         }
         Ok(())
+    }
+
+    fn interrupted(&self) -> bool {
+        self.shutdown.as_ref().is_some_and(Shutdown::requested)
+    }
+
+    /// Samples published and not yet decided by the aggregator.
+    pub fn in_flight(&self) -> u64 {
+        self.sent.saturating_sub(self.processed)
+    }
+
+    /// Sleeps until CLOCK_MONOTONIC reaches `due_ns` (pacing a replay), taking credit
+    /// as it comes and keeping the heartbeat.
+    pub fn sleep_until(&mut self, due_ns: u64) -> Result<(), BusError> {
+        loop {
+            let now = monotonic_ns();
+            if now >= due_ns {
+                return Ok(());
+            }
+            if self.interrupted() {
+                return Err(BusError::Interrupted);
+            }
+            let left = Duration::from_nanos(due_ns - now).min(Duration::from_millis(qos::POLL_MS));
+            bus::wait(&self.credit_events, left)?;
+            self.drain_credit()?;
+            self.hb.tick();
+        }
     }
 
     /// Publishes sample `seq` (strictly increasing; a jump is a gap that the observers
@@ -92,22 +144,24 @@ impl SampleFeed {
         y: [f64; 6],
         u: [f64; 2],
     ) -> Result<(), BusError> {
-        if self.last_seq.is_some_and(|l| seq <= l) {
+        if let Some(l) = self.last_seq.filter(|l| seq <= *l) {
             return Err(BusError::Config(format!(
-                "sample seq {seq} does not follow {}",
-                self.last_seq.unwrap_or(0)
+                "sample seq {seq} does not follow {l}"
             )));
         }
         if !(t_s.is_finite() && y.iter().chain(u.iter()).all(|v| v.is_finite())) {
             return Err(BusError::Config(format!("sample {seq}: non-finite value")));
         }
-        while self.sent - self.processed.min(self.sent) >= qos::CREDIT_WINDOW {
-            bus::notify(&self.notifier);
+        while self.in_flight() >= qos::CREDIT_WINDOW {
+            if self.interrupted() {
+                return Err(BusError::Interrupted);
+            }
+            self.flush();
             bus::wait(&self.credit_events, Duration::from_millis(qos::POLL_MS))?;
             self.drain_credit()?;
             self.hb.tick();
         }
-        bus::send(
+        let delivered = bus::send(
             &self.publisher,
             SensorSample {
                 seq,
@@ -119,20 +173,37 @@ impl SampleFeed {
                 flags: 0,
             },
         )?;
+        if delivered < 4 {
+            // A worker missing (dead, or not attached): it will see a gap.
+            self.hb.status.lost += 1;
+        }
         self.sent += 1;
         self.last_seq = Some(seq);
-        self.hb.status.samples_in = self.sent;
-        self.hb.status.samples_out = self.sent;
-        self.hb.status.last_seq = seq;
-        bus::notify(&self.notifier);
-        self.drain_credit()?;
-        self.hb.tick();
+        self.unnotified += 1;
+        let st = &mut self.hb.status;
+        st.samples_in = st.samples_in.max(self.sent);
+        st.samples_out = self.sent;
+        st.last_seq = seq;
+        if self.notify_each || self.unnotified >= qos::NOTIFY_EVERY {
+            self.flush();
+            self.drain_credit()?;
+            self.hb.status.lag = self.in_flight();
+            self.hb.tick();
+        }
         Ok(())
     }
 
+    /// Wakes the workers for what was published since the last wake-up.
+    pub fn flush(&mut self) {
+        if self.unnotified > 0 {
+            bus::notify(&self.notifier);
+            self.unnotified = 0;
+        }
+    }
+
     /// Ends the stream and waits (up to 10 s without progress) until the aggregator has
-    /// decided every sample published.
-    pub fn finish(mut self) -> Result<(), BusError> {
+    /// decided every sample published. The heartbeat says DONE afterwards.
+    pub fn finish(&mut self) -> Result<(), BusError> {
         let end = self.last_seq.map_or(0, |l| l + 1);
         bus::send(
             &self.publisher,
@@ -143,12 +214,14 @@ impl SampleFeed {
                 ..SensorSample::default()
             },
         )?;
-        bus::notify(&self.notifier);
+        self.unnotified += 1;
+        self.flush();
         let mut idle = Instant::now();
-        while self.processed < self.sent {
+        while self.processed < self.sent && !self.interrupted() {
             let before = self.processed;
             bus::wait(&self.credit_events, Duration::from_millis(qos::POLL_MS))?;
             self.drain_credit()?;
+            self.hb.tick();
             if self.processed != before {
                 idle = Instant::now();
             }
@@ -159,6 +232,7 @@ impl SampleFeed {
                 )));
             }
         }
+        self.hb.status.lag = self.in_flight();
         self.hb.set_state(state::DONE);
         Ok(())
     }

@@ -15,11 +15,8 @@ use std::io::BufRead;
 use std::path::PathBuf;
 use std::sync::mpsc::{sync_channel, Receiver, RecvTimeoutError, SyncSender};
 use std::time::{Duration, Instant};
-use tms_bus_schema::bus::{self, receive, update_connections};
-use tms_bus_schema::clock::monotonic_ns;
-use tms_bus_schema::{
-    flags, qos, role, state, Bus, Credit, Heartbeat, SensorSample, Shutdown, ALL_VALID,
-};
+use tms_bus_schema::feed::SampleFeed;
+use tms_bus_schema::{qos, role, BusError, Heartbeat, Shutdown};
 use tms_config::{Config, TimestampSource};
 
 #[derive(clap::Args, Debug, Clone)]
@@ -186,22 +183,6 @@ fn open_feed(feed: &Feed) -> Result<(Option<Receiver<Batch>>, Option<Direct>)> {
     Ok((Some(rx), None))
 }
 
-struct Credits {
-    sub: bus::Sub<Credit>,
-    listener: bus::Lis,
-    processed: Option<u64>,
-}
-
-impl Credits {
-    fn wait(&mut self, timeout: Duration) -> Result<()> {
-        bus::wait(&self.listener, timeout)?;
-        while let Some(c) = receive(&self.sub)? {
-            self.processed = Some(self.processed.map_or(c.processed, |p| p.max(c.processed)));
-        }
-        Ok(())
-    }
-}
-
 fn reject_index(e: &RowError) -> usize {
     match e {
         RowError::FieldCount { .. } | RowError::NotText => 0,
@@ -223,13 +204,9 @@ fn report(hb: &Heartbeat, what: &str) {
     );
 }
 
-/// The ports and counters a line needs.
+/// What a line needs besides the parsing state.
 struct Ctx<'a> {
-    publisher: &'a bus::Pub<SensorSample>,
-    notifier: &'a bus::Not,
-    credits: &'a mut Credits,
-    hb: &'a mut Heartbeat,
-    shutdown: &'a Shutdown,
+    out: &'a mut SampleFeed,
     format: &'a sensor_csv::FeedFormat,
     feed: &'a str,
 }
@@ -248,7 +225,7 @@ struct Ingestor {
 impl Ingestor {
     /// One line of the feed; false when shutdown interrupted a wait for credit.
     fn line(&mut self, line: &str, ctx: &mut Ctx) -> Result<bool> {
-        let hb = &mut *ctx.hb;
+        let hb = &mut ctx.out.hb;
         hb.status.samples_in += 1;
         if line.trim().is_empty() {
             return Ok(true);
@@ -292,40 +269,12 @@ impl Ingestor {
                 }
             },
         };
-        while self
-            .published
-            .saturating_sub(ctx.credits.processed.unwrap_or(0))
-            >= qos::CREDIT_WINDOW
-        {
-            if ctx.shutdown.requested() {
-                return Ok(false);
-            }
-            bus::notify(ctx.notifier);
-            ctx.credits.wait(Duration::from_millis(qos::POLL_MS))?;
-            ctx.hb.tick();
+        match ctx.out.publish(seq, t, m.y.into(), m.u.into()) {
+            Ok(()) => {}
+            Err(BusError::Interrupted) => return Ok(false),
+            Err(e) => return Err(e.into()),
         }
-        let hb = &mut *ctx.hb;
-        bus::send(
-            ctx.publisher,
-            SensorSample {
-                seq,
-                t_s: t,
-                t_pub_ns: monotonic_ns(),
-                y: m.y.into(),
-                u: m.u.into(),
-                valid: ALL_VALID,
-                flags: 0,
-            },
-        )?;
         self.published += 1;
-        hb.status.samples_out = self.published;
-        hb.status.last_seq = seq;
-        hb.status.lag = self
-            .published
-            .saturating_sub(ctx.credits.processed.unwrap_or(0));
-        if self.published.is_multiple_of(qos::NOTIFY_EVERY) {
-            bus::notify(ctx.notifier);
-        }
         Ok(true)
     }
 }
@@ -343,27 +292,17 @@ pub fn run(args: Args) -> Result<()> {
     let t_s = setup.plant.p.t_s;
     let (lines, direct) = open_feed(&feed)?;
 
-    let bus = Bus::open(&args.name, "source")?;
-    bus.cleanup_dead_nodes();
-    let publisher = bus::publisher(&bus.samples()?, "samples")?;
-    let notifier = bus::notifier(&bus.event("samples")?, "samples")?;
-    let mut credits = Credits {
-        sub: bus::subscriber(&bus.credit()?, "credit")?,
-        listener: bus::listener(&bus.event("credit")?, "credit")?,
-        processed: None,
+    let mut out = match SampleFeed::connect_as(
+        &args.name,
+        role::INGEST,
+        Duration::from_secs(3600),
+        Some(shutdown.clone()),
+    ) {
+        Ok(f) => f,
+        Err(BusError::Interrupted) => return Ok(()),
+        Err(e) => return Err(e.into()),
     };
-    let mut hb = Heartbeat::new(&bus, "source", role::INGEST, 0)?;
-    hb.set_state(state::WAITING);
-    while credits.processed.is_none() {
-        if shutdown.requested() {
-            return Ok(());
-        }
-        update_connections(&credits.sub);
-        credits.wait(Duration::from_millis(10))?;
-        hb.tick();
-    }
-    update_connections(&publisher);
-    hb.set_state(state::RUNNING);
+    out.notify_each = false;
 
     let mut ing_state = Ingestor {
         parser: match &ing.format.header {
@@ -383,11 +322,7 @@ pub fn run(args: Args) -> Result<()> {
     let mut last_data = Instant::now();
     let mut last_reported = [0u64; 6];
     let mut ctx = Ctx {
-        publisher: &publisher,
-        notifier: &notifier,
-        credits: &mut credits,
-        hb: &mut hb,
-        shutdown: &shutdown,
+        out: &mut out,
         format: &ing.format,
         feed: &feed_text,
     };
@@ -405,14 +340,14 @@ pub fn run(args: Args) -> Result<()> {
                         }
                     }
                     Err(_) => {
-                        ctx.hb.status.samples_in += 1;
-                        ctx.hb.status.rejected[0] += 1;
+                        ctx.out.hb.status.samples_in += 1;
+                        ctx.out.hb.status.rejected[0] += 1;
                         let mut skip = Vec::new();
                         let _ = reader.read_until(b'\n', &mut skip);
                     }
                 }
                 if ing_state.published.is_multiple_of(1024) {
-                    ctx.hb.tick();
+                    ctx.out.hb.tick();
                 }
             }
         }
@@ -427,7 +362,7 @@ pub fn run(args: Args) -> Result<()> {
                 Some(Ok(Some(b))) => b,
                 Some(Ok(None)) | Some(Err(RecvTimeoutError::Disconnected)) | None => break,
                 Some(Err(RecvTimeoutError::Timeout)) => {
-                    ctx.hb.tick();
+                    ctx.out.hb.tick();
                     if ing.end_after_idle_s.is_some_and(|s| {
                         ing_state.published > 0 && last_data.elapsed().as_secs_f64() > s
                     }) {
@@ -444,42 +379,22 @@ pub fn run(args: Args) -> Result<()> {
                     break;
                 }
             }
-            bus::notify(&notifier);
-            if ctx.hb.status.rejected != last_reported {
-                last_reported = ctx.hb.status.rejected;
-                report(ctx.hb, "");
+            ctx.out.flush();
+            if ctx.out.hb.status.rejected != last_reported {
+                last_reported = ctx.out.hb.status.rejected;
+                report(&ctx.out.hb, "");
             }
-            ctx.hb.tick();
+            ctx.out.hb.tick();
             if !go_on {
                 break;
             }
         },
     }
-    bus::notify(&notifier);
-    let published = ing_state.published;
-    let end_seq = hb.status.last_seq + u64::from(published > 0);
-    bus::send(
-        &publisher,
-        SensorSample {
-            seq: end_seq,
-            flags: flags::END_OF_STREAM,
-            t_pub_ns: monotonic_ns(),
-            ..SensorSample::default()
-        },
-    )?;
-    bus::notify(&notifier);
-    let mut idle_ms = 0;
-    while credits.processed.unwrap_or(0) < published && !shutdown.requested() && idle_ms < 10_000 {
-        let before = credits.processed;
-        credits.wait(Duration::from_millis(qos::POLL_MS))?;
-        idle_ms = if credits.processed == before {
-            idle_ms + qos::POLL_MS
-        } else {
-            0
-        };
-        hb.tick();
+    out.flush();
+    match out.finish() {
+        Ok(()) | Err(BusError::Interrupted) => {}
+        Err(e) => return Err(e.into()),
     }
-    report(&hb, "end of feed: ");
-    hb.set_state(state::DONE);
+    report(&out.hb, "end of feed: ");
     Ok(())
 }

@@ -6,14 +6,12 @@
 //! credit event when it has to wait. At the end it sends an end-of-stream marker and stays
 //! until the aggregator has processed every sample, so nothing in flight is lost.
 
-use anyhow::{bail, Context, Result};
+use anyhow::{Context, Result};
 use std::path::PathBuf;
 use std::time::Duration;
-use tms_bus_schema::bus::{self, receive, update_connections};
 use tms_bus_schema::clock::monotonic_ns;
-use tms_bus_schema::{
-    flags, qos, role, state, Bus, Credit, Heartbeat, SensorSample, Shutdown, ALL_VALID,
-};
+use tms_bus_schema::feed::SampleFeed;
+use tms_bus_schema::{role, state, BusError, Shutdown};
 use tms_config::Config;
 use tms_plant::{Fault, FaultInjection, Measurement, Simulation};
 
@@ -86,27 +84,6 @@ pub struct Args {
     pub speed: Speed,
 }
 
-struct Credits {
-    sub: bus::Sub<Credit>,
-    listener: bus::Lis,
-    processed: Option<u64>,
-}
-
-impl Credits {
-    fn drain(&mut self) -> Result<()> {
-        while let Some(c) = receive(&self.sub)? {
-            self.processed = Some(self.processed.map_or(c.processed, |p| p.max(c.processed)));
-        }
-        Ok(())
-    }
-
-    /// Sleeps until credit arrives or `timeout` passes.
-    fn wait(&mut self, timeout: Duration) -> Result<()> {
-        bus::wait(&self.listener, timeout)?;
-        self.drain()
-    }
-}
-
 /// The feed: simulated or read, one measurement at a time.
 type Feed = Box<dyn Iterator<Item = Result<Measurement>>>;
 
@@ -141,151 +118,68 @@ pub fn run(args: Args) -> Result<()> {
         None => Config::default(),
     };
     let mut feed = feed(&args, &config)?;
-    let bus = Bus::open(&args.name, "source")?;
-    bus.cleanup_dead_nodes();
-    let samples = bus.samples()?;
-    let publisher = bus::publisher(&samples, "samples")?;
-    let notifier = bus::notifier(&bus.event("samples")?, "samples")?;
-    let credit_topic = bus.credit()?;
-    let mut credits = Credits {
-        sub: bus::subscriber(&credit_topic, "credit")?,
-        listener: bus::listener(&bus.event("credit")?, "credit")?,
-        processed: None,
+    // Handshake: returns once the workers and the aggregator are connected.
+    let mut out = match SampleFeed::connect_as(
+        &args.name,
+        role::SOURCE,
+        Duration::from_secs(3600),
+        Some(shutdown.clone()),
+    ) {
+        Ok(f) => f,
+        Err(BusError::Interrupted) => return Ok(()),
+        Err(e) => return Err(e.into()),
     };
-    let mut hb = Heartbeat::new(&bus, "source", role::SOURCE, 0)?;
-
-    // Start handshake: the first credit means the workers and the aggregator are connected.
-    hb.set_state(state::WAITING);
-    while credits.processed.is_none() {
-        if shutdown.requested() {
-            return Ok(());
-        }
-        update_connections(&credits.sub);
-        credits.wait(Duration::from_millis(10))?;
-        hb.tick();
-    }
-    update_connections(&publisher);
-    hb.set_state(state::RUNNING);
-
     let pace = args.speed.factor();
+    out.notify_each = pace.is_some();
     let start_ns = monotonic_ns();
     let mut first_t: Option<f64> = None;
-    let mut seq: u64 = 0;
-    let mut sent: u64 = 0;
+    let mut next_seq: u64 = 0;
     let mut sequencer = sensor_csv::Sequencer::new(config.plant.t_s);
     let mut failure = None;
-    loop {
-        if shutdown.requested() {
-            break;
-        }
-        let m = match feed.next() {
-            None => break,
-            Some(Ok(m)) => m,
-            Some(Err(e)) => {
-                failure = Some(e);
-                break;
-            }
-        };
-        // Sequence numbers from the timestamps, as `diagnose` numbers them: a gap in a
-        // recording reaches the workers as a jump.
-        let seq_here = match sequencer.place_strict(m.t_s) {
-            Ok((s, _)) => s,
-            Err(e) => {
-                failure = Some(anyhow::anyhow!("sample {}: {e}", m.k));
-                break;
-            }
-        };
-        if let Some(f) = pace {
-            // Due time of this sample, relative to the first one's feed time.
-            let t0 = *first_t.get_or_insert(m.t_s);
-            let due = start_ns + ((m.t_s - t0).max(0.0) / f * 1e9) as u64;
-            loop {
-                let now = monotonic_ns();
-                if now >= due || shutdown.requested() {
+    let result = (|| -> Result<(), BusError> {
+        while !shutdown.requested() {
+            let m = match feed.next() {
+                None => break,
+                Some(Ok(m)) => m,
+                Some(Err(e)) => {
+                    failure = Some(e);
                     break;
                 }
-                let left = Duration::from_nanos(due - now).min(Duration::from_millis(qos::POLL_MS));
-                credits.wait(left)?;
-                hb.tick();
+            };
+            // Sequence numbers from the timestamps, as `diagnose` numbers them: a gap in
+            // a recording reaches the workers as a jump.
+            let seq = match sequencer.place_strict(m.t_s) {
+                Ok((s, _)) => s,
+                Err(e) => {
+                    failure = Some(anyhow::anyhow!("sample {}: {e}", m.k));
+                    break;
+                }
+            };
+            if let Some(f) = pace {
+                let t0 = *first_t.get_or_insert(m.t_s);
+                out.sleep_until(start_ns + ((m.t_s - t0).max(0.0) / f * 1e9) as u64)?;
             }
-        }
-        // Flow control: sleep on the credit event while the window is full.
-        while sent.saturating_sub(credits.processed.unwrap_or(0)) >= qos::CREDIT_WINDOW {
-            if shutdown.requested() {
-                break;
+            if seq > next_seq {
+                out.hb.status.gaps += 1;
+                out.hb.status.lost += seq - next_seq;
             }
-            bus::notify(&notifier);
-            credits.wait(Duration::from_millis(qos::POLL_MS))?;
-            hb.status.lag = sent.saturating_sub(credits.processed.unwrap_or(0));
-            hb.tick();
+            next_seq = seq + 1;
+            out.publish(seq, m.t_s, m.y.into(), m.u.into())?;
         }
-        if seq_here > seq {
-            hb.status.gaps += 1;
-            hb.status.lost += seq_here - seq;
+        out.flush();
+        // End of stream: stay until the aggregator has decided everything in flight.
+        out.finish()
+    })();
+    match (result, failure) {
+        (Err(BusError::Interrupted), _) => Ok(()),
+        (Err(e), _) => {
+            out.hb.set_state(state::FAILED);
+            Err(e.into())
         }
-        seq = seq_here;
-        let s = SensorSample {
-            seq,
-            t_s: m.t_s,
-            t_pub_ns: monotonic_ns(),
-            y: m.y.into(),
-            u: m.u.into(),
-            valid: ALL_VALID,
-            flags: 0,
-        };
-        let delivered = bus::send(&publisher, s)?;
-        if delivered < 4 {
-            hb.status.lost += 1;
-        }
-        seq += 1;
-        sent += 1;
-        hb.status.samples_in = sent;
-        hb.status.samples_out = sent;
-        hb.status.last_seq = seq - 1;
-        if pace.is_some() || sent.is_multiple_of(qos::NOTIFY_EVERY) {
-            bus::notify(&notifier);
-            credits.drain()?;
-            hb.status.lag = sent.saturating_sub(credits.processed.unwrap_or(0));
-            hb.tick();
-        }
-    }
-    // End of stream: the marker, then stay until the aggregator has drained everything.
-    bus::send(
-        &publisher,
-        SensorSample {
-            seq,
-            flags: flags::END_OF_STREAM,
-            t_pub_ns: monotonic_ns(),
-            ..SensorSample::default()
-        },
-    )?;
-    bus::notify(&notifier);
-    let mut idle_ms = 0;
-    while credits.processed.unwrap_or(0) < sent && !shutdown.requested() && idle_ms < 10_000 {
-        let before = credits.processed;
-        credits.wait(Duration::from_millis(qos::POLL_MS))?;
-        idle_ms = if credits.processed == before {
-            idle_ms + qos::POLL_MS
-        } else {
-            0
-        };
-        hb.tick();
-    }
-    hb.status.lag = sent.saturating_sub(credits.processed.unwrap_or(0));
-    match failure {
-        Some(e) => {
-            hb.set_state(state::FAILED);
+        (Ok(()), Some(e)) => {
+            out.hb.set_state(state::FAILED);
             Err(e)
         }
-        None => {
-            hb.set_state(state::DONE);
-            if credits.processed.unwrap_or(0) < sent && !shutdown.requested() {
-                bail!(
-                    "the aggregator processed {:?} of {sent} samples, then stopped",
-                    credits.processed
-                );
-            }
-            Ok(())
-        }
+        (Ok(()), None) => Ok(()),
     }
 }

@@ -439,3 +439,61 @@ fn a_recording_with_a_gap_gives_the_same_events_live_and_offline() {
     let live = run_max(&env, &name, &["--input", csv.to_str().unwrap()]);
     assert_eq!(live, offline);
 }
+
+/// The files of a running pipeline (shared memory, iceoryx2 runtime files, run dir with
+/// the alarm log) are neither group- nor world-writable.
+#[test]
+fn pipeline_files_are_not_group_or_world_writable() {
+    use std::os::unix::fs::PermissionsExt;
+    let env = Env::new();
+    let name = unique_name("perm");
+    let _g = spawn_group(&env, &name, &["start", "--name", &name, "--fault", "0"]);
+    let pids = wait_running(&env, &name);
+    let mut files = tms_bus_schema::pipeline_files(&name);
+    for e in std::fs::read_dir(env.run_dir.path().join(&name))
+        .unwrap()
+        .flatten()
+    {
+        files.push(e.path());
+    }
+    assert!(files.len() > 10, "{files:?}");
+    for f in &files {
+        let mode = std::fs::symlink_metadata(f).unwrap().permissions().mode();
+        assert_eq!(mode & 0o022, 0, "{} has mode {:o}", f.display(), mode);
+    }
+    env.ok(&["stop", "--name", &name]);
+    assert_nothing_left(&name, &pids);
+}
+
+/// SIGKILL of the whole pipeline right after an alarm: every line of the alarm log is
+/// complete, the alarm is in it, and the next start cleans up and runs.
+#[test]
+fn the_alarm_log_survives_a_sigkill_of_everything() {
+    let env = Env::new();
+    let name = unique_name("kill");
+    let mut g = spawn_group(&env, &name, &["start", "--name", &name, "--speed", "2"]);
+    let pids = wait_running(&env, &name);
+    let tail = env.ok(&[
+        "tail",
+        "--name",
+        &name,
+        "--json",
+        "--follow",
+        "--count",
+        "1",
+        "--timeout",
+        "20",
+    ]);
+    assert_eq!(events(&tail)[0]["fault"], 4);
+    let pgid = nix::unistd::Pid::from_raw(g.0.id() as i32);
+    nix::sys::signal::killpg(pgid, nix::sys::signal::Signal::SIGKILL).unwrap();
+    let _ = g.0.wait();
+    let log = std::fs::read_to_string(env.run_dir.path().join(&name).join("alarms.jsonl")).unwrap();
+    assert!(log.ends_with('\n'), "last line incomplete: {log:?}");
+    let logged = events(&log);
+    assert_eq!(logged[0]["fault"], 4);
+    assert_eq!(logged[0], events(&tail)[0]);
+    let ev = run_max(&env, &name, &["--fault", "1"]);
+    assert_eq!(ev[0]["fault"], 1);
+    assert_nothing_left(&name, &pids);
+}

@@ -59,6 +59,7 @@ impl Bus {
             .signal_handling_mode(SignalHandlingMode::Disabled)
             .create::<ipc::Service>()
             .map_err(err("create node"))?;
+        tighten_permissions(pipeline);
         Ok(Self {
             node,
             pipeline: pipeline.to_string(),
@@ -149,6 +150,22 @@ impl Bus {
     /// Removes what processes of this pipeline that died left behind.
     pub fn cleanup_dead_nodes(&self) -> u64 {
         self.node.try_cleanup_dead_nodes().cleanups
+    }
+}
+
+/// iceoryx2 makes its per-prefix node-id file (`*.global_mgmt`) readable and writable by
+/// everyone; this pipeline's processes all run as one user, so its files are made the
+/// owner's alone.
+fn tighten_permissions(pipeline: &str) {
+    use std::os::unix::fs::PermissionsExt;
+    for path in crate::pipeline_files(pipeline) {
+        if let Ok(meta) = std::fs::symlink_metadata(&path) {
+            let mode = meta.permissions().mode();
+            if meta.is_file() && mode & 0o077 != 0 {
+                let _ =
+                    std::fs::set_permissions(&path, std::fs::Permissions::from_mode(mode & 0o700));
+            }
+        }
     }
 }
 

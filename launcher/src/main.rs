@@ -77,6 +77,9 @@ struct ConfigArgs {
 }
 
 fn main() -> std::process::ExitCode {
+    // Files this process and its children create (shared memory, alarm log, captures,
+    // run dir) are the user's alone: never group- or world-writable.
+    nix::sys::stat::umask(nix::sys::stat::Mode::from_bits_truncate(0o077));
     tracing_subscriber::fmt()
         .with_writer(std::io::stderr)
         .with_env_filter(

@@ -439,3 +439,56 @@ fn a_short_calibration_recording_warns_and_a_bad_file_is_named() {
     let err = fails(&["diagnose", p(&short), "--calibration", p(&bad)]);
     assert!(err.contains("bad.toml"), "{err}");
 }
+
+/// The systemd units in deploy/systemd pass `systemd-analyze verify`, with the launcher
+/// path pointed at this build. Where the tool is absent the check cannot run: that is an
+/// error in CI (`.ci/run` installs it) and a note elsewhere.
+#[test]
+fn deploy_systemd_units_verify() {
+    let have = Command::new("systemd-analyze")
+        .arg("--version")
+        .output()
+        .is_ok_and(|o| o.status.success());
+    if !have {
+        assert!(
+            std::env::var_os("CI").is_none(),
+            "systemd-analyze missing in CI"
+        );
+        eprintln!("systemd-analyze not installed: unit check not run");
+        return;
+    }
+    let src = PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../deploy/systemd"));
+    let dir = tempfile::tempdir().unwrap();
+    let mut units = Vec::new();
+    for e in std::fs::read_dir(&src).unwrap().flatten() {
+        let name = e.file_name().to_string_lossy().to_string();
+        if !(name.ends_with(".service") || name.ends_with(".target")) {
+            continue;
+        }
+        let text = std::fs::read_to_string(e.path())
+            .unwrap()
+            .replace("/usr/local/bin/launcher", env!("CARGO_BIN_EXE_launcher"));
+        assert!(
+            text.contains("User=tms-fdd") || name.ends_with(".target"),
+            "{name} runs as root"
+        );
+        std::fs::write(dir.path().join(&name), text).unwrap();
+        units.push(if name.contains('@') {
+            name.replace("@.", "@1.")
+        } else {
+            name
+        });
+    }
+    assert_eq!(units.len(), 4, "{units:?}");
+    let out = Command::new("systemd-analyze")
+        .args(["verify", "--man=no"])
+        .args(units.iter().map(|u| format!("./{u}")))
+        .current_dir(dir.path())
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        out.status.success() && err.trim().is_empty(),
+        "systemd-analyze verify: {err}"
+    );
+}

@@ -497,3 +497,85 @@ fn the_alarm_log_survives_a_sigkill_of_everything() {
     assert_eq!(ev[0]["fault"], 1);
     assert_nothing_left(&name, &pids);
 }
+
+/// SIGKILL a UIO worker in the middle of a run: the launcher restarts it, the aggregator
+/// holds its vote until its window has refilled, no false alarm is raised, and the leak
+/// injected after the recovery is isolated by its observer alone.
+#[test]
+fn a_sigkilled_worker_is_restarted_without_a_false_alarm() {
+    let env = Env::new();
+    let name = unique_name("wkill");
+    let g = spawn_group(
+        &env,
+        &name,
+        &[
+            "start",
+            "--name",
+            &name,
+            "--speed",
+            "2",
+            "--inject-at",
+            "12",
+            "--json",
+        ],
+    );
+    let pids = wait_running(&env, &name);
+    std::thread::sleep(Duration::from_millis(1500));
+    let v = status_json(&env, &name).unwrap();
+    let victim = v["processes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|p| p["name"] == "worker-4")
+        .unwrap()["pid"]
+        .as_u64()
+        .unwrap() as i32;
+    nix::sys::signal::kill(
+        nix::unistd::Pid::from_raw(victim),
+        nix::sys::signal::Signal::SIGKILL,
+    )
+    .unwrap();
+    // Back within a second, with a new pid and one restart on record.
+    let t0 = Instant::now();
+    loop {
+        let v = status_json(&env, &name).unwrap();
+        let w = v["processes"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|p| p["name"] == "worker-4")
+            .unwrap()
+            .clone();
+        if w["restarts"] == 1 && w["state"] == "running" {
+            assert_ne!(w["pid"].as_u64().unwrap() as i32, victim);
+            break;
+        }
+        assert!(
+            t0.elapsed() < Duration::from_secs(3),
+            "worker-4 not back: {w}"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let mut g = g;
+    let st = wait_exit(&mut g, Duration::from_secs(30));
+    assert!(st.success());
+    let mut out = String::new();
+    let mut err = String::new();
+    use std::io::Read;
+    g.0.stdout.take().unwrap().read_to_string(&mut out).unwrap();
+    g.0.stderr.take().unwrap().read_to_string(&mut err).unwrap();
+    assert!(err.contains("health: worker-4"), "{err}");
+    let ev = events(&out);
+    assert!(!ev.is_empty(), "the leak was not isolated");
+    assert!(
+        ev.iter().all(|e| e["observers"] == serde_json::json!([4])),
+        "{ev:?}"
+    );
+    assert!(
+        ev[0]["k"].as_u64().unwrap() >= 6000,
+        "alarm before the fault: {ev:?}"
+    );
+    let mut all = pids;
+    all.push(victim as u32);
+    assert_nothing_left(&name, &all);
+}

@@ -36,6 +36,10 @@ pub struct Spec {
     pub calibration: Option<PathBuf>,
     /// Record the stream to this capture file (a recorder in the start handshake).
     pub record: Option<PathBuf>,
+    /// Restart a UIO worker that dies (at most `restart_limit` times per window).
+    pub restart: bool,
+    pub restart_limit: u32,
+    pub restart_window_s: f64,
     /// A human description of the source, for the banner and `status`.
     pub source_text: String,
 }
@@ -46,6 +50,9 @@ pub struct Proc {
     pub child: Child,
     pub log: PathBuf,
     pub exit: Option<std::process::ExitStatus>,
+    args: Vec<String>,
+    /// When it was restarted, within the restart window.
+    restarts: Vec<Instant>,
 }
 
 /// How a run ended.
@@ -267,10 +274,12 @@ pub fn run(
         commands.push(("source".into(), src));
     }
 
-    let mut procs: Vec<Proc> = Vec::new();
-    for (name, args) in commands {
+    let spawn = |name: &str, args: &[String]| -> Result<(Child, PathBuf)> {
         let log = dir.join("logs").join(format!("{name}.log"));
-        let log_file = std::fs::File::create(&log)
+        let log_file = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(&log)
             .with_context(|| format!("cannot create {}", log.display()))?;
         // An ingest of stdin reads the launcher's own standard input.
         let stdin = if name == "source"
@@ -283,43 +292,54 @@ pub fn run(
         } else {
             Stdio::null()
         };
-        let spawned = Command::new(&exe)
+        let child = Command::new(&exe)
             .arg("service")
-            .args(&args)
+            .args(args)
             .stdin(stdin)
             .stdout(Stdio::null())
             .stderr(log_file)
-            .spawn();
-        match spawned {
-            Ok(child) => procs.push(Proc {
+            .spawn()
+            .with_context(|| format!("cannot start {name}"))?;
+        Ok((child, log))
+    };
+    let mut procs: Vec<Proc> = Vec::new();
+    for (name, args) in commands {
+        match spawn(&name, &args) {
+            Ok((child, log)) => procs.push(Proc {
                 name,
                 child,
                 log,
                 exit: None,
+                args,
+                restarts: Vec::new(),
             }),
             Err(e) => {
                 stop_children(&mut procs);
-                return Err(e).with_context(|| format!("cannot start {name}"));
+                return Err(e);
             }
         }
     }
-    rundir::write(&PipelineFile {
-        name: spec.name.clone(),
-        launcher_pid: std::process::id(),
-        processes: procs
-            .iter()
-            .map(|p| ProcessEntry {
-                name: p.name.clone(),
-                pid: p.child.id(),
-            })
-            .collect(),
-        alarm_log: alarm_log.clone(),
-        config: config_path.clone(),
-        source: spec.source_text.clone(),
-        started_unix_s: std::time::SystemTime::now()
-            .duration_since(std::time::UNIX_EPOCH)
-            .map_or(0, |d| d.as_secs()),
-    })?;
+    let write_pipeline_file = |procs: &[Proc]| {
+        rundir::write(&PipelineFile {
+            name: spec.name.clone(),
+            launcher_pid: std::process::id(),
+            processes: procs
+                .iter()
+                .map(|p| ProcessEntry {
+                    name: p.name.clone(),
+                    pid: p.child.id(),
+                    restarts: p.restarts.len() as u32,
+                })
+                .collect(),
+            alarm_log: alarm_log.clone(),
+            config: config_path.clone(),
+            source: spec.source_text.clone(),
+            started_unix_s: std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .map_or(0, |d| d.as_secs()),
+        })
+    };
+    write_pipeline_file(&procs)?;
 
     let mut outcome = Outcome {
         events: Vec::new(),
@@ -350,10 +370,47 @@ pub fn run(
                 last_status[i] = Some(st);
             }
         }
+        let mut restarted = false;
         for p in procs.iter_mut() {
             if p.exit.is_none() {
                 p.exit = p.child.try_wait().ok().flatten();
                 if let Some(st) = p.exit {
+                    let window = Duration::from_secs_f64(spec.restart_window_s.max(0.0));
+                    p.restarts.retain(|t| t.elapsed() < window);
+                    if !st.success()
+                        && !shutdown.requested()
+                        && !outcome.end_of_stream
+                        && spec.restart
+                        && p.name.starts_with("worker-")
+                        && (p.restarts.len() as u32) < spec.restart_limit
+                    {
+                        // A worker died: bring it back. It attaches to the live stream,
+                        // restarts its observer, and the aggregator holds its vote until
+                        // its window has refilled (`Detector::restart_observer`).
+                        let backoff = Duration::from_millis(100 << p.restarts.len().min(5));
+                        eprintln!(
+                            "health: {} (pid {}) exited with {st}; restarting in {} ms ({} of {} in {} s)",
+                            p.name,
+                            p.child.id(),
+                            backoff.as_millis(),
+                            p.restarts.len() + 1,
+                            spec.restart_limit,
+                            spec.restart_window_s
+                        );
+                        std::thread::sleep(backoff);
+                        match spawn(&p.name, &p.args) {
+                            Ok((child, _)) => {
+                                p.child = child;
+                                p.exit = None;
+                                p.restarts.push(Instant::now());
+                                restarted = true;
+                                continue;
+                            }
+                            Err(e) => {
+                                failure = Some(format!("{}: restart failed: {e:#}", p.name));
+                            }
+                        }
+                    }
                     if !st.success() && !shutdown.requested() && failure.is_none() {
                         failure = Some(format!(
                             "{} exited with {st}; its log {}:\n{}",
@@ -364,6 +421,9 @@ pub fn run(
                     }
                 }
             }
+        }
+        if restarted {
+            let _ = write_pipeline_file(&procs);
         }
         if shutdown.requested() {
             outcome.interrupted = true;

@@ -19,6 +19,9 @@ pub fn dir(name: &str) -> PathBuf {
 pub struct ProcessEntry {
     pub name: String,
     pub pid: u32,
+    /// Times the launcher restarted it.
+    #[serde(default)]
+    pub restarts: u32,
 }
 
 /// What `launcher status`, `stop` and `tail` read about a running pipeline.

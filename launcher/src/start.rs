@@ -193,6 +193,9 @@ impl StartArgs {
             feed,
             external,
             calibration: calibration.map(|p| std::fs::canonicalize(&p).unwrap_or(p)),
+            restart: pc.restart == tms_config::RestartPolicy::OnFailure,
+            restart_limit: pc.restart_limit,
+            restart_window_s: pc.restart_window_s,
             record: self.record.as_ref().map(|p| {
                 if p.is_relative() {
                     std::env::current_dir()
@@ -414,6 +417,7 @@ pub fn status(args: StatusArgs) -> Result<()> {
         };
         rows.push(json!({
             "name": entry.name,
+            "restarts": entry.restarts,
             "role": role::name(s.role),
             "pid": entry.pid,
             "state": state_name,

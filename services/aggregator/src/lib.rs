@@ -207,6 +207,7 @@ pub fn run(args: Args) -> Result<()> {
     let mut next_seq: u64 = 0;
     let mut event_seq: u64 = 0;
     let mut lost: u64 = 0;
+    let mut skipped = [false; 4];
     let mut finished = false;
     while !finished && !shutdown.requested() {
         bus::wait(&events_in, Duration::from_millis(qos::POLL_MS))?;
@@ -214,6 +215,10 @@ pub fn run(args: Args) -> Result<()> {
         // came up after the first credit) gets the history on our side's connection update.
         update_connections(&alarm_pub);
         update_connections(&credit_pub);
+        // A worker that restarted has a new publisher on its residual service.
+        for sub in &subs {
+            update_connections(sub);
+        }
         let processed_before = processed;
         loop {
             let mut got = false;
@@ -234,10 +239,14 @@ pub fn run(args: Args) -> Result<()> {
                 }
                 let lowest = heads.iter().map(|h| h.seq).min().unwrap_or(next_seq);
                 if heads.iter().any(|h| h.seq != lowest) {
-                    // A stream skipped this sample: drop it from the others, count it.
-                    for q in queues.iter_mut() {
+                    // A stream skipped this sample (its worker died and came back): drop
+                    // it from the others, count it, and restart that observer's window
+                    // once the streams are aligned again.
+                    for (j, q) in queues.iter_mut().enumerate() {
                         if q.front().is_some_and(|h| h.seq == lowest) {
                             q.pop_front();
+                        } else {
+                            skipped[j] = true;
                         }
                     }
                     lost += 1;
@@ -254,6 +263,11 @@ pub fn run(args: Args) -> Result<()> {
                     hb.status.gaps += 1;
                 }
                 next_seq = lowest + 1;
+                for (j, sk) in skipped.iter_mut().enumerate() {
+                    if std::mem::take(sk) {
+                        detector.restart_observer(j, lowest);
+                    }
+                }
                 let r = heads.map(|h| h.r);
                 let step = detector.step_seq(lowest, &r);
                 processed += 1;

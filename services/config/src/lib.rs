@@ -99,6 +99,20 @@ pub struct PipelineConfig {
     /// Thresholds from this calibration file (`launcher calibrate`) instead of the
     /// baseline; relative to the config file.
     pub calibration: Option<std::path::PathBuf>,
+    /// What the launcher does when a UIO worker dies: restart it ("on-failure", the
+    /// default) or stop the pipeline ("never").
+    pub restart: RestartPolicy,
+    /// At most this many restarts of one process within `restart_window_s`.
+    pub restart_limit: u32,
+    pub restart_window_s: f64,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum RestartPolicy {
+    #[default]
+    OnFailure,
+    Never,
 }
 
 impl Default for PipelineConfig {
@@ -116,6 +130,9 @@ impl Default for PipelineConfig {
             baseline_samples: 2000,
             alarm_log: None,
             calibration: None,
+            restart: RestartPolicy::OnFailure,
+            restart_limit: 5,
+            restart_window_s: 60.0,
         }
     }
 }

@@ -97,6 +97,8 @@ pub struct Detector {
     k: u64,
     /// After a gap the windows refill before anyone votes again: armed from this sample.
     rearm_at: u64,
+    /// The same for one observer whose stream restarted (a worker that came back).
+    observer_rearm_at: [u64; 4],
 }
 
 impl Detector {
@@ -138,6 +140,7 @@ impl Detector {
             active: ObserverSet::EMPTY,
             k: 0,
             rearm_at: 0,
+            observer_rearm_at: [0; 4],
         })
     }
 
@@ -165,6 +168,24 @@ impl Detector {
             ThresholdSource::Baseline { samples } => samples as u64,
             ThresholdSource::Fixed { arm_at, .. } => arm_at as u64,
         }
+    }
+
+    /// Observer `j` (0-based) restarts at sample `seq` (its worker came back): its window
+    /// restarts empty and it does not vote, its persistence state held, until a whole
+    /// window has refilled. The others go on; they are blind to its fault, so nothing is
+    /// isolated wrongly meanwhile.
+    pub fn restart_observer(&mut self, j: usize, seq: u64) {
+        if let Some(ma) = self.ma.get_mut(j) {
+            ma.reset();
+            self.observer_rearm_at[j] = seq + self.cfg.window_samples as u64;
+        }
+    }
+
+    /// Observers still refilling their window after a restart.
+    pub fn warming(&self) -> ObserverSet {
+        (0..4)
+            .filter(|&j| self.k < self.observer_rearm_at[j])
+            .fold(ObserverSet::EMPTY, ObserverSet::with)
     }
 
     /// Consumes the residuals r_{j,k} of the next sample.
@@ -231,6 +252,9 @@ impl Detector {
         out.armed = true;
         let before = self.active;
         for j in 0..4 {
+            if k < self.observer_rearm_at[j] {
+                continue;
+            }
             let above = m[j] > th[j].threshold;
             out.above[j] = above;
             match self.persistence[j].update(above) {

@@ -264,3 +264,33 @@ fn a_gap_restarts_the_windows_and_suspends_voting_for_a_window() {
     let e = d.step_seq(25, &[5.0; 4]).event.unwrap();
     assert_eq!(e.k, 25);
 }
+
+#[test]
+fn a_restarted_observer_holds_its_vote_for_a_window() {
+    let c = DetectionConfig {
+        window_samples: 4,
+        persistence_samples: 2,
+        ..DetectionConfig::default()
+    };
+    let mut d = Detector::new(
+        &c,
+        ThresholdSource::Fixed {
+            thresholds: [1.0; 4],
+            arm_at: 0,
+        },
+    )
+    .unwrap();
+    for k in 0..10 {
+        d.step_seq(k, &[0.1; 4]);
+    }
+    d.restart_observer(3, 10);
+    assert_eq!(d.warming().numbers().collect::<Vec<_>>(), vec![4]);
+    // Its restart transient does not vote; the others still do.
+    for k in 10..14 {
+        let s = d.step_seq(k, &[0.1, 0.1, 0.1, 9.0]);
+        assert!(s.event.is_none() && !s.above[3], "k {k}");
+    }
+    assert!(d.warming().is_empty());
+    let s = d.step_seq(14, &[0.1, 0.1, 0.1, 9.0]);
+    assert!(s.above[3]);
+}

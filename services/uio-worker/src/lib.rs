@@ -118,6 +118,8 @@ pub fn run(args: Args) -> Result<()> {
         while let Some(s) = receive(&sub)? {
             if first {
                 first = false;
+                // A restarted worker joins the stream where it is: not a loss.
+                expected = s.seq;
                 hb.set_state(state::RUNNING);
             }
             if s.flags & flags::END_OF_STREAM != 0 {

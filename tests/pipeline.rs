@@ -579,3 +579,55 @@ fn a_sigkilled_worker_is_restarted_without_a_false_alarm() {
     all.push(victim as u32);
     assert_nothing_left(&name, &all);
 }
+
+/// A worker hung (SIGSTOP) for a second, then resumed: the credit window (1,024 samples,
+/// 2 s at 500 Hz) absorbs it, so nothing is lost and nothing false is raised.
+#[test]
+fn a_worker_stopped_for_a_second_loses_nothing() {
+    let env = Env::new();
+    let name = unique_name("wstop");
+    let g = spawn_group(
+        &env,
+        &name,
+        &[
+            "start",
+            "--name",
+            &name,
+            "--inject-at",
+            "8",
+            "--steps",
+            "5000",
+            "--json",
+        ],
+    );
+    let pids = wait_running(&env, &name);
+    std::thread::sleep(Duration::from_millis(1000));
+    let v = status_json(&env, &name).unwrap();
+    let victim = v["processes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|p| p["name"] == "worker-2")
+        .unwrap()["pid"]
+        .as_u64()
+        .unwrap() as i32;
+    let pid = nix::unistd::Pid::from_raw(victim);
+    nix::sys::signal::kill(pid, nix::sys::signal::Signal::SIGSTOP).unwrap();
+    std::thread::sleep(Duration::from_millis(1000));
+    nix::sys::signal::kill(pid, nix::sys::signal::Signal::SIGCONT).unwrap();
+    let mut g = g;
+    let st = wait_exit(&mut g, Duration::from_secs(30));
+    assert!(st.success());
+    let (mut out, mut err) = (String::new(), String::new());
+    use std::io::Read;
+    g.0.stdout.take().unwrap().read_to_string(&mut out).unwrap();
+    g.0.stderr.take().unwrap().read_to_string(&mut err).unwrap();
+    assert!(err.contains("5000 samples decided, 0 missing"), "{err}");
+    let ev = events(&out);
+    assert!(
+        !ev.is_empty() && ev.iter().all(|e| e["observers"] == serde_json::json!([4])),
+        "{ev:?}"
+    );
+    assert!(ev[0]["k"].as_u64().unwrap() >= 4000);
+    assert_nothing_left(&name, &pids);
+}

@@ -223,8 +223,13 @@ pub fn receive<T: Debug + ZeroCopySend + Copy + 'static>(
 /// Sleeps until a notification arrives or `timeout` passes; consumes every pending
 /// notification (otherwise the next wait would return at once). Returns how many came.
 pub fn wait(l: &Lis, timeout: Duration) -> Result<u64, BusError> {
-    l.timed_wait(|_| {}, timeout)
-        .map_err(err("wait for notification"))
+    match l.timed_wait(|_| {}, timeout) {
+        Ok(n) => Ok(n),
+        // A signal woke the wait (SIGCONT after a stop, or the shutdown signals, which
+        // the caller's own flag handles): nothing arrived, carry on.
+        Err(iceoryx2::port::listener::ListenerWaitError::InterruptSignal) => Ok(0),
+        Err(e) => Err(err("wait for notification")(e)),
+    }
 }
 
 /// Wakes the listeners; a listener that went away is not an error.

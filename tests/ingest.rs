@@ -1,22 +1,13 @@
 //! End-to-end tests of real sensor feeds: the ingest process in place of replay, with
 //! the workers and aggregator unchanged.
 
+mod common;
+use common::{events, unique_name};
 use serde_json::Value;
 use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output, Stdio};
-use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::{Duration, Instant};
-
-static COUNTER: AtomicUsize = AtomicUsize::new(0);
-
-fn unique_name(tag: &str) -> String {
-    format!(
-        "{tag}-{}-{}",
-        std::process::id(),
-        COUNTER.fetch_add(1, Ordering::SeqCst)
-    )
-}
 
 struct Env {
     run_dir: tempfile::TempDir,
@@ -73,13 +64,6 @@ impl Env {
 
 fn s(p: &Path) -> &str {
     p.to_str().unwrap()
-}
-
-fn events(stdout: &str) -> Vec<Value> {
-    stdout
-        .lines()
-        .map(|l| serde_json::from_str(l).unwrap())
-        .collect()
 }
 
 /// (k, fault, event) of each event: what must agree between feeds.

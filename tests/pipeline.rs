@@ -3,22 +3,12 @@
 //! name and run directory, so tests run side by side; each checks that no process and
 //! no shared-memory file of its pipeline is left.
 
+mod common;
+use common::{events, unique_name};
 use serde_json::Value;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
-use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::{Duration, Instant};
-
-static COUNTER: AtomicUsize = AtomicUsize::new(0);
-
-/// A pipeline name no other test (or test run) uses.
-fn unique_name(tag: &str) -> String {
-    format!(
-        "{tag}-{}-{}",
-        std::process::id(),
-        COUNTER.fetch_add(1, Ordering::SeqCst)
-    )
-}
 
 struct Env {
     run_dir: tempfile::TempDir,
@@ -64,13 +54,6 @@ impl Drop for Group {
         std::thread::sleep(Duration::from_millis(100));
         tms_bus_schema::remove_files(&self.1);
     }
-}
-
-fn events(stdout: &str) -> Vec<Value> {
-    stdout
-        .lines()
-        .map(|l| serde_json::from_str(l).expect("event line is JSON"))
-        .collect()
 }
 
 fn assert_nothing_left(name: &str, pids: &[u32]) {

@@ -23,13 +23,7 @@ pub struct Args {
 
 /// Reads a calibration file and checks it against the detection config.
 pub fn load(path: &Path, detection: &tms_detection::DetectionConfig) -> Result<Calibration> {
-    let name = path.display();
-    let text =
-        std::fs::read_to_string(path).with_context(|| format!("cannot read calibration {name}"))?;
-    let c = Calibration::from_toml(&text).with_context(|| format!("in {name}"))?;
-    c.check_against(detection)
-        .with_context(|| format!("calibration {name}"))?;
-    Ok(c)
+    Ok(tms_config::load_calibration(path, detection)?)
 }
 
 pub fn run(args: Args) -> Result<()> {

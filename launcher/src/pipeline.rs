@@ -2,8 +2,7 @@
 
 use crate::rundir::{self, PipelineFile, ProcessEntry};
 use anyhow::{bail, Context, Result};
-use nix::sys::signal::{kill, Signal};
-use nix::unistd::Pid;
+use nix::sys::signal::Signal;
 use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
@@ -65,26 +64,18 @@ pub struct Outcome {
     pub statuses: Vec<(String, tms_bus_schema::ProcessStatus)>,
 }
 
+/// SIGTERM to every child still running, SIGKILL after 5 s, then reaps them all.
 fn stop_children(procs: &mut [Proc]) {
-    for p in procs.iter() {
-        if p.exit.is_none() {
-            let _ = kill(Pid::from_raw(p.child.id() as i32), Signal::SIGTERM);
-        }
+    let pids: Vec<u32> = procs
+        .iter()
+        .filter(|p| p.exit.is_none())
+        .map(|p| p.child.id())
+        .collect();
+    if !rundir::signal_and_wait(&pids, Signal::SIGTERM, Duration::from_secs(5)) {
+        rundir::signal_and_wait(&pids, Signal::SIGKILL, Duration::from_secs(2));
     }
-    let deadline = Instant::now() + Duration::from_secs(5);
-    while Instant::now() < deadline && procs.iter().any(|p| p.exit.is_none()) {
-        for p in procs.iter_mut() {
-            if p.exit.is_none() {
-                p.exit = p.child.try_wait().ok().flatten();
-            }
-        }
-        std::thread::sleep(Duration::from_millis(10));
-    }
-    for p in procs.iter_mut() {
-        if p.exit.is_none() {
-            let _ = p.child.kill();
-            p.exit = p.child.wait().ok();
-        }
+    for p in procs.iter_mut().filter(|p| p.exit.is_none()) {
+        p.exit = p.child.wait().ok();
     }
 }
 
@@ -103,17 +94,8 @@ pub fn clean_stale(name: &str) -> Result<()> {
                 f.launcher_pid
             );
         }
-        for p in &f.processes {
-            if rundir::alive(p.pid) {
-                let _ = kill(Pid::from_raw(p.pid as i32), Signal::SIGKILL);
-            }
-        }
-        let t0 = Instant::now();
-        while f.processes.iter().any(|p| rundir::alive(p.pid))
-            && t0.elapsed() < Duration::from_secs(2)
-        {
-            std::thread::sleep(Duration::from_millis(10));
-        }
+        let pids: Vec<u32> = f.processes.iter().map(|p| p.pid).collect();
+        rundir::signal_and_wait(&pids, Signal::SIGKILL, Duration::from_secs(2));
         rundir::remove(name);
         // Nothing the crashed launcher started runs now: its bus files are stale.
         tms_bus_schema::remove_files(name);
@@ -319,6 +301,9 @@ pub fn run(
             }
         }
     }
+    let started_unix_s = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_secs());
     let write_pipeline_file = |procs: &[Proc]| {
         rundir::write(&PipelineFile {
             name: spec.name.clone(),
@@ -334,9 +319,7 @@ pub fn run(
             alarm_log: alarm_log.clone(),
             config: config_path.clone(),
             source: spec.source_text.clone(),
-            started_unix_s: std::time::SystemTime::now()
-                .duration_since(std::time::UNIX_EPOCH)
-                .map_or(0, |d| d.as_secs()),
+            started_unix_s,
         })
     };
     write_pipeline_file(&procs)?;

@@ -78,3 +78,25 @@ pub fn alive(pid: u32) -> bool {
         Err(_) => false,
     }
 }
+
+/// Sends `signal` to each of `pids` still alive, then waits up to `limit` for all of them
+/// to be gone. Returns whether they are.
+pub fn signal_and_wait(
+    pids: &[u32],
+    signal: nix::sys::signal::Signal,
+    limit: std::time::Duration,
+) -> bool {
+    for &pid in pids {
+        if alive(pid) {
+            let _ = nix::sys::signal::kill(nix::unistd::Pid::from_raw(pid as i32), signal);
+        }
+    }
+    let t0 = std::time::Instant::now();
+    while pids.iter().any(|&p| alive(p)) {
+        if t0.elapsed() >= limit {
+            return false;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(10));
+    }
+    true
+}

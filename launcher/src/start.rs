@@ -4,8 +4,7 @@ use crate::common::{load_setup, parse_fault, FaultChoice};
 use crate::pipeline::{self, Spec};
 use crate::rundir;
 use anyhow::{bail, Context, Result};
-use nix::sys::signal::{kill, Signal};
-use nix::unistd::Pid;
+use nix::sys::signal::Signal;
 use serde_json::{json, Value};
 use std::io::Write;
 use std::path::PathBuf;
@@ -224,7 +223,7 @@ fn print_event(rec: &AlarmRecord, json: bool) {
 pub fn start(args: StartArgs) -> Result<()> {
     let spec = args.spec()?;
     if args.detach {
-        return detach(&args, &spec);
+        return detach(&spec);
     }
     let shutdown = Shutdown::install()?;
     let pace = if spec.feed.is_some() {
@@ -279,7 +278,7 @@ pub fn start(args: StartArgs) -> Result<()> {
 
 /// Starts a launcher of its own in the background (its own session, so a Ctrl-C in this
 /// terminal does not reach it) and returns once the aggregator runs.
-fn detach(args: &StartArgs, spec: &Spec) -> Result<()> {
+fn detach(spec: &Spec) -> Result<()> {
     pipeline::clean_stale(&spec.name)?;
     let dir = rundir::dir(&spec.name);
     std::fs::create_dir_all(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
@@ -331,7 +330,6 @@ fn detach(args: &StartArgs, spec: &Spec) -> Result<()> {
         spec.name,
         spec.name
     );
-    let _ = args;
     Ok(())
 }
 
@@ -501,29 +499,15 @@ pub fn stop(args: StopArgs) -> Result<()> {
     let Some(file) = rundir::read(&args.name)? else {
         bail!("no pipeline named `{}` is running", args.name);
     };
-    if rundir::alive(file.launcher_pid) {
-        let _ = kill(Pid::from_raw(file.launcher_pid as i32), Signal::SIGTERM);
-        let t0 = Instant::now();
-        while rundir::alive(file.launcher_pid) && t0.elapsed() < Duration::from_secs(10) {
-            std::thread::sleep(Duration::from_millis(20));
-        }
-    }
+    rundir::signal_and_wait(
+        &[file.launcher_pid],
+        Signal::SIGTERM,
+        Duration::from_secs(10),
+    );
     // A launcher that did not (or could not) stop its children: do it here.
-    for p in &file.processes {
-        if rundir::alive(p.pid) {
-            let _ = kill(Pid::from_raw(p.pid as i32), Signal::SIGTERM);
-        }
-    }
-    let t0 = Instant::now();
-    while file.processes.iter().any(|p| rundir::alive(p.pid))
-        && t0.elapsed() < Duration::from_secs(5)
-    {
-        std::thread::sleep(Duration::from_millis(20));
-    }
-    for p in &file.processes {
-        if rundir::alive(p.pid) {
-            let _ = kill(Pid::from_raw(p.pid as i32), Signal::SIGKILL);
-        }
+    let pids: Vec<u32> = file.processes.iter().map(|p| p.pid).collect();
+    if !rundir::signal_and_wait(&pids, Signal::SIGTERM, Duration::from_secs(5)) {
+        rundir::signal_and_wait(&pids, Signal::SIGKILL, Duration::from_secs(2));
     }
     if !rundir::alive(file.launcher_pid) {
         tms_bus_schema::remove_files(&args.name);

@@ -113,17 +113,10 @@ pub fn run(args: Args) -> Result<()> {
     let shutdown = Shutdown::install()?;
     let setup = Config::load(args.config.as_deref())?;
     let source = match &args.calibration {
-        Some(p) => {
-            let text = std::fs::read_to_string(p)
-                .with_context(|| format!("cannot read calibration {}", p.display()))?;
-            let cal = tms_detection::Calibration::from_toml(&text)
-                .with_context(|| format!("in {}", p.display()))?;
-            cal.check_against(&setup.config.detection)?;
-            ThresholdSource::Fixed {
-                thresholds: cal.thresholds(),
-                arm_at: setup.config.detection.window_samples,
-            }
-        }
+        Some(p) => ThresholdSource::calibrated(
+            tms_config::load_calibration(p, &setup.config.detection)?.thresholds(),
+            &setup.config.detection,
+        ),
         None => ThresholdSource::Baseline {
             samples: args.baseline_samples,
         },

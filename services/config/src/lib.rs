@@ -160,6 +160,28 @@ pub enum ConfigError {
         path: String,
         source: Box<ConfigError>,
     },
+    #[error("calibration {path}: {source}")]
+    Calibration {
+        path: String,
+        source: tms_detection::CalibrationError,
+    },
+}
+
+/// Reads a calibration file (`launcher calibrate`) and checks it against the detection
+/// settings it will be used with. Errors name the file.
+pub fn load_calibration(
+    path: &std::path::Path,
+    detection: &DetectionConfig,
+) -> Result<tms_detection::Calibration, ConfigError> {
+    let name = path.display().to_string();
+    let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
+        path: name.clone(),
+        source,
+    })?;
+    let cal = tms_detection::Calibration::from_toml(&text)
+        .and_then(|c| c.check_against(detection).map(|()| c))
+        .map_err(|source| ConfigError::Calibration { path: name, source })?;
+    Ok(cal)
 }
 
 /// The plant and the observer bank designed from a configuration, ready to run.
@@ -238,55 +260,5 @@ impl Config {
             plant,
             design,
         })
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn empty_file_is_the_spec_defaults() {
-        assert_eq!(Config::from_toml("").unwrap(), Config::default());
-    }
-
-    #[test]
-    fn unknown_key_is_named_with_its_line() {
-        let err = Config::from_toml("[detection]\nkappa = 6.0\nkapa = 1.0\n")
-            .unwrap_err()
-            .to_string();
-        assert!(err.contains("kapa"), "{err}");
-        assert!(err.contains("line 3"), "{err}");
-    }
-
-    #[test]
-    fn unknown_section_is_named() {
-        let err = Config::from_toml("[detecton]\nkappa = 6.0\n")
-            .unwrap_err()
-            .to_string();
-        assert!(err.contains("detecton"), "{err}");
-    }
-
-    #[test]
-    fn wrong_type_is_named() {
-        let err = Config::from_toml("[plant]\nua_w_per_k = \"big\"\n")
-            .unwrap_err()
-            .to_string();
-        assert!(
-            err.contains("ua_w_per_k") || err.contains("line 2"),
-            "{err}"
-        );
-    }
-
-    #[test]
-    fn round_trips_through_toml() {
-        let c = Config::default();
-        assert_eq!(Config::from_toml(&c.to_toml()).unwrap(), c);
-    }
-
-    #[test]
-    fn bad_scenario_is_an_error_not_a_panic() {
-        let c = Config::from_toml("[scenario]\nk_inj = 20000\n").unwrap();
-        assert!(matches!(c.setup(), Err(ConfigError::Scenario(_))));
     }
 }

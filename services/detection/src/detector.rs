@@ -17,6 +17,17 @@ pub enum ThresholdSource {
     Fixed { thresholds: [f64; 4], arm_at: usize },
 }
 
+impl ThresholdSource {
+    /// Calibrated thresholds, armed once the first window is full (before that the
+    /// moving averages hold fewer than M samples and the observers may still settle).
+    pub fn calibrated(thresholds: [f64; 4], cfg: &DetectionConfig) -> Self {
+        ThresholdSource::Fixed {
+            thresholds,
+            arm_at: cfg.window_samples,
+        }
+    }
+}
+
 /// What the set of detecting observers means (MODEL.md 6, isolation).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Diagnosis {

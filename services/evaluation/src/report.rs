@@ -22,19 +22,44 @@ fn delay(s: &ObserverStats) -> String {
     }
 }
 
+/// One label per result: the observer form, and how its thresholds were set.
+fn form_labels(results: &[CampaignResult]) -> Vec<String> {
+    results
+        .iter()
+        .map(|r| match &r.thresholds {
+            Some(t) => format!("{} ({t})", r.observer_form),
+            None => r.observer_form.to_string(),
+        })
+        .collect()
+}
+
+/// The header and rule rows: the leading columns, then `columns` for each form
+/// (prefixed with the form's label when there are several).
+fn header_rows(out: &mut String, lead: &str, lead_rule: &str, forms: &[String], columns: &[&str]) {
+    let mut header = String::from(lead);
+    let mut rule = String::from(lead_rule);
+    for f in forms {
+        let p = if forms.len() > 1 {
+            format!("{f}: ")
+        } else {
+            String::new()
+        };
+        for c in columns {
+            let _ = write!(header, " {p}{c} |");
+            rule.push_str("---:|");
+        }
+    }
+    let _ = writeln!(out, "{header}");
+    let _ = writeln!(out, "{rule}");
+}
+
 /// Markdown Table 4. All results must come from the same cases (one per observer form).
 pub fn markdown_table(results: &[CampaignResult]) -> String {
     let mut out = String::new();
     let Some(first) = results.first() else {
         return out;
     };
-    let forms: Vec<String> = results
-        .iter()
-        .map(|r| match &r.thresholds {
-            Some(t) => format!("{} ({t})", r.observer_form),
-            None => r.observer_form.to_string(),
-        })
-        .collect();
+    let forms = form_labels(results);
     let _ = writeln!(
         out,
         "Table 4: R = {} runs per case, seeds {}..{}, fault at k_inj = {} ({} s); observer form{}: {}",
@@ -47,19 +72,13 @@ pub fn markdown_table(results: &[CampaignResult]) -> String {
         forms.join(" | ")
     );
     let _ = writeln!(out);
-    let mut header = String::from("| case | magnitude | observer |");
-    let mut rule = String::from("|---|---|---|");
-    for f in &forms {
-        let p = if forms.len() > 1 {
-            format!("{f}: ")
-        } else {
-            String::new()
-        };
-        let _ = write!(header, " {p}detected [%] | {p}delay [s] | {p}Max/θ |");
-        rule.push_str("---:|---:|---:|");
-    }
-    let _ = writeln!(out, "{header}");
-    let _ = writeln!(out, "{rule}");
+    header_rows(
+        &mut out,
+        "| case | magnitude | observer |",
+        "|---|---|---|",
+        &forms,
+        &["detected [%]", "delay [s]", "Max/θ"],
+    );
     for (c, case) in first.cases.iter().enumerate() {
         let label = if case.fault == 0 {
             "fault-free".to_string()
@@ -150,7 +169,7 @@ pub fn sweep_table(results: &[CampaignResult]) -> String {
     let Some(case0) = first.cases.first() else {
         return out;
     };
-    let forms: Vec<&str> = results.iter().map(|r| r.observer_form).collect();
+    let forms = form_labels(results);
     let _ = writeln!(
         out,
         "Sweep of F{} {}: R = {} runs per magnitude, seeds {}..{}; observer form{}: {}",
@@ -163,22 +182,13 @@ pub fn sweep_table(results: &[CampaignResult]) -> String {
         forms.join(" | ")
     );
     let _ = writeln!(out);
-    let mut header = String::from("| magnitude |");
-    let mut rule = String::from("|---:|");
-    for f in &forms {
-        let p = if forms.len() > 1 {
-            format!("{f}: ")
-        } else {
-            String::new()
-        };
-        let _ = write!(
-            header,
-            " {p}detected [%] | {p}delay [s] | {p}Max/θ | {p}cross-detection runs |"
-        );
-        rule.push_str("---:|---:|---:|---:|");
-    }
-    let _ = writeln!(out, "{header}");
-    let _ = writeln!(out, "{rule}");
+    header_rows(
+        &mut out,
+        "| magnitude |",
+        "|---:|",
+        &forms,
+        &["detected [%]", "delay [s]", "Max/θ", "cross-detection runs"],
+    );
     for (c, case) in first.cases.iter().enumerate() {
         let _ = write!(out, "| {} |", case.magnitude);
         for r in results {

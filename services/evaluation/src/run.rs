@@ -65,10 +65,9 @@ pub fn run_scenario_with(
     let mut bank = ObserverBank::new(&setup.plant, setup.design.clone());
     let source = match policy {
         ThresholdPolicy::RunBaseline => ThresholdSource::Baseline { samples: k_inj },
-        ThresholdPolicy::Fixed(thresholds) => ThresholdSource::Fixed {
-            thresholds,
-            arm_at: cfg.detection.window_samples,
-        },
+        ThresholdPolicy::Fixed(thresholds) => {
+            ThresholdSource::calibrated(thresholds, &cfg.detection)
+        }
     };
     let Ok(mut det) = Detector::new(&cfg.detection, source) else {
         unreachable!("detection config validated by Config::setup, thresholds by the calibration");

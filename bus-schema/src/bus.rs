@@ -72,18 +72,21 @@ impl Bus {
     }
 
     /// A lossless stream: no safe overflow, a buffer that the credit window never fills.
+    /// `history` messages are kept for a subscriber that joins late (a restarted
+    /// aggregator takes over what its predecessor had not decided).
     fn stream<T: Debug + ZeroCopySend + Copy + 'static>(
         &self,
         what: &str,
         subscribers: usize,
         publishers: usize,
+        history: usize,
     ) -> Result<Pubsub<T>, BusError> {
         self.node
             .service_builder(&self.service_name(what)?)
             .publish_subscribe::<T>()
             .enable_safe_overflow(false)
             .subscriber_max_buffer_size(qos::STREAM_BUFFER)
-            .history_size(0)
+            .history_size(history)
             .max_subscribers(subscribers)
             .max_publishers(publishers)
             .max_nodes(16)
@@ -105,7 +108,7 @@ impl Bus {
             .subscriber_max_buffer_size(history.max(1))
             .history_size(history)
             .max_subscribers(16)
-            .max_publishers(2)
+            .max_publishers(4)
             .max_nodes(20)
             .open_or_create()
             .map_err(err(format!("open topic {what}")))
@@ -124,17 +127,27 @@ impl Bus {
 
     /// Source -> workers.
     pub fn samples(&self) -> Result<Pubsub<SensorSample>, BusError> {
-        self.stream("samples", 4 + qos::SAMPLE_TAPS, 1)
+        self.stream("samples", 4 + qos::SAMPLE_TAPS, 1, 0)
     }
 
     /// Worker j -> aggregator.
     pub fn residuals(&self, observer: u32) -> Result<Pubsub<ResidualMsg>, BusError> {
-        self.stream(&format!("residuals/{observer}"), 2, 1)
+        self.stream(
+            &format!("residuals/{observer}"),
+            2,
+            1,
+            qos::RESIDUAL_HISTORY,
+        )
     }
 
     /// Aggregator -> launcher, tail, log bridges.
     pub fn alarms(&self) -> Result<Pubsub<AlarmMsg>, BusError> {
         self.latest("alarms", qos::ALARM_HISTORY)
+    }
+
+    /// Aggregator and launcher -> launcher, tail, status: health changes.
+    pub fn health(&self) -> Result<Pubsub<HealthMsg>, BusError> {
+        self.latest("health", qos::HEALTH_HISTORY)
     }
 
     /// Aggregator -> source.

@@ -31,6 +31,7 @@ pub struct SampleFeed {
     processed: u64,
     sent: u64,
     last_seq: Option<u64>,
+    start_seq: u64,
     unnotified: u64,
     /// Wake the workers after every sample (low latency) or every `qos::NOTIFY_EVERY`
     /// (throughput; call [`SampleFeed::flush`] when a batch ends).
@@ -93,6 +94,7 @@ impl SampleFeed {
             processed: got.unwrap_or(0),
             sent: 0,
             last_seq: None,
+            start_seq: 0,
             unnotified: 0,
             notify_each: true,
             shutdown,
@@ -111,9 +113,29 @@ impl SampleFeed {
         self.shutdown.as_ref().is_some_and(Shutdown::requested)
     }
 
-    /// Samples published and not yet decided by the aggregator.
+    /// Sequence numbers published and not yet decided by the aggregator (the credit is
+    /// a sequence number: see [`Credit`]).
     pub fn in_flight(&self) -> u64 {
-        self.sent.saturating_sub(self.processed)
+        self.next_seq().saturating_sub(self.processed)
+    }
+
+    /// The sequence number after the last one published (where a resumed feed starts).
+    fn next_seq(&self) -> u64 {
+        self.last_seq.map_or(self.start_seq, |l| l + 1)
+    }
+
+    /// Where the aggregator stands: every seq below this is decided. A source that
+    /// takes over a running pipeline (restarted after a crash) starts here, so nothing
+    /// is lost and nothing decided twice.
+    pub fn resume_seq(&self) -> u64 {
+        self.processed
+    }
+
+    /// Publishes from `seq` on (a resumed source): nothing below it is expected.
+    pub fn start_at(&mut self, seq: u64) {
+        if self.last_seq.is_none() {
+            self.start_seq = seq;
+        }
     }
 
     /// Sleeps until CLOCK_MONOTONIC reaches `due_ns` (pacing a replay), taking credit
@@ -204,7 +226,7 @@ impl SampleFeed {
     /// Ends the stream and waits (up to 10 s without progress) until the aggregator has
     /// decided every sample published. The heartbeat says DONE afterwards.
     pub fn finish(&mut self) -> Result<(), BusError> {
-        let end = self.last_seq.map_or(0, |l| l + 1);
+        let end = self.next_seq();
         bus::send(
             &self.publisher,
             SensorSample {
@@ -217,7 +239,7 @@ impl SampleFeed {
         self.unnotified += 1;
         self.flush();
         let mut idle = Instant::now();
-        while self.processed < self.sent && !self.interrupted() {
+        while self.processed < end && !self.interrupted() {
             let before = self.processed;
             bus::wait(&self.credit_events, Duration::from_millis(qos::POLL_MS))?;
             self.drain_credit()?;
@@ -227,8 +249,8 @@ impl SampleFeed {
             }
             if idle.elapsed() > Duration::from_secs(10) {
                 return Err(BusError::Config(format!(
-                    "the aggregator decided {} of {} samples, then stopped",
-                    self.processed, self.sent
+                    "the aggregator decided up to seq {} of {end}, then stopped",
+                    self.processed
                 )));
             }
         }

@@ -76,8 +76,15 @@ pub mod qos {
     pub const NOTIFY_EVERY: u64 = 64;
     /// Alarm events kept for late subscribers (`launcher tail`).
     pub const ALARM_HISTORY: usize = 64;
-    /// Heartbeat period of every process [ms].
-    pub const HEARTBEAT_MS: u64 = 200;
+    /// Heartbeat period of every process [ms]: well inside the health deadline.
+    pub const HEARTBEAT_MS: u64 = 100;
+    /// Default health deadline: a process or stream silent this long is STALE [ms].
+    pub const HEALTH_DEADLINE_MS: u64 = 250;
+    /// Health events kept for late subscribers (`launcher tail`, `status`).
+    pub const HEALTH_HISTORY: usize = 64;
+    /// Residuals each worker keeps for a restarted aggregator: more than the source can
+    /// have in flight beyond the last credit, so a takeover loses nothing.
+    pub const RESIDUAL_HISTORY: usize = (CREDIT_WINDOW + 4 * CREDIT_EVERY) as usize;
     /// Longest a process sleeps before it checks for shutdown [ms].
     pub const POLL_MS: u64 = 50;
     /// Taps on the sample stream besides the four workers (recorder, monitors).

@@ -82,7 +82,8 @@ pub struct AlarmMsg {
     pub fault: u32,
     /// Detecting observers as a bit mask (bit j: observer j + 1).
     pub observers: u32,
-    pub _reserved: u32,
+    /// Observers that voted at k as a bit mask; not all four: isolation is degraded.
+    pub live: u32,
     pub m: [f64; 4],
     pub threshold: [f64; 4],
 }
@@ -92,8 +93,89 @@ pub struct AlarmMsg {
 #[repr(C)]
 #[type_name("tms.v1.Credit")]
 pub struct Credit {
-    /// Samples the aggregator has fully processed (so seq < processed are done).
+    /// Every sample with seq < processed is decided (or known lost): a sequence number,
+    /// not a count, so gaps and a restarted aggregator keep it exact.
     pub processed: u64,
+}
+
+/// Health levels, as in ROS diagnostics (`diagnostic_msgs/DiagnosticStatus`).
+pub mod level {
+    pub const OK: u32 = 0;
+    pub const WARN: u32 = 1;
+    pub const ERROR: u32 = 2;
+    /// Nothing heard within the deadline: its state is unknown.
+    pub const STALE: u32 = 3;
+
+    pub fn name(level: u32) -> &'static str {
+        match level {
+            OK => "OK",
+            WARN => "WARN",
+            ERROR => "ERROR",
+            STALE => "STALE",
+            _ => "unknown",
+        }
+    }
+}
+
+/// Why a [`HealthMsg`] was published.
+pub mod health_reason {
+    /// Data and heartbeat are back within the deadline.
+    pub const RECOVERED: u32 = 1;
+    /// No residual (worker) or sample (source) within the deadline while the others
+    /// delivered: decisions go on without it, degraded.
+    pub const NO_DATA: u32 = 2;
+    /// No heartbeat within the deadline (hung or dead).
+    pub const NO_HEARTBEAT: u32 = 3;
+    /// The process exited abnormally (the launcher saw it).
+    pub const EXITED: u32 = 4;
+    /// The launcher started it again.
+    pub const RESTARTED: u32 = 5;
+    /// It died more often than the restart policy allows: the pipeline stops.
+    pub const RESTART_LIMIT: u32 = 6;
+    /// Restarted: refilling its window; it votes again once the window is full.
+    pub const WARMING_UP: u32 = 7;
+
+    pub fn name(reason: u32) -> &'static str {
+        match reason {
+            RECOVERED => "recovered",
+            NO_DATA => "no_data",
+            NO_HEARTBEAT => "no_heartbeat",
+            EXITED => "exited",
+            RESTARTED => "restarted",
+            RESTART_LIMIT => "restart_limit",
+            WARMING_UP => "warming_up",
+            _ => "unknown",
+        }
+    }
+}
+
+/// A change of one process's health, published by the aggregator (what it sees on the
+/// streams and heartbeats) and by the launcher (exits and restarts).
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[repr(C)]
+#[type_name("tms.v1.Health")]
+pub struct HealthMsg {
+    /// CLOCK_MONOTONIC when it was decided [ns].
+    pub t_mono_ns: u64,
+    /// Time since the process was last heard (data or heartbeat) [ns]; 0 if not relevant.
+    pub silent_ns: u64,
+    /// Last sequence number decided by the aggregator when this was published.
+    pub seq: u64,
+    /// The process: [`role`] and, for a worker, its observer 1..4.
+    pub role: u32,
+    pub index: u32,
+    pub pid: u32,
+    pub level: u32,
+    pub reason: u32,
+    /// Restarts of this process so far.
+    pub restarts: u32,
+    /// The publisher: [`role::AGGREGATOR`] or [`role::LAUNCHER`].
+    pub reporter: u32,
+    /// Observers voting after this change, as a bit mask (aggregator only).
+    pub live: u32,
+    /// Exit code, or the signal number when `exit_signal` != 0 (launcher only).
+    pub exit_code: i32,
+    pub exit_signal: i32,
 }
 
 /// Roles of the processes.
@@ -103,6 +185,7 @@ pub mod role {
     pub const AGGREGATOR: u32 = 3;
     pub const INGEST: u32 = 4;
     pub const RECORDER: u32 = 5;
+    pub const LAUNCHER: u32 = 6;
 
     pub fn name(role: u32) -> &'static str {
         match role {
@@ -111,6 +194,7 @@ pub mod role {
             RECORDER => "recorder",
             WORKER => "uio-worker",
             AGGREGATOR => "aggregator",
+            LAUNCHER => "launcher",
             _ => "unknown",
         }
     }

@@ -90,7 +90,7 @@ fn pipeline_spec(setup: &Setup, name: &str, steps: usize, speed: &str) -> Spec {
         external: false,
         calibration: None,
         record: None,
-        restart: false,
+        restart: tms_config::RestartPolicy::Never,
         restart_limit: 0,
         restart_window_s: 60.0,
         source_text: format!("bench: {steps} samples at {speed}"),

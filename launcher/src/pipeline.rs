@@ -7,10 +7,21 @@ use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
-use tms_aggregator::alarm_record;
+use tms_aggregator::{alarm_record, health_record, HealthRecord};
 use tms_bus_schema::bus::{self, receive, update_connections};
-use tms_bus_schema::{alarm_kind, AlarmMsg, Bus, Shutdown};
+use tms_bus_schema::clock::monotonic_ns;
+use tms_bus_schema::{
+    alarm_kind, health_reason, level, role, state, AlarmMsg, Bus, HealthMsg, Shutdown,
+};
+use tms_config::RestartPolicy;
 use tms_detection::AlarmRecord;
+
+/// What the pipeline tells its user as it runs: alarm events and health changes.
+#[derive(Debug, Clone, Copy)]
+pub enum Line<'a> {
+    Alarm(&'a AlarmRecord),
+    Health(&'a HealthRecord),
+}
 
 /// Everything that defines one pipeline run.
 #[derive(Debug, Clone)]
@@ -35,8 +46,8 @@ pub struct Spec {
     pub calibration: Option<PathBuf>,
     /// Record the stream to this capture file (a recorder in the start handshake).
     pub record: Option<PathBuf>,
-    /// Restart a UIO worker that dies (at most `restart_limit` times per window).
-    pub restart: bool,
+    /// When to restart a process that exits (at most `restart_limit` times per window).
+    pub restart: RestartPolicy,
     pub restart_limit: u32,
     pub restart_window_s: f64,
     /// A human description of the source, for the banner and `status`.
@@ -52,12 +63,28 @@ pub struct Proc {
     args: Vec<String>,
     /// When it was restarted, within the restart window.
     restarts: Vec<Instant>,
+    /// Restarts since the pipeline started.
+    restarts_total: u32,
+    /// A restart waiting for its backoff to pass.
+    restart_at: Option<Instant>,
+}
+
+impl Proc {
+    fn role_index(&self) -> (u32, u32) {
+        match self.name.strip_prefix("worker-") {
+            Some(j) => (role::WORKER, j.parse().unwrap_or(0)),
+            None if self.name == "aggregator" => (role::AGGREGATOR, 0),
+            None if self.name == "recorder" => (role::RECORDER, 0),
+            None => (role::SOURCE, 0),
+        }
+    }
 }
 
 /// How a run ended.
 #[derive(Debug)]
 pub struct Outcome {
     pub events: Vec<AlarmRecord>,
+    pub health: Vec<HealthRecord>,
     pub end_of_stream: bool,
     pub interrupted: bool,
     pub summary: Option<serde_json::Value>,
@@ -142,7 +169,7 @@ fn replay_args(spec: &Spec, cfg: &str) -> Vec<String> {
 pub fn run(
     spec: &Spec,
     shutdown: &Shutdown,
-    mut on_event: impl FnMut(&AlarmRecord),
+    mut on_line: impl FnMut(Line),
     summary_path: Option<&Path>,
 ) -> Result<Outcome> {
     tms_bus_schema::validate_pipeline_name(&spec.name).map_err(anyhow::Error::msg)?;
@@ -164,6 +191,10 @@ pub fn run(
     let alarms = bus.alarms()?;
     let alarm_sub = bus::subscriber(&alarms, "alarms")?;
     let alarm_events = bus::listener(&bus.event("alarms")?, "alarms")?;
+    let alarm_wake = bus::notifier(&bus.event("alarms")?, "alarms")?;
+    let health_topic = bus.health()?;
+    let health_sub = bus::subscriber(&health_topic, "health")?;
+    let health_pub = bus::publisher(&health_topic, "health")?;
     let names = [
         "source",
         "worker-1",
@@ -192,6 +223,10 @@ pub fn run(
         alarm_log.to_string_lossy().to_string(),
         "--alarm-subscribers".into(),
         "1".into(),
+        "--state".into(),
+        dir.join("aggregator-state.json")
+            .to_string_lossy()
+            .to_string(),
     ];
     if let Some(s) = summary_path {
         agg.push("--summary".into());
@@ -294,6 +329,8 @@ pub fn run(
                 exit: None,
                 args,
                 restarts: Vec::new(),
+                restarts_total: 0,
+                restart_at: None,
             }),
             Err(e) => {
                 stop_children(&mut procs);
@@ -313,7 +350,7 @@ pub fn run(
                 .map(|p| ProcessEntry {
                     name: p.name.clone(),
                     pid: p.child.id(),
-                    restarts: p.restarts.len() as u32,
+                    restarts: p.restarts_total,
                 })
                 .collect(),
             alarm_log: alarm_log.clone(),
@@ -326,6 +363,7 @@ pub fn run(
 
     let mut outcome = Outcome {
         events: Vec::new(),
+        health: Vec::new(),
         end_of_stream: false,
         interrupted: false,
         summary: None,
@@ -334,8 +372,30 @@ pub fn run(
     let mut last_status: Vec<Option<tms_bus_schema::ProcessStatus>> = vec![None; names.len()];
     let mut failure: Option<String> = None;
     let mut end_at: Option<Instant> = None;
+    let mut cleanup_at = Instant::now();
+    let publish_health = |p: &Proc, lvl: u32, reason: u32, st: Option<std::process::ExitStatus>| {
+        use std::os::unix::process::ExitStatusExt;
+        let (r, index) = p.role_index();
+        let msg = HealthMsg {
+            t_mono_ns: monotonic_ns(),
+            role: r,
+            index,
+            pid: p.child.id(),
+            level: lvl,
+            reason,
+            restarts: p.restarts_total,
+            reporter: role::LAUNCHER,
+            exit_code: st.and_then(|s| s.code()).unwrap_or(0),
+            exit_signal: st.and_then(|s| s.signal()).unwrap_or(0),
+            ..HealthMsg::default()
+        };
+        update_connections(&health_pub);
+        let _ = bus::send(&health_pub, msg);
+        bus::notify(&alarm_wake);
+    };
     loop {
         update_connections(&alarm_sub);
+        update_connections(&health_sub);
         let _ = bus::wait(&alarm_events, Duration::from_millis(20));
         while let Some(m) = receive::<AlarmMsg>(&alarm_sub)? {
             if m.kind == alarm_kind::END_OF_STREAM {
@@ -344,8 +404,13 @@ pub fn run(
                 continue;
             }
             let rec = alarm_record(&m);
-            on_event(&rec);
+            on_line(Line::Alarm(&rec));
             outcome.events.push(rec);
+        }
+        while let Some(h) = receive::<HealthMsg>(&health_sub)? {
+            let rec = health_record(&h);
+            on_line(Line::Health(&rec));
+            outcome.health.push(rec);
         }
         for (i, s) in status_subs.iter().enumerate() {
             update_connections(s);
@@ -353,66 +418,112 @@ pub fn run(
                 last_status[i] = Some(st);
             }
         }
-        let mut restarted = false;
+        let mut changed = false;
         for p in procs.iter_mut() {
-            if p.exit.is_none() {
-                p.exit = p.child.try_wait().ok().flatten();
-                if let Some(st) = p.exit {
-                    let window = Duration::from_secs_f64(spec.restart_window_s.max(0.0));
-                    p.restarts.retain(|t| t.elapsed() < window);
-                    if !st.success()
-                        && !shutdown.requested()
-                        && !outcome.end_of_stream
-                        && spec.restart
-                        && p.name.starts_with("worker-")
-                        && (p.restarts.len() as u32) < spec.restart_limit
-                    {
-                        // A worker died: bring it back. It attaches to the live stream,
-                        // restarts its observer, and the aggregator holds its vote until
-                        // its window has refilled (`Detector::restart_observer`).
-                        let backoff = Duration::from_millis(100 << p.restarts.len().min(5));
-                        eprintln!(
-                            "health: {} (pid {}) exited with {st}; restarting in {} ms ({} of {} in {} s)",
-                            p.name,
-                            p.child.id(),
-                            backoff.as_millis(),
-                            p.restarts.len() + 1,
-                            spec.restart_limit,
-                            spec.restart_window_s
-                        );
-                        std::thread::sleep(backoff);
-                        match spawn(&p.name, &p.args) {
-                            Ok((child, _)) => {
-                                p.child = child;
-                                p.exit = None;
-                                p.restarts.push(Instant::now());
-                                restarted = true;
-                                continue;
-                            }
-                            Err(e) => {
-                                failure = Some(format!("{}: restart failed: {e:#}", p.name));
-                            }
-                        }
+            if let Some(at) = p.restart_at {
+                if Instant::now() < at || shutdown.requested() {
+                    continue;
+                }
+                p.restart_at = None;
+                // A restarted source or aggregator takes over where the stream is.
+                let mut args = p.args.clone();
+                if matches!(p.name.as_str(), "source" | "aggregator") {
+                    args.push("--resume".into());
+                }
+                match spawn(&p.name, &args) {
+                    Ok((child, _)) => {
+                        p.child = child;
+                        p.exit = None;
+                        p.restarts.push(Instant::now());
+                        p.restarts_total += 1;
+                        publish_health(p, level::OK, health_reason::RESTARTED, None);
+                        changed = true;
                     }
-                    if !st.success() && !shutdown.requested() && failure.is_none() {
-                        failure = Some(format!(
-                            "{} exited with {st}; its log {}:\n{}",
-                            p.name,
-                            p.log.display(),
-                            tail_of(&p.log)
-                        ));
+                    Err(e) => {
+                        failure = Some(format!("{}: restart failed: {e:#}", p.name));
                     }
                 }
+                continue;
+            }
+            if p.exit.is_some() {
+                continue;
+            }
+            p.exit = p.child.try_wait().ok().flatten();
+            let Some(st) = p.exit else { continue };
+            if shutdown.requested() {
+                continue;
+            }
+            // Its last heartbeat said it finished its stream: a normal end.
+            let finished = names
+                .iter()
+                .position(|n| *n == p.name)
+                .and_then(|i| last_status[i])
+                .is_some_and(|s| s.state == state::DONE);
+            let normal_end = st.success() && (finished || outcome.end_of_stream);
+            if normal_end {
+                continue;
+            }
+            // The dead process's ports would hold the others up: clean at once.
+            bus.cleanup_dead_nodes();
+            publish_health(p, level::ERROR, health_reason::EXITED, Some(st));
+            let wanted = match spec.restart {
+                RestartPolicy::Never => false,
+                RestartPolicy::OnFailure => !st.success(),
+                RestartPolicy::Always => true,
+            } && p.name != "recorder"
+                && !outcome.end_of_stream;
+            let window = Duration::from_secs_f64(spec.restart_window_s.max(0.0));
+            p.restarts.retain(|t| t.elapsed() < window);
+            if wanted && (p.restarts.len() as u32) < spec.restart_limit {
+                let backoff = Duration::from_millis(100 << p.restarts.len().min(5));
+                eprintln!(
+                    "health: {} (pid {}) exited with {st}; restarting in {} ms ({} of {} in {} s)",
+                    p.name,
+                    p.child.id(),
+                    backoff.as_millis(),
+                    p.restarts.len() + 1,
+                    spec.restart_limit,
+                    spec.restart_window_s
+                );
+                p.restart_at = Some(Instant::now() + backoff);
+                continue;
+            }
+            if wanted {
+                publish_health(p, level::ERROR, health_reason::RESTART_LIMIT, Some(st));
+            }
+            if failure.is_none() {
+                let why = if wanted {
+                    format!(
+                        "{} restarts within {} s",
+                        spec.restart_limit, spec.restart_window_s
+                    )
+                } else {
+                    "no restart by the policy".to_string()
+                };
+                failure = Some(format!(
+                    "{} exited with {st} ({why}); its log {}:\n{}",
+                    p.name,
+                    p.log.display(),
+                    tail_of(&p.log)
+                ));
             }
         }
-        if restarted {
+        if changed {
             let _ = write_pipeline_file(&procs);
+        }
+        if cleanup_at.elapsed() > Duration::from_secs(1) {
+            cleanup_at = Instant::now();
+            bus.cleanup_dead_nodes();
         }
         if shutdown.requested() {
             outcome.interrupted = true;
             break;
         }
-        if failure.is_some() || procs.iter().all(|p| p.exit.is_some()) {
+        if failure.is_some()
+            || procs
+                .iter()
+                .all(|p| p.exit.is_some() && p.restart_at.is_none())
+        {
             break;
         }
         // After the end of the stream the processes exit by themselves; give them time.
@@ -420,8 +531,18 @@ pub fn run(
             break;
         }
     }
+    // Health events published just before the end.
+    while let Some(h) = receive::<HealthMsg>(&health_sub)? {
+        let rec = health_record(&h);
+        on_line(Line::Health(&rec));
+        outcome.health.push(rec);
+    }
     stop_children(&mut procs);
     drop(alarm_sub);
+    drop(health_sub);
+    drop(health_pub);
+    drop(health_topic);
+    drop(alarm_wake);
     drop(status_subs);
     drop(alarms);
     drop(bus);

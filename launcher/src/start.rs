@@ -192,7 +192,7 @@ impl StartArgs {
             feed,
             external,
             calibration: calibration.map(|p| std::fs::canonicalize(&p).unwrap_or(p)),
-            restart: pc.restart == tms_config::RestartPolicy::OnFailure,
+            restart: pc.restart,
             restart_limit: pc.restart_limit,
             restart_window_s: pc.restart_window_s,
             record: self.record.as_ref().map(|p| {
@@ -210,13 +210,19 @@ impl StartArgs {
 }
 
 fn print_event(rec: &AlarmRecord, json: bool) {
+    print_line(pipeline::Line::Alarm(rec), json);
+}
+
+/// One alarm or health event on standard output: a JSON line, or a line for a human.
+fn print_line(line: pipeline::Line, json: bool) {
     let mut out = std::io::stdout().lock();
-    let line = if json {
-        serde_json::to_string(rec).unwrap_or_default()
-    } else {
-        rec.human()
+    let text = match (line, json) {
+        (pipeline::Line::Alarm(rec), true) => serde_json::to_string(rec).unwrap_or_default(),
+        (pipeline::Line::Alarm(rec), false) => rec.human(),
+        (pipeline::Line::Health(rec), true) => serde_json::to_string(rec).unwrap_or_default(),
+        (pipeline::Line::Health(rec), false) => rec.human(),
     };
-    let _ = writeln!(out, "{line}");
+    let _ = writeln!(out, "{text}");
     let _ = out.flush();
 }
 
@@ -245,7 +251,7 @@ pub fn start(args: StartArgs) -> Result<()> {
     let summary = rundir::dir(&spec.name).join("summary.json");
     let _ = std::fs::remove_file(&summary);
     let json = args.json;
-    let outcome = pipeline::run(&spec, &shutdown, |r| print_event(r, json), Some(&summary))?;
+    let outcome = pipeline::run(&spec, &shutdown, |l| print_line(l, json), Some(&summary))?;
     if outcome.interrupted {
         eprintln!("pipeline `{}` stopped", spec.name);
         return Ok(());
@@ -389,6 +395,9 @@ pub fn status(args: StatusArgs) -> Result<()> {
     };
     let statuses = read_statuses(&args.name, Duration::from_millis(600))?.unwrap_or_default();
     let now = tms_bus_schema::clock::monotonic_ns();
+    let deadline_ms = tms_config::Config::load(Some(&file.config))
+        .map(|s| s.config.pipeline.health_deadline_ms)
+        .unwrap_or(tms_bus_schema::qos::HEALTH_DEADLINE_MS) as f64;
     let mut rows = Vec::new();
     for entry in &file.processes {
         let st = statuses
@@ -408,6 +417,15 @@ pub fn status(args: StatusArgs) -> Result<()> {
         } else {
             f64::NAN
         };
+        // ROS-diagnostics levels: a process that died or failed is ERROR, one whose
+        // heartbeat is older than the deadline STALE, one restarted WARN.
+        let level = match state_name.as_str() {
+            "done" => "OK",
+            "exited" | "failed" => "ERROR",
+            _ if age_ms.is_nan() || age_ms > deadline_ms => "STALE",
+            _ if entry.restarts > 0 => "WARN",
+            _ => "OK",
+        };
         let cpu_pct = if s.uptime_ns > 0 {
             100.0 * s.cpu_ns as f64 / s.uptime_ns as f64
         } else {
@@ -415,6 +433,7 @@ pub fn status(args: StatusArgs) -> Result<()> {
         };
         rows.push(json!({
             "name": entry.name,
+            "level": level,
             "restarts": entry.restarts,
             "role": role::name(s.role),
             "pid": entry.pid,
@@ -457,8 +476,10 @@ pub fn status(args: StatusArgs) -> Result<()> {
         file.alarm_log.display()
     );
     println!(
-        "{:<11} {:>8} {:<12} {:>10} {:>10} {:>6} {:>6} {:>8} {:>6} {:>7} {:>8}",
+        "{:<11} {:<6} {:>8} {:>8} {:<12} {:>10} {:>10} {:>6} {:>6} {:>8} {:>6} {:>7} {:>8}",
         "process",
+        "level",
+        "restarts",
         "pid",
         "state",
         "in",
@@ -472,8 +493,10 @@ pub fn status(args: StatusArgs) -> Result<()> {
     );
     for r in rows {
         println!(
-            "{:<11} {:>8} {:<12} {:>10} {:>10} {:>6} {:>6} {:>8} {:>6} {:>7.2} {:>8.1}",
+            "{:<11} {:<6} {:>8} {:>8} {:<12} {:>10} {:>10} {:>6} {:>6} {:>8} {:>6} {:>7.2} {:>8.1}",
             r["name"].as_str().unwrap_or(""),
+            r["level"].as_str().unwrap_or(""),
+            r["restarts"].as_u64().unwrap_or(0),
             r["pid"].as_u64().unwrap_or(0),
             r["state"].as_str().unwrap_or(""),
             r["samples_in"].as_u64().unwrap_or(0),
@@ -527,16 +550,19 @@ pub struct TailArgs {
     /// Keep printing new events until the stream ends (or Ctrl-C).
     #[arg(long)]
     pub follow: bool,
-    /// Exit after N events.
+    /// Exit after N alarm events.
     #[arg(long)]
     pub count: Option<usize>,
+    /// Alarm events only, no health events.
+    #[arg(long)]
+    pub alarms_only: bool,
     /// Exit after this many seconds.
     #[arg(long)]
     pub timeout: Option<f64>,
 }
 
-/// Prints the recent events (up to the alarm service's history) and, with --follow,
-/// new ones as they come.
+/// Prints the recent events (up to the alarm and health services' history) and, with
+/// --follow, new ones as they come.
 pub fn tail(args: TailArgs) -> Result<()> {
     if rundir::read(&args.name)?.is_none() {
         bail!("no pipeline named `{}` is running", args.name);
@@ -545,6 +571,7 @@ pub fn tail(args: TailArgs) -> Result<()> {
     let bus = Bus::open(&args.name, &format!("tail-{}", std::process::id()))?;
     let alarms = bus.alarms()?;
     let sub = bus::subscriber(&alarms, "alarms")?;
+    let health = bus::subscriber(&bus.health()?, "health")?;
     let events = bus::listener(&bus.event("alarms")?, "alarms")?;
     let t0 = Instant::now();
     let deadline = args
@@ -555,6 +582,13 @@ pub fn tail(args: TailArgs) -> Result<()> {
     let settle = Duration::from_millis(300);
     loop {
         update_connections(&sub);
+        update_connections(&health);
+        while let Some(h) = receive::<tms_bus_schema::HealthMsg>(&health)? {
+            if !args.alarms_only {
+                let rec = tms_aggregator::health_record(&h);
+                print_line(pipeline::Line::Health(&rec), args.json);
+            }
+        }
         while let Some(m) = receive::<AlarmMsg>(&sub)? {
             if m.kind == alarm_kind::END_OF_STREAM {
                 return Ok(());

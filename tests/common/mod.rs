@@ -14,8 +14,24 @@ pub fn unique_name(tag: &str) -> String {
     )
 }
 
-/// Alarm events printed as JSON lines.
+/// Alarm events printed as JSON lines (health events left out).
 pub fn events(stdout: &str) -> Vec<Value> {
+    lines(stdout)
+        .into_iter()
+        .filter(|v| v["event"] != "health")
+        .collect()
+}
+
+/// Health events printed as JSON lines.
+#[allow(dead_code)]
+pub fn health(stdout: &str) -> Vec<Value> {
+    lines(stdout)
+        .into_iter()
+        .filter(|v| v["event"] == "health")
+        .collect()
+}
+
+fn lines(stdout: &str) -> Vec<Value> {
     stdout
         .lines()
         .map(|l| serde_json::from_str(l).expect("event line is JSON"))

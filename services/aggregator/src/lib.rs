@@ -15,7 +15,8 @@ use tms_bus_schema::bus::{self, receive, update_connections};
 use tms_bus_schema::clock::monotonic_ns;
 use tms_bus_schema::iceoryx2::prelude::PortFactory;
 use tms_bus_schema::{
-    alarm_kind, flags, qos, role, state, AlarmMsg, Bus, Credit, Heartbeat, ResidualMsg, Shutdown,
+    alarm_kind, flags, health_reason, level, qos, role, state, AlarmMsg, Bus, Credit, HealthMsg,
+    Heartbeat, ProcessStatus, ResidualMsg, Shutdown,
 };
 use tms_config::Config;
 use tms_detection::{AlarmEvent, AlarmRecord, Detector, EventKind, ObserverSet, ThresholdSource};
@@ -49,6 +50,14 @@ pub struct Args {
     /// Write a JSON summary (counters, thresholds, latency percentiles) here at the end.
     #[arg(long)]
     pub summary: Option<PathBuf>,
+    /// Keep what a restarted aggregator needs (position, thresholds, event count) here.
+    #[arg(long)]
+    pub state: Option<PathBuf>,
+    /// Take over a running pipeline (this aggregator was restarted): no start
+    /// handshake, thresholds and position from --state, residuals its predecessor had
+    /// not decided from the workers' history; windows refill before anyone votes.
+    #[arg(long)]
+    pub resume: bool,
 }
 
 /// The alarm event as a user reads it, from its bus message.
@@ -67,9 +76,127 @@ pub fn alarm_record(m: &AlarmMsg) -> AlarmRecord {
             fault: Fault::from_number(m.fault as usize),
             m: m.m,
             threshold: m.threshold,
+            live: ObserverSet::from_bits(m.live as u8),
         },
         m.t_s,
     )
+}
+
+/// A health event as a user reads it (`launcher start` and `tail` print these as JSON
+/// lines beside the alarm events).
+#[derive(Debug, Clone, PartialEq, Serialize, serde::Deserialize)]
+pub struct HealthRecord {
+    /// Always "health".
+    pub event: String,
+    /// The process: source, worker-1..4, aggregator.
+    pub process: String,
+    /// OK, WARN, ERROR or STALE.
+    pub level: String,
+    pub reason: String,
+    /// Who noticed: "aggregator" (streams, heartbeats) or "launcher" (exits, restarts).
+    pub reporter: String,
+    /// How long it had been silent when reported STALE [ms].
+    pub silent_ms: f64,
+    /// The last sample decided when this was published.
+    pub seq: u64,
+    pub restarts: u32,
+    /// Observers voting after this change (aggregator reports only).
+    pub live: Vec<usize>,
+    pub pid: u32,
+    /// "code N" or "signal N" for an exit.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub exit: Option<String>,
+    /// CLOCK_MONOTONIC of the decision [s] (to time detection against a kill).
+    pub t_mono_s: f64,
+}
+
+/// The process name of a health message's subject.
+pub fn process_name(role: u32, index: u32) -> String {
+    if role == role::WORKER {
+        format!("worker-{index}")
+    } else {
+        role::name(role).to_string()
+    }
+}
+
+pub fn health_record(h: &HealthMsg) -> HealthRecord {
+    HealthRecord {
+        event: "health".into(),
+        process: process_name(h.role, h.index),
+        level: level::name(h.level).into(),
+        reason: health_reason::name(h.reason).into(),
+        reporter: role::name(h.reporter).into(),
+        silent_ms: h.silent_ns as f64 * 1e-6,
+        seq: h.seq,
+        restarts: h.restarts,
+        live: ObserverSet::from_bits(h.live as u8).numbers().collect(),
+        pid: h.pid,
+        exit: match (h.reason, h.exit_signal, h.exit_code) {
+            (health_reason::EXITED | health_reason::RESTART_LIMIT, 0, c) => {
+                Some(format!("code {c}"))
+            }
+            (health_reason::EXITED | health_reason::RESTART_LIMIT, sig, _) => {
+                Some(format!("signal {sig}"))
+            }
+            _ => None,
+        },
+        t_mono_s: h.t_mono_ns as f64 * 1e-9,
+    }
+}
+
+impl HealthRecord {
+    /// One line for a terminal.
+    pub fn human(&self) -> String {
+        let mut s = format!(
+            "HEALTH {:<5} {:<10} {}",
+            self.level, self.process, self.reason
+        );
+        if self.silent_ms > 0.0 {
+            s += &format!(" (silent {:.0} ms)", self.silent_ms);
+        }
+        if let Some(e) = &self.exit {
+            s += &format!(" ({e})");
+        }
+        if self.restarts > 0 {
+            s += &format!(", restarts {}", self.restarts);
+        }
+        if self.reporter == "aggregator" {
+            let live: Vec<String> = self.live.iter().map(|o| o.to_string()).collect();
+            s += &format!(", live observers [{}] at k={}", live.join(","), self.seq);
+        }
+        s
+    }
+}
+
+/// What a restarted aggregator needs from its predecessor, kept beside the alarm log.
+#[derive(Debug, Clone, Serialize, serde::Deserialize, Default)]
+pub struct AggregatorState {
+    /// Every seq below this was decided.
+    pub next_seq: u64,
+    /// Events published so far (the next event's number).
+    pub event_seq: u64,
+    /// The baseline thresholds, once known.
+    pub thresholds: Option<[f64; 4]>,
+}
+
+impl AggregatorState {
+    fn load(path: &std::path::Path) -> Result<Option<Self>> {
+        match std::fs::read_to_string(path) {
+            Ok(t) => serde_json::from_str(&t)
+                .map(Some)
+                .with_context(|| format!("aggregator state {} is not valid", path.display())),
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(None),
+            Err(e) => Err(e).with_context(|| format!("cannot read {}", path.display())),
+        }
+    }
+
+    /// Write-then-rename: a crash leaves the old state or the new, never half of one.
+    fn save(&self, path: &std::path::Path) -> Result<()> {
+        let tmp = path.with_extension("tmp");
+        std::fs::write(&tmp, serde_json::to_vec(self)?)
+            .with_context(|| format!("cannot write {}", tmp.display()))?;
+        std::fs::rename(&tmp, path).with_context(|| format!("cannot write {}", path.display()))
+    }
 }
 
 fn alarm_msg(e: &AlarmEvent, t_s: f64, event_seq: u64) -> AlarmMsg {
@@ -83,7 +210,7 @@ fn alarm_msg(e: &AlarmEvent, t_s: f64, event_seq: u64) -> AlarmMsg {
         },
         fault: e.fault.map_or(0, |f| f.number() as u32),
         observers: e.observers.bits() as u32,
-        _reserved: 0,
+        live: e.live.bits() as u32,
         m: e.m,
         threshold: e.threshold,
     }
@@ -109,15 +236,92 @@ pub struct Summary {
     pub wall_s: f64,
 }
 
+/// One process the aggregator watches (the source and the four workers): its last
+/// heartbeat and its health level as last published.
+struct Watch {
+    name: String,
+    role: u32,
+    index: u32,
+    sub: bus::Sub<ProcessStatus>,
+    /// When its last heartbeat arrived (0: never heard).
+    heard_ns: u64,
+    state: u32,
+    pid: u32,
+    /// Heartbeat older than the deadline.
+    hb_stale: bool,
+    /// Worker: its residuals stopped while others' kept coming. Source: no data at all.
+    data_silent: bool,
+    level: u32,
+}
+
+impl Watch {
+    fn level(&self) -> u32 {
+        if self.hb_stale || (self.data_silent && self.role == role::WORKER) {
+            level::STALE
+        } else if self.data_silent {
+            level::WARN
+        } else {
+            level::OK
+        }
+    }
+}
+
+/// Publishes health changes on the bus (and wakes the launcher with the alarm event).
+struct HealthOut<'a> {
+    publisher: bus::Pub<HealthMsg>,
+    wake: &'a bus::Not,
+}
+
+impl HealthOut<'_> {
+    fn publish(&self, w: &Watch, reason: u32, silent_ns: u64, seq: u64, live: ObserverSet) {
+        let msg = HealthMsg {
+            t_mono_ns: monotonic_ns(),
+            silent_ns,
+            seq,
+            role: w.role,
+            index: w.index,
+            pid: w.pid,
+            level: w.level,
+            reason,
+            reporter: role::AGGREGATOR,
+            live: live.bits() as u32,
+            ..HealthMsg::default()
+        };
+        update_connections(&self.publisher);
+        let _ = bus::send(&self.publisher, msg);
+        bus::notify(self.wake);
+        tracing::warn!(
+            "health: {} {} ({}), silent {:.0} ms",
+            w.name,
+            level::name(w.level),
+            health_reason::name(reason),
+            silent_ns as f64 * 1e-6
+        );
+    }
+}
+
 pub fn run(args: Args) -> Result<()> {
     let shutdown = Shutdown::install()?;
     let setup = Config::load(args.config.as_deref())?;
-    let source = match &args.calibration {
-        Some(p) => ThresholdSource::calibrated(
+    let deadline_ns = setup.config.pipeline.health_deadline_ms.max(1) * 1_000_000;
+    let saved = match (&args.state, args.resume) {
+        (Some(p), true) => AggregatorState::load(p)?,
+        _ => None,
+    };
+    if let (Some(p), false) = (&args.state, args.resume) {
+        // A fresh run: a state left by another run means nothing here.
+        let _ = std::fs::remove_file(p);
+    }
+    let source = match (&args.calibration, saved.as_ref().and_then(|s| s.thresholds)) {
+        (Some(p), _) => ThresholdSource::calibrated(
             tms_config::load_calibration(p, &setup.config.detection)?.thresholds(),
             &setup.config.detection,
         ),
-        None => ThresholdSource::Baseline {
+        (None, Some(thresholds)) => ThresholdSource::Fixed {
+            thresholds,
+            arm_at: 0,
+        },
+        (None, None) => ThresholdSource::Baseline {
             samples: args.baseline_samples,
         },
     };
@@ -145,43 +349,70 @@ pub fn run(args: Args) -> Result<()> {
     let alarm_events = bus::notifier(&bus.event("alarms")?, "alarms")?;
     let credit_pub = bus::publisher(&bus.credit()?, "credit")?;
     let credit_events = bus::notifier(&bus.event("credit")?, "credit")?;
+    let health = HealthOut {
+        publisher: bus::publisher(&bus.health()?, "health")?,
+        wake: &alarm_events,
+    };
     let mut hb = Heartbeat::new(&bus, "aggregator", role::AGGREGATOR, 0)?;
+    let mut watches = Vec::with_capacity(5);
+    for (name, r, index) in [
+        ("source", role::SOURCE, 0),
+        ("worker-1", role::WORKER, 1),
+        ("worker-2", role::WORKER, 2),
+        ("worker-3", role::WORKER, 3),
+        ("worker-4", role::WORKER, 4),
+    ] {
+        watches.push(Watch {
+            name: name.into(),
+            role: r,
+            index,
+            sub: bus::subscriber(&bus.status(name)?, &format!("status/{name}"))?,
+            heard_ns: 0,
+            state: state::STARTING,
+            pid: 0,
+            hb_stale: false,
+            data_silent: false,
+            level: level::OK,
+        });
+    }
 
-    // Start handshake: every worker connected (its READY arrived) and the expected alarm
-    // subscribers present; then the first credit lets the source start.
-    hb.set_state(state::WAITING);
     let mut queues: [VecDeque<ResidualMsg>; 4] =
         std::array::from_fn(|_| VecDeque::with_capacity(qos::STREAM_BUFFER));
-    let mut ready = [false; 4];
-    let recorder_status = bus::subscriber(&bus.status("recorder")?, "status/recorder")?;
-    let mut recorder_ready = !args.wait_recorder;
-    loop {
-        update_connections(&recorder_status);
-        while let Some(st) = receive(&recorder_status)? {
-            recorder_ready |= st.state == state::RUNNING;
-        }
-        if shutdown.requested() {
-            return Ok(());
-        }
-        for (j, s) in subs.iter().enumerate() {
-            update_connections(s);
-            while let Some(r) = receive(s)? {
-                if r.flags & flags::READY != 0 {
-                    ready[j] = true;
-                } else {
-                    queues[j].push_back(r);
+    if !args.resume {
+        // Start handshake: every worker connected (its READY arrived) and the expected
+        // alarm subscribers present; then the first credit lets the source start.
+        hb.set_state(state::WAITING);
+        let mut ready = [false; 4];
+        let recorder_status = bus::subscriber(&bus.status("recorder")?, "status/recorder")?;
+        let mut recorder_ready = !args.wait_recorder;
+        loop {
+            update_connections(&recorder_status);
+            while let Some(st) = receive(&recorder_status)? {
+                recorder_ready |= st.state == state::RUNNING;
+            }
+            if shutdown.requested() {
+                return Ok(());
+            }
+            for (j, s) in subs.iter().enumerate() {
+                update_connections(s);
+                while let Some(r) = receive(s)? {
+                    if r.flags & flags::READY != 0 {
+                        ready[j] = true;
+                    } else {
+                        queues[j].push_back(r);
+                    }
                 }
             }
+            update_connections(&alarm_pub);
+            if ready.iter().all(|r| *r)
+                && recorder_ready
+                && alarms.dynamic_config().number_of_subscribers() >= args.alarm_subscribers
+            {
+                break;
+            }
+            bus::wait(&events_in, Duration::from_millis(10))?;
+            hb.tick();
         }
-        update_connections(&alarm_pub);
-        if ready.iter().all(|r| *r)
-            && recorder_ready
-            && alarms.dynamic_config().number_of_subscribers() >= args.alarm_subscribers
-        {
-            break;
-        }
-        bus::wait(&events_in, Duration::from_millis(10))?;
-        hb.tick();
     }
     update_connections(&credit_pub);
     let give_credit = |processed: u64| -> Result<()> {
@@ -189,96 +420,209 @@ pub fn run(args: Args) -> Result<()> {
         bus::notify(&credit_events);
         Ok(())
     };
-    give_credit(0)?;
+    // Resumed: the last position our predecessor saved; the source holds the max.
+    let mut next_seq: u64 = saved.as_ref().map_or(0, |s| s.next_seq);
+    let mut event_seq: u64 = saved.as_ref().map_or(0, |s| s.event_seq);
+    give_credit(next_seq)?;
     hb.set_state(state::RUNNING);
+    // A resumed aggregator takes over at the first sample all four histories hold.
+    let mut resume_pending = args.resume;
 
     let start_ns = monotonic_ns();
     let mut hist = hdrhistogram::Histogram::<u64>::new_with_bounds(1, 600_000_000, 3)
         .context("latency histogram")?;
     let mut processed: u64 = 0;
-    let mut credited: u64 = 0;
-    let mut next_seq: u64 = 0;
-    let mut event_seq: u64 = 0;
+    let mut credited: u64 = next_seq;
     let mut lost: u64 = 0;
+    // Data liveness per observer: a stale one is left out of the decisions.
+    let mut live = [true; 4];
+    let mut rx_ns = [start_ns; 4];
+    let mut any_data = false;
     let mut skipped = [false; 4];
     let mut finished = false;
+    let mut cleanup_ns = start_ns;
+    let mut saved_ns = 0u64;
+    let mut saved_seq = u64::MAX;
+    let mut had_thresholds = detector.thresholds().is_some();
+    let wake = Duration::from_millis(
+        qos::POLL_MS
+            .min(setup.config.pipeline.health_deadline_ms / 5)
+            .max(5),
+    );
+    let save_state = |next_seq: u64, event_seq: u64, detector: &Detector| -> Result<()> {
+        if let Some(p) = &args.state {
+            AggregatorState {
+                next_seq,
+                event_seq,
+                thresholds: detector.thresholds().map(|t| t.map(|x| x.threshold)),
+            }
+            .save(p)?;
+        }
+        Ok(())
+    };
+    let live_set = |live: &[bool; 4]| {
+        (0..4)
+            .filter(|&j| live[j])
+            .fold(ObserverSet::EMPTY, ObserverSet::with)
+    };
     while !finished && !shutdown.requested() {
-        bus::wait(&events_in, Duration::from_millis(qos::POLL_MS))?;
+        bus::wait(&events_in, wake)?;
         // A subscriber that joined late (`launcher tail`, a source whose credit subscriber
         // came up after the first credit) gets the history on our side's connection update.
         update_connections(&alarm_pub);
         update_connections(&credit_pub);
-        // A worker that restarted has a new publisher on its residual service.
+        // A restarted worker has a new publisher on its residual service.
         for sub in &subs {
             update_connections(sub);
         }
         let processed_before = processed;
         loop {
+            let now = monotonic_ns();
             let mut got = false;
             for (j, s) in subs.iter().enumerate() {
+                let mut got_j = false;
                 while let Some(r) = receive(s)? {
-                    if r.flags & flags::READY == 0 {
-                        queues[j].push_back(r);
-                        got = true;
+                    if r.flags & flags::READY != 0 {
+                        continue;
+                    }
+                    if !resume_pending && r.seq < next_seq {
+                        // Decided without it (it was stale), or already decided.
+                        continue;
+                    }
+                    queues[j].push_back(r);
+                    got_j = true;
+                }
+                if got_j {
+                    got = true;
+                    any_data = true;
+                    rx_ns[j] = now;
+                    watches[j + 1].data_silent = false;
+                    if !live[j] && !resume_pending {
+                        // Back: its window restarts and it votes once refilled.
+                        live[j] = true;
+                        let from = queues[j].front().map_or(next_seq, |h| h.seq.max(next_seq));
+                        detector.restart_observer(j, from);
                     }
                 }
             }
-            // Align: decide every sequence number all four observers have delivered.
-            while queues.iter().all(|q| !q.is_empty()) {
-                let heads: [ResidualMsg; 4] = std::array::from_fn(|j| queues[j][0]);
-                if heads.iter().all(|h| h.flags & flags::END_OF_STREAM != 0) {
+            if resume_pending {
+                let all = queues.iter().all(|q| !q.is_empty());
+                if all || (any_data && now.saturating_sub(start_ns) > deadline_ns) {
+                    let common = queues
+                        .iter()
+                        .filter_map(|q| q.front().map(|h| h.seq))
+                        .max()
+                        .unwrap_or(next_seq)
+                        .max(next_seq);
+                    for q in queues.iter_mut() {
+                        while q.front().is_some_and(|h| h.seq < common) {
+                            q.pop_front();
+                        }
+                    }
+                    // What lay between the saved position and the oldest residual
+                    // still held (none when the history reaches back far enough).
+                    lost += common - next_seq;
+                    next_seq = common;
+                    detector.resume_at(common);
+                    resume_pending = false;
+                    tracing::info!("resumed at seq {common}");
+                } else {
+                    break;
+                }
+            }
+            // Decide every sequence number all live observers have delivered.
+            let voters = live_set(&live);
+            while !voters.is_empty() && (0..4).all(|j| !voters.contains(j) || !queues[j].is_empty())
+            {
+                let heads: Vec<(usize, ResidualMsg)> = (0..4)
+                    .filter(|&j| voters.contains(j))
+                    .map(|j| (j, queues[j][0]))
+                    .collect();
+                if heads
+                    .iter()
+                    .all(|(_, h)| h.flags & flags::END_OF_STREAM != 0)
+                {
                     finished = true;
                     break;
                 }
-                let lowest = heads.iter().map(|h| h.seq).min().unwrap_or(next_seq);
-                if heads.iter().any(|h| h.seq != lowest) {
-                    // A stream skipped this sample (its worker died and came back): drop
-                    // it from the others, count it, and restart that observer's window
-                    // once the streams are aligned again.
-                    for (j, q) in queues.iter_mut().enumerate() {
-                        if q.front().is_some_and(|h| h.seq == lowest) {
-                            q.pop_front();
-                        } else {
-                            skipped[j] = true;
-                        }
+                let lowest = heads.iter().map(|(_, h)| h.seq).min().unwrap_or(next_seq);
+                let mut present = ObserverSet::EMPTY;
+                let mut r = [0.0; 4];
+                let mut t_s = 0.0;
+                let mut t_pub_ns = 0;
+                for &(j, h) in &heads {
+                    if h.seq == lowest {
+                        queues[j].pop_front();
+                        present = present.with(j);
+                        r[j] = h.r;
+                        t_s = h.t_s;
+                        t_pub_ns = h.t_pub_ns;
+                    } else {
+                        // Its stream lacks this sample (its worker died and came
+                        // back): decided without it; its window restarts when it has
+                        // caught up.
+                        skipped[j] = true;
                     }
-                    lost += 1;
-                    next_seq = lowest + 1;
-                    continue;
-                }
-                for q in queues.iter_mut() {
-                    q.pop_front();
                 }
                 if lowest > next_seq {
-                    // A gap in the feed (all four skip it): the detector restarts its
-                    // windows and re-arms after one (`Detector::step_seq`).
+                    // A gap in the feed (every live stream skips it): the detector
+                    // restarts its windows and re-arms after one (`Detector::step_seq`).
                     lost += lowest - next_seq;
                     hb.status.gaps += 1;
                 }
                 next_seq = lowest + 1;
-                for (j, sk) in skipped.iter_mut().enumerate() {
-                    if std::mem::take(sk) {
+                for j in 0..4 {
+                    if present.contains(j) && std::mem::take(&mut skipped[j]) {
                         detector.restart_observer(j, lowest);
                     }
                 }
-                let r = heads.map(|h| h.r);
-                let step = detector.step_seq(lowest, &r);
+                let step = detector.step_live(lowest, &r, present);
                 processed += 1;
                 let now = monotonic_ns();
-                let _ = hist.record(now.saturating_sub(heads[0].t_pub_ns).max(1000) / 1000);
+                let _ = hist.record(now.saturating_sub(t_pub_ns).max(1000) / 1000);
                 if let Some(e) = step.event {
-                    let rec = AlarmRecord::new(&e, heads[0].t_s);
+                    let rec = AlarmRecord::new(&e, t_s);
                     let line = serde_json::to_string(&rec)?;
                     writeln!(log, "{line}").context("writing the alarm log")?;
                     log.flush().context("flushing the alarm log")?;
                     log.sync_data().context("syncing the alarm log")?;
-                    bus::send(&alarm_pub, alarm_msg(&e, heads[0].t_s, event_seq))?;
+                    bus::send(&alarm_pub, alarm_msg(&e, t_s, event_seq))?;
                     bus::notify(&alarm_events);
                     event_seq += 1;
+                    save_state(next_seq, event_seq, &detector)?;
                 }
-                if processed - credited >= qos::CREDIT_EVERY {
-                    give_credit(processed)?;
-                    credited = processed;
+                if !had_thresholds && detector.thresholds().is_some() {
+                    had_thresholds = true;
+                    save_state(next_seq, event_seq, &detector)?;
+                }
+                if next_seq - credited >= qos::CREDIT_EVERY {
+                    give_credit(next_seq)?;
+                    credited = next_seq;
+                }
+            }
+            // An observer whose residuals stopped while others' wait: stale. Decide
+            // without it rather than stall the pipeline (degraded isolation).
+            let mut dropped = false;
+            for j in 0..4 {
+                let others_waiting = (0..4).any(|i| i != j && live[i] && !queues[i].is_empty());
+                let silent = now.saturating_sub(rx_ns[j]);
+                if live[j] && queues[j].is_empty() && others_waiting && silent > deadline_ns {
+                    live[j] = false;
+                    skipped[j] = false;
+                    let w = &mut watches[j + 1];
+                    w.data_silent = true;
+                    if w.level() != w.level {
+                        w.level = w.level();
+                        health.publish(
+                            w,
+                            health_reason::NO_DATA,
+                            silent,
+                            next_seq.saturating_sub(1),
+                            live_set(&live),
+                        );
+                    }
+                    bus.cleanup_dead_nodes();
+                    dropped = true;
                 }
             }
             hb.status.samples_in = processed;
@@ -286,19 +630,73 @@ pub fn run(args: Args) -> Result<()> {
             hb.status.lost = lost;
             hb.status.last_seq = next_seq.saturating_sub(1);
             hb.status.lag = queues.iter().map(|q| q.len() as u64).max().unwrap_or(0);
-            if !got || finished {
+            if !(got || dropped) || finished {
                 break;
             }
         }
+        // Heartbeats: a process silent beyond the deadline is STALE (hung or dead).
+        let now = monotonic_ns();
+        let newest_rx = rx_ns.iter().copied().max().unwrap_or(start_ns);
+        let warming = detector.warming();
+        for (i, w) in watches.iter_mut().enumerate() {
+            update_connections(&w.sub);
+            while let Some(st) = receive(&w.sub)? {
+                w.heard_ns = now;
+                w.state = st.state;
+                w.pid = st.pid;
+            }
+            let ended = matches!(w.state, state::DONE | state::FAILED);
+            let silent = now.saturating_sub(w.heard_ns);
+            w.hb_stale = w.heard_ns > 0 && !ended && silent > deadline_ns;
+            if i == 0 {
+                // The source: nothing at all arrives although it says it is running
+                // (a feed that went quiet, or a source stuck on its input).
+                w.data_silent = any_data
+                    && w.state == state::RUNNING
+                    && queues.iter().all(VecDeque::is_empty)
+                    && now.saturating_sub(newest_rx) > deadline_ns;
+            }
+            let lvl = w.level();
+            if lvl != w.level {
+                w.level = lvl;
+                let (reason, silent) = if w.hb_stale {
+                    (health_reason::NO_HEARTBEAT, silent)
+                } else if w.data_silent {
+                    (health_reason::NO_DATA, now.saturating_sub(newest_rx))
+                } else if i > 0 && warming.contains(i - 1) {
+                    (health_reason::WARMING_UP, 0)
+                } else {
+                    (health_reason::RECOVERED, 0)
+                };
+                let voting = (0..4)
+                    .filter(|&j| live[j] && !warming.contains(j))
+                    .fold(ObserverSet::EMPTY, ObserverSet::with);
+                health.publish(w, reason, silent, next_seq.saturating_sub(1), voting);
+                if lvl != level::OK {
+                    bus.cleanup_dead_nodes();
+                }
+            }
+        }
+        if now.saturating_sub(cleanup_ns) > 1_000_000_000 {
+            // Dead nodes (a SIGKILLed process) would hold their ports for ever.
+            cleanup_ns = now;
+            bus.cleanup_dead_nodes();
+        }
         if processed == processed_before {
             // Idle wake: repeat the credit, so a source that missed it cannot stall.
-            give_credit(processed)?;
-            credited = processed;
+            give_credit(next_seq)?;
+            credited = next_seq;
+        }
+        if next_seq != saved_seq && now.saturating_sub(saved_ns) > 200_000_000 {
+            save_state(next_seq, event_seq, &detector)?;
+            saved_seq = next_seq;
+            saved_ns = now;
         }
         hb.tick();
     }
     // The end: everything processed is credited, so the source and workers may exit.
-    give_credit(processed.max(next_seq))?;
+    give_credit(next_seq)?;
+    save_state(next_seq, event_seq, &detector)?;
     if finished {
         bus::send(
             &alarm_pub,

@@ -48,7 +48,11 @@ pub enum TimestampSource {
 #[serde(default, deny_unknown_fields)]
 pub struct IngestConfig {
     /// `stdin`, `file:PATH`, `udp://HOST:PORT` or `tcp://HOST:PORT` (ingest listens).
+    /// `udp://:PORT` binds to loopback (127.0.0.1).
     pub feed: Option<String>,
+    /// Let UDP/TCP ingest bind to an address other than loopback (accept a feed from
+    /// the network). Off by default: a sensor feed is local unless said otherwise.
+    pub allow_remote: bool,
     /// With `file:`: keep reading as the file grows, like `tail -f`.
     pub follow: bool,
     pub timestamp: TimestampSource,
@@ -99,12 +103,17 @@ pub struct PipelineConfig {
     /// Thresholds from this calibration file (`launcher calibrate`) instead of the
     /// baseline; relative to the config file.
     pub calibration: Option<std::path::PathBuf>,
-    /// What the launcher does when a UIO worker dies: restart it ("on-failure", the
-    /// default) or stop the pipeline ("never").
+    /// What the launcher does when one of its processes (source, UIO worker,
+    /// aggregator) exits: "on-failure" (the default) restarts it after a crash or a
+    /// kill, "always" also after a clean exit before the stream ended, "never" stops
+    /// the pipeline. A source that finished its stream is never restarted.
     pub restart: RestartPolicy,
     /// At most this many restarts of one process within `restart_window_s`.
     pub restart_limit: u32,
     pub restart_window_s: f64,
+    /// A process or stream silent this long is reported STALE, and the aggregator
+    /// decides without the silent observer (isolation "degraded") [ms].
+    pub health_deadline_ms: u64,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
@@ -112,6 +121,7 @@ pub struct PipelineConfig {
 pub enum RestartPolicy {
     #[default]
     OnFailure,
+    Always,
     Never,
 }
 
@@ -133,6 +143,7 @@ impl Default for PipelineConfig {
             restart: RestartPolicy::OnFailure,
             restart_limit: 5,
             restart_window_s: 60.0,
+            health_deadline_ms: 250,
         }
     }
 }

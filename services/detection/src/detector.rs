@@ -78,6 +78,17 @@ pub struct AlarmEvent {
     /// Conditioned residuals m_j at k.
     pub m: [f64; 4],
     pub threshold: [f64; 4],
+    /// The observers that voted at k (live and past their warm-up). Fewer than four:
+    /// isolation is degraded — a fault is still named only by its own observer, but a
+    /// fault whose observer is missing cannot be seen.
+    pub live: ObserverSet,
+}
+
+impl AlarmEvent {
+    /// Not every observer voted: the diagnosis covers only the live ones.
+    pub fn degraded(&self) -> bool {
+        self.live != ObserverSet::ALL
+    }
 }
 
 /// Result of one sample.
@@ -110,6 +121,10 @@ pub struct Detector {
     rearm_at: u64,
     /// The same for one observer whose stream restarted (a worker that came back).
     observer_rearm_at: [u64; 4],
+    /// Where that observer's window restarts once its start transient has decayed.
+    observer_refill_at: [Option<u64>; 4],
+    /// First sample of the baseline (0, or where a resumed detector started).
+    baseline_from: u64,
 }
 
 impl Detector {
@@ -152,6 +167,8 @@ impl Detector {
             k: 0,
             rearm_at: 0,
             observer_rearm_at: [0; 4],
+            observer_refill_at: [None; 4],
+            baseline_from: 0,
         })
     }
 
@@ -176,19 +193,34 @@ impl Detector {
     /// Sample index at which detection starts.
     pub fn arm_at(&self) -> u64 {
         match self.source {
-            ThresholdSource::Baseline { samples } => samples as u64,
+            ThresholdSource::Baseline { samples } => self.baseline_from + samples as u64,
             ThresholdSource::Fixed { arm_at, .. } => arm_at as u64,
         }
     }
 
-    /// Observer `j` (0-based) restarts at sample `seq` (its worker came back): its window
-    /// restarts empty and it does not vote, its persistence state held, until a whole
-    /// window has refilled. The others go on; they are blind to its fault, so nothing is
+    /// A detector that takes over a stream at sample `seq` (the aggregator restarted):
+    /// its windows fill from `seq` and nobody votes before a whole window has; without
+    /// thresholds yet, the baseline is the `samples` samples from `seq` on.
+    pub fn resume_at(&mut self, seq: u64) {
+        self.k = seq;
+        self.rearm_at = seq + self.cfg.window_samples as u64;
+        if self.thresholds.is_none() {
+            self.baseline_from = seq;
+        }
+    }
+
+    /// Observer `j` (0-based) restarts at sample `seq` (its worker came back, its
+    /// observer restarted cold): it does not vote, its persistence state held, for two
+    /// windows. The first lets the observer's start transient decay (lambda^M is about
+    /// 1e-9 at the defaults), then its window restarts empty and refills with settled
+    /// residuals only. The others go on; they are blind to its fault, so nothing is
     /// isolated wrongly meanwhile.
     pub fn restart_observer(&mut self, j: usize, seq: u64) {
         if let Some(ma) = self.ma.get_mut(j) {
             ma.reset();
-            self.observer_rearm_at[j] = seq + self.cfg.window_samples as u64;
+            let m = self.cfg.window_samples as u64;
+            self.observer_refill_at[j] = Some(seq + m);
+            self.observer_rearm_at[j] = seq + 2 * m;
         }
     }
 
@@ -212,6 +244,15 @@ impl Detector {
     /// (`ObserverBank::reset`): a one-step residual across a gap is meaningless.
     #[inline]
     pub fn step_seq(&mut self, seq: u64, r: &[f64; 4]) -> DetectorStep {
+        self.step_live(seq, r, ObserverSet::ALL)
+    }
+
+    /// [`Detector::step_seq`] with only the observers in `live` delivering (the others'
+    /// workers are stale or dead): the missing observers' windows and persistence hold,
+    /// they do not vote, and the event says which observers did. Restart an observer
+    /// that comes back with [`Detector::restart_observer`].
+    #[inline]
+    pub fn step_live(&mut self, seq: u64, r: &[f64; 4], live: ObserverSet) -> DetectorStep {
         if seq > self.k {
             for ma in &mut self.ma {
                 ma.reset();
@@ -222,7 +263,15 @@ impl Detector {
         self.k = k + 1;
         let mut m = [0.0; 4];
         for j in 0..4 {
-            m[j] = self.ma[j].push(r[j].abs());
+            if self.observer_refill_at[j].is_some_and(|at| k >= at) {
+                self.observer_refill_at[j] = None;
+                self.ma[j].reset();
+            }
+            m[j] = if live.contains(j) {
+                self.ma[j].push(r[j].abs())
+            } else {
+                self.ma[j].mean()
+            };
         }
         let mut out = DetectorStep {
             k,
@@ -234,14 +283,15 @@ impl Detector {
         };
         if let ThresholdSource::Baseline { samples } = self.source {
             if self.thresholds.is_none() {
-                let in_baseline = (k as usize) < samples;
+                let end = self.baseline_from + samples as u64;
+                let in_baseline = k < end;
                 if in_baseline {
-                    for j in 0..4 {
+                    for j in (0..4).filter(|&j| live.contains(j)) {
                         self.baseline[j].push(m[j]);
                     }
                 }
                 // The baseline ends at sample K, or earlier if a gap jumped over K.
-                if (!in_baseline || k as usize + 1 == samples) && !self.baseline[0].is_empty() {
+                if (!in_baseline || k + 1 == end) && self.baseline.iter().all(|b| !b.is_empty()) {
                     let cfg = &self.cfg;
                     let b = &mut self.baseline;
                     self.thresholds = Some(std::array::from_fn(|j| {
@@ -262,10 +312,12 @@ impl Detector {
         }
         out.armed = true;
         let before = self.active;
+        let mut voting = ObserverSet::EMPTY;
         for j in 0..4 {
-            if k < self.observer_rearm_at[j] {
+            if !live.contains(j) || k < self.observer_rearm_at[j] {
                 continue;
             }
+            voting = voting.with(j);
             let above = m[j] > th[j].threshold;
             out.above[j] = above;
             match self.persistence[j].update(above) {
@@ -290,6 +342,7 @@ impl Detector {
                 fault: self.active.single(),
                 m,
                 threshold: th.map(|t| t.threshold),
+                live: voting,
             });
         }
         out

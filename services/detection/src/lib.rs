@@ -95,6 +95,8 @@ pub struct ObserverSet(u8);
 
 impl ObserverSet {
     pub const EMPTY: ObserverSet = ObserverSet(0);
+    /// All four observers.
+    pub const ALL: ObserverSet = ObserverSet(0x0f);
 
     pub fn from_bits(bits: u8) -> Self {
         ObserverSet(bits & 0x0f)

@@ -56,6 +56,15 @@ impl MovingAverage {
         self.old_tail = 0.0;
     }
 
+    /// Mean of the current window (0 when empty), without adding a value.
+    pub fn mean(&self) -> f64 {
+        if self.buf.is_empty() {
+            0.0
+        } else {
+            (self.fresh + self.old_tail) / self.buf.len() as f64
+        }
+    }
+
     /// Adds a value, returns the mean of the window including it.
     #[inline]
     pub fn push(&mut self, x: f64) -> f64 {

@@ -23,6 +23,11 @@ pub struct AlarmRecord {
     pub m: [f64; 4],
     /// Threshold TH_j of observers 1..4.
     pub threshold: [f64; 4],
+    /// "complete" when all four observers voted; "degraded" when some were stale, dead
+    /// or refilling their window after a restart (see `live`).
+    pub isolation: String,
+    /// The observers (1..4) that voted at k.
+    pub live: Vec<usize>,
 }
 
 impl AlarmRecord {
@@ -41,6 +46,8 @@ impl AlarmRecord {
             observers: e.observers.numbers().collect(),
             m: e.m,
             threshold: e.threshold,
+            isolation: if e.degraded() { "degraded" } else { "complete" }.to_string(),
+            live: e.live.numbers().collect(),
         }
     }
 
@@ -64,8 +71,20 @@ impl AlarmRecord {
             .zip(self.threshold.iter())
             .map(|(m, t)| format!("{:.2}", m / t))
             .collect();
+        let degraded = if self.isolation == "degraded" {
+            format!(
+                "  DEGRADED (live observers {})",
+                self.live
+                    .iter()
+                    .map(|o| o.to_string())
+                    .collect::<Vec<_>>()
+                    .join(",")
+            )
+        } else {
+            String::new()
+        };
         format!(
-            "k={:<6} t={:>8.3} s  {what}  m/TH=[{}]",
+            "k={:<6} t={:>8.3} s  {what}  m/TH=[{}]{degraded}",
             self.k,
             self.t,
             ratios.join(", ")

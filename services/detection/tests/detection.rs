@@ -285,12 +285,102 @@ fn a_restarted_observer_holds_its_vote_for_a_window() {
     }
     d.restart_observer(3, 10);
     assert_eq!(d.warming().numbers().collect::<Vec<_>>(), vec![4]);
-    // Its restart transient does not vote; the others still do.
+    // Its start transient (huge, decaying) neither votes nor stays in its window.
     for k in 10..14 {
-        let s = d.step_seq(k, &[0.1, 0.1, 0.1, 9.0]);
+        let s = d.step_seq(k, &[0.1, 0.1, 0.1, 1e6]);
+        assert!(s.event.is_none() && !s.above[3], "k {k}");
+    }
+    for k in 14..18 {
+        let s = d.step_seq(k, &[0.1; 4]);
         assert!(s.event.is_none() && !s.above[3], "k {k}");
     }
     assert!(d.warming().is_empty());
-    let s = d.step_seq(14, &[0.1, 0.1, 0.1, 9.0]);
+    let s = d.step_seq(18, &[0.1; 4]);
+    assert!(!s.above[3], "the transient has left the window");
+    let s = d.step_seq(19, &[0.1, 0.1, 0.1, 9.0]);
     assert!(s.above[3]);
+}
+
+fn fixed(window: usize, persistence: usize) -> Detector {
+    let c = DetectionConfig {
+        window_samples: window,
+        persistence_samples: persistence,
+        ..DetectionConfig::default()
+    };
+    Detector::new(
+        &c,
+        ThresholdSource::Fixed {
+            thresholds: [1.0; 4],
+            arm_at: 0,
+        },
+    )
+    .unwrap()
+}
+
+#[test]
+fn a_stale_observer_neither_votes_nor_moves_and_events_say_degraded() {
+    let mut d = fixed(4, 2);
+    for k in 0..10 {
+        d.step_seq(k, &[0.1; 4]);
+    }
+    let without_4 = ObserverSet::ALL.without(3);
+    // Observer 4's "residual" is garbage while it is stale: it must not count.
+    let mut event = None;
+    for k in 10..20 {
+        let s = d.step_live(k, &[9.0, 0.1, 0.1, f64::NAN], without_4);
+        assert!(!s.above[3] && s.m[3].is_finite(), "k {k}");
+        event = event.or(s.event);
+    }
+    let e = event.expect("observer 1 raises");
+    assert_eq!(e.fault, Some(Fault::PumpClog));
+    assert!(e.degraded());
+    assert_eq!(e.live, without_4);
+    // Back with all four (observer 4 restarted): observer 1 clears while observer 4
+    // still warms up (degraded); once it has refilled, events are complete again.
+    d.restart_observer(3, 20);
+    let clear = (20..28)
+        .find_map(|k| d.step_seq(k, &[0.1; 4]).event)
+        .expect("a clear");
+    assert_eq!(clear.kind, EventKind::Clear);
+    assert!(clear.degraded() && !clear.live.contains(3));
+    let e = (28..40)
+        .find_map(|k| d.step_seq(k, &[0.1, 9.0, 0.1, 0.1]).event)
+        .expect("observer 2 raises");
+    assert_eq!(e.fault, Some(Fault::PumpDegradation));
+    assert!(!e.degraded());
+}
+
+#[test]
+fn a_resumed_detector_refills_before_it_votes_and_keeps_sample_numbers() {
+    let mut d = fixed(4, 1);
+    d.resume_at(1000);
+    for k in 1000..1004 {
+        let s = d.step_seq(k, &[9.0; 4]);
+        assert!(!s.armed && s.event.is_none(), "k {k}");
+    }
+    let e = d
+        .step_seq(1004, &[9.0; 4])
+        .event
+        .expect("armed after a window");
+    assert_eq!(e.k, 1004);
+}
+
+#[test]
+fn a_resumed_detector_without_thresholds_takes_its_baseline_from_where_it_starts() {
+    let c = DetectionConfig {
+        window_samples: 4,
+        persistence_samples: 1,
+        ..DetectionConfig::default()
+    };
+    let mut d = Detector::new(&c, ThresholdSource::Baseline { samples: 20 }).unwrap();
+    d.resume_at(5000);
+    for k in 5000..5020 {
+        assert!(!d.step_seq(k, &[0.1; 4]).armed, "k {k}");
+    }
+    assert!(d.thresholds().is_some());
+    assert_eq!(d.arm_at(), 5020);
+    let e = (5020..5040)
+        .find_map(|k| d.step_seq(k, &[50.0; 4]).event)
+        .expect("a raise on the new baseline");
+    assert!(e.k >= 5020);
 }

@@ -27,9 +27,37 @@ pub struct Args {
     /// TOML configuration (its [ingest] section: feed, format, timestamps).
     #[arg(long)]
     pub config: Option<PathBuf>,
-    /// Feed: stdin, file:PATH, udp://HOST:PORT or tcp://HOST:PORT (overrides [ingest] feed).
+    /// Feed: stdin, file:PATH, udp://HOST:PORT or tcp://HOST:PORT (overrides [ingest]
+    /// feed). `udp://:PORT` binds to loopback; other than loopback needs [ingest]
+    /// allow_remote = true.
     #[arg(long)]
     pub feed: Option<String>,
+    /// Take over a running pipeline (this ingest was restarted): number the samples on
+    /// from where the aggregator stands.
+    #[arg(long)]
+    pub resume: bool,
+}
+
+/// The socket address of a `udp://` or `tcp://` feed: no host means loopback; a host
+/// other than loopback must be allowed explicitly (`[ingest] allow_remote`).
+pub fn bind_address(addr: &str, allow_remote: bool) -> Result<std::net::SocketAddr> {
+    use std::net::ToSocketAddrs;
+    let text = if addr.starts_with(':') {
+        format!("127.0.0.1{addr}")
+    } else {
+        addr.to_string()
+    };
+    let sa = text
+        .to_socket_addrs()
+        .with_context(|| format!("feed address `{addr}`: use HOST:PORT or :PORT"))?
+        .next()
+        .with_context(|| format!("feed address `{addr}` resolves to nothing"))?;
+    if !sa.ip().is_loopback() && !allow_remote {
+        bail!(
+            "feed address `{addr}` ({sa}) is not loopback; set [ingest] allow_remote = true to accept a sensor feed from the network"
+        );
+    }
+    Ok(sa)
 }
 
 /// Where the lines come from.
@@ -107,7 +135,7 @@ type Direct = std::io::BufReader<std::fs::File>;
 /// Opens the feed (binding sockets now, so nothing sent during the start handshake is
 /// lost beyond the kernel's buffer) and starts the reader thread; a plain file (not
 /// followed) is returned to be read directly instead.
-fn open_feed(feed: &Feed) -> Result<(Option<Receiver<Batch>>, Option<Direct>)> {
+fn open_feed(feed: &Feed, allow_remote: bool) -> Result<(Option<Receiver<Batch>>, Option<Direct>)> {
     if let Feed::File {
         path,
         follow: false,
@@ -130,8 +158,9 @@ fn open_feed(feed: &Feed) -> Result<(Option<Receiver<Batch>>, Option<Direct>)> {
             });
         }
         Feed::Udp(addr) => {
-            let sock = std::net::UdpSocket::bind(&addr)
-                .with_context(|| format!("cannot bind UDP {addr}"))?;
+            let sa = bind_address(&addr, allow_remote)?;
+            let sock =
+                std::net::UdpSocket::bind(sa).with_context(|| format!("cannot bind UDP {sa}"))?;
             std::thread::spawn(move || {
                 let mut buf = vec![0u8; 65536];
                 loop {
@@ -151,8 +180,9 @@ fn open_feed(feed: &Feed) -> Result<(Option<Receiver<Batch>>, Option<Direct>)> {
             });
         }
         Feed::Tcp(addr) => {
-            let listener = std::net::TcpListener::bind(&addr)
-                .with_context(|| format!("cannot listen on TCP {addr}"))?;
+            let sa = bind_address(&addr, allow_remote)?;
+            let listener = std::net::TcpListener::bind(sa)
+                .with_context(|| format!("cannot listen on TCP {sa}"))?;
             std::thread::spawn(move || {
                 // One sender at a time; when it disconnects, wait for the next.
                 for conn in listener.incoming() {
@@ -220,6 +250,8 @@ struct Ingestor {
     start: Instant,
     next_seq: u64,
     published: u64,
+    /// Added to every sequence number: where a restarted ingest took over.
+    seq_offset: u64,
 }
 
 impl Ingestor {
@@ -269,7 +301,10 @@ impl Ingestor {
                 }
             },
         };
-        match ctx.out.publish(seq, t, m.y.into(), m.u.into()) {
+        match ctx
+            .out
+            .publish(seq + self.seq_offset, t, m.y.into(), m.u.into())
+        {
             Ok(()) => {}
             Err(BusError::Interrupted) => return Ok(false),
             Err(e) => return Err(e.into()),
@@ -290,7 +325,7 @@ pub fn run(args: Args) -> Result<()> {
         .context("no feed: give --feed or [ingest] feed")?;
     let feed = Feed::parse(&feed_text, ing.follow)?;
     let t_s = setup.plant.p.t_s;
-    let (lines, direct) = open_feed(&feed)?;
+    let (lines, direct) = open_feed(&feed, ing.allow_remote)?;
 
     let mut out = match SampleFeed::connect_as(
         &args.name,
@@ -303,6 +338,8 @@ pub fn run(args: Args) -> Result<()> {
         Err(e) => return Err(e.into()),
     };
     out.notify_each = false;
+    let seq_offset = if args.resume { out.resume_seq() } else { 0 };
+    out.start_at(seq_offset);
 
     let mut ing_state = Ingestor {
         parser: match &ing.format.header {
@@ -318,6 +355,7 @@ pub fn run(args: Args) -> Result<()> {
         start: Instant::now(),
         next_seq: 0,
         published: 0,
+        seq_offset,
     };
     let mut last_data = Instant::now();
     let mut last_reported = [0u64; 6];

@@ -82,6 +82,11 @@ pub struct Args {
     /// realtime, max, or a factor of real time.
     #[arg(long, default_value = "realtime")]
     pub speed: Speed,
+    /// Take over a running pipeline (this source was restarted): skip what the
+    /// aggregator has already decided and go on from there. The feed is deterministic
+    /// (same seed, same recording), so the stream continues as if nothing happened.
+    #[arg(long)]
+    pub resume: bool,
 }
 
 /// The feed: simulated or read, one measurement at a time.
@@ -131,6 +136,11 @@ pub fn run(args: Args) -> Result<()> {
     };
     let pace = args.speed.factor();
     out.notify_each = pace.is_some();
+    let resume_from = if args.resume { out.resume_seq() } else { 0 };
+    out.start_at(resume_from);
+    if resume_from > 0 {
+        tracing::info!("resuming at seq {resume_from}");
+    }
     let start_ns = monotonic_ns();
     let mut first_t: Option<f64> = None;
     let mut next_seq: u64 = 0;
@@ -155,6 +165,10 @@ pub fn run(args: Args) -> Result<()> {
                     break;
                 }
             };
+            if seq < resume_from {
+                next_seq = seq + 1;
+                continue;
+            }
             if let Some(f) = pace {
                 let t0 = *first_t.get_or_insert(m.t_s);
                 out.sleep_until(start_ns + ((m.t_s - t0).max(0.0) / f * 1e9) as u64)?;

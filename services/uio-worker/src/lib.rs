@@ -83,6 +83,7 @@ pub fn run(args: Args) -> Result<()> {
     let mut since_notify: u64 = 0;
     let mut first = true;
     let mut end_seq: Option<u64> = None;
+    let mut connections_ns = monotonic_ns();
     let process_sample =
         |s: &SensorSample, bank: &mut ObserverBank, ma: &mut MovingAverage| -> ResidualMsg {
             let y = Vector6::from(s.y);
@@ -114,6 +115,15 @@ pub fn run(args: Args) -> Result<()> {
         } else {
             bus::wait(&sample_events, Duration::from_millis(qos::POLL_MS))?;
         }
+        let now = monotonic_ns();
+        if now.saturating_sub(connections_ns) >= qos::HEARTBEAT_MS * 1_000_000 {
+            // A restarted source has a new publisher; a restarted aggregator has new
+            // subscribers, which get our residual history (what its predecessor had
+            // not decided) on this call.
+            connections_ns = now;
+            update_connections(&sub);
+            update_connections(&out);
+        }
         let mut sent_any = false;
         while let Some(s) = receive(&sub)? {
             if first {
@@ -121,6 +131,11 @@ pub fn run(args: Args) -> Result<()> {
                 // A restarted worker joins the stream where it is: not a loss.
                 expected = s.seq;
                 hb.set_state(state::RUNNING);
+            }
+            if s.seq < expected {
+                // A restarted source resumes at the aggregator's credit, before where
+                // we are: these we have already observed.
+                continue;
             }
             if s.flags & flags::END_OF_STREAM != 0 {
                 bus::send(

@@ -4,70 +4,13 @@
 //! no shared-memory file of its pipeline is left.
 
 mod common;
-use common::{events, unique_name};
+use common::{
+    assert_nothing_left, events, spawn_group, status_json, unique_name, wait_exit, wait_running,
+    Env, Group,
+};
 use serde_json::Value;
-use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Output, Stdio};
+use std::path::PathBuf;
 use std::time::{Duration, Instant};
-
-struct Env {
-    run_dir: tempfile::TempDir,
-}
-
-impl Env {
-    fn new() -> Self {
-        Self {
-            run_dir: tempfile::tempdir().expect("temp dir"),
-        }
-    }
-
-    fn cmd(&self, args: &[&str]) -> Command {
-        let mut c = Command::new(env!("CARGO_BIN_EXE_launcher"));
-        c.args(args).env("TMS_FDD_RUN_DIR", self.run_dir.path());
-        c
-    }
-
-    fn output(&self, args: &[&str]) -> Output {
-        self.cmd(args).output().expect("launcher runs")
-    }
-
-    fn ok(&self, args: &[&str]) -> String {
-        let out = self.output(args);
-        assert!(
-            out.status.success(),
-            "launcher {args:?} failed: {}",
-            String::from_utf8_lossy(&out.stderr)
-        );
-        String::from_utf8(out.stdout).expect("utf-8")
-    }
-}
-
-/// Kills the whole process group of a background launcher, and removes its pipeline's
-/// files, if a test fails midway.
-struct Group(Child, String);
-
-impl Drop for Group {
-    fn drop(&mut self) {
-        let pgid = nix::unistd::Pid::from_raw(self.0.id() as i32);
-        let _ = nix::sys::signal::killpg(pgid, nix::sys::signal::Signal::SIGKILL);
-        let _ = self.0.wait();
-        std::thread::sleep(Duration::from_millis(100));
-        tms_bus_schema::remove_files(&self.1);
-    }
-}
-
-fn assert_nothing_left(name: &str, pids: &[u32]) {
-    for pid in pids {
-        assert!(
-            !Path::new(&format!("/proc/{pid}")).exists()
-                || std::fs::read_to_string(format!("/proc/{pid}/stat"))
-                    .is_ok_and(|s| s.contains(") Z")),
-            "process {pid} of pipeline {name} still runs"
-        );
-    }
-    let files = tms_bus_schema::pipeline_files(name);
-    assert!(files.is_empty(), "pipeline {name} left files: {files:?}");
-}
 
 /// Runs a replay at --speed max to its end and returns its events.
 fn run_max(env: &Env, name: &str, extra: &[&str]) -> Vec<Value> {
@@ -117,62 +60,6 @@ fn replaying_a_csv_gives_exactly_the_events_of_diagnose() {
         let live = run_max(&env, &name, &["--input", csv_s]);
         assert!(!offline.is_empty());
         assert_eq!(live, offline, "fault {j}: live and offline events differ");
-    }
-}
-
-fn status_json(env: &Env, name: &str) -> Option<Value> {
-    let out = env.output(&["status", "--name", name, "--json"]);
-    out.status
-        .success()
-        .then(|| serde_json::from_str(&String::from_utf8_lossy(&out.stdout)).ok())
-        .flatten()
-}
-
-/// Waits until every process of the pipeline reports `running`; returns their pids.
-fn wait_running(env: &Env, name: &str) -> Vec<u32> {
-    let t0 = Instant::now();
-    loop {
-        if let Some(v) = status_json(env, name) {
-            let procs = v["processes"].as_array().unwrap();
-            if procs.len() == 6 && procs.iter().all(|p| p["state"] == "running") {
-                return procs
-                    .iter()
-                    .map(|p| p["pid"].as_u64().unwrap() as u32)
-                    .collect();
-            }
-        }
-        assert!(
-            t0.elapsed() < Duration::from_secs(20),
-            "pipeline {name} did not come up"
-        );
-        std::thread::sleep(Duration::from_millis(50));
-    }
-}
-
-fn spawn_group(env: &Env, name: &str, args: &[&str]) -> Group {
-    use std::os::unix::process::CommandExt;
-    let child = env
-        .cmd(args)
-        .stdin(Stdio::null())
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .process_group(0)
-        .spawn()
-        .expect("launcher starts");
-    Group(child, name.to_string())
-}
-
-fn wait_exit(g: &mut Group, limit: Duration) -> std::process::ExitStatus {
-    let t0 = Instant::now();
-    loop {
-        if let Some(st) = g.0.try_wait().unwrap() {
-            return st;
-        }
-        assert!(
-            t0.elapsed() < limit,
-            "launcher did not exit within {limit:?}"
-        );
-        std::thread::sleep(Duration::from_millis(20));
     }
 }
 
@@ -334,8 +221,17 @@ fn start_after_a_sigkilled_launcher_cleans_up_and_runs() {
     )
     .unwrap();
     let _ = g.0.wait();
+    // `status` says so at once; the orphans are still running.
+    let v = status_json(&env, &name).expect("status of an orphaned pipeline");
+    assert_eq!(v["launcher_alive"], false, "{v}");
+    assert_eq!(v["launcher_level"], "ERROR");
+    // Start again: the orphans and their files are cleaned up, the new run isolates.
     let ev = run_max(&env, &name, &["--fault", "2"]);
     assert_eq!(ev[0]["fault"], 2);
+    assert!(
+        ev.iter().all(|e| e["observers"] == serde_json::json!([2])),
+        "{ev:?}"
+    );
     assert_nothing_left(&name, &pids);
 }
 

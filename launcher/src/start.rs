@@ -393,6 +393,7 @@ pub fn status(args: StatusArgs) -> Result<()> {
     let Some(file) = rundir::read(&args.name)? else {
         bail!("no pipeline named `{}` is running", args.name);
     };
+    let launcher_alive = rundir::alive(file.launcher_pid);
     let statuses = read_statuses(&args.name, Duration::from_millis(600))?.unwrap_or_default();
     let now = tms_bus_schema::clock::monotonic_ns();
     let deadline_ms = tms_config::Config::load(Some(&file.config))
@@ -461,6 +462,8 @@ pub fn status(args: StatusArgs) -> Result<()> {
             serde_json::to_string_pretty(&json!({
                 "pipeline": file.name,
                 "launcher_pid": file.launcher_pid,
+                "launcher_alive": launcher_alive,
+                "launcher_level": if launcher_alive { "OK" } else { "ERROR" },
                 "source": file.source,
                 "alarm_log": file.alarm_log,
                 "processes": rows,
@@ -475,6 +478,12 @@ pub fn status(args: StatusArgs) -> Result<()> {
         file.source,
         file.alarm_log.display()
     );
+    if !launcher_alive {
+        println!(
+            "launcher ERROR: pid {} is dead; its processes run unsupervised. `launcher start --name {}` cleans up and starts again",
+            file.launcher_pid, file.name
+        );
+    }
     println!(
         "{:<11} {:<6} {:>8} {:>8} {:<12} {:>10} {:>10} {:>6} {:>6} {:>8} {:>6} {:>7} {:>8}",
         "process",

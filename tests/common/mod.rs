@@ -1,7 +1,12 @@
 //! Helpers shared by the end-to-end tests.
+// Each test binary uses some of these helpers.
+#![allow(dead_code)]
 
 use serde_json::Value;
+use std::path::Path;
+use std::process::{Child, Command, Output, Stdio};
 use std::sync::atomic::{AtomicUsize, Ordering};
+use std::time::{Duration, Instant};
 
 static COUNTER: AtomicUsize = AtomicUsize::new(0);
 
@@ -36,4 +41,119 @@ fn lines(stdout: &str) -> Vec<Value> {
         .lines()
         .map(|l| serde_json::from_str(l).expect("event line is JSON"))
         .collect()
+}
+
+pub struct Env {
+    pub run_dir: tempfile::TempDir,
+}
+
+impl Env {
+    pub fn new() -> Self {
+        Self {
+            run_dir: tempfile::tempdir().expect("temp dir"),
+        }
+    }
+
+    pub fn cmd(&self, args: &[&str]) -> Command {
+        let mut c = Command::new(env!("CARGO_BIN_EXE_launcher"));
+        c.args(args).env("TMS_FDD_RUN_DIR", self.run_dir.path());
+        c
+    }
+
+    pub fn output(&self, args: &[&str]) -> Output {
+        self.cmd(args).output().expect("launcher runs")
+    }
+
+    pub fn ok(&self, args: &[&str]) -> String {
+        let out = self.output(args);
+        assert!(
+            out.status.success(),
+            "launcher {args:?} failed: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        String::from_utf8(out.stdout).expect("utf-8")
+    }
+}
+
+/// Kills the whole process group of a background launcher, and removes its pipeline's
+/// files, if a test fails midway.
+pub struct Group(pub Child, pub String);
+
+impl Drop for Group {
+    fn drop(&mut self) {
+        let pgid = nix::unistd::Pid::from_raw(self.0.id() as i32);
+        let _ = nix::sys::signal::killpg(pgid, nix::sys::signal::Signal::SIGKILL);
+        let _ = self.0.wait();
+        std::thread::sleep(Duration::from_millis(100));
+        tms_bus_schema::remove_files(&self.1);
+    }
+}
+
+pub fn assert_nothing_left(name: &str, pids: &[u32]) {
+    for pid in pids {
+        assert!(
+            !Path::new(&format!("/proc/{pid}")).exists()
+                || std::fs::read_to_string(format!("/proc/{pid}/stat"))
+                    .is_ok_and(|s| s.contains(") Z")),
+            "process {pid} of pipeline {name} still runs"
+        );
+    }
+    let files = tms_bus_schema::pipeline_files(name);
+    assert!(files.is_empty(), "pipeline {name} left files: {files:?}");
+}
+
+pub fn status_json(env: &Env, name: &str) -> Option<Value> {
+    let out = env.output(&["status", "--name", name, "--json"]);
+    out.status
+        .success()
+        .then(|| serde_json::from_str(&String::from_utf8_lossy(&out.stdout)).ok())
+        .flatten()
+}
+
+/// Waits until every process of the pipeline reports `running`; returns their pids.
+pub fn wait_running(env: &Env, name: &str) -> Vec<u32> {
+    let t0 = Instant::now();
+    loop {
+        if let Some(v) = status_json(env, name) {
+            let procs = v["processes"].as_array().unwrap();
+            if procs.len() == 6 && procs.iter().all(|p| p["state"] == "running") {
+                return procs
+                    .iter()
+                    .map(|p| p["pid"].as_u64().unwrap() as u32)
+                    .collect();
+            }
+        }
+        assert!(
+            t0.elapsed() < Duration::from_secs(20),
+            "pipeline {name} did not come up"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+pub fn spawn_group(env: &Env, name: &str, args: &[&str]) -> Group {
+    use std::os::unix::process::CommandExt;
+    let child = env
+        .cmd(args)
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .process_group(0)
+        .spawn()
+        .expect("launcher starts");
+    Group(child, name.to_string())
+}
+
+pub fn wait_exit(g: &mut Group, limit: Duration) -> std::process::ExitStatus {
+    let t0 = Instant::now();
+    loop {
+        if let Some(st) = g.0.try_wait().unwrap() {
+            return st;
+        }
+        assert!(
+            t0.elapsed() < limit,
+            "launcher did not exit within {limit:?}"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
 }

@@ -274,14 +274,41 @@ struct HealthOut<'a> {
 
 impl HealthOut<'_> {
     fn publish(&self, w: &Watch, reason: u32, silent_ns: u64, seq: u64, live: ObserverSet) {
+        self.publish_for(
+            (w.role, w.index, w.pid),
+            w.level,
+            reason,
+            silent_ns,
+            seq,
+            live,
+        );
+        tracing::warn!(
+            "health: {} {} ({}), silent {:.0} ms",
+            w.name,
+            level::name(w.level),
+            health_reason::name(reason),
+            silent_ns as f64 * 1e-6
+        );
+    }
+
+    /// A health message about process (role, index, pid).
+    fn publish_for(
+        &self,
+        (role, index, pid): (u32, u32, u32),
+        lvl: u32,
+        reason: u32,
+        silent_ns: u64,
+        seq: u64,
+        live: ObserverSet,
+    ) {
         let msg = HealthMsg {
             t_mono_ns: monotonic_ns(),
             silent_ns,
             seq,
-            role: w.role,
-            index: w.index,
-            pid: w.pid,
-            level: w.level,
+            role,
+            index,
+            pid,
+            level: lvl,
             reason,
             reporter: role::AGGREGATOR,
             live: live.bits() as u32,
@@ -290,13 +317,6 @@ impl HealthOut<'_> {
         update_connections(&self.publisher);
         let _ = bus::send(&self.publisher, msg);
         bus::notify(self.wake);
-        tracing::warn!(
-            "health: {} {} ({}), silent {:.0} ms",
-            w.name,
-            level::name(w.level),
-            health_reason::name(reason),
-            silent_ns as f64 * 1e-6
-        );
     }
 }
 
@@ -444,6 +464,7 @@ pub fn run(args: Args) -> Result<()> {
     let mut saved_ns = 0u64;
     let mut saved_seq = u64::MAX;
     let mut had_thresholds = detector.thresholds().is_some();
+    let mut was_warming = ObserverSet::EMPTY;
     let wake = Duration::from_millis(
         qos::POLL_MS
             .min(setup.config.pipeline.health_deadline_ms / 5)
@@ -526,6 +547,16 @@ pub fn run(args: Args) -> Result<()> {
                     detector.resume_at(common);
                     resume_pending = false;
                     tracing::info!("resumed at seq {common}");
+                    // Our predecessor died: say where we took over (the windows refill
+                    // for one window before anyone votes).
+                    health.publish_for(
+                        (role::AGGREGATOR, 0, std::process::id()),
+                        level::OK,
+                        health_reason::RECOVERED,
+                        0,
+                        common,
+                        ObserverSet::EMPTY,
+                    );
                 } else {
                     break;
                 }
@@ -609,18 +640,18 @@ pub fn run(args: Args) -> Result<()> {
                 if live[j] && queues[j].is_empty() && others_waiting && silent > deadline_ns {
                     live[j] = false;
                     skipped[j] = false;
+                    // Published even if already STALE by its heartbeat: that the vote
+                    // goes on without it is news.
                     let w = &mut watches[j + 1];
                     w.data_silent = true;
-                    if w.level() != w.level {
-                        w.level = w.level();
-                        health.publish(
-                            w,
-                            health_reason::NO_DATA,
-                            silent,
-                            next_seq.saturating_sub(1),
-                            live_set(&live),
-                        );
-                    }
+                    w.level = w.level();
+                    health.publish(
+                        w,
+                        health_reason::NO_DATA,
+                        silent,
+                        next_seq.saturating_sub(1),
+                        live_set(&live),
+                    );
                     bus.cleanup_dead_nodes();
                     dropped = true;
                 }
@@ -638,12 +669,47 @@ pub fn run(args: Args) -> Result<()> {
         let now = monotonic_ns();
         let newest_rx = rx_ns.iter().copied().max().unwrap_or(start_ns);
         let warming = detector.warming();
+        let voting = (0..4)
+            .filter(|&j| live[j] && !warming.contains(j))
+            .fold(ObserverSet::EMPTY, ObserverSet::with);
         for (i, w) in watches.iter_mut().enumerate() {
             update_connections(&w.sub);
+            let mut new_process = false;
             while let Some(st) = receive(&w.sub)? {
                 w.heard_ns = now;
                 w.state = st.state;
+                new_process |= w.pid != 0 && st.pid != w.pid;
                 w.pid = st.pid;
+            }
+            if new_process && w.level == level::OK {
+                // Restarted before it went stale: say that we hear the new one.
+                health.publish(
+                    w,
+                    health_reason::RECOVERED,
+                    0,
+                    next_seq.saturating_sub(1),
+                    voting,
+                );
+            }
+            if i > 0 {
+                // An observer whose vote is held while its window refills, and its
+                // return to the vote.
+                let j = i - 1;
+                if warming.contains(j) != was_warming.contains(j) {
+                    let (lvl, reason) = if warming.contains(j) {
+                        (level::WARN, health_reason::WARMING_UP)
+                    } else {
+                        (level::OK, health_reason::RECOVERED)
+                    };
+                    health.publish_for(
+                        (w.role, w.index, w.pid),
+                        lvl,
+                        reason,
+                        0,
+                        next_seq.saturating_sub(1),
+                        voting,
+                    );
+                }
             }
             let ended = matches!(w.state, state::DONE | state::FAILED);
             let silent = now.saturating_sub(w.heard_ns);
@@ -663,20 +729,16 @@ pub fn run(args: Args) -> Result<()> {
                     (health_reason::NO_HEARTBEAT, silent)
                 } else if w.data_silent {
                     (health_reason::NO_DATA, now.saturating_sub(newest_rx))
-                } else if i > 0 && warming.contains(i - 1) {
-                    (health_reason::WARMING_UP, 0)
                 } else {
                     (health_reason::RECOVERED, 0)
                 };
-                let voting = (0..4)
-                    .filter(|&j| live[j] && !warming.contains(j))
-                    .fold(ObserverSet::EMPTY, ObserverSet::with);
                 health.publish(w, reason, silent, next_seq.saturating_sub(1), voting);
                 if lvl != level::OK {
                     bus.cleanup_dead_nodes();
                 }
             }
         }
+        was_warming = warming;
         if now.saturating_sub(cleanup_ns) > 1_000_000_000 {
             // Dead nodes (a SIGKILLed process) would hold their ports for ever.
             cleanup_ns = now;

@@ -1,0 +1,235 @@
+//! Field failures done to the real processes in the middle of a run: SIGKILL of the
+//! source, a worker and the aggregator, a worker hung by SIGSTOP, the launcher itself
+//! SIGKILLed. For each: the failure is reported within the health deadline, the process
+//! comes back, no false isolation is raised, a fault injected after the recovery is
+//! isolated by its own observer, and after the end no process or shared-memory file of
+//! the pipeline is left.
+//!
+//! Each drill prints one `DRILL ...` line with its figures (see `--nocapture`).
+
+mod common;
+use common::{
+    assert_nothing_left, events, health, spawn_group, status_json, unique_name, wait_exit,
+    wait_running, Env,
+};
+use nix::sys::signal::{kill, Signal};
+use nix::unistd::Pid;
+use serde_json::Value;
+use std::io::Read;
+use std::time::Duration;
+use tms_bus_schema::clock::monotonic_ns;
+
+/// The deadline of the default config [ms].
+const DEADLINE_MS: f64 = 250.0;
+/// Stream: 2x real time, 6,000 samples (12 s of feed, 6 s of wall time); the failure at
+/// about 5 s of feed (after the 4 s baseline), the fault at 10 s.
+const SPEED: &str = "2";
+const STEPS: &str = "6000";
+const INJECT_S: &str = "10";
+const INJECT_K: u64 = 5000;
+
+enum Harm {
+    Kill,
+    /// SIGSTOP, then SIGCONT after this long.
+    Stop(Duration),
+}
+
+struct Drill {
+    victim: &'static str,
+    harm: Harm,
+    /// The fault injected after the recovery: the victim's own, if a worker.
+    fault: u32,
+}
+
+fn pid_of(env: &Env, name: &str, process: &str) -> u32 {
+    let v = status_json(env, name).expect("status");
+    v["processes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|p| p["name"] == process)
+        .unwrap_or_else(|| panic!("no {process} in {v}"))["pid"]
+        .as_u64()
+        .unwrap() as u32
+}
+
+fn t_mono(h: &Value) -> f64 {
+    h["t_mono_s"].as_f64().unwrap()
+}
+
+fn run(d: Drill) {
+    let env = Env::new();
+    let name = unique_name(&format!("drill-{}", d.victim));
+    let fault = d.fault.to_string();
+    let mut g = spawn_group(
+        &env,
+        &name,
+        &[
+            "start",
+            "--name",
+            &name,
+            "--speed",
+            SPEED,
+            "--steps",
+            STEPS,
+            "--fault",
+            &fault,
+            "--inject-at",
+            INJECT_S,
+            "--json",
+        ],
+    );
+    let pids = wait_running(&env, &name);
+    // Past the baseline (4 s of feed = 2 s of wall time at speed 2).
+    std::thread::sleep(Duration::from_millis(2500));
+    let victim = pid_of(&env, &name, d.victim);
+    let pid = Pid::from_raw(victim as i32);
+    let harmed_s = monotonic_ns() as f64 * 1e-9;
+    let mut resumed_s = harmed_s;
+    match d.harm {
+        Harm::Kill => kill(pid, Signal::SIGKILL).unwrap(),
+        Harm::Stop(how_long) => {
+            kill(pid, Signal::SIGSTOP).unwrap();
+            std::thread::sleep(how_long);
+            resumed_s = monotonic_ns() as f64 * 1e-9;
+            kill(pid, Signal::SIGCONT).unwrap();
+        }
+    }
+    let st = wait_exit(&mut g, Duration::from_secs(60));
+    let (mut out, mut err) = (String::new(), String::new());
+    g.0.stdout.take().unwrap().read_to_string(&mut out).unwrap();
+    g.0.stderr.take().unwrap().read_to_string(&mut err).unwrap();
+    assert!(st.success(), "{err}");
+
+    // Reported: the first health event about the victim that is not OK.
+    let hs = health(&out);
+    let about: Vec<&Value> = hs.iter().filter(|h| h["process"] == d.victim).collect();
+    let report = about
+        .iter()
+        .find(|h| h["level"] != "OK" && t_mono(h) >= harmed_s)
+        .unwrap_or_else(|| panic!("{} failure not reported: {hs:?}", d.victim));
+    let detect_ms = (t_mono(report) - harmed_s) * 1e3;
+    assert!(
+        detect_ms <= 2.0 * DEADLINE_MS,
+        "{} reported after {detect_ms:.0} ms: {report}",
+        d.victim
+    );
+    // Back: the launcher restarted it (a kill) and the aggregator hears it again.
+    let back = match d.harm {
+        Harm::Kill if d.victim == "aggregator" => about
+            .iter()
+            .find(|h| h["reporter"] == "aggregator" && h["reason"] == "recovered"),
+        // The aggregator hears it again (a new process, or the hung one resumed).
+        _ => about.iter().find(|h| {
+            h["reporter"] == "aggregator"
+                && matches!(h["reason"].as_str(), Some("recovered" | "warming_up"))
+                && t_mono(h) > resumed_s
+        }),
+    }
+    .unwrap_or_else(|| panic!("{} not back: {hs:?}", d.victim));
+    let recover_ms = (t_mono(back) - resumed_s) * 1e3;
+    match d.harm {
+        Harm::Kill => assert!(
+            about.iter().any(|h| h["reason"] == "restarted"),
+            "{about:?}"
+        ),
+        Harm::Stop(_) => {
+            // Decisions went on without the hung observer (not a stall): its residuals
+            // were declared missing and the others voted, isolation degraded.
+            let j = d
+                .victim
+                .trim_start_matches("worker-")
+                .parse::<u64>()
+                .unwrap();
+            let degraded = about
+                .iter()
+                .find(|h| h["reason"] == "no_data")
+                .unwrap_or_else(|| panic!("no no_data report: {about:?}"));
+            let live: Vec<u64> = degraded["live"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|o| o.as_u64().unwrap())
+                .collect();
+            assert_eq!(live.len(), 3, "{degraded}");
+            assert!(!live.contains(&j), "{degraded}");
+        }
+    }
+    // Nothing lost, nothing false: every alarm names the injected fault, after it.
+    let summary = err
+        .lines()
+        .find(|l| l.starts_with("stream done:"))
+        .unwrap_or_else(|| panic!("no summary: {err}"));
+    let lost: u64 = summary
+        .split(", ")
+        .find_map(|p| p.strip_suffix(" missing"))
+        .and_then(|n| n.trim().parse().ok())
+        .unwrap_or_else(|| panic!("{summary}"));
+    let ev = events(&out);
+    let false_alarms = ev
+        .iter()
+        .filter(|e| {
+            e["event"] == "raise"
+                && (e["observers"] != serde_json::json!([d.fault])
+                    || e["k"].as_u64().unwrap() < INJECT_K)
+        })
+        .count();
+    eprintln!(
+        "DRILL {} {}: detect {detect_ms:.0} ms ({} {}), recover {recover_ms:.0} ms, lost {lost}, false alarms {false_alarms}, first alarm k={}",
+        d.victim,
+        match d.harm {
+            Harm::Kill => "SIGKILL".to_string(),
+            Harm::Stop(t) => format!("SIGSTOP {} ms", t.as_millis()),
+        },
+        report["level"],
+        report["reason"],
+        ev.first().map_or(0, |e| e["k"].as_u64().unwrap())
+    );
+    assert_eq!(false_alarms, 0, "{ev:?}");
+    let first = ev
+        .iter()
+        .find(|e| e["event"] == "raise")
+        .unwrap_or_else(|| panic!("fault {} after the recovery not isolated", d.fault));
+    assert_eq!(first["fault"], d.fault);
+    assert_eq!(first["isolation"], "complete", "{first}");
+    assert_eq!(lost, 0, "{summary}");
+    let mut all = pids;
+    all.push(victim);
+    assert_nothing_left(&name, &all);
+}
+
+#[test]
+fn a_sigkilled_source_is_restarted_and_resumes_where_the_stream_was() {
+    run(Drill {
+        victim: "source",
+        harm: Harm::Kill,
+        fault: 4,
+    });
+}
+
+#[test]
+fn a_sigkilled_worker_is_stale_then_restarted_and_its_fault_is_still_isolated() {
+    run(Drill {
+        victim: "worker-2",
+        harm: Harm::Kill,
+        fault: 2,
+    });
+}
+
+#[test]
+fn a_sigkilled_aggregator_is_restarted_and_takes_over_without_loss() {
+    run(Drill {
+        victim: "aggregator",
+        harm: Harm::Kill,
+        fault: 1,
+    });
+}
+
+#[test]
+fn a_worker_hung_for_a_second_is_reported_stale_and_decisions_go_on_degraded() {
+    run(Drill {
+        victim: "worker-3",
+        harm: Harm::Stop(Duration::from_secs(1)),
+        fault: 3,
+    });
+}

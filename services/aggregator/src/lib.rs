@@ -58,6 +58,29 @@ pub struct Args {
     /// not decided from the workers' history; windows refill before anyone votes.
     #[arg(long)]
     pub resume: bool,
+    /// Resume (as --resume) if the pipeline's source is running (its heartbeat is fresh
+    /// and says running), start afresh otherwise: for a service manager that restarts
+    /// the aggregator on its own (deploy/systemd).
+    #[arg(long)]
+    pub resume_if_running: bool,
+}
+
+/// The source's heartbeat, heard within two heartbeat periods, is fresh and RUNNING.
+fn source_running(bus: &Bus, deadline_ns: u64) -> Result<bool> {
+    let sub = bus::subscriber(&bus.status("source")?, "status/source")?;
+    let t0 = monotonic_ns();
+    while monotonic_ns() - t0 < 2 * qos::HEARTBEAT_MS * 1_000_000 {
+        update_connections(&sub);
+        while let Some(st) = receive(&sub)? {
+            if st.state == state::RUNNING
+                && monotonic_ns().saturating_sub(st.heartbeat_ns) < deadline_ns
+            {
+                return Ok(true);
+            }
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    Ok(false)
 }
 
 /// The alarm event as a user reads it, from its bus message.
@@ -324,11 +347,13 @@ pub fn run(args: Args) -> Result<()> {
     let shutdown = Shutdown::install()?;
     let setup = Config::load(args.config.as_deref())?;
     let deadline_ns = setup.config.pipeline.health_deadline_ms.max(1) * 1_000_000;
-    let saved = match (&args.state, args.resume) {
+    let bus = Bus::open(&args.name, "aggregator")?;
+    let resume = args.resume || (args.resume_if_running && source_running(&bus, deadline_ns)?);
+    let saved = match (&args.state, resume) {
         (Some(p), true) => AggregatorState::load(p)?,
         _ => None,
     };
-    if let (Some(p), false) = (&args.state, args.resume) {
+    if let (Some(p), false) = (&args.state, resume) {
         // A fresh run: a state left by another run means nothing here.
         let _ = std::fs::remove_file(p);
     }
@@ -355,7 +380,6 @@ pub fn run(args: Args) -> Result<()> {
         .open(&args.alarm_log)
         .with_context(|| format!("cannot open alarm log {}", args.alarm_log.display()))?;
 
-    let bus = Bus::open(&args.name, "aggregator")?;
     let mut subs = Vec::with_capacity(4);
     for j in 1..=4 {
         subs.push(bus::subscriber(
@@ -398,7 +422,7 @@ pub fn run(args: Args) -> Result<()> {
 
     let mut queues: [VecDeque<ResidualMsg>; 4] =
         std::array::from_fn(|_| VecDeque::with_capacity(qos::STREAM_BUFFER));
-    if !args.resume {
+    if !resume {
         // Start handshake: every worker connected (its READY arrived) and the expected
         // alarm subscribers present; then the first credit lets the source start.
         hb.set_state(state::WAITING);
@@ -446,7 +470,7 @@ pub fn run(args: Args) -> Result<()> {
     give_credit(next_seq)?;
     hb.set_state(state::RUNNING);
     // A resumed aggregator takes over at the first sample all four histories hold.
-    let mut resume_pending = args.resume;
+    let mut resume_pending = resume;
 
     let start_ns = monotonic_ns();
     let mut hist = hdrhistogram::Histogram::<u64>::new_with_bounds(1, 600_000_000, 3)

@@ -114,6 +114,11 @@ pub struct PipelineConfig {
     /// A process or stream silent this long is reported STALE, and the aggregator
     /// decides without the silent observer (isolation "degraded") [ms].
     pub health_deadline_ms: u64,
+    /// Directories, besides the config file's own, that the paths of this file
+    /// (`input`, `alarm_log`, `calibration`, `[ingest] feed = "file:..."`) may point
+    /// into; relative to the config file. A path outside them is an error, so a config
+    /// cannot send the processes to read or write elsewhere.
+    pub allowed_dirs: Vec<std::path::PathBuf>,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
@@ -144,6 +149,7 @@ impl Default for PipelineConfig {
             restart_limit: 5,
             restart_window_s: 60.0,
             health_deadline_ms: 250,
+            allowed_dirs: Vec::new(),
         }
     }
 }
@@ -170,6 +176,12 @@ pub enum ConfigError {
     InFile {
         path: String,
         source: Box<ConfigError>,
+    },
+    #[error("{key} = {path:?} is outside the directories this config may name ({allowed}); add its directory to [pipeline] allowed_dirs")]
+    PathOutside {
+        key: &'static str,
+        path: String,
+        allowed: String,
     },
     #[error("calibration {path}: {source}")]
     Calibration {
@@ -221,26 +233,66 @@ impl Config {
         })?;
         let base = path
             .parent()
-            .map(std::path::Path::to_path_buf)
-            .unwrap_or_default();
+            .filter(|p| !p.as_os_str().is_empty())
+            .map_or_else(
+                || std::path::PathBuf::from("."),
+                std::path::Path::to_path_buf,
+            );
         Config::from_toml(&text)
-            .map(|mut c| {
-                // Paths in a config file are relative to the file, not to the caller.
-                for p in [&mut c.pipeline.input, &mut c.pipeline.alarm_log]
-                    .into_iter()
-                    .flatten()
-                {
-                    if p.is_relative() {
-                        *p = base.join(&*p);
-                    }
-                }
-                c
-            })
+            .and_then(|c| c.confine_paths(&base))
             .and_then(|c| c.setup())
             .map_err(|e| ConfigError::InFile {
                 path: name,
                 source: Box::new(e),
             })
+    }
+
+    /// Resolves the file's paths relative to its directory `base` and checks that each
+    /// lies inside `base` or one of `[pipeline] allowed_dirs`. Afterwards every path is
+    /// absolute and `allowed_dirs` holds the directories as resolved, so the effective
+    /// config that the launcher hands to its processes passes the same check.
+    fn confine_paths(mut self, base: &std::path::Path) -> Result<Self, ConfigError> {
+        let base = normalise(base);
+        let mut allowed = vec![base.clone()];
+        for d in &self.pipeline.allowed_dirs {
+            allowed.push(normalise(&base.join(d)));
+        }
+        let check = |key: &'static str, p: &std::path::Path| {
+            let full = normalise(&base.join(p));
+            if allowed.iter().any(|a| full.starts_with(a)) {
+                Ok(full)
+            } else {
+                Err(ConfigError::PathOutside {
+                    key,
+                    path: p.display().to_string(),
+                    allowed: allowed
+                        .iter()
+                        .map(|a| a.display().to_string())
+                        .collect::<Vec<_>>()
+                        .join(", "),
+                })
+            }
+        };
+        let pc = &mut self.pipeline;
+        for (key, slot) in [
+            ("pipeline.input", &mut pc.input),
+            ("pipeline.alarm_log", &mut pc.alarm_log),
+            ("pipeline.calibration", &mut pc.calibration),
+        ] {
+            if let Some(p) = slot.as_mut() {
+                *p = check(key, p)?;
+            }
+        }
+        if let Some(f) = self.ingest.feed.as_mut() {
+            if let Some(p) = f.strip_prefix("file:") {
+                *f = format!(
+                    "file:{}",
+                    check("ingest.feed", std::path::Path::new(p))?.display()
+                );
+            }
+        }
+        self.pipeline.allowed_dirs = allowed;
+        Ok(self)
     }
 
     pub fn to_toml(&self) -> String {
@@ -272,4 +324,43 @@ impl Config {
             design,
         })
     }
+}
+
+/// An absolute path with `.` and `..` resolved and symbolic links of its existing part
+/// followed (`std::fs::canonicalize` of the longest existing ancestor): a link inside
+/// an allowed directory that points out of it is seen for what it is.
+fn normalise(p: &std::path::Path) -> std::path::PathBuf {
+    use std::path::{Component, PathBuf};
+    let abs = if p.is_absolute() {
+        p.to_path_buf()
+    } else {
+        std::env::current_dir().unwrap_or_default().join(p)
+    };
+    let mut out = PathBuf::new();
+    for c in abs.components() {
+        match c {
+            Component::ParentDir => {
+                out.pop();
+            }
+            Component::CurDir => {}
+            other => out.push(other),
+        }
+    }
+    // Follow links on the part that exists.
+    let mut existing = out.clone();
+    let mut rest = Vec::new();
+    while !existing.exists() {
+        match existing.file_name() {
+            Some(n) => rest.push(n.to_os_string()),
+            None => break,
+        }
+        if !existing.pop() {
+            break;
+        }
+    }
+    let mut resolved = std::fs::canonicalize(&existing).unwrap_or(existing);
+    for n in rest.into_iter().rev() {
+        resolved.push(n);
+    }
+    resolved
 }

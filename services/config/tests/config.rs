@@ -46,3 +46,85 @@ fn bad_scenario_is_an_error_not_a_panic() {
     let c = Config::from_toml("[scenario]\nk_inj = 20000\n").unwrap();
     assert!(matches!(c.setup(), Err(ConfigError::Scenario(_))));
 }
+
+/// A config file in its own directory, with `body` as its text.
+fn config_in(dir: &std::path::Path, body: &str) -> std::path::PathBuf {
+    let p = dir.join("rig.toml");
+    std::fs::write(&p, body).unwrap();
+    p
+}
+
+#[test]
+fn paths_in_a_config_resolve_next_to_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = config_in(
+        dir.path(),
+        "[pipeline]\ninput = \"data/rec.csv\"\nalarm_log = \"alarms.jsonl\"\ncalibration = \"cal.toml\"\n[ingest]\nfeed = \"file:feed.csv\"\n",
+    );
+    let c = Config::load(Some(&p)).unwrap().config;
+    let base = std::fs::canonicalize(dir.path()).unwrap();
+    assert_eq!(c.pipeline.input.unwrap(), base.join("data/rec.csv"));
+    assert_eq!(c.pipeline.alarm_log.unwrap(), base.join("alarms.jsonl"));
+    assert_eq!(c.pipeline.calibration.unwrap(), base.join("cal.toml"));
+    assert_eq!(
+        c.ingest.feed.unwrap(),
+        format!("file:{}", base.join("feed.csv").display())
+    );
+}
+
+#[test]
+fn a_config_cannot_point_outside_what_it_names() {
+    let dir = tempfile::tempdir().unwrap();
+    for (key, body) in [
+        (
+            "pipeline.input",
+            "[pipeline]\ninput = \"../../etc/passwd\"\n",
+        ),
+        (
+            "pipeline.alarm_log",
+            "[pipeline]\nalarm_log = \"/etc/cron.d/x\"\n",
+        ),
+        (
+            "pipeline.calibration",
+            "[pipeline]\ncalibration = \"/root/cal.toml\"\n",
+        ),
+        ("ingest.feed", "[ingest]\nfeed = \"file:/etc/shadow\"\n"),
+    ] {
+        let p = config_in(dir.path(), body);
+        let err = Config::load(Some(&p)).unwrap_err().to_string();
+        assert!(err.contains(key) && err.contains("allowed_dirs"), "{err}");
+        assert!(err.contains("rig.toml"), "names the file: {err}");
+    }
+}
+
+#[test]
+fn a_symlink_out_of_the_config_dir_is_outside() {
+    let dir = tempfile::tempdir().unwrap();
+    let outside = tempfile::tempdir().unwrap();
+    std::os::unix::fs::symlink(outside.path(), dir.path().join("link")).unwrap();
+    let p = config_in(
+        dir.path(),
+        "[pipeline]\nalarm_log = \"link/alarms.jsonl\"\n",
+    );
+    let err = Config::load(Some(&p)).unwrap_err().to_string();
+    assert!(err.contains("pipeline.alarm_log"), "{err}");
+}
+
+#[test]
+fn allowed_dirs_open_a_directory_and_the_effective_config_keeps_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let logs = tempfile::tempdir().unwrap();
+    let logs_s = logs.path().display().to_string();
+    let p = config_in(
+        dir.path(),
+        &format!("[pipeline]\nallowed_dirs = [{logs_s:?}]\nalarm_log = \"{logs_s}/a.jsonl\"\n"),
+    );
+    let c = Config::load(Some(&p)).unwrap().config;
+    // The launcher writes the effective config elsewhere (its run dir) for its processes:
+    // it must pass the same check from there.
+    let run = tempfile::tempdir().unwrap();
+    let q = run.path().join("config.toml");
+    std::fs::write(&q, c.to_toml()).unwrap();
+    let again = Config::load(Some(&q)).unwrap().config;
+    assert_eq!(again.pipeline.alarm_log, c.pipeline.alarm_log);
+}

@@ -233,3 +233,39 @@ fn a_worker_hung_for_a_second_is_reported_stale_and_decisions_go_on_degraded() {
         fault: 3,
     });
 }
+
+/// `restart = "never"`: a dead worker stops the pipeline with an error that says so,
+/// and nothing is left behind.
+#[test]
+fn with_restart_never_a_dead_worker_stops_the_pipeline_with_a_clear_error() {
+    let env = Env::new();
+    let name = unique_name("never");
+    let cfg = env.run_dir.path().join("never.toml");
+    std::fs::write(&cfg, "[pipeline]\nrestart = \"never\"\n").unwrap();
+    let cfg_s = cfg.to_str().unwrap();
+    let mut g = spawn_group(
+        &env,
+        &name,
+        &["start", "--name", &name, "--config", cfg_s, "--json"],
+    );
+    let pids = wait_running(&env, &name);
+    let victim = pid_of(&env, &name, "worker-1");
+    kill(Pid::from_raw(victim as i32), Signal::SIGKILL).unwrap();
+    let st = wait_exit(&mut g, Duration::from_secs(30));
+    let (mut out, mut err) = (String::new(), String::new());
+    g.0.stdout.take().unwrap().read_to_string(&mut out).unwrap();
+    g.0.stderr.take().unwrap().read_to_string(&mut err).unwrap();
+    assert_eq!(st.code(), Some(1), "{err}");
+    assert!(
+        err.contains("worker-1 exited") && err.contains("no restart by the policy"),
+        "{err}"
+    );
+    let hs = health(&out);
+    assert!(
+        hs.iter()
+            .any(|h| h["process"] == "worker-1" && h["level"] == "ERROR"),
+        "{hs:?}"
+    );
+    assert!(!hs.iter().any(|h| h["reason"] == "restarted"), "{hs:?}");
+    assert_nothing_left(&name, &pids);
+}

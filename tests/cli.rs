@@ -389,6 +389,12 @@ fn deploy_replay_csv_and_ingest_configs_parse() {
     let header: Vec<String> = c.ingest.format.header.clone().unwrap();
     let header: Vec<&str> = header.iter().map(String::as_str).collect();
     sensor_csv::LineParser::new(&c.ingest.format, &header).unwrap();
+    for f in ["fleet-rig.toml", "fleet-two-hosts.toml"] {
+        let path = format!("{}/../deploy/{f}", env!("CARGO_MANIFEST_DIR"));
+        let c = Config::from_toml(&std::fs::read_to_string(&path).unwrap()).unwrap();
+        assert!(c.bridge.enabled, "{f}");
+        c.setup().unwrap_or_else(|e| panic!("{f}: {e}"));
+    }
 }
 
 #[test]
@@ -479,7 +485,7 @@ fn deploy_systemd_units_verify() {
             name
         });
     }
-    assert_eq!(units.len(), 4, "{units:?}");
+    assert_eq!(units.len(), 5, "{units:?}");
     let out = Command::new("systemd-analyze")
         .args(["verify", "--man=no"])
         .args(units.iter().map(|u| format!("./{u}")))

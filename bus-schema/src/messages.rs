@@ -86,6 +86,10 @@ pub struct AlarmMsg {
     pub live: u32,
     pub m: [f64; 4],
     pub threshold: [f64; 4],
+    /// CLOCK_MONOTONIC when the aggregator published it [ns]: a bridge tells the events
+    /// it finds in the service's history (published before it started) from new ones,
+    /// and a reader on the same host can time the delivery.
+    pub t_pub_ns: u64,
 }
 
 /// Credit returned by the aggregator to the source: flow control without spinning.
@@ -186,6 +190,8 @@ pub mod role {
     pub const INGEST: u32 = 4;
     pub const RECORDER: u32 = 5;
     pub const LAUNCHER: u32 = 6;
+    /// The Zenoh bridge (services/bridge): alarms and health to other hosts.
+    pub const BRIDGE: u32 = 7;
 
     pub fn name(role: u32) -> &'static str {
         match role {
@@ -195,6 +201,7 @@ pub mod role {
             WORKER => "uio-worker",
             AGGREGATOR => "aggregator",
             LAUNCHER => "launcher",
+            BRIDGE => "bridge",
             _ => "unknown",
         }
     }

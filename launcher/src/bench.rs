@@ -94,6 +94,7 @@ fn pipeline_spec(setup: &Setup, name: &str, steps: usize, speed: &str) -> Spec {
         restart_limit: 0,
         restart_window_s: 60.0,
         source_text: format!("bench: {steps} samples at {speed}"),
+        bridge: false,
     }
 }
 

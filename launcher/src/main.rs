@@ -31,9 +31,11 @@ enum Command {
     /// alarm events. With no arguments: the reference scenario in real time with a
     /// coolant leak of 0.5 at 4 s.
     Start(start::StartArgs),
-    /// Print the alarm events of a running pipeline.
+    /// Print the alarm events of a running pipeline; with --remote, of the pipelines
+    /// on other hosts (over Zenoh, through their bridges).
     Tail(start::TailArgs),
-    /// The processes of a running pipeline: pid, state, counters, lag, CPU, memory.
+    /// The processes of a running pipeline: pid, state, counters, lag, CPU, memory; with
+    /// --remote, the health of every pipeline whose bridge answers over Zenoh.
     Status(start::StatusArgs),
     /// Stop a running pipeline.
     Stop(start::StopArgs),
@@ -58,6 +60,9 @@ enum Command {
     Bench(bench::Args),
     /// Print the effective configuration (defaults merged with --config) as TOML.
     Config(ConfigArgs),
+    /// A minimal Zenoh router (routing only) that bridges and remote readers connect to,
+    /// for a fleet without `zenohd`.
+    Router(tms_bridge::router::Args),
 }
 
 #[derive(Subcommand, Debug)]
@@ -67,6 +72,7 @@ enum Service {
     Worker(tms_uio_worker::Args),
     Aggregator(tms_aggregator::Args),
     Recorder(record::RecordArgs),
+    Bridge(tms_bridge::Args),
 }
 
 #[derive(clap::Args, Debug)]
@@ -100,6 +106,8 @@ fn main() -> std::process::ExitCode {
         Command::Service(Service::Ingest(a)) => tms_ingest::run(a),
         Command::Service(Service::Worker(a)) => tms_uio_worker::run(a),
         Command::Service(Service::Aggregator(a)) => tms_aggregator::run(a),
+        Command::Service(Service::Bridge(a)) => tms_bridge::run(a),
+        Command::Router(a) => tms_bridge::router::run(a),
         Command::Design(a) => design::run(a),
         Command::Simulate(a) => simulate::run(a),
         Command::Diagnose(a) => diagnose::run(a),

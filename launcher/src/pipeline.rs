@@ -52,6 +52,9 @@ pub struct Spec {
     pub restart_window_s: f64,
     /// A human description of the source, for the banner and `status`.
     pub source_text: String,
+    /// Run the Zenoh bridge (`[bridge] enabled`): supervised like the others, but outside
+    /// the start handshake, and its failure never stops the pipeline.
+    pub bridge: bool,
 }
 
 /// One child process.
@@ -75,6 +78,7 @@ impl Proc {
             Some(j) => (role::WORKER, j.parse().unwrap_or(0)),
             None if self.name == "aggregator" => (role::AGGREGATOR, 0),
             None if self.name == "recorder" => (role::RECORDER, 0),
+            None if self.name == "bridge" => (role::BRIDGE, 0),
             None => (role::SOURCE, 0),
         }
     }
@@ -202,6 +206,7 @@ pub fn run(
         "worker-3",
         "worker-4",
         "aggregator",
+        "bridge",
     ];
     let status_subs = names
         .iter()
@@ -290,6 +295,19 @@ pub fn run(
     if !spec.external {
         commands.push(("source".into(), src));
     }
+    if spec.bridge {
+        // Not in the start handshake: the stream starts without waiting for it.
+        commands.push((
+            "bridge".into(),
+            vec![
+                "bridge".into(),
+                "--name".into(),
+                spec.name.clone(),
+                "--config".into(),
+                cfg.clone(),
+            ],
+        ));
+    }
 
     let spawn = |name: &str, args: &[String]| -> Result<(Child, PathBuf)> {
         let log = dir.join("logs").join(format!("{name}.log"));
@@ -373,6 +391,8 @@ pub fn run(
     let mut failure: Option<String> = None;
     let mut end_at: Option<Instant> = None;
     let mut cleanup_at = Instant::now();
+    // When everything but the bridge had exited: it gets a moment to forward the end.
+    let mut core_done_at: Option<Instant> = None;
     let publish_health = |p: &Proc, lvl: u32, reason: u32, st: Option<std::process::ExitStatus>| {
         use std::os::unix::process::ExitStatusExt;
         let (r, index) = p.role_index();
@@ -472,6 +492,7 @@ pub fn run(
                 RestartPolicy::Always => true,
             } && p.name != "recorder"
                 && !outcome.end_of_stream;
+            let bridge = p.name == "bridge";
             let window = Duration::from_secs_f64(spec.restart_window_s.max(0.0));
             p.restarts.retain(|t| t.elapsed() < window);
             if wanted && (p.restarts.len() as u32) < spec.restart_limit {
@@ -490,6 +511,16 @@ pub fn run(
             }
             if wanted {
                 publish_health(p, level::ERROR, health_reason::RESTART_LIMIT, Some(st));
+            }
+            if bridge {
+                // Only the view from other hosts is lost: alarms go on locally.
+                eprintln!(
+                    "health: the bridge (pid {}) exited with {st} and is not restarted; the pipeline and its local alarms go on. Its log {}:\n{}",
+                    p.child.id(),
+                    p.log.display(),
+                    tail_of(&p.log)
+                );
+                continue;
             }
             if failure.is_none() {
                 let why = if wanted {
@@ -519,10 +550,13 @@ pub fn run(
             outcome.interrupted = true;
             break;
         }
+        let over = |p: &Proc| p.exit.is_some() && p.restart_at.is_none();
+        if procs.iter().filter(|p| p.name != "bridge").all(over) {
+            core_done_at.get_or_insert_with(Instant::now);
+        }
         if failure.is_some()
-            || procs
-                .iter()
-                .all(|p| p.exit.is_some() && p.restart_at.is_none())
+            || procs.iter().all(over)
+            || core_done_at.is_some_and(|t| t.elapsed() > Duration::from_secs(3))
         {
             break;
         }

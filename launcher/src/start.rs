@@ -205,6 +205,7 @@ impl StartArgs {
                 }
             }),
             source_text,
+            bridge: setup.config.bridge.enabled,
         })
     }
 }
@@ -351,17 +352,24 @@ const NAMES: [&str; 6] = [
     "aggregator",
 ];
 
-/// The latest heartbeat of each process, read for up to `wait`. None if no pipeline file.
+/// The latest heartbeat of each process of the pipeline file (the six of the pipeline,
+/// and the bridge where it runs), read for up to `wait`. None if no pipeline file.
 fn read_statuses(name: &str, wait: Duration) -> Result<Option<Statuses>> {
-    if rundir::read(name)?.is_none() {
+    let Some(file) = rundir::read(name)? else {
         return Ok(None);
+    };
+    let mut names: Vec<String> = NAMES.iter().map(|n| n.to_string()).collect();
+    for p in &file.processes {
+        if !names.contains(&p.name) && p.name != "recorder" {
+            names.push(p.name.clone());
+        }
     }
     let bus = Bus::open(name, &format!("status-{}", std::process::id()))?;
-    let subs = NAMES
+    let subs = names
         .iter()
         .map(|n| bus.status(n).and_then(|t| bus::subscriber(&t, n)))
         .collect::<Result<Vec<_>, _>>()?;
-    let mut latest: Vec<Option<ProcessStatus>> = vec![None; NAMES.len()];
+    let mut latest: Vec<Option<ProcessStatus>> = vec![None; names.len()];
     let t0 = Instant::now();
     while t0.elapsed() < wait {
         for (i, s) in subs.iter().enumerate() {
@@ -375,21 +383,52 @@ fn read_statuses(name: &str, wait: Duration) -> Result<Option<Statuses>> {
         }
         std::thread::sleep(Duration::from_millis(10));
     }
-    Ok(Some(
-        NAMES.iter().map(|n| n.to_string()).zip(latest).collect(),
-    ))
+    Ok(Some(names.into_iter().zip(latest).collect()))
 }
 
 #[derive(clap::Args, Debug)]
 pub struct StatusArgs {
     #[arg(long, default_value = "default")]
     pub name: String,
-    /// One JSON object with a `processes` array.
+    /// One JSON object with a `processes` array (with --remote: a `pipelines` array).
     #[arg(long)]
     pub json: bool,
+    #[command(flatten)]
+    pub remote: RemoteArgs,
+}
+
+/// Reading pipelines on other hosts over Zenoh, through their bridges.
+#[derive(clap::Args, Debug, Clone)]
+pub struct RemoteArgs {
+    /// Zenoh endpoint to connect to, `tcp/HOST:PORT`: the fleet's router, or a bridge
+    /// that listens (repeatable). Instead of the local pipeline --name.
+    #[arg(long, value_name = "ENDPOINT")]
+    pub remote: Vec<String>,
+    /// With --remote: the pipelines to show, a glob over their names (`*`, `?`).
+    #[arg(long, default_value = "*", requires = "remote", value_name = "GLOB")]
+    pub pipeline: String,
+    /// With --remote: the bridges' `[bridge] key_prefix`.
+    #[arg(long, default_value = "tms", requires = "remote")]
+    pub key_prefix: String,
+}
+
+impl RemoteArgs {
+    fn remote(&self) -> tms_bridge::remote::Remote {
+        tms_bridge::remote::Remote {
+            connect: self.remote.clone(),
+            key_prefix: self.key_prefix.clone(),
+            pipeline: self.pipeline.clone(),
+        }
+    }
 }
 
 pub fn status(args: StatusArgs) -> Result<()> {
+    if !args.remote.remote.is_empty() {
+        return tms_bridge::remote::status(tms_bridge::remote::StatusOptions {
+            remote: args.remote.remote(),
+            json: args.json,
+        });
+    }
     let Some(file) = rundir::read(&args.name)? else {
         bail!("no pipeline named `{}` is running", args.name);
     };
@@ -568,11 +607,26 @@ pub struct TailArgs {
     /// Exit after this many seconds.
     #[arg(long)]
     pub timeout: Option<f64>,
+    /// With --remote the JSON lines carry `pipeline`, `host`, `session`, `bridge_seq`
+    /// and `event_seq`; a gap in `event_seq` is reported as a `gap` line and the missed
+    /// events are fetched from the bridge's recent history.
+    #[command(flatten)]
+    pub remote: RemoteArgs,
 }
 
 /// Prints the recent events (up to the alarm and health services' history) and, with
 /// --follow, new ones as they come.
 pub fn tail(args: TailArgs) -> Result<()> {
+    if !args.remote.remote.is_empty() {
+        return tms_bridge::remote::tail(tms_bridge::remote::TailOptions {
+            remote: args.remote.remote(),
+            json: args.json,
+            follow: args.follow,
+            count: args.count,
+            alarms_only: args.alarms_only,
+            timeout: args.timeout,
+        });
+    }
     if rundir::read(&args.name)?.is_none() {
         bail!("no pipeline named `{}` is running", args.name);
     }

@@ -236,6 +236,7 @@ fn alarm_msg(e: &AlarmEvent, t_s: f64, event_seq: u64) -> AlarmMsg {
         live: e.live.bits() as u32,
         m: e.m,
         threshold: e.threshold,
+        t_pub_ns: monotonic_ns(),
     }
 }
 
@@ -790,6 +791,7 @@ pub fn run(args: Args) -> Result<()> {
                 event_seq,
                 k: processed,
                 kind: alarm_kind::END_OF_STREAM,
+                t_pub_ns: monotonic_ns(),
                 ..AlarmMsg::default()
             },
         )?;

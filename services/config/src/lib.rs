@@ -30,6 +30,109 @@ pub struct Config {
     pub scenario: ScenarioConfig,
     pub pipeline: PipelineConfig,
     pub ingest: IngestConfig,
+    pub bridge: BridgeConfig,
+}
+
+/// How a Zenoh session joins the network (`[bridge] mode`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ZenohMode {
+    /// Talks to routers and to other peers directly; may listen.
+    #[default]
+    Peer,
+    /// Talks to one router (or peer) it connects to; never listens.
+    Client,
+}
+
+/// The Zenoh bridge (`launcher service bridge`): the pipeline's alarm and health events
+/// republished on Zenoh for readers on other hosts (`launcher tail --remote`,
+/// `launcher status --remote`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct BridgeConfig {
+    /// The launcher starts the bridge as one more supervised process.
+    pub enabled: bool,
+    pub mode: ZenohMode,
+    /// Zenoh endpoints to connect to, `tcp/HOST:PORT` (a router, or the desk's peer).
+    pub connect: Vec<String>,
+    /// Zenoh endpoints to listen on, `tcp/ADDR:PORT`; none by default.
+    pub listen: Vec<String>,
+    /// Multicast and gossip scouting (find peers and routers on the LAN by themselves).
+    pub scouting: bool,
+    /// First chunk(s) of every key: `<key_prefix>/<pipeline>/alarms` ...
+    pub key_prefix: String,
+    /// Recent alarm events held per pipeline for queries (`.../alarms/recent`).
+    pub history: usize,
+}
+
+impl Default for BridgeConfig {
+    fn default() -> Self {
+        Self {
+            enabled: false,
+            mode: ZenohMode::Peer,
+            connect: Vec::new(),
+            listen: Vec::new(),
+            scouting: false,
+            key_prefix: "tms".into(),
+            history: 64,
+        }
+    }
+}
+
+/// Checks a Zenoh endpoint of the form `tcp/HOST:PORT` (the one transport built in);
+/// `key` names the config key in the error.
+pub fn check_endpoint(key: &str, e: &str) -> Result<(), ConfigError> {
+    let bad = |why: &str| Err(ConfigError::Bridge(format!("{key} = {e:?}: {why}")));
+    let Some((proto, addr)) = e.split_once('/') else {
+        return bad("expected `tcp/HOST:PORT`");
+    };
+    if proto != "tcp" {
+        return bad("only the `tcp` transport is built in (expected `tcp/HOST:PORT`)");
+    }
+    // Zenoh's own suffixes (`?iface=..`, `#...`) are not needed here.
+    let Some((host, port)) = addr.rsplit_once(':') else {
+        return bad("expected `tcp/HOST:PORT` (the port is missing)");
+    };
+    let host = host.trim_start_matches('[').trim_end_matches(']');
+    if host.is_empty()
+        || !host
+            .chars()
+            .all(|c| c.is_ascii_alphanumeric() || matches!(c, '.' | '-' | ':'))
+    {
+        return bad("the host must be a name or an IP address");
+    }
+    if port.parse::<u16>().is_err() {
+        return bad("the port must be a number 0..65535");
+    }
+    Ok(())
+}
+
+impl BridgeConfig {
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        for (list, name) in [(&self.connect, "connect"), (&self.listen, "listen")] {
+            for (i, e) in list.iter().enumerate() {
+                check_endpoint(&format!("bridge.{name}[{i}]"), e)?;
+            }
+        }
+        let p = &self.key_prefix;
+        if p.is_empty()
+            || p.starts_with('/')
+            || p.ends_with('/')
+            || p.contains("//")
+            || p.chars().any(|c| "*$?#".contains(c) || c.is_whitespace())
+        {
+            return Err(ConfigError::Bridge(format!(
+                "bridge.key_prefix = {p:?}: chunks separated by `/`, no wildcards (*, $, ?, #)"
+            )));
+        }
+        if !(1..=100_000).contains(&self.history) {
+            return Err(ConfigError::Bridge(format!(
+                "bridge.history = {}: must be in 1..100000",
+                self.history
+            )));
+        }
+        Ok(())
+    }
 }
 
 /// Where the ingest process takes a sample's time from.
@@ -167,6 +270,8 @@ pub enum ConfigError {
     Detection(#[from] tms_detection::DetectionError),
     #[error("scenario: {0}")]
     Scenario(String),
+    #[error("{0}")]
+    Bridge(String),
     #[error("cannot read config file {path}: {source}")]
     Io {
         path: String,
@@ -302,6 +407,7 @@ impl Config {
     /// Validates every section and designs the bank (equilibrium, Jacobians, UIOs).
     pub fn setup(&self) -> Result<Setup, ConfigError> {
         self.detection.validate()?;
+        self.bridge.validate()?;
         let s = &self.scenario;
         if s.n_samples == 0 {
             return Err(ConfigError::Scenario("n_samples must be >= 1".into()));

@@ -484,7 +484,7 @@ fn fleet_latency_and_bridge_cpu() {
         bus::notify(&wake);
     };
     let kind = |seq: u64| {
-        if seq % 2 == 0 {
+        if seq.is_multiple_of(2) {
             alarm_kind::RAISE
         } else {
             alarm_kind::CLEAR

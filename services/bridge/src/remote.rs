@@ -111,6 +111,9 @@ enum In {
     Bridge(Value),
 }
 
+/// What a subscriber's samples become on the tail's queue.
+type Wrap = fn(Value) -> In;
+
 struct Track {
     /// The next event_seq to print.
     next: u64,
@@ -311,7 +314,7 @@ pub fn tail(o: TailOptions) -> Result<()> {
     let all = Keys::new(&o.remote.key_prefix, "*");
     let mut subs = Vec::new();
     if o.follow {
-        let kinds: [(&str, fn(Value) -> In); 3] = [
+        let kinds: [(&str, Wrap); 3] = [
             (&all.alarms, In::Alarm),
             (&all.bridge, In::Bridge),
             (&all.health, In::Health),

@@ -32,7 +32,9 @@ enum Command {
     /// coolant leak of 0.5 at 4 s.
     Start(start::StartArgs),
     /// Print the alarm events of a running pipeline; with --remote, of the pipelines
-    /// on other hosts (over Zenoh, through their bridges).
+    /// on other hosts (over Zenoh, through their bridges), each line tagged with its
+    /// pipeline and sequence numbers, a missed stretch as a `gap` line and then the
+    /// missed events.
     Tail(start::TailArgs),
     /// The processes of a running pipeline: pid, state, counters, lag, CPU, memory; with
     /// --remote, the health of every pipeline whose bridge answers over Zenoh.

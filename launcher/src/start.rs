@@ -595,7 +595,8 @@ pub struct TailArgs {
     /// JSON lines (the keys of `diagnose --json`).
     #[arg(long)]
     pub json: bool,
-    /// Keep printing new events until the stream ends (or Ctrl-C).
+    /// Keep printing new events until the stream ends (or Ctrl-C); with --remote, until
+    /// Ctrl-C, --timeout or --count (one pipeline's end does not end it).
     #[arg(long)]
     pub follow: bool,
     /// Exit after N alarm events.
@@ -607,9 +608,6 @@ pub struct TailArgs {
     /// Exit after this many seconds.
     #[arg(long)]
     pub timeout: Option<f64>,
-    /// With --remote the JSON lines carry `pipeline`, `host`, `session`, `bridge_seq`
-    /// and `event_seq`; a gap in `event_seq` is reported as a `gap` line and the missed
-    /// events are fetched from the bridge's recent history.
     #[command(flatten)]
     pub remote: RemoteArgs,
 }

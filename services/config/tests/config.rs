@@ -128,3 +128,39 @@ fn allowed_dirs_open_a_directory_and_the_effective_config_keeps_it() {
     let again = Config::load(Some(&q)).unwrap().config;
     assert_eq!(again.pipeline.alarm_log, c.pipeline.alarm_log);
 }
+
+#[test]
+fn bridge_endpoints_prefix_and_history_are_checked_naming_the_key() {
+    let check = |toml: &str| {
+        Config::from_toml(toml)
+            .unwrap()
+            .bridge
+            .validate()
+            .map_err(|e| e.to_string())
+    };
+    assert!(check(
+        "[bridge]\nconnect = [\"tcp/router.example:7447\"]\nlisten = [\"tcp/[::]:7447\"]\n"
+    )
+    .is_ok());
+    for (toml, key) in [
+        (
+            "[bridge]\nconnect = [\"tcp/a:1\", \"udp/b:2\"]\n",
+            "bridge.connect[1]",
+        ),
+        ("[bridge]\nlisten = [\"tcp/0.0.0.0\"]\n", "bridge.listen[0]"),
+        ("[bridge]\nlisten = [\"tcp/h:99999\"]\n", "bridge.listen[0]"),
+        (
+            "[bridge]\nconnect = [\"127.0.0.1:7447\"]\n",
+            "bridge.connect[0]",
+        ),
+        ("[bridge]\nkey_prefix = \"tms/*\"\n", "bridge.key_prefix"),
+        ("[bridge]\nhistory = 0\n", "bridge.history"),
+    ] {
+        let err = check(toml).unwrap_err();
+        assert!(err.contains(key), "{toml}: {err}");
+    }
+    let err = Config::from_toml("[bridge]\nconect = []\n")
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("conect"), "{err}");
+}

@@ -4,7 +4,8 @@
 //! share no iceoryx2 service). Faults of both arrive at the remote tail, tagged with
 //! their pipeline, in order, none lost (compared with each pipeline's own alarm log); a
 //! bridge SIGKILLed mid-run is restarted by the launcher, and the remote tail reports
-//! the gap and recovers what it missed.
+//! the gap and recovers what it missed; so it does after a link outage (the router
+//! stopped and started again).
 //!
 //! `fleet_latency_and_bridge_cpu` (ignored; run it with `--release -- --ignored
 //! --nocapture`) measures an alarm's latency from the aggregator's publish to the remote
@@ -58,9 +59,16 @@ fn free_port() -> u16 {
 
 /// `launcher router` on a free loopback port; returns it and its endpoint.
 fn router(env: &Env) -> (Kid, String) {
-    let port = free_port();
+    router_on(env, free_port())
+}
+
+fn router_on(env: &Env, port: u16) -> (Kid, String) {
     let ep = format!("tcp/127.0.0.1:{port}");
-    let log = std::fs::File::create(env.run_dir.path().join("router.log")).unwrap();
+    let log = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(env.run_dir.path().join("router.log"))
+        .unwrap();
     let kid = Kid(env
         .cmd(&["router", "--listen", &ep])
         .stdin(Stdio::null())
@@ -385,6 +393,51 @@ fn a_bridge_killed_mid_run_is_a_gap_the_remote_tail_recovers() {
             || std::fs::read_to_string(format!("/proc/{bridge}/stat"))
                 .is_ok_and(|s| s.contains(") Z"))
     );
+}
+
+/// The link down (the router stopped) while an alarm is raised: the bridge keeps
+/// running, and once the router is back the remote tail learns from the bridge's
+/// announcement that it missed an event, reports the gap and fetches it.
+#[test]
+fn a_link_outage_is_a_gap_the_remote_tail_recovers() {
+    let env = Env::new();
+    let (mut router, ep) = router(&env);
+    let port: u16 = ep.rsplit_once(':').unwrap().1.parse().unwrap();
+    let cfg = fleet_config(&env, &ep);
+    let name = unique_name("fleet-link");
+    let (mut tail, rx) = remote_tail(&env, &ep, &name);
+    // The alarm at about 4 s of wall time, the end at 7 s: the bridge's reconnection
+    // (retried every 2 s at most) comes well before the end.
+    let mut g = start(&env, &name, &cfg, "1", "14000", "8");
+    let pids = wait_running_with_bridge(&env, &name);
+    std::thread::sleep(Duration::from_millis(1000));
+    assert!(
+        alarm_log(&env, &name).is_empty(),
+        "an alarm before the fault"
+    );
+    router.stop();
+    let t0 = Instant::now();
+    while alarm_log(&env, &name).is_empty() {
+        assert!(t0.elapsed() < Duration::from_secs(30), "no alarm");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let (mut router, _) = router_on(&env, port);
+    let mut lines = Vec::new();
+    until_ends(&rx, &[&name], &mut lines);
+    finish(&mut g);
+    tail.stop();
+    router.stop();
+    let gap = lines
+        .iter()
+        .find(|v| v["event"] == "gap")
+        .unwrap_or_else(|| panic!("no gap reported: {lines:#?}"));
+    assert_eq!(gap["missed"][0], 0, "{gap}");
+    assert_eq!(gap["lost"], 0, "{gap}");
+    let (with, bare) = remote_alarms(&lines, &name);
+    assert_eq!(bare, alarm_log(&env, &name));
+    assert_in_order(&with, &name);
+    assert_eq!(with[0]["fault"], 1);
+    assert_nothing_left(&name, &pids);
 }
 
 #[test]

@@ -2,7 +2,7 @@
 //! QoS, and the port helpers every process uses, so they all open the services alike.
 //!
 //! Isolation: every pipeline has a name; its iceoryx2 files carry the prefix
-//! `tms_<name>_` and its services are named `tms/<name>/v1/...`, so two pipelines on one
+//! `tms_<name>_` and its services are named `tms/<name>/v2/...`, so two pipelines on one
 //! host never see each other.
 
 /// Where iceoryx2 keeps its runtime files besides `/dev/shm` (its default root path).

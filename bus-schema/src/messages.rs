@@ -5,7 +5,7 @@
 use iceoryx2::prelude::ZeroCopySend;
 
 /// Bumped whenever a message layout changes; part of every type and service name.
-pub const SCHEMA_VERSION: u32 = 1;
+pub const SCHEMA_VERSION: u32 = 2;
 
 /// Flags of a [`SensorSample`] or a [`ResidualMsg`].
 pub mod flags {
@@ -23,7 +23,7 @@ pub const ALL_VALID: u32 = 0xff;
 /// `I_pump` A, `w_fan` rad/s, `u_pump, u_fan` fraction).
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
 #[repr(C)]
-#[type_name("tms.v1.SensorSample")]
+#[type_name("tms.v2.SensorSample")]
 pub struct SensorSample {
     /// 0-based sample index of the stream; consecutive.
     pub seq: u64,
@@ -41,7 +41,7 @@ pub struct SensorSample {
 /// The residual of one observer for one sample.
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
 #[repr(C)]
-#[type_name("tms.v1.Residual")]
+#[type_name("tms.v2.Residual")]
 pub struct ResidualMsg {
     /// Sequence number of the sample it was computed from.
     pub seq: u64,
@@ -70,7 +70,7 @@ pub mod alarm_kind {
 /// An alarm event as published by the aggregator.
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
 #[repr(C)]
-#[type_name("tms.v1.AlarmEvent")]
+#[type_name("tms.v2.AlarmEvent")]
 pub struct AlarmMsg {
     /// Event counter of this pipeline run, from 0.
     pub event_seq: u64,
@@ -84,14 +84,21 @@ pub struct AlarmMsg {
     pub observers: u32,
     /// Observers that voted at k as a bit mask; not all four: isolation is degraded.
     pub live: u32,
+    /// Observers whose state changed at k (raised or cleared), as a bit mask.
+    pub changed: u32,
+    pub _reserved: u32,
     pub m: [f64; 4],
     pub threshold: [f64; 4],
+    /// Estimated magnitude of each detected fault (NaN: none yet).
+    pub magnitude: [f64; 4],
+    /// Half-width of its band (about 3 standard deviations of the estimate).
+    pub magnitude_band: [f64; 4],
 }
 
 /// Credit returned by the aggregator to the source: flow control without spinning.
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
 #[repr(C)]
-#[type_name("tms.v1.Credit")]
+#[type_name("tms.v2.Credit")]
 pub struct Credit {
     /// Every sample with seq < processed is decided (or known lost): a sequence number,
     /// not a count, so gaps and a restarted aggregator keep it exact.
@@ -153,7 +160,7 @@ pub mod health_reason {
 /// streams and heartbeats) and by the launcher (exits and restarts).
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
 #[repr(C)]
-#[type_name("tms.v1.Health")]
+#[type_name("tms.v2.Health")]
 pub struct HealthMsg {
     /// CLOCK_MONOTONIC when it was decided [ns].
     pub t_mono_ns: u64,
@@ -225,7 +232,7 @@ pub mod state {
 /// A process's heartbeat with its counters (published a few times a second).
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
 #[repr(C)]
-#[type_name("tms.v1.ProcessStatus")]
+#[type_name("tms.v2.ProcessStatus")]
 pub struct ProcessStatus {
     pub pid: u32,
     pub role: u32,

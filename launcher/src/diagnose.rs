@@ -93,12 +93,13 @@ pub fn run(args: Args) -> Result<()> {
         match det.diagnosis() {
             tms_detection::Diagnosis::Healthy => "healthy".to_string(),
             tms_detection::Diagnosis::Isolated(f) => format!("{} isolated", f.name()),
-            tms_detection::Diagnosis::NotIsolated(s) => format!(
-                "not isolated, observers {}",
+            tms_detection::Diagnosis::Multiple(s) => format!(
+                "{} isolated",
                 s.numbers()
-                    .map(|o| o.to_string())
+                    .filter_map(tms_plant::Fault::from_number)
+                    .map(|f| f.name())
                     .collect::<Vec<_>>()
-                    .join(",")
+                    .join(" + ")
             ),
         }
     );

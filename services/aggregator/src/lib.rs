@@ -100,6 +100,7 @@ pub fn alarm_record(m: &AlarmMsg) -> AlarmRecord {
             m: m.m,
             threshold: m.threshold,
             live: ObserverSet::from_bits(m.live as u8),
+            changed: ObserverSet::from_bits(m.changed as u8),
         },
         m.t_s,
     )
@@ -234,6 +235,10 @@ fn alarm_msg(e: &AlarmEvent, t_s: f64, event_seq: u64) -> AlarmMsg {
         fault: e.fault.map_or(0, |f| f.number() as u32),
         observers: e.observers.bits() as u32,
         live: e.live.bits() as u32,
+        changed: e.changed.bits() as u32,
+        _reserved: 0,
+        magnitude: [f64::NAN; 4],
+        magnitude_band: [f64::NAN; 4],
         m: e.m,
         threshold: e.threshold,
     }

@@ -29,13 +29,18 @@ impl ThresholdSource {
 }
 
 /// What the set of detecting observers means (MODEL.md 6, isolation).
+///
+/// Observer j is blind to the disturbances and to every fault but f_j, so the set of
+/// observers that fire is the set of faults present: several observers are several
+/// faults, each named by its own observer. (That rests on the decoupling; the linear
+/// observer form cross-detects some faults, which `launcher evaluate` measures.)
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Diagnosis {
     Healthy,
     /// Exactly one observer detects: its fault.
     Isolated(Fault),
-    /// Several observers detect; reported as the set, never as one guessed fault.
-    NotIsolated(ObserverSet),
+    /// Several observers detect: their faults, all present.
+    Multiple(ObserverSet),
 }
 
 impl Diagnosis {
@@ -43,7 +48,7 @@ impl Diagnosis {
         match set.single() {
             _ if set.is_empty() => Diagnosis::Healthy,
             Some(f) => Diagnosis::Isolated(f),
-            None => Diagnosis::NotIsolated(set),
+            None => Diagnosis::Multiple(set),
         }
     }
 }
@@ -78,6 +83,8 @@ pub struct AlarmEvent {
     /// Conditioned residuals m_j at k.
     pub m: [f64; 4],
     pub threshold: [f64; 4],
+    /// The observers whose state changed at k: raised (in `observers`) or cleared.
+    pub changed: ObserverSet,
     /// The observers that voted at k (live and past their warm-up). Fewer than four:
     /// isolation is degraded — a fault is still named only by its own observer, but a
     /// fault whose observer is missing cannot be seen.
@@ -85,6 +92,11 @@ pub struct AlarmEvent {
 }
 
 impl AlarmEvent {
+    /// The faults present: one per detecting observer.
+    pub fn faults(&self) -> impl Iterator<Item = Fault> + '_ {
+        self.observers.numbers().filter_map(Fault::from_number)
+    }
+
     /// Not every observer voted: the diagnosis covers only the live ones.
     pub fn degraded(&self) -> bool {
         self.live != ObserverSet::ALL
@@ -343,6 +355,7 @@ impl Detector {
                 m,
                 threshold: th.map(|t| t.threshold),
                 live: voting,
+                changed: ObserverSet::from_bits(self.active.bits() ^ before.bits()),
             });
         }
         out

@@ -1,7 +1,7 @@
 //! The alarm event as users read it (JSON lines of `diagnose --json`, the alarm log,
 //! `tail --json`): one schema for offline and live.
 
-use crate::{AlarmEvent, EventKind};
+use crate::{AlarmEvent, ObserverSet};
 use serde::{Deserialize, Serialize};
 use tms_plant::Fault;
 
@@ -13,12 +13,19 @@ pub struct AlarmRecord {
     pub k: u64,
     /// Sample time [s], as the feed stamped it.
     pub t: f64,
-    /// Isolated fault 1..4; null when none or several observers detect.
+    /// The isolated fault 1..4 when exactly one is present; null otherwise.
     pub fault: Option<usize>,
-    /// Name of the isolated fault, or "not-isolated" / "none".
+    /// The faults present (1..4), one per detecting observer: several at once are each
+    /// named.
+    pub faults: Vec<usize>,
+    /// Their names joined by "+" (e.g. "pump-degradation+coolant-leak"), or "none".
     pub diagnosis: String,
     /// The observers (1..4) detecting after this event.
     pub observers: Vec<usize>,
+    /// Observers that raised at this event (a new fault) ...
+    pub raised: Vec<usize>,
+    /// ... and observers that cleared.
+    pub cleared: Vec<usize>,
     /// Conditioned residual m_j of observers 1..4 at k.
     pub m: [f64; 4],
     /// Threshold TH_j of observers 1..4.
@@ -32,18 +39,25 @@ pub struct AlarmRecord {
 
 impl AlarmRecord {
     pub fn new(e: &AlarmEvent, t: f64) -> Self {
-        let diagnosis = match (e.kind, e.fault) {
-            (EventKind::Clear, _) => "none".to_string(),
-            (_, Some(f)) => f.name().to_string(),
-            (_, None) => "not-isolated".to_string(),
+        let diagnosis = if e.observers.is_empty() {
+            "none".to_string()
+        } else {
+            e.faults().map(Fault::name).collect::<Vec<_>>().join("+")
         };
         Self {
             event: e.kind.name().to_string(),
             k: e.k,
             t,
             fault: e.fault.map(Fault::number),
+            faults: e.faults().map(Fault::number).collect(),
             diagnosis,
             observers: e.observers.numbers().collect(),
+            raised: ObserverSet::from_bits(e.changed.bits() & e.observers.bits())
+                .numbers()
+                .collect(),
+            cleared: ObserverSet::from_bits(e.changed.bits() & !e.observers.bits())
+                .numbers()
+                .collect(),
             m: e.m,
             threshold: e.threshold,
             isolation: if e.degraded() { "degraded" } else { "complete" }.to_string(),
@@ -53,17 +67,30 @@ impl AlarmRecord {
 
     /// One line for a terminal.
     pub fn human(&self) -> String {
-        let what = match (self.event.as_str(), self.fault) {
+        let list = |v: &[usize]| {
+            v.iter()
+                .map(|o| o.to_string())
+                .collect::<Vec<_>>()
+                .join(",")
+        };
+        let what = match (self.event.as_str(), self.faults.len()) {
             ("clear", _) => "CLEAR  all observers below threshold".to_string(),
-            (_, Some(f)) => format!("RAISE  {} isolated (observer {f})", self.diagnosis),
-            _ => format!(
-                "RAISE  not isolated: observers {}",
-                self.observers
-                    .iter()
-                    .map(|o| o.to_string())
-                    .collect::<Vec<_>>()
-                    .join(",")
-            ),
+            (_, 1) => format!("RAISE  {} isolated (observer {})", self.diagnosis, self.faults[0]),
+            _ => {
+                let mut w = format!(
+                    "RAISE  {} faults isolated: {} (observers {})",
+                    self.faults.len(),
+                    self.diagnosis.replace('+', " + "),
+                    list(&self.observers)
+                );
+                if !self.raised.is_empty() {
+                    w += &format!(", new: {}", list(&self.raised));
+                }
+                if !self.cleared.is_empty() {
+                    w += &format!(", cleared: {}", list(&self.cleared));
+                }
+                w
+            }
         };
         let ratios: Vec<String> = self
             .m

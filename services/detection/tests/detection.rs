@@ -135,7 +135,7 @@ fn detector_raises_isolates_and_clears() {
     );
     assert_eq!(
         Diagnosis::from_set(events[1].observers),
-        Diagnosis::NotIsolated(ObserverSet::EMPTY.with(0).with(3))
+        Diagnosis::Multiple(ObserverSet::EMPTY.with(0).with(3))
     );
     assert_eq!((events[2].kind, events[2].k), (EventKind::Clear, 13));
     assert!(events[2].observers.is_empty());

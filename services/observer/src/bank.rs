@@ -154,6 +154,31 @@ impl ObserverBank {
         self.started = false;
     }
 
+    /// The state estimates xhat_{j,k} the observers hold for the measurement y_k, before
+    /// [`step`](Self::step) consumes it (offline analysis and figures; not on the hot
+    /// path). Observers outside this bank's members give x0.
+    ///
+    /// Matrix path: xhat = x0 + z + H (y - C x0). Parity path (C = I, T = W^T W): the
+    /// innovation lies along W^T, so xhat = y - r W^T with r the residual `step` returns.
+    pub fn estimates(&self, y: &Vector6) -> [Vector6; 4] {
+        let d = &self.design;
+        let mut out = [d.lin.x0; 4];
+        for (j, o) in d.observers.iter().enumerate() {
+            if !self.members[j] {
+                continue;
+            }
+            out[j] = match self.evaluation {
+                Evaluation::Matrix => d.lin.x0 + self.z[j] + o.h * (y - d.c * d.lin.x0),
+                Evaluation::Parity => {
+                    let lambda = if self.started { d.lambda } else { 0.0 };
+                    let r = lambda * self.r[j] + o.w.dot(&(y - self.prediction).transpose());
+                    y - o.w.transpose() * r
+                }
+            };
+        }
+        out
+    }
+
     /// Consumes the measurement y_k and command u_k, returns the residuals r_{j,k}.
     #[inline]
     pub fn step(&mut self, y: &Vector6, u: &Vector2) -> BankOutput {

@@ -189,6 +189,55 @@ fn parity_path_equals_matrix_form_on_noisy_data() {
     }
 }
 
+/// The estimates the figures draw: the same on both evaluation paths, W (y - xhat) is the
+/// residual `step` then returns, and the estimate tracks the true state to the noise level.
+#[test]
+fn estimates_agree_on_both_paths_and_give_the_residual() {
+    for form in [ObserverForm::OutputInjection, ObserverForm::Linear] {
+        let (plant, d) = design(form);
+        let cfg = ScenarioConfig::default();
+        let inj = Some(FaultInjection {
+            fault: Fault::PumpClog,
+            magnitude: 0.4,
+            k_inj: 2000,
+        });
+        let mut fast = ObserverBank::new(&plant, d.clone());
+        let mut slow = ObserverBank::with_evaluation(&plant, d.clone(), Evaluation::Matrix);
+        let mut sim = Simulation::new(&plant, &d.lin, &cfg, inj, 11);
+        let mut worst_t_err = 0.0f64;
+        loop {
+            let x = *sim.state();
+            let Some(m) = sim.next() else { break };
+            let a = fast.estimates(&m.y);
+            let b = slow.estimates(&m.y);
+            let ra = fast.step(&m.y, &m.u);
+            slow.step(&m.y, &m.u);
+            for j in 0..4 {
+                let diff = (a[j] - b[j]).abs().max();
+                assert!(
+                    diff < 1e-6 * (1.0 + b[j].abs().max()),
+                    "{form:?} k {} obs {j}: {diff:e}",
+                    m.k
+                );
+                let r = d.observers[j].w.dot(&(m.y - a[j]).transpose());
+                assert!(
+                    (r - ra.r[j]).abs() < 1e-9 * (1.0 + ra.r[j].abs()),
+                    "k {} obs {j}",
+                    m.k
+                );
+            }
+            if m.k < 2000 && m.k > 100 {
+                worst_t_err = worst_t_err.max((a[0][0] - x[0]).abs());
+            }
+        }
+        // sigma_y = 0.1 K on T_fc: the estimate stays within a few sigma of the truth.
+        assert!(
+            worst_t_err < 0.6,
+            "{form:?}: T_fc estimate off by {worst_t_err} K"
+        );
+    }
+}
+
 #[test]
 fn reset_restarts_the_bank_identically() {
     let (plant, d) = design(ObserverForm::OutputInjection);

@@ -158,6 +158,20 @@ pub fn run_campaign_with(
     with_plain: bool,
     policy: ThresholdPolicy,
 ) -> CampaignResult {
+    run_campaign_observed(setup, cases, runs, seed, with_plain, policy, &|| {})
+}
+
+/// [`run_campaign_with`] that calls `on_run` once after each of its `cases.len() * runs`
+/// runs, from whichever thread ran it (a progress bar's hook; the library does no I/O).
+pub fn run_campaign_observed(
+    setup: &Setup,
+    cases: &[Case],
+    runs: usize,
+    seed: u64,
+    with_plain: bool,
+    policy: ThresholdPolicy,
+    on_run: &(dyn Fn() + Sync),
+) -> CampaignResult {
     let jobs: Vec<(usize, usize)> = (0..cases.len())
         .flat_map(|c| (0..runs).map(move |r| (c, r)))
         .collect();
@@ -165,13 +179,15 @@ pub fn run_campaign_with(
         .par_iter()
         .map(|&(c, r)| {
             let case = cases[c];
-            run_scenario_with(
+            let result = run_scenario_with(
                 setup,
                 case.fault.map(|f| (f, case.magnitude)),
                 seed.wrapping_add(r as u64),
                 with_plain,
                 policy,
-            )
+            );
+            on_run();
+            result
         })
         .collect();
     aggregate(setup, cases, runs, seed, &results)

@@ -8,10 +8,16 @@ pub mod calibrate;
 pub mod campaign;
 pub mod report;
 pub mod run;
+pub mod trace;
 
 pub use calibrate::{calibrate, calibrate_simulated};
 pub use campaign::{
-    aggregate, run_campaign, run_campaign_with, CampaignResult, Case, CaseResult, ObserverStats,
+    aggregate, run_campaign, run_campaign_observed, run_campaign_with, CampaignResult, Case,
+    CaseResult, ObserverStats,
 };
 pub use report::{markdown_table, sweep_table};
 pub use run::{run_scenario, run_scenario_with, ObserverRun, RunResult, ThresholdPolicy};
+pub use trace::{
+    linearisation_trace, trace_scenario, Excitation, LinearisationTrace, ScenarioTrace,
+    TraceOptions,
+};

@@ -1,9 +1,11 @@
 //! One run of the reference scenario through the bank and the detector.
 
 use tms_config::Setup;
-use tms_detection::{Detector, MovingAverage, Persistence, Threshold, ThresholdSource, Transition};
-use tms_observer::{ObserverBank, PlainObserver};
-use tms_plant::{FaultInjection, Simulation};
+use tms_detection::{
+    Detector, DetectorStep, MovingAverage, Persistence, Threshold, ThresholdSource, Transition,
+};
+use tms_observer::{BankOutput, ObserverBank, PlainObserver};
+use tms_plant::{FaultInjection, Measurement, Simulation, Vector6};
 
 /// Where a run's thresholds come from.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -55,6 +57,33 @@ pub fn run_scenario_with(
     with_plain: bool,
     policy: ThresholdPolicy,
 ) -> RunResult {
+    drive(setup, fault, seed, with_plain, policy, false, |_| {})
+}
+
+/// What the scenario loop saw at one sample, for a caller that records it (the traces
+/// of the figures): the same loop scores the runs, so figures and Table 4 agree.
+pub(crate) struct SampleView<'a> {
+    /// The true (noise-free) state x_k.
+    pub x_true: &'a Vector6,
+    pub meas: &'a Measurement,
+    /// xhat_{j,k}, when asked for.
+    pub estimates: Option<&'a [Vector6; 4]>,
+    pub bank: &'a BankOutput,
+    pub detector: &'a DetectorStep,
+    /// The plain observer's conditioned innovation norm, when it runs.
+    pub plain_m: Option<f64>,
+}
+
+/// The scenario loop: simulate, observe, detect, score; `on_sample` sees every sample.
+pub(crate) fn drive(
+    setup: &Setup,
+    fault: Option<(tms_plant::Fault, f64)>,
+    seed: u64,
+    with_plain: bool,
+    policy: ThresholdPolicy,
+    with_estimates: bool,
+    mut on_sample: impl FnMut(&SampleView),
+) -> RunResult {
     let cfg = &setup.config;
     let k_inj = cfg.scenario.k_inj;
     let inj = fault.map(|(fault, magnitude)| FaultInjection {
@@ -80,12 +109,24 @@ pub fn run_scenario_with(
         threshold: f64::NAN,
     }; 4];
     let mut max_m = [0.0f64; 4];
-    for meas in Simulation::new(&setup.plant, &setup.design.lin, &cfg.scenario, inj, seed) {
+    let mut sim = Simulation::new(&setup.plant, &setup.design.lin, &cfg.scenario, inj, seed);
+    loop {
+        let x_true = *sim.state();
+        let Some(meas) = sim.next() else { break };
+        let estimates = with_estimates.then(|| bank.estimates(&meas.y));
         let out = bank.step(&meas.y, &meas.u);
         let s = det.step(&out.r);
-        if let Some(p) = plain.as_mut() {
-            p.step(setup, meas.k, &meas.y, &meas.u);
-        }
+        let plain_m = plain
+            .as_mut()
+            .map(|p| p.step(setup, meas.k, &meas.y, &meas.u));
+        on_sample(&SampleView {
+            x_true: &x_true,
+            meas: &meas,
+            estimates: estimates.as_ref(),
+            bank: &out,
+            detector: &s,
+            plain_m,
+        });
         if !s.armed {
             continue;
         }
@@ -147,7 +188,8 @@ impl PlainRun {
         }
     }
 
-    fn step(&mut self, setup: &Setup, k: usize, y: &tms_plant::Vector6, u: &tms_plant::Vector2) {
+    /// Consumes one sample; returns the conditioned innovation norm m_k.
+    fn step(&mut self, setup: &Setup, k: usize, y: &Vector6, u: &tms_plant::Vector2) -> f64 {
         let m = self.ma.push(self.obs.step(y, u));
         if k < self.k_inj {
             self.baseline.push(m);
@@ -157,15 +199,16 @@ impl PlainRun {
                     &setup.config.detection,
                 ));
             }
-            return;
+            return m;
         }
-        let Some(th) = self.threshold else { return };
+        let Some(th) = self.threshold else { return m };
         self.max_m = self.max_m.max(m);
         if self.persistence.update(m > th.threshold) == Transition::Raised
             && self.result.k_detect.is_none()
         {
             self.result.k_detect = Some(k);
         }
+        m
     }
 
     fn finish(mut self) -> ObserverRun {

@@ -7,7 +7,9 @@ mod design;
 mod diagnose;
 mod evaluate;
 mod pipeline;
+mod progress;
 mod record;
+mod report;
 mod rundir;
 mod simulate;
 mod start;
@@ -54,6 +56,9 @@ enum Command {
     Evaluate(evaluate::Args),
     /// Thresholds from a healthy recording, with the statistics they rest on.
     Calibrate(calibrate::Args),
+    /// Figures and report: the paper's Figs 3-7, Table 4 for both observer forms and the
+    /// magnitude sweeps, as PNG, SVG, report.md and a self-contained report.html.
+    Report(report::Args),
     /// Time the offline core on this machine (campaign wall time, ns per bank step).
     Bench(bench::Args),
     /// Print the effective configuration (defaults merged with --config) as TOML.
@@ -105,6 +110,7 @@ fn main() -> std::process::ExitCode {
         Command::Diagnose(a) => diagnose::run(a),
         Command::Evaluate(a) => evaluate::run(a),
         Command::Calibrate(a) => calibrate::run(a),
+        Command::Report(a) => report::run(a),
         Command::Bench(a) => bench::run(a),
         Command::Config(a) => common::load_setup(a.config.as_deref()).map(|s| {
             print!("{}", s.config.to_toml());

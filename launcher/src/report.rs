@@ -51,9 +51,6 @@ pub fn sweep_magnitudes(fault: Fault) -> &'static [f64] {
     }
 }
 
-/// The figures' time window for Fig 4 [s]: the whole run.
-const FIG4_WINDOW_S: (f64, f64) = (0.0, 20.0);
-
 pub fn run(args: Args) -> Result<()> {
     anyhow::ensure!(args.runs >= 1, "--runs must be >= 1");
     let started = Instant::now();
@@ -197,13 +194,15 @@ pub fn run(args: Args) -> Result<()> {
         base.config.scenario.heat_step_w,
         base.config.scenario.heat_step_k,
     );
+    let t_step = base.config.scenario.heat_step_k as f64 * base.plant.p.t_s;
     let inputs = ReportInputs {
         command: &command,
         configuration: &configuration,
         linearisation: &linearisation,
         heat_step_w: base.config.scenario.heat_step_w,
         fault_free: &fault_free,
-        estimates_window_s: FIG4_WINDOW_S,
+        // Fig 4's zoom: half a second either side of the heat step.
+        estimates_zoom_s: (t_step - 0.5, t_step + 0.5),
         faults: &faults,
         projection_faults: &[Fault::PumpClog, Fault::CoolantLeak],
         table4: &table4,

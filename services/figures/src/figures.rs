@@ -1,10 +1,11 @@
 //! The figures: the paper's Figs 3 to 7 and the magnitude sweeps.
 
 use crate::plot::{
-    decimate, padded, titled, ResidualPanel, FONT, LINEAR, NONLINEAR, OBSERVER, PLAIN,
+    decimate, padded, titled, Log10Axis, ResidualPanel, FONT, LINEAR, NONLINEAR, OBSERVER, PLAIN,
 };
 use crate::render::{write_figure, DrawResult, Figure};
 use crate::{FigureError, FigureFiles};
+use plotters::coord::types::RangedCoordf64;
 use plotters::coord::Shift;
 use plotters::prelude::*;
 use std::path::Path;
@@ -15,6 +16,16 @@ fn fault_label(fault: Option<(Fault, f64)>) -> String {
     match fault {
         None => "fault-free".into(),
         Some((f, m)) => format!("F{} {} {} = {m}", f.number(), f.name(), f.symbol()),
+    }
+}
+
+/// A fraction as a percentage, in scientific notation when tiny.
+pub(crate) fn percent(v: f64) -> String {
+    let p = 100.0 * v;
+    if p != 0.0 && p.abs() < 0.01 {
+        format!("{p:.1e} %")
+    } else {
+        format!("{p:.2} %")
     }
 }
 
@@ -62,9 +73,7 @@ impl Figure for Linearisation<'_> {
                 .copied()
                 .fold(f64::NEG_INFINITY, f64::max);
             let unit = CHANNEL_UNITS[i];
-            let nrmse = t.nrmse_range[i].map_or("- (state does not move)".to_string(), |v| {
-                format!("{:.3} %", 100.0 * v)
-            });
+            let nrmse = t.nrmse_range[i].map_or("- (state does not move)".to_string(), percent);
             let caption = format!(
                 "{} [{unit}]: RMSE {}, NRMSE {nrmse}",
                 CHANNELS[i],
@@ -83,7 +92,7 @@ impl Figure for Linearisation<'_> {
                 .x_desc("t [s]")
                 .y_desc(format!("{} [{unit}]", CHANNELS[i]))
                 .label_style((FONT, 15))
-                .y_label_formatter(&|v| format!("{v:.6}").trim_end_matches('0').to_string())
+                .y_label_formatter(&|v| tick(*v))
                 .light_line_style(RGBColor(235, 235, 235))
                 .draw()?;
             chart
@@ -139,8 +148,140 @@ pub fn write_linearisation(
 
 struct Estimates<'a> {
     trace: &'a ScenarioTrace,
-    /// Time window shown [s].
-    window_s: (f64, f64),
+    /// The zoomed time window of the right-hand column [s].
+    zoom_s: (f64, f64),
+}
+
+/// Samples skipped before an estimate's RMSE: the observers start at x0 and settle
+/// within a few tau_obs (0.05 s); 500 samples is 1 s at the reference t_s.
+pub(crate) const SETTLE_SAMPLES: usize = 500;
+
+/// The three temperatures: the paper's Fig 4 shows these.
+const TEMPERATURES: [usize; 3] = [0, 1, 2];
+
+impl Estimates<'_> {
+    fn panel<DB: DrawingBackend>(
+        &self,
+        area: &DrawingArea<DB, Shift>,
+        i: usize,
+        window: (f64, f64),
+        legend: bool,
+    ) -> DrawResult
+    where
+        DB::ErrorType: 'static,
+    {
+        let tr = self.trace;
+        let (t0, t1) = window;
+        let ks: Vec<usize> = (0..tr.time_s.len())
+            .filter(|&k| tr.time_s[k] >= t0 && tr.time_s[k] <= t1)
+            .collect();
+        if ks.is_empty() {
+            return Err(format!("no sample in the window {t0}-{t1} s").into());
+        }
+        let time: Vec<f64> = ks.iter().map(|&k| tr.time_s[k]).collect();
+        let sigma = tr.sigma_y[i];
+        let x: Vec<f64> = ks.iter().map(|&k| tr.x_true[k][i]).collect();
+        let y: Vec<f64> = ks.iter().map(|&k| tr.y[k][i]).collect();
+        let est: Vec<Vec<f64>> = (0..4)
+            .map(|j| ks.iter().map(|&k| tr.estimates[j][k][i]).collect())
+            .collect();
+        let all = || y.iter().chain(est.iter().flatten()).chain(&x).copied();
+        let xlo = x.iter().copied().fold(f64::INFINITY, f64::min);
+        let xhi = x.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+        let lo = all().fold(f64::INFINITY, f64::min).min(xlo - 3.0 * sigma);
+        let hi = all()
+            .fold(f64::NEG_INFINITY, f64::max)
+            .max(xhi + 3.0 * sigma);
+        let unit = CHANNEL_UNITS[i];
+        let caption = if t0 <= 0.0 {
+            let rmse: Vec<String> = (0..4)
+                .map(|j| {
+                    let e = tr
+                        .estimate_rmse(j, SETTLE_SAMPLES)
+                        .map_or(f64::NAN, |r| r[i]);
+                    format!("{e:.3}")
+                })
+                .collect();
+            format!(
+                "{} [{unit}], sigma_y = {sigma} {unit}; xhat RMSE (t >= {} s), observers 1-4: {} {unit}",
+                CHANNELS[i],
+                SETTLE_SAMPLES as f64 * tr.sample_period_s,
+                rmse.join(" / ")
+            )
+        } else {
+            format!("{} [{unit}], zoom {t0}-{t1} s", CHANNELS[i])
+        };
+        let mut chart = ChartBuilder::on(area)
+            .caption(caption, (FONT, 17))
+            .margin(8)
+            .margin_right(16)
+            .x_label_area_size(36)
+            .y_label_area_size(80)
+            .build_cartesian_2d(t0..t1, padded(lo, hi))?;
+        chart
+            .configure_mesh()
+            .x_desc("t [s]")
+            .y_desc(format!("{} [{unit}]", CHANNELS[i]))
+            .label_style((FONT, 15))
+            .y_label_formatter(&|v| tick(*v))
+            .light_line_style(RGBColor(235, 235, 235))
+            .draw()?;
+        let band_colour = RGBColor(31, 119, 180).mix(0.15);
+        if sigma > 0.0 {
+            let band = decimate(&time, &x, 600);
+            let mut poly: Vec<(f64, f64)> =
+                band.iter().map(|&(t, v)| (t, v + 3.0 * sigma)).collect();
+            poly.extend(band.iter().rev().map(|&(t, v)| (t, v - 3.0 * sigma)));
+            chart
+                .draw_series(std::iter::once(Polygon::new(poly, band_colour.filled())))?
+                .label("x +- 3 sigma_y")
+                .legend(move |(x, y)| {
+                    Rectangle::new([(x, y - 5), (x + 20, y + 5)], band_colour.filled())
+                });
+        }
+        let grey = RGBColor(150, 150, 150);
+        chart
+            .draw_series(LineSeries::new(
+                decimate(&time, &y, 700),
+                grey.stroke_width(1),
+            ))?
+            .label("measurement y")
+            .legend(move |(x, y)| PathElement::new([(x, y), (x + 20, y)], grey));
+        if ks.len() <= 1000 {
+            chart.draw_series(
+                time.iter()
+                    .zip(&y)
+                    .map(|(&t, &v)| Circle::new((t, v), 2, grey.filled())),
+            )?;
+        }
+        for j in 0..4 {
+            let c = OBSERVER[j];
+            chart
+                .draw_series(LineSeries::new(
+                    decimate(&time, &est[j], 700),
+                    c.mix(0.8).stroke_width(1),
+                ))?
+                .label(format!("xhat observer {}", j + 1))
+                .legend(move |(x, y)| PathElement::new([(x, y), (x + 20, y)], c.stroke_width(2)));
+        }
+        chart
+            .draw_series(LineSeries::new(
+                decimate(&time, &x, 700),
+                BLACK.stroke_width(2),
+            ))?
+            .label("true x")
+            .legend(|(x, y)| PathElement::new([(x, y), (x + 20, y)], BLACK.stroke_width(2)));
+        if legend {
+            chart
+                .configure_series_labels()
+                .position(SeriesLabelPosition::UpperLeft)
+                .label_font((FONT, 14))
+                .background_style(WHITE.mix(0.9))
+                .border_style(RGBColor(180, 180, 180))
+                .draw()?;
+        }
+        Ok(())
+    }
 }
 
 impl Figure for Estimates<'_> {
@@ -156,133 +297,41 @@ impl Figure for Estimates<'_> {
         let body = titled(
             root,
             &format!(
-                "Observer outputs vs noisy measurements, {}, heat step at {} s, seed {}",
+                "Observer outputs vs noisy measurements, temperatures, {}, heat step at {} s, seed {}",
                 fault_label(tr.fault),
                 tr.heat_step_k as f64 * tr.sample_period_s,
                 tr.seed
             ),
-            "shaded: true output +- 3 sigma_y; grey: measurement y; black: true output x; colours: xhat of observers 1-4",
+            "shaded: true output +- 3 sigma_y; grey: measurement y; black: true output x; colours: xhat of observers 1-4; right: zoom",
             24,
         )?;
         let panels = body.split_evenly((3, 2));
-        let (t0, t1) = self.window_s;
-        let ks: Vec<usize> = (0..tr.time_s.len())
-            .filter(|&k| tr.time_s[k] >= t0 && tr.time_s[k] <= t1)
-            .collect();
-        if ks.is_empty() {
-            return Err("empty time window".into());
-        }
-        let time: Vec<f64> = ks.iter().map(|&k| tr.time_s[k]).collect();
-        for (i, area) in panels.iter().enumerate() {
-            let sigma = tr.sigma_y[i];
-            let x: Vec<f64> = ks.iter().map(|&k| tr.x_true[k][i]).collect();
-            let y: Vec<f64> = ks.iter().map(|&k| tr.y[k][i]).collect();
-            let est: Vec<Vec<f64>> = (0..4)
-                .map(|j| ks.iter().map(|&k| tr.estimates[j][k][i]).collect())
-                .collect();
-            let lo = y
-                .iter()
-                .chain(est.iter().flatten())
-                .chain(&x)
-                .copied()
-                .fold(f64::INFINITY, f64::min)
-                .min(x.iter().copied().fold(f64::INFINITY, f64::min) - 3.0 * sigma);
-            let hi = y
-                .iter()
-                .chain(est.iter().flatten())
-                .chain(&x)
-                .copied()
-                .fold(f64::NEG_INFINITY, f64::max)
-                .max(x.iter().copied().fold(f64::NEG_INFINITY, f64::max) + 3.0 * sigma);
-            let unit = CHANNEL_UNITS[i];
-            let rmse: Vec<String> = (0..4)
-                .map(|j| {
-                    let e = tr.estimate_rmse(j, 500).map_or(f64::NAN, |r| r[i]);
-                    format!("{e:.3}")
-                })
-                .collect();
-            let caption = format!(
-                "{} [{unit}], sigma_y = {sigma}; xhat RMSE (t > 1 s) obs 1-4: {} {unit}",
-                CHANNELS[i],
-                rmse.join(" / ")
-            );
-            let mut chart = ChartBuilder::on(area)
-                .caption(caption, (FONT, 17))
-                .margin(8)
-                .margin_right(16)
-                .x_label_area_size(36)
-                .y_label_area_size(80)
-                .build_cartesian_2d(t0..t1, padded(lo, hi))?;
-            chart
-                .configure_mesh()
-                .x_desc("t [s]")
-                .y_desc(format!("{} [{unit}]", CHANNELS[i]))
-                .label_style((FONT, 15))
-                .light_line_style(RGBColor(235, 235, 235))
-                .draw()?;
-            if sigma > 0.0 {
-                let band = decimate(&time, &x, 600);
-                let mut poly: Vec<(f64, f64)> =
-                    band.iter().map(|&(t, v)| (t, v + 3.0 * sigma)).collect();
-                poly.extend(band.iter().rev().map(|&(t, v)| (t, v - 3.0 * sigma)));
-                chart
-                    .draw_series(std::iter::once(Polygon::new(
-                        poly,
-                        RGBColor(31, 119, 180).mix(0.18).filled(),
-                    )))?
-                    .label("x +- 3 sigma")
-                    .legend(|(x, y)| {
-                        Rectangle::new(
-                            [(x, y - 5), (x + 20, y + 5)],
-                            RGBColor(31, 119, 180).mix(0.18).filled(),
-                        )
-                    });
-            }
-            chart
-                .draw_series(LineSeries::new(
-                    decimate(&time, &y, 700),
-                    RGBColor(175, 175, 175).stroke_width(1),
-                ))?
-                .label("measurement y")
-                .legend(|(x, y)| PathElement::new([(x, y), (x + 20, y)], RGBColor(175, 175, 175)));
-            for j in 0..4 {
-                let c = OBSERVER[j];
-                chart
-                    .draw_series(LineSeries::new(
-                        decimate(&time, &est[j], 700),
-                        c.mix(0.7).stroke_width(1),
-                    ))?
-                    .label(format!("xhat observer {}", j + 1))
-                    .legend(move |(x, y)| {
-                        PathElement::new([(x, y), (x + 20, y)], c.stroke_width(2))
-                    });
-            }
-            chart
-                .draw_series(LineSeries::new(
-                    decimate(&time, &x, 700),
-                    BLACK.stroke_width(2),
-                ))?
-                .label("true x")
-                .legend(|(x, y)| PathElement::new([(x, y), (x + 20, y)], BLACK.stroke_width(2)));
-            if i == 0 {
-                chart
-                    .configure_series_labels()
-                    .position(SeriesLabelPosition::LowerRight)
-                    .label_font((FONT, 14))
-                    .background_style(WHITE.mix(0.85))
-                    .border_style(RGBColor(180, 180, 180))
-                    .draw()?;
-            }
+        let t_end = tr.time_s.last().copied().unwrap_or(1.0);
+        for (row, &i) in TEMPERATURES.iter().enumerate() {
+            self.panel(&panels[2 * row], i, (0.0, t_end), row == 0)?;
+            self.panel(&panels[2 * row + 1], i, self.zoom_s, false)?;
         }
         Ok(())
     }
 }
 
-/// Paper Fig 4: `fig4-observer-outputs`, all six channels around the heat step.
+/// A tick label without trailing zeros: 354, 353.8, 320.65.
+fn tick(v: f64) -> String {
+    let s = format!("{v:.4}");
+    let s = s.trim_end_matches('0').trim_end_matches('.');
+    if s == "-0" {
+        "0".into()
+    } else {
+        s.to_string()
+    }
+}
+
+/// Paper Fig 4: `fig4-observer-outputs`, the three temperatures over the run and in the
+/// zoomed window `zoom_s`.
 pub fn write_estimates(
     dir: &Path,
     trace: &ScenarioTrace,
-    window_s: (f64, f64),
+    zoom_s: (f64, f64),
 ) -> Result<FigureFiles, FigureError> {
     if trace
         .estimates
@@ -297,12 +346,13 @@ pub fn write_estimates(
         dir,
         "fig4-observer-outputs",
         &format!(
-            "Fig 4: observer outputs against the noisy measurements with a +-3 sigma band ({}, {:.1}-{:.1} s)",
+            "Fig 4: observer outputs against the noisy measurements with a +-3 sigma band, temperatures ({}, seed {}; right: {}-{} s)",
             fault_label(trace.fault),
-            window_s.0,
-            window_s.1
+            trace.seed,
+            zoom_s.0,
+            zoom_s.1
         ),
-        &Estimates { trace, window_s },
+        &Estimates { trace, zoom_s },
     )
 }
 
@@ -328,7 +378,7 @@ impl Figure for FaultFree<'_> {
                 "Residuals and thresholds of the four observers, fault-free with the heat step, seed {}",
                 tr.seed
             ),
-            "m_j = moving average of |r_j| (M samples); TH_j from the run's own baseline k < k_inj; log scale",
+            "solid: m_j = moving average of |r_j| over M samples; dashed: TH_j from the run's own baseline k < k_inj; dotted: heat step; red dot: detection; log scale",
             24,
         )?;
         let t_step = tr.heat_step_k as f64 * tr.sample_period_s;
@@ -339,13 +389,9 @@ impl Figure for FaultFree<'_> {
                 m: &tr.m[j],
                 threshold: tr.result.observers[j].threshold,
                 colour: OBSERVER[j],
-                m_label: format!("m_{}", j + 1),
                 k_detect: tr.result.observers[j].k_detect,
                 k_inj: tr.k_inj,
                 event_s: Some(t_step),
-                event_label: "heat step",
-                y_bounds: None,
-                legend: j == 0,
                 font_px: 16,
             }
             .draw(area)?;
@@ -388,7 +434,7 @@ impl Figure for Projection<'_> {
         let body = titled(
             root,
             "Decoupled observer (W-projected residual) vs plain observer (innovation 1-norm)",
-            "same window, MAD threshold rule and persistence for both; the plain observer has no H, T or W (MODEL.md 5)",
+            "solid: m (same window, MAD threshold rule and persistence for both); dashed: threshold; dotted: fault onset; red dot: detection; the plain observer has no H, T or W",
             24,
         )?;
         let rows = body.split_evenly((self.traces.len(), 2));
@@ -405,13 +451,9 @@ impl Figure for Projection<'_> {
                 m: &tr.m[j],
                 threshold: tr.result.observers[j].threshold,
                 colour: OBSERVER[j],
-                m_label: format!("m_{}", j + 1),
                 k_detect: tr.result.observers[j].k_detect,
                 k_inj: tr.k_inj,
                 event_s: Some(t_inj),
-                event_label: "fault",
-                y_bounds: None,
-                legend: true,
                 font_px: 16,
             }
             .draw(&rows[2 * row])?;
@@ -421,13 +463,9 @@ impl Figure for Projection<'_> {
                 m: &tr.plain_m,
                 threshold: plain.threshold,
                 colour: PLAIN,
-                m_label: "m plain".into(),
                 k_detect: plain.k_detect,
                 k_inj: tr.k_inj,
                 event_s: Some(t_inj),
-                event_label: "fault",
-                y_bounds: None,
-                legend: true,
                 font_px: 16,
             }
             .draw(&rows[2 * row + 1])?;
@@ -480,7 +518,7 @@ impl Figure for Grid<'_> {
         let body = titled(
             root,
             "Each fault against each observer: m_j (solid), TH_j (dashed), detection marker and delay",
-            "rows: fault injected at k_inj (Table 2 magnitude, with the heat step); columns: observer 1-4; log scale",
+            "rows: fault injected at k_inj (Table 2 magnitude, with the heat step); columns: observer 1-4; dotted: fault onset; red dot: detection; log scale",
             26,
         )?;
         let n = self.traces.len();
@@ -500,13 +538,9 @@ impl Figure for Grid<'_> {
                     m: &tr.m[j],
                     threshold: tr.result.observers[j].threshold,
                     colour: OBSERVER[j],
-                    m_label: format!("m_{}", j + 1),
                     k_detect: tr.result.observers[j].k_detect,
                     k_inj: tr.k_inj,
                     event_s: Some(t_inj),
-                    event_label: "fault",
-                    y_bounds: None,
-                    legend: row == 0 && j == 0,
                     font_px: 14,
                 }
                 .draw(&panels[row * 4 + j])?;
@@ -543,11 +577,37 @@ pub struct Sweep {
     pub results: Vec<CampaignResult>,
 }
 
-const FORM_COLOUR: [RGBColor; 3] = [
-    RGBColor(31, 119, 180),
-    RGBColor(255, 127, 14),
-    RGBColor(148, 103, 189),
+/// Line style per observer form of a sweep: colour and dash (0: solid).
+const FORM_STYLE: [(RGBColor, u32); 3] = [
+    (RGBColor(31, 119, 180), 0),
+    (RGBColor(255, 127, 14), 10),
+    (RGBColor(148, 103, 189), 4),
 ];
+
+fn form_line<DB: DrawingBackend>(
+    chart: &mut ChartContext<DB, Cartesian2d<Log10Axis, RangedCoordf64>>,
+    points: Vec<(f64, f64)>,
+    form: usize,
+    width: u32,
+    label: Option<String>,
+) -> DrawResult
+where
+    DB::ErrorType: 'static,
+{
+    let (colour, dash) = FORM_STYLE[form % FORM_STYLE.len()];
+    let style = colour.stroke_width(width);
+    let series = if dash == 0 {
+        chart.draw_series(LineSeries::new(points, style))?
+    } else {
+        chart.draw_series(DashedLineSeries::new(points, dash, dash * 3 / 5, style))?
+    };
+    if let Some(l) = label {
+        series.label(l).legend(move |(x, y)| {
+            PathElement::new([(x, y), (x + 24, y)], colour.stroke_width(width))
+        });
+    }
+    Ok(())
+}
 
 struct Sweeps<'a> {
     sweeps: &'a [Sweep],
@@ -570,22 +630,26 @@ impl Figure for Sweeps<'_> {
         let body = titled(
             root,
             &format!("Detection rate and delay against fault magnitude, R = {runs} runs per point"),
-            "matching observer: solid (rate) / points with +-1 std (delay); runs with a cross-detection: dashed; dotted line: Table 2 magnitude",
+            "top: runs detected by the matching observer (dots) and runs with a cross-detection (x, thin); bottom: delay mean +- std of the detecting runs; grey dotted: Table 2 magnitude",
             22,
         )?;
         let n = self.sweeps.len();
         let panels = body.split_evenly((2, n));
+        let grey = RGBColor(150, 150, 150);
         for (c, sw) in self.sweeps.iter().enumerate() {
             let mags: Vec<f64> = sw
                 .results
                 .iter()
                 .flat_map(|r| r.cases.iter().map(|c| c.magnitude))
+                .filter(|m| *m > 0.0)
                 .collect();
-            let mlo = mags.iter().copied().fold(f64::INFINITY, f64::min);
-            let mhi = mags.iter().copied().fold(f64::NEG_INFINITY, f64::max);
-            // Magnitudes span decades (the limits of F1-F3 are below 1 %): log axis.
             let ref_m = sw.fault.reference_magnitude();
-            let xr = (mlo.min(ref_m) / 1.4..mhi.max(ref_m) * 1.4).log_scale();
+            // Magnitudes span decades (the limits of F1-F3 are below 1 %): log axis.
+            let (mlo, mhi) = mags
+                .iter()
+                .fold((ref_m, ref_m), |(lo, hi), &m| (lo.min(m), hi.max(m)));
+            let (xlo, xhi) = (mlo.log10() - 0.12, mhi.log10() + 0.12);
+            let lx = |m: f64| m.log10();
             let title = format!(
                 "F{} {} ({})",
                 sw.fault.number(),
@@ -594,68 +658,69 @@ impl Figure for Sweeps<'_> {
             );
             let own = sw.fault as usize;
 
-            // Detection rate.
             let mut rate = ChartBuilder::on(&panels[c])
                 .caption(format!("{title}: detected [%]"), (FONT, 17))
                 .margin(8)
                 .margin_right(16)
                 .x_label_area_size(36)
                 .y_label_area_size(52)
-                .build_cartesian_2d(xr.clone(), -5.0..105.0)?;
+                .build_cartesian_2d(Log10Axis::new(xlo, xhi), -5.0..105.0)?;
             rate.configure_mesh()
                 .x_desc(format!("{} (log scale)", sw.fault.symbol()))
-                .x_label_formatter(&|v| format!("{v}"))
-                .y_desc("runs detected [%]")
+                .y_desc("runs [%]")
+                .y_label_formatter(&|v| format!("{v:.0}"))
                 .label_style((FONT, 14))
-                .light_line_style(RGBColor(235, 235, 235))
+                .light_line_style(RGBColor(240, 240, 240))
                 .draw()?;
             rate.draw_series(DashedLineSeries::new(
-                [(ref_m, -5.0), (ref_m, 105.0)],
+                [(lx(ref_m), -5.0), (lx(ref_m), 105.0)],
                 2,
                 4,
-                RGBColor(150, 150, 150).stroke_width(1),
+                grey.stroke_width(1),
             ))?;
             for (f, r) in sw.results.iter().enumerate() {
-                let col = FORM_COLOUR[f % FORM_COLOUR.len()];
+                let (col, _) = FORM_STYLE[f % FORM_STYLE.len()];
                 let pts: Vec<(f64, f64)> = r
                     .cases
                     .iter()
-                    .map(|cs| (cs.magnitude, cs.per_observer[own].detected_pct))
+                    .map(|cs| (lx(cs.magnitude), cs.per_observer[own].detected_pct))
                     .collect();
-                rate.draw_series(LineSeries::new(pts.clone(), col.stroke_width(2)))?
-                    .label(r.observer_form)
-                    .legend(move |(x, y)| {
-                        PathElement::new([(x, y), (x + 20, y)], col.stroke_width(2))
-                    });
+                form_line(
+                    &mut rate,
+                    pts.clone(),
+                    f,
+                    3,
+                    Some(format!("{}: detected", r.observer_form)),
+                )?;
                 rate.draw_series(pts.iter().map(|&p| Circle::new(p, 4, col.filled())))?;
                 let cross: Vec<(f64, f64)> = r
                     .cases
                     .iter()
                     .map(|cs| {
                         (
-                            cs.magnitude,
+                            lx(cs.magnitude),
                             100.0 * cs.runs_with_cross_detection as f64 / r.runs.max(1) as f64,
                         )
                     })
                     .collect();
-                rate.draw_series(DashedLineSeries::new(
+                form_line(
+                    &mut rate,
                     cross.clone(),
-                    6,
-                    4,
-                    col.stroke_width(1),
-                ))?;
-                rate.draw_series(cross.iter().map(|&p| Cross::new(p, 4, col.stroke_width(1))))?;
+                    f,
+                    1,
+                    Some(format!("{}: cross-detection", r.observer_form)),
+                )?;
+                rate.draw_series(cross.iter().map(|&p| Cross::new(p, 5, col.stroke_width(2))))?;
             }
             if c == 0 {
                 rate.configure_series_labels()
-                    .position(SeriesLabelPosition::LowerRight)
-                    .label_font((FONT, 14))
-                    .background_style(WHITE.mix(0.85))
+                    .position(SeriesLabelPosition::MiddleRight)
+                    .label_font((FONT, 13))
+                    .background_style(WHITE.mix(0.9))
                     .border_style(RGBColor(180, 180, 180))
                     .draw()?;
             }
 
-            // Delay of the detecting runs.
             let delays: Vec<(usize, f64, f64, f64)> = sw
                 .results
                 .iter()
@@ -665,7 +730,7 @@ impl Figure for Sweeps<'_> {
                         let s = &cs.per_observer[own];
                         Some((
                             f,
-                            cs.magnitude,
+                            lx(cs.magnitude),
                             s.delay_mean_s?,
                             s.delay_std_s.unwrap_or(0.0),
                         ))
@@ -676,47 +741,51 @@ impl Figure for Sweeps<'_> {
                 .iter()
                 .map(|d| d.2 + d.3)
                 .fold(0.0f64, f64::max)
-                .max(0.05);
+                .max(0.05)
+                * 1.1;
             let mut delay = ChartBuilder::on(&panels[n + c])
                 .caption(format!("{title}: delay [s]"), (FONT, 17))
                 .margin(8)
                 .margin_right(16)
                 .x_label_area_size(36)
                 .y_label_area_size(52)
-                .build_cartesian_2d(xr.clone(), 0.0..dhi * 1.1)?;
+                .build_cartesian_2d(Log10Axis::new(xlo, xhi), 0.0..dhi)?;
             delay
                 .configure_mesh()
                 .x_desc(format!("{} (log scale)", sw.fault.symbol()))
-                .x_label_formatter(&|v| format!("{v}"))
                 .y_desc("delay of detecting runs [s]")
                 .label_style((FONT, 14))
-                .light_line_style(RGBColor(235, 235, 235))
+                .light_line_style(RGBColor(240, 240, 240))
                 .draw()?;
             delay.draw_series(DashedLineSeries::new(
-                [(ref_m, 0.0), (ref_m, dhi * 1.1)],
+                [(lx(ref_m), 0.0), (lx(ref_m), dhi)],
                 2,
                 4,
-                RGBColor(150, 150, 150).stroke_width(1),
+                grey.stroke_width(1),
             ))?;
             for f in 0..sw.results.len() {
-                let col = FORM_COLOUR[f % FORM_COLOUR.len()];
-                let pts: Vec<&(usize, f64, f64, f64)> =
-                    delays.iter().filter(|d| d.0 == f).collect();
-                delay.draw_series(LineSeries::new(
-                    pts.iter().map(|d| (d.1, d.2)),
-                    col.stroke_width(1),
-                ))?;
-                delay.draw_series(pts.iter().map(|d| {
-                    ErrorBar::new_vertical(
-                        d.1,
-                        (d.2 - d.3).max(0.0),
-                        d.2,
-                        d.2 + d.3,
-                        col.stroke_width(2),
-                        8,
-                    )
+                let (col, _) = FORM_STYLE[f % FORM_STYLE.len()];
+                // Offset the forms a little so that equal values stay visible.
+                let dx = 0.012 * f as f64;
+                let pts: Vec<(f64, f64, f64)> = delays
+                    .iter()
+                    .filter(|d| d.0 == f)
+                    .map(|d| (d.1 + dx, d.2, d.3))
+                    .collect();
+                form_line(
+                    &mut delay,
+                    pts.iter().map(|d| (d.0, d.1)).collect(),
+                    f,
+                    1,
+                    None,
+                )?;
+                delay.draw_series(pts.iter().map(|&(x, m, sd)| {
+                    ErrorBar::new_vertical(x, (m - sd).max(0.0), m, m + sd, col.stroke_width(2), 8)
                 }))?;
-                delay.draw_series(pts.iter().map(|d| Circle::new((d.1, d.2), 4, col.filled())))?;
+                delay.draw_series(
+                    pts.iter()
+                        .map(|&(x, m, _)| Circle::new((x, m), 4, col.filled())),
+                )?;
             }
         }
         Ok(())

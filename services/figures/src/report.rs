@@ -27,8 +27,8 @@ pub struct ReportInputs<'a> {
     pub heat_step_w: [f64; 2],
     /// Figs 4 and 5: fault-free with the heat step, recorded with the estimates.
     pub fault_free: &'a ScenarioTrace,
-    /// Fig 4's time window [s].
-    pub estimates_window_s: (f64, f64),
+    /// Fig 4's zoomed time window [s] (the left column shows the whole run).
+    pub estimates_zoom_s: (f64, f64),
     /// Fig 7 (and Fig 6 for the faults in `projection_faults`): one trace per fault,
     /// recorded with the plain observer.
     pub faults: &'a [ScenarioTrace],
@@ -82,7 +82,7 @@ pub fn write_report(
     done(write_estimates(
         dir,
         inputs.fault_free,
-        inputs.estimates_window_s,
+        inputs.estimates_zoom_s,
     )?);
     done(write_fault_free_residuals(dir, inputs.fault_free)?);
     let projection: Vec<&ScenarioTrace> = inputs
@@ -255,7 +255,7 @@ fn markdown(
     for i in 0..6 {
         let _ = write!(out, "| {} | {} |", CHANNELS[i], CHANNEL_UNITS[i]);
         for t in inputs.linearisation {
-            let nr = t.nrmse_range[i].map_or("-".into(), |v| format!("{:.3} %", 100.0 * v));
+            let nr = t.nrmse_range[i].map_or("-".into(), crate::figures::percent);
             let _ = write!(out, " {:.3e} | {nr} |", t.rmse[i]);
         }
         let _ = writeln!(out);
@@ -276,7 +276,11 @@ fn markdown(
             "With C = I and F = lambda I the innovation of observer j lies along W_j (MODEL.md 5), so each estimate follows the measurement in the five directions its residual does not watch: the estimates are about as noisy as the measurements, and well inside the +-3 sigma band.\n"
         );
         figure_block(&mut out, f, src);
-        let _ = writeln!(out, "RMSE of xhat_j against the true state, t > 1 s:\n");
+        let _ = writeln!(
+            out,
+            "RMSE of xhat_j against the true state, t >= {} s:\n",
+            crate::figures::SETTLE_SAMPLES as f64 * ff.sample_period_s
+        );
         let _ = write!(out, "| observer |");
         for i in 0..6 {
             let _ = write!(out, " {} [{}] |", CHANNELS[i], CHANNEL_UNITS[i]);
@@ -284,7 +288,7 @@ fn markdown(
         let _ = writeln!(out, "\n|---|{}", "---:|".repeat(6));
         for j in 0..4 {
             let _ = write!(out, "| {} |", j + 1);
-            match ff.estimate_rmse(j, 500) {
+            match ff.estimate_rmse(j, crate::figures::SETTLE_SAMPLES) {
                 Some(r) => {
                     for v in r {
                         let _ = write!(out, " {v:.4} |");

@@ -159,6 +159,37 @@ fn figure_block(out: &mut String, f: &FigureFiles, src: &dyn Fn(&FigureFiles) ->
     );
 }
 
+/// A number in 3 significant digits, scientific when small or large.
+fn number(x: f64) -> String {
+    if x == 0.0 {
+        "0".into()
+    } else if (0.01..1e4).contains(&x.abs()) {
+        format!("{x:.3}")
+    } else {
+        format!("{x:.2e}")
+    }
+}
+
+/// Largest |m_j(fault run) - m_j(fault-free run)| / TH_j over the observers blind to
+/// the fault, from k_inj on (same seed, so the same noise): 0 up to rounding when the
+/// decoupling is exact.
+fn off_diagonal_departure(fault_free: &ScenarioTrace, faults: &[ScenarioTrace]) -> Option<f64> {
+    let mut worst: Option<f64> = None;
+    for t in faults.iter().filter(|t| t.seed == fault_free.seed) {
+        let Some((f, _)) = t.fault else { continue };
+        for j in (0..4).filter(|&j| j != f as usize) {
+            let th = fault_free.result.observers[j].threshold;
+            let d = t.m[j][t.k_inj..]
+                .iter()
+                .zip(&fault_free.m[j][fault_free.k_inj..])
+                .map(|(a, b)| (a - b).abs() / th)
+                .fold(0.0, f64::max);
+            worst = Some(worst.map_or(d, |w| w.max(d)));
+        }
+    }
+    worst
+}
+
 fn delay_text(d: Option<f64>) -> String {
     d.map_or("-".into(), |d| format!("{d:.3} s"))
 }
@@ -197,12 +228,12 @@ fn markdown(
     // Checks read off these runs.
     let ff = inputs.fault_free;
     let ff_cross = ff.crossing_observers();
-    let grid: Vec<(usize, Vec<usize>)> = inputs
+    let grid: Vec<(usize, u64, Vec<usize>)> = inputs
         .faults
         .iter()
-        .filter_map(|t| Some((t.fault?.0 as usize, t.crossing_observers())))
+        .filter_map(|t| Some((t.fault?.0 as usize, t.seed, t.crossing_observers())))
         .collect();
-    let diagonal_only = grid.iter().all(|(f, c)| c == &vec![*f]);
+    let diagonal_only = grid.iter().all(|(f, _, c)| c == &vec![*f]);
     let _ = writeln!(out, "## What these runs show\n");
     let _ = writeln!(
         out,
@@ -210,12 +241,11 @@ fn markdown(
         ff.seed,
         observers_text(&ff_cross)
     );
-    for (f, c) in &grid {
+    for (f, seed, c) in &grid {
         let _ = writeln!(
             out,
-            "- F{} (seed {}): observers crossing their threshold: **{}**.",
+            "- F{} at its Table 2 magnitude (seed {seed}): observers crossing their threshold: **{}**.",
             f + 1,
-            inputs.faults[0].seed,
             observers_text(c)
         );
     }
@@ -224,6 +254,12 @@ fn markdown(
         "- In the fault x observer grid only the diagonal crosses: **{}**.",
         if diagonal_only { "yes" } else { "no" }
     );
+    if let Some(d) = off_diagonal_departure(ff, inputs.faults) {
+        let _ = writeln!(
+            out,
+            "- The observers blind to a fault see what they saw fault-free: with the same seed (the same noise), their m_j after k_inj differs from the fault-free run's by at most {d:.1e} of TH_j (the noise passes through g at a shifted state)."
+        );
+    }
     if let Some(fa) = inputs.table4.first().and_then(|r| r.false_alarms()) {
         let _ = writeln!(
             out,
@@ -242,27 +278,22 @@ fn markdown(
     for &i in fig3 {
         figure_block(&mut out, &figures[i], src);
     }
-    let _ = write!(out, "| state | unit |");
-    for t in inputs.linearisation {
-        let _ = write!(out, " {}: RMSE | NRMSE (range) |", t.excitation.slug());
-    }
-    let _ = writeln!(out);
-    let _ = write!(out, "|---|---|");
-    for _ in inputs.linearisation {
-        out.push_str("---:|---:|");
-    }
-    let _ = writeln!(out);
+    let _ = write!(out, "| excitation |");
     for i in 0..6 {
-        let _ = write!(out, "| {} | {} |", CHANNELS[i], CHANNEL_UNITS[i]);
-        for t in inputs.linearisation {
+        let _ = write!(out, " {} [{}] |", CHANNELS[i], CHANNEL_UNITS[i]);
+    }
+    let _ = writeln!(out, "\n|---|{}", "---:|".repeat(6));
+    for t in inputs.linearisation {
+        let _ = write!(out, "| {} |", t.excitation.label(inputs.heat_step_w));
+        for i in 0..6 {
             let nr = t.nrmse_range[i].map_or("-".into(), crate::figures::percent);
-            let _ = write!(out, " {:.3e} | {nr} |", t.rmse[i]);
+            let _ = write!(out, " {} ({nr}) |", number(t.rmse[i]));
         }
         let _ = writeln!(out);
     }
     let _ = writeln!(
         out,
-        "\nNRMSE (range) is paper Eq 28, RMSE / (max - min) of the nonlinear trajectory; \"-\" where the state does not move.\n"
+        "\nEach cell: RMSE over the N samples (paper Eq 27) and, in brackets, NRMSE = RMSE / (max - min) of the nonlinear trajectory (Eq 28); \"-\" where the state does not move.\n"
     );
 
     // Fig 4.
@@ -328,7 +359,8 @@ fn markdown(
                 j + 1,
                 o.threshold,
                 ratio_text(o.max_over_threshold),
-                delay_text(ff.delay_s(j))
+                ff.delay_s(j)
+                    .map_or("no".into(), |d| format!("yes, delay {d:.3} s"))
             );
         }
         let _ = writeln!(out);

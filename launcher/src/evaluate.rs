@@ -11,7 +11,7 @@ fn parse_sweep_fault(s: &str) -> Result<Fault, String> {
 use anyhow::Result;
 use std::path::PathBuf;
 use tms_evaluation::{
-    markdown_table, run_campaign_with, sweep_table, CampaignResult, Case, ThresholdPolicy,
+    markdown_table, run_campaign_observed, sweep_table, CampaignResult, Case, ThresholdPolicy,
 };
 use tms_observer::ObserverForm;
 use tms_plant::Fault;
@@ -66,6 +66,9 @@ pub struct Args {
     /// Threads for the runs (default: all cores); the result does not depend on it.
     #[arg(long)]
     pub threads: Option<usize>,
+    /// No progress bar (it is drawn on stderr only when stderr is a terminal).
+    #[arg(long, short)]
+    pub quiet: bool,
     /// TOML configuration.
     #[arg(long)]
     pub config: Option<PathBuf>,
@@ -105,6 +108,9 @@ pub fn run(args: Args) -> Result<()> {
         args.kappa.is_empty() || calibrated,
         "--kappa needs calibrated thresholds (--calibration or --calibrate-seconds)"
     );
+    let campaigns = forms.len() * args.kappa.len().max(1);
+    let pb = crate::progress::bar((campaigns * cases.len() * args.runs) as u64, args.quiet);
+    let on_run = || pb.inc(1);
     let mut results: Vec<CampaignResult> = Vec::new();
     for form in forms {
         let mut cfg = base.config.clone();
@@ -123,8 +129,11 @@ pub fn run(args: Args) -> Result<()> {
             (None, None) => None,
         };
         let campaign = |policy| {
+            pb.set_message(form.name());
             pool.install(|| {
-                run_campaign_with(&setup, &cases, args.runs, args.seed, args.plain, policy)
+                run_campaign_observed(
+                    &setup, &cases, args.runs, args.seed, args.plain, policy, &on_run,
+                )
             })
         };
         let Some(cal) = cal else {
@@ -140,23 +149,26 @@ pub fn run(args: Args) -> Result<()> {
             anyhow::ensure!(k.is_finite() && k > 0.0, "--kappa {k} must be > 0");
             let c = cal.with_kappa(k);
             if !args.json {
-                eprintln!(
-                    "{} thresholds, kappa {k}: {} ({} samples, {} independent windows): [{}]",
-                    form.name(),
-                    c.source,
-                    c.samples_used,
-                    c.independent_windows,
-                    c.thresholds().map(|t| format!("{t:.4e}")).join(", ")
-                );
-                for w in c.warnings() {
-                    eprintln!("warning: {w}");
-                }
+                pb.suspend(|| {
+                    eprintln!(
+                        "{} thresholds, kappa {k}: {} ({} samples, {} independent windows): [{}]",
+                        form.name(),
+                        c.source,
+                        c.samples_used,
+                        c.independent_windows,
+                        c.thresholds().map(|t| format!("{t:.4e}")).join(", ")
+                    );
+                    for w in c.warnings() {
+                        eprintln!("warning: {w}");
+                    }
+                });
             }
             let mut r = campaign(ThresholdPolicy::Fixed(c.thresholds()));
             r.thresholds = Some(format!("calibrated, kappa {k}"));
             results.push(r);
         }
     }
+    pb.finish_and_clear();
     if args.json {
         let text = if results.len() == 1 {
             serde_json::to_string_pretty(&results[0])?

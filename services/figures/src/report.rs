@@ -304,7 +304,7 @@ fn markdown(
         );
         let _ = writeln!(
             out,
-            "With C = I and F = lambda I the innovation of observer j lies along W_j (MODEL.md 5), so each estimate follows the measurement in the five directions its residual does not watch: the estimates are about as noisy as the measurements, and well inside the +-3 sigma band.\n"
+            "With C = I and F = lambda I the innovation of observer j lies along W_j (MODEL.md 5), so each estimate follows the measurement in the five directions its residual does not watch: the estimates are about as noisy as the measurements (RMSE about sigma_y) and, like them, almost all inside the +-3 sigma band; only the direction W_j is smoothed (observer 4 on T_h_out, observer 3 on w_fan).\n"
         );
         figure_block(&mut out, f, src);
         let _ = writeln!(

@@ -57,6 +57,10 @@ pub struct ResidualMsg {
     pub m: f64,
     /// Raw innovation norm ||y - C xhat||.
     pub innovation_norm: f64,
+    /// The latest estimate of this observer's fault size (NaN until a window is in) and
+    /// its band's half-width (`tms_observer::MagnitudeEstimator`).
+    pub magnitude: f64,
+    pub magnitude_band: f64,
 }
 
 /// Kinds of [`AlarmMsg`].
@@ -65,6 +69,8 @@ pub mod alarm_kind {
     pub const CLEAR: u32 = 2;
     /// The stream ended and the aggregator drained it: no more events will come.
     pub const END_OF_STREAM: u32 = 3;
+    /// A fault's size, a window after its raise.
+    pub const ESTIMATE: u32 = 4;
 }
 
 /// An alarm event as published by the aggregator.

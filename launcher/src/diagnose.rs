@@ -5,7 +5,7 @@ use anyhow::{bail, Context, Result};
 use std::io::Write;
 use std::path::PathBuf;
 use tms_detection::{AlarmRecord, Detector, ThresholdSource};
-use tms_observer::ObserverBank;
+use tms_observer::{MagnitudeEstimator, ObserverBank};
 
 #[derive(clap::Args, Debug)]
 pub struct Args {
@@ -42,6 +42,11 @@ pub fn run(args: Args) -> Result<()> {
         },
     };
     let mut det = Detector::new(&setup.config.detection, source).context("thresholds")?;
+    // The fault-size estimators of the four observers, as the live workers run them.
+    let window = setup.config.detection.window_samples;
+    let mut sizers: Vec<MagnitudeEstimator> = (0..4)
+        .map(|j| MagnitudeEstimator::for_observer(&setup.plant, &setup.design, j, window))
+        .collect();
     let stdout = std::io::stdout();
     let mut out = stdout.lock();
     let mut n = 0usize;
@@ -63,11 +68,23 @@ pub fn run(args: Args) -> Result<()> {
             // (the live pipeline does the same).
             gaps += 1;
             bank.reset();
+            sizers.iter_mut().for_each(MagnitudeEstimator::reset);
         }
         let r = bank.step(&m.y, &m.u);
-        if let Some(e) = det.step_seq(seq, &r.r).event {
+        let sizes: Vec<_> = sizers
+            .iter_mut()
+            .map(|e| e.push_seq(seq, &m.y, &m.u))
+            .collect();
+        let step = det.step_seq(seq, &r.r);
+        let due = det.due_estimates(step.k);
+        let estimate = (!due.is_empty()).then(|| {
+            let mag = std::array::from_fn(|j| sizes[j].map_or(f64::NAN, |e| e.magnitude));
+            let band = std::array::from_fn(|j| sizes[j].map_or(f64::NAN, |e| e.band));
+            det.estimate_event(&step, due, mag, band)
+        });
+        for e in step.event.iter().chain(estimate.iter()) {
             events += 1;
-            let rec = AlarmRecord::new(&e, m.t_s);
+            let rec = AlarmRecord::new(e, m.t_s);
             if args.json {
                 writeln!(out, "{}", serde_json::to_string(&rec)?)?;
             } else {

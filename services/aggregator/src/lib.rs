@@ -85,10 +85,10 @@ fn source_running(bus: &Bus, deadline_ns: u64) -> Result<bool> {
 
 /// The alarm event as a user reads it, from its bus message.
 pub fn alarm_record(m: &AlarmMsg) -> AlarmRecord {
-    let kind = if m.kind == alarm_kind::CLEAR {
-        EventKind::Clear
-    } else {
-        EventKind::Raise
+    let kind = match m.kind {
+        alarm_kind::CLEAR => EventKind::Clear,
+        alarm_kind::ESTIMATE => EventKind::Estimate,
+        _ => EventKind::Raise,
     };
     let observers = ObserverSet::from_bits(m.observers as u8);
     AlarmRecord::new(
@@ -101,6 +101,8 @@ pub fn alarm_record(m: &AlarmMsg) -> AlarmRecord {
             threshold: m.threshold,
             live: ObserverSet::from_bits(m.live as u8),
             changed: ObserverSet::from_bits(m.changed as u8),
+            magnitude: m.magnitude,
+            magnitude_band: m.magnitude_band,
         },
         m.t_s,
     )
@@ -231,14 +233,15 @@ fn alarm_msg(e: &AlarmEvent, t_s: f64, event_seq: u64) -> AlarmMsg {
         kind: match e.kind {
             EventKind::Raise => alarm_kind::RAISE,
             EventKind::Clear => alarm_kind::CLEAR,
+            EventKind::Estimate => alarm_kind::ESTIMATE,
         },
         fault: e.fault.map_or(0, |f| f.number() as u32),
         observers: e.observers.bits() as u32,
         live: e.live.bits() as u32,
         changed: e.changed.bits() as u32,
         _reserved: 0,
-        magnitude: [f64::NAN; 4],
-        magnitude_band: [f64::NAN; 4],
+        magnitude: e.magnitude,
+        magnitude_band: e.magnitude_band,
         m: e.m,
         threshold: e.threshold,
     }
@@ -640,7 +643,17 @@ pub fn run(args: Args) -> Result<()> {
                 processed += 1;
                 let now = monotonic_ns();
                 let _ = hist.record(now.saturating_sub(t_pub_ns).max(1000) / 1000);
-                if let Some(e) = step.event {
+                let due = detector.due_estimates(step.k);
+                let estimate = (!due.is_empty()).then(|| {
+                    let mut mag = [f64::NAN; 4];
+                    let mut band = [f64::NAN; 4];
+                    for &(j, h) in heads.iter().filter(|(_, h)| h.seq == lowest) {
+                        mag[j] = h.magnitude;
+                        band[j] = h.magnitude_band;
+                    }
+                    detector.estimate_event(&step, due, mag, band)
+                });
+                for e in step.event.into_iter().chain(estimate) {
                     let rec = AlarmRecord::new(&e, t_s);
                     let line = serde_json::to_string(&rec)?;
                     writeln!(log, "{line}").context("writing the alarm log")?;

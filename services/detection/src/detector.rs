@@ -59,6 +59,8 @@ pub enum EventKind {
     Raise,
     /// The last detecting observer cleared.
     Clear,
+    /// A window after an observer raised: the size of its fault (`magnitude`).
+    Estimate,
 }
 
 impl EventKind {
@@ -66,6 +68,7 @@ impl EventKind {
         match self {
             EventKind::Raise => "raise",
             EventKind::Clear => "clear",
+            EventKind::Estimate => "estimate",
         }
     }
 }
@@ -85,6 +88,10 @@ pub struct AlarmEvent {
     pub threshold: [f64; 4],
     /// The observers whose state changed at k: raised (in `observers`) or cleared.
     pub changed: ObserverSet,
+    /// Estimated size of each detected fault (NaN: none); see `EventKind::Estimate`.
+    pub magnitude: [f64; 4],
+    /// Half-width of each estimate's band (about 3 standard deviations).
+    pub magnitude_band: [f64; 4],
     /// The observers that voted at k (live and past their warm-up). Fewer than four:
     /// isolation is degraded — a fault is still named only by its own observer, but a
     /// fault whose observer is missing cannot be seen.
@@ -137,6 +144,8 @@ pub struct Detector {
     observer_refill_at: [Option<u64>; 4],
     /// First sample of the baseline (0, or where a resumed detector started).
     baseline_from: u64,
+    /// Where each observer last raised (for the estimate a window later).
+    raised_at: [Option<u64>; 4],
 }
 
 impl Detector {
@@ -181,6 +190,7 @@ impl Detector {
             observer_rearm_at: [0; 4],
             observer_refill_at: [None; 4],
             baseline_from: 0,
+            raised_at: [None; 4],
         })
     }
 
@@ -233,6 +243,44 @@ impl Detector {
             let m = self.cfg.window_samples as u64;
             self.observer_refill_at[j] = Some(seq + m);
             self.observer_rearm_at[j] = seq + 2 * m;
+        }
+    }
+
+    /// The detecting observers that raised exactly one window before sample `k`: their
+    /// fault's size can now be estimated from a window of faulty samples only.
+    pub fn due_estimates(&self, k: u64) -> ObserverSet {
+        let m = self.cfg.window_samples as u64;
+        (0..4)
+            .filter(|&j| self.active.contains(j) && self.raised_at[j].is_some_and(|r| r + m == k))
+            .fold(ObserverSet::EMPTY, ObserverSet::with)
+    }
+
+    /// The estimate event at `step` for the observers `due` (from
+    /// [`Detector::due_estimates`]), with their faults' sizes and bands.
+    pub fn estimate_event(
+        &self,
+        step: &DetectorStep,
+        due: ObserverSet,
+        magnitude: [f64; 4],
+        band: [f64; 4],
+    ) -> AlarmEvent {
+        let keep = |v: [f64; 4]| std::array::from_fn(|j| if due.contains(j) { v[j] } else { f64::NAN });
+        AlarmEvent {
+            kind: EventKind::Estimate,
+            k: step.k,
+            observers: self.active,
+            fault: self.active.single(),
+            m: step.m,
+            threshold: self
+                .thresholds
+                .as_ref()
+                .map_or([f64::NAN; 4], |t| t.map(|x| x.threshold)),
+            magnitude: keep(magnitude),
+            magnitude_band: keep(band),
+            live: (0..4)
+                .filter(|&j| self.k > self.observer_rearm_at[j])
+                .fold(ObserverSet::EMPTY, ObserverSet::with),
+            changed: due,
         }
     }
 
@@ -336,6 +384,7 @@ impl Detector {
                 Transition::Raised => {
                     out.raised[j] = true;
                     self.active = self.active.with(j);
+                    self.raised_at[j] = Some(k);
                 }
                 Transition::Cleared => self.active = self.active.without(j),
                 Transition::None => {}
@@ -356,6 +405,8 @@ impl Detector {
                 threshold: th.map(|t| t.threshold),
                 live: voting,
                 changed: ObserverSet::from_bits(self.active.bits() ^ before.bits()),
+                magnitude: [f64::NAN; 4],
+                magnitude_band: [f64::NAN; 4],
             });
         }
         out

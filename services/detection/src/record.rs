@@ -30,6 +30,12 @@ pub struct AlarmRecord {
     pub m: [f64; 4],
     /// Threshold TH_j of observers 1..4.
     pub threshold: [f64; 4],
+    /// Estimated size of each fault (null where none), in the fault's own unit
+    /// (alpha_clog, delta_pump, delta_fan, l_leak): set on "estimate" events, a window
+    /// after the raise.
+    pub magnitude: [Option<f64>; 4],
+    /// Half-width of each estimate's band (about 3 standard deviations).
+    pub magnitude_band: [Option<f64>; 4],
     /// "complete" when all four observers voted; "degraded" when some were stale, dead
     /// or refilling their window after a restart (see `live`).
     pub isolation: String,
@@ -60,6 +66,8 @@ impl AlarmRecord {
                 .collect(),
             m: e.m,
             threshold: e.threshold,
+            magnitude: e.magnitude.map(|v| v.is_finite().then_some(v)),
+            magnitude_band: e.magnitude_band.map(|v| v.is_finite().then_some(v)),
             isolation: if e.degraded() { "degraded" } else { "complete" }.to_string(),
             live: e.live.numbers().collect(),
         }
@@ -75,6 +83,17 @@ impl AlarmRecord {
         };
         let what = match (self.event.as_str(), self.faults.len()) {
             ("clear", _) => "CLEAR  all observers below threshold".to_string(),
+            ("estimate", _) => {
+                let sizes: Vec<String> = (0..4)
+                    .filter_map(|j| {
+                        let f = Fault::from_number(j + 1)?;
+                        let v = self.magnitude[j]?;
+                        let b = self.magnitude_band[j].unwrap_or(f64::NAN);
+                        Some(format!("{} {} = {v:.4} +- {b:.4}", f.name(), f.symbol()))
+                    })
+                    .collect();
+                format!("ESTIMATE {}", sizes.join(", "))
+            }
             (_, 1) => format!("RAISE  {} isolated (observer {})", self.diagnosis, self.faults[0]),
             _ => {
                 let mut w = format!(

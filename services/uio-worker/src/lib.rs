@@ -15,7 +15,7 @@ use tms_bus_schema::{
 };
 use tms_config::Config;
 use tms_detection::MovingAverage;
-use tms_observer::ObserverBank;
+use tms_observer::{MagnitudeEstimator, ObserverBank};
 use tms_plant::{Vector2, Vector6};
 
 #[derive(clap::Args, Debug, Clone)]
@@ -40,6 +40,12 @@ pub fn run(args: Args) -> Result<()> {
     let j = args.observer;
     let mut bank = ObserverBank::single(&setup.plant, setup.design.clone(), j as usize - 1);
     let mut ma = MovingAverage::new(setup.config.detection.window_samples);
+    let mut sizer = MagnitudeEstimator::for_observer(
+        &setup.plant,
+        &setup.design,
+        j as usize - 1,
+        setup.config.detection.window_samples,
+    );
 
     let process = format!("worker-{j}");
     let bus = Bus::open(&args.name, &process)?;
@@ -84,13 +90,19 @@ pub fn run(args: Args) -> Result<()> {
     let mut first = true;
     let mut end_seq: Option<u64> = None;
     let mut connections_ns = monotonic_ns();
-    let process_sample =
-        |s: &SensorSample, bank: &mut ObserverBank, ma: &mut MovingAverage| -> ResidualMsg {
+    let process_sample = |s: &SensorSample,
+                          bank: &mut ObserverBank,
+                          ma: &mut MovingAverage,
+                          sizer: &mut MagnitudeEstimator|
+     -> ResidualMsg {
             let y = Vector6::from(s.y);
             let u = Vector2::from(s.u);
             let o = bank.step(&y, &u);
+            let size = sizer.push_seq(s.seq, &y, &u);
             let i = j as usize - 1;
             ResidualMsg {
+                magnitude: size.map_or(f64::NAN, |e| e.magnitude),
+                magnitude_band: size.map_or(f64::NAN, |e| e.band),
                 seq: s.seq,
                 t_s: s.t_s,
                 t_pub_ns: s.t_pub_ns,
@@ -158,10 +170,11 @@ pub fn run(args: Args) -> Result<()> {
                 hb.status.gaps += 1;
                 bank.reset();
                 ma.reset();
+                sizer.reset();
             }
             expected = s.seq + 1;
             hb.status.samples_in += 1;
-            let r = process_sample(&s, &mut bank, &mut ma);
+            let r = process_sample(&s, &mut bank, &mut ma, &mut sizer);
             if bus::send(&out, r)? == 0 {
                 hb.status.lost += 1;
             }

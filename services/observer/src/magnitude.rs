@@ -1,0 +1,200 @@
+//! Fault size from the residual: the input a fault-tolerant controller needs.
+//!
+//! With C = I the residual of observer j filters the one-step parity error
+//! q_k = W_j (y_k - g(y_{k-1}, u_{k-1}, d0, 0)) (MODEL.md 5). Under fault j of size theta,
+//! y_k = g(x_{k-1}, u_{k-1}, d, theta e_j) + noise, so the mean of q over a window is
+//! phi(theta) = W_j (g(ybar, ubar, d0, theta e_j) - g(ybar, ubar, d0, 0)) at the window's
+//! mean state, and theta is found by inverting phi. Evaluating the model at the measured
+//! state, not only the steady-state gain at x0, matters: the leak's effect grows as the
+//! temperatures move (a linear gain at x0 overestimates a 0.5 leak by 80 %) and the clog
+//! is nonlinear in its size. The disturbance cancels: W_j E_d = 0 and d enters g linearly.
+//!
+//! The band is 3 standard deviations of the estimate under the sensor-noise model
+//! (`plant.sigma_y`): q_k = W n_k - W A n_{k-1} + ... is MA(1) with a root near -1, so its
+//! window sum telescopes to W n_N - W A n_0 + sum (W - W A) n_k, whose variance follows
+//! from the design. (Estimating it from the window itself fails: gamma_0 + 2 gamma_1 is a
+//! small difference of large, noisy terms.) Divided by the slope of phi at the estimate.
+
+use tms_plant::{Fault, TmsPlant, Vector2, Vector4, Vector6};
+
+use crate::design::RowVector6;
+
+/// An estimate of one fault's size.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct MagnitudeEstimate {
+    pub magnitude: f64,
+    /// Half-width of the band, about 3 standard deviations.
+    pub band: f64,
+}
+
+/// An estimate is recomputed every this many samples (at seq % ESTIMATE_EVERY == 0), so
+/// the live worker and the offline diagnosis hold the same value at every sample.
+pub const ESTIMATE_EVERY: u64 = 25;
+
+/// Windowed magnitude estimator of one observer's fault. Allocates once.
+#[derive(Debug, Clone)]
+pub struct MagnitudeEstimator {
+    plant: TmsPlant,
+    fault: Fault,
+    w: RowVector6,
+    d0: Vector2,
+    window: usize,
+    /// Variance of the window mean of q from sensor noise alone.
+    var_mean: f64,
+    /// Ring of (q_k, y_{k-1}, u_{k-1}).
+    ring: Vec<(f64, Vector6, Vector2)>,
+    pos: usize,
+    prev: Option<(Vector6, Vector2)>,
+    latest: Option<MagnitudeEstimate>,
+}
+
+impl MagnitudeEstimator {
+    /// `a` is dg/dx at the operating point (the discrete A of the linearisation).
+    pub fn new(
+        plant: &TmsPlant,
+        fault: Fault,
+        w: RowVector6,
+        lin: &tms_plant::Linearisation,
+        window: usize,
+    ) -> Self {
+        let window = window.max(2);
+        let sigma = Vector6::from(plant.p.sigma_y);
+        let spread = |row: RowVector6| -> f64 {
+            row.iter()
+                .zip(sigma.iter())
+                .map(|(r, s)| (r * s) * (r * s))
+                .sum()
+        };
+        let wa = w * lin.a;
+        let n = window as f64;
+        let var_mean = (spread(w) + spread(wa) + (n - 1.0) * spread(w - wa)) / (n * n);
+        Self {
+            plant: plant.clone(),
+            fault,
+            w,
+            d0: lin.d0,
+            window,
+            var_mean,
+            ring: Vec::with_capacity(window),
+            pos: 0,
+            prev: None,
+            latest: None,
+        }
+    }
+
+    /// For observer `j` (0-based) of a designed bank.
+    pub fn for_observer(
+        plant: &TmsPlant,
+        design: &crate::BankDesign,
+        j: usize,
+        window: usize,
+    ) -> Self {
+        let o = &design.observers[j];
+        Self::new(plant, o.fault, o.w, &design.lin, window)
+    }
+
+    /// Forgets everything (a gap: the one-step error across it means nothing).
+    pub fn reset(&mut self) {
+        self.ring.clear();
+        self.pos = 0;
+        self.prev = None;
+        self.latest = None;
+    }
+
+    fn fault_vector(&self, theta: f64) -> Vector4 {
+        let mut f = Vector4::zeros();
+        f[self.fault.number() - 1] = theta;
+        f
+    }
+
+    /// phi(theta): the one-step effect of the fault on the projected output.
+    fn phi(&self, y: &Vector6, u: &Vector2, theta: f64) -> f64 {
+        let g0 = self.plant.step(y, u, &self.d0, &Vector4::zeros());
+        let g = self.plant.step(y, u, &self.d0, &self.fault_vector(theta));
+        (self.w * (g - g0))[0]
+    }
+
+    /// Adds measurement k.
+    pub fn push(&mut self, y: &Vector6, u: &Vector2) {
+        if let Some((yp, up)) = self.prev {
+            let pred = self.plant.step(&yp, &up, &self.d0, &Vector4::zeros());
+            let q = (self.w * (y - pred))[0];
+            if self.ring.len() < self.window {
+                self.ring.push((q, yp, up));
+            } else {
+                self.ring[self.pos] = (q, yp, up);
+                self.pos = (self.pos + 1) % self.window;
+            }
+        }
+        self.prev = Some((*y, *u));
+    }
+
+    /// Adds measurement `seq` and returns the latest estimate, recomputed every
+    /// [`ESTIMATE_EVERY`] samples once the window is full (about 5 us each time).
+    pub fn push_seq(&mut self, seq: u64, y: &Vector6, u: &Vector2) -> Option<MagnitudeEstimate> {
+        self.push(y, u);
+        if seq % ESTIMATE_EVERY == 0 {
+            self.latest = self.estimate();
+        }
+        self.latest
+    }
+
+    /// True once a whole window of one-step errors is in.
+    pub fn is_full(&self) -> bool {
+        self.ring.len() == self.window
+    }
+
+    /// The fault size that explains the window's mean one-step error, in [0, 1), with
+    /// its band. None until the window is full. Sums are taken afresh (O(window)): call
+    /// it when an estimate is wanted, not every sample.
+    pub fn estimate(&self) -> Option<MagnitudeEstimate> {
+        if !self.is_full() {
+            return None;
+        }
+        let n = self.ring.len() as f64;
+        let mut q_sum = 0.0;
+        let mut y_sum = Vector6::zeros();
+        let mut u_sum = Vector2::zeros();
+        for (q, y, u) in &self.ring {
+            q_sum += q;
+            y_sum += y;
+            u_sum += u;
+        }
+        let q_mean = q_sum / n;
+        let (y, u) = (y_sum / n, u_sum / n);
+        // Invert phi on [0, 1) by bisection: phi is monotone in theta for every fault.
+        let (lo_v, hi) = (self.phi(&y, &u, 0.0), 0.999);
+        let hi_v = self.phi(&y, &u, hi);
+        let rising = hi_v > lo_v;
+        let theta = if (rising && q_mean <= lo_v) || (!rising && q_mean >= lo_v) {
+            0.0
+        } else if (rising && q_mean >= hi_v) || (!rising && q_mean <= hi_v) {
+            hi
+        } else {
+            let (mut a, mut b) = (0.0, hi);
+            for _ in 0..50 {
+                let m = 0.5 * (a + b);
+                let v = self.phi(&y, &u, m);
+                if (v < q_mean) == rising {
+                    a = m;
+                } else {
+                    b = m;
+                }
+            }
+            0.5 * (a + b)
+        };
+        let h = 1e-4;
+        let t0 = (theta - h).max(0.0);
+        let t1 = (theta + h).min(hi);
+        let slope = (self.phi(&y, &u, t1) - self.phi(&y, &u, t0)) / (t1 - t0);
+        let band = if slope.abs() > 0.0 {
+            3.0 * self.var_mean.sqrt() / slope.abs()
+        } else {
+            f64::INFINITY
+        };
+        Some(MagnitudeEstimate {
+            magnitude: theta,
+            band,
+        })
+    }
+}

@@ -492,3 +492,132 @@ fn deploy_systemd_units_verify() {
         "systemd-analyze verify: {err}"
     );
 }
+
+/// `diagnose --json` of a simulated feed; the events as JSON.
+fn diagnose_sim(dir: &Path, sim_args: &[&str]) -> Vec<Value> {
+    let csv = dir.join("sim.csv");
+    let csv_s = csv.to_str().unwrap();
+    let mut args = vec!["simulate", "--out", csv_s];
+    args.extend_from_slice(sim_args);
+    ok(&args);
+    ok(&["diagnose", csv_s, "--json"])
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect()
+}
+
+fn numbers(v: &Value) -> Vec<u64> {
+    v.as_array()
+        .unwrap()
+        .iter()
+        .map(|x| x.as_u64().unwrap())
+        .collect()
+}
+
+#[test]
+fn two_faults_at_different_times_are_both_named_with_their_sizes() {
+    let dir = tempfile::tempdir().unwrap();
+    for (first, second, seed) in [("2", "coolant-leak:0.5@8", "3"), ("3", "1:0.4@9", "4")] {
+        let ev = diagnose_sim(
+            dir.path(),
+            &[
+                "--fault",
+                first,
+                "--inject",
+                "2500",
+                "--also-fault",
+                second,
+                "--seed",
+                seed,
+            ],
+        );
+        let j1: u64 = first.parse().unwrap();
+        let spec = tms_plant::FaultInjection::parse(second, 0.002, 0).unwrap();
+        let j2 = spec.fault.number() as u64;
+        let raises: Vec<&Value> = ev.iter().filter(|e| e["event"] == "raise").collect();
+        assert_eq!(raises.len(), 2, "{ev:?}");
+        assert_eq!(numbers(&raises[0]["faults"]), vec![j1]);
+        assert!(raises[0]["k"].as_u64().unwrap() >= 2500);
+        let mut both = vec![j1, j2];
+        both.sort();
+        assert_eq!(numbers(&raises[1]["faults"]), both, "{}", raises[1]);
+        assert_eq!(numbers(&raises[1]["raised"]), vec![j2]);
+        assert!(raises[1]["k"].as_u64().unwrap() >= spec.k_inj as u64);
+        assert!(raises[1]["diagnosis"].as_str().unwrap().contains('+'));
+        assert!(!ev.iter().any(|e| e["event"] == "clear"), "{ev:?}");
+        // Each fault's size, a window after its raise, within 10 % and inside its band.
+        for (j, truth) in [
+            (
+                j1,
+                Fault::from_number(j1 as usize)
+                    .unwrap()
+                    .reference_magnitude(),
+            ),
+            (j2, spec.magnitude),
+        ] {
+            let est = ev
+                .iter()
+                .find(|e| e["event"] == "estimate" && !e["magnitude"][j as usize - 1].is_null())
+                .unwrap_or_else(|| panic!("no estimate of fault {j}: {ev:?}"));
+            let m = est["magnitude"][j as usize - 1].as_f64().unwrap();
+            let b = est["magnitude_band"][j as usize - 1].as_f64().unwrap();
+            assert!(
+                (m - truth).abs() <= 0.1 * truth,
+                "fault {j}: {m} for {truth}"
+            );
+            assert!(
+                (m - truth).abs() <= b,
+                "fault {j}: {m} +- {b} misses {truth}"
+            );
+        }
+    }
+}
+
+#[test]
+fn an_incipient_ramp_and_an_intermittent_fault_are_isolated() {
+    let dir = tempfile::tempdir().unwrap();
+    // A leak growing to 0.6 over 4 s: detected once it is large enough, by observer 4.
+    let ev = diagnose_sim(
+        dir.path(),
+        &[
+            "--fault",
+            "4",
+            "--magnitude",
+            "0.6",
+            "--shape",
+            "ramp:4",
+            "--seed",
+            "5",
+        ],
+    );
+    let raise = ev
+        .iter()
+        .find(|e| e["event"] == "raise")
+        .expect("ramp detected");
+    assert_eq!(raise["fault"], 4);
+    assert!(raise["k"].as_u64().unwrap() > 2000 + 250, "{raise}");
+    assert!(ev
+        .iter()
+        .all(|e| e["observers"].as_array().unwrap().iter().all(|o| o == 4)));
+    // Pump degradation present 2 s, absent 2 s (longer than the 1 s window): raised and
+    // cleared again and again, by
+    // observer 2 only.
+    let ev = diagnose_sim(
+        dir.path(),
+        &["--fault", "2", "--shape", "intermittent:2,2", "--seed", "6"],
+    );
+    let raises = ev.iter().filter(|e| e["event"] == "raise").count();
+    let clears = ev.iter().filter(|e| e["event"] == "clear").count();
+    assert!(
+        raises >= 3 && clears >= 3,
+        "{raises} raises, {clears} clears: {ev:?}"
+    );
+    assert!(ev
+        .iter()
+        .all(|e| e["observers"].as_array().unwrap().iter().all(|o| o == 2)));
+    // A bad shape is a clear error.
+    let err = fails(&[
+        "simulate", "--fault", "2", "--shape", "wobble", "--out", "-",
+    ]);
+    assert!(err.contains("--shape") && err.contains("wobble"), "{err}");
+}

@@ -510,3 +510,41 @@ fn a_worker_stopped_for_a_second_loses_nothing() {
     assert!(ev[0]["k"].as_u64().unwrap() >= 4000);
     assert_nothing_left(&name, &pids);
 }
+
+/// Two faults at different times, replayed live: the same events as `diagnose`, the
+/// second fault named beside the first, and each fault's size estimate.
+#[test]
+fn two_faults_live_give_the_events_of_diagnose_with_both_named() {
+    let env = Env::new();
+    let dir = tempfile::tempdir().unwrap();
+    let csv = dir.path().join("pair.csv");
+    let csv_s = csv.to_str().unwrap();
+    env.ok(&[
+        "simulate",
+        "--fault",
+        "1",
+        "--inject",
+        "2500",
+        "--also-fault",
+        "fan-degradation:0.2@9",
+        "--seed",
+        "8",
+        "--out",
+        csv_s,
+    ]);
+    let offline = events(&env.ok(&["diagnose", csv_s, "--json"]));
+    let name = unique_name("pair");
+    let live = run_max(&env, &name, &["--input", csv_s]);
+    assert_eq!(live, offline);
+    let last_raise = live.iter().rev().find(|e| e["event"] == "raise").unwrap();
+    assert_eq!(
+        last_raise["faults"],
+        serde_json::json!([1, 3]),
+        "{last_raise}"
+    );
+    assert_eq!(
+        live.iter().filter(|e| e["event"] == "estimate").count(),
+        2,
+        "{live:?}"
+    );
+}

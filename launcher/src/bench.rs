@@ -91,6 +91,8 @@ fn pipeline_spec(setup: &Setup, name: &str, steps: usize, speed: &str) -> Spec {
         calibration: None,
         record: None,
         restart: tms_config::RestartPolicy::Never,
+        shape: "step".into(),
+        also_fault: Vec::new(),
         restart_limit: 0,
         restart_window_s: 60.0,
         source_text: format!("bench: {steps} samples at {speed}"),

@@ -33,6 +33,10 @@ pub struct Spec {
     pub fault: String,
     pub magnitude: Option<f64>,
     pub inject_k: Option<usize>,
+    /// Shape of the simulated fault (step, ramp:S, intermittent:ON,OFF).
+    pub shape: String,
+    /// More simultaneous faults of the simulated plant (`FAULT[:MAG][@S][/SHAPE]`).
+    pub also_fault: Vec<String>,
     pub steps: Option<usize>,
     pub seed: u64,
     pub speed: String,
@@ -151,6 +155,11 @@ fn replay_args(spec: &Spec, cfg: &str) -> Vec<String> {
     if let Some(m) = spec.magnitude {
         src.push("--magnitude".into());
         src.push(m.to_string());
+    }
+    src.push("--shape".into());
+    src.push(spec.shape.clone());
+    for a in &spec.also_fault {
+        src.push(format!("--also-fault={a}"));
     }
     if let Some(k) = spec.inject_k {
         src.push("--inject".into());

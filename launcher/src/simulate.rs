@@ -6,7 +6,7 @@ use crate::common::{
 use anyhow::{Context, Result};
 use std::io::Write;
 use std::path::PathBuf;
-use tms_plant::{FaultInjection, Simulation};
+use tms_plant::{FaultInjection, FaultShape, Simulation};
 
 #[derive(clap::Args, Debug)]
 pub struct Args {
@@ -25,6 +25,14 @@ pub struct Args {
     /// Number of samples N (default: scenario.n_samples of the config, 10000).
     #[arg(long)]
     pub steps: Option<usize>,
+    /// Shape of the fault: step, ramp:SECONDS (incipient, grows to full size) or
+    /// intermittent:ON_S,OFF_S.
+    #[arg(long, default_value = "step")]
+    pub shape: String,
+    /// One more fault, present at the same time: FAULT[:MAGNITUDE][@ONSET_S][/SHAPE],
+    /// e.g. `coolant-leak:0.5@8` (repeatable).
+    #[arg(long = "also-fault")]
+    pub also_fault: Vec<String>,
     /// Output CSV file, or - for standard output.
     #[arg(long)]
     pub out: PathBuf,
@@ -42,16 +50,33 @@ pub fn run(args: Args) -> Result<()> {
         sc.n_samples = n;
     }
     let k_inj = args.inject.unwrap_or(sc.k_inj);
-    let inj = args.fault.0.map(|fault| FaultInjection {
-        fault,
-        magnitude,
-        k_inj,
-    });
-    let sim = Simulation::new(
+    let t_s = setup.plant.p.t_s;
+    let shape = FaultShape::parse(&args.shape, t_s)
+        .map_err(anyhow::Error::msg)
+        .context("--shape")?;
+    let mut faults: Vec<FaultInjection> = args
+        .fault
+        .0
+        .map(|fault| FaultInjection {
+            fault,
+            magnitude,
+            k_inj,
+            shape,
+        })
+        .into_iter()
+        .collect();
+    for spec in &args.also_fault {
+        faults.push(
+            FaultInjection::parse(spec, t_s, k_inj)
+                .map_err(anyhow::Error::msg)
+                .context("--also-fault")?,
+        );
+    }
+    let sim = Simulation::with_faults(
         &setup.plant,
         &setup.design.lin,
         &setup.config.scenario,
-        inj,
+        &faults,
         args.seed,
     );
     let to_stdout = args.out.as_os_str() == "-";

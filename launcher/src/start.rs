@@ -29,6 +29,14 @@ pub struct StartArgs {
     /// Time at which the fault starts [s] [default: scenario.k_inj x t_s = 4 s].
     #[arg(long)]
     pub inject_at: Option<f64>,
+    /// Shape of the simulated fault: step, ramp:SECONDS (incipient) or
+    /// intermittent:ON_S,OFF_S.
+    #[arg(long, default_value = "step")]
+    pub shape: String,
+    /// One more simultaneous fault of the simulated plant:
+    /// FAULT[:MAGNITUDE][@ONSET_S][/SHAPE], e.g. `coolant-leak:0.5@8` (repeatable).
+    #[arg(long = "also-fault")]
+    pub also_fault: Vec<String>,
     /// Sensor-noise seed of the simulated plant [default: 1].
     #[arg(long)]
     pub seed: Option<u64>,
@@ -193,6 +201,12 @@ impl StartArgs {
             external,
             calibration: calibration.map(|p| std::fs::canonicalize(&p).unwrap_or(p)),
             restart: pc.restart,
+            shape: self.shape.clone(),
+            also_fault: if ingest || external {
+                Vec::new()
+            } else {
+                self.also_fault.clone()
+            },
             restart_limit: pc.restart_limit,
             restart_window_s: pc.restart_window_s,
             record: self.record.as_ref().map(|p| {

@@ -264,7 +264,8 @@ impl Detector {
         magnitude: [f64; 4],
         band: [f64; 4],
     ) -> AlarmEvent {
-        let keep = |v: [f64; 4]| std::array::from_fn(|j| if due.contains(j) { v[j] } else { f64::NAN });
+        let keep =
+            |v: [f64; 4]| std::array::from_fn(|j| if due.contains(j) { v[j] } else { f64::NAN });
         AlarmEvent {
             kind: EventKind::Estimate,
             k: step.k,

@@ -94,7 +94,10 @@ impl AlarmRecord {
                     .collect();
                 format!("ESTIMATE {}", sizes.join(", "))
             }
-            (_, 1) => format!("RAISE  {} isolated (observer {})", self.diagnosis, self.faults[0]),
+            (_, 1) => format!(
+                "RAISE  {} isolated (observer {})",
+                self.diagnosis, self.faults[0]
+            ),
             _ => {
                 let mut w = format!(
                     "RAISE  {} faults isolated: {} (observers {})",

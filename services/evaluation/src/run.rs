@@ -90,6 +90,7 @@ pub(crate) fn drive(
         fault,
         magnitude,
         k_inj,
+        shape: tms_plant::FaultShape::Step,
     });
     let mut bank = ObserverBank::new(&setup.plant, setup.design.clone());
     let source = match policy {

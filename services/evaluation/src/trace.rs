@@ -90,6 +90,7 @@ pub fn linearisation_trace(setup: &Setup, excitation: Excitation) -> Linearisati
                     fault: f,
                     magnitude: m,
                     k_inj: scenario.k_inj,
+                    shape: tms_plant::FaultShape::Step,
                 }),
                 scenario.k_inj,
             )

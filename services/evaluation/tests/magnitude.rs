@@ -13,6 +13,7 @@ fn estimates(f: Fault, mag: f64, seed: u64) -> Vec<(f64, f64)> {
         fault: f,
         magnitude: mag,
         k_inj,
+        shape: tms_plant::FaultShape::Step,
     });
     let sim = Simulation::new(&setup.plant, &d.lin, &setup.config.scenario, inj, seed);
     let mut est = MagnitudeEstimator::for_observer(&setup.plant, d, f.number() - 1, 500);
@@ -53,7 +54,10 @@ fn small_faults_are_estimated_and_none_is_near_zero() {
     for f in Fault::ALL {
         let small = f.reference_magnitude() / 10.0;
         let (e, band) = estimates(f, small, 4)[1];
-        assert!((e - small).abs() <= band.max(0.1 * small), "{f:?}: {e} +- {band} for {small}");
+        assert!(
+            (e - small).abs() <= band.max(0.1 * small),
+            "{f:?}: {e} +- {band} for {small}"
+        );
         let (e0, band0) = estimates(f, 0.0, 5)[1];
         assert!(e0 <= band0, "{f:?} fault-free: {e0} +- {band0}");
     }

@@ -9,5 +9,5 @@ pub mod design;
 pub mod magnitude;
 
 pub use bank::{BankOutput, Evaluation, ObserverBank, PlainObserver};
-pub use magnitude::{MagnitudeEstimate, MagnitudeEstimator, ESTIMATE_EVERY};
 pub use design::{BankDesign, ObserverConfig, ObserverError, ObserverForm, RowVector6, UioDesign};
+pub use magnitude::{MagnitudeEstimate, MagnitudeEstimator, ESTIMATE_EVERY};

@@ -133,7 +133,7 @@ impl MagnitudeEstimator {
     /// [`ESTIMATE_EVERY`] samples once the window is full (about 5 us each time).
     pub fn push_seq(&mut self, seq: u64, y: &Vector6, u: &Vector2) -> Option<MagnitudeEstimate> {
         self.push(y, u);
-        if seq % ESTIMATE_EVERY == 0 {
+        if seq.is_multiple_of(ESTIMATE_EVERY) {
             self.latest = self.estimate();
         }
         self.latest

@@ -83,6 +83,7 @@ fn max_residuals(
         fault,
         magnitude,
         k_inj: cfg.k_inj,
+        shape: tms_plant::FaultShape::Step,
     });
     let mut bank = ObserverBank::with_evaluation(plant, d.clone(), evaluation);
     let mut max = [0.0f64; 4];
@@ -168,6 +169,7 @@ fn parity_path_equals_matrix_form_on_noisy_data() {
             fault: Fault::CoolantLeak,
             magnitude: 0.5,
             k_inj: 2000,
+            shape: tms_plant::FaultShape::Step,
         });
         let mut fast = ObserverBank::new(&plant, d.clone());
         assert_eq!(fast.evaluation(), Evaluation::Parity);
@@ -200,6 +202,7 @@ fn estimates_agree_on_both_paths_and_give_the_residual() {
             fault: Fault::PumpClog,
             magnitude: 0.4,
             k_inj: 2000,
+            shape: tms_plant::FaultShape::Step,
         });
         let mut fast = ObserverBank::new(&plant, d.clone());
         let mut slow = ObserverBank::with_evaluation(&plant, d.clone(), Evaluation::Matrix);
@@ -348,6 +351,7 @@ fn a_single_observer_is_bit_identical_to_its_place_in_the_bank() {
         fault: Fault::FanDegradation,
         magnitude: 0.2,
         k_inj: 2000,
+        shape: tms_plant::FaultShape::Step,
     });
     let mut bank = ObserverBank::new(&plant, d.clone());
     let mut singles: Vec<_> = (0..4)

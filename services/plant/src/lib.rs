@@ -12,7 +12,9 @@ pub mod scenario;
 pub use linearise::{ContinuousJacobians, Linearisation, Matrix6x2, Matrix6x4};
 pub use model::{idx, Fault, Matrix6, TmsPlant, Vector2, Vector4, Vector6};
 pub use params::{OperatingPoint, PlantParams};
-pub use scenario::{FaultInjection, Integrator, Measurement, ScenarioConfig, Simulation};
+pub use scenario::{
+    FaultInjection, FaultShape, Integrator, Measurement, ScenarioConfig, Simulation,
+};
 
 /// Channel names of y in the canonical order (also the canonical CSV's columns).
 pub const CHANNELS: [&str; 6] = ["T_fc", "T_h_out", "T_c_out", "w_pump", "I_pump", "w_fan"];

@@ -49,12 +49,64 @@ impl Default for ScenarioConfig {
     }
 }
 
-/// One fault of one magnitude, acting on f_k for k >= k_inj.
+/// How a fault's size develops from its onset k_inj.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case", deny_unknown_fields)]
+pub enum FaultShape {
+    /// Full size from k_inj on.
+    #[default]
+    Step,
+    /// An incipient fault: grows linearly to full size over `samples`.
+    Ramp { samples: usize },
+    /// Present for `on` samples, absent for `off`, repeating.
+    Intermittent { on: usize, off: usize },
+}
+
+impl FaultShape {
+    /// The fraction of the full size acting `since` samples after the onset.
+    pub fn fraction(self, since: usize) -> f64 {
+        match self {
+            FaultShape::Step => 1.0,
+            FaultShape::Ramp { samples } => ((since + 1) as f64 / samples.max(1) as f64).min(1.0),
+            FaultShape::Intermittent { on, off } => {
+                if since % (on + off).max(1) < on {
+                    1.0
+                } else {
+                    0.0
+                }
+            }
+        }
+    }
+}
+
+/// One fault of one magnitude, acting on f_k for k >= k_inj with its shape.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct FaultInjection {
     pub fault: Fault,
     pub magnitude: f64,
     pub k_inj: usize,
+    pub shape: FaultShape,
+}
+
+impl FaultInjection {
+    /// A step of `magnitude` from `k_inj` on (the spec's scenario).
+    pub fn step(fault: Fault, magnitude: f64, k_inj: usize) -> Self {
+        Self {
+            fault,
+            magnitude,
+            k_inj,
+            shape: FaultShape::Step,
+        }
+    }
+
+    /// Its size at sample k.
+    pub fn magnitude_at(&self, k: usize) -> f64 {
+        if k < self.k_inj {
+            0.0
+        } else {
+            self.magnitude * self.shape.fraction(k - self.k_inj)
+        }
+    }
 }
 
 /// One measured sample as the sensors deliver it.
@@ -73,7 +125,7 @@ pub struct Measurement {
 pub struct Simulation {
     plant: TmsPlant,
     cfg: ScenarioConfig,
-    fault: Option<FaultInjection>,
+    faults: Vec<FaultInjection>,
     x: Vector6,
     u: Vector2,
     d0: Vector2,
@@ -91,10 +143,22 @@ impl Simulation {
         fault: Option<FaultInjection>,
         seed: u64,
     ) -> Self {
+        Self::with_faults(plant, lin, cfg, fault.as_slice(), seed)
+    }
+
+    /// Several faults, each with its own onset, size and shape (at most one per kind
+    /// matters: a later entry of the same kind replaces an earlier one where both act).
+    pub fn with_faults(
+        plant: &TmsPlant,
+        lin: &Linearisation,
+        cfg: &ScenarioConfig,
+        faults: &[FaultInjection],
+        seed: u64,
+    ) -> Self {
         Self {
             plant: plant.clone(),
             cfg: cfg.clone(),
-            fault,
+            faults: faults.to_vec(),
             x: lin.x0,
             u: lin.u0,
             d0: lin.d0,
@@ -121,9 +185,9 @@ impl Simulation {
     /// Fault vector acting on sample k.
     pub fn fault_vector(&self, k: usize) -> Vector4 {
         let mut f = Vector4::zeros();
-        if let Some(inj) = self.fault {
+        for inj in &self.faults {
             if k >= inj.k_inj {
-                f[inj.fault as usize] = inj.magnitude;
+                f[inj.fault as usize] = inj.magnitude_at(k);
             }
         }
         f
@@ -164,5 +228,73 @@ impl Iterator for Simulation {
     fn size_hint(&self) -> (usize, Option<usize>) {
         let n = self.cfg.n_samples.saturating_sub(self.k);
         (n, Some(n))
+    }
+}
+
+impl FaultShape {
+    /// `step`, `ramp:SECONDS` or `intermittent:ON_S,OFF_S`, with sample time `t_s`.
+    pub fn parse(s: &str, t_s: f64) -> Result<Self, String> {
+        let samples = |v: &str| -> Result<usize, String> {
+            match v.trim().parse::<f64>() {
+                Ok(x) if x.is_finite() && x > 0.0 => Ok(((x / t_s).round() as usize).max(1)),
+                _ => Err(format!("`{v}` is not a positive number of seconds")),
+            }
+        };
+        match s.split_once(':') {
+            None if s == "step" => Ok(FaultShape::Step),
+            Some(("ramp", v)) => Ok(FaultShape::Ramp {
+                samples: samples(v)?,
+            }),
+            Some(("intermittent", v)) => {
+                let (on, off) = v
+                    .split_once(',')
+                    .ok_or_else(|| format!("intermittent:{v}: use intermittent:ON_S,OFF_S"))?;
+                Ok(FaultShape::Intermittent {
+                    on: samples(on)?,
+                    off: samples(off)?,
+                })
+            }
+            _ => Err(format!(
+                "fault shape `{s}`: use step, ramp:SECONDS or intermittent:ON_S,OFF_S"
+            )),
+        }
+    }
+}
+
+impl FaultInjection {
+    /// `FAULT[:MAGNITUDE][@ONSET_S][/SHAPE]`, e.g. `coolant-leak:0.3@8/ramp:2` or `2@6`:
+    /// a fault by number or name, its size (default: Table 2), onset time (default
+    /// `default_k` samples) and shape (default step).
+    pub fn parse(s: &str, t_s: f64, default_k: usize) -> Result<Self, String> {
+        let (head, shape) = match s.split_once('/') {
+            Some((h, sh)) => (h, FaultShape::parse(sh, t_s)?),
+            None => (s, FaultShape::Step),
+        };
+        let (head, onset) = match head.split_once('@') {
+            Some((h, t)) => match t.parse::<f64>() {
+                Ok(x) if x.is_finite() && x >= 0.0 => (h, (x / t_s).round() as usize),
+                _ => return Err(format!("fault `{s}`: onset `{t}` is not a time >= 0 [s]")),
+            },
+            None => (head, default_k),
+        };
+        let (name, mag) = match head.split_once(':') {
+            Some((n, m)) => (n, Some(m)),
+            None => (head, None),
+        };
+        let fault =
+            Fault::parse(name).ok_or_else(|| format!("fault `{s}`: `{name}` is not a fault"))?;
+        let magnitude = match mag {
+            None => fault.reference_magnitude(),
+            Some(m) => match m.parse::<f64>() {
+                Ok(x) if (0.0..1.0).contains(&x) => x,
+                _ => return Err(format!("fault `{s}`: magnitude `{m}` must be in [0, 1)")),
+            },
+        };
+        Ok(Self {
+            fault,
+            magnitude,
+            k_inj: onset,
+            shape,
+        })
     }
 }

@@ -203,6 +203,7 @@ fn scenario_is_deterministic_given_a_seed_and_starts_at_x0() {
         fault: Fault::CoolantLeak,
         magnitude: 0.5,
         k_inj: 2000,
+        shape: tms_plant::FaultShape::Step,
     });
     let a: Vec<_> = Simulation::new(&p, &lin, &cfg, inj, 7).collect();
     let b: Vec<_> = Simulation::new(&p, &lin, &cfg, inj, 7).collect();
@@ -222,4 +223,33 @@ fn scenario_is_deterministic_given_a_seed_and_starts_at_x0() {
         |v: &[tms_plant::Measurement]| v[9000..].iter().map(|m| m.y[1]).sum::<f64>() / 1000.0;
     assert!((tail_mean(&a) - tail_mean(&healthy)).abs() > 0.5);
     assert_eq!(a[..2001], healthy[..2001]);
+}
+
+#[test]
+fn fault_shapes_and_specs() {
+    use tms_plant::{FaultInjection, FaultShape};
+    let t_s = 0.002;
+    let ramp = FaultInjection::parse("coolant-leak:0.4@2/ramp:1", t_s, 0).unwrap();
+    assert_eq!(ramp.k_inj, 1000);
+    assert_eq!(ramp.shape, FaultShape::Ramp { samples: 500 });
+    assert_eq!(ramp.magnitude_at(999), 0.0);
+    assert!((ramp.magnitude_at(1249) - 0.2).abs() < 1e-12);
+    assert_eq!(ramp.magnitude_at(5000), 0.4);
+    let int = FaultInjection::parse("2@0/intermittent:0.1,0.2", t_s, 0).unwrap();
+    assert_eq!(int.magnitude, 0.2);
+    assert_eq!(int.magnitude_at(49), 0.2);
+    assert_eq!(int.magnitude_at(50), 0.0);
+    assert_eq!(int.magnitude_at(150), 0.2);
+    let step = FaultInjection::parse("fan-degradation", t_s, 2000).unwrap();
+    assert_eq!((step.k_inj, step.shape), (2000, FaultShape::Step));
+    for bad in [
+        "9",
+        "1:1.5",
+        "1@-2",
+        "1/ramp:0",
+        "1/wobble",
+        "1/intermittent:1",
+    ] {
+        assert!(FaultInjection::parse(bad, t_s, 0).is_err(), "{bad}");
+    }
 }

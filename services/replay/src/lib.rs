@@ -82,6 +82,12 @@ pub struct Args {
     /// realtime, max, or a factor of real time.
     #[arg(long, default_value = "realtime")]
     pub speed: Speed,
+    /// Shape of the fault: step, ramp:SECONDS or intermittent:ON_S,OFF_S.
+    #[arg(long, default_value = "step")]
+    pub shape: String,
+    /// One more simultaneous fault: FAULT[:MAGNITUDE][@ONSET_S][/SHAPE] (repeatable).
+    #[arg(long = "also-fault")]
+    pub also_fault: Vec<String>,
     /// Take over a running pipeline (this source was restarted): skip what the
     /// aggregator has already decided and go on from there. The feed is deterministic
     /// (same seed, same recording), so the stream continues as if nothing happened.
@@ -106,13 +112,36 @@ fn feed(args: &Args, config: &Config) -> Result<Feed> {
         "0" | "none" => None,
         s => Some(Fault::parse(s).with_context(|| format!("--fault {s}: not a fault"))?),
     };
-    let inj = fault.map(|f| FaultInjection {
-        fault: f,
-        magnitude: args.magnitude.unwrap_or_else(|| f.reference_magnitude()),
-        k_inj: args.inject.unwrap_or(scenario.k_inj),
-    });
+    let t_s = setup.plant.p.t_s;
+    let k_inj = args.inject.unwrap_or(scenario.k_inj);
+    let shape = tms_plant::FaultShape::parse(&args.shape, t_s)
+        .map_err(anyhow::Error::msg)
+        .context("--shape")?;
+    let mut faults: Vec<FaultInjection> = fault
+        .map(|f| FaultInjection {
+            fault: f,
+            magnitude: args.magnitude.unwrap_or_else(|| f.reference_magnitude()),
+            k_inj,
+            shape,
+        })
+        .into_iter()
+        .collect();
+    for spec in &args.also_fault {
+        faults.push(
+            FaultInjection::parse(spec, t_s, k_inj)
+                .map_err(anyhow::Error::msg)
+                .context("--also-fault")?,
+        );
+    }
     Ok(Box::new(
-        Simulation::new(&setup.plant, &setup.design.lin, &scenario, inj, args.seed).map(Ok),
+        Simulation::with_faults(
+            &setup.plant,
+            &setup.design.lin,
+            &scenario,
+            &faults,
+            args.seed,
+        )
+        .map(Ok),
     ))
 }
 

@@ -95,24 +95,24 @@ pub fn run(args: Args) -> Result<()> {
                           ma: &mut MovingAverage,
                           sizer: &mut MagnitudeEstimator|
      -> ResidualMsg {
-            let y = Vector6::from(s.y);
-            let u = Vector2::from(s.u);
-            let o = bank.step(&y, &u);
-            let size = sizer.push_seq(s.seq, &y, &u);
-            let i = j as usize - 1;
-            ResidualMsg {
-                magnitude: size.map_or(f64::NAN, |e| e.magnitude),
-                magnitude_band: size.map_or(f64::NAN, |e| e.band),
-                seq: s.seq,
-                t_s: s.t_s,
-                t_pub_ns: s.t_pub_ns,
-                observer: j,
-                flags: 0,
-                r: o.r[i],
-                m: ma.push(o.r[i].abs()),
-                innovation_norm: o.innovation_norm[i],
-            }
-        };
+        let y = Vector6::from(s.y);
+        let u = Vector2::from(s.u);
+        let o = bank.step(&y, &u);
+        let size = sizer.push_seq(s.seq, &y, &u);
+        let i = j as usize - 1;
+        ResidualMsg {
+            magnitude: size.map_or(f64::NAN, |e| e.magnitude),
+            magnitude_band: size.map_or(f64::NAN, |e| e.band),
+            seq: s.seq,
+            t_s: s.t_s,
+            t_pub_ns: s.t_pub_ns,
+            observer: j,
+            flags: 0,
+            r: o.r[i],
+            m: ma.push(o.r[i].abs()),
+            innovation_norm: o.innovation_norm[i],
+        }
+    };
     loop {
         if shutdown.requested() {
             break;

@@ -621,3 +621,67 @@ fn an_incipient_ramp_and_an_intermittent_fault_are_isolated() {
     ]);
     assert!(err.contains("--shape") && err.contains("wobble"), "{err}");
 }
+
+#[test]
+fn the_flight_profile_moves_the_commands_and_raises_nothing_fault_free() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = concat!(env!("CARGO_MANIFEST_DIR"), "/../deploy/flight.toml");
+    let csv = dir.path().join("flight.csv");
+    let csv_s = csv.to_str().unwrap();
+    ok(&[
+        "simulate", "--config", cfg, "--fault", "0", "--seed", "9", "--out", csv_s,
+    ]);
+    let rows: Vec<tms_plant::Measurement> = sensor_csv::open_recording(&csv)
+        .unwrap()
+        .map(|r| r.unwrap())
+        .collect();
+    let (lo, hi) = rows.iter().fold((f64::MAX, f64::MIN), |(lo, hi), m| {
+        (lo.min(m.u[0]), hi.max(m.u[0]))
+    });
+    assert!(
+        hi - lo > 0.05,
+        "the controller hardly moved the pump: {lo}..{hi}"
+    );
+    let out = ok(&["diagnose", csv_s, "--config", cfg, "--json"]);
+    assert!(
+        out.trim().is_empty(),
+        "false alarm in the flight profile: {out}"
+    );
+    // A leak during the climb is isolated by its own observer.
+    ok(&[
+        "simulate", "--config", cfg, "--fault", "4", "--inject", "5000", "--seed", "9", "--out",
+        csv_s,
+    ]);
+    let out = ok(&["diagnose", csv_s, "--config", cfg, "--json"]);
+    let ev: Vec<Value> = out
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert_eq!(
+        ev.first().map(|e| e["fault"].clone()),
+        Some(Value::from(4)),
+        "{ev:?}"
+    );
+}
+
+#[test]
+fn evaluate_robustness_lists_every_case() {
+    let out = ok(&[
+        "evaluate",
+        "--robustness",
+        "--runs",
+        "2",
+        "--healthy-runs",
+        "3",
+        "--json",
+    ]);
+    let rows: Vec<Value> = serde_json::from_str(&out).unwrap();
+    let names: Vec<&str> = rows.iter().map(|r| r["case"].as_str().unwrap()).collect();
+    assert_eq!(names.len(), 7, "{names:?}");
+    assert!(names.contains(&"flight profile + PI control") && names.contains(&"RK4 plant"));
+    let reference = &rows[0];
+    assert_eq!(reference["false_alarms"], 0);
+    for j in 0..4 {
+        assert_eq!(reference["detected_pct"][j], 100.0, "{reference}");
+    }
+}

@@ -72,11 +72,23 @@ pub struct Args {
     /// TOML configuration.
     #[arg(long)]
     pub config: Option<PathBuf>,
+    /// The robustness table instead: the flight profile with PI control, plant/model
+    /// mismatch (UA +-10 %, HEX coolant mass +-20 %), the RK4 plant; false alarms in
+    /// --healthy-runs fault-free runs, detection of each fault in --runs runs.
+    #[arg(long)]
+    pub robustness: bool,
+    /// Fault-free runs per case for the false-alarm count (with --robustness).
+    #[arg(long, default_value_t = 500)]
+    pub healthy_runs: usize,
 }
 
 pub fn run(args: Args) -> Result<()> {
     anyhow::ensure!(args.runs >= 1, "--runs must be >= 1");
     let base = load_setup(args.config.as_deref())?;
+    if args.robustness {
+        anyhow::ensure!(args.healthy_runs >= 1, "--healthy-runs must be >= 1");
+        return crate::robustness::run(&base, args.runs, args.healthy_runs, args.seed, args.json);
+    }
     let cases: Vec<Case> = match args.fault {
         None => Case::table4(),
         Some(f) => {

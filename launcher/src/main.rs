@@ -10,6 +10,7 @@ mod pipeline;
 mod progress;
 mod record;
 mod report;
+mod robustness;
 mod rundir;
 mod simulate;
 mod start;

@@ -315,6 +315,35 @@ impl Config {
         if !s.heat_step_w.iter().all(|v| v.is_finite()) {
             return Err(ConfigError::Scenario("heat_step_w must be finite".into()));
         }
+        if s.heat_profile.iter().flatten().any(|v| !v.is_finite())
+            || s.heat_profile.windows(2).any(|w| w[1][0] <= w[0][0])
+        {
+            return Err(ConfigError::Scenario(
+                "heat_profile: points [t_s, dQ_pemfc_w, dQ_cond_w], finite, times increasing"
+                    .into(),
+            ));
+        }
+        if let Some(c) = &s.controller {
+            let gains = c.kp_per_k.iter().chain(c.ki_per_k_s.iter());
+            if gains.clone().any(|g| !g.is_finite() || *g < 0.0)
+                || !(0.0..1.0).contains(&c.u_min)
+                || c.t_ref_k.is_some_and(|t| !(t.is_finite() && t > 0.0))
+            {
+                return Err(ConfigError::Scenario(
+                    "controller: gains finite and >= 0, u_min in [0, 1), t_ref_k > 0".into(),
+                ));
+            }
+        }
+        let m = &s.mismatch;
+        if !(m.ua_scale.is_finite()
+            && m.ua_scale > 0.0
+            && m.m_h_hex_scale.is_finite()
+            && m.m_h_hex_scale > 0.0)
+        {
+            return Err(ConfigError::Scenario(
+                "mismatch: ua_scale and m_h_hex_scale must be finite and > 0".into(),
+            ));
+        }
         let plant = TmsPlant::new(self.plant.clone())?;
         let lin = plant.linearise(&self.operating_point)?;
         let design = BankDesign::new(&lin, plant.p.t_s, &self.observer)?;

@@ -34,6 +34,82 @@ pub struct ScenarioConfig {
     pub integrator: Integrator,
     /// RK4 sub-steps per sample (only with `integrator = "rk4"`).
     pub rk4_substeps: usize,
+    /// A heat profile instead of the step: points [t_s, dQ_pemfc_w, dQ_cond_w] added to
+    /// d0, linear between them, held after the last (e.g. take-off, climb, cruise).
+    pub heat_profile: Vec<[f64; 3]>,
+    /// A PI controller moving pump and fan to hold the stack temperature (the commands
+    /// then vary); none: the commands stay at u0.
+    pub controller: Option<PiController>,
+    /// The simulated plant differs from the model the observers were designed on.
+    pub mismatch: PlantMismatch,
+}
+
+/// PI control of T_fc by both actuators: u = u0 + kp e + ki integral(e), e = T_fc - T_ref,
+/// on the measured T_fc, clamped to [u_min, 1] (the integral stops where u saturates).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct PiController {
+    /// Setpoint [K]; none: T_fc of the equilibrium x0.
+    pub t_ref_k: Option<f64>,
+    /// Proportional gain per actuator (pump, fan) [1/K].
+    pub kp_per_k: [f64; 2],
+    /// Integral gain per actuator [1/(K s)].
+    pub ki_per_k_s: [f64; 2],
+    pub u_min: f64,
+}
+
+impl Default for PiController {
+    fn default() -> Self {
+        Self {
+            t_ref_k: None,
+            kp_per_k: [0.05, 0.05],
+            ki_per_k_s: [0.02, 0.02],
+            u_min: 0.05,
+        }
+    }
+}
+
+/// Scale factors on the simulated plant's parameters (1 = the design's own).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct PlantMismatch {
+    /// On the HEX conductance UA.
+    pub ua_scale: f64,
+    /// On the HEX coolant mass m_h,hex.
+    pub m_h_hex_scale: f64,
+}
+
+impl Default for PlantMismatch {
+    fn default() -> Self {
+        Self {
+            ua_scale: 1.0,
+            m_h_hex_scale: 1.0,
+        }
+    }
+}
+
+impl PlantMismatch {
+    pub fn is_none(&self) -> bool {
+        self.ua_scale == 1.0 && self.m_h_hex_scale == 1.0
+    }
+}
+
+impl ScenarioConfig {
+    /// Take-off (the reference heat step to +50 kW at 4 s), climb (down to 30 kW below
+    /// the take-off point over 8-12 s) and cruise, with the PI controller on.
+    pub fn flight() -> Self {
+        Self {
+            heat_profile: vec![
+                [0.0, 0.0, 0.0],
+                [3.998, 0.0, 0.0],
+                [4.0, 50e3, 0.0],
+                [8.0, 50e3, 0.0],
+                [12.0, -30e3, -3e3],
+            ],
+            controller: Some(PiController::default()),
+            ..Self::default()
+        }
+    }
 }
 
 impl Default for ScenarioConfig {
@@ -45,6 +121,9 @@ impl Default for ScenarioConfig {
             k_inj: 2000,
             integrator: Integrator::Euler,
             rk4_substeps: 4,
+            heat_profile: Vec::new(),
+            controller: None,
+            mismatch: PlantMismatch::default(),
         }
     }
 }
@@ -132,6 +211,10 @@ pub struct Simulation {
     sigma: Vector6,
     k: usize,
     rng: Xoshiro256PlusPlus,
+    u0: Vector2,
+    /// T_fc setpoint and the PI integral state (with a controller).
+    t_ref: f64,
+    integral: [f64; 2],
 }
 
 impl Simulation {
@@ -155,16 +238,36 @@ impl Simulation {
         faults: &[FaultInjection],
         seed: u64,
     ) -> Self {
+        // A mismatched plant starts at its own equilibrium (the design's x0 otherwise).
+        let mut true_plant = plant.clone();
+        let mut x = lin.x0;
+        if !cfg.mismatch.is_none() {
+            let mut p = plant.p.clone();
+            p.ua_w_per_k *= cfg.mismatch.ua_scale;
+            p.m_h_hex_kg *= cfg.mismatch.m_h_hex_scale;
+            if let Ok(tp) = TmsPlant::new(p) {
+                x = tp.equilibrium(&lin.u0, &lin.d0).unwrap_or(lin.x0);
+                true_plant = tp;
+            }
+        }
+        let t_ref = cfg
+            .controller
+            .as_ref()
+            .and_then(|c| c.t_ref_k)
+            .unwrap_or(lin.x0[0]);
         Self {
-            plant: plant.clone(),
+            plant: true_plant,
             cfg: cfg.clone(),
             faults: faults.to_vec(),
-            x: lin.x0,
+            x,
             u: lin.u0,
             d0: lin.d0,
             sigma: Vector6::from(plant.p.sigma_y),
             k: 0,
             rng: Xoshiro256PlusPlus::seed_from_u64(seed),
+            u0: lin.u0,
+            t_ref,
+            integral: [0.0; 2],
         }
     }
 
@@ -176,10 +279,49 @@ impl Simulation {
     /// Disturbance acting on sample k.
     pub fn disturbance(&self, k: usize) -> Vector2 {
         let mut d = self.d0;
-        if k >= self.cfg.heat_step_k {
-            d += Vector2::from(self.cfg.heat_step_w);
+        let profile = &self.cfg.heat_profile;
+        if profile.is_empty() {
+            if k >= self.cfg.heat_step_k {
+                d += Vector2::from(self.cfg.heat_step_w);
+            }
+            return d;
         }
+        let t = k as f64 * self.plant.p.t_s;
+        let last = profile[profile.len() - 1];
+        let (q0, q1) = match profile.windows(2).find(|w| t < w[1][0]) {
+            Some(w) if t <= w[0][0] => (w[0][1], w[0][2]),
+            Some(w) => {
+                let a = (t - w[0][0]) / (w[1][0] - w[0][0]).max(1e-12);
+                (
+                    w[0][1] + a * (w[1][1] - w[0][1]),
+                    w[0][2] + a * (w[1][2] - w[0][2]),
+                )
+            }
+            None => (last[1], last[2]),
+        };
+        d[0] += q0;
+        d[1] += q1;
         d
+    }
+
+    /// The commands for sample k from its measurement (the PI controller, if any).
+    fn command(&mut self, y: &Vector6) -> Vector2 {
+        let Some(c) = &self.cfg.controller else {
+            return self.u;
+        };
+        let e = y[0] - self.t_ref;
+        let t_s = self.plant.p.t_s;
+        let mut u = self.u0;
+        for i in 0..2 {
+            let unclamped =
+                self.u0[i] + c.kp_per_k[i] * e + c.ki_per_k_s[i] * (self.integral[i] + e * t_s);
+            let v = unclamped.clamp(c.u_min, 1.0);
+            if v == unclamped {
+                self.integral[i] += e * t_s;
+            }
+            u[i] = v;
+        }
+        u
     }
 
     /// Fault vector acting on sample k.
@@ -208,6 +350,7 @@ impl Iterator for Simulation {
             let n: f64 = StandardNormal.sample(&mut self.rng);
             y[i] += self.sigma[i] * n;
         }
+        self.u = self.command(&y);
         let d = self.disturbance(k);
         let f = self.fault_vector(k);
         self.x = match self.cfg.integrator {

@@ -19,7 +19,9 @@ pub struct Args {
     /// detection is armed once the first window is full.
     #[arg(long, conflicts_with = "baseline_samples")]
     pub calibration: Option<PathBuf>,
-    /// Print one JSON object per event (keys: event, k, t, fault, diagnosis, observers, m, threshold).
+    /// Print one JSON object per event: event (raise, clear, estimate), k, t, fault, faults,
+    /// diagnosis, observers, raised, cleared, m, threshold, magnitude, magnitude_band,
+    /// isolation, live.
     #[arg(long)]
     pub json: bool,
     /// TOML configuration.

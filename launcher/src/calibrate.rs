@@ -16,6 +16,11 @@ pub struct Args {
     /// Threshold factor (default: detection.kappa of the config).
     #[arg(long)]
     pub kappa: Option<f64>,
+    /// First fit the whitening observer poles on the recording (the MA(1) root of each
+    /// healthy one-step parity residual q_j, MODEL.md 5; r_j is then white), calibrate
+    /// with them, and print the `[observer] lambda` line the config needs to use them.
+    #[arg(long)]
+    pub whiten: bool,
     /// TOML configuration.
     #[arg(long)]
     pub config: Option<PathBuf>,
@@ -24,6 +29,20 @@ pub struct Args {
 /// Reads a calibration file and checks it against the detection config.
 pub fn load(path: &Path, detection: &tms_detection::DetectionConfig) -> Result<Calibration> {
     Ok(tms_config::load_calibration(path, detection)?)
+}
+
+/// Reads a calibration file, checks it against the config (window, observer poles)
+/// and gives the detector's threshold source for the configured statistic.
+pub fn source(path: &Path, setup: &tms_config::Setup) -> Result<tms_detection::ThresholdSource> {
+    let cal = load(path, &setup.config.detection)?;
+    let name = path.display();
+    cal.check_lambda(setup.design.lambdas())
+        .with_context(|| format!("calibration {name}"))?;
+    for w in cal.warnings_for(&setup.config.detection) {
+        eprintln!("warning: calibration {name}: {w}");
+    }
+    cal.threshold_source(&setup.config.detection)
+        .with_context(|| format!("calibration {name}"))
 }
 
 pub fn run(args: Args) -> Result<()> {
@@ -36,6 +55,16 @@ pub fn run(args: Args) -> Result<()> {
     let rows: Vec<_> = sensor_csv::open_recording(&args.from)
         .and_then(|r| r.collect::<Result<_, _>>())
         .map_err(anyhow::Error::msg)?;
+    if args.whiten {
+        let lambda = tms_evaluation::whitening_poles(&setup, rows.iter().copied())?;
+        let mut cfg = setup.config.clone();
+        cfg.observer.lambda = Some(lambda);
+        setup = cfg.setup()?;
+        println!(
+            "whitening observer poles fitted on {name}; put this in the config's [observer] section:\nlambda = [{}]",
+            lambda.map(|l| format!("{l:.6}")).join(", ")
+        );
+    }
     let cal = tms_evaluation::calibrate(&setup, rows, &name)?;
     std::fs::write(
         &args.out,
@@ -49,15 +78,37 @@ pub fn run(args: Args) -> Result<()> {
         "calibration from {name}: {} samples used ({} warm-up skipped), {} independent {}-sample windows, kappa {}",
         cal.samples_used, cal.warmup_skipped, cal.independent_windows, cal.window_samples, cal.kappa
     );
-    println!("| observer | median m | MAD | threshold |");
-    println!("|---:|---:|---:|---:|");
-    for o in &cal.observers {
+    println!(
+        "| observer | lambda | median m | MAD | threshold | median mean r | signed threshold | median r | spread r | LRV ratio |"
+    );
+    println!("|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|");
+    let lambdas = setup.design.lambdas();
+    let opt = |v: Option<f64>| v.map_or("-".into(), |v| format!("{v:.5e}"));
+    for (j, o) in cal.observers.iter().enumerate() {
         println!(
-            "| {} | {:.5e} | {:.5e} | {:.5e} |",
-            o.observer, o.median, o.mad, o.threshold
+            "| {} | {:.6} | {:.5e} | {:.5e} | {:.5e} | {} | {} | {} | {} | {} |",
+            o.observer,
+            lambdas[j],
+            o.median,
+            o.mad,
+            o.threshold,
+            opt(o.mean_median),
+            opt(o.mean_threshold),
+            opt(o.r_median),
+            opt(o.r_sigma),
+            o.r_lrv_ratio.map_or("-".into(), |v| format!("{v:.3}"))
         );
     }
-    for w in cal.warnings() {
+    let d = &setup.config.detection;
+    if d.statistic == tms_detection::Statistic::Cusum {
+        println!(
+            "cusum: drifts [{}], thresholds h = [{}] (Siegmund, ARL0 {:e} samples per observer)",
+            d.cusum_drifts.iter().map(|k| k.to_string()).collect::<Vec<_>>().join(", "),
+            tms_detection::cusum_thresholds(d).iter().map(|h| format!("{h:.2}")).collect::<Vec<_>>().join(", "),
+            d.cusum_arl0_samples
+        );
+    }
+    for w in cal.warnings_for(d) {
         eprintln!("warning: {w}");
     }
     eprintln!("wrote {}", args.out.display());

@@ -33,10 +33,7 @@ pub fn run(args: Args) -> Result<()> {
     let reader = sensor_csv::open_recording(&args.file).map_err(anyhow::Error::msg)?;
     let mut bank = ObserverBank::new(&setup.plant, setup.design.clone());
     let source = match &args.calibration {
-        Some(p) => ThresholdSource::calibrated(
-            crate::calibrate::load(p, &setup.config.detection)?.thresholds(),
-            &setup.config.detection,
-        ),
+        Some(p) => crate::calibrate::source(p, &setup)?,
         None => ThresholdSource::Baseline {
             samples: args.baseline_samples,
         },

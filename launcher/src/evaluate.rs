@@ -10,8 +10,11 @@ fn parse_sweep_fault(s: &str) -> Result<Fault, String> {
 }
 use anyhow::Result;
 use std::path::PathBuf;
+use tms_config::Setup;
+use tms_detection::{Calibration, Statistic};
 use tms_evaluation::{
-    markdown_table, run_campaign_with, sweep_table, CampaignResult, Case, ThresholdPolicy,
+    markdown_table, mdf_table, run_campaign_with, sweep_table, CampaignResult, Case, MdfDetector,
+    MdfOptions, ThresholdPolicy,
 };
 use tms_observer::ObserverForm;
 use tms_plant::Fault;
@@ -24,11 +27,52 @@ pub enum FormChoice {
     Both,
 }
 
+/// A detector that `--mdf` measures.
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum MdfChoice {
+    /// The paper's: moving mean of |r|, thresholds from each run's own 4 s baseline.
+    Paper,
+    /// The paper's statistic on thresholds calibrated on the long healthy recording.
+    PaperCal,
+    /// Moving mean of r (signed), calibrated.
+    SignedCal,
+    /// Two-sided CUSUMs on the standardised residual, calibrated, the config's poles.
+    CusumCal,
+    /// Signed mean with the whitening observer poles fitted on the calibration recording.
+    SignedWhite,
+    /// CUSUMs with the whitening observer poles fitted on the calibration recording.
+    CusumWhite,
+    /// The detector of the configuration as it is (statistic, poles); calibrated unless
+    /// it is the paper's statistic.
+    Config,
+}
+
 #[derive(clap::Args, Debug)]
 pub struct Args {
-    /// Monte-Carlo runs per case R; run r is seeded S + r in every case.
-    #[arg(long, default_value_t = 20)]
-    pub runs: usize,
+    /// Monte-Carlo runs per case R (default 20; with --mdf, runs per grid point, default
+    /// 40); run r is seeded S + r in every case.
+    #[arg(long)]
+    pub runs: Option<usize>,
+    /// The minimal detectable fault of each fault for several detectors: the smallest
+    /// magnitude on a log grid detected by the matching observer in >= 95 % of R runs
+    /// with no cross-detection, and the false alarms in --healthy-runs fault-free runs.
+    /// Thresholds are calibrated on a simulated healthy recording of --calibrate-seconds
+    /// (default 1200) seeded --calibration-seed.
+    #[arg(long, conflicts_with_all = ["fault", "calibration", "kappa", "plain"])]
+    pub mdf: bool,
+    /// With --mdf: fault-free runs N for the false-alarm count.
+    #[arg(long, default_value_t = 500, requires = "mdf")]
+    pub healthy_runs: usize,
+    /// With --mdf: the detectors, comma-separated.
+    #[arg(long, value_enum, value_delimiter = ',', requires = "mdf",
+          default_value = "paper,paper-cal,signed-cal,cusum-cal,signed-white,cusum-white")]
+    pub detectors: Vec<MdfChoice>,
+    /// With --mdf: grid points per decade.
+    #[arg(long, default_value_t = 40, requires = "mdf")]
+    pub points_per_decade: usize,
+    /// With --mdf: the bottom of the magnitude grid.
+    #[arg(long, default_value_t = 1e-6, requires = "mdf")]
+    pub min_magnitude: f64,
     /// First seed S.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
@@ -71,8 +115,13 @@ pub struct Args {
     pub config: Option<PathBuf>,
 }
 
-pub fn run(args: Args) -> Result<()> {
-    anyhow::ensure!(args.runs >= 1, "--runs must be >= 1");
+pub fn run(mut args: Args) -> Result<()> {
+    if args.mdf {
+        return run_mdf(&args);
+    }
+    let runs = args.runs.unwrap_or(20);
+    args.runs = Some(runs);
+    anyhow::ensure!(runs >= 1, "--runs must be >= 1");
     let base = load_setup(args.config.as_deref())?;
     let cases: Vec<Case> = match args.fault {
         None => Case::table4(),
@@ -111,7 +160,11 @@ pub fn run(args: Args) -> Result<()> {
         cfg.observer.form = form;
         let setup = cfg.setup()?;
         let cal = match (&args.calibration, args.calibrate_seconds) {
-            (Some(p), _) => Some(crate::calibrate::load(p, &setup.config.detection)?),
+            (Some(p), _) => {
+                let c = crate::calibrate::load(p, &setup.config.detection)?;
+                c.check_lambda(setup.design.lambdas())?;
+                Some(c)
+            }
             (None, Some(secs)) => {
                 anyhow::ensure!(secs > 0.0, "--calibrate-seconds must be > 0");
                 Some(tms_evaluation::calibrate_simulated(
@@ -124,7 +177,7 @@ pub fn run(args: Args) -> Result<()> {
         };
         let campaign = |policy| {
             pool.install(|| {
-                run_campaign_with(&setup, &cases, args.runs, args.seed, args.plain, policy)
+                run_campaign_with(&setup, &cases, runs, args.seed, args.plain, policy)
             })
         };
         let Some(cal) = cal else {
@@ -148,11 +201,11 @@ pub fn run(args: Args) -> Result<()> {
                     c.independent_windows,
                     c.thresholds().map(|t| format!("{t:.4e}")).join(", ")
                 );
-                for w in c.warnings() {
+                for w in c.warnings_for(&setup.config.detection) {
                     eprintln!("warning: {w}");
                 }
             }
-            let mut r = campaign(ThresholdPolicy::Fixed(c.thresholds()));
+            let mut r = campaign(policy_of(&setup, &c)?);
             r.thresholds = Some(format!("calibrated, kappa {k}"));
             results.push(r);
         }
@@ -169,5 +222,130 @@ pub fn run(args: Args) -> Result<()> {
     } else {
         print!("{}", markdown_table(&results));
     }
+    Ok(())
+}
+
+/// The thresholds a calibration gives the setup's statistic.
+fn policy_of(setup: &Setup, cal: &Calibration) -> Result<ThresholdPolicy> {
+    Ok(match setup.config.detection.statistic {
+        Statistic::Paper => ThresholdPolicy::Fixed(cal.thresholds()),
+        s => ThresholdPolicy::Calibrated(cal.residual_stats().ok_or_else(|| {
+            anyhow::anyhow!("statistic {} needs a calibration with residual statistics", s.name())
+        })?),
+    })
+}
+
+/// `--mdf`: the minimal detectable fault of every fault for each chosen detector.
+fn run_mdf(args: &Args) -> Result<()> {
+    let started = std::time::Instant::now();
+    let base = load_setup(args.config.as_deref())?;
+    let o = MdfOptions {
+        runs: args.runs.unwrap_or(40),
+        healthy_runs: args.healthy_runs,
+        seed: args.seed,
+        points_per_decade: args.points_per_decade,
+        min_magnitude: args.min_magnitude,
+        ..MdfOptions::default()
+    };
+    anyhow::ensure!(o.runs >= 1, "--runs must be >= 1");
+    anyhow::ensure!(o.points_per_decade >= 1, "--points-per-decade must be >= 1");
+    anyhow::ensure!(
+        o.min_magnitude > 0.0 && o.min_magnitude < o.max_magnitude,
+        "--min-magnitude must be in (0, {})",
+        o.max_magnitude
+    );
+    let secs = args.calibrate_seconds.unwrap_or(1200.0);
+    anyhow::ensure!(secs > 0.0, "--calibrate-seconds must be > 0");
+    let cal_seed = args.calibration_seed;
+    let last_seed = o.seed + o.healthy_runs.max(o.runs) as u64;
+    anyhow::ensure!(
+        cal_seed >= last_seed || cal_seed < o.seed,
+        "--calibration-seed {cal_seed} is one of the test runs' seeds {}..{last_seed}: the calibration must be disjoint from them",
+        o.seed
+    );
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(args.threads.unwrap_or(0))
+        .build()?;
+    // The calibrations: the config's poles, and the whitening poles fitted on the same
+    // healthy recording (never on the test runs).
+    let calibrate = |setup: &Setup| -> Result<Calibration> {
+        let c = pool.install(|| tms_evaluation::calibrate_simulated(setup, secs, cal_seed))?;
+        Ok(c)
+    };
+    let needs_white = args
+        .detectors
+        .iter()
+        .any(|d| matches!(d, MdfChoice::SignedWhite | MdfChoice::CusumWhite));
+    let white = if needs_white {
+        let lambda = tms_evaluation::whiten_simulated(&base, secs, cal_seed)?;
+        let mut cfg = base.config.clone();
+        cfg.observer.lambda = Some(lambda);
+        let setup = cfg.setup()?;
+        let cal = calibrate(&setup)?;
+        eprintln!(
+            "whitening poles fitted on the healthy recording ({secs} s, seed {cal_seed}): lambda = [{}]",
+            lambda.map(|l| format!("{l:.6}")).join(", ")
+        );
+        Some((setup, cal))
+    } else {
+        None
+    };
+    let mut plain_cal: Option<Calibration> = None;
+    let mut detectors = Vec::new();
+    for choice in &args.detectors {
+        let (label, statistic, whiten) = match choice {
+            MdfChoice::Paper => ("paper", Statistic::Paper, false),
+            MdfChoice::PaperCal => ("paper-cal", Statistic::Paper, false),
+            MdfChoice::SignedCal => ("signed-cal", Statistic::SignedMean, false),
+            MdfChoice::CusumCal => ("cusum-cal", Statistic::Cusum, false),
+            MdfChoice::SignedWhite => ("signed-white", Statistic::SignedMean, true),
+            MdfChoice::CusumWhite => ("cusum-white", Statistic::Cusum, true),
+            MdfChoice::Config => ("config", base.config.detection.statistic, false),
+        };
+        let (mut setup, cal) = match (&white, whiten) {
+            (Some((s, c)), true) => (s.clone(), c.clone()),
+            _ => {
+                if plain_cal.is_none() {
+                    plain_cal = Some(calibrate(&base)?);
+                }
+                (base.clone(), plain_cal.clone().unwrap_or_else(|| unreachable!()))
+            }
+        };
+        setup.config.detection.statistic = statistic;
+        let policy = if *choice == MdfChoice::Paper
+            || (*choice == MdfChoice::Config && statistic == Statistic::Paper)
+        {
+            ThresholdPolicy::RunBaseline
+        } else {
+            for w in cal.warnings_for(&setup.config.detection) {
+                eprintln!("warning: {label}: {w}");
+            }
+            policy_of(&setup, &cal)?
+        };
+        detectors.push(MdfDetector {
+            label: label.into(),
+            setup,
+            policy,
+        });
+    }
+    let result = pool.install(|| tms_evaluation::mdf::search(&detectors, &o));
+    let wall = started.elapsed().as_secs_f64();
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&result)?);
+    } else {
+        print!("{}", mdf_table(&result));
+        println!(
+            "- calibration: simulated healthy recording of {secs} s, seed {cal_seed}; CUSUM drifts [{}], ARL0 {:e} samples per observer",
+            base.config
+                .detection
+                .cusum_drifts
+                .iter()
+                .map(|k| k.to_string())
+                .collect::<Vec<_>>()
+                .join(", "),
+            base.config.detection.cusum_arl0_samples
+        );
+    }
+    eprintln!("mdf: {wall:.1} s wall");
     Ok(())
 }

@@ -2,6 +2,9 @@
 //! paper's per-run 4 s baseline, MODEL.md 6): the same median/MAD rule over many more
 //! independent windows, kept in a file that the live pipeline and `diagnose` load.
 
+use crate::detector::ThresholdSource;
+use crate::moving_average::MovingAverage;
+use crate::statistic::{ResidualStats, Statistic};
 use crate::threshold::Threshold;
 use crate::DetectionConfig;
 use serde::{Deserialize, Serialize};
@@ -17,6 +20,35 @@ pub struct ObserverCalibration {
     pub median: f64,
     pub mad: f64,
     pub threshold: f64,
+    /// The residual statistics of the signed-mean and CUSUM statistics
+    /// ([`ResidualStats`]); absent in files written before they existed.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub mean_median: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub mean_mad: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub mean_threshold: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub r_median: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub r_sigma: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub r_lrv_ratio: Option<f64>,
+}
+
+impl ObserverCalibration {
+    /// The residual statistics, when the file has them.
+    pub fn residual_stats(&self) -> Option<ResidualStats> {
+        Some(ResidualStats {
+            paper_threshold: self.threshold,
+            mean_median: self.mean_median?,
+            mean_mad: self.mean_mad?,
+            mean_threshold: self.mean_threshold?,
+            r_median: self.r_median?,
+            r_sigma: self.r_sigma?,
+            r_lrv_ratio: self.r_lrv_ratio?,
+        })
+    }
 }
 
 /// Per-observer thresholds and the statistics they rest on.
@@ -36,6 +68,10 @@ pub struct Calibration {
     pub kappa: f64,
     pub c_mad: f64,
     pub threshold_min: f64,
+    /// The observer poles lambda_j the residuals were computed with (the statistics of
+    /// r depend on them); absent in older files.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub lambda: Option<[f64; 4]>,
     pub observers: Vec<ObserverCalibration>,
 }
 
@@ -52,6 +88,10 @@ pub enum CalibrationError {
     Parse(String),
     #[error("calibration file: {0}")]
     Invalid(String),
+    #[error("calibration file has no residual statistics (written before the signed-mean and cusum statistics existed); statistic \"{0}\" needs them: recalibrate")]
+    NoResidualStats(&'static str),
+    #[error("calibration was made with observer poles {cal:?} but the design uses {design:?}: recalibrate, or set [observer] lambda = {cal:?}")]
+    LambdaMismatch { cal: [f64; 4], design: [f64; 4] },
     #[error(
         "calibration was made with a {cal}-sample window but the detection config uses {cfg}: recalibrate, or set detection.window_samples = {cal}"
     )]
@@ -85,6 +125,12 @@ impl Calibration {
                     median: t.median,
                     mad: t.mad,
                     threshold: t.threshold,
+                    mean_median: None,
+                    mean_mad: None,
+                    mean_threshold: None,
+                    r_median: None,
+                    r_sigma: None,
+                    r_lrv_ratio: None,
                 }
             })
             .collect();
@@ -97,8 +143,87 @@ impl Calibration {
             kappa: cfg.kappa,
             c_mad: cfg.c_mad,
             threshold_min: cfg.threshold_min,
+            lambda: None,
             observers,
         })
+    }
+
+    /// From the residuals r_j of a whole healthy recording (observer poles `lambda`):
+    /// the moving means as the detector computes them, the first `warmup` samples
+    /// skipped, then the paper's thresholds and the [`ResidualStats`] of every statistic.
+    pub fn from_residuals(
+        r: &[Vec<f64>; 4],
+        cfg: &DetectionConfig,
+        warmup: usize,
+        lambda: [f64; 4],
+        source: &str,
+    ) -> Result<Self, CalibrationError> {
+        let conditioned = |abs: bool| -> [Vec<f64>; 4] {
+            std::array::from_fn(|j| {
+                let mut ma = MovingAverage::new(cfg.window_samples);
+                r[j].iter()
+                    .map(|&x| ma.push(if abs { x.abs() } else { x }))
+                    .skip(warmup)
+                    .collect()
+            })
+        };
+        let mut abs_mean = conditioned(true);
+        let mut mean = conditioned(false);
+        let mut cal = Self::from_conditioned(abs_mean.clone(), cfg, warmup, source)?;
+        for (j, o) in cal.observers.iter_mut().enumerate() {
+            let s = ResidualStats::from_healthy(
+                r[j].get(warmup..).unwrap_or(&[]),
+                &mut abs_mean[j],
+                &mut mean[j],
+                cfg,
+            );
+            o.mean_median = Some(s.mean_median);
+            o.mean_mad = Some(s.mean_mad);
+            o.mean_threshold = Some(s.mean_threshold);
+            o.r_median = Some(s.r_median);
+            o.r_sigma = Some(s.r_sigma);
+            o.r_lrv_ratio = Some(s.r_lrv_ratio);
+        }
+        cal.lambda = Some(lambda);
+        Ok(cal)
+    }
+
+    /// The residual statistics of the four observers, when the file has them.
+    pub fn residual_stats(&self) -> Option<[ResidualStats; 4]> {
+        let v: Option<Vec<ResidualStats>> = self
+            .observers
+            .iter()
+            .map(ObserverCalibration::residual_stats)
+            .collect();
+        v.and_then(|v| v.try_into().ok())
+    }
+
+    /// Where a detector with `cfg` takes its thresholds from with this calibration: the
+    /// paper's thresholds alone for `statistic = "paper"` (as before), the residual
+    /// statistics for the others.
+    pub fn threshold_source(
+        &self,
+        cfg: &DetectionConfig,
+    ) -> Result<ThresholdSource, CalibrationError> {
+        self.check_against(cfg)?;
+        if cfg.statistic == Statistic::Paper {
+            return Ok(ThresholdSource::calibrated(self.thresholds(), cfg));
+        }
+        let stats = self
+            .residual_stats()
+            .ok_or(CalibrationError::NoResidualStats(cfg.statistic.name()))?;
+        Ok(ThresholdSource::calibrated_stats(stats, cfg))
+    }
+
+    /// The calibration is only valid with the observer poles it was made with (files
+    /// without poles are taken on trust, as before).
+    pub fn check_lambda(&self, design: [f64; 4]) -> Result<(), CalibrationError> {
+        match self.lambda {
+            Some(cal) if cal.iter().zip(&design).any(|(a, b)| (a - b).abs() > 1e-9) => {
+                Err(CalibrationError::LambdaMismatch { cal, design })
+            }
+            _ => Ok(()),
+        }
     }
 
     pub fn thresholds(&self) -> [f64; 4] {
@@ -111,6 +236,9 @@ impl Calibration {
         c.kappa = kappa;
         for o in &mut c.observers {
             o.threshold = (o.median + kappa * c.c_mad * o.mad).max(c.threshold_min);
+            if let Some(mad) = o.mean_mad {
+                o.mean_threshold = Some(kappa * c.c_mad * mad);
+            }
         }
         c
     }
@@ -123,6 +251,30 @@ impl Calibration {
                 "only {} independent {}-sample windows (at least {MIN_TRUSTED_WINDOWS} wanted): the MAD, and so the thresholds, may be off several-fold; record longer",
                 self.independent_windows, self.window_samples
             ));
+        }
+        w
+    }
+
+    /// [`Calibration::warnings`] plus what the statistic of `cfg` needs: the CUSUM's
+    /// smallest drift k must dwarf the error of the calibrated median (about
+    /// 1.25 sqrt(lrv / n) in units of the spread); below k / 15 the in-control run length
+    /// falls short of the theory by orders of magnitude.
+    pub fn warnings_for(&self, cfg: &DetectionConfig) -> Vec<String> {
+        let mut w = self.warnings();
+        if cfg.statistic != Statistic::Cusum {
+            return w;
+        }
+        let kmin = cfg.cusum_drifts.iter().copied().fold(f64::INFINITY, f64::min);
+        for o in &self.observers {
+            let lrv = o.r_lrv_ratio.unwrap_or(1.0).max(1.0);
+            let err = 1.2533 * (lrv / self.samples_used.max(1) as f64).sqrt();
+            if err > kmin / 15.0 {
+                let need = (1.2533 * 15.0 / kmin).powi(2) * lrv;
+                w.push(format!(
+                    "observer {}: the calibrated median of r is known to about {err:.4} spreads, more than 1/15 of the smallest CUSUM drift {kmin}: record at least {need:.0} samples, or raise the drift",
+                    o.observer
+                ));
+            }
         }
         w
     }

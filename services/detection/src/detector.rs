@@ -3,6 +3,7 @@
 
 use crate::moving_average::MovingAverage;
 use crate::persistence::{Persistence, Transition};
+use crate::statistic::{CusumState, ResidualStats, Rule, Statistic};
 use crate::threshold::Threshold;
 use crate::{DetectionConfig, DetectionError, ObserverSet};
 use tms_plant::Fault;
@@ -14,7 +15,14 @@ pub enum ThresholdSource {
     /// the baseline; detection starts at sample index `samples`.
     Baseline { samples: usize },
     /// Thresholds calibrated beforehand; detection starts at sample index `arm_at`.
+    /// The paper statistic only (the others need the residual statistics).
     Fixed { thresholds: [f64; 4], arm_at: usize },
+    /// Residual statistics calibrated beforehand, for any [`Statistic`]; detection starts
+    /// at sample index `arm_at`.
+    Calibrated {
+        stats: [ResidualStats; 4],
+        arm_at: usize,
+    },
 }
 
 impl ThresholdSource {
@@ -23,6 +31,15 @@ impl ThresholdSource {
     pub fn calibrated(thresholds: [f64; 4], cfg: &DetectionConfig) -> Self {
         ThresholdSource::Fixed {
             thresholds,
+            arm_at: cfg.window_samples,
+        }
+    }
+
+    /// Calibrated residual statistics (a calibration file with them), armed like
+    /// [`ThresholdSource::calibrated`].
+    pub fn calibrated_stats(stats: [ResidualStats; 4], cfg: &DetectionConfig) -> Self {
+        ThresholdSource::Calibrated {
+            stats,
             arm_at: cfg.window_samples,
         }
     }
@@ -75,7 +92,8 @@ pub struct AlarmEvent {
     pub observers: ObserverSet,
     /// The isolated fault: Some only when exactly one observer detects.
     pub fault: Option<Fault>,
-    /// Conditioned residuals m_j at k.
+    /// Detection statistics m_j at k (the paper's: moving mean of |r|; see
+    /// [`crate::statistic`] for the others), compared with `threshold`.
     pub m: [f64; 4],
     pub threshold: [f64; 4],
     /// The observers that voted at k (live and past their warm-up). Fewer than four:
@@ -95,7 +113,8 @@ impl AlarmEvent {
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct DetectorStep {
     pub k: u64,
-    /// Conditioned residuals m_{j,k}.
+    /// Detection statistics m_{j,k} (the paper's conditioned residuals; before the
+    /// thresholds are known, the moving means).
     pub m: [f64; 4],
     /// Thresholds are known (baseline complete or fixed) and detection is armed.
     pub armed: bool,
@@ -114,6 +133,9 @@ pub struct Detector {
     ma: [MovingAverage; 4],
     baseline: [Vec<f64>; 4],
     thresholds: Option<[Threshold; 4]>,
+    /// The decision of each observer, known with the thresholds.
+    rules: Option<[Rule; 4]>,
+    cusum: [CusumState; 4],
     persistence: [Persistence; 4],
     active: ObserverSet,
     k: u64,
@@ -130,14 +152,18 @@ pub struct Detector {
 impl Detector {
     pub fn new(cfg: &DetectionConfig, source: ThresholdSource) -> Result<Self, DetectionError> {
         cfg.validate()?;
-        let (baseline, thresholds) = match &source {
+        let (baseline, thresholds, rules) = match &source {
             ThresholdSource::Baseline { samples } => {
                 if *samples == 0 {
                     return Err(DetectionError::Config(
                         "baseline needs at least one sample".into(),
                     ));
                 }
-                (std::array::from_fn(|_| Vec::with_capacity(*samples)), None)
+                (
+                    std::array::from_fn(|_| Vec::with_capacity(*samples)),
+                    None,
+                    None,
+                )
             }
             ThresholdSource::Fixed { thresholds, .. } => {
                 if let Some((j, t)) = thresholds
@@ -150,9 +176,46 @@ impl Detector {
                         j + 1
                     )));
                 }
+                if cfg.statistic != Statistic::Paper {
+                    return Err(DetectionError::Config(format!(
+                        "statistic \"{}\" needs the residual statistics of a calibration, not thresholds alone: recalibrate (`launcher calibrate`) and load it with ThresholdSource::calibrated_stats",
+                        cfg.statistic.name()
+                    )));
+                }
                 (
                     std::array::from_fn(|_| Vec::new()),
                     Some(thresholds.map(Threshold::fixed)),
+                    Some(thresholds.map(|threshold| Rule::Paper { threshold })),
+                )
+            }
+            ThresholdSource::Calibrated { stats, .. } => {
+                let rules = stats.map(|s| Rule::from_stats(cfg, &s));
+                if let Some((j, r)) = rules.iter().enumerate().find(|(_, r)| {
+                    let t = r.reported(0.0, 0).threshold;
+                    !(t.is_finite() && t > 0.0)
+                }) {
+                    return Err(DetectionError::Config(format!(
+                        "observer {}: calibrated {:?} has no finite positive threshold",
+                        j + 1,
+                        r
+                    )));
+                }
+                let thresholds = std::array::from_fn(|j| {
+                    let (median, mad) = match cfg.statistic {
+                        Statistic::Paper => (f64::NAN, f64::NAN),
+                        Statistic::SignedMean => (stats[j].mean_median, stats[j].mean_mad),
+                        Statistic::Cusum => (stats[j].r_median, stats[j].r_sigma / cfg.c_mad),
+                    };
+                    Threshold {
+                        median,
+                        mad,
+                        ..rules[j].reported(0.0, 0)
+                    }
+                });
+                (
+                    std::array::from_fn(|_| Vec::new()),
+                    Some(thresholds),
+                    Some(rules),
                 )
             }
         };
@@ -163,6 +226,8 @@ impl Detector {
             source,
             baseline,
             thresholds,
+            rules,
+            cusum: [CusumState::default(); 4],
             active: ObserverSet::EMPTY,
             k: 0,
             rearm_at: 0,
@@ -194,7 +259,9 @@ impl Detector {
     pub fn arm_at(&self) -> u64 {
         match self.source {
             ThresholdSource::Baseline { samples } => self.baseline_from + samples as u64,
-            ThresholdSource::Fixed { arm_at, .. } => arm_at as u64,
+            ThresholdSource::Fixed { arm_at, .. } | ThresholdSource::Calibrated { arm_at, .. } => {
+                arm_at as u64
+            }
         }
     }
 
@@ -218,6 +285,7 @@ impl Detector {
     pub fn restart_observer(&mut self, j: usize, seq: u64) {
         if let Some(ma) = self.ma.get_mut(j) {
             ma.reset();
+            self.cusum[j].reset();
             let m = self.cfg.window_samples as u64;
             self.observer_refill_at[j] = Some(seq + m);
             self.observer_rearm_at[j] = seq + 2 * m;
@@ -257,6 +325,9 @@ impl Detector {
             for ma in &mut self.ma {
                 ma.reset();
             }
+            for c in &mut self.cusum {
+                c.reset();
+            }
             self.rearm_at = seq + self.cfg.window_samples as u64;
         }
         let k = seq.max(self.k);
@@ -266,9 +337,10 @@ impl Detector {
             if self.observer_refill_at[j].is_some_and(|at| k >= at) {
                 self.observer_refill_at[j] = None;
                 self.ma[j].reset();
+                self.cusum[j].reset();
             }
             m[j] = if live.contains(j) {
-                self.ma[j].push(r[j].abs())
+                self.ma[j].push(self.cfg.statistic.ma_input(r[j]))
             } else {
                 self.ma[j].mean()
             };
@@ -286,17 +358,20 @@ impl Detector {
                 let end = self.baseline_from + samples as u64;
                 let in_baseline = k < end;
                 if in_baseline {
+                    // The CUSUM is calibrated on r itself, the others on the moving mean.
+                    let raw = self.cfg.statistic == Statistic::Cusum;
                     for j in (0..4).filter(|&j| live.contains(j)) {
-                        self.baseline[j].push(m[j]);
+                        self.baseline[j].push(if raw { r[j] } else { m[j] });
                     }
                 }
                 // The baseline ends at sample K, or earlier if a gap jumped over K.
                 if (!in_baseline || k + 1 == end) && self.baseline.iter().all(|b| !b.is_empty()) {
                     let cfg = &self.cfg;
                     let b = &mut self.baseline;
-                    self.thresholds = Some(std::array::from_fn(|j| {
-                        Threshold::from_baseline(&mut b[j], cfg)
-                    }));
+                    let both: [(Rule, Threshold); 4] =
+                        std::array::from_fn(|j| Rule::from_baseline(cfg, &mut b[j]));
+                    self.rules = Some(both.map(|(r, _)| r));
+                    self.thresholds = Some(both.map(|(_, t)| t));
                     self.baseline = std::array::from_fn(|_| Vec::new());
                 }
                 if in_baseline {
@@ -304,9 +379,12 @@ impl Detector {
                 }
             }
         }
-        let Some(th) = self.thresholds.as_ref() else {
+        let (Some(th), Some(rules)) = (self.thresholds.as_ref(), self.rules.as_ref()) else {
             return out;
         };
+        for j in 0..4 {
+            out.m[j] = rules[j].score(m[j], &self.cusum[j]);
+        }
         if k < self.arm_at() || k < self.rearm_at {
             return out;
         }
@@ -318,7 +396,8 @@ impl Detector {
                 continue;
             }
             voting = voting.with(j);
-            let above = m[j] > th[j].threshold;
+            let (score, above) = rules[j].decide(m[j], r[j], &mut self.cusum[j]);
+            out.m[j] = score;
             out.above[j] = above;
             match self.persistence[j].update(above) {
                 Transition::Raised => {
@@ -340,7 +419,7 @@ impl Detector {
                 k,
                 observers: self.active,
                 fault: self.active.single(),
-                m,
+                m: out.m,
                 threshold: th.map(|t| t.threshold),
                 live: voting,
             });

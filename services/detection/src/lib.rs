@@ -9,6 +9,7 @@ pub mod detector;
 pub mod moving_average;
 pub mod persistence;
 pub mod record;
+pub mod statistic;
 pub mod threshold;
 
 pub use calibration::{Calibration, CalibrationError, ObserverCalibration};
@@ -16,6 +17,10 @@ pub use detector::{AlarmEvent, Detector, DetectorStep, Diagnosis, EventKind, Thr
 pub use moving_average::MovingAverage;
 pub use persistence::{Persistence, Transition};
 pub use record::AlarmRecord;
+pub use statistic::{
+    cusum_threshold, cusum_thresholds, fit_whitening_pole, siegmund_arl0, CusumState,
+    ResidualStats, Rule, Statistic,
+};
 pub use threshold::{median, Threshold};
 
 use serde::{Deserialize, Serialize};
@@ -34,7 +39,17 @@ pub struct DetectionConfig {
     pub kappa: f64,
     pub c_mad: f64,
     pub eps: f64,
+    /// Floor of the paper statistic's thresholds (not of the signed ones, whose
+    /// threshold is a spread around a median that may be near 0).
     pub threshold_min: f64,
+    /// The detection statistic (see [`statistic`]): "paper" (MODEL.md 6, the default),
+    /// "signed-mean" or "cusum".
+    pub statistic: Statistic,
+    /// CUSUM drifts k_i in units of the residual's robust spread, OR'ed.
+    pub cusum_drifts: Vec<f64>,
+    /// In-control average run length per observer [samples] that sets the CUSUM
+    /// thresholds h_i (Siegmund's approximation, shared over the drifts and both sides).
+    pub cusum_arl0_samples: f64,
 }
 
 impl Default for DetectionConfig {
@@ -47,6 +62,9 @@ impl Default for DetectionConfig {
             c_mad: 1.4826,
             eps: 1e-12,
             threshold_min: 1e-3,
+            statistic: Statistic::Paper,
+            cusum_drifts: vec![0.025, 0.25],
+            cusum_arl0_samples: 1e10,
         }
     }
 }
@@ -79,7 +97,7 @@ impl DetectionConfig {
                 )));
             }
         }
-        Ok(())
+        statistic::validate(self)
     }
 }
 

@@ -6,12 +6,14 @@
 
 pub mod calibrate;
 pub mod campaign;
+pub mod mdf;
 pub mod report;
 pub mod run;
 
-pub use calibrate::{calibrate, calibrate_simulated};
+pub use calibrate::{calibrate, calibrate_simulated, whiten_simulated, whitening_poles};
 pub use campaign::{
     aggregate, run_campaign, run_campaign_with, CampaignResult, Case, CaseResult, ObserverStats,
 };
+pub use mdf::{mdf_table, MdfDetector, MdfOptions, MdfResult};
 pub use report::{markdown_table, sweep_table};
 pub use run::{run_scenario, run_scenario_with, ObserverRun, RunResult, ThresholdPolicy};

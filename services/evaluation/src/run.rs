@@ -1,7 +1,9 @@
 //! One run of the reference scenario through the bank and the detector.
 
 use tms_config::Setup;
-use tms_detection::{Detector, MovingAverage, Persistence, Threshold, ThresholdSource, Transition};
+use tms_detection::{
+    Detector, MovingAverage, Persistence, ResidualStats, Threshold, ThresholdSource, Transition,
+};
 use tms_observer::{ObserverBank, PlainObserver};
 use tms_plant::{FaultInjection, Simulation};
 
@@ -12,6 +14,9 @@ pub enum ThresholdPolicy {
     RunBaseline,
     /// Calibrated beforehand; detection armed once the first window is full (k >= M).
     Fixed([f64; 4]),
+    /// Residual statistics calibrated beforehand, for the configured statistic; armed
+    /// like `Fixed`.
+    Calibrated([ResidualStats; 4]),
 }
 
 /// What one observer did in one run.
@@ -67,6 +72,9 @@ pub fn run_scenario_with(
         ThresholdPolicy::RunBaseline => ThresholdSource::Baseline { samples: k_inj },
         ThresholdPolicy::Fixed(thresholds) => {
             ThresholdSource::calibrated(thresholds, &cfg.detection)
+        }
+        ThresholdPolicy::Calibrated(stats) => {
+            ThresholdSource::calibrated_stats(stats, &cfg.detection)
         }
     };
     let Ok(mut det) = Detector::new(&cfg.detection, source) else {

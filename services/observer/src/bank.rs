@@ -17,8 +17,8 @@ pub struct BankOutput {
 pub enum Evaluation {
     /// The general matrix form of MODEL.md 5 (any C, any gains).
     Matrix,
-    /// The parity identity r_k = lambda r_{k-1} + W (y_k - g(y_{k-1}, u_{k-1})): valid for
-    /// C = I, F = lambda I and a one-dimensional residual space (T = W^T W); one model
+    /// The parity identity r_k = lambda_j r_{k-1} + W (y_k - g(y_{k-1}, u_{k-1})): valid for
+    /// C = I, F_j = lambda_j I (one pole per observer) and a one-dimensional residual space (T = W^T W); one model
     /// evaluation per sample serves all four observers.
     Parity,
 }
@@ -134,7 +134,7 @@ impl ObserverBank {
         d.c == id
             && d.observers.iter().all(|o| {
                 let wtw = o.w.transpose() * o.w;
-                (o.f - id * d.lambda).abs().max() < 1e-12 && (o.t - wtw).abs().max() < 1e-9
+                (o.f - id * o.lambda).abs().max() < 1e-12 && (o.t - wtw).abs().max() < 1e-9
             })
     }
 
@@ -167,16 +167,13 @@ impl ObserverBank {
     fn step_parity(&mut self, y: &Vector6, u: &Vector2) -> BankOutput {
         // q_0 = W (y_0 - x0); q_k = W (y_k - g(y_{k-1}, u_{k-1})).
         let e = y - self.prediction;
-        let lambda = if self.started {
-            self.design.lambda
-        } else {
-            0.0
-        };
+        let started = self.started;
         let mut out = BankOutput::default();
         for (j, o) in self.design.observers.iter().enumerate() {
             if !self.members[j] {
                 continue;
             }
+            let lambda = if started { o.lambda } else { 0.0 };
             let q = o.w.dot(&e.transpose());
             let r = lambda * self.r[j] + q;
             self.r[j] = r;

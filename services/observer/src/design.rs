@@ -34,6 +34,13 @@ pub struct ObserverConfig {
     pub form: ObserverForm,
     /// Time constant of the error dynamics: F = lambda I, lambda = exp(-t_s / tau_obs).
     pub tau_obs_s: f64,
+    /// Per-observer poles lambda_j in [0, 1), F_j = lambda_j I (MODEL.md 5 allows any
+    /// stable F_j); overrides `tau_obs_s` for the bank (the plain observer keeps
+    /// `tau_obs_s`). The whitening poles (the MA(1) root of each healthy one-step parity
+    /// residual q_j, which makes r_j white) are fitted on healthy data by
+    /// `launcher calibrate --whiten`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub lambda: Option<[f64; 4]>,
     /// Relative singular-value tolerance of the rank tests and pseudoinverses
     /// (applied after normalising the columns of E_rem).
     pub rank_rel_tol: f64,
@@ -47,6 +54,7 @@ impl Default for ObserverConfig {
         Self {
             form: ObserverForm::OutputInjection,
             tau_obs_s: 0.05,
+            lambda: None,
             rank_rel_tol: 1e-8,
             c: None,
         }
@@ -294,8 +302,17 @@ pub struct BankDesign {
     pub lin: Linearisation,
     pub c: Matrix6,
     pub form: ObserverForm,
+    /// exp(-t_s / tau_obs_s): the pole of the plain observer, and of every UIO unless
+    /// `ObserverConfig::lambda` sets them one by one (see `UioDesign::lambda`).
     pub lambda: f64,
     pub observers: [UioDesign; 4],
+}
+
+impl BankDesign {
+    /// The pole lambda_j of each observer, F_j = lambda_j I.
+    pub fn lambdas(&self) -> [f64; 4] {
+        std::array::from_fn(|j| self.observers[j].lambda)
+    }
 }
 
 impl BankDesign {
@@ -322,7 +339,19 @@ impl BankDesign {
             ));
         }
         let lambda = (-t_s / cfg.tau_obs_s).exp();
-        let d = |f| UioDesign::new(lin, &c, f, lambda, cfg.rank_rel_tol);
+        if let Some(l) = &cfg.lambda {
+            if let Some((j, v)) = l
+                .iter()
+                .enumerate()
+                .find(|(_, v)| !(v.is_finite() && (0.0..1.0).contains(*v)))
+            {
+                return Err(ObserverError::Config(format!(
+                    "lambda[{j}] = {v} must be in [0, 1) (a stable pole F = lambda I)"
+                )));
+            }
+        }
+        let lambdas = cfg.lambda.unwrap_or([lambda; 4]);
+        let d = |f: Fault| UioDesign::new(lin, &c, f, lambdas[f as usize], cfg.rank_rel_tol);
         Ok(Self {
             lin: lin.clone(),
             c,

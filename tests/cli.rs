@@ -492,3 +492,80 @@ fn deploy_systemd_units_verify() {
         "systemd-analyze verify: {err}"
     );
 }
+
+#[test]
+fn evaluate_mdf_json_has_one_entry_per_detector_and_fault() {
+    let v: Value = serde_json::from_str(&ok(&[
+        "evaluate",
+        "--mdf",
+        "--runs",
+        "3",
+        "--healthy-runs",
+        "3",
+        "--points-per-decade",
+        "2",
+        "--calibrate-seconds",
+        "20",
+        "--detectors",
+        "paper,cusum-white",
+        "--json",
+    ]))
+    .unwrap();
+    assert_eq!(v["runs"], 3);
+    let d = v["detectors"].as_array().unwrap();
+    assert_eq!(d.len(), 2);
+    assert_eq!(d[1]["statistic"], "cusum");
+    assert_eq!(d[1]["lambda"][0], 0.0);
+    for det in d {
+        assert_eq!(det["faults"].as_array().unwrap().len(), 4);
+        assert_eq!(det["healthy_runs"], 3);
+    }
+    // The calibration must not reuse a test seed.
+    let err = fails(&[
+        "evaluate",
+        "--mdf",
+        "--healthy-runs",
+        "10",
+        "--calibration-seed",
+        "5",
+        "--calibrate-seconds",
+        "20",
+    ]);
+    assert!(err.contains("calibration-seed"), "{err}");
+}
+
+#[test]
+fn calibrate_whiten_prints_the_poles_and_a_cusum_config_diagnoses_with_them() {
+    let dir = tempfile::tempdir().unwrap();
+    let healthy = simulate(dir.path(), "healthy.csv", &["--seed", "1000000", "--steps", "40000"]);
+    let cfg = dir.path().join("cusum.toml");
+    std::fs::write(&cfg, "[detection]\nstatistic = \"cusum\"\ncusum_drifts = [0.25]\n").unwrap();
+    let cal = dir.path().join("cal.toml");
+    let out = ok(&[
+        "calibrate", "--whiten", "--from", p(&healthy), "--out", p(&cal), "--config", p(&cfg),
+    ]);
+    let line = out
+        .lines()
+        .find(|l| l.starts_with("lambda = ["))
+        .unwrap_or_else(|| panic!("{out}"));
+    // Without the poles in the config the calibration is refused.
+    let leak = simulate(dir.path(), "leak.csv", &["--fault", "4", "--magnitude", "0.05"]);
+    let err = fails(&["diagnose", p(&leak), "--config", p(&cfg), "--calibration", p(&cal)]);
+    assert!(err.contains("lambda"), "{err}");
+    std::fs::write(
+        &cfg,
+        format!("[observer]\n{line}\n[detection]\nstatistic = \"cusum\"\ncusum_drifts = [0.25]\n"),
+    )
+    .unwrap();
+    let events = json_lines(&ok(&[
+        "diagnose", p(&leak), "--config", p(&cfg), "--calibration", p(&cal), "--json",
+    ]));
+    assert_eq!(events[0]["event"], "raise");
+    assert_eq!(events[0]["diagnosis"], "coolant-leak");
+    assert!(events[0]["k"].as_u64().unwrap() > 2000);
+    let healthy_run = simulate(dir.path(), "h2.csv", &["--seed", "2"]);
+    let none = ok(&[
+        "diagnose", p(&healthy_run), "--config", p(&cfg), "--calibration", p(&cal), "--json",
+    ]);
+    assert!(none.trim().is_empty(), "{none}");
+}

@@ -3,8 +3,8 @@
 //! reference scenario (MODEL.md 7) with no cross-detection, for a detector whose false
 //! alarms are counted in N fault-free runs of the same scenario.
 //!
-//! The grid is 10^(i / P) for P points per decade between `min_magnitude` and
-//! `max_magnitude`. The detection rate is taken as monotone in the magnitude, so the
+//! The grid is 10^(i / P) for P points per decade between `min_magnitude` and the
+//! fault's Table 2 magnitude (or `max_magnitude` if lower). The detection rate is taken as monotone in the magnitude, so the
 //! search is a bisection on the grid index: the reported MDF passes and the grid point
 //! just below it was evaluated and fails. Every point uses the same seeds S..S+R-1 (run
 //! r seeded S + r, as in a campaign), the fault-free runs S..S+N-1; the result does not
@@ -118,7 +118,8 @@ impl GridPoint {
 pub struct FaultMdf {
     pub fault: usize,
     pub fault_name: &'static str,
-    /// The smallest passing grid magnitude; None when even `max_magnitude` fails.
+    /// The smallest passing grid magnitude; None when even the top of the grid (the
+    /// Table 2 magnitude, or `max_magnitude` if lower) fails.
     pub mdf: Option<f64>,
     /// The MDF is the bottom of the grid: the true MDF may be smaller.
     pub at_grid_floor: bool,
@@ -178,7 +179,12 @@ fn evaluate_point(d: &MdfDetector, o: &MdfOptions, fault: Fault, magnitude: f64)
 
 /// Bisection on the grid for one fault.
 pub fn search_fault(d: &MdfDetector, o: &MdfOptions, fault: Fault) -> FaultMdf {
-    let (lo_i, hi_i) = o.index_range();
+    let (lo_i, top) = o.index_range();
+    // Up to the fault's Table 2 magnitude: above it the model leaves its operating
+    // range (a fan at 10 % of its speed crosses the HEX temperatures) and detection need
+    // not be monotone; the MDF is about small faults.
+    let p = o.points_per_decade.max(1) as f64;
+    let hi_i = top.min((fault.reference_magnitude().log10() * p + 1e-9).floor() as i64);
     let mut evaluated: Vec<(i64, GridPoint)> = Vec::new();
     let eval = |i: i64, ev: &mut Vec<(i64, GridPoint)>| -> GridPoint {
         if let Some((_, p)) = ev.iter().find(|(j, _)| *j == i) {
@@ -310,7 +316,7 @@ pub fn mdf_table(r: &MdfResult) -> String {
             let v = match fm.mdf {
                 Some(m) if fm.at_grid_floor => format!("<= {}", sig(m)),
                 Some(m) => sig(m),
-                None => "> grid".into(),
+                None => "> reference".into(),
             };
             let _ = write!(out, " {v} |");
         }
@@ -340,7 +346,7 @@ pub fn mdf_table(r: &MdfResult) -> String {
                 d.label,
                 fm.fault,
                 fm.fault_name,
-                fm.mdf.map_or("> grid".into(), sig),
+                fm.mdf.map_or("> reference".into(), sig),
                 rate(fm.at_mdf.as_ref()),
                 rate(fm.below_mdf.as_ref()),
                 delay(fm.at_mdf.as_ref()),

@@ -445,10 +445,12 @@ pub fn fit_whitening_pole(q: &[f64]) -> f64 {
         }
     }
     let lam = 0.5 * (a + b);
-    if css(lam) <= best.1 {
-        lam.max(0.0)
+    let lam = if css(lam) <= best.1 { lam } else { best.0 };
+    // An optimum at the boundary 0 (theta <= 0) converges to rounding noise above it.
+    if lam < 1e-9 {
+        0.0
     } else {
-        best.0
+        lam
     }
 }
 

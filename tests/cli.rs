@@ -537,20 +537,46 @@ fn evaluate_mdf_json_has_one_entry_per_detector_and_fault() {
 #[test]
 fn calibrate_whiten_prints_the_poles_and_a_cusum_config_diagnoses_with_them() {
     let dir = tempfile::tempdir().unwrap();
-    let healthy = simulate(dir.path(), "healthy.csv", &["--seed", "1000000", "--steps", "40000"]);
+    let healthy = simulate(
+        dir.path(),
+        "healthy.csv",
+        &["--seed", "1000000", "--steps", "40000"],
+    );
     let cfg = dir.path().join("cusum.toml");
-    std::fs::write(&cfg, "[detection]\nstatistic = \"cusum\"\ncusum_drifts = [0.25]\n").unwrap();
+    std::fs::write(
+        &cfg,
+        "[detection]\nstatistic = \"cusum\"\ncusum_drifts = [0.25]\n",
+    )
+    .unwrap();
     let cal = dir.path().join("cal.toml");
     let out = ok(&[
-        "calibrate", "--whiten", "--from", p(&healthy), "--out", p(&cal), "--config", p(&cfg),
+        "calibrate",
+        "--whiten",
+        "--from",
+        p(&healthy),
+        "--out",
+        p(&cal),
+        "--config",
+        p(&cfg),
     ]);
     let line = out
         .lines()
         .find(|l| l.starts_with("lambda = ["))
         .unwrap_or_else(|| panic!("{out}"));
     // Without the poles in the config the calibration is refused.
-    let leak = simulate(dir.path(), "leak.csv", &["--fault", "4", "--magnitude", "0.05"]);
-    let err = fails(&["diagnose", p(&leak), "--config", p(&cfg), "--calibration", p(&cal)]);
+    let leak = simulate(
+        dir.path(),
+        "leak.csv",
+        &["--fault", "4", "--magnitude", "0.05"],
+    );
+    let err = fails(&[
+        "diagnose",
+        p(&leak),
+        "--config",
+        p(&cfg),
+        "--calibration",
+        p(&cal),
+    ]);
     assert!(err.contains("lambda"), "{err}");
     std::fs::write(
         &cfg,
@@ -558,14 +584,35 @@ fn calibrate_whiten_prints_the_poles_and_a_cusum_config_diagnoses_with_them() {
     )
     .unwrap();
     let events = json_lines(&ok(&[
-        "diagnose", p(&leak), "--config", p(&cfg), "--calibration", p(&cal), "--json",
+        "diagnose",
+        p(&leak),
+        "--config",
+        p(&cfg),
+        "--calibration",
+        p(&cal),
+        "--json",
     ]));
     assert_eq!(events[0]["event"], "raise");
     assert_eq!(events[0]["diagnosis"], "coolant-leak");
     assert!(events[0]["k"].as_u64().unwrap() > 2000);
     let healthy_run = simulate(dir.path(), "h2.csv", &["--seed", "2"]);
     let none = ok(&[
-        "diagnose", p(&healthy_run), "--config", p(&cfg), "--calibration", p(&cal), "--json",
+        "diagnose",
+        p(&healthy_run),
+        "--config",
+        p(&cfg),
+        "--calibration",
+        p(&cal),
+        "--json",
     ]);
     assert!(none.trim().is_empty(), "{none}");
+}
+
+#[test]
+fn deploy_cusum_whitened_config_designs() {
+    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../deploy/cusum-whitened.toml");
+    let c = Config::from_toml(&std::fs::read_to_string(path).unwrap()).unwrap();
+    assert_eq!(c.detection.statistic, tms_detection::Statistic::Cusum);
+    let out = ok(&["design", "--config", path]);
+    assert!(out.contains("0.9957730000"), "{out}");
 }

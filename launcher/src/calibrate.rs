@@ -103,8 +103,16 @@ pub fn run(args: Args) -> Result<()> {
     if d.statistic == tms_detection::Statistic::Cusum {
         println!(
             "cusum: drifts [{}], thresholds h = [{}] (Siegmund, ARL0 {:e} samples per observer)",
-            d.cusum_drifts.iter().map(|k| k.to_string()).collect::<Vec<_>>().join(", "),
-            tms_detection::cusum_thresholds(d).iter().map(|h| format!("{h:.2}")).collect::<Vec<_>>().join(", "),
+            d.cusum_drifts
+                .iter()
+                .map(|k| k.to_string())
+                .collect::<Vec<_>>()
+                .join(", "),
+            tms_detection::cusum_thresholds(d)
+                .iter()
+                .map(|h| format!("{h:.2}"))
+                .collect::<Vec<_>>()
+                .join(", "),
             d.cusum_arl0_samples
         );
     }

@@ -123,9 +123,9 @@ pub fn text(s: &Setup) -> String {
     matrix_text(&mut out, "E_f", &lin.e_f);
     let _ = writeln!(
         out,
-        "\nObserver bank: form {}, F = lambda I with lambda = {:.10}, evaluation {}",
+        "\nObserver bank: form {}, F_j = lambda_j I with lambda = [{}], evaluation {}",
         d.form.name(),
-        d.lambda,
+        d.lambdas().map(|l| format!("{l:.10}")).join(", "),
         v["evaluation"].as_str().unwrap_or("?")
     );
     for o in &d.observers {

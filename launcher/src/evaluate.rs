@@ -64,8 +64,13 @@ pub struct Args {
     #[arg(long, default_value_t = 500, requires = "mdf")]
     pub healthy_runs: usize,
     /// With --mdf: the detectors, comma-separated.
-    #[arg(long, value_enum, value_delimiter = ',', requires = "mdf",
-          default_value = "paper,paper-cal,signed-cal,cusum-cal,signed-white,cusum-white")]
+    #[arg(
+        long,
+        value_enum,
+        value_delimiter = ',',
+        requires = "mdf",
+        default_value = "paper,paper-cal,signed-cal,cusum-cal,signed-white,cusum-white"
+    )]
     pub detectors: Vec<MdfChoice>,
     /// With --mdf: grid points per decade.
     #[arg(long, default_value_t = 40, requires = "mdf")]
@@ -176,9 +181,7 @@ pub fn run(mut args: Args) -> Result<()> {
             (None, None) => None,
         };
         let campaign = |policy| {
-            pool.install(|| {
-                run_campaign_with(&setup, &cases, runs, args.seed, args.plain, policy)
-            })
+            pool.install(|| run_campaign_with(&setup, &cases, runs, args.seed, args.plain, policy))
         };
         let Some(cal) = cal else {
             results.push(campaign(ThresholdPolicy::RunBaseline));
@@ -230,7 +233,10 @@ fn policy_of(setup: &Setup, cal: &Calibration) -> Result<ThresholdPolicy> {
     Ok(match setup.config.detection.statistic {
         Statistic::Paper => ThresholdPolicy::Fixed(cal.thresholds()),
         s => ThresholdPolicy::Calibrated(cal.residual_stats().ok_or_else(|| {
-            anyhow::anyhow!("statistic {} needs a calibration with residual statistics", s.name())
+            anyhow::anyhow!(
+                "statistic {} needs a calibration with residual statistics",
+                s.name()
+            )
         })?),
     })
 }
@@ -308,7 +314,10 @@ fn run_mdf(args: &Args) -> Result<()> {
                 if plain_cal.is_none() {
                     plain_cal = Some(calibrate(&base)?);
                 }
-                (base.clone(), plain_cal.clone().unwrap_or_else(|| unreachable!()))
+                (
+                    base.clone(),
+                    plain_cal.clone().unwrap_or_else(|| unreachable!()),
+                )
             }
         };
         setup.config.detection.statistic = statistic;

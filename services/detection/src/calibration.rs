@@ -264,7 +264,11 @@ impl Calibration {
         if cfg.statistic != Statistic::Cusum {
             return w;
         }
-        let kmin = cfg.cusum_drifts.iter().copied().fold(f64::INFINITY, f64::min);
+        let kmin = cfg
+            .cusum_drifts
+            .iter()
+            .copied()
+            .fold(f64::INFINITY, f64::min);
         for o in &self.observers {
             let lrv = o.r_lrv_ratio.unwrap_or(1.0).max(1.0);
             let err = 1.2533 * (lrv / self.samples_used.max(1) as f64).sqrt();

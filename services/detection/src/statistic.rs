@@ -114,7 +114,7 @@ pub fn lrv_ratio(v: &[f64], batch: usize) -> f64 {
     let n = nb * batch;
     let mean = v[..n].iter().sum::<f64>() / n as f64;
     let var = v[..n].iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1) as f64;
-    if !(var > 0.0) {
+    if var.is_nan() || var <= 0.0 {
         return 1.0;
     }
     let bvar = v[..n]
@@ -283,11 +283,9 @@ impl Rule {
                 center: s.mean_median,
                 threshold: s.mean_threshold,
             },
-            Statistic::Cusum => Rule::cusum(
-                cfg,
-                s.r_median,
-                s.r_sigma * s.r_lrv_ratio.max(1.0).sqrt(),
-            ),
+            Statistic::Cusum => {
+                Rule::cusum(cfg, s.r_median, s.r_sigma * s.r_lrv_ratio.max(1.0).sqrt())
+            }
         }
     }
 

@@ -351,7 +351,8 @@ pub fn mdf_table(r: &MdfResult) -> String {
                 rate(fm.below_mdf.as_ref()),
                 delay(fm.at_mdf.as_ref()),
                 delay(Some(&fm.reference)),
-                fm.at_mdf.map_or("-".into(), |p| p.cross_detections.to_string()),
+                fm.at_mdf
+                    .map_or("-".into(), |p| p.cross_detections.to_string()),
                 fm.reference.cross_detections
             );
         }

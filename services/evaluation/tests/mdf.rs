@@ -51,8 +51,7 @@ fn cusum_white() -> MdfDetector {
 }
 
 #[test]
-fn cusum_on_whitened_residuals_beats_the_paper_with_no_false_alarm_and_the_grid_brackets_it()
-{
+fn cusum_on_whitened_residuals_beats_the_paper_with_no_false_alarm_and_the_grid_brackets_it() {
     let o = options();
     let r = search(&[paper(), cusum_white()], &o);
     eprintln!("{}", tms_evaluation::mdf_table(&r));

@@ -3,7 +3,9 @@
 //! in the bank.
 
 use tms_observer::{BankDesign, Evaluation, ObserverBank, ObserverConfig, ObserverError};
-use tms_plant::{Fault, FaultInjection, OperatingPoint, PlantParams, ScenarioConfig, Simulation, TmsPlant};
+use tms_plant::{
+    Fault, FaultInjection, OperatingPoint, PlantParams, ScenarioConfig, Simulation, TmsPlant,
+};
 
 const POLES: [f64; 4] = [0.0, 0.8, 0.996, 0.994];
 

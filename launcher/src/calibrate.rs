@@ -56,13 +56,16 @@ pub fn run(args: Args) -> Result<()> {
         .and_then(|r| r.collect::<Result<_, _>>())
         .map_err(anyhow::Error::msg)?;
     if args.whiten {
-        let lambda = tms_evaluation::whitening_poles(&setup, rows.iter().copied())?;
+        // Rounded to the digits printed, so that the config line is exactly the poles
+        // the calibration records.
+        let lambda = tms_evaluation::whitening_poles(&setup, rows.iter().copied())?
+            .map(|l| (l * 1e6).round() / 1e6);
         let mut cfg = setup.config.clone();
         cfg.observer.lambda = Some(lambda);
         setup = cfg.setup()?;
         println!(
             "whitening observer poles fitted on {name}; put this in the config's [observer] section:\nlambda = [{}]",
-            lambda.map(|l| format!("{l:.6}")).join(", ")
+            lambda.map(|l| format!("{l}")).join(", ")
         );
     }
     let cal = tms_evaluation::calibrate(&setup, rows, &name)?;

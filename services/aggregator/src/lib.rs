@@ -366,10 +366,15 @@ pub fn run(args: Args) -> Result<()> {
         let _ = std::fs::remove_file(p);
     }
     let source = match (&args.calibration, saved.as_ref().and_then(|s| s.thresholds)) {
-        (Some(p), _) => ThresholdSource::calibrated(
-            tms_config::load_calibration(p, &setup.config.detection)?.thresholds(),
-            &setup.config.detection,
-        ),
+        (Some(p), _) => {
+            // The statistic of the config (paper, signed mean, CUSUM) with the
+            // calibration's statistics, made with the same observer poles.
+            let cal = tms_config::load_calibration(p, &setup.config.detection)?;
+            cal.check_lambda(setup.design.lambdas())
+                .with_context(|| format!("calibration {}", p.display()))?;
+            cal.threshold_source(&setup.config.detection)
+                .with_context(|| format!("calibration {}", p.display()))?
+        }
         (None, Some(thresholds)) => ThresholdSource::Fixed {
             thresholds,
             arm_at: 0,

@@ -2,7 +2,8 @@
 
 use tms_config::Setup;
 use tms_detection::{
-    Detector, DetectorStep, MovingAverage, Persistence, Threshold, ThresholdSource, Transition,
+    Detector, DetectorStep, MovingAverage, Persistence, ResidualStats, Threshold, ThresholdSource,
+    Transition,
 };
 use tms_observer::{BankOutput, ObserverBank, PlainObserver};
 use tms_plant::{FaultInjection, Measurement, Simulation, Vector6};
@@ -14,6 +15,9 @@ pub enum ThresholdPolicy {
     RunBaseline,
     /// Calibrated beforehand; detection armed once the first window is full (k >= M).
     Fixed([f64; 4]),
+    /// Residual statistics calibrated beforehand, for the configured statistic; armed
+    /// like `Fixed`.
+    Calibrated([ResidualStats; 4]),
 }
 
 /// What one observer did in one run.
@@ -97,6 +101,9 @@ pub(crate) fn drive(
         ThresholdPolicy::RunBaseline => ThresholdSource::Baseline { samples: k_inj },
         ThresholdPolicy::Fixed(thresholds) => {
             ThresholdSource::calibrated(thresholds, &cfg.detection)
+        }
+        ThresholdPolicy::Calibrated(stats) => {
+            ThresholdSource::calibrated_stats(stats, &cfg.detection)
         }
     };
     let Ok(mut det) = Detector::new(&cfg.detection, source) else {

@@ -548,3 +548,62 @@ fn two_faults_live_give_the_events_of_diagnose_with_both_named() {
         "{live:?}"
     );
 }
+
+/// The CUSUM detector on whitened residuals (deploy/cusum-whitened.toml) with a
+/// calibration: live and offline agree, and a leak far below the paper's limit is
+/// isolated.
+#[test]
+fn the_cusum_detector_runs_live_as_offline() {
+    let env = Env::new();
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = concat!(env!("CARGO_MANIFEST_DIR"), "/../deploy/cusum-whitened.toml");
+    let p = |n: &str| dir.path().join(n).to_string_lossy().to_string();
+    let (healthy, cal, feed) = (p("healthy.csv"), p("cal.toml"), p("leak.csv"));
+    env.ok(&[
+        "simulate", "--config", cfg, "--fault", "0", "--steps", "30000", "--seed", "1000000",
+        "--out", &healthy,
+    ]);
+    env.ok(&[
+        "calibrate",
+        "--config",
+        cfg,
+        "--from",
+        &healthy,
+        "--out",
+        &cal,
+    ]);
+    env.ok(&[
+        "simulate",
+        "--config",
+        cfg,
+        "--fault",
+        "4",
+        "--magnitude",
+        "0.02",
+        "--seed",
+        "11",
+        "--out",
+        &feed,
+    ]);
+    let offline = events(&env.ok(&[
+        "diagnose",
+        &feed,
+        "--config",
+        cfg,
+        "--calibration",
+        &cal,
+        "--json",
+    ]));
+    let name = unique_name("cusum");
+    let live = run_max(
+        &env,
+        &name,
+        &["--config", cfg, "--calibration", &cal, "--input", &feed],
+    );
+    assert_eq!(live, offline);
+    assert_eq!(
+        live.first().map(|e| e["fault"].clone()),
+        Some(4.into()),
+        "{live:?}"
+    );
+}

@@ -76,11 +76,13 @@ pub fn run(args: Args) -> Result<()> {
             .collect();
         let step = det.step_seq(seq, &r.r);
         let due = det.due_estimates(step.k);
-        let estimate = (!due.is_empty()).then(|| {
-            let mag = std::array::from_fn(|j| sizes[j].map_or(f64::NAN, |e| e.magnitude));
-            let band = std::array::from_fn(|j| sizes[j].map_or(f64::NAN, |e| e.band));
-            det.estimate_event(&step, due, mag, band)
-        });
+        let estimate = (!due.is_empty())
+            .then(|| {
+                let mag = std::array::from_fn(|j| sizes[j].map_or(f64::NAN, |e| e.magnitude));
+                let band = std::array::from_fn(|j| sizes[j].map_or(f64::NAN, |e| e.band));
+                det.estimate_event(&step, due, mag, band)
+            })
+            .flatten();
         for e in step.event.iter().chain(estimate.iter()) {
             events += 1;
             let rec = AlarmRecord::new(e, m.t_s);

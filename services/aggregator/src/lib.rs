@@ -649,15 +649,17 @@ pub fn run(args: Args) -> Result<()> {
                 let now = monotonic_ns();
                 let _ = hist.record(now.saturating_sub(t_pub_ns).max(1000) / 1000);
                 let due = detector.due_estimates(step.k);
-                let estimate = (!due.is_empty()).then(|| {
-                    let mut mag = [f64::NAN; 4];
-                    let mut band = [f64::NAN; 4];
-                    for &(j, h) in heads.iter().filter(|(_, h)| h.seq == lowest) {
-                        mag[j] = h.magnitude;
-                        band[j] = h.magnitude_band;
-                    }
-                    detector.estimate_event(&step, due, mag, band)
-                });
+                let estimate = (!due.is_empty())
+                    .then(|| {
+                        let mut mag = [f64::NAN; 4];
+                        let mut band = [f64::NAN; 4];
+                        for &(j, h) in heads.iter().filter(|(_, h)| h.seq == lowest) {
+                            mag[j] = h.magnitude;
+                            band[j] = h.magnitude_band;
+                        }
+                        detector.estimate_event(&step, due, mag, band)
+                    })
+                    .flatten();
                 for e in step.event.into_iter().chain(estimate) {
                     let rec = AlarmRecord::new(&e, t_s);
                     let line = serde_json::to_string(&rec)?;

@@ -324,17 +324,22 @@ impl Detector {
     }
 
     /// The estimate event at `step` for the observers `due` (from
-    /// [`Detector::due_estimates`]), with their faults' sizes and bands.
+    /// [`Detector::due_estimates`]), with their faults' sizes and bands; None when no
+    /// due observer has an estimate (its estimator restarted across a gap).
     pub fn estimate_event(
         &self,
         step: &DetectorStep,
         due: ObserverSet,
         magnitude: [f64; 4],
         band: [f64; 4],
-    ) -> AlarmEvent {
+    ) -> Option<AlarmEvent> {
         let keep =
             |v: [f64; 4]| std::array::from_fn(|j| if due.contains(j) { v[j] } else { f64::NAN });
-        AlarmEvent {
+        let magnitude: [f64; 4] = keep(magnitude);
+        if !magnitude.iter().any(|m| m.is_finite()) {
+            return None;
+        }
+        Some(AlarmEvent {
             kind: EventKind::Estimate,
             k: step.k,
             observers: self.active,
@@ -344,13 +349,13 @@ impl Detector {
                 .thresholds
                 .as_ref()
                 .map_or([f64::NAN; 4], |t| t.map(|x| x.threshold)),
-            magnitude: keep(magnitude),
+            magnitude,
             magnitude_band: keep(band),
             live: (0..4)
                 .filter(|&j| self.k > self.observer_rearm_at[j])
                 .fold(ObserverSet::EMPTY, ObserverSet::with),
             changed: due,
-        }
+        })
     }
 
     /// Observers still refilling their window after a restart.

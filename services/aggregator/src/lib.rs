@@ -101,8 +101,8 @@ pub fn alarm_record(m: &AlarmMsg) -> AlarmRecord {
             threshold: m.threshold,
             live: ObserverSet::from_bits(m.live as u8),
             changed: ObserverSet::from_bits(m.changed as u8),
-            magnitude: m.magnitude,
-            magnitude_band: m.magnitude_band,
+            magnitude: m.magnitude.map(|v| v.is_finite().then_some(v)),
+            magnitude_band: m.magnitude_band.map(|v| v.is_finite().then_some(v)),
         },
         m.t_s,
     )
@@ -240,8 +240,8 @@ fn alarm_msg(e: &AlarmEvent, t_s: f64, event_seq: u64) -> AlarmMsg {
         live: e.live.bits() as u32,
         changed: e.changed.bits() as u32,
         _reserved: 0,
-        magnitude: e.magnitude,
-        magnitude_band: e.magnitude_band,
+        magnitude: e.magnitude.map(|v| v.unwrap_or(f64::NAN)),
+        magnitude_band: e.magnitude_band.map(|v| v.unwrap_or(f64::NAN)),
         m: e.m,
         threshold: e.threshold,
     }

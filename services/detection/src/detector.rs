@@ -106,10 +106,10 @@ pub struct AlarmEvent {
     pub threshold: [f64; 4],
     /// The observers whose state changed at k: raised (in `observers`) or cleared.
     pub changed: ObserverSet,
-    /// Estimated size of each detected fault (NaN: none); see `EventKind::Estimate`.
-    pub magnitude: [f64; 4],
+    /// Estimated size of each detected fault (None: none); see `EventKind::Estimate`.
+    pub magnitude: [Option<f64>; 4],
     /// Half-width of each estimate's band (about 3 standard deviations).
-    pub magnitude_band: [f64; 4],
+    pub magnitude_band: [Option<f64>; 4],
     /// The observers that voted at k (live and past their warm-up). Fewer than four:
     /// isolation is degraded — a fault is still named only by its own observer, but a
     /// fault whose observer is missing cannot be seen.
@@ -333,10 +333,11 @@ impl Detector {
         magnitude: [f64; 4],
         band: [f64; 4],
     ) -> Option<AlarmEvent> {
-        let keep =
-            |v: [f64; 4]| std::array::from_fn(|j| if due.contains(j) { v[j] } else { f64::NAN });
-        let magnitude: [f64; 4] = keep(magnitude);
-        if !magnitude.iter().any(|m| m.is_finite()) {
+        let keep = |v: [f64; 4]| -> [Option<f64>; 4] {
+            std::array::from_fn(|j| (due.contains(j) && v[j].is_finite()).then_some(v[j]))
+        };
+        let magnitude = keep(magnitude);
+        if magnitude.iter().all(Option::is_none) {
             return None;
         }
         Some(AlarmEvent {
@@ -490,8 +491,8 @@ impl Detector {
                 threshold: th.map(|t| t.threshold),
                 live: voting,
                 changed: ObserverSet::from_bits(self.active.bits() ^ before.bits()),
-                magnitude: [f64::NAN; 4],
-                magnitude_band: [f64::NAN; 4],
+                magnitude: [None; 4],
+                magnitude_band: [None; 4],
             });
         }
         out

@@ -66,8 +66,8 @@ impl AlarmRecord {
                 .collect(),
             m: e.m,
             threshold: e.threshold,
-            magnitude: e.magnitude.map(|v| v.is_finite().then_some(v)),
-            magnitude_band: e.magnitude_band.map(|v| v.is_finite().then_some(v)),
+            magnitude: e.magnitude,
+            magnitude_band: e.magnitude_band,
             isolation: if e.degraded() { "degraded" } else { "complete" }.to_string(),
             live: e.live.numbers().collect(),
         }

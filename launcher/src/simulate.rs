@@ -6,7 +6,7 @@ use crate::common::{
 use anyhow::{Context, Result};
 use std::io::Write;
 use std::path::PathBuf;
-use tms_plant::{FaultInjection, FaultShape, Simulation};
+use tms_plant::Simulation;
 
 #[derive(clap::Args, Debug)]
 pub struct Args {
@@ -51,27 +51,14 @@ pub fn run(args: Args) -> Result<()> {
     }
     let k_inj = args.inject.unwrap_or(sc.k_inj);
     let t_s = setup.plant.p.t_s;
-    let shape = FaultShape::parse(&args.shape, t_s)
-        .map_err(anyhow::Error::msg)
-        .context("--shape")?;
-    let mut faults: Vec<FaultInjection> = args
-        .fault
-        .0
-        .map(|fault| FaultInjection {
-            fault,
-            magnitude,
-            k_inj,
-            shape,
-        })
-        .into_iter()
-        .collect();
-    for spec in &args.also_fault {
-        faults.push(
-            FaultInjection::parse(spec, t_s, k_inj)
-                .map_err(anyhow::Error::msg)
-                .context("--also-fault")?,
-        );
-    }
+    let faults = tms_plant::fault_list(
+        args.fault.0.map(|f| (f, magnitude)),
+        k_inj,
+        &args.shape,
+        &args.also_fault,
+        t_s,
+    )
+    .map_err(anyhow::Error::msg)?;
     let sim = Simulation::with_faults(
         &setup.plant,
         &setup.design.lin,

@@ -13,7 +13,7 @@ pub use linearise::{ContinuousJacobians, Linearisation, Matrix6x2, Matrix6x4};
 pub use model::{idx, Fault, Matrix6, TmsPlant, Vector2, Vector4, Vector6};
 pub use params::{OperatingPoint, PlantParams};
 pub use scenario::{
-    FaultInjection, FaultShape, Integrator, Measurement, PiController, PlantMismatch,
+    fault_list, FaultInjection, FaultShape, Integrator, Measurement, PiController, PlantMismatch,
     ScenarioConfig, Simulation,
 };
 

@@ -441,3 +441,31 @@ impl FaultInjection {
         })
     }
 }
+
+/// The faults of a scenario as a command line gives them: an optional primary fault of
+/// `magnitude` from `k_inj` with the shape `shape` (see [`FaultShape::parse`]), and more
+/// faults as [`FaultInjection::parse`] specs. Errors name the option.
+pub fn fault_list(
+    primary: Option<(Fault, f64)>,
+    k_inj: usize,
+    shape: &str,
+    also: &[String],
+    t_s: f64,
+) -> Result<Vec<FaultInjection>, String> {
+    let shape = FaultShape::parse(shape, t_s).map_err(|e| format!("--shape: {e}"))?;
+    let mut faults: Vec<FaultInjection> = primary
+        .map(|(fault, magnitude)| FaultInjection {
+            fault,
+            magnitude,
+            k_inj,
+            shape,
+        })
+        .into_iter()
+        .collect();
+    for spec in also {
+        faults.push(
+            FaultInjection::parse(spec, t_s, k_inj).map_err(|e| format!("--also-fault: {e}"))?,
+        );
+    }
+    Ok(faults)
+}

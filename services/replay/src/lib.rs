@@ -13,7 +13,7 @@ use tms_bus_schema::clock::monotonic_ns;
 use tms_bus_schema::feed::SampleFeed;
 use tms_bus_schema::{role, state, BusError, Shutdown};
 use tms_config::Config;
-use tms_plant::{Fault, FaultInjection, Measurement, Simulation};
+use tms_plant::{Fault, Measurement, Simulation};
 
 /// Pacing of the replay.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -114,25 +114,14 @@ fn feed(args: &Args, config: &Config) -> Result<Feed> {
     };
     let t_s = setup.plant.p.t_s;
     let k_inj = args.inject.unwrap_or(scenario.k_inj);
-    let shape = tms_plant::FaultShape::parse(&args.shape, t_s)
-        .map_err(anyhow::Error::msg)
-        .context("--shape")?;
-    let mut faults: Vec<FaultInjection> = fault
-        .map(|f| FaultInjection {
-            fault: f,
-            magnitude: args.magnitude.unwrap_or_else(|| f.reference_magnitude()),
-            k_inj,
-            shape,
-        })
-        .into_iter()
-        .collect();
-    for spec in &args.also_fault {
-        faults.push(
-            FaultInjection::parse(spec, t_s, k_inj)
-                .map_err(anyhow::Error::msg)
-                .context("--also-fault")?,
-        );
-    }
+    let faults = tms_plant::fault_list(
+        fault.map(|f| (f, args.magnitude.unwrap_or_else(|| f.reference_magnitude()))),
+        k_inj,
+        &args.shape,
+        &args.also_fault,
+        t_s,
+    )
+    .map_err(anyhow::Error::msg)?;
     Ok(Box::new(
         Simulation::with_faults(
             &setup.plant,

@@ -498,3 +498,320 @@ fn deploy_systemd_units_verify() {
         "systemd-analyze verify: {err}"
     );
 }
+
+/// `diagnose --json` of a simulated feed; the events as JSON.
+fn diagnose_sim(dir: &Path, sim_args: &[&str]) -> Vec<Value> {
+    let csv = dir.join("sim.csv");
+    let csv_s = csv.to_str().unwrap();
+    let mut args = vec!["simulate", "--out", csv_s];
+    args.extend_from_slice(sim_args);
+    ok(&args);
+    ok(&["diagnose", csv_s, "--json"])
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect()
+}
+
+fn numbers(v: &Value) -> Vec<u64> {
+    v.as_array()
+        .unwrap()
+        .iter()
+        .map(|x| x.as_u64().unwrap())
+        .collect()
+}
+
+#[test]
+fn two_faults_at_different_times_are_both_named_with_their_sizes() {
+    let dir = tempfile::tempdir().unwrap();
+    for (first, second, seed) in [("2", "coolant-leak:0.5@8", "3"), ("3", "1:0.4@9", "4")] {
+        let ev = diagnose_sim(
+            dir.path(),
+            &[
+                "--fault",
+                first,
+                "--inject",
+                "2500",
+                "--also-fault",
+                second,
+                "--seed",
+                seed,
+            ],
+        );
+        let j1: u64 = first.parse().unwrap();
+        let spec = tms_plant::FaultInjection::parse(second, 0.002, 0).unwrap();
+        let j2 = spec.fault.number() as u64;
+        let raises: Vec<&Value> = ev.iter().filter(|e| e["event"] == "raise").collect();
+        assert_eq!(raises.len(), 2, "{ev:?}");
+        assert_eq!(numbers(&raises[0]["faults"]), vec![j1]);
+        assert!(raises[0]["k"].as_u64().unwrap() >= 2500);
+        let mut both = vec![j1, j2];
+        both.sort();
+        assert_eq!(numbers(&raises[1]["faults"]), both, "{}", raises[1]);
+        assert_eq!(numbers(&raises[1]["raised"]), vec![j2]);
+        assert!(raises[1]["k"].as_u64().unwrap() >= spec.k_inj as u64);
+        assert!(raises[1]["diagnosis"].as_str().unwrap().contains('+'));
+        assert!(!ev.iter().any(|e| e["event"] == "clear"), "{ev:?}");
+        // Each fault's size, a window after its raise, within 10 % and inside its band.
+        for (j, truth) in [
+            (
+                j1,
+                Fault::from_number(j1 as usize)
+                    .unwrap()
+                    .reference_magnitude(),
+            ),
+            (j2, spec.magnitude),
+        ] {
+            let est = ev
+                .iter()
+                .find(|e| e["event"] == "estimate" && !e["magnitude"][j as usize - 1].is_null())
+                .unwrap_or_else(|| panic!("no estimate of fault {j}: {ev:?}"));
+            let m = est["magnitude"][j as usize - 1].as_f64().unwrap();
+            let b = est["magnitude_band"][j as usize - 1].as_f64().unwrap();
+            assert!(
+                (m - truth).abs() <= 0.1 * truth,
+                "fault {j}: {m} for {truth}"
+            );
+            assert!(
+                (m - truth).abs() <= b,
+                "fault {j}: {m} +- {b} misses {truth}"
+            );
+        }
+    }
+}
+
+#[test]
+fn an_incipient_ramp_and_an_intermittent_fault_are_isolated() {
+    let dir = tempfile::tempdir().unwrap();
+    // A leak growing to 0.6 over 4 s: detected once it is large enough, by observer 4.
+    let ev = diagnose_sim(
+        dir.path(),
+        &[
+            "--fault",
+            "4",
+            "--magnitude",
+            "0.6",
+            "--shape",
+            "ramp:4",
+            "--seed",
+            "5",
+        ],
+    );
+    let raise = ev
+        .iter()
+        .find(|e| e["event"] == "raise")
+        .expect("ramp detected");
+    assert_eq!(raise["fault"], 4);
+    assert!(raise["k"].as_u64().unwrap() > 2000 + 250, "{raise}");
+    assert!(ev
+        .iter()
+        .all(|e| e["observers"].as_array().unwrap().iter().all(|o| o == 4)));
+    // Pump degradation present 2 s, absent 2 s (longer than the 1 s window): raised and
+    // cleared again and again, by
+    // observer 2 only.
+    let ev = diagnose_sim(
+        dir.path(),
+        &["--fault", "2", "--shape", "intermittent:2,2", "--seed", "6"],
+    );
+    let raises = ev.iter().filter(|e| e["event"] == "raise").count();
+    let clears = ev.iter().filter(|e| e["event"] == "clear").count();
+    assert!(
+        raises >= 3 && clears >= 3,
+        "{raises} raises, {clears} clears: {ev:?}"
+    );
+    assert!(ev
+        .iter()
+        .all(|e| e["observers"].as_array().unwrap().iter().all(|o| o == 2)));
+    // A bad shape is a clear error.
+    let err = fails(&[
+        "simulate", "--fault", "2", "--shape", "wobble", "--out", "-",
+    ]);
+    assert!(err.contains("--shape") && err.contains("wobble"), "{err}");
+}
+
+#[test]
+fn the_flight_profile_moves_the_commands_and_raises_nothing_fault_free() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = concat!(env!("CARGO_MANIFEST_DIR"), "/../deploy/flight.toml");
+    let csv = dir.path().join("flight.csv");
+    let csv_s = csv.to_str().unwrap();
+    ok(&[
+        "simulate", "--config", cfg, "--fault", "0", "--seed", "9", "--out", csv_s,
+    ]);
+    let rows: Vec<tms_plant::Measurement> = sensor_csv::open_recording(&csv)
+        .unwrap()
+        .map(|r| r.unwrap())
+        .collect();
+    let (lo, hi) = rows.iter().fold((f64::MAX, f64::MIN), |(lo, hi), m| {
+        (lo.min(m.u[0]), hi.max(m.u[0]))
+    });
+    assert!(
+        hi - lo > 0.05,
+        "the controller hardly moved the pump: {lo}..{hi}"
+    );
+    let out = ok(&["diagnose", csv_s, "--config", cfg, "--json"]);
+    assert!(
+        out.trim().is_empty(),
+        "false alarm in the flight profile: {out}"
+    );
+    // A leak during the climb is isolated by its own observer.
+    ok(&[
+        "simulate", "--config", cfg, "--fault", "4", "--inject", "5000", "--seed", "9", "--out",
+        csv_s,
+    ]);
+    let out = ok(&["diagnose", csv_s, "--config", cfg, "--json"]);
+    let ev: Vec<Value> = out
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert_eq!(
+        ev.first().map(|e| e["fault"].clone()),
+        Some(Value::from(4)),
+        "{ev:?}"
+    );
+}
+
+#[test]
+fn evaluate_robustness_lists_every_case() {
+    let out = ok(&[
+        "evaluate",
+        "--robustness",
+        "--runs",
+        "2",
+        "--healthy-runs",
+        "3",
+        "--json",
+    ]);
+    let rows: Vec<Value> = serde_json::from_str(&out).unwrap();
+    let names: Vec<&str> = rows.iter().map(|r| r["case"].as_str().unwrap()).collect();
+    assert_eq!(names.len(), 7, "{names:?}");
+    assert!(names.contains(&"flight profile + PI control") && names.contains(&"RK4 plant"));
+    let reference = &rows[0];
+    assert_eq!(reference["false_alarms"], 0);
+    for j in 0..4 {
+        assert_eq!(reference["detected_pct"][j], 100.0, "{reference}");
+    }
+}
+
+#[test]
+fn evaluate_mdf_json_has_one_entry_per_detector_and_fault() {
+    let v: Value = serde_json::from_str(&ok(&[
+        "evaluate",
+        "--mdf",
+        "--runs",
+        "3",
+        "--healthy-runs",
+        "3",
+        "--points-per-decade",
+        "2",
+        "--calibrate-seconds",
+        "20",
+        "--detectors",
+        "paper,cusum-white",
+        "--json",
+    ]))
+    .unwrap();
+    assert_eq!(v["runs"], 3);
+    let d = v["detectors"].as_array().unwrap();
+    assert_eq!(d.len(), 2);
+    assert_eq!(d[1]["statistic"], "cusum");
+    assert_eq!(d[1]["lambda"][0], 0.0);
+    for det in d {
+        assert_eq!(det["faults"].as_array().unwrap().len(), 4);
+        assert_eq!(det["healthy_runs"], 3);
+    }
+    // The calibration must not reuse a test seed.
+    let err = fails(&[
+        "evaluate",
+        "--mdf",
+        "--healthy-runs",
+        "10",
+        "--calibration-seed",
+        "5",
+        "--calibrate-seconds",
+        "20",
+    ]);
+    assert!(err.contains("calibration-seed"), "{err}");
+}
+
+#[test]
+fn calibrate_whiten_prints_the_poles_and_a_cusum_config_diagnoses_with_them() {
+    let dir = tempfile::tempdir().unwrap();
+    let healthy = simulate(
+        dir.path(),
+        "healthy.csv",
+        &["--seed", "1000000", "--steps", "40000"],
+    );
+    let cfg = dir.path().join("cusum.toml");
+    std::fs::write(
+        &cfg,
+        "[detection]\nstatistic = \"cusum\"\ncusum_drifts = [0.25]\n",
+    )
+    .unwrap();
+    let cal = dir.path().join("cal.toml");
+    let out = ok(&[
+        "calibrate",
+        "--whiten",
+        "--from",
+        p(&healthy),
+        "--out",
+        p(&cal),
+        "--config",
+        p(&cfg),
+    ]);
+    let line = out
+        .lines()
+        .find(|l| l.starts_with("lambda = ["))
+        .unwrap_or_else(|| panic!("{out}"));
+    // Without the poles in the config the calibration is refused.
+    let leak = simulate(
+        dir.path(),
+        "leak.csv",
+        &["--fault", "4", "--magnitude", "0.05"],
+    );
+    let err = fails(&[
+        "diagnose",
+        p(&leak),
+        "--config",
+        p(&cfg),
+        "--calibration",
+        p(&cal),
+    ]);
+    assert!(err.contains("lambda"), "{err}");
+    std::fs::write(
+        &cfg,
+        format!("[observer]\n{line}\n[detection]\nstatistic = \"cusum\"\ncusum_drifts = [0.25]\n"),
+    )
+    .unwrap();
+    let events = json_lines(&ok(&[
+        "diagnose",
+        p(&leak),
+        "--config",
+        p(&cfg),
+        "--calibration",
+        p(&cal),
+        "--json",
+    ]));
+    assert_eq!(events[0]["event"], "raise");
+    assert_eq!(events[0]["diagnosis"], "coolant-leak");
+    assert!(events[0]["k"].as_u64().unwrap() > 2000);
+    let healthy_run = simulate(dir.path(), "h2.csv", &["--seed", "2"]);
+    let none = ok(&[
+        "diagnose",
+        p(&healthy_run),
+        "--config",
+        p(&cfg),
+        "--calibration",
+        p(&cal),
+        "--json",
+    ]);
+    assert!(none.trim().is_empty(), "{none}");
+}
+
+#[test]
+fn deploy_cusum_whitened_config_designs() {
+    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../deploy/cusum-whitened.toml");
+    let c = Config::from_toml(&std::fs::read_to_string(path).unwrap()).unwrap();
+    assert_eq!(c.detection.statistic, tms_detection::Statistic::Cusum);
+    let out = ok(&["design", "--config", path]);
+    assert!(out.contains("0.9957730000"), "{out}");
+}

@@ -231,7 +231,10 @@ fn alarm_log(env: &Env, name: &str) -> Vec<Value> {
 fn remote_alarms(lines: &[Value], name: &str) -> (Vec<Value>, Vec<Value>) {
     let with: Vec<Value> = lines
         .iter()
-        .filter(|v| v["pipeline"] == name && matches!(v["event"].as_str(), Some("raise" | "clear")))
+        .filter(|v| {
+            v["pipeline"] == name
+                && matches!(v["event"].as_str(), Some("raise" | "clear" | "estimate"))
+        })
         .cloned()
         .collect();
     let bare = with
@@ -531,6 +534,7 @@ fn fleet_latency_and_bridge_cpu() {
             m: [2.0, 0.1, 0.1, 0.1],
             threshold: [1.0; 4],
             t_pub_ns: monotonic_ns(),
+            ..AlarmMsg::default()
         };
         bus::update_connections(&publisher);
         bus::send(&publisher, m).unwrap();

@@ -5,7 +5,7 @@ use anyhow::{bail, Context, Result};
 use std::io::Write;
 use std::path::PathBuf;
 use tms_detection::{AlarmRecord, Detector, ThresholdSource};
-use tms_observer::ObserverBank;
+use tms_observer::{MagnitudeEstimator, ObserverBank};
 
 #[derive(clap::Args, Debug)]
 pub struct Args {
@@ -19,7 +19,9 @@ pub struct Args {
     /// detection is armed once the first window is full.
     #[arg(long, conflicts_with = "baseline_samples")]
     pub calibration: Option<PathBuf>,
-    /// Print one JSON object per event (keys: event, k, t, fault, diagnosis, observers, m, threshold).
+    /// Print one JSON object per event: event (raise, clear, estimate), k, t, fault, faults,
+    /// diagnosis, observers, raised, cleared, m, threshold, magnitude, magnitude_band,
+    /// isolation, live.
     #[arg(long)]
     pub json: bool,
     /// TOML configuration.
@@ -33,15 +35,17 @@ pub fn run(args: Args) -> Result<()> {
     let reader = sensor_csv::open_recording(&args.file).map_err(anyhow::Error::msg)?;
     let mut bank = ObserverBank::new(&setup.plant, setup.design.clone());
     let source = match &args.calibration {
-        Some(p) => ThresholdSource::calibrated(
-            crate::calibrate::load(p, &setup.config.detection)?.thresholds(),
-            &setup.config.detection,
-        ),
+        Some(p) => crate::calibrate::source(p, &setup)?,
         None => ThresholdSource::Baseline {
             samples: args.baseline_samples,
         },
     };
     let mut det = Detector::new(&setup.config.detection, source).context("thresholds")?;
+    // The fault-size estimators of the four observers, as the live workers run them.
+    let window = setup.config.detection.window_samples;
+    let mut sizers: Vec<MagnitudeEstimator> = (0..4)
+        .map(|j| MagnitudeEstimator::for_observer(&setup.plant, &setup.design, j, window))
+        .collect();
     let stdout = std::io::stdout();
     let mut out = stdout.lock();
     let mut n = 0usize;
@@ -63,11 +67,25 @@ pub fn run(args: Args) -> Result<()> {
             // (the live pipeline does the same).
             gaps += 1;
             bank.reset();
+            sizers.iter_mut().for_each(MagnitudeEstimator::reset);
         }
         let r = bank.step(&m.y, &m.u);
-        if let Some(e) = det.step_seq(seq, &r.r).event {
+        let sizes: Vec<_> = sizers
+            .iter_mut()
+            .map(|e| e.push_seq(seq, &m.y, &m.u))
+            .collect();
+        let step = det.step_seq(seq, &r.r);
+        let due = det.due_estimates(step.k);
+        let estimate = (!due.is_empty())
+            .then(|| {
+                let mag = std::array::from_fn(|j| sizes[j].map_or(f64::NAN, |e| e.magnitude));
+                let band = std::array::from_fn(|j| sizes[j].map_or(f64::NAN, |e| e.band));
+                det.estimate_event(&step, due, mag, band)
+            })
+            .flatten();
+        for e in step.event.iter().chain(estimate.iter()) {
             events += 1;
-            let rec = AlarmRecord::new(&e, m.t_s);
+            let rec = AlarmRecord::new(e, m.t_s);
             if args.json {
                 writeln!(out, "{}", serde_json::to_string(&rec)?)?;
             } else {
@@ -93,12 +111,13 @@ pub fn run(args: Args) -> Result<()> {
         match det.diagnosis() {
             tms_detection::Diagnosis::Healthy => "healthy".to_string(),
             tms_detection::Diagnosis::Isolated(f) => format!("{} isolated", f.name()),
-            tms_detection::Diagnosis::NotIsolated(s) => format!(
-                "not isolated, observers {}",
+            tms_detection::Diagnosis::Multiple(s) => format!(
+                "{} isolated",
                 s.numbers()
-                    .map(|o| o.to_string())
+                    .filter_map(tms_plant::Fault::from_number)
+                    .map(|f| f.name())
                     .collect::<Vec<_>>()
-                    .join(",")
+                    .join(" + ")
             ),
         }
     );

@@ -17,8 +17,8 @@ pub struct BankOutput {
 pub enum Evaluation {
     /// The general matrix form of MODEL.md 5 (any C, any gains).
     Matrix,
-    /// The parity identity r_k = lambda r_{k-1} + W (y_k - g(y_{k-1}, u_{k-1})): valid for
-    /// C = I, F = lambda I and a one-dimensional residual space (T = W^T W); one model
+    /// The parity identity r_k = lambda_j r_{k-1} + W (y_k - g(y_{k-1}, u_{k-1})): valid for
+    /// C = I, F_j = lambda_j I (one pole per observer) and a one-dimensional residual space (T = W^T W); one model
     /// evaluation per sample serves all four observers.
     Parity,
 }
@@ -134,7 +134,7 @@ impl ObserverBank {
         d.c == id
             && d.observers.iter().all(|o| {
                 let wtw = o.w.transpose() * o.w;
-                (o.f - id * d.lambda).abs().max() < 1e-12 && (o.t - wtw).abs().max() < 1e-9
+                (o.f - id * o.lambda).abs().max() < 1e-12 && (o.t - wtw).abs().max() < 1e-9
             })
     }
 
@@ -154,6 +154,31 @@ impl ObserverBank {
         self.started = false;
     }
 
+    /// The state estimates xhat_{j,k} the observers hold for the measurement y_k, before
+    /// [`step`](Self::step) consumes it (offline analysis and figures; not on the hot
+    /// path). Observers outside this bank's members give x0.
+    ///
+    /// Matrix path: xhat = x0 + z + H (y - C x0). Parity path (C = I, T = W^T W): the
+    /// innovation lies along W^T, so xhat = y - r W^T with r the residual `step` returns.
+    pub fn estimates(&self, y: &Vector6) -> [Vector6; 4] {
+        let d = &self.design;
+        let mut out = [d.lin.x0; 4];
+        for (j, o) in d.observers.iter().enumerate() {
+            if !self.members[j] {
+                continue;
+            }
+            out[j] = match self.evaluation {
+                Evaluation::Matrix => d.lin.x0 + self.z[j] + o.h * (y - d.c * d.lin.x0),
+                Evaluation::Parity => {
+                    let lambda = if self.started { d.lambda } else { 0.0 };
+                    let r = lambda * self.r[j] + o.w.dot(&(y - self.prediction).transpose());
+                    y - o.w.transpose() * r
+                }
+            };
+        }
+        out
+    }
+
     /// Consumes the measurement y_k and command u_k, returns the residuals r_{j,k}.
     #[inline]
     pub fn step(&mut self, y: &Vector6, u: &Vector2) -> BankOutput {
@@ -167,16 +192,13 @@ impl ObserverBank {
     fn step_parity(&mut self, y: &Vector6, u: &Vector2) -> BankOutput {
         // q_0 = W (y_0 - x0); q_k = W (y_k - g(y_{k-1}, u_{k-1})).
         let e = y - self.prediction;
-        let lambda = if self.started {
-            self.design.lambda
-        } else {
-            0.0
-        };
+        let started = self.started;
         let mut out = BankOutput::default();
         for (j, o) in self.design.observers.iter().enumerate() {
             if !self.members[j] {
                 continue;
             }
+            let lambda = if started { o.lambda } else { 0.0 };
             let q = o.w.dot(&e.transpose());
             let r = lambda * self.r[j] + q;
             self.r[j] = r;

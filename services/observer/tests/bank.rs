@@ -83,6 +83,7 @@ fn max_residuals(
         fault,
         magnitude,
         k_inj: cfg.k_inj,
+        shape: tms_plant::FaultShape::Step,
     });
     let mut bank = ObserverBank::with_evaluation(plant, d.clone(), evaluation);
     let mut max = [0.0f64; 4];
@@ -168,6 +169,7 @@ fn parity_path_equals_matrix_form_on_noisy_data() {
             fault: Fault::CoolantLeak,
             magnitude: 0.5,
             k_inj: 2000,
+            shape: tms_plant::FaultShape::Step,
         });
         let mut fast = ObserverBank::new(&plant, d.clone());
         assert_eq!(fast.evaluation(), Evaluation::Parity);
@@ -185,6 +187,56 @@ fn parity_path_equals_matrix_form_on_noisy_data() {
         assert!(
             worst < 1e-9,
             "{form:?}: parity vs matrix differ by {worst:e}"
+        );
+    }
+}
+
+/// The estimates the figures draw: the same on both evaluation paths, W (y - xhat) is the
+/// residual `step` then returns, and the estimate tracks the true state to the noise level.
+#[test]
+fn estimates_agree_on_both_paths_and_give_the_residual() {
+    for form in [ObserverForm::OutputInjection, ObserverForm::Linear] {
+        let (plant, d) = design(form);
+        let cfg = ScenarioConfig::default();
+        let inj = Some(FaultInjection {
+            fault: Fault::PumpClog,
+            magnitude: 0.4,
+            k_inj: 2000,
+            shape: tms_plant::FaultShape::Step,
+        });
+        let mut fast = ObserverBank::new(&plant, d.clone());
+        let mut slow = ObserverBank::with_evaluation(&plant, d.clone(), Evaluation::Matrix);
+        let mut sim = Simulation::new(&plant, &d.lin, &cfg, inj, 11);
+        let mut worst_t_err = 0.0f64;
+        loop {
+            let x = *sim.state();
+            let Some(m) = sim.next() else { break };
+            let a = fast.estimates(&m.y);
+            let b = slow.estimates(&m.y);
+            let ra = fast.step(&m.y, &m.u);
+            slow.step(&m.y, &m.u);
+            for j in 0..4 {
+                let diff = (a[j] - b[j]).abs().max();
+                assert!(
+                    diff < 1e-6 * (1.0 + b[j].abs().max()),
+                    "{form:?} k {} obs {j}: {diff:e}",
+                    m.k
+                );
+                let r = d.observers[j].w.dot(&(m.y - a[j]).transpose());
+                assert!(
+                    (r - ra.r[j]).abs() < 1e-9 * (1.0 + ra.r[j].abs()),
+                    "k {} obs {j}",
+                    m.k
+                );
+            }
+            if m.k < 2000 && m.k > 100 {
+                worst_t_err = worst_t_err.max((a[0][0] - x[0]).abs());
+            }
+        }
+        // sigma_y = 0.1 K on T_fc: the estimate stays within a few sigma of the truth.
+        assert!(
+            worst_t_err < 0.6,
+            "{form:?}: T_fc estimate off by {worst_t_err} K"
         );
     }
 }
@@ -299,6 +351,7 @@ fn a_single_observer_is_bit_identical_to_its_place_in_the_bank() {
         fault: Fault::FanDegradation,
         magnitude: 0.2,
         k_inj: 2000,
+        shape: tms_plant::FaultShape::Step,
     });
     let mut bank = ObserverBank::new(&plant, d.clone());
     let mut singles: Vec<_> = (0..4)

@@ -30,13 +30,14 @@ struct Cli {
 
 #[derive(Subcommand, Debug)]
 enum Command {
-    /// Start the live pipeline (replay source, four UIO workers, aggregator) and print its
-    /// alarm events. With no arguments: the reference scenario in real time with a
-    /// coolant leak of 0.5 at 4 s.
+    /// Start the live pipeline (replay source, four UIO workers, aggregator) under
+    /// supervision and print its alarm and health events. With no arguments: the
+    /// reference scenario in real time with a coolant leak of 0.5 at 4 s.
     Start(start::StartArgs),
-    /// Print the alarm events of a running pipeline.
+    /// Print the alarm and health events of a running pipeline.
     Tail(start::TailArgs),
-    /// The processes of a running pipeline: pid, state, counters, lag, CPU, memory.
+    /// The processes of a running pipeline: health level, restarts, pid, state, counters,
+    /// lag, CPU, memory; and whether its launcher is alive.
     Status(start::StatusArgs),
     /// Stop a running pipeline.
     Stop(start::StopArgs),

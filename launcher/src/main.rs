@@ -30,17 +30,18 @@ struct Cli {
 
 #[derive(Subcommand, Debug)]
 enum Command {
-    /// Start the live pipeline (replay source, four UIO workers, aggregator) and print its
-    /// alarm events. With no arguments: the reference scenario in real time with a
-    /// coolant leak of 0.5 at 4 s.
+    /// Start the live pipeline (replay source, four UIO workers, aggregator) under
+    /// supervision and print its alarm and health events. With no arguments: the
+    /// reference scenario in real time with a coolant leak of 0.5 at 4 s.
     Start(start::StartArgs),
-    /// Print the alarm events of a running pipeline; with --remote, of the pipelines
-    /// on other hosts (over Zenoh, through their bridges), each line tagged with its
-    /// pipeline and sequence numbers, a missed stretch as a `gap` line and then the
-    /// missed events.
+    /// Print the alarm and health events of a running pipeline; with --remote, the
+    /// alarms of the pipelines on other hosts (over Zenoh, through their bridges), each
+    /// line tagged with its pipeline and sequence numbers, a missed stretch as a `gap`
+    /// line and then the missed events.
     Tail(start::TailArgs),
-    /// The processes of a running pipeline: pid, state, counters, lag, CPU, memory; with
-    /// --remote, the health of every pipeline whose bridge answers over Zenoh.
+    /// The processes of a running pipeline: health level, restarts, pid, state, counters,
+    /// lag, CPU, memory, and whether its launcher is alive; with --remote, the health of
+    /// every pipeline whose bridge answers over Zenoh.
     Status(start::StatusArgs),
     /// Stop a running pipeline.
     Stop(start::StopArgs),

@@ -140,6 +140,14 @@ impl Tail<'_> {
     }
 
     /// The pipeline's track; true if it is the first contact.
+    /// The track of pipeline `p`, made on first use.
+    fn track_mut(&mut self, p: &str) -> &mut Track {
+        self.tracks.entry(p.to_string()).or_insert(Track {
+            next: 0,
+            session: None,
+        })
+    }
+
     fn track(&mut self, p: &str) -> bool {
         if self.tracks.contains_key(p) {
             return false;
@@ -159,7 +167,7 @@ impl Tail<'_> {
         let Some(new) = v["session"].as_str() else {
             return Ok(());
         };
-        let t = self.tracks.get_mut(p).expect("tracked");
+        let t = self.track_mut(p);
         let old = t.session.replace(new.to_string());
         if let Some(old) = old.filter(|o| o != new) {
             let line = json!({
@@ -241,7 +249,7 @@ impl Tail<'_> {
             }
             self.print_alarm(v)?;
         }
-        self.tracks.get_mut(p).expect("tracked").next = upto;
+        self.track_mut(p).next = upto;
         Ok(())
     }
 
@@ -272,7 +280,7 @@ impl Tail<'_> {
         if !self.done() {
             self.print_alarm(&v)?;
         }
-        self.tracks.get_mut(&p).expect("tracked").next = e + 1;
+        self.track_mut(&p).next = e + 1;
         Ok(())
     }
 
@@ -351,7 +359,7 @@ pub fn tail(o: TailOptions) -> Result<()> {
         let first = t.track(&p);
         if let Some(e0) = list.first().and_then(|v| v["event_seq"].as_u64()) {
             if first {
-                t.tracks.get_mut(&p).expect("tracked").next = e0;
+                t.track_mut(&p).next = e0;
             }
         }
         for v in list {

@@ -451,7 +451,7 @@ impl Config {
             ));
         }
         let plant = TmsPlant::new(self.plant.clone())?;
-        let lin = plant.linearise(&self.operating_point)?;
+        let lin = plant.linearise_by(&self.operating_point, self.observer.discretisation())?;
         let design = BankDesign::new(&lin, plant.p.t_s, &self.observer)?;
         Ok(Setup {
             config: self.clone(),

@@ -1,7 +1,7 @@
 //! The running observer bank: one step per sample, no allocation.
 
-use crate::design::{BankDesign, ObserverForm};
-use tms_plant::{Matrix6, TmsPlant, Vector2, Vector4, Vector6};
+use crate::design::{BankDesign, ObserverForm, RowVector6, Schedule, UioDesign};
+use tms_plant::{Discretisation, Linearisation, Matrix6, TmsPlant, Vector2, Vector4, Vector6};
 
 /// Residuals of the four observers for one sample.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
@@ -34,12 +34,14 @@ struct Predictor {
     d0: Vector2,
     a: Matrix6,
     b: tms_plant::Matrix6x2,
+    disc: Discretisation,
 }
 
 impl Predictor {
     fn new(plant: &TmsPlant, d: &BankDesign) -> Self {
         Self {
             plant: plant.clone(),
+            disc: d.lin.discretisation,
             form: d.form,
             x0: d.lin.x0,
             u0: d.lin.u0,
@@ -53,7 +55,10 @@ impl Predictor {
     #[inline]
     fn predict(&self, y: &Vector6, u: &Vector2) -> Vector6 {
         match self.form {
-            ObserverForm::OutputInjection => self.plant.step(y, u, &self.d0, &Vector4::zeros()),
+            ObserverForm::OutputInjection => {
+                self.plant
+                    .step_by(self.disc, y, u, &self.d0, &Vector4::zeros())
+            }
             ObserverForm::Linear => self.x0 + self.a * (y - self.x0) + self.b * (u - self.u0),
         }
     }
@@ -63,7 +68,8 @@ impl Predictor {
     fn phi(&self, y: &Vector6, u: &Vector2) -> Vector6 {
         match self.form {
             ObserverForm::OutputInjection => {
-                self.plant.step(y, u, &self.d0, &Vector4::zeros())
+                self.plant
+                    .step_by(self.disc, y, u, &self.d0, &Vector4::zeros())
                     - self.x0
                     - self.a * (y - self.x0)
                     - self.b * (u - self.u0)
@@ -87,6 +93,11 @@ pub struct ObserverBank {
     started: bool,
     /// Observers this bank runs (a UIO worker runs one); the others output 0.
     members: [bool; 4],
+    /// The residual directions in use: the design's, or re-designed on the measured
+    /// operating point (`Schedule::Measured`, parity path).
+    w: [RowVector6; 4],
+    /// Sums of y and u over the current schedule block, and its length.
+    block: (Vector6, Vector2, usize),
 }
 
 impl ObserverBank {
@@ -125,7 +136,50 @@ impl ObserverBank {
             prediction: design.lin.x0,
             started: false,
             members: [true; 4],
+            w: std::array::from_fn(|j| design.observers[j].w),
+            block: (Vector6::zeros(), Vector2::zeros(), 0),
             design,
+        }
+    }
+
+    /// The residual directions W_j in use now (the design's unless scheduled).
+    pub fn directions(&self) -> [RowVector6; 4] {
+        self.w
+    }
+
+    /// `Schedule::Measured`: the directions W_j re-designed at the block's mean measured
+    /// state and command (d0 kept: the disturbances are what W is blind to). A point
+    /// where an observer cannot be designed (e.g. a stopped pump hides the leak) keeps
+    /// that observer's previous W.
+    fn reschedule(&mut self) {
+        let (sy, su, n) = self.block;
+        self.block = (Vector6::zeros(), Vector2::zeros(), 0);
+        let n = n as f64;
+        let (y, u) = (sy / n, su / n);
+        let d = &self.design;
+        let p = &self.predictor;
+        let j = p
+            .plant
+            .jacobians_by(p.disc, &y, &u, &p.d0, &Vector4::zeros());
+        let lin = Linearisation {
+            x0: y,
+            u0: u,
+            d0: p.d0,
+            a: j.a,
+            b: j.b,
+            e_d: j.e_d,
+            e_f: j.e_f,
+            discretisation: p.disc,
+        };
+        for (i, o) in d.observers.iter().enumerate() {
+            if !self.members[i] {
+                continue;
+            }
+            if let Ok(u) = UioDesign::new(&lin, &d.c, o.fault, o.lambda, d.rank_rel_tol) {
+                if u.w.iter().all(|v| v.is_finite()) {
+                    self.w[i] = u.w;
+                }
+            }
         }
     }
 
@@ -152,6 +206,8 @@ impl ObserverBank {
         self.r = [0.0; 4];
         self.prediction = self.design.lin.x0;
         self.started = false;
+        self.w = std::array::from_fn(|j| self.design.observers[j].w);
+        self.block = (Vector6::zeros(), Vector2::zeros(), 0);
     }
 
     /// The state estimates xhat_{j,k} the observers hold for the measurement y_k, before
@@ -171,8 +227,9 @@ impl ObserverBank {
                 Evaluation::Matrix => d.lin.x0 + self.z[j] + o.h * (y - d.c * d.lin.x0),
                 Evaluation::Parity => {
                     let lambda = if self.started { d.lambda } else { 0.0 };
-                    let r = lambda * self.r[j] + o.w.dot(&(y - self.prediction).transpose());
-                    y - o.w.transpose() * r
+                    let w = &self.w[j];
+                    let r = lambda * self.r[j] + w.dot(&(y - self.prediction).transpose());
+                    y - w.transpose() * r
                 }
             };
         }
@@ -199,7 +256,7 @@ impl ObserverBank {
                 continue;
             }
             let lambda = if started { o.lambda } else { 0.0 };
-            let q = o.w.dot(&e.transpose());
+            let q = self.w[j].dot(&e.transpose());
             let r = lambda * self.r[j] + q;
             self.r[j] = r;
             out.r[j] = r;
@@ -208,6 +265,14 @@ impl ObserverBank {
         }
         self.prediction = self.predictor.predict(y, u);
         self.started = true;
+        if self.design.schedule == Schedule::Measured {
+            self.block.0 += y;
+            self.block.1 += u;
+            self.block.2 += 1;
+            if self.block.2 >= self.design.schedule_every {
+                self.reschedule();
+            }
+        }
         out
     }
 

@@ -2,7 +2,7 @@
 
 use nalgebra::{Complex, RowSVector, SMatrix};
 use serde::{Deserialize, Serialize};
-use tms_plant::{Fault, Linearisation, Matrix6, Matrix6x2, Vector6};
+use tms_plant::{Discretisation, Fault, Integrator, Linearisation, Matrix6, Matrix6x2, Vector6};
 
 pub type RowVector6 = RowSVector<f64, 6>;
 type Matrix6x5 = SMatrix<f64, 6, 5>;
@@ -47,6 +47,30 @@ pub struct ObserverConfig {
     /// Output matrix C as rows (default: identity, all six states measured).
     /// The output-injection form needs C = I, since it evaluates the model on y.
     pub c: Option<[[f64; 6]; 6]>,
+    /// The discrete map g the observers are designed on and predict with: "euler" (the
+    /// reference g of MODEL.md 4) or "rk4" (closer to a continuous plant: with the
+    /// simulator's RK4 plant an Euler design lets the pump fault into observer 1).
+    pub integrator: Integrator,
+    /// RK4 sub-steps per sample (only with `integrator = "rk4"`).
+    pub rk4_substeps: usize,
+    /// Where the residual directions W_j come from: "fixed" (designed once at x0, the
+    /// paper) or "measured" (re-designed every `schedule_every` samples at the mean
+    /// measured state and command of the last block, so the disturbances stay decoupled
+    /// where the flight envelope moves the operating point).
+    pub schedule: Schedule,
+    /// Samples per re-design with `schedule = "measured"`.
+    pub schedule_every: usize,
+}
+
+/// Where the residual directions W_j are designed.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum Schedule {
+    /// Once, at the operating point x0 (MODEL.md 5).
+    #[default]
+    Fixed,
+    /// At the measured operating point, block by block.
+    Measured,
 }
 
 impl Default for ObserverConfig {
@@ -57,11 +81,23 @@ impl Default for ObserverConfig {
             lambda: None,
             rank_rel_tol: 1e-8,
             c: None,
+            integrator: Integrator::Euler,
+            rk4_substeps: 4,
+            schedule: Schedule::Fixed,
+            schedule_every: 25,
         }
     }
 }
 
 impl ObserverConfig {
+    /// The discrete map of `integrator` and `rk4_substeps`.
+    pub fn discretisation(&self) -> Discretisation {
+        match self.integrator {
+            Integrator::Euler => Discretisation::EULER,
+            Integrator::Rk4 => Discretisation::rk4(self.rk4_substeps),
+        }
+    }
+
     pub fn c_matrix(&self) -> Matrix6 {
         match &self.c {
             None => Matrix6::identity(),
@@ -306,6 +342,9 @@ pub struct BankDesign {
     /// `ObserverConfig::lambda` sets them one by one (see `UioDesign::lambda`).
     pub lambda: f64,
     pub observers: [UioDesign; 4],
+    pub schedule: Schedule,
+    pub schedule_every: usize,
+    pub rank_rel_tol: f64,
 }
 
 impl BankDesign {
@@ -350,6 +389,32 @@ impl BankDesign {
                 )));
             }
         }
+        if cfg.integrator == Integrator::Rk4 && !(1..=64).contains(&cfg.rk4_substeps) {
+            return Err(ObserverError::Config(format!(
+                "rk4_substeps = {} must be in 1..=64",
+                cfg.rk4_substeps
+            )));
+        }
+        if lin.discretisation != cfg.discretisation() {
+            return Err(ObserverError::Config(format!(
+                "the linearisation is of the {} map but the observer config asks for {}",
+                lin.discretisation.name(),
+                cfg.discretisation().name()
+            )));
+        }
+        if cfg.schedule == Schedule::Measured {
+            if !(1..=100_000).contains(&cfg.schedule_every) {
+                return Err(ObserverError::Config(format!(
+                    "schedule_every = {} must be in 1..=100000 samples",
+                    cfg.schedule_every
+                )));
+            }
+            if cfg.form != ObserverForm::OutputInjection {
+                return Err(ObserverError::Config(
+                    "schedule = \"measured\" needs form = \"output-injection\" (it re-designs W on the measured state, C = I)".into(),
+                ));
+            }
+        }
         let lambdas = cfg.lambda.unwrap_or([lambda; 4]);
         let d = |f: Fault| UioDesign::new(lin, &c, f, lambdas[f as usize], cfg.rank_rel_tol);
         Ok(Self {
@@ -363,6 +428,9 @@ impl BankDesign {
                 d(Fault::FanDegradation)?,
                 d(Fault::CoolantLeak)?,
             ],
+            schedule: cfg.schedule,
+            schedule_every: cfg.schedule_every,
+            rank_rel_tol: cfg.rank_rel_tol,
         })
     }
 }

@@ -9,5 +9,7 @@ pub mod design;
 pub mod magnitude;
 
 pub use bank::{BankOutput, Evaluation, ObserverBank, PlainObserver};
-pub use design::{BankDesign, ObserverConfig, ObserverError, ObserverForm, RowVector6, UioDesign};
+pub use design::{
+    BankDesign, ObserverConfig, ObserverError, ObserverForm, RowVector6, Schedule, UioDesign,
+};
 pub use magnitude::{MagnitudeEstimate, MagnitudeEstimator, ESTIMATE_EVERY};

@@ -38,6 +38,7 @@ pub struct MagnitudeEstimator {
     fault: Fault,
     w: RowVector6,
     d0: Vector2,
+    disc: tms_plant::Discretisation,
     window: usize,
     /// Variance of the window mean of q from sensor noise alone.
     var_mean: f64,
@@ -73,6 +74,7 @@ impl MagnitudeEstimator {
             fault,
             w,
             d0: lin.d0,
+            disc: lin.discretisation,
             window,
             var_mean,
             ring: Vec::with_capacity(window),
@@ -109,15 +111,21 @@ impl MagnitudeEstimator {
 
     /// phi(theta): the one-step effect of the fault on the projected output.
     fn phi(&self, y: &Vector6, u: &Vector2, theta: f64) -> f64 {
-        let g0 = self.plant.step(y, u, &self.d0, &Vector4::zeros());
-        let g = self.plant.step(y, u, &self.d0, &self.fault_vector(theta));
+        let g0 = self
+            .plant
+            .step_by(self.disc, y, u, &self.d0, &Vector4::zeros());
+        let g = self
+            .plant
+            .step_by(self.disc, y, u, &self.d0, &self.fault_vector(theta));
         (self.w * (g - g0))[0]
     }
 
     /// Adds measurement k.
     pub fn push(&mut self, y: &Vector6, u: &Vector2) {
         if let Some((yp, up)) = self.prev {
-            let pred = self.plant.step(&yp, &up, &self.d0, &Vector4::zeros());
+            let pred = self
+                .plant
+                .step_by(self.disc, &yp, &up, &self.d0, &Vector4::zeros());
             let q = (self.w * (y - pred))[0];
             if self.ring.len() < self.window {
                 self.ring.push((q, yp, up));

@@ -9,7 +9,7 @@ pub mod model;
 pub mod params;
 pub mod scenario;
 
-pub use linearise::{ContinuousJacobians, Linearisation, Matrix6x2, Matrix6x4};
+pub use linearise::{ContinuousJacobians, Discretisation, Linearisation, Matrix6x2, Matrix6x4};
 pub use model::{idx, Fault, Matrix6, TmsPlant, Vector2, Vector4, Vector6};
 pub use params::{OperatingPoint, PlantParams};
 pub use scenario::{

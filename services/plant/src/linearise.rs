@@ -2,8 +2,47 @@
 
 use crate::model::{idx, Matrix6, TmsPlant, Vector2, Vector4, Vector6};
 use crate::params::OperatingPoint;
+use crate::scenario::Integrator;
 use crate::PlantError;
 use nalgebra::SMatrix;
+use serde::{Deserialize, Serialize};
+
+/// How one sample of the continuous model dx/dt = f is turned into the discrete map g.
+/// Forward Euler is the reference g of MODEL.md 4; RK4 is what a design for a plant that
+/// is continuous (a real one, or the simulator's RK4 option) should use.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Discretisation {
+    pub integrator: Integrator,
+    /// RK4 sub-steps per sample (ignored by Euler).
+    pub substeps: usize,
+}
+
+impl Default for Discretisation {
+    fn default() -> Self {
+        Self::EULER
+    }
+}
+
+impl Discretisation {
+    pub const EULER: Discretisation = Discretisation {
+        integrator: Integrator::Euler,
+        substeps: 1,
+    };
+
+    pub fn rk4(substeps: usize) -> Self {
+        Self {
+            integrator: Integrator::Rk4,
+            substeps: substeps.max(1),
+        }
+    }
+
+    pub fn name(&self) -> String {
+        match self.integrator {
+            Integrator::Euler => "euler".into(),
+            Integrator::Rk4 => format!("rk4 ({} sub-steps)", self.substeps),
+        }
+    }
+}
 
 pub type Matrix6x2 = SMatrix<f64, 6, 2>;
 pub type Matrix6x4 = SMatrix<f64, 6, 4>;
@@ -31,6 +70,8 @@ pub struct Linearisation {
     pub e_d: Matrix6x2,
     /// dg/df
     pub e_f: Matrix6x4,
+    /// The map g these are the Jacobians of (Euler: the reference).
+    pub discretisation: Discretisation,
 }
 
 impl TmsPlant {
@@ -129,6 +170,71 @@ impl TmsPlant {
         }
     }
 
+    /// One sample of the model discretised by `disc` (Euler: [`TmsPlant::step`]).
+    #[inline]
+    pub fn step_by(
+        &self,
+        disc: Discretisation,
+        x: &Vector6,
+        u: &Vector2,
+        d: &Vector2,
+        f: &Vector4,
+    ) -> Vector6 {
+        match disc.integrator {
+            Integrator::Euler => self.step(x, u, d, f),
+            Integrator::Rk4 => self.step_rk4(x, u, d, f, disc.substeps),
+        }
+    }
+
+    /// Jacobians of the map g of `disc`. For RK4 they are exact: the chain rule through
+    /// every stage, dk_s = A_s (dx + c_s h dk_{s-1}) + [B_s E_d,s E_f,s] at the stage's
+    /// point, with the analytic continuous Jacobians (no finite differences).
+    pub fn jacobians_by(
+        &self,
+        disc: Discretisation,
+        x: &Vector6,
+        u: &Vector2,
+        d: &Vector2,
+        f: &Vector4,
+    ) -> ContinuousJacobians {
+        if disc.integrator == Integrator::Euler {
+            return self.discrete_jacobians(x, u, d, f);
+        }
+        type M14 = SMatrix<f64, 6, 14>;
+        let inputs = |j: &ContinuousJacobians| -> M14 {
+            let mut m = M14::zeros();
+            m.fixed_view_mut::<6, 2>(0, 6).copy_from(&j.b);
+            m.fixed_view_mut::<6, 2>(0, 8).copy_from(&j.e_d);
+            m.fixed_view_mut::<6, 4>(0, 10).copy_from(&j.e_f);
+            m
+        };
+        let n = disc.substeps.max(1);
+        let h = self.p.t_s / n as f64;
+        let mut xs = *x;
+        // d x_s / d[x, u, d, f].
+        let mut dx = M14::zeros();
+        dx.fixed_view_mut::<6, 6>(0, 0)
+            .copy_from(&Matrix6::identity());
+        for _ in 0..n {
+            let stage = |p: &Vector6, dp: &M14| -> (Vector6, M14) {
+                let j = self.continuous_jacobians(p, u, d, f);
+                (self.derivative(p, u, d, f), j.a * dp + inputs(&j))
+            };
+            let (k1, dk1) = stage(&xs, &dx);
+            let (k2, dk2) = stage(&(xs + k1 * (h / 2.0)), &(dx + dk1 * (h / 2.0)));
+            let (k3, dk3) = stage(&(xs + k2 * (h / 2.0)), &(dx + dk2 * (h / 2.0)));
+            let (k4, dk4) = stage(&(xs + k3 * h), &(dx + dk3 * h));
+            xs += (k1 + k2 * 2.0 + k3 * 2.0 + k4) * (h / 6.0);
+            dx += (dk1 + dk2 * 2.0 + dk3 * 2.0 + dk4) * (h / 6.0);
+        }
+        ContinuousJacobians {
+            a: dx.fixed_view::<6, 6>(0, 0).into_owned(),
+            b: dx.fixed_view::<6, 2>(0, 6).into_owned(),
+            e_d: dx.fixed_view::<6, 2>(0, 8).into_owned(),
+            e_f: dx.fixed_view::<6, 4>(0, 10).into_owned(),
+        }
+    }
+
     /// A starting point for Newton: the pump and fan subsystems solved in closed form,
     /// temperatures from the steady energy balance.
     fn equilibrium_guess(&self, u: &Vector2, d: &Vector2) -> Vector6 {
@@ -211,13 +317,24 @@ impl TmsPlant {
         Ok(x)
     }
 
-    /// Equilibrium and discrete Jacobians at an operating point.
+    /// Equilibrium and discrete Jacobians (of the reference Euler g) at an operating point.
     pub fn linearise(&self, op: &OperatingPoint) -> Result<Linearisation, PlantError> {
+        self.linearise_by(op, Discretisation::EULER)
+    }
+
+    /// Equilibrium and the Jacobians of the map g of `disc` at an operating point (the
+    /// equilibrium f(x0) = 0 is a fixed point of every one of these maps).
+    pub fn linearise_by(
+        &self,
+        op: &OperatingPoint,
+        disc: Discretisation,
+    ) -> Result<Linearisation, PlantError> {
         let u0 = Vector2::from(op.u0);
         let d0 = Vector2::from(op.d0_w);
         let x0 = self.equilibrium(&u0, &d0)?;
-        let j = self.discrete_jacobians(&x0, &u0, &d0, &Vector4::zeros());
+        let j = self.jacobians_by(disc, &x0, &u0, &d0, &Vector4::zeros());
         Ok(Linearisation {
+            discretisation: disc,
             x0,
             u0,
             d0,

@@ -3,7 +3,7 @@
 //! against central finite differences.
 
 use serde_json::Value;
-use tms_plant::{OperatingPoint, PlantParams, TmsPlant, Vector2, Vector4, Vector6};
+use tms_plant::{Discretisation, OperatingPoint, PlantParams, TmsPlant, Vector2, Vector4, Vector6};
 
 fn reference() -> Value {
     serde_json::from_str(include_str!("data/reference-design.json")).unwrap()
@@ -80,6 +80,18 @@ fn jacobians_match_reference_vectors() {
 /// (with a fault present, so the fault-dependent entries are exercised too).
 #[test]
 fn analytic_jacobians_match_central_differences() {
+    check_jacobians(Discretisation::EULER);
+}
+
+/// The RK4 map's chain-rule Jacobians (the design of observers for a continuous plant)
+/// against central differences of the RK4 map itself.
+#[test]
+fn rk4_jacobians_match_central_differences_of_the_rk4_map() {
+    check_jacobians(Discretisation::rk4(1));
+    check_jacobians(Discretisation::rk4(4));
+}
+
+fn check_jacobians(disc: Discretisation) {
     let p = plant();
     let lin = p.linearise(&OperatingPoint::default()).unwrap();
     let away = (
@@ -89,8 +101,8 @@ fn analytic_jacobians_match_central_differences() {
         Vector4::new(0.1, 0.05, 0.15, 0.2),
     );
     for (x, u, d, f) in [(lin.x0, lin.u0, lin.d0, Vector4::zeros()), away] {
-        let j = p.discrete_jacobians(&x, &u, &d, &f);
-        let g = |x: &Vector6, u: &Vector2, d: &Vector2, f: &Vector4| p.step(x, u, d, f);
+        let j = p.jacobians_by(disc, &x, &u, &d, &f);
+        let g = |x: &Vector6, u: &Vector2, d: &Vector2, f: &Vector4| p.step_by(disc, x, u, d, f);
         let fd = |col: usize, which: u8| -> Vector6 {
             let mut xp = x;
             let mut xm = x;
@@ -108,7 +120,11 @@ fn analytic_jacobians_match_central_differences() {
                     xm[col] -= h;
                 }
                 1 => {
-                    h = 1e-7;
+                    h = if disc == Discretisation::EULER {
+                        1e-7
+                    } else {
+                        1e-4
+                    };
                     up[col] += h;
                     um[col] -= h;
                 }
@@ -118,8 +134,13 @@ fn analytic_jacobians_match_central_differences() {
                     dm[col] -= h;
                 }
                 _ => {
-                    // g is affine in each fault parameter: a large step has no truncation error.
-                    h = 1e-3;
+                    // Euler's g is affine in each fault parameter: a large step has no
+                    // truncation error; RK4's is not.
+                    h = if disc == Discretisation::EULER {
+                        1e-3
+                    } else {
+                        1e-5
+                    };
                     fp[col] += h;
                     fm[col] -= h;
                 }
@@ -132,7 +153,8 @@ fn analytic_jacobians_match_central_differences() {
                 let a = j.a[(r, c)];
                 assert!(
                     (a - num[r]).abs() <= 1e-6 * (1.0 + a.abs()),
-                    "A[{r},{c}] analytic {a:e} vs numeric {:e}",
+                    "{}: A[{r},{c}] analytic {a:e} vs numeric {:e}",
+                    disc.name(),
                     num[r]
                 );
             }
@@ -146,9 +168,18 @@ fn analytic_jacobians_match_central_differences() {
                         2 => j.e_d[(r, c)],
                         _ => j.e_f[(r, c)],
                     };
+                    // RK4 spreads u, d and f over every state, with entries as small as
+                    // the rounding of g over the step: allow that rounding.
+                    let rounding = if disc == Discretisation::EULER {
+                        0.0
+                    } else {
+                        let h = [0.0, 1e-4, 10.0, 1e-5][which as usize];
+                        8.0 * f64::EPSILON * x[r].abs() / h
+                    };
                     assert!(
-                        (a - num[r]).abs() <= 1e-6 * (1e-6 + a.abs()) + 1e-12,
-                        "jacobian {which} [{r},{c}] analytic {a:e} vs numeric {:e}",
+                        (a - num[r]).abs() <= 1e-6 * (1e-6 + a.abs()) + 1e-12 + rounding,
+                        "{}: jacobian {which} [{r},{c}] analytic {a:e} vs numeric {:e}",
+                        disc.name(),
                         num[r]
                     );
                 }

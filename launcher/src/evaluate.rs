@@ -126,6 +126,12 @@ pub struct Args {
     /// --healthy-runs fault-free runs, detection of each fault in --runs runs.
     #[arg(long)]
     pub robustness: bool,
+    /// With --mdf: first fit these plant parameters (comma-separated, of ua_w_per_k,
+    /// m_h_hex_kg) on the first 120 s of the healthy calibration recording, and design
+    /// every detector on the fitted model (the simulated plant stays the config's, with
+    /// its [scenario.mismatch]).
+    #[arg(long, value_delimiter = ',', requires = "mdf")]
+    pub identify: Vec<String>,
 }
 
 pub fn run(mut args: Args) -> Result<()> {
@@ -265,7 +271,7 @@ fn policy_of(setup: &Setup, cal: &Calibration) -> Result<ThresholdPolicy> {
 /// `--mdf`: the minimal detectable fault of every fault for each chosen detector.
 fn run_mdf(args: &Args) -> Result<()> {
     let started = std::time::Instant::now();
-    let base = load_setup(args.config.as_deref())?;
+    let mut base = load_setup(args.config.as_deref())?;
     let o = MdfOptions {
         runs: args.runs.unwrap_or(40),
         healthy_runs: args.healthy_runs,
@@ -293,6 +299,22 @@ fn run_mdf(args: &Args) -> Result<()> {
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(args.threads.unwrap_or(0))
         .build()?;
+    if !args.identify.is_empty() {
+        let id_secs = secs.min(120.0);
+        let (fitted, id) =
+            tms_evaluation::identify_simulated(&base, id_secs, cal_seed, &args.identify)?;
+        for p in &id.parameters {
+            eprintln!(
+                "identified on the healthy recording ({id_secs} s, seed {cal_seed}): {} = {:.6e} +- {:.1e} (design value {:.6e}, x{:.4})",
+                p.key,
+                p.value,
+                p.sigma,
+                p.nominal,
+                p.value / p.nominal
+            );
+        }
+        base = fitted;
+    }
     // The calibrations: the config's poles, and the whitening poles fitted on the same
     // healthy recording (never on the test runs).
     let calibrate = |setup: &Setup| -> Result<Calibration> {

@@ -78,3 +78,42 @@ pub fn calibrate_simulated(
         &format!("simulated healthy run, {seconds} s, seed {seed}"),
     )
 }
+
+/// The model parameters `keys` fitted on a healthy measurement stream
+/// ([`tms_observer::identify`]), and the setup re-designed with them.
+pub fn identify_parameters(
+    setup: &Setup,
+    samples: impl IntoIterator<Item = Measurement>,
+    keys: &[String],
+) -> Result<(Setup, tms_observer::Identification), IdentifyFailure> {
+    let rec: Vec<_> = samples.into_iter().map(|m| (m.y, m.u)).collect();
+    let c = &setup.config;
+    let id = tms_observer::identify(&c.plant, &c.operating_point, &c.observer, &rec, keys)?;
+    let mut cfg = c.clone();
+    cfg.plant = id.params.clone();
+    // The simulator's plant is the design's scaled by the mismatch: rescale it so that
+    // the simulated truth stays what it was while the design moves to the fit.
+    let m = &mut cfg.scenario.mismatch;
+    m.ua_scale *= c.plant.ua_w_per_k / id.params.ua_w_per_k;
+    m.m_h_hex_scale *= c.plant.m_h_hex_kg / id.params.m_h_hex_kg;
+    Ok((cfg.setup()?, id))
+}
+
+/// [`identify_parameters`] on a simulated healthy recording (as [`calibrate_simulated`]).
+/// The returned setup simulates the same plant as `setup` (its mismatch is rescaled).
+pub fn identify_simulated(
+    setup: &Setup,
+    seconds: f64,
+    seed: u64,
+    keys: &[String],
+) -> Result<(Setup, tms_observer::Identification), IdentifyFailure> {
+    identify_parameters(setup, healthy_simulation(setup, seconds, seed), keys)
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum IdentifyFailure {
+    #[error(transparent)]
+    Identify(#[from] tms_observer::IdentifyError),
+    #[error("the identified parameters do not give a design: {0}")]
+    Config(#[from] ConfigError),
+}

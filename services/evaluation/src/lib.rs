@@ -11,7 +11,10 @@ pub mod report;
 pub mod run;
 pub mod trace;
 
-pub use calibrate::{calibrate, calibrate_simulated, whiten_simulated, whitening_poles};
+pub use calibrate::{
+    calibrate, calibrate_simulated, identify_parameters, identify_simulated, whiten_simulated,
+    whitening_poles, IdentifyFailure,
+};
 pub use campaign::{
     aggregate, run_campaign, run_campaign_observed, run_campaign_with, CampaignResult, Case,
     CaseResult, ObserverStats,

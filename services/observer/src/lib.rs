@@ -5,6 +5,7 @@
 //! step per sample; [`PlainObserver`] is the non-decoupled baseline.
 
 pub mod bank;
+pub mod identify;
 pub mod design;
 pub mod magnitude;
 
@@ -12,4 +13,5 @@ pub use bank::{BankOutput, Evaluation, ObserverBank, PlainObserver};
 pub use design::{
     BankDesign, ObserverConfig, ObserverError, ObserverForm, RowVector6, Schedule, UioDesign,
 };
+pub use identify::{identify, FittedParameter, Identification, IdentifyError};
 pub use magnitude::{MagnitudeEstimate, MagnitudeEstimator, ESTIMATE_EVERY};

@@ -11,7 +11,7 @@ pub mod scenario;
 
 pub use linearise::{ContinuousJacobians, Discretisation, Linearisation, Matrix6x2, Matrix6x4};
 pub use model::{idx, Fault, Matrix6, TmsPlant, Vector2, Vector4, Vector6};
-pub use params::{OperatingPoint, PlantParams};
+pub use params::{OperatingPoint, PlantParams, IDENTIFIABLE};
 pub use scenario::{
     fault_list, FaultInjection, FaultShape, Integrator, Measurement, PiController, PlantMismatch,
     ScenarioConfig, Simulation,

@@ -160,3 +160,30 @@ impl Default for OperatingPoint {
         }
     }
 }
+
+/// The plant parameters that `launcher calibrate --identify` can fit on healthy data:
+/// the HEX's, which a bench engineer knows least well and which the simulator's
+/// `[scenario.mismatch]` can make wrong (so the fit can be checked against the truth).
+pub const IDENTIFIABLE: [&str; 2] = ["ua_w_per_k", "m_h_hex_kg"];
+
+impl PlantParams {
+    /// The value of an [`IDENTIFIABLE`] parameter by its config key.
+    pub fn identifiable(&self, key: &str) -> Option<f64> {
+        match key {
+            "ua_w_per_k" => Some(self.ua_w_per_k),
+            "m_h_hex_kg" => Some(self.m_h_hex_kg),
+            _ => None,
+        }
+    }
+
+    /// Sets an [`IDENTIFIABLE`] parameter; false for another key.
+    pub fn set_identifiable(&mut self, key: &str, value: f64) -> bool {
+        let slot = match key {
+            "ua_w_per_k" => &mut self.ua_w_per_k,
+            "m_h_hex_kg" => &mut self.m_h_hex_kg,
+            _ => return false,
+        };
+        *slot = value;
+        true
+    }
+}

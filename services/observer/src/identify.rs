@@ -1,0 +1,261 @@
+//! Model parameters from a healthy recording.
+//!
+//! A plant that differs from the design model biases the residuals, and the bias moves
+//! with the operating point: a UA 10 % low looks to observer 4 like a 0.9 leak, so a
+//! median calibrated at one point cannot absorb it. On healthy data every residual
+//! should have zero mean, so the parameters are fitted to make it so: Gauss-Newton on
+//! the block means of the one-step parity residuals q_j (the bank with F_j = 0) of the
+//! bank designed with the candidate parameters (its own equilibrium, Jacobians and W_j,
+//! the configured discretisation and schedule). The W_j are blind to the disturbances,
+//! so the unknown heat load does not enter. Block means, not samples: the sensor noise
+//! enters q through A, which depends on the parameters, and would pull a per-sample
+//! least-squares fit towards the parameters that amplify the noise least; over a block
+//! that term telescopes away. The thermal masses only show in transients, so the
+//! recording must hold one (the take-off heat step does).
+
+use crate::{BankDesign, ObserverBank, ObserverConfig, ObserverError};
+use nalgebra::{DMatrix, DVector};
+use tms_plant::{OperatingPoint, PlantParams, TmsPlant, Vector2, Vector6, IDENTIFIABLE};
+
+/// Samples per block mean (0.5 s at 500 Hz).
+pub const BLOCK_SAMPLES: usize = 250;
+
+/// A fitted parameter whose standard deviation exceeds this fraction of its value is
+/// refused rather than returned.
+pub const MAX_RELATIVE_SIGMA: f64 = 0.02;
+
+#[derive(Debug, thiserror::Error)]
+pub enum IdentifyError {
+    #[error("unknown parameter {0:?}: identifiable are {list}", list = IDENTIFIABLE.join(", "))]
+    UnknownParameter(String),
+    #[error("parameter {0} is named twice")]
+    Duplicate(String),
+    #[error("the recording has {have} samples; identification needs at least {need} ({blocks} blocks of {BLOCK_SAMPLES})", blocks = .need / BLOCK_SAMPLES)]
+    TooShort { have: usize, need: usize },
+    #[error("the design fails at candidate parameters {at}: {source}")]
+    Design { at: String, source: ObserverError },
+    #[error("the plant model fails at candidate parameters {at}: {why}")]
+    Plant { at: String, why: String },
+    #[error("the parameters are not identifiable from this recording (normal matrix singular): record a transient, e.g. a heat step, or identify fewer")]
+    NotIdentifiable,
+    #[error("{key} is not identifiable from this recording: fitted {value:.6e} +- {sigma:.2e} (more than {MAX_RELATIVE_SIGMA} relative); the HEX masses need a recording that moves the coolant flow (a pump or fan command step), or leave {key} out")]
+    Unidentifiable { key: &'static str, value: f64, sigma: f64 },
+}
+
+/// One fitted parameter.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FittedParameter {
+    pub key: &'static str,
+    pub nominal: f64,
+    pub value: f64,
+    /// One standard deviation, from the fit's normal matrix and residual spread.
+    pub sigma: f64,
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct Identification {
+    pub parameters: Vec<FittedParameter>,
+    /// The plant parameters with the fitted values set.
+    pub params: PlantParams,
+    pub iterations: usize,
+    pub blocks: usize,
+    /// RMS of the normalised block means before and after (about 1 when only noise is left).
+    pub rms_before: f64,
+    pub rms_after: f64,
+}
+
+/// Normalised block means of q_j for plant parameters `p`: one entry per (block,
+/// observer), each divided by the spread of the block means observed at the nominal
+/// parameters (`scale`), or the raw means when `scale` is None.
+fn block_means(
+    p: &PlantParams,
+    op: &OperatingPoint,
+    cfg: &ObserverConfig,
+    rec: &[(Vector6, Vector2)],
+    at: &str,
+) -> Result<Vec<[f64; 4]>, IdentifyError> {
+    let plant = TmsPlant::new(p.clone()).map_err(|e| IdentifyError::Plant {
+        at: at.into(),
+        why: e.to_string(),
+    })?;
+    let lin = plant
+        .linearise_by(op, cfg.discretisation())
+        .map_err(|e| IdentifyError::Plant {
+            at: at.into(),
+            why: e.to_string(),
+        })?;
+    let mut parity = cfg.clone();
+    parity.lambda = Some([0.0; 4]);
+    let design =
+        BankDesign::new(&lin, plant.p.t_s, &parity).map_err(|source| IdentifyError::Design {
+            at: at.into(),
+            source,
+        })?;
+    let mut bank = ObserverBank::new(&plant, design);
+    let mut out = Vec::with_capacity(rec.len() / BLOCK_SAMPLES);
+    let mut sum = [0.0; 4];
+    // The first block holds the start-up (q_0 = W (y_0 - x0)): skipped.
+    for (k, (y, u)) in rec.iter().enumerate() {
+        let r = bank.step(y, u).r;
+        if k < BLOCK_SAMPLES {
+            continue;
+        }
+        for j in 0..4 {
+            sum[j] += r[j];
+        }
+        if (k + 1) % BLOCK_SAMPLES == 0 {
+            out.push(sum.map(|s| s / BLOCK_SAMPLES as f64));
+            sum = [0.0; 4];
+        }
+    }
+    Ok(out)
+}
+
+fn describe(keys: &[&'static str], p: &PlantParams) -> String {
+    keys.iter()
+        .map(|k| format!("{k} = {}", p.identifiable(k).unwrap_or(f64::NAN)))
+        .collect::<Vec<_>>()
+        .join(", ")
+}
+
+/// Fits `keys` (each one of [`IDENTIFIABLE`]) on the healthy recording `rec` (y, u per
+/// sample), starting from `nominal`.
+pub fn identify(
+    nominal: &PlantParams,
+    op: &OperatingPoint,
+    cfg: &ObserverConfig,
+    rec: &[(Vector6, Vector2)],
+    keys: &[String],
+) -> Result<Identification, IdentifyError> {
+    let mut ks: Vec<&'static str> = Vec::new();
+    for k in keys {
+        let Some(&key) = IDENTIFIABLE.iter().find(|i| **i == k.as_str()) else {
+            return Err(IdentifyError::UnknownParameter(k.clone()));
+        };
+        if ks.contains(&key) {
+            return Err(IdentifyError::Duplicate(k.clone()));
+        }
+        ks.push(key);
+    }
+    let need = 4 * BLOCK_SAMPLES;
+    if rec.len() < need {
+        return Err(IdentifyError::TooShort {
+            have: rec.len(),
+            need,
+        });
+    }
+    let n = ks.len();
+    let with = |s: &[f64]| -> PlantParams {
+        let mut p = nominal.clone();
+        for (k, f) in ks.iter().zip(s) {
+            let v = nominal.identifiable(k).unwrap_or(1.0);
+            p.set_identifiable(k, v * f);
+        }
+        p
+    };
+    // Scale: the spread of the block means at the nominal parameters, per observer,
+    // robustly (median absolute deviation from the median): the noise level of a block
+    // mean, so that every observer counts alike.
+    let m0 = block_means(&with(&vec![1.0; n]), op, cfg, rec, "nominal")?;
+    let scale: [f64; 4] = std::array::from_fn(|j| {
+        let mut d: Vec<f64> = m0.windows(2).map(|w| (w[1][j] - w[0][j]).abs()).collect();
+        d.sort_by(f64::total_cmp);
+        // |difference of two block means| has median 0.954 sigma_diff = 1.349 sigma.
+        let s = d.get(d.len() / 2).copied().unwrap_or(0.0) / 1.349;
+        if s > 0.0 && s.is_finite() {
+            s
+        } else {
+            1.0
+        }
+    });
+    let residual = |s: &[f64]| -> Result<DVector<f64>, IdentifyError> {
+        let p = with(s);
+        let m = block_means(&p, op, cfg, rec, &describe(&ks, &p))?;
+        Ok(DVector::from_iterator(
+            m.len() * 4,
+            m.iter().flat_map(|b| (0..4).map(move |j| b[j] / scale[j])),
+        ))
+    };
+    let rms = |e: &DVector<f64>| (e.norm_squared() / e.len().max(1) as f64).sqrt();
+    let mut s = vec![1.0; n];
+    let mut e = residual(&s)?;
+    let rms_before = rms(&e);
+    let mut iterations = 0;
+    let mut jtj = DMatrix::<f64>::zeros(n, n);
+    for _ in 0..12 {
+        iterations += 1;
+        // Central-difference Jacobian in the scale factors.
+        let h = 1e-4;
+        let mut jac = DMatrix::<f64>::zeros(e.len(), n);
+        for i in 0..n {
+            let mut sp = s.clone();
+            let mut sm = s.clone();
+            sp[i] += h;
+            sm[i] -= h;
+            let col = (residual(&sp)? - residual(&sm)?) / (2.0 * h);
+            jac.set_column(i, &col);
+        }
+        jtj = jac.transpose() * &jac;
+        let g = jac.transpose() * &e;
+        let Some(step) = jtj.clone().cholesky().map(|c| c.solve(&(-g))) else {
+            return Err(IdentifyError::NotIdentifiable);
+        };
+        // Halve the step until the cost falls (a damped Gauss-Newton).
+        let mut t = 1.0;
+        let mut accepted = false;
+        for _ in 0..8 {
+            let cand: Vec<f64> = s
+                .iter()
+                .zip(step.iter())
+                .map(|(a, b)| (a + t * b).clamp(0.2, 5.0))
+                .collect();
+            if let Ok(ec) = residual(&cand) {
+                if ec.norm_squared() < e.norm_squared() {
+                    s = cand;
+                    e = ec;
+                    accepted = true;
+                    break;
+                }
+            }
+            t /= 2.0;
+        }
+        if !accepted || step.amax() * t < 1e-7 {
+            break;
+        }
+    }
+    let dof = (e.len() as f64 - n as f64).max(1.0);
+    let sigma2 = e.norm_squared() / dof;
+    let cov = jtj.try_inverse().ok_or(IdentifyError::NotIdentifiable)? * sigma2;
+    let params = with(&s);
+    let parameters = ks
+        .iter()
+        .enumerate()
+        .map(|(i, k)| {
+            let nominal_v = nominal.identifiable(k).unwrap_or(f64::NAN);
+            FittedParameter {
+                key: k,
+                nominal: nominal_v,
+                value: nominal_v * s[i],
+                sigma: nominal_v.abs() * cov[(i, i)].max(0.0).sqrt(),
+            }
+        })
+        .collect::<Vec<FittedParameter>>();
+    if let Some(p) = parameters
+        .iter()
+        .find(|p| !(p.sigma <= MAX_RELATIVE_SIGMA * p.value.abs()))
+    {
+        return Err(IdentifyError::Unidentifiable {
+            key: p.key,
+            value: p.value,
+            sigma: p.sigma,
+        });
+    }
+    Ok(Identification {
+        parameters,
+        params,
+        iterations,
+        blocks: e.len() / 4,
+        rms_before,
+        rms_after: rms(&e),
+    })
+}

@@ -815,3 +815,84 @@ fn deploy_cusum_whitened_config_designs() {
     let out = ok(&["design", "--config", path]);
     assert!(out.contains("0.9957730000"), "{out}");
 }
+
+#[test]
+fn calibrate_identify_fits_ua_of_a_mismatched_plant_and_the_config_must_carry_it() {
+    let dir = tempfile::tempdir().unwrap();
+    // The bench's plant: its HEX conductance is 10 % below the design's.
+    let plant_cfg = dir.path().join("bench.toml");
+    std::fs::write(&plant_cfg, "[scenario.mismatch]\nua_scale = 0.9\n").unwrap();
+    let cfg_arg = ["--config", p(&plant_cfg)];
+    let healthy = simulate(
+        dir.path(),
+        "healthy.csv",
+        &[&["--seed", "1000000", "--steps", "30000"][..], &cfg_arg].concat(),
+    );
+    let detector = "[detection]\nstatistic = \"cusum\"\ncusum_drifts = [0.25]\n";
+    let nominal = dir.path().join("nominal.toml");
+    std::fs::write(&nominal, detector).unwrap();
+    let cal = dir.path().join("cal.toml");
+    let out = ok(&[
+        "calibrate",
+        "--identify",
+        "ua_w_per_k",
+        "--from",
+        p(&healthy),
+        "--out",
+        p(&cal),
+        "--config",
+        p(&nominal),
+    ]);
+    let line = out
+        .lines()
+        .find(|l| l.starts_with("ua_w_per_k = "))
+        .unwrap_or_else(|| panic!("{out}"));
+    let ua: f64 = line["ua_w_per_k = ".len()..]
+        .split_whitespace()
+        .next()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or_else(|| panic!("{line}"));
+    assert!((ua - 2250.0).abs() < 10.0, "fitted UA {ua}, truth 2250");
+    let leak = simulate(
+        dir.path(),
+        "leak.csv",
+        &[&["--fault", "4", "--magnitude", "0.2"][..], &cfg_arg].concat(),
+    );
+    // The calibration holds the fitted UA: a config without it is refused, by name.
+    let err = fails(&[
+        "diagnose",
+        p(&leak),
+        "--config",
+        p(&nominal),
+        "--calibration",
+        p(&cal),
+    ]);
+    assert!(err.contains("ua_w_per_k"), "{err}");
+    let fitted = dir.path().join("fitted.toml");
+    std::fs::write(&fitted, format!("[plant]\n{line}\n{detector}")).unwrap();
+    let diagnose = |file: &Path| {
+        json_lines(&ok(&[
+            "diagnose",
+            p(file),
+            "--config",
+            p(&fitted),
+            "--calibration",
+            p(&cal),
+            "--json",
+        ]))
+    };
+    let events = diagnose(&leak);
+    assert_eq!(events[0]["event"], "raise", "{events:?}");
+    assert_eq!(events[0]["diagnosis"], "coolant-leak");
+    assert!(events[0]["k"].as_u64().unwrap() >= 2000, "{events:?}");
+    let healthy_run = simulate(
+        dir.path(),
+        "h2.csv",
+        &[&["--seed", "2"][..], &cfg_arg].concat(),
+    );
+    let none = diagnose(&healthy_run);
+    assert!(
+        none.iter().all(|e| e["event"] != "raise"),
+        "a healthy run of the mismatched plant raised {none:?}"
+    );
+}

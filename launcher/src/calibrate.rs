@@ -21,6 +21,13 @@ pub struct Args {
     /// with them, and print the `[observer] lambda` line the config needs to use them.
     #[arg(long)]
     pub whiten: bool,
+    /// First fit these plant parameters (comma-separated: ua_w_per_k, m_h_hex_kg) on
+    /// the recording, so that the residuals have zero mean on healthy data at every
+    /// operating point; calibrate with the fitted model and print the `[plant]` lines the
+    /// config needs. The recording must be healthy and hold a transient (a heat step);
+    /// m_h_hex_kg also needs the coolant flow to move (a pump command step).
+    #[arg(long, value_delimiter = ',')]
+    pub identify: Vec<String>,
     /// TOML configuration.
     #[arg(long)]
     pub config: Option<PathBuf>,
@@ -37,6 +44,8 @@ pub fn source(path: &Path, setup: &tms_config::Setup) -> Result<tms_detection::T
     let cal = load(path, &setup.config.detection)?;
     let name = path.display();
     cal.check_lambda(setup.design.lambdas())
+        .with_context(|| format!("calibration {name}"))?;
+    cal.check_identified(|k| setup.config.plant.identifiable(k))
         .with_context(|| format!("calibration {name}"))?;
     for w in cal.warnings_for(&setup.config.detection) {
         eprintln!("warning: calibration {name}: {w}");
@@ -55,6 +64,24 @@ pub fn run(args: Args) -> Result<()> {
     let rows: Vec<_> = sensor_csv::open_recording(&args.from)
         .and_then(|r| r.collect::<Result<_, _>>())
         .map_err(anyhow::Error::msg)?;
+    let mut identified = std::collections::BTreeMap::new();
+    if !args.identify.is_empty() {
+        let (fitted, id) =
+            tms_evaluation::identify_parameters(&setup, rows.iter().copied(), &args.identify)
+                .with_context(|| format!("identification on {name}"))?;
+        println!(
+            "plant parameters fitted on {name} ({} blocks, RMS of the normalised block means {:.2} -> {:.2}); put this in the config's [plant] section:",
+            id.blocks, id.rms_before, id.rms_after
+        );
+        for p in &id.parameters {
+            println!(
+                "{} = {}  # +- {:.1e}, design value {}",
+                p.key, p.value, p.sigma, p.nominal
+            );
+            identified.insert(p.key.to_string(), p.value);
+        }
+        setup = fitted;
+    }
     if args.whiten {
         // Rounded to the digits printed, so that the config line is exactly the poles
         // the calibration records.
@@ -68,7 +95,8 @@ pub fn run(args: Args) -> Result<()> {
             lambda.map(|l| format!("{l}")).join(", ")
         );
     }
-    let cal = tms_evaluation::calibrate(&setup, rows, &name)?;
+    let mut cal = tms_evaluation::calibrate(&setup, rows, &name)?;
+    cal.identified = identified;
     std::fs::write(
         &args.out,
         format!(

@@ -58,6 +58,7 @@ pub struct Args {
     /// with no cross-detection, and the false alarms in --healthy-runs fault-free runs.
     /// Thresholds are calibrated on a simulated healthy recording of --calibrate-seconds
     /// (default 1200) seeded --calibration-seed.
+    /// With --robustness: the MDF search in every robustness case, one table.
     #[arg(long, conflicts_with_all = ["fault", "calibration", "kappa", "plain"])]
     pub mdf: bool,
     /// With --mdf or --robustness: fault-free runs N for the false-alarm count.
@@ -271,7 +272,7 @@ fn policy_of(setup: &Setup, cal: &Calibration) -> Result<ThresholdPolicy> {
 /// `--mdf`: the minimal detectable fault of every fault for each chosen detector.
 fn run_mdf(args: &Args) -> Result<()> {
     let started = std::time::Instant::now();
-    let mut base = load_setup(args.config.as_deref())?;
+    let base = load_setup(args.config.as_deref())?;
     let o = MdfOptions {
         runs: args.runs.unwrap_or(40),
         healthy_runs: args.healthy_runs,
@@ -299,6 +300,41 @@ fn run_mdf(args: &Args) -> Result<()> {
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(args.threads.unwrap_or(0))
         .build()?;
+    if args.robustness {
+        return run_robustness_mdf(args, &o, &pool, &base, secs, cal_seed, started);
+    }
+    let result = mdf_result(args, &o, &pool, base.clone(), secs, cal_seed)?;
+    let wall = started.elapsed().as_secs_f64();
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&result)?);
+    } else {
+        print!("{}", mdf_table(&result));
+        println!(
+            "- calibration: simulated healthy recording of {secs} s, seed {cal_seed}; CUSUM drifts [{}], ARL0 {:e} samples per observer",
+            base.config
+                .detection
+                .cusum_drifts
+                .iter()
+                .map(|k| k.to_string())
+                .collect::<Vec<_>>()
+                .join(", "),
+            base.config.detection.cusum_arl0_samples
+        );
+    }
+    eprintln!("mdf: {wall:.1} s wall");
+    Ok(())
+}
+
+/// The MDF search of `args.detectors` for one setup: identification first (if asked),
+/// then the calibrations on the healthy recording of `secs` seeded `cal_seed`.
+fn mdf_result(
+    args: &Args,
+    o: &MdfOptions,
+    pool: &rayon::ThreadPool,
+    mut base: Setup,
+    secs: f64,
+    cal_seed: u64,
+) -> Result<tms_evaluation::MdfResult> {
     if !args.identify.is_empty() {
         let id_secs = secs.min(120.0);
         let (fitted, id) =
@@ -380,24 +416,75 @@ fn run_mdf(args: &Args) -> Result<()> {
             policy,
         });
     }
-    let result = pool.install(|| tms_evaluation::mdf::search(&detectors, &o));
-    let wall = started.elapsed().as_secs_f64();
+    Ok(pool.install(|| tms_evaluation::mdf::search(&detectors, o)))
+}
+
+/// `--robustness --mdf`: the MDF search in every robustness case, one table.
+fn run_robustness_mdf(
+    args: &Args,
+    o: &MdfOptions,
+    pool: &rayon::ThreadPool,
+    base: &Setup,
+    secs: f64,
+    cal_seed: u64,
+    started: std::time::Instant,
+) -> Result<()> {
+    let mut rows = Vec::new();
+    for (name, scenario) in crate::robustness::cases(&base.config.scenario) {
+        eprintln!("case: {name}");
+        let mut cfg = base.config.clone();
+        cfg.scenario = scenario;
+        let r = mdf_result(args, o, pool, cfg.setup()?, secs, cal_seed)?;
+        rows.push((name, r));
+    }
     if args.json {
-        println!("{}", serde_json::to_string_pretty(&result)?);
+        let v: Vec<_> = rows
+            .iter()
+            .map(|(n, r)| serde_json::json!({ "case": n, "mdf": r }))
+            .collect();
+        println!("{}", serde_json::to_string_pretty(&v)?);
     } else {
-        print!("{}", mdf_table(&result));
+        let fmt = |f: &tms_evaluation::mdf::FaultMdf| match f.mdf {
+            Some(m) => format!("{m:.2e}"),
+            None => "-".into(),
+        };
+        println!("| case | detector | clog | pump | fan | leak | false alarms | cross-detection runs at Table 2 magnitudes |");
+        println!("|---|---|---:|---:|---:|---:|---:|---:|");
+        for (name, r) in &rows {
+            for d in &r.detectors {
+                println!(
+                    "| {name} | {} | {} | {} | {} | {} | {} / {} | {} |",
+                    d.label,
+                    fmt(&d.faults[0]),
+                    fmt(&d.faults[1]),
+                    fmt(&d.faults[2]),
+                    fmt(&d.faults[3]),
+                    d.false_alarms,
+                    d.healthy_runs,
+                    d.faults
+                        .iter()
+                        .map(|f| f.reference.cross_detections.to_string())
+                        .collect::<Vec<_>>()
+                        .join(" / ")
+                );
+            }
+        }
+        let id = if args.identify.is_empty() {
+            String::new()
+        } else {
+            format!(
+                "; {} identified on the first 120 s of it",
+                args.identify.join(", ")
+            )
+        };
         println!(
-            "- calibration: simulated healthy recording of {secs} s, seed {cal_seed}; CUSUM drifts [{}], ARL0 {:e} samples per observer",
-            base.config
-                .detection
-                .cusum_drifts
-                .iter()
-                .map(|k| k.to_string())
-                .collect::<Vec<_>>()
-                .join(", "),
-            base.config.detection.cusum_arl0_samples
+            "\nMDF: smallest magnitude detected by the matching observer in >= 95 % of {} runs with no cross-detection (`-`: none up to Table 2); false alarms in {} fault-free runs; calibration: simulated healthy recording of {secs} s of each case, seed {cal_seed}{id}.",
+            o.runs, o.healthy_runs
         );
     }
-    eprintln!("mdf: {wall:.1} s wall");
+    eprintln!(
+        "robustness mdf: {:.1} s wall",
+        started.elapsed().as_secs_f64()
+    );
     Ok(())
 }

@@ -72,6 +72,10 @@ pub struct Calibration {
     /// r depend on them); absent in older files.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub lambda: Option<[f64; 4]>,
+    /// Plant parameters fitted on the recording (`launcher calibrate --identify`) that
+    /// the residuals were computed with, by config key of `[plant]`.
+    #[serde(default, skip_serializing_if = "std::collections::BTreeMap::is_empty")]
+    pub identified: std::collections::BTreeMap<String, f64>,
     pub observers: Vec<ObserverCalibration>,
 }
 
@@ -90,6 +94,8 @@ pub enum CalibrationError {
     Invalid(String),
     #[error("calibration file has no residual statistics (written before the signed-mean and cusum statistics existed); statistic \"{0}\" needs them: recalibrate")]
     NoResidualStats(&'static str),
+    #[error("calibration was made with the identified [plant] {key} = {cal} but the config has {config}: recalibrate, or set [plant] {key} = {cal}")]
+    PlantMismatch { key: String, cal: f64, config: f64 },
     #[error("calibration was made with observer poles {cal:?} but the design uses {design:?}: recalibrate, or set [observer] lambda = {cal:?}")]
     LambdaMismatch { cal: [f64; 4], design: [f64; 4] },
     #[error(
@@ -144,6 +150,7 @@ impl Calibration {
             c_mad: cfg.c_mad,
             threshold_min: cfg.threshold_min,
             lambda: None,
+            identified: Default::default(),
             observers,
         })
     }
@@ -224,6 +231,25 @@ impl Calibration {
             }
             _ => Ok(()),
         }
+    }
+
+    /// The calibration is only valid with the plant parameters it identified;
+    /// `config(key)` gives the config's value.
+    pub fn check_identified(
+        &self,
+        config: impl Fn(&str) -> Option<f64>,
+    ) -> Result<(), CalibrationError> {
+        for (key, &cal) in &self.identified {
+            let c = config(key).unwrap_or(f64::NAN);
+            if !((c - cal).abs() <= 1e-9 * cal.abs().max(1.0)) {
+                return Err(CalibrationError::PlantMismatch {
+                    key: key.clone(),
+                    cal,
+                    config: c,
+                });
+            }
+        }
+        Ok(())
     }
 
     pub fn thresholds(&self) -> [f64; 4] {

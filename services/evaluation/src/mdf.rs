@@ -195,6 +195,15 @@ pub fn search_fault(d: &MdfDetector, o: &MdfOptions, fault: Fault) -> FaultMdf {
         p
     };
     let reference = evaluate_point(d, o, fault, fault.reference_magnitude());
+    // A large fault may cross-detect where a small one does not (a model error excited
+    // by the fault's own transient grows with it): step down a quarter decade at a time
+    // to a magnitude that passes, and bisect below it. The reference column still shows
+    // the cross-detections at the Table 2 magnitude.
+    let stride = (o.points_per_decade as i64 / 4).max(1);
+    let mut hi_i = hi_i;
+    while hi_i > lo_i && !eval(hi_i, &mut evaluated).pass {
+        hi_i = (hi_i - stride).max(lo_i);
+    }
     let (mdf_i, floor) = if !eval(hi_i, &mut evaluated).pass {
         (None, false)
     } else if eval(lo_i, &mut evaluated).pass {

@@ -39,7 +39,11 @@ pub enum IdentifyError {
     #[error("the parameters are not identifiable from this recording (normal matrix singular): record a transient, e.g. a heat step, or identify fewer")]
     NotIdentifiable,
     #[error("{key} is not identifiable from this recording: fitted {value:.6e} +- {sigma:.2e} (more than {MAX_RELATIVE_SIGMA} relative); the HEX masses need a recording that moves the coolant flow (a pump or fan command step), or leave {key} out")]
-    Unidentifiable { key: &'static str, value: f64, sigma: f64 },
+    Unidentifiable {
+        key: &'static str,
+        value: f64,
+        sigma: f64,
+    },
 }
 
 /// One fitted parameter.

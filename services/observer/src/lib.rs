@@ -5,8 +5,8 @@
 //! step per sample; [`PlainObserver`] is the non-decoupled baseline.
 
 pub mod bank;
-pub mod identify;
 pub mod design;
+pub mod identify;
 pub mod magnitude;
 
 pub use bank::{BankOutput, Evaluation, ObserverBank, PlainObserver};

@@ -85,8 +85,8 @@ fn a_measured_schedule_keeps_the_leak_observer_blind_to_the_cruise_heat_change()
         schedule: Schedule::Measured,
         ..ObserverConfig::default()
     });
-    let leak_gain = bank(&plant, &ObserverConfig::default()).design().observers[3]
-        .target_sensitivity;
+    let leak_gain =
+        bank(&plant, &ObserverConfig::default()).design().observers[3].target_sensitivity;
     // In leak units: the fixed design sees the cruise as a leak of about 2e-3.
     let (f, m) = (fixed[3] / leak_gain, measured[3] / leak_gain);
     assert!(f > 1e-3, "fixed design's cruise bias {f:e}");

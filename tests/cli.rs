@@ -896,3 +896,57 @@ fn calibrate_identify_fits_ua_of_a_mismatched_plant_and_the_config_must_carry_it
         "a healthy run of the mismatched plant raised {none:?}"
     );
 }
+
+#[test]
+fn robustness_mdf_identifies_ua_in_every_case_and_finds_the_leak_under_a_ua_error() {
+    let out = launcher(&[
+        "evaluate",
+        "--robustness",
+        "--mdf",
+        "--identify",
+        "ua_w_per_k",
+        "--runs",
+        "3",
+        "--healthy-runs",
+        "3",
+        "--points-per-decade",
+        "2",
+        "--calibrate-seconds",
+        "20",
+        "--detectors",
+        "cusum-white",
+        "--json",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let err = String::from_utf8_lossy(&out.stderr);
+    // One fit per case; under UA -10 % it finds the plant's UA.
+    assert_eq!(
+        err.matches("identified on the healthy recording").count(),
+        7,
+        "{err}"
+    );
+    assert!(err.contains("ua_w_per_k = 2.25"), "{err}");
+    let v: Value = serde_json::from_slice(&out.stdout).unwrap();
+    let cases = v.as_array().unwrap();
+    assert_eq!(cases.len(), 7);
+    let ua_low = cases.iter().find(|c| c["case"] == "UA -10 %").unwrap();
+    let leak = &ua_low["mdf"]["detectors"][0]["faults"][3];
+    // Without the fit the whitened CUSUM false-alarms in every run here; with it the
+    // leak has an MDF well below the paper's 0.4 floor.
+    assert_eq!(ua_low["mdf"]["detectors"][0]["false_alarms"], 0, "{ua_low}");
+    assert!(leak["mdf"].as_f64().is_some_and(|m| m < 0.05), "{leak}");
+    // A bad key is named.
+    let err = fails(&[
+        "evaluate",
+        "--mdf",
+        "--identify",
+        "t_s",
+        "--calibrate-seconds",
+        "20",
+    ]);
+    assert!(err.contains("\"t_s\""), "{err}");
+}

@@ -607,3 +607,102 @@ fn the_cusum_detector_runs_live_as_offline() {
         "{live:?}"
     );
 }
+
+/// The envelope design's bench workflow (deploy/envelope.toml): a plant whose HEX UA is
+/// 10 % below the design's flies the take-off, climb and cruise profile under PI control;
+/// `calibrate --identify --whiten` on its healthy recording gives the [plant] and
+/// [observer] lines; with them, a 0.02 leak is isolated, live exactly as offline.
+#[test]
+fn the_envelope_design_with_identified_ua_runs_live_as_offline() {
+    let env = Env::new();
+    let dir = tempfile::tempdir().unwrap();
+    let p = |n: &str| dir.path().join(n).to_string_lossy().to_string();
+    let envelope = std::fs::read_to_string(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../deploy/envelope.toml"
+    ))
+    .unwrap()
+    .replace("cusum_drifts = [0.025, 0.25]", "cusum_drifts = [0.25]");
+    let flight = std::fs::read_to_string(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../deploy/flight.toml"
+    ))
+    .unwrap();
+    // The bench: nominal design values, a plant with 0.9 of their UA.
+    let bench = p("bench.toml");
+    std::fs::write(
+        &bench,
+        format!("{envelope}\n{flight}\n[scenario.mismatch]\nua_scale = 0.9\n"),
+    )
+    .unwrap();
+    let (healthy, cal, feed) = (p("healthy.csv"), p("cal.toml"), p("leak.csv"));
+    env.ok(&[
+        "simulate", "--config", &bench, "--fault", "0", "--steps", "30000", "--seed", "1000000",
+        "--out", &healthy,
+    ]);
+    let out = env.ok(&[
+        "calibrate",
+        "--config",
+        &bench,
+        "--identify",
+        "ua_w_per_k",
+        "--whiten",
+        "--from",
+        &healthy,
+        "--out",
+        &cal,
+    ]);
+    let line = |prefix: &str| {
+        out.lines()
+            .find(|l| l.starts_with(prefix))
+            .unwrap_or_else(|| panic!("no {prefix} in {out}"))
+            .to_string()
+    };
+    let (ua, lambda) = (line("ua_w_per_k = "), line("lambda = ["));
+    // The fitted design: the bench config's detector, the fitted UA and poles, no
+    // simulator keys needed.
+    let fitted = p("fitted.toml");
+    std::fs::write(
+        &fitted,
+        envelope.replace(
+            "[observer]\n",
+            &format!("[plant]\n{ua}\n\n[observer]\n{lambda}\n"),
+        ),
+    )
+    .unwrap();
+    env.ok(&[
+        "simulate",
+        "--config",
+        &bench,
+        "--fault",
+        "4",
+        "--magnitude",
+        "0.02",
+        "--seed",
+        "11",
+        "--out",
+        &feed,
+    ]);
+    let offline = events(&env.ok(&[
+        "diagnose",
+        &feed,
+        "--config",
+        &fitted,
+        "--calibration",
+        &cal,
+        "--json",
+    ]));
+    let name = unique_name("envelope");
+    let live = run_max(
+        &env,
+        &name,
+        &["--config", &fitted, "--calibration", &cal, "--input", &feed],
+    );
+    assert_eq!(live, offline);
+    assert_eq!(
+        live.first()
+            .map(|e| (e["event"].clone(), e["fault"].clone())),
+        Some(("raise".into(), 4.into())),
+        "{live:?}"
+    );
+}

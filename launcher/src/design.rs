@@ -59,6 +59,11 @@ pub fn to_json(s: &Setup) -> Value {
     json!({
         "observer_form": d.form.name(),
         "evaluation": format!("{evaluation:?}").to_lowercase(),
+        "discretisation": lin.discretisation.name(),
+        "schedule": match d.schedule {
+            tms_observer::Schedule::Fixed => "fixed".to_string(),
+            tms_observer::Schedule::Measured => format!("measured, every {} samples", d.schedule_every),
+        },
         "t_s": s.plant.p.t_s,
         "channels": CHANNELS,
         "units": CHANNEL_UNITS,
@@ -123,10 +128,12 @@ pub fn text(s: &Setup) -> String {
     matrix_text(&mut out, "E_f", &lin.e_f);
     let _ = writeln!(
         out,
-        "\nObserver bank: form {}, F_j = lambda_j I with lambda = [{}], evaluation {}",
+        "\nObserver bank: form {}, F_j = lambda_j I with lambda = [{}], evaluation {}, map g {}, W_j {}",
         d.form.name(),
         d.lambdas().map(|l| format!("{l:.10}")).join(", "),
-        v["evaluation"].as_str().unwrap_or("?")
+        v["evaluation"].as_str().unwrap_or("?"),
+        v["discretisation"].as_str().unwrap_or("?"),
+        v["schedule"].as_str().unwrap_or("?")
     );
     for o in &d.observers {
         let _ = writeln!(

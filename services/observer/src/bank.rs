@@ -1,4 +1,5 @@
-//! The running observer bank: one step per sample, no allocation.
+//! The running observer bank: one step per sample, no allocation (except the re-design
+//! every block with `Schedule::Measured`).
 
 use crate::design::{BankDesign, ObserverForm, RowVector6, Schedule, UioDesign};
 use tms_plant::{Discretisation, Linearisation, Matrix6, TmsPlant, Vector2, Vector4, Vector6};

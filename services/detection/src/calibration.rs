@@ -241,7 +241,8 @@ impl Calibration {
     ) -> Result<(), CalibrationError> {
         for (key, &cal) in &self.identified {
             let c = config(key).unwrap_or(f64::NAN);
-            if !((c - cal).abs() <= 1e-9 * cal.abs().max(1.0)) {
+            let close = (c - cal).abs() <= 1e-9 * cal.abs().max(1.0);
+            if !close {
                 return Err(CalibrationError::PlantMismatch {
                     key: key.clone(),
                     cal,

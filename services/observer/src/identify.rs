@@ -246,7 +246,7 @@ pub fn identify(
         .collect::<Vec<FittedParameter>>();
     if let Some(p) = parameters
         .iter()
-        .find(|p| !(p.sigma <= MAX_RELATIVE_SIGMA * p.value.abs()))
+        .find(|p| p.sigma.is_nan() || p.sigma > MAX_RELATIVE_SIGMA * p.value.abs())
     {
         return Err(IdentifyError::Unidentifiable {
             key: p.key,

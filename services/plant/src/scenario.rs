@@ -353,12 +353,11 @@ impl Iterator for Simulation {
         self.u = self.command(&y);
         let d = self.disturbance(k);
         let f = self.fault_vector(k);
-        self.x = match self.cfg.integrator {
-            Integrator::Euler => self.plant.step(&self.x, &self.u, &d, &f),
-            Integrator::Rk4 => self
-                .plant
-                .step_rk4(&self.x, &self.u, &d, &f, self.cfg.rk4_substeps),
+        let disc = crate::Discretisation {
+            integrator: self.cfg.integrator,
+            substeps: self.cfg.rk4_substeps,
         };
+        self.x = self.plant.step_by(disc, &self.x, &self.u, &d, &f);
         self.k += 1;
         Some(Measurement {
             k,

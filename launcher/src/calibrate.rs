@@ -24,8 +24,9 @@ pub struct Args {
     /// First fit these plant parameters (comma-separated: ua_w_per_k, m_h_hex_kg) on
     /// the recording, so that the residuals have zero mean on healthy data at every
     /// operating point; calibrate with the fitted model and print the `[plant]` lines the
-    /// config needs. The recording must be healthy and hold a transient (a heat step);
-    /// m_h_hex_kg also needs the coolant flow to move (a pump command step).
+    /// config needs. The recording must be healthy; UA is seen at any operating point.
+    /// m_h_hex_kg is refused unless the recording pins it to 2 % (a take-off recording,
+    /// or a +-0.1 pump and fan bump test, does not).
     #[arg(long, value_delimiter = ',')]
     pub identify: Vec<String>,
     /// TOML configuration.

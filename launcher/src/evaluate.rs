@@ -128,9 +128,9 @@ pub struct Args {
     #[arg(long)]
     pub robustness: bool,
     /// With --mdf: first fit these plant parameters (comma-separated, of ua_w_per_k,
-    /// m_h_hex_kg) on the first 120 s of the healthy calibration recording, and design
-    /// every detector on the fitted model (the simulated plant stays the config's, with
-    /// its [scenario.mismatch]).
+    /// m_h_hex_kg; the latter is refused on such a recording) on the first 120 s of the
+    /// healthy calibration recording, and design every detector on the fitted model (the
+    /// simulated plant stays the config's, with its [scenario.mismatch]).
     #[arg(long, value_delimiter = ',', requires = "mdf")]
     pub identify: Vec<String>,
 }

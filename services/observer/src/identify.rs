@@ -10,8 +10,10 @@
 //! so the unknown heat load does not enter. Block means, not samples: the sensor noise
 //! enters q through A, which depends on the parameters, and would pull a per-sample
 //! least-squares fit towards the parameters that amplify the noise least; over a block
-//! that term telescopes away. The thermal masses only show in transients, so the
-//! recording must hold one (the take-off heat step does).
+//! that term telescopes away. UA shows at every operating point. The HEX coolant mass
+//! shows only in fast coolant-flow transients: a healthy take-off recording (and a
+//! +-0.1 pump and fan bump test, tried) leaves it at +-40 % or worse, and the fit is
+//! then refused ([`MAX_RELATIVE_SIGMA`]) rather than returned.
 
 use crate::{BankDesign, ObserverBank, ObserverConfig, ObserverError};
 use nalgebra::{DMatrix, DVector};
@@ -38,7 +40,7 @@ pub enum IdentifyError {
     Plant { at: String, why: String },
     #[error("the parameters are not identifiable from this recording (normal matrix singular): record a transient, e.g. a heat step, or identify fewer")]
     NotIdentifiable,
-    #[error("{key} is not identifiable from this recording: fitted {value:.6e} +- {sigma:.2e} (more than {MAX_RELATIVE_SIGMA} relative); the HEX masses need a recording that moves the coolant flow (a pump or fan command step), or leave {key} out")]
+    #[error("{key} is not identifiable from this recording: fitted {value:.6e} +- {sigma:.2e} (more than {MAX_RELATIVE_SIGMA} relative); the HEX coolant mass needs strong, repeated coolant-flow steps to be seen; leave {key} out")]
     Unidentifiable {
         key: &'static str,
         value: f64,

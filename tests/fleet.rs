@@ -12,7 +12,9 @@
 //! tail and the bridge's CPU at 500 alarm events/s.
 
 mod common;
-use common::{assert_nothing_left, spawn_group, status_json, unique_name, wait_exit, Env, Group};
+use common::{
+    assert_nothing_left, pid_of, spawn_group, status_json, unique_name, wait_exit, Env, Group,
+};
 use nix::sys::signal::{kill, Signal};
 use nix::unistd::Pid;
 use serde_json::Value;
@@ -174,18 +176,6 @@ fn wait_running_with_bridge(env: &Env, name: &str) -> Vec<u32> {
         );
         std::thread::sleep(Duration::from_millis(50));
     }
-}
-
-fn pid_of(env: &Env, name: &str, process: &str) -> u32 {
-    let v = status_json(env, name).expect("status");
-    v["processes"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .find(|p| p["name"] == process)
-        .unwrap_or_else(|| panic!("no {process} in {v}"))["pid"]
-        .as_u64()
-        .unwrap() as u32
 }
 
 /// Collects the tail's lines until each pipeline's end of stream came.

@@ -9,8 +9,8 @@
 
 mod common;
 use common::{
-    assert_nothing_left, events, health, spawn_group, status_json, unique_name, wait_exit,
-    wait_running, Env,
+    assert_nothing_left, events, health, pid_of, spawn_group, unique_name, wait_exit, wait_running,
+    Env,
 };
 use nix::sys::signal::{kill, Signal};
 use nix::unistd::Pid;
@@ -39,18 +39,6 @@ struct Drill {
     harm: Harm,
     /// The fault injected after the recovery: the victim's own, if a worker.
     fault: u32,
-}
-
-fn pid_of(env: &Env, name: &str, process: &str) -> u32 {
-    let v = status_json(env, name).expect("status");
-    v["processes"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .find(|p| p["name"] == process)
-        .unwrap_or_else(|| panic!("no {process} in {v}"))["pid"]
-        .as_u64()
-        .unwrap() as u32
 }
 
 fn t_mono(h: &Value) -> f64 {

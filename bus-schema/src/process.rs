@@ -8,6 +8,27 @@ use crate::qos;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 
+/// The processes of a pipeline, by the names their heartbeats carry.
+pub const PIPELINE_PROCESSES: [&str; 6] = [
+    "source",
+    "worker-1",
+    "worker-2",
+    "worker-3",
+    "worker-4",
+    "aggregator",
+];
+
+/// [`PIPELINE_PROCESSES`] and the Zenoh bridge, which runs where it is enabled.
+pub const PROCESSES_AND_BRIDGE: [&str; 7] = [
+    "source",
+    "worker-1",
+    "worker-2",
+    "worker-3",
+    "worker-4",
+    "aggregator",
+    "bridge",
+];
+
 /// Set once SIGINT or SIGTERM arrived. Every wait in the processes is bounded by
 /// `qos::POLL_MS`, so a process notices within that time.
 #[derive(Clone)]

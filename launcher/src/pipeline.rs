@@ -208,15 +208,7 @@ pub fn run(
     let health_topic = bus.health()?;
     let health_sub = bus::subscriber(&health_topic, "health")?;
     let health_pub = bus::publisher(&health_topic, "health")?;
-    let names = [
-        "source",
-        "worker-1",
-        "worker-2",
-        "worker-3",
-        "worker-4",
-        "aggregator",
-        "bridge",
-    ];
+    let names = tms_bus_schema::process::PROCESSES_AND_BRIDGE;
     let status_subs = names
         .iter()
         .map(|n| bus.status(n).and_then(|t| bus::subscriber(&t, n)))

@@ -357,14 +357,7 @@ fn detach(spec: &Spec) -> Result<()> {
 /// The latest heartbeat of each process, by name.
 type Statuses = Vec<(String, Option<ProcessStatus>)>;
 
-const NAMES: [&str; 6] = [
-    "source",
-    "worker-1",
-    "worker-2",
-    "worker-3",
-    "worker-4",
-    "aggregator",
-];
+const NAMES: [&str; 6] = tms_bus_schema::process::PIPELINE_PROCESSES;
 
 /// The latest heartbeat of each process of the pipeline file (the six of the pipeline,
 /// and the bridge where it runs), read for up to `wait`. None if no pipeline file.

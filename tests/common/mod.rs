@@ -110,6 +110,19 @@ pub fn status_json(env: &Env, name: &str) -> Option<Value> {
         .flatten()
 }
 
+/// The pid `launcher status` gives for one process of a running pipeline.
+pub fn pid_of(env: &Env, name: &str, process: &str) -> u32 {
+    let v = status_json(env, name).expect("status");
+    v["processes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|p| p["name"] == process)
+        .unwrap_or_else(|| panic!("no {process} in {v}"))["pid"]
+        .as_u64()
+        .unwrap() as u32
+}
+
 /// Waits until every process of the pipeline reports `running`; returns their pids.
 pub fn wait_running(env: &Env, name: &str) -> Vec<u32> {
     let t0 = Instant::now();

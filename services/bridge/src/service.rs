@@ -37,15 +37,7 @@ pub struct Args {
 }
 
 /// The processes whose heartbeats and health the status query reports.
-const PROCESSES: [&str; 7] = [
-    "source",
-    "worker-1",
-    "worker-2",
-    "worker-3",
-    "worker-4",
-    "aggregator",
-    "bridge",
-];
+const PROCESSES: [&str; 7] = tms_bus_schema::process::PROCESSES_AND_BRIDGE;
 
 /// How often the bridge announces itself on `.../bridge` [ms].
 const ANNOUNCE_MS: u64 = 1000;

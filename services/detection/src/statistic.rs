@@ -469,18 +469,22 @@ mod tests {
         assert!((a - 336.0).abs() < 5.0, "{a}");
     }
 
-    #[test]
-    fn lrv_ratio_of_white_noise_is_one() {
-        // A deterministic pseudo-random white sequence.
-        let mut x: u64 = 12345;
-        let v: Vec<f64> = (0..200_000)
+    /// A deterministic white sequence, uniform on [-0.5, 0.5) (xorshift64).
+    fn white_noise(seed: u64, n: usize) -> Vec<f64> {
+        let mut x = seed;
+        (0..n)
             .map(|_| {
                 x ^= x << 13;
                 x ^= x >> 7;
                 x ^= x << 17;
                 (x >> 11) as f64 / (1u64 << 53) as f64 - 0.5
             })
-            .collect();
+            .collect()
+    }
+
+    #[test]
+    fn lrv_ratio_of_white_noise_is_one() {
+        let v = white_noise(12345, 200_000);
         let r = lrv_ratio(&v, LRV_BATCH);
         assert!((r - 1.0).abs() < 0.3, "{r}");
         // AR(1) with pole 0.9: (1 + 0.9) / (1 - 0.9) = 19.
@@ -498,15 +502,7 @@ mod tests {
 
     #[test]
     fn whitening_pole_recovers_an_ma1_root() {
-        let mut x: u64 = 99;
-        let e: Vec<f64> = (0..200_000)
-            .map(|_| {
-                x ^= x << 13;
-                x ^= x >> 7;
-                x ^= x << 17;
-                (x >> 11) as f64 / (1u64 << 53) as f64 - 0.5
-            })
-            .collect();
+        let e = white_noise(99, 200_000);
         for theta in [0.0, 0.5, 0.8, 0.99, 0.996] {
             let q: Vec<f64> = (0..e.len())
                 .map(|k| e[k] - if k > 0 { theta * e[k - 1] } else { 0.0 })

@@ -3,7 +3,8 @@
 use crate::campaign::{CampaignResult, ObserverStats};
 use std::fmt::Write;
 
-fn ratio(x: f64) -> String {
+/// max m/TH as printed in the tables: `-` if not finite, fewer decimals as it grows.
+pub fn ratio_text(x: f64) -> String {
     if !x.is_finite() {
         "-".into()
     } else if x >= 100.0 {
@@ -105,7 +106,7 @@ pub fn markdown_table(results: &[CampaignResult]) -> String {
                     " {:.0} | {} | {} |",
                     s.detected_pct,
                     delay(s),
-                    ratio(s.max_over_threshold)
+                    ratio_text(s.max_over_threshold)
                 );
             }
             let _ = writeln!(out);
@@ -120,7 +121,7 @@ pub fn markdown_table(results: &[CampaignResult]) -> String {
                             " {:.0} | {} | {} |",
                             s.detected_pct,
                             delay(s),
-                            ratio(s.max_over_threshold)
+                            ratio_text(s.max_over_threshold)
                         );
                     }
                     None => out.push_str(" - | - | - |"),
@@ -200,7 +201,7 @@ pub fn sweep_table(results: &[CampaignResult]) -> String {
                 " {:.0} | {} | {} | {} of {} |",
                 s.detected_pct,
                 delay(s),
-                ratio(s.max_over_threshold),
+                ratio_text(s.max_over_threshold),
                 cr.runs_with_cross_detection,
                 r.runs
             );

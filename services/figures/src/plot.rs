@@ -288,17 +288,7 @@ impl ResidualPanel<'_> {
     }
 }
 
-pub(crate) fn ratio_text(x: f64) -> String {
-    if !x.is_finite() {
-        "-".into()
-    } else if x >= 100.0 {
-        format!("{x:.0}")
-    } else if x >= 10.0 {
-        format!("{x:.1}")
-    } else {
-        format!("{x:.2}")
-    }
-}
+pub(crate) use tms_evaluation::report::ratio_text;
 
 /// Draws a centred title across the top `height` pixels; returns the area below.
 pub(crate) fn titled<DB: DrawingBackend>(

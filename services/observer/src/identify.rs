@@ -174,17 +174,25 @@ pub fn identify(
             1.0
         }
     });
-    let residual = |s: &[f64]| -> Result<DVector<f64>, IdentifyError> {
-        let p = with(s);
-        let m = block_means(&p, op, cfg, rec, &describe(&ks, &p))?;
-        Ok(DVector::from_iterator(
+    let normalised = |m: &[[f64; 4]]| {
+        DVector::from_iterator(
             m.len() * 4,
             m.iter().flat_map(|b| (0..4).map(move |j| b[j] / scale[j])),
-        ))
+        )
+    };
+    let residual = |s: &[f64]| -> Result<DVector<f64>, IdentifyError> {
+        let p = with(s);
+        Ok(normalised(&block_means(
+            &p,
+            op,
+            cfg,
+            rec,
+            &describe(&ks, &p),
+        )?))
     };
     let rms = |e: &DVector<f64>| (e.norm_squared() / e.len().max(1) as f64).sqrt();
     let mut s = vec![1.0; n];
-    let mut e = residual(&s)?;
+    let mut e = normalised(&m0);
     let rms_before = rms(&e);
     let mut iterations = 0;
     let mut jtj = DMatrix::<f64>::zeros(n, n);

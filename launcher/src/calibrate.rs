@@ -34,25 +34,14 @@ pub struct Args {
     pub config: Option<PathBuf>,
 }
 
-/// Reads a calibration file and checks it against the detection config.
-pub fn load(path: &Path, detection: &tms_detection::DetectionConfig) -> Result<Calibration> {
-    Ok(tms_config::load_calibration(path, detection)?)
-}
-
-/// Reads a calibration file, checks it against the config (window, observer poles)
-/// and gives the detector's threshold source for the configured statistic.
+/// The calibration checked against the setup (`Setup::calibration`, the check every
+/// command and process uses), its warnings printed: the detector's threshold source.
 pub fn source(path: &Path, setup: &tms_config::Setup) -> Result<tms_detection::ThresholdSource> {
-    let cal = load(path, &setup.config.detection)?;
-    let name = path.display();
-    cal.check_lambda(setup.design.lambdas())
-        .with_context(|| format!("calibration {name}"))?;
-    cal.check_identified(|k| setup.config.plant.identifiable(k))
-        .with_context(|| format!("calibration {name}"))?;
-    for w in cal.warnings_for(&setup.config.detection) {
-        eprintln!("warning: calibration {name}: {w}");
+    let checked = setup.calibration(path)?;
+    for w in &checked.warnings {
+        eprintln!("warning: calibration {}: {w}", path.display());
     }
-    cal.threshold_source(&setup.config.detection)
-        .with_context(|| format!("calibration {name}"))
+    Ok(checked.source)
 }
 
 pub fn run(args: Args) -> Result<()> {

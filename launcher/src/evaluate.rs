@@ -187,11 +187,7 @@ pub fn run(mut args: Args) -> Result<()> {
         cfg.observer.form = form;
         let setup = cfg.setup()?;
         let cal = match (&args.calibration, args.calibrate_seconds) {
-            (Some(p), _) => {
-                let c = crate::calibrate::load(p, &setup.config.detection)?;
-                c.check_lambda(setup.design.lambdas())?;
-                Some(c)
-            }
+            (Some(p), _) => Some(setup.calibration(p)?.calibration),
             (None, Some(secs)) => {
                 anyhow::ensure!(secs > 0.0, "--calibrate-seconds must be > 0");
                 Some(tms_evaluation::calibrate_simulated(

@@ -7,7 +7,6 @@ use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
-use tms_aggregator::{alarm_record, health_record, HealthRecord};
 use tms_bus_schema::bus::{self, receive, update_connections};
 use tms_bus_schema::clock::monotonic_ns;
 use tms_bus_schema::{
@@ -15,6 +14,7 @@ use tms_bus_schema::{
 };
 use tms_config::RestartPolicy;
 use tms_detection::AlarmRecord;
+use tms_records::{alarm_record, health_record, HealthRecord};
 
 /// What the pipeline tells its user as it runs: alarm events and health changes.
 #[derive(Debug, Clone, Copy)]

@@ -117,7 +117,8 @@ impl StartArgs {
         };
         let calibration = self.calibration.clone().or_else(|| pc.calibration.clone());
         if let Some(c) = &calibration {
-            crate::calibrate::load(c, &setup.config.detection)?;
+            // The aggregator runs the same check; refuse here what it would refuse.
+            crate::calibrate::source(c, &setup)?;
         }
         let name = self.name.clone().unwrap_or_else(|| pc.name.clone());
         tms_bus_schema::validate_pipeline_name(&name).map_err(anyhow::Error::msg)?;
@@ -653,7 +654,7 @@ pub fn tail(args: TailArgs) -> Result<()> {
         update_connections(&health);
         while let Some(h) = receive::<tms_bus_schema::HealthMsg>(&health)? {
             if !args.alarms_only {
-                let rec = tms_aggregator::health_record(&h);
+                let rec = tms_records::health_record(&h);
                 print_line(pipeline::Line::Health(&rec), args.json);
             }
         }
@@ -661,7 +662,7 @@ pub fn tail(args: TailArgs) -> Result<()> {
             if m.kind == alarm_kind::END_OF_STREAM {
                 return Ok(());
             }
-            print_event(&tms_aggregator::alarm_record(&m), args.json);
+            print_event(&tms_records::alarm_record(&m), args.json);
             printed += 1;
             if args.count.is_some_and(|c| printed >= c) {
                 return Ok(());

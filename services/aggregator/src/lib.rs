@@ -19,51 +19,11 @@ use tms_bus_schema::{
     Heartbeat, ProcessStatus, ResidualMsg, Shutdown,
 };
 use tms_config::Config;
-use tms_detection::{AlarmEvent, AlarmRecord, Detector, EventKind, ObserverSet, ThresholdSource};
-use tms_plant::Fault;
+use tms_detection::{AlarmRecord, Detector, ObserverSet, ThresholdSource};
+pub use tms_records::{alarm_msg, alarm_record, health_record, process_name, HealthRecord};
 
-#[derive(clap::Args, Debug, Clone)]
-pub struct Args {
-    /// Pipeline name.
-    #[arg(long, default_value = "default")]
-    pub name: String,
-    /// TOML configuration.
-    #[arg(long)]
-    pub config: Option<PathBuf>,
-    /// Thresholds from the first K samples of the stream (the paper's protocol).
-    #[arg(long, default_value_t = 2000)]
-    pub baseline_samples: usize,
-    /// Append-only JSON-lines alarm log.
-    #[arg(long)]
-    pub alarm_log: PathBuf,
-    /// Wait for this many alarm subscribers before starting the stream (the launcher
-    /// that prints the events counts as one).
-    #[arg(long, default_value_t = 0)]
-    pub alarm_subscribers: usize,
-    /// Thresholds from this calibration file instead of the baseline; detection armed
-    /// once the first window is full.
-    #[arg(long)]
-    pub calibration: Option<PathBuf>,
-    /// Wait for a recorder (`launcher start --record`) before starting the stream.
-    #[arg(long)]
-    pub wait_recorder: bool,
-    /// Write a JSON summary (counters, thresholds, latency percentiles) here at the end.
-    #[arg(long)]
-    pub summary: Option<PathBuf>,
-    /// Keep what a restarted aggregator needs (position, thresholds, event count) here.
-    #[arg(long)]
-    pub state: Option<PathBuf>,
-    /// Take over a running pipeline (this aggregator was restarted): no start
-    /// handshake, thresholds and position from --state, residuals its predecessor had
-    /// not decided from the workers' history; windows refill before anyone votes.
-    #[arg(long)]
-    pub resume: bool,
-    /// Resume (as --resume) if the pipeline's source is running (its heartbeat is fresh
-    /// and says running), start afresh otherwise: for a service manager that restarts
-    /// the aggregator on its own (deploy/systemd).
-    #[arg(long)]
-    pub resume_if_running: bool,
-}
+mod args;
+pub use args::Args;
 
 /// The source's heartbeat, heard within two heartbeat periods, is fresh and RUNNING.
 fn source_running(bus: &Bus, deadline_ns: u64) -> Result<bool> {
@@ -81,117 +41,6 @@ fn source_running(bus: &Bus, deadline_ns: u64) -> Result<bool> {
         std::thread::sleep(Duration::from_millis(10));
     }
     Ok(false)
-}
-
-/// The alarm event as a user reads it, from its bus message.
-pub fn alarm_record(m: &AlarmMsg) -> AlarmRecord {
-    let kind = match m.kind {
-        alarm_kind::CLEAR => EventKind::Clear,
-        alarm_kind::ESTIMATE => EventKind::Estimate,
-        _ => EventKind::Raise,
-    };
-    let observers = ObserverSet::from_bits(m.observers as u8);
-    AlarmRecord::new(
-        &AlarmEvent {
-            kind,
-            k: m.k,
-            observers,
-            fault: Fault::from_number(m.fault as usize),
-            m: m.m,
-            threshold: m.threshold,
-            live: ObserverSet::from_bits(m.live as u8),
-            changed: ObserverSet::from_bits(m.changed as u8),
-            magnitude: m.magnitude.map(|v| v.is_finite().then_some(v)),
-            magnitude_band: m.magnitude_band.map(|v| v.is_finite().then_some(v)),
-        },
-        m.t_s,
-    )
-}
-
-/// A health event as a user reads it (`launcher start` and `tail` print these as JSON
-/// lines beside the alarm events).
-#[derive(Debug, Clone, PartialEq, Serialize, serde::Deserialize)]
-pub struct HealthRecord {
-    /// Always "health".
-    pub event: String,
-    /// The process: source, worker-1..4, aggregator.
-    pub process: String,
-    /// OK, WARN, ERROR or STALE.
-    pub level: String,
-    pub reason: String,
-    /// Who noticed: "aggregator" (streams, heartbeats) or "launcher" (exits, restarts).
-    pub reporter: String,
-    /// How long it had been silent when reported STALE [ms].
-    pub silent_ms: f64,
-    /// The last sample decided when this was published.
-    pub seq: u64,
-    pub restarts: u32,
-    /// Observers voting after this change (aggregator reports only).
-    pub live: Vec<usize>,
-    pub pid: u32,
-    /// "code N" or "signal N" for an exit.
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub exit: Option<String>,
-    /// CLOCK_MONOTONIC of the decision [s] (to time detection against a kill).
-    pub t_mono_s: f64,
-}
-
-/// The process name of a health message's subject.
-pub fn process_name(role: u32, index: u32) -> String {
-    if role == role::WORKER {
-        format!("worker-{index}")
-    } else {
-        role::name(role).to_string()
-    }
-}
-
-pub fn health_record(h: &HealthMsg) -> HealthRecord {
-    HealthRecord {
-        event: "health".into(),
-        process: process_name(h.role, h.index),
-        level: level::name(h.level).into(),
-        reason: health_reason::name(h.reason).into(),
-        reporter: role::name(h.reporter).into(),
-        silent_ms: h.silent_ns as f64 * 1e-6,
-        seq: h.seq,
-        restarts: h.restarts,
-        live: ObserverSet::from_bits(h.live as u8).numbers().collect(),
-        pid: h.pid,
-        exit: match (h.reason, h.exit_signal, h.exit_code) {
-            (health_reason::EXITED | health_reason::RESTART_LIMIT, 0, c) => {
-                Some(format!("code {c}"))
-            }
-            (health_reason::EXITED | health_reason::RESTART_LIMIT, sig, _) => {
-                Some(format!("signal {sig}"))
-            }
-            _ => None,
-        },
-        t_mono_s: h.t_mono_ns as f64 * 1e-9,
-    }
-}
-
-impl HealthRecord {
-    /// One line for a terminal.
-    pub fn human(&self) -> String {
-        let mut s = format!(
-            "HEALTH {:<5} {:<10} {}",
-            self.level, self.process, self.reason
-        );
-        if self.silent_ms > 0.0 {
-            s += &format!(" (silent {:.0} ms)", self.silent_ms);
-        }
-        if let Some(e) = &self.exit {
-            s += &format!(" ({e})");
-        }
-        if self.restarts > 0 {
-            s += &format!(", restarts {}", self.restarts);
-        }
-        if self.reporter == "aggregator" {
-            let live: Vec<String> = self.live.iter().map(|o| o.to_string()).collect();
-            s += &format!(", live observers [{}] at k={}", live.join(","), self.seq);
-        }
-        s
-    }
 }
 
 /// What a restarted aggregator needs from its predecessor, kept beside the alarm log.
@@ -222,29 +71,6 @@ impl AggregatorState {
         std::fs::write(&tmp, serde_json::to_vec(self)?)
             .with_context(|| format!("cannot write {}", tmp.display()))?;
         std::fs::rename(&tmp, path).with_context(|| format!("cannot write {}", path.display()))
-    }
-}
-
-fn alarm_msg(e: &AlarmEvent, t_s: f64, event_seq: u64) -> AlarmMsg {
-    AlarmMsg {
-        event_seq,
-        k: e.k,
-        t_s,
-        kind: match e.kind {
-            EventKind::Raise => alarm_kind::RAISE,
-            EventKind::Clear => alarm_kind::CLEAR,
-            EventKind::Estimate => alarm_kind::ESTIMATE,
-        },
-        fault: e.fault.map_or(0, |f| f.number() as u32),
-        observers: e.observers.bits() as u32,
-        live: e.live.bits() as u32,
-        changed: e.changed.bits() as u32,
-        _reserved: 0,
-        magnitude: e.magnitude.map(|v| v.unwrap_or(f64::NAN)),
-        magnitude_band: e.magnitude_band.map(|v| v.unwrap_or(f64::NAN)),
-        m: e.m,
-        threshold: e.threshold,
-        t_pub_ns: monotonic_ns(),
     }
 }
 
@@ -370,11 +196,11 @@ pub fn run(args: Args) -> Result<()> {
         (Some(p), _) => {
             // The statistic of the config (paper, signed mean, CUSUM) with the
             // calibration's statistics, made with the same observer poles.
-            let cal = tms_config::load_calibration(p, &setup.config.detection)?;
-            cal.check_lambda(setup.design.lambdas())
-                .with_context(|| format!("calibration {}", p.display()))?;
-            cal.threshold_source(&setup.config.detection)
-                .with_context(|| format!("calibration {}", p.display()))?
+            let checked = setup.calibration(p)?;
+            for w in &checked.warnings {
+                tracing::warn!("calibration {}: {w}", p.display());
+            }
+            checked.source
         }
         (None, Some(thresholds)) => ThresholdSource::Fixed {
             thresholds,
@@ -667,7 +493,7 @@ pub fn run(args: Args) -> Result<()> {
                     writeln!(log, "{line}").context("writing the alarm log")?;
                     log.flush().context("flushing the alarm log")?;
                     log.sync_data().context("syncing the alarm log")?;
-                    bus::send(&alarm_pub, alarm_msg(&e, t_s, event_seq))?;
+                    bus::send(&alarm_pub, alarm_msg(&e, t_s, event_seq, monotonic_ns()))?;
                     bus::notify(&alarm_events);
                     event_seq += 1;
                     save_state(next_seq, event_seq, &detector)?;

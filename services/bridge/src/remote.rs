@@ -12,10 +12,10 @@ use std::collections::BTreeMap;
 use std::io::Write;
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
-use tms_aggregator::HealthRecord;
 use tms_bus_schema::Shutdown;
 use tms_config::ZenohMode;
 use tms_detection::AlarmRecord;
+use tms_records::HealthRecord;
 use zenoh::query::ConsolidationMode;
 use zenoh::Wait;
 

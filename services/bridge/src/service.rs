@@ -13,7 +13,6 @@ use std::collections::{BTreeMap, VecDeque};
 use std::path::PathBuf;
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
-use tms_aggregator::{alarm_record, health_record};
 use tms_bus_schema::bus::{self, receive, update_connections};
 use tms_bus_schema::clock::monotonic_ns;
 use tms_bus_schema::{
@@ -21,6 +20,7 @@ use tms_bus_schema::{
     Shutdown,
 };
 use tms_config::Config;
+use tms_records::{alarm_record, health_record};
 use zenoh::qos::CongestionControl;
 use zenoh::Wait;
 

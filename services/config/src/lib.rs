@@ -312,6 +312,47 @@ pub fn load_calibration(
     Ok(cal)
 }
 
+/// A calibration file accepted for a setup: what the detector takes its thresholds from,
+/// and what its user should know before trusting them.
+#[derive(Debug, Clone)]
+pub struct CheckedCalibration {
+    pub calibration: tms_detection::Calibration,
+    /// The thresholds for the configured statistic (paper, signed mean, CUSUM).
+    pub source: tms_detection::ThresholdSource,
+    /// Short calibrations, CUSUM drifts below the median's error, ...
+    pub warnings: Vec<String>,
+}
+
+impl Setup {
+    /// Reads a calibration file and checks it against this setup: window and statistic
+    /// ([`load_calibration`]), the observer poles it was made with, and the plant
+    /// parameters it identified. The one check of record: `diagnose`, `start`, the
+    /// aggregator (however it is started) and `evaluate` all call it, so live and offline
+    /// accept and refuse the same files with the same message.
+    pub fn calibration(&self, path: &std::path::Path) -> Result<CheckedCalibration, ConfigError> {
+        let calibration = load_calibration(path, &self.config.detection)?;
+        let named = |source| ConfigError::Calibration {
+            path: path.display().to_string(),
+            source,
+        };
+        calibration
+            .check_lambda(self.design.lambdas())
+            .map_err(named)?;
+        calibration
+            .check_identified(|k| self.config.plant.identifiable(k))
+            .map_err(named)?;
+        let source = calibration
+            .threshold_source(&self.config.detection)
+            .map_err(named)?;
+        let warnings = calibration.warnings_for(&self.config.detection);
+        Ok(CheckedCalibration {
+            calibration,
+            source,
+            warnings,
+        })
+    }
+}
+
 /// The plant and the observer bank designed from a configuration, ready to run.
 #[derive(Debug, Clone)]
 pub struct Setup {

@@ -1,0 +1,46 @@
+//! The aggregator's command line (`launcher service aggregator ...`).
+
+use std::path::PathBuf;
+
+#[derive(clap::Args, Debug, Clone)]
+pub struct Args {
+    /// Pipeline name.
+    #[arg(long, default_value = "default")]
+    pub name: String,
+    /// TOML configuration.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Thresholds from the first K samples of the stream (the paper's protocol).
+    #[arg(long, default_value_t = 2000)]
+    pub baseline_samples: usize,
+    /// Append-only JSON-lines alarm log.
+    #[arg(long)]
+    pub alarm_log: PathBuf,
+    /// Wait for this many alarm subscribers before starting the stream (the launcher
+    /// that prints the events counts as one).
+    #[arg(long, default_value_t = 0)]
+    pub alarm_subscribers: usize,
+    /// Thresholds from this calibration file instead of the baseline; detection armed
+    /// once the first window is full.
+    #[arg(long)]
+    pub calibration: Option<PathBuf>,
+    /// Wait for a recorder (`launcher start --record`) before starting the stream.
+    #[arg(long)]
+    pub wait_recorder: bool,
+    /// Write a JSON summary (counters, thresholds, latency percentiles) here at the end.
+    #[arg(long)]
+    pub summary: Option<PathBuf>,
+    /// Keep what a restarted aggregator needs (position, thresholds, event count) here.
+    #[arg(long)]
+    pub state: Option<PathBuf>,
+    /// Take over a running pipeline (this aggregator was restarted): no start
+    /// handshake, thresholds and position from --state, residuals its predecessor had
+    /// not decided from the workers' history; windows refill before anyone votes.
+    #[arg(long)]
+    pub resume: bool,
+    /// Resume (as --resume) if the pipeline's source is running (its heartbeat is fresh
+    /// and says running), start afresh otherwise: for a service manager that restarts
+    /// the aggregator on its own (deploy/systemd).
+    #[arg(long)]
+    pub resume_if_running: bool,
+}

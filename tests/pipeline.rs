@@ -706,3 +706,171 @@ fn the_envelope_design_with_identified_ua_runs_live_as_offline() {
         "{live:?}"
     );
 }
+
+/// One calibration check for every command and process (`Setup::calibration`): a
+/// calibration that `diagnose` refuses is refused by `start` and by the aggregator as the
+/// systemd unit starts it, with the same message; one that `diagnose` accepts, they run.
+#[test]
+fn live_and_offline_refuse_and_accept_the_same_calibrations() {
+    let env = Env::new();
+    let dir = tempfile::tempdir().unwrap();
+    let p = |n: &str| dir.path().join(n).to_string_lossy().to_string();
+    // The bench: a plant with 0.9 of the design's UA, calibrated with UA identified.
+    let bench = p("bench.toml");
+    std::fs::write(&bench, "[scenario.mismatch]\nua_scale = 0.9\n").unwrap();
+    let (healthy, cal) = (p("healthy.csv"), p("cal.toml"));
+    env.ok(&[
+        "simulate", "--config", &bench, "--fault", "0", "--seed", "11", "--out", &healthy,
+    ]);
+    let out = env.ok(&[
+        "calibrate",
+        "--config",
+        &bench,
+        "--identify",
+        "ua_w_per_k",
+        "--from",
+        &healthy,
+        "--out",
+        &cal,
+    ]);
+    let ua = out
+        .lines()
+        .find(|l| l.starts_with("ua_w_per_k = "))
+        .unwrap_or_else(|| panic!("{out}"))
+        .to_string();
+    let config = |n: &str, text: &str| {
+        std::fs::write(p(n), text).unwrap();
+        p(n)
+    };
+    let fitted = config("fitted.toml", &format!("[plant]\n{ua}\n"));
+    let refused = [
+        // The defect of issue 13: the identified UA is not in the config.
+        (bench.clone(), "ua_w_per_k"),
+        // Other observer poles than the calibration's.
+        (
+            config(
+                "poles.toml",
+                &format!("[plant]\n{ua}\n[observer]\ntau_obs_s = 0.08\n"),
+            ),
+            "pole",
+        ),
+        // Another moving-average window.
+        (
+            config(
+                "window.toml",
+                &format!("[plant]\n{ua}\n[detection]\nwindow_samples = 400\n"),
+            ),
+            "window",
+        ),
+    ];
+    let error_line = |o: &std::process::Output| {
+        let err = String::from_utf8_lossy(&o.stderr).to_string();
+        err.lines()
+            .find(|l| l.starts_with("error: "))
+            .unwrap_or_else(|| panic!("no error line in {err}"))
+            .to_string()
+    };
+    for (cfg, what) in &refused {
+        let name = unique_name("calcheck");
+        let offline = env.output(&["diagnose", &healthy, "--config", cfg, "--calibration", &cal]);
+        assert!(!offline.status.success(), "diagnose accepted {cfg}");
+        let message = error_line(&offline);
+        assert!(message.to_lowercase().contains(what), "{what}: {message}");
+        let start = env.output(&[
+            "start",
+            "--name",
+            &name,
+            "--speed",
+            "max",
+            "--config",
+            cfg,
+            "--calibration",
+            &cal,
+            "--input",
+            &healthy,
+        ]);
+        assert!(!start.status.success(), "start accepted {cfg}");
+        assert_eq!(error_line(&start), message, "start, {what}");
+        // The aggregator as deploy/systemd/tms-fdd-aggregator.service starts it.
+        let (log, state) = (p(&format!("{name}.jsonl")), p(&format!("{name}.json")));
+        let agg = env.output(&[
+            "service",
+            "aggregator",
+            "--name",
+            &name,
+            "--config",
+            cfg,
+            "--calibration",
+            &cal,
+            "--alarm-log",
+            &log,
+            "--state",
+            &state,
+            "--resume-if-running",
+        ]);
+        assert!(!agg.status.success(), "the aggregator accepted {cfg}");
+        assert_eq!(error_line(&agg), message, "aggregator, {what}");
+        assert_nothing_left(&name, &[]);
+    }
+    // Accepted by all: diagnose and start give the same (no) events; the aggregator runs
+    // (it waits for its workers) until it is stopped.
+    let offline = events(&env.ok(&[
+        "diagnose",
+        &healthy,
+        "--config",
+        &fitted,
+        "--calibration",
+        &cal,
+        "--json",
+    ]));
+    let name = unique_name("calcheck");
+    let live = run_max(
+        &env,
+        &name,
+        &[
+            "--config",
+            &fitted,
+            "--calibration",
+            &cal,
+            "--input",
+            &healthy,
+        ],
+    );
+    assert_eq!(live, offline);
+    assert!(live.is_empty(), "healthy data raised {live:?}");
+    let name = unique_name("calcheck");
+    let mut agg = env
+        .cmd(&[
+            "service",
+            "aggregator",
+            "--name",
+            &name,
+            "--config",
+            &fitted,
+            "--calibration",
+            &cal,
+            "--alarm-log",
+            &p("ok.jsonl"),
+            "--state",
+            &p("ok.json"),
+            "--resume-if-running",
+        ])
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    std::thread::sleep(Duration::from_secs(2));
+    assert!(
+        agg.try_wait().unwrap().is_none(),
+        "the aggregator refused a good calibration"
+    );
+    nix::sys::signal::kill(
+        nix::unistd::Pid::from_raw(agg.id() as i32),
+        nix::sys::signal::Signal::SIGTERM,
+    )
+    .unwrap();
+    let st = agg.wait().unwrap();
+    assert!(st.success(), "aggregator exit {st}");
+    std::thread::sleep(Duration::from_millis(100));
+    tms_bus_schema::remove_files(&name);
+    assert_nothing_left(&name, &[agg.id()]);
+}

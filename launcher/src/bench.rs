@@ -148,110 +148,148 @@ pub fn run(args: Args) -> Result<()> {
     if !args.offline_only {
         let shutdown = Shutdown::install()?;
         let name = format!("bench-{}", std::process::id());
-        // (1) Lossless throughput at --speed max.
-        let mut rates = Vec::new();
-        let mut lost_total = 0u64;
-        let mut wall = Vec::new();
-        for _ in 0..args.repeat.max(1) {
-            let spec = pipeline_spec(&setup, &name, args.samples, "max");
-            let summary_path = crate::rundir::dir(&name).join("summary.json");
-            let t = Instant::now();
-            let out = pipeline::run(&spec, &shutdown, |_| {}, Some(&summary_path))
-                .context("throughput run")?;
-            wall.push(t.elapsed().as_secs_f64());
-            let s = out.summary.context("no summary from the aggregator")?;
-            let samples = s["samples"].as_f64().unwrap_or(0.0);
-            rates.push(samples / s["wall_s"].as_f64().unwrap_or(f64::NAN));
-            lost_total += s["lost"].as_u64().unwrap_or(0)
-                + out.statuses.iter().map(|(_, st)| st.lost).sum::<u64>()
-                + (args.samples as u64).saturating_sub(samples as u64);
-        }
-        let throughput = median(rates.clone());
-        let in_process = in_process_rate(&setup, args.samples.min(1_000_000));
-        // (2) Latency, CPU and memory at 500 Hz.
-        let spec = pipeline_spec(&setup, &name, args.latency_samples, "realtime");
-        let summary_path = crate::rundir::dir(&name).join("summary.json");
-        let out =
-            pipeline::run(&spec, &shutdown, |_| {}, Some(&summary_path)).context("latency run")?;
-        let s = out.summary.context("no summary from the aggregator")?;
-        let procs: Vec<Value> = out
-            .statuses
-            .iter()
-            .map(|(n, st)| {
-                json!({
-                    "name": n,
-                    "cpu_pct": if st.uptime_ns > 0 { 100.0 * st.cpu_ns as f64 / st.uptime_ns as f64 } else { f64::NAN },
-                    "rss_mib": st.max_rss_kib as f64 / 1024.0,
-                    "samples_in": st.samples_in,
-                    "lost": st.lost,
-                })
-            })
-            .collect();
-        // (3) Ingest of a canonical-CSV file, parsed and published, through the pipeline.
-        let csv = crate::rundir::base().join(format!("bench-ingest-{}.csv", std::process::id()));
-        let mut scenario = setup.config.scenario.clone();
-        scenario.n_samples = args.ingest_lines;
-        sensor_csv::write_csv(
-            std::io::BufWriter::new(std::fs::File::create(&csv)?),
-            Simulation::new(&setup.plant, &setup.design.lin, &scenario, None, 1),
-        )?;
-        let parse_rate = {
-            let text = std::fs::read_to_string(&csv)?;
-            let mut lines = text.lines();
-            let header: Vec<&str> = lines.next().unwrap_or_default().split(',').collect();
-            let p = sensor_csv::LineParser::new(&sensor_csv::FeedFormat::default(), &header)?;
-            let t = Instant::now();
-            let mut n = 0usize;
-            for l in lines {
-                n += usize::from(black_box(p.parse(l)).is_ok());
-            }
-            n as f64 / t.elapsed().as_secs_f64()
-        };
-        let mut spec = pipeline_spec(&setup, &name, args.ingest_lines, "max");
-        spec.feed = Some(format!("file:{}", csv.display()));
-        let summary_path = crate::rundir::dir(&name).join("summary.json");
-        let out =
-            pipeline::run(&spec, &shutdown, |_| {}, Some(&summary_path)).context("ingest run")?;
-        let _ = std::fs::remove_file(&csv);
-        let s_ing = out.summary.context("no summary from the aggregator")?;
-        let src = out
-            .statuses
-            .iter()
-            .find(|(n, _)| n == "source")
-            .map(|(_, st)| *st)
-            .unwrap_or_default();
-        let ingest_rate = src.samples_out as f64 / (src.uptime_ns as f64 * 1e-9);
         let obj = report.as_object_mut().context("report")?;
-        obj.insert(
-            "ingest".into(),
-            json!({
-                "lines": args.ingest_lines,
-                "published": src.samples_out,
-                "rejected": src.rejected.iter().sum::<u64>(),
-                "lines_per_s_end_to_end": s_ing["samples"].as_f64().unwrap_or(0.0) / s_ing["wall_s"].as_f64().unwrap_or(f64::NAN),
-                "lines_per_s_ingest_lifetime": ingest_rate,
-                "parse_only_lines_per_s": parse_rate,
-            }),
-        );
-        obj.insert("throughput_samples_per_s".into(), json!(throughput));
-        obj.insert("throughput_runs_samples_per_s".into(), json!(rates));
-        obj.insert("throughput_wall_s".into(), json!(wall));
-        obj.insert("samples".into(), json!(args.samples));
-        obj.insert("samples_lost".into(), json!(lost_total));
-        obj.insert("in_process_samples_per_s".into(), json!(in_process));
-        obj.insert(
-            "pipeline_over_in_process".into(),
-            json!(throughput / in_process),
-        );
-        obj.insert("latency_samples".into(), json!(args.latency_samples));
-        obj.insert("latency_us".into(), s["latency_us"].clone());
-        obj.insert("latency_run_lost".into(), s["lost"].clone());
-        obj.insert("processes".into(), json!(procs));
+        throughput(&setup, &args, &name, &shutdown, obj)?;
+        latency(&setup, &args, &name, &shutdown, obj)?;
+        ingest(&setup, &args, &name, &shutdown, obj)?;
     }
     if args.json {
         println!("{}", serde_json::to_string_pretty(&report)?);
         return Ok(());
     }
+    print_report(&report, &args);
+    Ok(())
+}
+
+/// Lossless throughput at --speed max, median of --repeat runs, against the same bank and
+/// detector in one process.
+fn throughput(
+    setup: &Setup,
+    args: &Args,
+    name: &str,
+    shutdown: &Shutdown,
+    obj: &mut serde_json::Map<String, Value>,
+) -> Result<()> {
+    let mut rates = Vec::new();
+    let mut lost_total = 0u64;
+    let mut wall = Vec::new();
+    for _ in 0..args.repeat.max(1) {
+        let spec = pipeline_spec(setup, name, args.samples, "max");
+        let summary_path = crate::rundir::dir(name).join("summary.json");
+        let t = Instant::now();
+        let out = pipeline::run(&spec, shutdown, |_| {}, Some(&summary_path))
+            .context("throughput run")?;
+        wall.push(t.elapsed().as_secs_f64());
+        let s = out.summary.context("no summary from the aggregator")?;
+        let samples = s["samples"].as_f64().unwrap_or(0.0);
+        rates.push(samples / s["wall_s"].as_f64().unwrap_or(f64::NAN));
+        lost_total += s["lost"].as_u64().unwrap_or(0)
+            + out.statuses.iter().map(|(_, st)| st.lost).sum::<u64>()
+            + (args.samples as u64).saturating_sub(samples as u64);
+    }
+    let throughput = median(rates.clone());
+    let in_process = in_process_rate(setup, args.samples.min(1_000_000));
+    obj.insert("throughput_samples_per_s".into(), json!(throughput));
+    obj.insert("throughput_runs_samples_per_s".into(), json!(rates));
+    obj.insert("throughput_wall_s".into(), json!(wall));
+    obj.insert("samples".into(), json!(args.samples));
+    obj.insert("samples_lost".into(), json!(lost_total));
+    obj.insert("in_process_samples_per_s".into(), json!(in_process));
+    obj.insert(
+        "pipeline_over_in_process".into(),
+        json!(throughput / in_process),
+    );
+    Ok(())
+}
+
+/// Latency, CPU and memory at 500 Hz in real time.
+fn latency(
+    setup: &Setup,
+    args: &Args,
+    name: &str,
+    shutdown: &Shutdown,
+    obj: &mut serde_json::Map<String, Value>,
+) -> Result<()> {
+    let spec = pipeline_spec(setup, name, args.latency_samples, "realtime");
+    let summary_path = crate::rundir::dir(name).join("summary.json");
+    let out = pipeline::run(&spec, shutdown, |_| {}, Some(&summary_path)).context("latency run")?;
+    let s = out.summary.context("no summary from the aggregator")?;
+    let procs: Vec<Value> = out
+        .statuses
+        .iter()
+        .map(|(n, st)| {
+            json!({
+                "name": n,
+                "cpu_pct": if st.uptime_ns > 0 { 100.0 * st.cpu_ns as f64 / st.uptime_ns as f64 } else { f64::NAN },
+                "rss_mib": st.max_rss_kib as f64 / 1024.0,
+                "samples_in": st.samples_in,
+                "lost": st.lost,
+            })
+        })
+        .collect();
+    obj.insert("latency_samples".into(), json!(args.latency_samples));
+    obj.insert("latency_us".into(), s["latency_us"].clone());
+    obj.insert("latency_run_lost".into(), s["lost"].clone());
+    obj.insert("processes".into(), json!(procs));
+    Ok(())
+}
+
+/// Ingest of a canonical-CSV file, parsed and published, through the pipeline; and the
+/// parser alone.
+fn ingest(
+    setup: &Setup,
+    args: &Args,
+    name: &str,
+    shutdown: &Shutdown,
+    obj: &mut serde_json::Map<String, Value>,
+) -> Result<()> {
+    let csv = crate::rundir::base().join(format!("bench-ingest-{}.csv", std::process::id()));
+    let mut scenario = setup.config.scenario.clone();
+    scenario.n_samples = args.ingest_lines;
+    sensor_csv::write_csv(
+        std::io::BufWriter::new(std::fs::File::create(&csv)?),
+        Simulation::new(&setup.plant, &setup.design.lin, &scenario, None, 1),
+    )?;
+    let parse_rate = {
+        let text = std::fs::read_to_string(&csv)?;
+        let mut lines = text.lines();
+        let header: Vec<&str> = lines.next().unwrap_or_default().split(',').collect();
+        let p = sensor_csv::LineParser::new(&sensor_csv::FeedFormat::default(), &header)?;
+        let t = Instant::now();
+        let mut n = 0usize;
+        for l in lines {
+            n += usize::from(black_box(p.parse(l)).is_ok());
+        }
+        n as f64 / t.elapsed().as_secs_f64()
+    };
+    let mut spec = pipeline_spec(setup, name, args.ingest_lines, "max");
+    spec.feed = Some(format!("file:{}", csv.display()));
+    let summary_path = crate::rundir::dir(name).join("summary.json");
+    let out = pipeline::run(&spec, shutdown, |_| {}, Some(&summary_path)).context("ingest run")?;
+    let _ = std::fs::remove_file(&csv);
+    let s_ing = out.summary.context("no summary from the aggregator")?;
+    let src = out
+        .statuses
+        .iter()
+        .find(|(n, _)| n == "source")
+        .map(|(_, st)| *st)
+        .unwrap_or_default();
+    let ingest_rate = src.samples_out as f64 / (src.uptime_ns as f64 * 1e-9);
+    obj.insert(
+        "ingest".into(),
+        json!({
+            "lines": args.ingest_lines,
+            "published": src.samples_out,
+            "rejected": src.rejected.iter().sum::<u64>(),
+            "lines_per_s_end_to_end": s_ing["samples"].as_f64().unwrap_or(0.0) / s_ing["wall_s"].as_f64().unwrap_or(f64::NAN),
+            "lines_per_s_ingest_lifetime": ingest_rate,
+            "parse_only_lines_per_s": parse_rate,
+        }),
+    );
+    Ok(())
+}
+
+fn print_report(report: &Value, args: &Args) {
     let o = &report["offline"];
     println!(
         "offline: evaluate --runs 20 (100 runs x 10,000 samples x 4 observers, {} threads): median {:.3} s",
@@ -263,7 +301,7 @@ pub fn run(args: Args) -> Result<()> {
         o["bank_step_ns"]["matrix"].as_f64().unwrap_or(f64::NAN)
     );
     if args.offline_only {
-        return Ok(());
+        return;
     }
     println!(
         "pipeline throughput at --speed max: {:.0} samples/s (median of {}), {} lost of {} x {}; in-process {:.0} samples/s; ratio {:.3}",
@@ -297,5 +335,4 @@ pub fn run(args: Args) -> Result<()> {
             p["rss_mib"].as_f64().unwrap_or(f64::NAN)
         );
     }
-    Ok(())
 }

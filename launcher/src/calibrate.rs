@@ -3,7 +3,6 @@
 use crate::common::load_setup;
 use anyhow::{Context, Result};
 use std::path::{Path, PathBuf};
-use tms_detection::Calibration;
 
 #[derive(clap::Args, Debug)]
 pub struct Args {

@@ -74,16 +74,13 @@ pub fn run(args: Args) -> Result<()> {
             .iter_mut()
             .map(|e| e.push_seq(seq, &m.y, &m.u))
             .collect();
-        let step = det.step_seq(seq, &r.r);
-        let due = det.due_estimates(step.k);
-        let estimate = (!due.is_empty())
-            .then(|| {
-                let mag = std::array::from_fn(|j| sizes[j].map_or(f64::NAN, |e| e.magnitude));
-                let band = std::array::from_fn(|j| sizes[j].map_or(f64::NAN, |e| e.band));
-                det.estimate_event(&step, due, mag, band)
-            })
-            .flatten();
-        for e in step.event.iter().chain(estimate.iter()) {
+        let decision = det.decide(seq, &r.r, tms_detection::ObserverSet::ALL, || {
+            (
+                std::array::from_fn(|j| sizes[j].map_or(f64::NAN, |e| e.magnitude)),
+                std::array::from_fn(|j| sizes[j].map_or(f64::NAN, |e| e.band)),
+            )
+        });
+        for e in &decision.events {
             events += 1;
             let rec = AlarmRecord::new(e, m.t_s);
             if args.json {

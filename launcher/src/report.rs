@@ -94,56 +94,8 @@ pub fn run(args: Args) -> Result<()> {
 
     // The figures' single runs, with the configured observer form.
     pb.set_message("traces");
-    let setup = &base;
-    let (linearisation, (fault_free, faults)) = pool.install(|| {
-        rayon::join(
-            || {
-                excitations
-                    .par_iter()
-                    .map(|&e| {
-                        let t = linearisation_trace(setup, e);
-                        pb.inc(1);
-                        t
-                    })
-                    .collect::<Vec<_>>()
-            },
-            || {
-                rayon::join(
-                    || {
-                        let t = trace_scenario(
-                            setup,
-                            None,
-                            args.seed,
-                            TraceOptions {
-                                estimates: true,
-                                plain: false,
-                            },
-                        );
-                        pb.inc(1);
-                        t
-                    },
-                    || {
-                        Fault::ALL
-                            .par_iter()
-                            .map(|&f| {
-                                let t = trace_scenario(
-                                    setup,
-                                    Some((f, f.reference_magnitude())),
-                                    args.seed,
-                                    TraceOptions {
-                                        estimates: false,
-                                        plain: true,
-                                    },
-                                );
-                                pb.inc(1);
-                                t
-                            })
-                            .collect::<Vec<_>>()
-                    },
-                )
-            },
-        )
-    });
+    let (linearisation, fault_free, faults) =
+        pool.install(|| figure_traces(&base, &excitations, args.seed, &|| pb.inc(1)));
 
     // Table 4 and the sweeps, both observer forms.
     let on_run = || pb.inc(1);
@@ -172,7 +124,6 @@ pub fn run(args: Args) -> Result<()> {
         .collect();
 
     pb.set_message("figures");
-    let d = &base.config.detection;
     let command = format!(
         "launcher report --runs {} --seed {}{}",
         args.runs,
@@ -181,19 +132,7 @@ pub fn run(args: Args) -> Result<()> {
             .as_ref()
             .map_or(String::new(), |c| format!(" --config {}", c.display()))
     );
-    let configuration = format!(
-        "Figures 3 to 7 use the {} observer form, seed {}; detection M = {}, L = {}, kappa = {}, thresholds from each run's own baseline k < k_inj = {}; N = {} samples at t_s = {} s, heat step {:?} W at k = {}.",
-        base.design.form.name(),
-        args.seed,
-        d.window_samples,
-        d.persistence_samples,
-        d.kappa,
-        base.config.scenario.k_inj,
-        base.config.scenario.n_samples,
-        base.plant.p.t_s,
-        base.config.scenario.heat_step_w,
-        base.config.scenario.heat_step_k,
-    );
+    let configuration = configuration_text(&base, args.seed);
     let t_step = base.config.scenario.heat_step_k as f64 * base.plant.p.t_s;
     let inputs = ReportInputs {
         command: &command,
@@ -227,4 +166,80 @@ pub fn run(args: Args) -> Result<()> {
         started.elapsed().as_secs_f64()
     );
     Ok(())
+}
+
+/// The single runs the figures draw: the linearisation check for each excitation, the
+/// fault-free run with its estimates, and each fault at its Table 2 magnitude.
+fn figure_traces(
+    setup: &tms_config::Setup,
+    excitations: &[Excitation],
+    seed: u64,
+    done: &(dyn Fn() + Sync),
+) -> (
+    Vec<tms_evaluation::LinearisationTrace>,
+    tms_evaluation::ScenarioTrace,
+    Vec<tms_evaluation::ScenarioTrace>,
+) {
+    let scenario = |fault: Option<Fault>, opts: TraceOptions| {
+        let t = trace_scenario(
+            setup,
+            fault.map(|f| (f, f.reference_magnitude())),
+            seed,
+            opts,
+        );
+        done();
+        t
+    };
+    let (linearisation, (fault_free, faults)) = rayon::join(
+        || {
+            excitations
+                .par_iter()
+                .map(|&e| {
+                    let t = linearisation_trace(setup, e);
+                    done();
+                    t
+                })
+                .collect::<Vec<_>>()
+        },
+        || {
+            rayon::join(
+                || {
+                    let opts = TraceOptions {
+                        estimates: true,
+                        plain: false,
+                    };
+                    scenario(None, opts)
+                },
+                || {
+                    let opts = TraceOptions {
+                        estimates: false,
+                        plain: true,
+                    };
+                    Fault::ALL
+                        .par_iter()
+                        .map(|&f| scenario(Some(f), opts))
+                        .collect::<Vec<_>>()
+                },
+            )
+        },
+    );
+    (linearisation, fault_free, faults)
+}
+
+/// The report's configuration line: what the figures were drawn with.
+fn configuration_text(base: &tms_config::Setup, seed: u64) -> String {
+    let d = &base.config.detection;
+    format!(
+        "Figures 3 to 7 use the {} observer form, seed {}; detection M = {}, L = {}, kappa = {}, thresholds from each run's own baseline k < k_inj = {}; N = {} samples at t_s = {} s, heat step {:?} W at k = {}.",
+        base.design.form.name(),
+        seed,
+        d.window_samples,
+        d.persistence_samples,
+        d.kappa,
+        base.config.scenario.k_inj,
+        base.config.scenario.n_samples,
+        base.plant.p.t_s,
+        base.config.scenario.heat_step_w,
+        base.config.scenario.heat_step_k,
+    )
 }

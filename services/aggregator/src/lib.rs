@@ -1,15 +1,15 @@
 //! The aggregator: the detector of MODEL.md 6 on the four live residual streams.
 //!
-//! It aligns the streams by sequence number and feeds the library's `Detector`, the same
-//! code `launcher diagnose` runs, so the live pipeline and the offline diagnosis give the
-//! same events for the same data. Each event is appended to the JSON-lines alarm log
-//! (flushed and synced before it is published) and published on the alarm service.
+//! It aligns the streams by sequence number ([`align`]) and feeds the library's
+//! `Detector::decide`, the same call `launcher diagnose` makes, so the live pipeline and
+//! the offline diagnosis give the same events for the same data. Each event is appended to
+//! the JSON-lines alarm log (flushed and synced before it is published) and published on
+//! the alarm service. [`watch`] tells the health of the source and the workers; credit
+//! flow control keeps the source within the buffers. The loop here only moves messages
+//! between the bus and these parts.
 
 use anyhow::{Context, Result};
 use serde::Serialize;
-use std::collections::VecDeque;
-use std::io::Write;
-use std::path::PathBuf;
 use std::time::Duration;
 use tms_bus_schema::bus::{self, receive, update_connections};
 use tms_bus_schema::clock::monotonic_ns;
@@ -18,12 +18,18 @@ use tms_bus_schema::{
     alarm_kind, flags, health_reason, level, qos, role, state, AlarmMsg, Bus, Credit, HealthMsg,
     Heartbeat, ProcessStatus, ResidualMsg, Shutdown,
 };
-use tms_config::Config;
+use tms_config::{Config, Setup};
 use tms_detection::{AlarmRecord, Detector, ObserverSet, ThresholdSource};
 pub use tms_records::{alarm_msg, alarm_record, health_record, process_name, HealthRecord};
 
+pub mod align;
 mod args;
+pub mod persist;
+pub mod watch;
+use align::{Aligner, Next, Resume};
 pub use args::Args;
+pub use persist::{AggregatorState, AlarmJournal, StateFile};
+use watch::{HealthChange, HealthWatch};
 
 /// The source's heartbeat, heard within two heartbeat periods, is fresh and RUNNING.
 fn source_running(bus: &Bus, deadline_ns: u64) -> Result<bool> {
@@ -41,37 +47,6 @@ fn source_running(bus: &Bus, deadline_ns: u64) -> Result<bool> {
         std::thread::sleep(Duration::from_millis(10));
     }
     Ok(false)
-}
-
-/// What a restarted aggregator needs from its predecessor, kept beside the alarm log.
-#[derive(Debug, Clone, Serialize, serde::Deserialize, Default)]
-pub struct AggregatorState {
-    /// Every seq below this was decided.
-    pub next_seq: u64,
-    /// Events published so far (the next event's number).
-    pub event_seq: u64,
-    /// The baseline thresholds, once known.
-    pub thresholds: Option<[f64; 4]>,
-}
-
-impl AggregatorState {
-    fn load(path: &std::path::Path) -> Result<Option<Self>> {
-        match std::fs::read_to_string(path) {
-            Ok(t) => serde_json::from_str(&t)
-                .map(Some)
-                .with_context(|| format!("aggregator state {} is not valid", path.display())),
-            Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(None),
-            Err(e) => Err(e).with_context(|| format!("cannot read {}", path.display())),
-        }
-    }
-
-    /// Write-then-rename: a crash leaves the old state or the new, never half of one.
-    fn save(&self, path: &std::path::Path) -> Result<()> {
-        let tmp = path.with_extension("tmp");
-        std::fs::write(&tmp, serde_json::to_vec(self)?)
-            .with_context(|| format!("cannot write {}", tmp.display()))?;
-        std::fs::rename(&tmp, path).with_context(|| format!("cannot write {}", path.display()))
-    }
 }
 
 /// Latency percentiles [us] from a sample's publish time to the decision on it.
@@ -94,114 +69,125 @@ pub struct Summary {
     pub wall_s: f64,
 }
 
-/// One process the aggregator watches (the source and the four workers): its last
-/// heartbeat and its health level as last published.
-struct Watch {
-    name: String,
-    role: u32,
-    index: u32,
-    sub: bus::Sub<ProcessStatus>,
-    /// When its last heartbeat arrived (0: never heard).
-    heard_ns: u64,
-    state: u32,
-    pid: u32,
-    /// Heartbeat older than the deadline.
-    hb_stale: bool,
-    /// Worker: its residuals stopped while others' kept coming. Source: no data at all.
-    data_silent: bool,
-    level: u32,
+/// The aggregator's ports on the bus.
+struct Ports {
+    residuals: Vec<bus::Sub<ResidualMsg>>,
+    wake: bus::Lis,
+    alarms: bus::Pubsub<AlarmMsg>,
+    alarm_pub: bus::Pub<AlarmMsg>,
+    alarm_events: bus::Not,
+    credit_pub: bus::Pub<Credit>,
+    credit_events: bus::Not,
+    health_pub: bus::Pub<HealthMsg>,
+    /// The status topics of [`HealthWatch::PROCESSES`], in its order.
+    status: Vec<bus::Sub<ProcessStatus>>,
 }
 
-impl Watch {
-    fn level(&self) -> u32 {
-        if self.hb_stale || (self.data_silent && self.role == role::WORKER) {
-            level::STALE
-        } else if self.data_silent {
-            level::WARN
-        } else {
-            level::OK
+impl Ports {
+    fn open(bus: &Bus) -> Result<Self> {
+        let residuals = (1..=4)
+            .map(|j| bus::subscriber(&bus.residuals(j)?, &format!("residuals/{j}")))
+            .collect::<Result<Vec<_>, _>>()?;
+        let status = HealthWatch::PROCESSES
+            .iter()
+            .map(|n| bus::subscriber(&bus.status(n)?, &format!("status/{n}")))
+            .collect::<Result<Vec<_>, _>>()?;
+        let alarms = bus.alarms()?;
+        Ok(Self {
+            residuals,
+            wake: bus::listener(&bus.event("residuals")?, "residuals")?,
+            alarm_pub: bus::publisher(&alarms, "alarms")?,
+            alarms,
+            alarm_events: bus::notifier(&bus.event("alarms")?, "alarms")?,
+            credit_pub: bus::publisher(&bus.credit()?, "credit")?,
+            credit_events: bus::notifier(&bus.event("credit")?, "credit")?,
+            health_pub: bus::publisher(&bus.health()?, "health")?,
+            status,
+        })
+    }
+
+    /// Late subscribers (`launcher tail`, a source whose credit subscriber came up after
+    /// the first credit) get the history, and a restarted worker's new publisher is seen.
+    fn update(&self) {
+        update_connections(&self.alarm_pub);
+        update_connections(&self.credit_pub);
+        for sub in &self.residuals {
+            update_connections(sub);
         }
     }
-}
 
-/// Publishes health changes on the bus (and wakes the launcher with the alarm event).
-struct HealthOut<'a> {
-    publisher: bus::Pub<HealthMsg>,
-    wake: &'a bus::Not,
-}
-
-impl HealthOut<'_> {
-    fn publish(&self, w: &Watch, reason: u32, silent_ns: u64, seq: u64, live: ObserverSet) {
-        self.publish_for(
-            (w.role, w.index, w.pid),
-            w.level,
-            reason,
-            silent_ns,
-            seq,
-            live,
-        );
-        tracing::warn!(
-            "health: {} {} ({}), silent {:.0} ms",
-            w.name,
-            level::name(w.level),
-            health_reason::name(reason),
-            silent_ns as f64 * 1e-6
-        );
+    fn residuals_of(&self, j: usize) -> Result<Vec<ResidualMsg>> {
+        let mut out = Vec::new();
+        while let Some(r) = receive(&self.residuals[j])? {
+            out.push(r);
+        }
+        Ok(out)
     }
 
-    /// A health message about process (role, index, pid).
-    fn publish_for(
-        &self,
-        (role, index, pid): (u32, u32, u32),
-        lvl: u32,
-        reason: u32,
-        silent_ns: u64,
-        seq: u64,
-        live: ObserverSet,
-    ) {
+    fn credit(&self, processed: u64) -> Result<()> {
+        bus::send(&self.credit_pub, Credit { processed })?;
+        bus::notify(&self.credit_events);
+        Ok(())
+    }
+
+    fn alarm(&self, msg: AlarmMsg) -> Result<()> {
+        bus::send(&self.alarm_pub, msg)?;
+        bus::notify(&self.alarm_events);
+        Ok(())
+    }
+
+    /// A health message about `c`'s process, published and the launcher woken.
+    fn health(&self, c: &HealthChange, seq: u64, live: ObserverSet) {
         let msg = HealthMsg {
             t_mono_ns: monotonic_ns(),
-            silent_ns,
+            silent_ns: c.silent_ns,
             seq,
-            role,
-            index,
-            pid,
-            level: lvl,
-            reason,
+            role: c.role,
+            index: c.index,
+            pid: c.pid,
+            level: c.level,
+            reason: c.reason,
             reporter: role::AGGREGATOR,
             live: live.bits() as u32,
             ..HealthMsg::default()
         };
-        update_connections(&self.publisher);
-        let _ = bus::send(&self.publisher, msg);
-        bus::notify(self.wake);
+        update_connections(&self.health_pub);
+        let _ = bus::send(&self.health_pub, msg);
+        bus::notify(&self.alarm_events);
+        if c.level != level::OK {
+            tracing::warn!(
+                "health: {} {} ({}), silent {:.0} ms",
+                process_name(c.role, c.index),
+                level::name(c.level),
+                health_reason::name(c.reason),
+                c.silent_ns as f64 * 1e-6
+            );
+        }
     }
 }
 
-pub fn run(args: Args) -> Result<()> {
-    let shutdown = Shutdown::install()?;
-    let setup = Config::load(args.config.as_deref())?;
-    let deadline_ns = setup.config.pipeline.health_deadline_ms.max(1) * 1_000_000;
-    let bus = Bus::open(&args.name, "aggregator")?;
-    let resume = args.resume || (args.resume_if_running && source_running(&bus, deadline_ns)?);
-    let saved = match (&args.state, resume) {
-        (Some(p), true) => AggregatorState::load(p)?,
-        _ => None,
+/// The calibration's thresholds, checked against the setup as every command checks it
+/// (`Setup::calibration`), before anything is opened.
+fn calibrated(args: &Args, setup: &Setup) -> Result<Option<ThresholdSource>> {
+    let Some(p) = &args.calibration else {
+        return Ok(None);
     };
-    if let (Some(p), false) = (&args.state, resume) {
-        // A fresh run: a state left by another run means nothing here.
-        let _ = std::fs::remove_file(p);
+    let checked = setup.calibration(p)?;
+    for w in &checked.warnings {
+        tracing::warn!("calibration {}: {w}", p.display());
     }
-    let source = match (&args.calibration, saved.as_ref().and_then(|s| s.thresholds)) {
-        (Some(p), _) => {
-            // The statistic of the config (paper, signed mean, CUSUM) with the
-            // calibration's statistics, made with the same observer poles.
-            let checked = setup.calibration(p)?;
-            for w in &checked.warnings {
-                tracing::warn!("calibration {}: {w}", p.display());
-            }
-            checked.source
-        }
+    Ok(Some(checked.source))
+}
+
+/// Where the thresholds come from: the calibration, a predecessor's baseline thresholds,
+/// or this stream's baseline.
+fn threshold_source(
+    calibrated: Option<ThresholdSource>,
+    args: &Args,
+    saved: &AggregatorState,
+) -> ThresholdSource {
+    match (calibrated, saved.thresholds) {
+        (Some(source), _) => source,
         (None, Some(thresholds)) => ThresholdSource::Fixed {
             thresholds,
             arm_at: 0,
@@ -209,468 +195,324 @@ pub fn run(args: Args) -> Result<()> {
         (None, None) => ThresholdSource::Baseline {
             samples: args.baseline_samples,
         },
-    };
-    let mut detector = Detector::new(&setup.config.detection, source)?;
-    if let Some(dir) = args.alarm_log.parent() {
-        std::fs::create_dir_all(dir).ok();
     }
-    let mut log = std::fs::OpenOptions::new()
-        .create(true)
-        .append(true)
-        .open(&args.alarm_log)
-        .with_context(|| format!("cannot open alarm log {}", args.alarm_log.display()))?;
+}
 
-    let mut subs = Vec::with_capacity(4);
-    for j in 1..=4 {
-        subs.push(bus::subscriber(
-            &bus.residuals(j)?,
-            &format!("residuals/{j}"),
-        )?);
-    }
-    let events_in = bus::listener(&bus.event("residuals")?, "residuals")?;
-    let alarms = bus.alarms()?;
-    let alarm_pub = bus::publisher(&alarms, "alarms")?;
-    let alarm_events = bus::notifier(&bus.event("alarms")?, "alarms")?;
-    let credit_pub = bus::publisher(&bus.credit()?, "credit")?;
-    let credit_events = bus::notifier(&bus.event("credit")?, "credit")?;
-    let health = HealthOut {
-        publisher: bus::publisher(&bus.health()?, "health")?,
-        wake: &alarm_events,
-    };
-    let mut hb = Heartbeat::new(&bus, "aggregator", role::AGGREGATOR, 0)?;
-    let mut watches = Vec::with_capacity(5);
-    for (name, r, index) in [
-        ("source", role::SOURCE, 0),
-        ("worker-1", role::WORKER, 1),
-        ("worker-2", role::WORKER, 2),
-        ("worker-3", role::WORKER, 3),
-        ("worker-4", role::WORKER, 4),
-    ] {
-        watches.push(Watch {
-            name: name.into(),
-            role: r,
-            index,
-            sub: bus::subscriber(&bus.status(name)?, &format!("status/{name}"))?,
-            heard_ns: 0,
-            state: state::STARTING,
-            pid: 0,
-            hb_stale: false,
-            data_silent: false,
-            level: level::OK,
-        });
-    }
-
-    let mut queues: [VecDeque<ResidualMsg>; 4] =
-        std::array::from_fn(|_| VecDeque::with_capacity(qos::STREAM_BUFFER));
-    if !resume {
-        // Start handshake: every worker connected (its READY arrived) and the expected
-        // alarm subscribers present; then the first credit lets the source start.
-        hb.set_state(state::WAITING);
-        let mut ready = [false; 4];
-        let recorder_status = bus::subscriber(&bus.status("recorder")?, "status/recorder")?;
-        let mut recorder_ready = !args.wait_recorder;
-        loop {
-            update_connections(&recorder_status);
-            while let Some(st) = receive(&recorder_status)? {
-                recorder_ready |= st.state == state::RUNNING;
-            }
-            if shutdown.requested() {
-                return Ok(());
-            }
-            for (j, s) in subs.iter().enumerate() {
-                update_connections(s);
-                while let Some(r) = receive(s)? {
-                    if r.flags & flags::READY != 0 {
-                        ready[j] = true;
-                    } else {
-                        queues[j].push_back(r);
-                    }
+/// The start handshake: every worker connected (its READY arrived), the expected alarm
+/// subscribers and the recorder present. Returns the residuals that came early, or None
+/// if a shutdown came first.
+fn handshake(
+    args: &Args,
+    bus: &Bus,
+    ports: &Ports,
+    hb: &mut Heartbeat,
+    shutdown: &Shutdown,
+) -> Result<Option<[Vec<ResidualMsg>; 4]>> {
+    hb.set_state(state::WAITING);
+    let mut early: [Vec<ResidualMsg>; 4] = Default::default();
+    let mut ready = [false; 4];
+    let recorder = bus::subscriber(&bus.status("recorder")?, "status/recorder")?;
+    let mut recorder_ready = !args.wait_recorder;
+    loop {
+        update_connections(&recorder);
+        while let Some(st) = receive(&recorder)? {
+            recorder_ready |= st.state == state::RUNNING;
+        }
+        if shutdown.requested() {
+            return Ok(None);
+        }
+        for j in 0..4 {
+            update_connections(&ports.residuals[j]);
+            for r in ports.residuals_of(j)? {
+                if r.flags & flags::READY != 0 {
+                    ready[j] = true;
+                } else {
+                    early[j].push(r);
                 }
             }
-            update_connections(&alarm_pub);
-            if ready.iter().all(|r| *r)
-                && recorder_ready
-                && alarms.dynamic_config().number_of_subscribers() >= args.alarm_subscribers
-            {
-                break;
-            }
-            bus::wait(&events_in, Duration::from_millis(10))?;
-            hb.tick();
+        }
+        update_connections(&ports.alarm_pub);
+        let subscribers = ports.alarms.dynamic_config().number_of_subscribers();
+        if ready.iter().all(|r| *r) && recorder_ready && subscribers >= args.alarm_subscribers {
+            return Ok(Some(early));
+        }
+        bus::wait(&ports.wake, Duration::from_millis(10))?;
+        hb.tick();
+    }
+}
+
+/// One run of the aggregator: the parts and the counters between them.
+struct Aggregation {
+    ports: Ports,
+    detector: Detector,
+    aligner: Aligner,
+    watch: HealthWatch,
+    journal: AlarmJournal,
+    state_file: StateFile,
+    hb: Heartbeat,
+    deadline_ns: u64,
+    event_seq: u64,
+    processed: u64,
+    credited: u64,
+    had_thresholds: bool,
+    latency_us: hdrhistogram::Histogram<u64>,
+    finished: bool,
+}
+
+impl Aggregation {
+    fn state(&self) -> AggregatorState {
+        AggregatorState {
+            next_seq: self.aligner.next_seq(),
+            event_seq: self.event_seq,
+            thresholds: self.detector.thresholds().map(|t| t.map(|x| x.threshold)),
         }
     }
-    update_connections(&credit_pub);
-    let give_credit = |processed: u64| -> Result<()> {
-        bus::send(&credit_pub, Credit { processed })?;
-        bus::notify(&credit_events);
-        Ok(())
-    };
-    // Resumed: the last position our predecessor saved; the source holds the max.
-    let mut next_seq: u64 = saved.as_ref().map_or(0, |s| s.next_seq);
-    let mut event_seq: u64 = saved.as_ref().map_or(0, |s| s.event_seq);
-    give_credit(next_seq)?;
-    hb.set_state(state::RUNNING);
-    // A resumed aggregator takes over at the first sample all four histories hold.
-    let mut resume_pending = resume;
 
-    let start_ns = monotonic_ns();
-    let mut hist = hdrhistogram::Histogram::<u64>::new_with_bounds(1, 600_000_000, 3)
-        .context("latency histogram")?;
-    let mut processed: u64 = 0;
-    let mut credited: u64 = next_seq;
-    let mut lost: u64 = 0;
-    // Data liveness per observer: a stale one is left out of the decisions.
-    let mut live = [true; 4];
-    let mut rx_ns = [start_ns; 4];
-    let mut any_data = false;
-    let mut skipped = [false; 4];
-    let mut finished = false;
-    let mut cleanup_ns = start_ns;
-    let mut saved_ns = 0u64;
-    let mut saved_seq = u64::MAX;
-    let mut had_thresholds = detector.thresholds().is_some();
-    let mut was_warming = ObserverSet::EMPTY;
-    let wake = Duration::from_millis(
-        qos::POLL_MS
-            .min(setup.config.pipeline.health_deadline_ms / 5)
-            .max(5),
-    );
-    let save_state = |next_seq: u64, event_seq: u64, detector: &Detector| -> Result<()> {
-        if let Some(p) = &args.state {
-            AggregatorState {
-                next_seq,
-                event_seq,
-                thresholds: detector.thresholds().map(|t| t.map(|x| x.threshold)),
+    /// Takes in every residual waiting; true if any was queued.
+    fn drain(&mut self, now_ns: u64) -> Result<bool> {
+        let mut got = false;
+        for j in 0..4 {
+            let rx = self.aligner.receive(j, self.ports.residuals_of(j)?, now_ns);
+            if rx.queued {
+                got = true;
+                self.watch.observer_data(j);
             }
-            .save(p)?;
+            if let Some(from) = rx.rejoined_at {
+                // Back in the vote: its window restarts and it votes once refilled.
+                self.detector.restart_observer(j, from);
+            }
         }
-        Ok(())
-    };
-    let live_set = |live: &[bool; 4]| {
-        (0..4)
-            .filter(|&j| live[j])
-            .fold(ObserverSet::EMPTY, ObserverSet::with)
-    };
-    while !finished && !shutdown.requested() {
-        bus::wait(&events_in, wake)?;
-        // A subscriber that joined late (`launcher tail`, a source whose credit subscriber
-        // came up after the first credit) gets the history on our side's connection update.
-        update_connections(&alarm_pub);
-        update_connections(&credit_pub);
-        // A restarted worker has a new publisher on its residual service.
-        for sub in &subs {
-            update_connections(sub);
+        Ok(got)
+    }
+
+    /// Decides every sample all live observers have delivered; publishes the events.
+    fn decide_ready(&mut self) -> Result<()> {
+        loop {
+            let s = match self.aligner.pop() {
+                Next::Sample(s) => s,
+                Next::End => {
+                    self.finished = true;
+                    return Ok(());
+                }
+                Next::Wait => return Ok(()),
+            };
+            if s.gap > 0 {
+                // A gap in the feed: the detector restarts its windows and re-arms after
+                // one (`Detector::step_live`).
+                self.hb.status.gaps = self.aligner.gaps();
+            }
+            for j in s.restart.iter() {
+                self.detector.restart_observer(j, s.seq);
+            }
+            let decision = self
+                .detector
+                .decide(s.seq, &s.r, s.present, || (s.magnitude, s.band));
+            self.processed += 1;
+            let latency_ns = monotonic_ns().saturating_sub(s.t_pub_ns);
+            let _ = self.latency_us.record(latency_ns.max(1000) / 1000);
+            for e in &decision.events {
+                self.journal.append(&AlarmRecord::new(e, s.t_s))?;
+                self.ports
+                    .alarm(alarm_msg(e, s.t_s, self.event_seq, monotonic_ns()))?;
+                self.event_seq += 1;
+                self.state_file.save(&self.state())?;
+            }
+            if !self.had_thresholds && self.detector.thresholds().is_some() {
+                self.had_thresholds = true;
+                self.state_file.save(&self.state())?;
+            }
+            let next_seq = self.aligner.next_seq();
+            if next_seq - self.credited >= qos::CREDIT_EVERY {
+                self.ports.credit(next_seq)?;
+                self.credited = next_seq;
+            }
         }
-        let processed_before = processed;
+    }
+
+    /// Residuals in, decisions out, until nothing more can be decided now.
+    fn step(&mut self, bus: &Bus) -> Result<()> {
         loop {
             let now = monotonic_ns();
-            let mut got = false;
-            for (j, s) in subs.iter().enumerate() {
-                let mut got_j = false;
-                while let Some(r) = receive(s)? {
-                    if r.flags & flags::READY != 0 {
-                        continue;
-                    }
-                    if !resume_pending && r.seq < next_seq {
-                        // Decided without it (it was stale), or already decided.
-                        continue;
-                    }
-                    queues[j].push_back(r);
-                    got_j = true;
-                }
-                if got_j {
-                    got = true;
-                    any_data = true;
-                    rx_ns[j] = now;
-                    watches[j + 1].data_silent = false;
-                    if !live[j] && !resume_pending {
-                        // Back: its window restarts and it votes once refilled.
-                        live[j] = true;
-                        let from = queues[j].front().map_or(next_seq, |h| h.seq.max(next_seq));
-                        detector.restart_observer(j, from);
-                    }
-                }
-            }
-            if resume_pending {
-                let all = queues.iter().all(|q| !q.is_empty());
-                if all || (any_data && now.saturating_sub(start_ns) > deadline_ns) {
-                    let common = queues
-                        .iter()
-                        .filter_map(|q| q.front().map(|h| h.seq))
-                        .max()
-                        .unwrap_or(next_seq)
-                        .max(next_seq);
-                    for q in queues.iter_mut() {
-                        while q.front().is_some_and(|h| h.seq < common) {
-                            q.pop_front();
-                        }
-                    }
-                    // What lay between the saved position and the oldest residual
-                    // still held (none when the history reaches back far enough).
-                    lost += common - next_seq;
-                    next_seq = common;
-                    detector.resume_at(common);
-                    resume_pending = false;
-                    tracing::info!("resumed at seq {common}");
+            let got = self.drain(now)?;
+            match self.aligner.resume(now, self.deadline_ns) {
+                Resume::Waiting => return Ok(()),
+                Resume::At { seq, .. } => {
+                    self.detector.resume_at(seq);
+                    tracing::info!("resumed at seq {seq}");
                     // Our predecessor died: say where we took over (the windows refill
                     // for one window before anyone votes).
-                    health.publish_for(
-                        (role::AGGREGATOR, 0, std::process::id()),
-                        level::OK,
-                        health_reason::RECOVERED,
-                        0,
-                        common,
-                        ObserverSet::EMPTY,
-                    );
-                } else {
-                    break;
-                }
-            }
-            // Decide every sequence number all live observers have delivered.
-            let voters = live_set(&live);
-            while !voters.is_empty() && (0..4).all(|j| !voters.contains(j) || !queues[j].is_empty())
-            {
-                let heads: Vec<(usize, ResidualMsg)> = (0..4)
-                    .filter(|&j| voters.contains(j))
-                    .map(|j| (j, queues[j][0]))
-                    .collect();
-                if heads
-                    .iter()
-                    .all(|(_, h)| h.flags & flags::END_OF_STREAM != 0)
-                {
-                    finished = true;
-                    break;
-                }
-                let lowest = heads.iter().map(|(_, h)| h.seq).min().unwrap_or(next_seq);
-                let mut present = ObserverSet::EMPTY;
-                let mut r = [0.0; 4];
-                let mut t_s = 0.0;
-                let mut t_pub_ns = 0;
-                for &(j, h) in &heads {
-                    if h.seq == lowest {
-                        queues[j].pop_front();
-                        present = present.with(j);
-                        r[j] = h.r;
-                        t_s = h.t_s;
-                        t_pub_ns = h.t_pub_ns;
-                    } else {
-                        // Its stream lacks this sample (its worker died and came
-                        // back): decided without it; its window restarts when it has
-                        // caught up.
-                        skipped[j] = true;
-                    }
-                }
-                if lowest > next_seq {
-                    // A gap in the feed (every live stream skips it): the detector
-                    // restarts its windows and re-arms after one (`Detector::step_seq`).
-                    lost += lowest - next_seq;
-                    hb.status.gaps += 1;
-                }
-                next_seq = lowest + 1;
-                for j in 0..4 {
-                    if present.contains(j) && std::mem::take(&mut skipped[j]) {
-                        detector.restart_observer(j, lowest);
-                    }
-                }
-                let step = detector.step_live(lowest, &r, present);
-                processed += 1;
-                let now = monotonic_ns();
-                let _ = hist.record(now.saturating_sub(t_pub_ns).max(1000) / 1000);
-                let due = detector.due_estimates(step.k);
-                let estimate = (!due.is_empty())
-                    .then(|| {
-                        let mut mag = [f64::NAN; 4];
-                        let mut band = [f64::NAN; 4];
-                        for &(j, h) in heads.iter().filter(|(_, h)| h.seq == lowest) {
-                            mag[j] = h.magnitude;
-                            band[j] = h.magnitude_band;
-                        }
-                        detector.estimate_event(&step, due, mag, band)
-                    })
-                    .flatten();
-                for e in step.event.into_iter().chain(estimate) {
-                    let rec = AlarmRecord::new(&e, t_s);
-                    let line = serde_json::to_string(&rec)?;
-                    writeln!(log, "{line}").context("writing the alarm log")?;
-                    log.flush().context("flushing the alarm log")?;
-                    log.sync_data().context("syncing the alarm log")?;
-                    bus::send(&alarm_pub, alarm_msg(&e, t_s, event_seq, monotonic_ns()))?;
-                    bus::notify(&alarm_events);
-                    event_seq += 1;
-                    save_state(next_seq, event_seq, &detector)?;
-                }
-                if !had_thresholds && detector.thresholds().is_some() {
-                    had_thresholds = true;
-                    save_state(next_seq, event_seq, &detector)?;
-                }
-                if next_seq - credited >= qos::CREDIT_EVERY {
-                    give_credit(next_seq)?;
-                    credited = next_seq;
-                }
-            }
-            // An observer whose residuals stopped while others' wait: stale. Decide
-            // without it rather than stall the pipeline (degraded isolation).
-            let mut dropped = false;
-            for j in 0..4 {
-                let others_waiting = (0..4).any(|i| i != j && live[i] && !queues[i].is_empty());
-                let silent = now.saturating_sub(rx_ns[j]);
-                if live[j] && queues[j].is_empty() && others_waiting && silent > deadline_ns {
-                    live[j] = false;
-                    skipped[j] = false;
-                    // Published even if already STALE by its heartbeat: that the vote
-                    // goes on without it is news.
-                    let w = &mut watches[j + 1];
-                    w.data_silent = true;
-                    w.level = w.level();
-                    health.publish(
-                        w,
-                        health_reason::NO_DATA,
-                        silent,
-                        next_seq.saturating_sub(1),
-                        live_set(&live),
-                    );
-                    bus.cleanup_dead_nodes();
-                    dropped = true;
-                }
-            }
-            hb.status.samples_in = processed;
-            hb.status.samples_out = processed;
-            hb.status.lost = lost;
-            hb.status.last_seq = next_seq.saturating_sub(1);
-            hb.status.lag = queues.iter().map(|q| q.len() as u64).max().unwrap_or(0);
-            if !(got || dropped) || finished {
-                break;
-            }
-        }
-        // Heartbeats: a process silent beyond the deadline is STALE (hung or dead).
-        let now = monotonic_ns();
-        let newest_rx = rx_ns.iter().copied().max().unwrap_or(start_ns);
-        let warming = detector.warming();
-        let voting = (0..4)
-            .filter(|&j| live[j] && !warming.contains(j))
-            .fold(ObserverSet::EMPTY, ObserverSet::with);
-        for (i, w) in watches.iter_mut().enumerate() {
-            update_connections(&w.sub);
-            let mut new_process = false;
-            while let Some(st) = receive(&w.sub)? {
-                w.heard_ns = now;
-                w.state = st.state;
-                new_process |= w.pid != 0 && st.pid != w.pid;
-                w.pid = st.pid;
-            }
-            if new_process && w.level == level::OK {
-                // Restarted before it went stale: say that we hear the new one.
-                health.publish(
-                    w,
-                    health_reason::RECOVERED,
-                    0,
-                    next_seq.saturating_sub(1),
-                    voting,
-                );
-            }
-            if i > 0 {
-                // An observer whose vote is held while its window refills, and its
-                // return to the vote.
-                let j = i - 1;
-                if warming.contains(j) != was_warming.contains(j) {
-                    let (lvl, reason) = if warming.contains(j) {
-                        (level::WARN, health_reason::WARMING_UP)
-                    } else {
-                        (level::OK, health_reason::RECOVERED)
+                    let me = HealthChange {
+                        role: role::AGGREGATOR,
+                        index: 0,
+                        pid: std::process::id(),
+                        level: level::OK,
+                        reason: health_reason::RECOVERED,
+                        silent_ns: 0,
                     };
-                    health.publish_for(
-                        (w.role, w.index, w.pid),
-                        lvl,
-                        reason,
-                        0,
-                        next_seq.saturating_sub(1),
-                        voting,
-                    );
+                    self.ports.health(&me, seq, ObserverSet::EMPTY);
                 }
+                Resume::Done => {}
             }
-            let ended = matches!(w.state, state::DONE | state::FAILED);
-            let silent = now.saturating_sub(w.heard_ns);
-            w.hb_stale = w.heard_ns > 0 && !ended && silent > deadline_ns;
-            if i == 0 {
-                // The source: nothing at all arrives although it says it is running
-                // (a feed that went quiet, or a source stuck on its input).
-                w.data_silent = any_data
-                    && w.state == state::RUNNING
-                    && queues.iter().all(VecDeque::is_empty)
-                    && now.saturating_sub(newest_rx) > deadline_ns;
+            self.decide_ready()?;
+            // An observer whose residuals stopped while others' wait: decided without
+            // it rather than stall the pipeline (degraded isolation).
+            let dropped = self.aligner.drop_silent(now, self.deadline_ns);
+            for &(j, silent_ns) in &dropped {
+                let change = self.watch.observer_silent(j, silent_ns);
+                let seq = self.aligner.next_seq().saturating_sub(1);
+                self.ports.health(&change, seq, self.aligner.live_set());
+                bus.cleanup_dead_nodes();
             }
-            let lvl = w.level();
-            if lvl != w.level {
-                w.level = lvl;
-                let (reason, silent) = if w.hb_stale {
-                    (health_reason::NO_HEARTBEAT, silent)
-                } else if w.data_silent {
-                    (health_reason::NO_DATA, now.saturating_sub(newest_rx))
-                } else {
-                    (health_reason::RECOVERED, 0)
-                };
-                health.publish(w, reason, silent, next_seq.saturating_sub(1), voting);
-                if lvl != level::OK {
-                    bus.cleanup_dead_nodes();
-                }
+            let st = &mut self.hb.status;
+            st.samples_in = self.processed;
+            st.samples_out = self.processed;
+            st.lost = self.aligner.lost();
+            st.last_seq = self.aligner.next_seq().saturating_sub(1);
+            st.lag = self.aligner.lag();
+            if self.finished || (!got && dropped.is_empty()) {
+                return Ok(());
             }
         }
-        was_warming = warming;
+    }
+
+    /// Heartbeats in, health changes out.
+    fn check_health(&mut self, bus: &Bus, now_ns: u64) -> Result<()> {
+        for (i, sub) in self.ports.status.iter().enumerate() {
+            update_connections(sub);
+            while let Some(st) = receive(sub)? {
+                self.watch.heartbeat(i, st.state, st.pid, now_ns);
+            }
+        }
+        let warming = self.detector.warming();
+        let voting = ObserverSet::from_bits(self.aligner.live_set().bits() & !warming.bits());
+        let changes = self
+            .watch
+            .tick(now_ns, warming, self.aligner.quiet_ns(now_ns));
+        let seq = self.aligner.next_seq().saturating_sub(1);
+        for c in &changes {
+            self.ports.health(c, seq, voting);
+            if c.lost_liveness() {
+                bus.cleanup_dead_nodes();
+            }
+        }
+        Ok(())
+    }
+
+    /// The end: everything decided is credited (the source and workers may exit), the
+    /// state saved, the end of the stream announced, the summary written.
+    fn finish(mut self, args: &Args, start_ns: u64) -> Result<()> {
+        let next_seq = self.aligner.next_seq();
+        self.ports.credit(next_seq)?;
+        self.state_file.save(&self.state())?;
+        if self.finished {
+            self.ports.alarm(AlarmMsg {
+                event_seq: self.event_seq,
+                k: self.processed,
+                kind: alarm_kind::END_OF_STREAM,
+                t_pub_ns: monotonic_ns(),
+                ..AlarmMsg::default()
+            })?;
+        }
+        if let Some(path) = &args.summary {
+            let summary = self.summary(start_ns);
+            std::fs::write(path, serde_json::to_string_pretty(&summary)?)
+                .with_context(|| format!("cannot write summary {}", path.display()))?;
+        }
+        self.hb.set_state(if self.finished {
+            state::DONE
+        } else {
+            state::RUNNING
+        });
+        Ok(())
+    }
+
+    fn summary(&self, start_ns: u64) -> Summary {
+        let h = &self.latency_us;
+        let q = |p: f64| h.value_at_quantile(p) as f64;
+        Summary {
+            samples: self.processed,
+            lost: self.aligner.lost(),
+            events: self.event_seq,
+            thresholds: self.detector.thresholds().map(|t| t.map(|x| x.threshold)),
+            latency_us: LatencyUs {
+                samples: h.len(),
+                p50: q(0.5),
+                p99: q(0.99),
+                p999: q(0.999),
+                max: h.max() as f64,
+            },
+            wall_s: (monotonic_ns() - start_ns) as f64 * 1e-9,
+        }
+    }
+}
+
+pub fn run(args: Args) -> Result<()> {
+    let shutdown = Shutdown::install()?;
+    let setup = Config::load(args.config.as_deref())?;
+    let deadline_ns = setup.config.pipeline.health_deadline_ms.max(1) * 1_000_000;
+    let calibrated = calibrated(&args, &setup)?;
+    let bus = Bus::open(&args.name, "aggregator")?;
+    let resume = args.resume || (args.resume_if_running && source_running(&bus, deadline_ns)?);
+    let (state_file, saved) = StateFile::open(args.state.as_deref(), resume)?;
+    let source = threshold_source(calibrated, &args, &saved);
+    let detector = Detector::new(&setup.config.detection, source)?;
+    let journal = AlarmJournal::open(&args.alarm_log)?;
+    let ports = Ports::open(&bus)?;
+    let mut hb = Heartbeat::new(&bus, "aggregator", role::AGGREGATOR, 0)?;
+    let early = match resume {
+        true => Default::default(),
+        false => match handshake(&args, &bus, &ports, &mut hb, &shutdown)? {
+            Some(early) => early,
+            None => return Ok(()),
+        },
+    };
+    let start_ns = monotonic_ns();
+    let mut aligner = Aligner::new(saved.next_seq, resume, start_ns);
+    for (j, msgs) in early.into_iter().enumerate() {
+        aligner.receive(j, msgs, start_ns);
+    }
+    // Resumed: the last position our predecessor saved; the source holds the max.
+    ports.credit(saved.next_seq)?;
+    hb.set_state(state::RUNNING);
+    let mut agg = Aggregation {
+        had_thresholds: detector.thresholds().is_some(),
+        ports,
+        detector,
+        aligner,
+        watch: HealthWatch::new(deadline_ns),
+        journal,
+        state_file,
+        hb,
+        deadline_ns,
+        event_seq: saved.event_seq,
+        processed: 0,
+        credited: saved.next_seq,
+        latency_us: hdrhistogram::Histogram::new_with_bounds(1, 600_000_000, 3)
+            .context("latency histogram")?,
+        finished: false,
+    };
+    let wake_ms = qos::POLL_MS.min(setup.config.pipeline.health_deadline_ms / 5);
+    let wake = Duration::from_millis(wake_ms.max(5));
+    let mut cleanup_ns = start_ns;
+    while !agg.finished && !shutdown.requested() {
+        bus::wait(&agg.ports.wake, wake)?;
+        agg.ports.update();
+        let processed_before = agg.processed;
+        agg.step(&bus)?;
+        let now = monotonic_ns();
+        agg.check_health(&bus, now)?;
         if now.saturating_sub(cleanup_ns) > 1_000_000_000 {
             // Dead nodes (a SIGKILLed process) would hold their ports for ever.
             cleanup_ns = now;
             bus.cleanup_dead_nodes();
         }
-        if processed == processed_before {
+        if agg.processed == processed_before {
             // Idle wake: repeat the credit, so a source that missed it cannot stall.
-            give_credit(next_seq)?;
-            credited = next_seq;
+            agg.credited = agg.aligner.next_seq();
+            agg.ports.credit(agg.credited)?;
         }
-        if next_seq != saved_seq && now.saturating_sub(saved_ns) > 200_000_000 {
-            save_state(next_seq, event_seq, &detector)?;
-            saved_seq = next_seq;
-            saved_ns = now;
-        }
-        hb.tick();
+        agg.state_file.save_periodic(&agg.state(), now)?;
+        agg.hb.tick();
     }
-    // The end: everything processed is credited, so the source and workers may exit.
-    give_credit(next_seq)?;
-    save_state(next_seq, event_seq, &detector)?;
-    if finished {
-        bus::send(
-            &alarm_pub,
-            AlarmMsg {
-                event_seq,
-                k: processed,
-                kind: alarm_kind::END_OF_STREAM,
-                t_pub_ns: monotonic_ns(),
-                ..AlarmMsg::default()
-            },
-        )?;
-        bus::notify(&alarm_events);
-    }
-    let q = |p: f64| hist.value_at_quantile(p) as f64;
-    let summary = Summary {
-        samples: processed,
-        lost,
-        events: event_seq,
-        thresholds: detector.thresholds().map(|t| t.map(|x| x.threshold)),
-        latency_us: LatencyUs {
-            samples: hist.len(),
-            p50: q(0.5),
-            p99: q(0.99),
-            p999: q(0.999),
-            max: hist.max() as f64,
-        },
-        wall_s: (monotonic_ns() - start_ns) as f64 * 1e-9,
-    };
-    if let Some(path) = &args.summary {
-        std::fs::write(path, serde_json::to_string_pretty(&summary)?)
-            .with_context(|| format!("cannot write summary {}", path.display()))?;
-    }
-    hb.set_state(if finished {
-        state::DONE
-    } else {
-        state::RUNNING
-    });
-    Ok(())
+    agg.finish(&args, start_ns)
 }

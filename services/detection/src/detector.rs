@@ -144,6 +144,14 @@ pub struct DetectorStep {
     pub event: Option<AlarmEvent>,
 }
 
+/// A sample decided by [`Detector::decide`]: its step (with `event` taken out) and its
+/// events in the order they are published.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Decision {
+    pub step: DetectorStep,
+    pub events: Vec<AlarmEvent>,
+}
+
 /// Detection for a bank of four observers, one residual sample at a time.
 #[derive(Debug, Clone)]
 pub struct Detector {
@@ -357,6 +365,27 @@ impl Detector {
                 .fold(ObserverSet::EMPTY, ObserverSet::with),
             changed: due,
         })
+    }
+
+    /// One sample decided, as the live aggregator and `diagnose` both run it: the step,
+    /// then its events (a raise or clear, then the size estimate of the observers that
+    /// raised a window ago). `sizes` gives each observer's latest fault-size estimate and
+    /// band (NaN: none); it is asked only when an estimate is due.
+    pub fn decide(
+        &mut self,
+        seq: u64,
+        r: &[f64; 4],
+        live: ObserverSet,
+        sizes: impl FnOnce() -> ([f64; 4], [f64; 4]),
+    ) -> Decision {
+        let mut step = self.step_live(seq, r, live);
+        let mut events: Vec<AlarmEvent> = step.event.take().into_iter().collect();
+        let due = self.due_estimates(step.k);
+        if !due.is_empty() {
+            let (magnitude, band) = sizes();
+            events.extend(self.estimate_event(&step, due, magnitude, band));
+        }
+        Decision { step, events }
     }
 
     /// Observers still refilling their window after a restart.

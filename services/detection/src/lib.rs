@@ -13,7 +13,9 @@ pub mod statistic;
 pub mod threshold;
 
 pub use calibration::{Calibration, CalibrationError, ObserverCalibration};
-pub use detector::{AlarmEvent, Detector, DetectorStep, Diagnosis, EventKind, ThresholdSource};
+pub use detector::{
+    AlarmEvent, Decision, Detector, DetectorStep, Diagnosis, EventKind, ThresholdSource,
+};
 pub use moving_average::MovingAverage;
 pub use persistence::{Persistence, Transition};
 pub use record::AlarmRecord;
@@ -152,6 +154,11 @@ impl ObserverSet {
         } else {
             None
         }
+    }
+
+    /// 0-based observer indices, ascending.
+    pub fn iter(self) -> impl Iterator<Item = usize> + Clone {
+        (0..4).filter(move |&j| self.contains(j))
     }
 
     /// 1-based observer numbers, ascending.

@@ -13,7 +13,9 @@
 //! k_inj = 2000
 //! ```
 //!
-//! Parsing and checking are pure; [`Config::load`] is the one function that reads a file.
+//! Parsing and checking are pure; [`Config::load`] (a configuration) and
+//! [`load_calibration`] (a calibration, which [`Setup::calibration`] checks against the
+//! setup) are the only functions that read a file.
 
 use serde::{Deserialize, Serialize};
 use tms_detection::DetectionConfig;

@@ -3,6 +3,8 @@
 //! Pure: no I/O, no globals. [`Detector`] turns the four residual streams of an
 //! observer bank into raise/clear [`AlarmEvent`]s; its parts ([`MovingAverage`],
 //! [`Threshold`], [`Persistence`]) are public for offline analysis.
+//!
+//! The rule, the alarm events' fields and the statistics: README.md beside this crate.
 
 pub mod calibration;
 pub mod detector;

@@ -3,6 +3,9 @@
 //! Pure computation: a run is the reference scenario simulated, observed and detected
 //! with the same library code the live pipeline uses; a campaign is many such runs,
 //! deterministic given its seed whatever the number of threads.
+//!
+//! What was measured with it (robustness, minimal detectable faults, speed), each figure
+//! with its command: README.md beside this crate.
 
 pub mod calibrate;
 pub mod campaign;

@@ -3,7 +3,8 @@
 //! The data are [`tms_evaluation`]'s traces and campaigns; this crate only draws them.
 //! Every figure is written twice, as PNG and SVG, from the same drawing code. Text is
 //! rendered with DejaVu Sans embedded in the crate (`fonts/`, Bitstream Vera licence), so
-//! no system font, fontconfig or freetype is needed.
+//! no system font, fontconfig or freetype is needed. What each figure shows: README.md
+//! beside this crate.
 
 mod figures;
 mod plot;

@@ -3,6 +3,9 @@
 //! Pure: no I/O, no bus, no globals. [`BankDesign`] builds and checks the four
 //! observers; [`ObserverBank`] runs them on a measurement stream, one allocation-free
 //! step per sample; [`PlainObserver`] is the non-decoupled baseline.
+//!
+//! The design options, the fault-size estimator's measured accuracy and what differs from
+//! the paper: README.md beside this crate.
 
 pub mod bank;
 pub mod design;

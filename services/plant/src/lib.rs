@@ -4,17 +4,19 @@
 
 pub use nalgebra;
 
+pub mod discretisation;
 pub mod linearise;
 pub mod model;
 pub mod params;
 pub mod scenario;
 
-pub use linearise::{ContinuousJacobians, Discretisation, Linearisation, Matrix6x2, Matrix6x4};
+pub use discretisation::{Discretisation, Integrator};
+pub use linearise::{ContinuousJacobians, Linearisation, Matrix6x2, Matrix6x4};
 pub use model::{idx, Fault, Matrix6, TmsPlant, Vector2, Vector4, Vector6};
 pub use params::{OperatingPoint, PlantParams, IDENTIFIABLE};
 pub use scenario::{
-    fault_list, FaultInjection, FaultShape, Integrator, Measurement, PiController, PlantMismatch,
-    ScenarioConfig, Simulation,
+    fault_list, FaultInjection, FaultListError, FaultShape, FaultSpecError, Measurement,
+    PiController, PlantMismatch, ScenarioConfig, Simulation,
 };
 
 /// Channel names of y in the canonical order (also the canonical CSV's columns).

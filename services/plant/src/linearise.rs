@@ -1,48 +1,10 @@
 //! Equilibrium (Newton) and analytic Jacobians of g (MODEL.md 4).
 
+use crate::discretisation::{Discretisation, Integrator};
 use crate::model::{idx, Matrix6, TmsPlant, Vector2, Vector4, Vector6};
 use crate::params::OperatingPoint;
-use crate::scenario::Integrator;
 use crate::PlantError;
 use nalgebra::SMatrix;
-use serde::{Deserialize, Serialize};
-
-/// How one sample of the continuous model dx/dt = f is turned into the discrete map g.
-/// Forward Euler is the reference g of MODEL.md 4; RK4 is what a design for a plant that
-/// is continuous (a real one, or the simulator's RK4 option) should use.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-pub struct Discretisation {
-    pub integrator: Integrator,
-    /// RK4 sub-steps per sample (ignored by Euler).
-    pub substeps: usize,
-}
-
-impl Default for Discretisation {
-    fn default() -> Self {
-        Self::EULER
-    }
-}
-
-impl Discretisation {
-    pub const EULER: Discretisation = Discretisation {
-        integrator: Integrator::Euler,
-        substeps: 1,
-    };
-
-    pub fn rk4(substeps: usize) -> Self {
-        Self {
-            integrator: Integrator::Rk4,
-            substeps: substeps.max(1),
-        }
-    }
-
-    pub fn name(&self) -> String {
-        match self.integrator {
-            Integrator::Euler => "euler".into(),
-            Integrator::Rk4 => format!("rk4 ({} sub-steps)", self.substeps),
-        }
-    }
-}
 
 pub type Matrix6x2 = SMatrix<f64, 6, 2>;
 pub type Matrix6x4 = SMatrix<f64, 6, 4>;
@@ -167,22 +129,6 @@ impl TmsPlant {
             b: c.b * t_s,
             e_d: c.e_d * t_s,
             e_f: c.e_f * t_s,
-        }
-    }
-
-    /// One sample of the model discretised by `disc` (Euler: [`TmsPlant::step`]).
-    #[inline]
-    pub fn step_by(
-        &self,
-        disc: Discretisation,
-        x: &Vector6,
-        u: &Vector2,
-        d: &Vector2,
-        f: &Vector4,
-    ) -> Vector6 {
-        match disc.integrator {
-            Integrator::Euler => self.step(x, u, d, f),
-            Integrator::Rk4 => self.step_rk4(x, u, d, f, disc.substeps),
         }
     }
 

@@ -1,23 +1,13 @@
 //! The reference scenario (MODEL.md 7): the plant starts at x0, a heat step at k = 2000,
 //! an optional fault from k_inj, Gaussian sensor noise from a seed.
 
+use crate::discretisation::{Discretisation, Integrator};
 use crate::linearise::Linearisation;
 use crate::model::{Fault, TmsPlant, Vector2, Vector4, Vector6};
 use rand::SeedableRng;
 use rand_distr::{Distribution, StandardNormal};
 use rand_xoshiro::Xoshiro256PlusPlus;
 use serde::{Deserialize, Serialize};
-
-/// How the simulated plant integrates one sample.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
-#[serde(rename_all = "kebab-case")]
-pub enum Integrator {
-    /// Forward Euler at t_s: the reference plant g, the model the observers are built on.
-    #[default]
-    Euler,
-    /// RK4 with sub-steps: a model-mismatch stress option, never the reference.
-    Rk4,
-}
 
 /// Scenario settings; defaults are the reference scenario.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -353,7 +343,7 @@ impl Iterator for Simulation {
         self.u = self.command(&y);
         let d = self.disturbance(k);
         let f = self.fault_vector(k);
-        let disc = crate::Discretisation {
+        let disc = Discretisation {
             integrator: self.cfg.integrator,
             substeps: self.cfg.rk4_substeps,
         };
@@ -373,13 +363,40 @@ impl Iterator for Simulation {
     }
 }
 
+/// A fault or fault shape on a command line that does not parse. The messages name what
+/// was given and how to write it.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum FaultSpecError {
+    #[error("`{0}` is not a positive number of seconds")]
+    NotSeconds(String),
+    #[error("intermittent:{0}: use intermittent:ON_S,OFF_S")]
+    Intermittent(String),
+    #[error("fault shape `{0}`: use step, ramp:SECONDS or intermittent:ON_S,OFF_S")]
+    Shape(String),
+    #[error("fault `{spec}`: onset `{onset}` is not a time >= 0 [s]")]
+    Onset { spec: String, onset: String },
+    #[error("fault `{spec}`: `{name}` is not a fault")]
+    UnknownFault { spec: String, name: String },
+    #[error("fault `{spec}`: magnitude `{magnitude}` must be in [0, 1)")]
+    Magnitude { spec: String, magnitude: String },
+}
+
+/// A [`FaultSpecError`] in one command-line option of [`fault_list`].
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("{option}: {error}")]
+pub struct FaultListError {
+    /// `--shape` or `--also-fault`.
+    pub option: &'static str,
+    pub error: FaultSpecError,
+}
+
 impl FaultShape {
     /// `step`, `ramp:SECONDS` or `intermittent:ON_S,OFF_S`, with sample time `t_s`.
-    pub fn parse(s: &str, t_s: f64) -> Result<Self, String> {
-        let samples = |v: &str| -> Result<usize, String> {
+    pub fn parse(s: &str, t_s: f64) -> Result<Self, FaultSpecError> {
+        let samples = |v: &str| -> Result<usize, FaultSpecError> {
             match v.trim().parse::<f64>() {
                 Ok(x) if x.is_finite() && x > 0.0 => Ok(((x / t_s).round() as usize).max(1)),
-                _ => Err(format!("`{v}` is not a positive number of seconds")),
+                _ => Err(FaultSpecError::NotSeconds(v.to_string())),
             }
         };
         match s.split_once(':') {
@@ -390,15 +407,13 @@ impl FaultShape {
             Some(("intermittent", v)) => {
                 let (on, off) = v
                     .split_once(',')
-                    .ok_or_else(|| format!("intermittent:{v}: use intermittent:ON_S,OFF_S"))?;
+                    .ok_or_else(|| FaultSpecError::Intermittent(v.to_string()))?;
                 Ok(FaultShape::Intermittent {
                     on: samples(on)?,
                     off: samples(off)?,
                 })
             }
-            _ => Err(format!(
-                "fault shape `{s}`: use step, ramp:SECONDS or intermittent:ON_S,OFF_S"
-            )),
+            _ => Err(FaultSpecError::Shape(s.to_string())),
         }
     }
 }
@@ -407,7 +422,7 @@ impl FaultInjection {
     /// `FAULT[:MAGNITUDE][@ONSET_S][/SHAPE]`, e.g. `coolant-leak:0.3@8/ramp:2` or `2@6`:
     /// a fault by number or name, its size (default: Table 2), onset time (default
     /// `default_k` samples) and shape (default step).
-    pub fn parse(s: &str, t_s: f64, default_k: usize) -> Result<Self, String> {
+    pub fn parse(s: &str, t_s: f64, default_k: usize) -> Result<Self, FaultSpecError> {
         let (head, shape) = match s.split_once('/') {
             Some((h, sh)) => (h, FaultShape::parse(sh, t_s)?),
             None => (s, FaultShape::Step),
@@ -415,7 +430,12 @@ impl FaultInjection {
         let (head, onset) = match head.split_once('@') {
             Some((h, t)) => match t.parse::<f64>() {
                 Ok(x) if x.is_finite() && x >= 0.0 => (h, (x / t_s).round() as usize),
-                _ => return Err(format!("fault `{s}`: onset `{t}` is not a time >= 0 [s]")),
+                _ => {
+                    return Err(FaultSpecError::Onset {
+                        spec: s.to_string(),
+                        onset: t.to_string(),
+                    })
+                }
             },
             None => (head, default_k),
         };
@@ -423,13 +443,20 @@ impl FaultInjection {
             Some((n, m)) => (n, Some(m)),
             None => (head, None),
         };
-        let fault =
-            Fault::parse(name).ok_or_else(|| format!("fault `{s}`: `{name}` is not a fault"))?;
+        let fault = Fault::parse(name).ok_or_else(|| FaultSpecError::UnknownFault {
+            spec: s.to_string(),
+            name: name.to_string(),
+        })?;
         let magnitude = match mag {
             None => fault.reference_magnitude(),
             Some(m) => match m.parse::<f64>() {
                 Ok(x) if (0.0..1.0).contains(&x) => x,
-                _ => return Err(format!("fault `{s}`: magnitude `{m}` must be in [0, 1)")),
+                _ => {
+                    return Err(FaultSpecError::Magnitude {
+                        spec: s.to_string(),
+                        magnitude: m.to_string(),
+                    })
+                }
             },
         };
         Ok(Self {
@@ -450,8 +477,9 @@ pub fn fault_list(
     shape: &str,
     also: &[String],
     t_s: f64,
-) -> Result<Vec<FaultInjection>, String> {
-    let shape = FaultShape::parse(shape, t_s).map_err(|e| format!("--shape: {e}"))?;
+) -> Result<Vec<FaultInjection>, FaultListError> {
+    let in_option = |option| move |error| FaultListError { option, error };
+    let shape = FaultShape::parse(shape, t_s).map_err(in_option("--shape"))?;
     let mut faults: Vec<FaultInjection> = primary
         .map(|(fault, magnitude)| FaultInjection {
             fault,
@@ -462,9 +490,7 @@ pub fn fault_list(
         .into_iter()
         .collect();
     for spec in also {
-        faults.push(
-            FaultInjection::parse(spec, t_s, k_inj).map_err(|e| format!("--also-fault: {e}"))?,
-        );
+        faults.push(FaultInjection::parse(spec, t_s, k_inj).map_err(in_option("--also-fault"))?);
     }
     Ok(faults)
 }

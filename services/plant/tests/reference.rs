@@ -284,3 +284,35 @@ fn fault_shapes_and_specs() {
         assert!(FaultInjection::parse(bad, t_s, 0).is_err(), "{bad}");
     }
 }
+
+/// The errors name what was given, how to write it, and (from `fault_list`) the option.
+#[test]
+fn fault_spec_errors_name_the_spec_and_the_option() {
+    use tms_plant::{fault_list, FaultInjection, FaultShape};
+    let t_s = 0.002;
+    let msg = |e: &dyn std::fmt::Display| e.to_string();
+    assert_eq!(
+        msg(&FaultShape::parse("wobble", t_s).unwrap_err()),
+        "fault shape `wobble`: use step, ramp:SECONDS or intermittent:ON_S,OFF_S"
+    );
+    assert_eq!(
+        msg(&FaultInjection::parse("9", t_s, 0).unwrap_err()),
+        "fault `9`: `9` is not a fault"
+    );
+    assert_eq!(
+        msg(&FaultInjection::parse("1:1.5", t_s, 0).unwrap_err()),
+        "fault `1:1.5`: magnitude `1.5` must be in [0, 1)"
+    );
+    assert_eq!(
+        msg(&FaultInjection::parse("1@-2", t_s, 0).unwrap_err()),
+        "fault `1@-2`: onset `-2` is not a time >= 0 [s]"
+    );
+    assert_eq!(
+        msg(&fault_list(None, 0, "ramp:0", &[], t_s).unwrap_err()),
+        "--shape: `0` is not a positive number of seconds"
+    );
+    assert_eq!(
+        msg(&fault_list(None, 0, "step", &["1/intermittent:1".into()], t_s).unwrap_err()),
+        "--also-fault: intermittent:1: use intermittent:ON_S,OFF_S"
+    );
+}

@@ -10,7 +10,8 @@ pub mod capture;
 pub mod mapping;
 
 pub use mapping::{
-    ColumnSource, FeedFormat, FormatError, LineParser, Placement, RowError, Sequencer, Unit,
+    ColumnSource, FeedFormat, FormatError, LineParser, Placement, RowError, Sequencer, TimeError,
+    Unit,
 };
 
 use std::io::{Read, Write};
@@ -202,26 +203,69 @@ impl<R: Read> Iterator for CsvReader<R> {
     }
 }
 
+/// A recording that cannot be opened or read; every message names the file.
+#[derive(Debug, thiserror::Error)]
+pub enum RecordingError {
+    #[error("cannot open {path}: {source}")]
+    Open {
+        path: String,
+        source: std::io::Error,
+    },
+    #[error("{path}: {source}")]
+    Read {
+        path: String,
+        source: std::io::Error,
+    },
+    #[error("{path}: bad header: {source}")]
+    Header { path: String, source: CsvError },
+    #[error("{path}: {source}")]
+    Csv { path: String, source: CsvError },
+    #[error("{path}: {source}")]
+    Capture {
+        path: String,
+        source: capture::CaptureError,
+    },
+}
+
 /// A recording on disk, canonical CSV or capture file (told apart by the capture magic).
-pub type Recording = Box<dyn Iterator<Item = Result<Measurement, String>>>;
+pub type Recording = Box<dyn Iterator<Item = Result<Measurement, RecordingError>>>;
 
 /// Opens a recording; every error names the file.
-pub fn open_recording(path: &std::path::Path) -> Result<Recording, String> {
+pub fn open_recording(path: &std::path::Path) -> Result<Recording, RecordingError> {
     let name = path.display().to_string();
-    let mut file = std::fs::File::open(path).map_err(|e| format!("cannot open {name}: {e}"))?;
+    let open = || {
+        std::fs::File::open(path).map_err(|source| RecordingError::Open {
+            path: name.clone(),
+            source,
+        })
+    };
+    let mut file = open()?;
     let mut magic = [0u8; 8];
-    let n = file.read(&mut magic).map_err(|e| format!("{name}: {e}"))?;
-    let file = std::fs::File::open(path).map_err(|e| format!("cannot open {name}: {e}"))?;
-    let buf = std::io::BufReader::with_capacity(1 << 16, file);
+    let n = file
+        .read(&mut magic)
+        .map_err(|source| RecordingError::Read {
+            path: name.clone(),
+            source,
+        })?;
+    let buf = std::io::BufReader::with_capacity(1 << 16, open()?);
     if capture::is_capture(&magic[..n]) {
-        let r = capture::CaptureReader::new(buf).map_err(|e| format!("{name}: {e}"))?;
+        let capture = |path: &String| {
+            let path = path.clone();
+            move |source| RecordingError::Capture { path, source }
+        };
+        let r = capture::CaptureReader::new(buf).map_err(capture(&name))?;
         return Ok(Box::new(r.enumerate().map(move |(k, rec)| {
-            rec.map(|r| r.measurement(k))
-                .map_err(|e| format!("{}: {e}", name.clone()))
+            rec.map(|r| r.measurement(k)).map_err(capture(&name))
         })));
     }
-    let r = CsvReader::new(buf).map_err(|e| format!("{name}: bad header: {e}"))?;
+    let r = CsvReader::new(buf).map_err(|source| RecordingError::Header {
+        path: name.clone(),
+        source,
+    })?;
     Ok(Box::new(r.map(move |row| {
-        row.map_err(|e| format!("{}: {e}", name.clone()))
+        row.map_err(|source| RecordingError::Csv {
+            path: name.clone(),
+            source,
+        })
     })))
 }

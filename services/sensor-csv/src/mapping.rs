@@ -247,6 +247,19 @@ pub enum Placement {
     Backwards,
 }
 
+/// A recorded row whose time does not move forward on the sample grid.
+#[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
+pub enum TimeError {
+    #[error("time {t_s} s falls on the same {sample_s} s sample as the previous row ({prev_s} s)")]
+    Repeated {
+        t_s: f64,
+        sample_s: f64,
+        prev_s: f64,
+    },
+    #[error("time {t_s} s is before the previous row's {prev_s} s")]
+    Backwards { t_s: f64, prev_s: f64 },
+}
+
 /// Places samples on the t_s grid by their timestamps: sequence numbers count the
 /// missing samples, so every process sees a gap the same way.
 #[derive(Debug, Clone)]
@@ -262,17 +275,16 @@ impl Sequencer {
 
     /// For recorded files, where a repeated or backwards time is an error: the sequence
     /// number and the samples missing before it, or what is wrong.
-    pub fn place_strict(&mut self, t: f64) -> Result<(u64, u64), String> {
-        let prev = self.last.map_or(f64::NAN, |l| l.0);
+    pub fn place_strict(&mut self, t: f64) -> Result<(u64, u64), TimeError> {
+        let prev_s = self.last.map_or(f64::NAN, |l| l.0);
         match self.place(t) {
             Placement::Next { seq, missing } => Ok((seq, missing)),
-            Placement::Repeat => Err(format!(
-                "time {t} s falls on the same {} s sample as the previous row ({prev} s)",
-                self.t_s
-            )),
-            Placement::Backwards => {
-                Err(format!("time {t} s is before the previous row's {prev} s"))
-            }
+            Placement::Repeat => Err(TimeError::Repeated {
+                t_s: t,
+                sample_s: self.t_s,
+                prev_s,
+            }),
+            Placement::Backwards => Err(TimeError::Backwards { t_s: t, prev_s }),
         }
     }
 

@@ -153,3 +153,40 @@ mod capture {
         }
     }
 }
+
+/// The recording and timing errors keep the messages the commands print.
+#[test]
+fn recording_and_time_errors_name_the_file_and_the_times() {
+    let missing = std::path::Path::new("/nonexistent/recording.csv");
+    let e = sensor_csv::open_recording(missing).err().unwrap();
+    assert!(
+        e.to_string()
+            .starts_with("cannot open /nonexistent/recording.csv: "),
+        "{e}"
+    );
+    let dir = std::env::temp_dir().join(format!("sensor-csv-test-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let bad = dir.join("bad.csv");
+    std::fs::write(&bad, "t,T_fc\n0,300\n").unwrap();
+    let e = sensor_csv::open_recording(&bad).err().unwrap();
+    let text = e.to_string();
+    std::fs::remove_dir_all(&dir).unwrap();
+    assert!(
+        text.starts_with(&format!(
+            "{}: bad header: line 1: missing column",
+            bad.display()
+        )),
+        "{text}"
+    );
+    let mut seq = sensor_csv::Sequencer::new(0.002);
+    assert_eq!(seq.place_strict(0.0), Ok((0, 0)));
+    assert_eq!(seq.place_strict(0.006), Ok((3, 2)));
+    assert_eq!(
+        seq.place_strict(0.0065).unwrap_err().to_string(),
+        "time 0.0065 s falls on the same 0.002 s sample as the previous row (0.006 s)"
+    );
+    assert_eq!(
+        seq.place_strict(0.001).unwrap_err().to_string(),
+        "time 0.001 s is before the previous row's 0.006 s"
+    );
+}

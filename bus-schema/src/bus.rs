@@ -24,6 +24,8 @@ pub enum BusError {
     Iceoryx { what: String, detail: String },
     #[error("bus: {0}")]
     Config(String),
+    #[error("bus: {0}")]
+    PipelineName(#[from] crate::PipelineNameError),
     /// SIGINT or SIGTERM arrived while waiting.
     #[error("interrupted by a termination signal")]
     Interrupted,
@@ -47,7 +49,7 @@ impl Bus {
     /// A node named `node_name` on pipeline `pipeline`. Signal handling stays with the
     /// caller (the node installs no handler): every process has its own shutdown flag.
     pub fn open(pipeline: &str, node_name: &str) -> Result<Self, BusError> {
-        crate::validate_pipeline_name(pipeline).map_err(BusError::Config)?;
+        crate::validate_pipeline_name(pipeline)?;
         iceoryx2::prelude::set_log_level_from_env_or(LogLevel::Error);
         let mut config = Config::default();
         config.global.prefix = FileName::new(crate::file_prefix(pipeline).as_bytes())

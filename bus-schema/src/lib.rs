@@ -94,25 +94,52 @@ pub mod qos {
 /// Checks a pipeline name: 1 to 32 of `[A-Za-z0-9-]`. It becomes part of file names,
 /// and without `_` the prefix `tms_<name>_` of one pipeline is never the start of
 /// another's, so clean-up by prefix is exact.
-pub fn validate_pipeline_name(name: &str) -> Result<(), String> {
+pub fn validate_pipeline_name(name: &str) -> Result<(), PipelineNameError> {
     if name.is_empty() || name.len() > 32 {
-        return Err(format!(
-            "pipeline name `{name}` must have 1 to 32 characters"
-        ));
+        return Err(PipelineNameError::Length(name.to_string()));
     }
     if let Some(c) = name
         .chars()
         .find(|c| !(c.is_ascii_alphanumeric() || *c == '-'))
     {
-        return Err(format!(
-            "pipeline name `{name}` may only hold letters, digits and `-` (found `{c}`)"
-        ));
+        return Err(PipelineNameError::Character {
+            name: name.to_string(),
+            found: c,
+        });
     }
     Ok(())
+}
+
+/// A pipeline name [`validate_pipeline_name`] refuses.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum PipelineNameError {
+    #[error("pipeline name `{0}` must have 1 to 32 characters")]
+    Length(String),
+    #[error("pipeline name `{name}` may only hold letters, digits and `-` (found `{found}`)")]
+    Character { name: String, found: char },
 }
 
 /// The iceoryx2 file prefix of a pipeline: every shared-memory and runtime file it makes
 /// starts with it.
 pub fn file_prefix(pipeline: &str) -> String {
     format!("tms_{pipeline}_")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn pipeline_names_are_checked_with_messages_that_say_why() {
+        assert_eq!(validate_pipeline_name("rig-2"), Ok(()));
+        assert_eq!(
+            validate_pipeline_name("").unwrap_err().to_string(),
+            "pipeline name `` must have 1 to 32 characters"
+        );
+        let e = BusError::from(validate_pipeline_name("a_b").unwrap_err());
+        assert_eq!(
+            e.to_string(),
+            "bus: pipeline name `a_b` may only hold letters, digits and `-` (found `_`)"
+        );
+    }
 }

@@ -4,7 +4,12 @@
 
 use iceoryx2::prelude::ZeroCopySend;
 
-/// Bumped whenever a message layout changes; part of every type and service name.
+/// The version in every service name (`tms/<pipeline>/v2/...`). A message's layout is
+/// versioned in its own type name (`tms.v3.Residual`): iceoryx2 compares type name, size
+/// and alignment when a process opens a service, so a process built against another
+/// layout fails to open it, loudly. Bump this only when the set of services or their
+/// meaning changes; bumping it for a layout would instead let old and new processes
+/// miss each other silently, each waiting on its own service.
 pub const SCHEMA_VERSION: u32 = 2;
 
 /// Flags of a [`SensorSample`] or a [`ResidualMsg`].
@@ -38,10 +43,15 @@ pub struct SensorSample {
     pub flags: u32,
 }
 
-/// The residual of one observer for one sample.
+/// The residual of one observer for one sample: what the aggregator's detector and
+/// estimate events take from a worker (the conditioning is the detector's own, for
+/// whichever statistic it runs).
+///
+/// Its layout version is its own (v3: `m` and the innovation norm dropped); the service
+/// names keep `SCHEMA_VERSION`, see there.
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
 #[repr(C)]
-#[type_name("tms.v2.Residual")]
+#[type_name("tms.v3.Residual")]
 pub struct ResidualMsg {
     /// Sequence number of the sample it was computed from.
     pub seq: u64,
@@ -53,10 +63,6 @@ pub struct ResidualMsg {
     pub flags: u32,
     /// Projected residual r = W (y - C xhat).
     pub r: f64,
-    /// Conditioned residual (causal moving average of |r|).
-    pub m: f64,
-    /// Raw innovation norm ||y - C xhat||.
-    pub innovation_norm: f64,
     /// The latest estimate of this observer's fault size (NaN until a window is in) and
     /// its band's half-width (`tms_observer::MagnitudeEstimator`).
     pub magnitude: f64,

@@ -9,8 +9,6 @@ use tms_plant::{Discretisation, Linearisation, Matrix6, TmsPlant, Vector2, Vecto
 pub struct BankOutput {
     /// Projected residual r_j = W_j (y - C xhat_j).
     pub r: [f64; 4],
-    /// Raw innovation 2-norm ||y - C xhat_j||.
-    pub innovation_norm: [f64; 4],
 }
 
 /// How the bank computes its residuals.
@@ -261,8 +259,6 @@ impl ObserverBank {
             let r = lambda * self.r[j] + q;
             self.r[j] = r;
             out.r[j] = r;
-            // T = W^T W, so the innovation is r W^T and its norm is |r|.
-            out.innovation_norm[j] = r.abs();
         }
         self.prediction = self.predictor.predict(y, u);
         self.started = true;
@@ -293,7 +289,6 @@ impl ObserverBank {
             let dxhat = *z + o.h * dy;
             let innovation = y - c * (d.lin.x0 + dxhat);
             out.r[j] = o.w.dot(&innovation.transpose());
-            out.innovation_norm[j] = innovation.norm();
             *z = o.f * *z + o.tb * du + o.k * dy + o.t * phi;
         }
         self.started = true;

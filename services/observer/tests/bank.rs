@@ -181,7 +181,6 @@ fn parity_path_equals_matrix_form_on_noisy_data() {
             for j in 0..4 {
                 let scale = 1.0 + b.r[j].abs();
                 worst = worst.max((a.r[j] - b.r[j]).abs() / scale);
-                assert!((a.innovation_norm[j] - b.innovation_norm[j]).abs() < 1e-8 * scale);
             }
         }
         assert!(

@@ -1,8 +1,9 @@
 //! A UIO worker: one observer of the bank (MODEL.md 5) on the live sample stream.
 //!
-//! It publishes, per sample, the projected residual r, its causal moving average m and
-//! the raw innovation norm, tagged with the sample's sequence number. The observer is
-//! the library's `ObserverBank::single`, bit-identical to the offline bank.
+//! It publishes, per sample, the projected residual r and the latest estimate of its
+//! fault's size, tagged with the sample's sequence number: what the aggregator uses (its
+//! detector conditions r itself, for whichever statistic it runs). The observer is the
+//! library's `ObserverBank::single`, bit-identical to the offline bank.
 
 use anyhow::{bail, Result};
 use std::path::PathBuf;
@@ -14,7 +15,6 @@ use tms_bus_schema::{
     flags, qos, role, state, Bus, Credit, Heartbeat, ResidualMsg, SensorSample, Shutdown,
 };
 use tms_config::Config;
-use tms_detection::MovingAverage;
 use tms_observer::{MagnitudeEstimator, ObserverBank};
 use tms_plant::{Vector2, Vector6};
 
@@ -39,7 +39,6 @@ pub fn run(args: Args) -> Result<()> {
     let setup = Config::load(args.config.as_deref())?;
     let j = args.observer;
     let mut bank = ObserverBank::single(&setup.plant, setup.design.clone(), j as usize - 1);
-    let mut ma = MovingAverage::new(setup.config.detection.window_samples);
     let mut sizer = MagnitudeEstimator::for_observer(
         &setup.plant,
         &setup.design,
@@ -92,7 +91,6 @@ pub fn run(args: Args) -> Result<()> {
     let mut connections_ns = monotonic_ns();
     let process_sample = |s: &SensorSample,
                           bank: &mut ObserverBank,
-                          ma: &mut MovingAverage,
                           sizer: &mut MagnitudeEstimator|
      -> ResidualMsg {
         let y = Vector6::from(s.y);
@@ -109,8 +107,6 @@ pub fn run(args: Args) -> Result<()> {
             observer: j,
             flags: 0,
             r: o.r[i],
-            m: ma.push(o.r[i].abs()),
-            innovation_norm: o.innovation_norm[i],
         }
     };
     loop {
@@ -165,16 +161,15 @@ pub fn run(args: Args) -> Result<()> {
             }
             if s.seq > expected {
                 // A gap: a one-step residual across it means nothing. Restart the
-                // observer (at x0) and the window, as `diagnose` does.
+                // observer (at x0) and the estimator's window, as `diagnose` does.
                 hb.status.lost += s.seq - expected;
                 hb.status.gaps += 1;
                 bank.reset();
-                ma.reset();
                 sizer.reset();
             }
             expected = s.seq + 1;
             hb.status.samples_in += 1;
-            let r = process_sample(&s, &mut bank, &mut ma, &mut sizer);
+            let r = process_sample(&s, &mut bank, &mut sizer);
             if bus::send(&out, r)? == 0 {
                 hb.status.lost += 1;
             }

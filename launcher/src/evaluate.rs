@@ -13,8 +13,8 @@ use std::path::PathBuf;
 use tms_config::Setup;
 use tms_detection::{Calibration, Statistic};
 use tms_evaluation::{
-    markdown_table, mdf_table, run_campaign_observed, sweep_table, CampaignResult, Case,
-    MdfDetector, MdfOptions, ThresholdPolicy,
+    markdown_table, mdf_table, robustness, run_campaign_observed, sweep_table, CampaignResult,
+    Case, MdfDetector, MdfOptions, ThresholdPolicy,
 };
 use tms_observer::ObserverForm;
 use tms_plant::Fault;
@@ -145,7 +145,13 @@ pub fn run(mut args: Args) -> Result<()> {
     let base = load_setup(args.config.as_deref())?;
     if args.robustness {
         anyhow::ensure!(args.healthy_runs >= 1, "--healthy-runs must be >= 1");
-        return crate::robustness::run(&base, runs, args.healthy_runs, args.seed, args.json);
+        let rows = robustness::evaluate(&base, runs, args.healthy_runs, args.seed);
+        if args.json {
+            println!("{}", serde_json::to_string_pretty(&rows)?);
+        } else {
+            print!("{}", robustness::markdown(&rows));
+        }
+        return Ok(());
     }
     let cases: Vec<Case> = match args.fault {
         None => Case::table4(),
@@ -231,7 +237,7 @@ pub fn run(mut args: Args) -> Result<()> {
                     }
                 });
             }
-            let mut r = campaign(policy_of(&setup, &c)?);
+            let mut r = campaign(ThresholdPolicy::calibrated(&setup, &c)?);
             r.thresholds = Some(format!("calibrated, kappa {k}"));
             results.push(r);
         }
@@ -250,19 +256,6 @@ pub fn run(mut args: Args) -> Result<()> {
         print!("{}", markdown_table(&results));
     }
     Ok(())
-}
-
-/// The thresholds a calibration gives the setup's statistic.
-fn policy_of(setup: &Setup, cal: &Calibration) -> Result<ThresholdPolicy> {
-    Ok(match setup.config.detection.statistic {
-        Statistic::Paper => ThresholdPolicy::Fixed(cal.thresholds()),
-        s => ThresholdPolicy::Calibrated(cal.residual_stats().ok_or_else(|| {
-            anyhow::anyhow!(
-                "statistic {} needs a calibration with residual statistics",
-                s.name()
-            )
-        })?),
-    })
 }
 
 /// `--mdf`: the minimal detectable fault of every fault for each chosen detector.
@@ -404,7 +397,7 @@ fn mdf_result(
             for w in cal.warnings_for(&setup.config.detection) {
                 eprintln!("warning: {label}: {w}");
             }
-            policy_of(&setup, &cal)?
+            ThresholdPolicy::calibrated(&setup, &cal)?
         };
         detectors.push(MdfDetector {
             label: label.into(),
@@ -426,7 +419,7 @@ fn run_robustness_mdf(
     started: std::time::Instant,
 ) -> Result<()> {
     let mut rows = Vec::new();
-    for (name, scenario) in crate::robustness::cases(&base.config.scenario) {
+    for (name, scenario) in robustness::cases(&base.config.scenario) {
         eprintln!("case: {name}");
         let mut cfg = base.config.clone();
         cfg.scenario = scenario;
@@ -440,31 +433,6 @@ fn run_robustness_mdf(
             .collect();
         println!("{}", serde_json::to_string_pretty(&v)?);
     } else {
-        let fmt = |f: &tms_evaluation::mdf::FaultMdf| match f.mdf {
-            Some(m) => format!("{m:.2e}"),
-            None => "-".into(),
-        };
-        println!("| case | detector | clog | pump | fan | leak | false alarms | cross-detection runs at Table 2 magnitudes |");
-        println!("|---|---|---:|---:|---:|---:|---:|---:|");
-        for (name, r) in &rows {
-            for d in &r.detectors {
-                println!(
-                    "| {name} | {} | {} | {} | {} | {} | {} / {} | {} |",
-                    d.label,
-                    fmt(&d.faults[0]),
-                    fmt(&d.faults[1]),
-                    fmt(&d.faults[2]),
-                    fmt(&d.faults[3]),
-                    d.false_alarms,
-                    d.healthy_runs,
-                    d.faults
-                        .iter()
-                        .map(|f| f.reference.cross_detections.to_string())
-                        .collect::<Vec<_>>()
-                        .join(" / ")
-                );
-            }
-        }
         let id = if args.identify.is_empty() {
             String::new()
         } else {
@@ -473,10 +441,9 @@ fn run_robustness_mdf(
                 args.identify.join(", ")
             )
         };
-        println!(
-            "\nMDF: smallest magnitude detected by the matching observer in >= 95 % of {} runs with no cross-detection (`-`: none up to Table 2); false alarms in {} fault-free runs; calibration: simulated healthy recording of {secs} s of each case, seed {cal_seed}{id}.",
-            o.runs, o.healthy_runs
-        );
+        let calibration =
+            format!("simulated healthy recording of {secs} s of each case, seed {cal_seed}{id}");
+        print!("{}", robustness::mdf_markdown(&rows, o, &calibration));
     }
     eprintln!(
         "robustness mdf: {:.1} s wall",

@@ -10,7 +10,6 @@ mod pipeline;
 mod progress;
 mod record;
 mod report;
-mod robustness;
 mod rundir;
 mod simulate;
 mod start;

@@ -184,7 +184,7 @@ pub fn run_campaign_observed(
                 case.fault.map(|f| (f, case.magnitude)),
                 seed.wrapping_add(r as u64),
                 with_plain,
-                policy,
+                policy.clone(),
             );
             on_run();
             result

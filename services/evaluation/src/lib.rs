@@ -8,6 +8,7 @@ pub mod calibrate;
 pub mod campaign;
 pub mod mdf;
 pub mod report;
+pub mod robustness;
 pub mod run;
 pub mod trace;
 

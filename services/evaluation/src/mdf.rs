@@ -172,7 +172,7 @@ fn evaluate_point(d: &MdfDetector, o: &MdfOptions, fault: Fault, magnitude: f64)
         o.runs,
         o.seed,
         false,
-        d.policy,
+        d.policy.clone(),
     );
     GridPoint::from_case(&r.cases[0], fault, o.runs, o.needed())
 }
@@ -242,7 +242,7 @@ pub fn search_detector(d: &MdfDetector, o: &MdfOptions) -> DetectorMdf {
         o.healthy_runs,
         o.seed,
         false,
-        d.policy,
+        d.policy.clone(),
     );
     let faults: Vec<FaultMdf> = Fault::ALL
         .par_iter()

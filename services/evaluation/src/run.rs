@@ -2,22 +2,40 @@
 
 use tms_config::Setup;
 use tms_detection::{
-    Detector, DetectorStep, MovingAverage, Persistence, ResidualStats, Threshold, ThresholdSource,
-    Transition,
+    Calibration, CalibrationError, Detector, DetectorStep, MovingAverage, Persistence, Threshold,
+    ThresholdSource, Transition,
 };
 use tms_observer::{BankOutput, ObserverBank, PlainObserver};
 use tms_plant::{FaultInjection, Measurement, Simulation, Vector6};
 
 /// Where a run's thresholds come from.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, PartialEq)]
 pub enum ThresholdPolicy {
     /// The paper's protocol: each run's own samples k < k_inj.
     RunBaseline,
-    /// Calibrated beforehand; detection armed once the first window is full (k >= M).
-    Fixed([f64; 4]),
-    /// Residual statistics calibrated beforehand, for the configured statistic; armed
-    /// like `Fixed`.
-    Calibrated([ResidualStats; 4]),
+    /// From a calibration made beforehand ([`ThresholdPolicy::calibrated`]); detection
+    /// armed once the first window is full (k >= M), so an alarm before the fault is a
+    /// false alarm.
+    Calibrated(ThresholdSource),
+}
+
+impl ThresholdPolicy {
+    /// The thresholds `cal` gives the setup's statistic, derived the way `diagnose` and
+    /// the live aggregator derive them ([`Calibration::threshold_source`]: the paper's
+    /// thresholds for the paper statistic, the residual statistics for the others), so an
+    /// evaluation measures the detector they run.
+    pub fn calibrated(setup: &Setup, cal: &Calibration) -> Result<Self, CalibrationError> {
+        cal.threshold_source(&setup.config.detection)
+            .map(Self::Calibrated)
+    }
+
+    /// The detector's thresholds in a run whose fault starts at `k_inj`.
+    fn source(&self, k_inj: usize) -> ThresholdSource {
+        match self {
+            Self::RunBaseline => ThresholdSource::Baseline { samples: k_inj },
+            Self::Calibrated(source) => source.clone(),
+        }
+    }
 }
 
 /// What one observer did in one run.
@@ -97,16 +115,7 @@ pub(crate) fn drive(
         shape: tms_plant::FaultShape::Step,
     });
     let mut bank = ObserverBank::new(&setup.plant, setup.design.clone());
-    let source = match policy {
-        ThresholdPolicy::RunBaseline => ThresholdSource::Baseline { samples: k_inj },
-        ThresholdPolicy::Fixed(thresholds) => {
-            ThresholdSource::calibrated(thresholds, &cfg.detection)
-        }
-        ThresholdPolicy::Calibrated(stats) => {
-            ThresholdSource::calibrated_stats(stats, &cfg.detection)
-        }
-    };
-    let Ok(mut det) = Detector::new(&cfg.detection, source) else {
+    let Ok(mut det) = Detector::new(&cfg.detection, policy.source(k_inj)) else {
         unreachable!("detection config validated by Config::setup, thresholds by the calibration");
     };
     let mut plain = with_plain.then(|| PlainRun::new(setup, k_inj));

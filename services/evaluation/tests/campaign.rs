@@ -107,7 +107,7 @@ fn calibrated_thresholds_isolate_every_fault_without_false_alarms() {
     let cal = tms_evaluation::calibrate_simulated(&setup, 60.0, 1_000_000).unwrap();
     assert_eq!(cal.independent_windows, 59);
     assert!(cal.warnings().is_empty());
-    let policy = tms_evaluation::ThresholdPolicy::Fixed(cal.thresholds());
+    let policy = tms_evaluation::ThresholdPolicy::calibrated(&setup, &cal).unwrap();
     let r = tms_evaluation::run_campaign_with(&setup, &Case::table4(), 5, 1, false, policy);
     assert_eq!(r.false_alarms(), Some(0));
     for case in r.cases.iter().filter(|c| c.fault != 0) {

@@ -45,7 +45,7 @@ fn cusum_white() -> MdfDetector {
     let cal = calibrate_simulated(&setup, CAL_SECONDS, CAL_SEED).unwrap();
     MdfDetector {
         label: "cusum-white".into(),
-        policy: ThresholdPolicy::Calibrated(cal.residual_stats().unwrap()),
+        policy: ThresholdPolicy::calibrated(&setup, &cal).unwrap(),
         setup,
     }
 }

@@ -1,13 +1,15 @@
-//! `launcher evaluate --robustness`: the detector away from the reference scenario's
-//! comfort: the flight envelope with a controller moving the commands, a plant that
+//! The detector away from the reference scenario's comfort (`launcher evaluate
+//! --robustness`): the flight envelope with a controller moving the commands, a plant that
 //! differs from the observers' design model (HEX UA +-10 %, HEX coolant mass +-20 %), and
 //! the RK4 plant. For each case: false alarms in N fault-free runs and, at each fault's
-//! Table 2 magnitude, the matching observer's detection rate, delay and cross-detections.
+//! Table 2 magnitude, the matching observer's detection rate, delay and cross-detections;
+//! or, with `--mdf`, the minimal detectable faults of each case ([`mdf_markdown`]).
 
-use anyhow::Result;
+use crate::campaign::{run_campaign, CampaignResult, Case};
+use crate::mdf::{FaultMdf, MdfOptions, MdfResult};
 use serde::Serialize;
+use std::fmt::Write;
 use tms_config::Setup;
-use tms_evaluation::{run_campaign, CampaignResult, Case};
 use tms_plant::{Integrator, PlantMismatch, ScenarioConfig};
 
 /// One robustness case: a name and the scenario it runs.
@@ -46,7 +48,8 @@ pub fn cases(reference: &ScenarioConfig) -> Vec<(&'static str, ScenarioConfig)> 
     ]
 }
 
-#[derive(Debug, Serialize)]
+/// One case of the robustness table.
+#[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct Row {
     pub case: &'static str,
     pub healthy_runs: usize,
@@ -90,6 +93,7 @@ pub fn evaluate(setup: &Setup, runs: usize, healthy: usize, seed: u64) -> Vec<Ro
         .collect()
 }
 
+/// The robustness table as markdown, with a line on how it was measured.
 pub fn markdown(rows: &[Row]) -> String {
     let mut s = String::from(
         "| case | false alarms | F1 clog | F2 pump | F3 fan | F4 leak | cross-detections |\n|---|---|---|---|---|---|---|\n",
@@ -118,12 +122,41 @@ pub fn markdown(rows: &[Row]) -> String {
     s
 }
 
-pub fn run(setup: &Setup, runs: usize, healthy: usize, seed: u64, json: bool) -> Result<()> {
-    let rows = evaluate(setup, runs, healthy, seed);
-    if json {
-        println!("{}", serde_json::to_string_pretty(&rows)?);
-    } else {
-        print!("{}", markdown(&rows));
+/// The MDF search of every robustness case as one markdown table: `rows` pairs each
+/// case's name with its search; `calibration` says what the thresholds were calibrated
+/// on, for the closing line.
+pub fn mdf_markdown(rows: &[(&str, MdfResult)], o: &MdfOptions, calibration: &str) -> String {
+    let fmt = |f: &FaultMdf| match f.mdf {
+        Some(m) => format!("{m:.2e}"),
+        None => "-".into(),
+    };
+    let mut out = String::new();
+    let _ = writeln!(out, "| case | detector | clog | pump | fan | leak | false alarms | cross-detection runs at Table 2 magnitudes |");
+    let _ = writeln!(out, "|---|---|---:|---:|---:|---:|---:|---:|");
+    for (name, r) in rows {
+        for d in &r.detectors {
+            let _ = writeln!(
+                out,
+                "| {name} | {} | {} | {} | {} | {} | {} / {} | {} |",
+                d.label,
+                fmt(&d.faults[0]),
+                fmt(&d.faults[1]),
+                fmt(&d.faults[2]),
+                fmt(&d.faults[3]),
+                d.false_alarms,
+                d.healthy_runs,
+                d.faults
+                    .iter()
+                    .map(|f| f.reference.cross_detections.to_string())
+                    .collect::<Vec<_>>()
+                    .join(" / ")
+            );
+        }
     }
-    Ok(())
+    let _ = writeln!(
+        out,
+        "\nMDF: smallest magnitude detected by the matching observer in >= 95 % of {} runs with no cross-detection (`-`: none up to Table 2); false alarms in {} fault-free runs; calibration: {calibration}.",
+        o.runs, o.healthy_runs
+    );
+    out
 }

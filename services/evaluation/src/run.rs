@@ -16,7 +16,7 @@ pub enum ThresholdPolicy {
     /// From a calibration made beforehand ([`ThresholdPolicy::calibrated`]); detection
     /// armed once the first window is full (k >= M), so an alarm before the fault is a
     /// false alarm.
-    Calibrated(ThresholdSource),
+    Calibrated(Box<ThresholdSource>),
 }
 
 impl ThresholdPolicy {
@@ -25,15 +25,15 @@ impl ThresholdPolicy {
     /// thresholds for the paper statistic, the residual statistics for the others), so an
     /// evaluation measures the detector they run.
     pub fn calibrated(setup: &Setup, cal: &Calibration) -> Result<Self, CalibrationError> {
-        cal.threshold_source(&setup.config.detection)
-            .map(Self::Calibrated)
+        let source = cal.threshold_source(&setup.config.detection)?;
+        Ok(Self::Calibrated(Box::new(source)))
     }
 
     /// The detector's thresholds in a run whose fault starts at `k_inj`.
     fn source(&self, k_inj: usize) -> ThresholdSource {
         match self {
             Self::RunBaseline => ThresholdSource::Baseline { samples: k_inj },
-            Self::Calibrated(source) => source.clone(),
+            Self::Calibrated(source) => (**source).clone(),
         }
     }
 }

@@ -61,19 +61,19 @@ fn calibrated_policy_is_the_detectors_threshold_source() {
     let window = setup.config.detection.window_samples;
     assert_eq!(
         ThresholdPolicy::calibrated(&setup, &cal).unwrap(),
-        ThresholdPolicy::Calibrated(ThresholdSource::Fixed {
+        ThresholdPolicy::Calibrated(Box::new(ThresholdSource::Fixed {
             thresholds: cal.thresholds(),
             arm_at: window
-        })
+        }))
     );
     let mut cusum = setup.clone();
     cusum.config.detection.statistic = Statistic::Cusum;
     assert_eq!(
         ThresholdPolicy::calibrated(&cusum, &cal).unwrap(),
-        ThresholdPolicy::Calibrated(ThresholdSource::Calibrated {
+        ThresholdPolicy::Calibrated(Box::new(ThresholdSource::Calibrated {
             stats: cal.residual_stats().unwrap(),
             arm_at: window
-        })
+        }))
     );
     let mut other = setup.clone();
     other.config.detection.window_samples = window + 1;

@@ -60,7 +60,8 @@ pub mod process;
 pub use bus::{Bus, BusError, Event, Pubsub};
 pub use iceoryx2;
 pub use messages::*;
-pub use process::{Heartbeat, Shutdown};
+pub use process::{to_argv, Heartbeat, Permanent, Process, Shutdown, EXIT_PERMANENT};
+pub use serde;
 
 /// Quality-of-service constants shared by every process.
 pub mod qos {

@@ -1,33 +1,169 @@
-//! What every pipeline process shares: a shutdown flag set by SIGINT/SIGTERM, and the
-//! heartbeat that carries its counters to `launcher status`.
+//! What every pipeline process shares: its name ([`Process`]), its command line
+//! ([`to_argv`]), the exit code of a permanent error, a shutdown flag set by
+//! SIGINT/SIGTERM, and the heartbeat that carries its counters to `launcher status`.
 
 use crate::bus::{publisher, send, Bus, BusError, Pub};
 use crate::clock::{monotonic_ns, process_usage};
-use crate::messages::{state, ProcessStatus};
+use crate::messages::{role, state, ProcessStatus};
 use crate::qos;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 
-/// The processes of a pipeline, by the names their heartbeats carry.
-pub const PIPELINE_PROCESSES: [&str; 6] = [
-    "source",
-    "worker-1",
-    "worker-2",
-    "worker-3",
-    "worker-4",
-    "aggregator",
-];
+/// The exit code of a process that refuses its configuration or its input (sysexits'
+/// `EX_CONFIG`): restarting it cannot help, so its supervisor (the launcher, systemd's
+/// `RestartPreventExitStatus=`) ends the pipeline with its one message instead.
+pub const EXIT_PERMANENT: u8 = 78;
 
-/// [`PIPELINE_PROCESSES`] and the Zenoh bridge, which runs where it is enabled.
-pub const PROCESSES_AND_BRIDGE: [&str; 7] = [
-    "source",
-    "worker-1",
-    "worker-2",
-    "worker-3",
-    "worker-4",
-    "aggregator",
-    "bridge",
-];
+/// An error that no restart cures (a configuration, an input the process refuses). A
+/// process whose error chain holds one exits with [`EXIT_PERMANENT`].
+#[derive(Debug, thiserror::Error)]
+#[error("{0}")]
+pub struct Permanent(pub String);
+
+/// The processes of a pipeline. Each has one name: its heartbeat's status topic, its
+/// log file, its `launcher status` row and the subject of health events about it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Process {
+    /// The replay or the ingest: whatever publishes the sample stream.
+    Source,
+    /// The UIO worker of observer 1..=4 (build it with [`Process::worker`]).
+    Worker(u8),
+    Aggregator,
+    /// `launcher start --record`: a recorder in the start handshake.
+    Recorder,
+    /// The Zenoh bridge, where `[bridge] enabled`.
+    Bridge,
+}
+
+impl Process {
+    /// The six processes every pipeline runs (the source, the workers, the aggregator).
+    pub const PIPELINE: [Process; 6] = [
+        Process::Source,
+        Process::Worker(1),
+        Process::Worker(2),
+        Process::Worker(3),
+        Process::Worker(4),
+        Process::Aggregator,
+    ];
+
+    /// [`Process::PIPELINE`] and the bridge: every process with a heartbeat that
+    /// `status` and the bridge report.
+    pub const WITH_BRIDGE: [Process; 7] = [
+        Process::Source,
+        Process::Worker(1),
+        Process::Worker(2),
+        Process::Worker(3),
+        Process::Worker(4),
+        Process::Aggregator,
+        Process::Bridge,
+    ];
+
+    /// The worker of observer `j` (1..=4).
+    pub fn worker(j: u32) -> Option<Process> {
+        (1..=4).contains(&j).then_some(Process::Worker(j as u8))
+    }
+
+    pub const fn name(self) -> &'static str {
+        match self {
+            Process::Source => "source",
+            Process::Worker(1) => "worker-1",
+            Process::Worker(2) => "worker-2",
+            Process::Worker(3) => "worker-3",
+            Process::Worker(4) => "worker-4",
+            Process::Worker(_) => "worker-?",
+            Process::Aggregator => "aggregator",
+            Process::Recorder => "recorder",
+            Process::Bridge => "bridge",
+        }
+    }
+
+    /// The role and index its health messages carry (see [`crate::role`]).
+    pub fn role_index(self) -> (u32, u32) {
+        match self {
+            Process::Source => (role::SOURCE, 0),
+            Process::Worker(j) => (role::WORKER, u32::from(j)),
+            Process::Aggregator => (role::AGGREGATOR, 0),
+            Process::Recorder => (role::RECORDER, 0),
+            Process::Bridge => (role::BRIDGE, 0),
+        }
+    }
+
+    /// A restarted source or aggregator takes over where the stream is (`--resume`).
+    pub fn resumes(self) -> bool {
+        matches!(self, Process::Source | Process::Aggregator)
+    }
+}
+
+impl std::fmt::Display for Process {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl std::str::FromStr for Process {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        [Process::Recorder]
+            .into_iter()
+            .chain(Process::WITH_BRIDGE)
+            .find(|p| p.name() == s)
+            .ok_or_else(|| format!("`{s}` is not a process of a pipeline"))
+    }
+}
+
+/// The command line of a typed `Args` value: `--long=value` for each field that has a
+/// value, `--flag` for a set flag, one `--long=item` per item of a list. The long names
+/// come from the clap definition itself and the values from serde, so a rendered value
+/// parses back into the same value (each service tests that) and the flags are written
+/// once, in the `Args` struct.
+pub fn to_argv<A: clap::Args + serde::Serialize>(args: &A) -> Result<Vec<String>, ArgvError> {
+    let value = serde_json::to_value(args).map_err(|e| ArgvError(e.to_string()))?;
+    let fields = value
+        .as_object()
+        .ok_or_else(|| ArgvError("not a struct".into()))?;
+    let cmd = A::augment_args(clap::Command::new("argv"));
+    let mut argv = Vec::new();
+    for arg in cmd.get_arguments() {
+        let id = arg.get_id().as_str();
+        let long = arg
+            .get_long()
+            .ok_or_else(|| ArgvError(format!("`{id}` has no long flag")))?;
+        let scalar = |v: &serde_json::Value| match v {
+            serde_json::Value::String(s) => Ok(s.clone()),
+            serde_json::Value::Number(n) => Ok(n.to_string()),
+            other => Err(ArgvError(format!("--{long}: {other} is not a value"))),
+        };
+        match fields.get(id) {
+            None => return Err(ArgvError(format!("`{id}` is not a field"))),
+            Some(serde_json::Value::Null | serde_json::Value::Bool(false)) => {}
+            Some(serde_json::Value::Bool(true)) => argv.push(format!("--{long}")),
+            Some(serde_json::Value::Array(items)) => {
+                for item in items {
+                    argv.push(format!("--{long}={}", scalar(item)?));
+                }
+            }
+            Some(v) => argv.push(format!("--{long}={}", scalar(v)?)),
+        }
+    }
+    Ok(argv)
+}
+
+/// An `Args` value [`to_argv`] cannot render (a bug of its definition: a test catches it).
+#[derive(Debug, thiserror::Error)]
+#[error("cannot render the command line: {0}")]
+pub struct ArgvError(String);
+
+/// Serializes a typed command-line value as the text its `FromStr` parses.
+#[macro_export]
+macro_rules! serialize_as_text {
+    ($($t:ty),*) => {$(
+        impl $crate::serde::Serialize for $t {
+            fn serialize<S: $crate::serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+                s.collect_str(self)
+            }
+        }
+    )*};
+}
 
 /// Set once SIGINT or SIGTERM arrived. Every wait in the processes is bounded by
 /// `qos::POLL_MS`, so a process notices within that time.
@@ -106,5 +242,62 @@ impl Heartbeat {
         // Deliver the history to readers that joined since (`launcher status`).
         crate::bus::update_connections(&self.publisher);
         let _ = send(&self.publisher, self.status);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_process_parses_from_its_name_and_workers_carry_their_observer() {
+        for p in Process::WITH_BRIDGE.into_iter().chain([Process::Recorder]) {
+            assert_eq!(p.name().parse::<Process>(), Ok(p));
+        }
+        assert_eq!(Process::worker(3), Some(Process::Worker(3)));
+        assert_eq!(Process::worker(0), None);
+        assert_eq!(Process::worker(5), None);
+        assert_eq!(Process::Worker(2).role_index(), (role::WORKER, 2));
+        assert!("worker-5".parse::<Process>().is_err());
+        assert!("ingest".parse::<Process>().is_err());
+    }
+
+    #[derive(clap::Args, serde::Serialize, Debug, PartialEq)]
+    struct Demo {
+        #[arg(long)]
+        name: String,
+        #[arg(long)]
+        limit_s: Option<f64>,
+        #[arg(long = "also")]
+        also: Vec<String>,
+        #[arg(long)]
+        resume: bool,
+        #[arg(long)]
+        quiet: bool,
+    }
+
+    #[derive(clap::Parser)]
+    struct Cli {
+        #[command(flatten)]
+        demo: Demo,
+    }
+
+    #[test]
+    fn a_rendered_command_line_parses_back_into_the_same_value() {
+        use clap::Parser;
+        let demo = Demo {
+            name: "-odd".into(),
+            limit_s: Some(0.1),
+            also: vec!["a".into(), "b=c".into()],
+            resume: true,
+            quiet: false,
+        };
+        let argv = to_argv(&demo).unwrap();
+        assert_eq!(
+            argv,
+            ["--name=-odd", "--limit-s=0.1", "--also=a", "--also=b=c", "--resume"]
+        );
+        let back = Cli::try_parse_from(std::iter::once("x".to_string()).chain(argv)).unwrap();
+        assert_eq!(back.demo, demo);
     }
 }

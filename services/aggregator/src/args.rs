@@ -2,7 +2,7 @@
 
 use std::path::PathBuf;
 
-#[derive(clap::Args, Debug, Clone)]
+#[derive(clap::Args, serde::Serialize, Debug, Clone, PartialEq)]
 pub struct Args {
     /// Pipeline name.
     #[arg(long, default_value = "default")]
@@ -43,4 +43,63 @@ pub struct Args {
     /// the aggregator on its own (deploy/systemd).
     #[arg(long)]
     pub resume_if_running: bool,
+}
+
+impl Args {
+    /// What the aggregator would refuse before it runs: its configuration, a calibration
+    /// that does not fit it (the check `diagnose` and `start` make).
+    pub fn check(&self) -> anyhow::Result<()> {
+        let setup = tms_config::Config::load(self.config.as_deref())?;
+        if let Some(p) = &self.calibration {
+            setup.calibration(p)?;
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::Parser;
+
+    #[derive(Parser)]
+    struct Cli {
+        #[command(flatten)]
+        args: Args,
+    }
+
+    fn round_trip(args: &Args) -> Args {
+        let argv = tms_bus_schema::to_argv(args).unwrap();
+        Cli::try_parse_from(std::iter::once("aggregator".to_string()).chain(argv))
+            .unwrap()
+            .args
+    }
+
+    #[test]
+    fn the_rendered_command_line_parses_back_into_the_same_args() {
+        let args = Args {
+            name: "agg".into(),
+            config: Some("/run/config.toml".into()),
+            baseline_samples: 1500,
+            alarm_log: "/var/lib/tms-fdd/alarms.jsonl".into(),
+            alarm_subscribers: 1,
+            calibration: Some("/etc/tms-fdd/calibration.toml".into()),
+            wait_recorder: true,
+            summary: Some("/run/summary.json".into()),
+            state: Some("/run/aggregator-state.json".into()),
+            resume: true,
+            resume_if_running: true,
+        };
+        assert_eq!(round_trip(&args), args);
+        let plain = Args {
+            calibration: None,
+            wait_recorder: false,
+            summary: None,
+            state: None,
+            resume: false,
+            resume_if_running: false,
+            ..args
+        };
+        assert_eq!(round_trip(&plain), plain);
+    }
 }

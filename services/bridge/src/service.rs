@@ -16,15 +16,15 @@ use std::time::Duration;
 use tms_bus_schema::bus::{self, receive, update_connections};
 use tms_bus_schema::clock::monotonic_ns;
 use tms_bus_schema::{
-    alarm_kind, level, qos, role, state, AlarmMsg, Bus, HealthMsg, Heartbeat, ProcessStatus,
-    Shutdown,
+    alarm_kind, level, qos, role, state, AlarmMsg, Bus, HealthMsg, Heartbeat, Process,
+    ProcessStatus, Shutdown,
 };
 use tms_config::Config;
 use tms_records::{alarm_record, health_record};
 use zenoh::qos::CongestionControl;
 use zenoh::Wait;
 
-#[derive(clap::Args, Debug, Clone)]
+#[derive(clap::Args, serde::Serialize, Debug, Clone, PartialEq)]
 pub struct Args {
     /// Pipeline name.
     #[arg(long, default_value = "default")]
@@ -36,8 +36,39 @@ pub struct Args {
     pub config: Option<PathBuf>,
 }
 
+impl Args {
+    /// What the bridge would refuse before it runs: its configuration.
+    pub fn check(&self) -> Result<()> {
+        Config::load(self.config.as_deref())?;
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod args_tests {
+    use super::*;
+    use clap::Parser;
+
+    #[derive(Parser)]
+    struct Cli {
+        #[command(flatten)]
+        args: Args,
+    }
+
+    #[test]
+    fn the_rendered_command_line_parses_back_into_the_same_args() {
+        let args = Args {
+            name: "fleet-a".into(),
+            config: Some("/etc/tms-fdd/config.toml".into()),
+        };
+        let argv = tms_bus_schema::to_argv(&args).unwrap();
+        let back = Cli::try_parse_from(std::iter::once("bridge".to_string()).chain(argv));
+        assert_eq!(back.unwrap().args, args);
+    }
+}
+
 /// The processes whose heartbeats and health the status query reports.
-const PROCESSES: [&str; 7] = tms_bus_schema::process::PROCESSES_AND_BRIDGE;
+const PROCESSES: [Process; 7] = Process::WITH_BRIDGE;
 
 /// How often the bridge announces itself on `.../bridge` [ms].
 const ANNOUNCE_MS: u64 = 1000;
@@ -198,7 +229,7 @@ pub fn run(args: Args) -> Result<()> {
     let wake = bus::listener(&bus.event("alarms")?, "alarms")?;
     let status_subs = PROCESSES[..6]
         .iter()
-        .map(|n| bus.status(n).and_then(|t| bus::subscriber(&t, n)))
+        .map(|p| bus.status(p.name()).and_then(|t| bus::subscriber(&t, p.name())))
         .collect::<Result<Vec<_>, _>>()?;
     let mut hb = Heartbeat::new(&bus, "bridge", role::BRIDGE, 0)?;
 
@@ -358,7 +389,7 @@ pub fn run(args: Args) -> Result<()> {
             for (i, sub) in status_subs.iter().enumerate() {
                 update_connections(sub);
                 while let Some(st) = receive(sub)? {
-                    if let Some(p) = s.processes.get_mut(PROCESSES[i]) {
+                    if let Some(p) = s.processes.get_mut(PROCESSES[i].name()) {
                         p.heartbeat = Some(st);
                         p.heard_ns = now;
                     }

@@ -16,27 +16,11 @@ use std::path::PathBuf;
 use std::sync::mpsc::{sync_channel, Receiver, RecvTimeoutError, SyncSender};
 use std::time::{Duration, Instant};
 use tms_bus_schema::feed::SampleFeed;
-use tms_bus_schema::{qos, role, BusError, Heartbeat, Shutdown};
+use tms_bus_schema::{qos, role, BusError, Heartbeat, Permanent, Shutdown};
 use tms_config::{Config, TimestampSource};
 
-#[derive(clap::Args, Debug, Clone)]
-pub struct Args {
-    /// Pipeline name.
-    #[arg(long, default_value = "default")]
-    pub name: String,
-    /// TOML configuration (its [ingest] section: feed, format, timestamps).
-    #[arg(long)]
-    pub config: Option<PathBuf>,
-    /// Feed: stdin, file:PATH, udp://HOST:PORT or tcp://HOST:PORT (overrides [ingest]
-    /// feed). `udp://:PORT` binds to loopback; other than loopback needs [ingest]
-    /// allow_remote = true.
-    #[arg(long)]
-    pub feed: Option<String>,
-    /// Take over a running pipeline (this ingest was restarted): number the samples on
-    /// from where the aggregator stands.
-    #[arg(long)]
-    pub resume: bool,
-}
+mod args;
+pub use args::{feed, Args};
 
 /// The socket address of a `udp://` or `tcp://` feed: no host means loopback; a host
 /// other than loopback must be allowed explicitly (`[ingest] allow_remote`).
@@ -265,8 +249,10 @@ impl Ingestor {
         let Some(p) = self.parser.as_ref() else {
             let header: Vec<&str> = line.split(self.separator).map(str::trim).collect();
             self.parser = Some(
-                LineParser::new(ctx.format, &header)
-                    .with_context(|| format!("feed {}: header line `{line}`", ctx.feed))?,
+                LineParser::new(ctx.format, &header).map_err(|e| {
+                    // A feed whose header names no known column stays so on a restart.
+                    Permanent(format!("feed {}: header line `{line}`: {e}", ctx.feed))
+                })?,
             );
             return Ok(true);
         };
@@ -318,12 +304,7 @@ pub fn run(args: Args) -> Result<()> {
     let shutdown = Shutdown::install()?;
     let setup = Config::load(args.config.as_deref())?;
     let ing = &setup.config.ingest;
-    let feed_text = args
-        .feed
-        .clone()
-        .or_else(|| ing.feed.clone())
-        .context("no feed: give --feed or [ingest] feed")?;
-    let feed = Feed::parse(&feed_text, ing.follow)?;
+    let (feed_text, feed) = feed(args.feed.as_deref(), ing)?;
     let t_s = setup.plant.p.t_s;
     let (lines, direct) = open_feed(&feed, ing.allow_remote)?;
 

@@ -6,94 +6,16 @@
 //! credit event when it has to wait. At the end it sends an end-of-stream marker and stays
 //! until the aggregator has processed every sample, so nothing in flight is lost.
 
-use anyhow::{Context, Result};
-use std::path::PathBuf;
+use anyhow::Result;
 use std::time::Duration;
 use tms_bus_schema::clock::monotonic_ns;
 use tms_bus_schema::feed::SampleFeed;
-use tms_bus_schema::{role, state, BusError, Shutdown};
+use tms_bus_schema::{role, state, BusError, Permanent, Shutdown};
 use tms_config::Config;
-use tms_plant::{Fault, Measurement, Simulation};
+use tms_plant::{Measurement, Simulation};
 
-/// Pacing of the replay.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub enum Speed {
-    /// One sample every t_s of wall time.
-    Realtime,
-    /// As fast as the pipeline takes them (credit flow control).
-    Max,
-    /// `Factor(f)`: f times real time.
-    Factor(f64),
-}
-
-impl std::str::FromStr for Speed {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
-        match s {
-            "realtime" => Ok(Speed::Realtime),
-            "max" => Ok(Speed::Max),
-            _ => match s.parse::<f64>() {
-                Ok(f) if f.is_finite() && f > 0.0 => Ok(Speed::Factor(f)),
-                _ => Err(format!(
-                    "speed `{s}`: use realtime, max or a positive factor such as 2.5"
-                )),
-            },
-        }
-    }
-}
-
-impl Speed {
-    /// Wall-clock seconds per second of feed time; None = unpaced.
-    fn factor(self) -> Option<f64> {
-        match self {
-            Speed::Realtime => Some(1.0),
-            Speed::Max => None,
-            Speed::Factor(f) => Some(f),
-        }
-    }
-}
-
-#[derive(clap::Args, Debug, Clone)]
-pub struct Args {
-    /// Pipeline name (isolates its bus from other pipelines on this host).
-    #[arg(long, default_value = "default")]
-    pub name: String,
-    /// TOML configuration (plant, operating point, scenario).
-    #[arg(long)]
-    pub config: Option<PathBuf>,
-    /// Replay this recording (canonical CSV or capture file) instead of simulating the plant.
-    #[arg(long)]
-    pub input: Option<PathBuf>,
-    /// Fault of the simulated scenario: 0..4 or a fault name.
-    #[arg(long, default_value = "0")]
-    pub fault: String,
-    /// Fault magnitude (default: the fault's Table 2 value).
-    #[arg(long)]
-    pub magnitude: Option<f64>,
-    /// First faulty sample k_inj (default: scenario.k_inj).
-    #[arg(long)]
-    pub inject: Option<usize>,
-    /// Samples to simulate (default: scenario.n_samples).
-    #[arg(long)]
-    pub steps: Option<usize>,
-    /// Sensor-noise seed.
-    #[arg(long, default_value_t = 1)]
-    pub seed: u64,
-    /// realtime, max, or a factor of real time.
-    #[arg(long, default_value = "realtime")]
-    pub speed: Speed,
-    /// Shape of the fault: step, ramp:SECONDS or intermittent:ON_S,OFF_S.
-    #[arg(long, default_value = "step")]
-    pub shape: String,
-    /// One more simultaneous fault: FAULT[:MAGNITUDE][@ONSET_S][/SHAPE] (repeatable).
-    #[arg(long = "also-fault")]
-    pub also_fault: Vec<String>,
-    /// Take over a running pipeline (this source was restarted): skip what the
-    /// aggregator has already decided and go on from there. The feed is deterministic
-    /// (same seed, same recording), so the stream continues as if nothing happened.
-    #[arg(long)]
-    pub resume: bool,
-}
+mod args;
+pub use args::*;
 
 /// The feed: simulated or read, one measurement at a time.
 type Feed = Box<dyn Iterator<Item = Result<Measurement>>>;
@@ -108,20 +30,8 @@ fn feed(args: &Args, config: &Config) -> Result<Feed> {
     if let Some(n) = args.steps {
         scenario.n_samples = n;
     }
-    let fault = match args.fault.as_str() {
-        "0" | "none" => None,
-        s => Some(Fault::parse(s).with_context(|| format!("--fault {s}: not a fault"))?),
-    };
     let t_s = setup.plant.p.t_s;
-    let k_inj = args.inject.unwrap_or(scenario.k_inj);
-    let faults = tms_plant::fault_list(
-        fault.map(|f| (f, args.magnitude.unwrap_or_else(|| f.reference_magnitude()))),
-        k_inj,
-        &args.shape,
-        &args.also_fault,
-        t_s,
-    )
-    .map_err(anyhow::Error::msg)?;
+    let faults = args.faults(t_s, args.k_inj(t_s, scenario.k_inj))?;
     Ok(Box::new(
         Simulation::with_faults(
             &setup.plant,
@@ -210,7 +120,8 @@ pub fn run(args: Args) -> Result<()> {
         }
         (Ok(()), Some(e)) => {
             out.hb.set_state(state::FAILED);
-            Err(e)
+            // A recording it cannot read is the same after a restart.
+            Err(Permanent(format!("{e:#}")).into())
         }
         (Ok(()), None) => Ok(()),
     }

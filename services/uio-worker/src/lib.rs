@@ -5,7 +5,6 @@
 //! the library's `ObserverBank::single`, bit-identical to the offline bank.
 
 use anyhow::{bail, Result};
-use std::path::PathBuf;
 use std::time::Duration;
 use tms_bus_schema::bus::{self, receive, update_connections};
 use tms_bus_schema::clock::monotonic_ns;
@@ -18,21 +17,8 @@ use tms_detection::MovingAverage;
 use tms_observer::{MagnitudeEstimator, ObserverBank};
 use tms_plant::{Vector2, Vector6};
 
-#[derive(clap::Args, Debug, Clone)]
-pub struct Args {
-    /// Pipeline name.
-    #[arg(long, default_value = "default")]
-    pub name: String,
-    /// Observer 1..4 (1 pump clog, 2 pump degradation, 3 fan degradation, 4 coolant leak).
-    #[arg(long, value_parser = clap::value_parser!(u32).range(1..=4))]
-    pub observer: u32,
-    /// TOML configuration.
-    #[arg(long)]
-    pub config: Option<PathBuf>,
-    /// Give up if the source has not appeared within this many seconds.
-    #[arg(long, default_value_t = 30.0)]
-    pub start_timeout_s: f64,
-}
+mod args;
+pub use args::Args;
 
 pub fn run(args: Args) -> Result<()> {
     let shutdown = Shutdown::install()?;

@@ -1,0 +1,304 @@
+//! The replay's command line (`launcher service source ...`) and its typed values: the
+//! fault, its size, onset, shape and companions, and the pacing. `launcher start` and
+//! `launcher simulate` parse their own flags with the same parsers, so a value is checked
+//! once, where the user typed it, and reaches the replay as the same value.
+
+use anyhow::Result;
+use std::path::PathBuf;
+use tms_plant::{Fault, FaultInjection, FaultShape};
+
+#[derive(clap::Args, serde::Serialize, Debug, Clone, PartialEq)]
+pub struct Args {
+    /// Pipeline name (isolates its bus from other pipelines on this host).
+    #[arg(long, default_value = "default")]
+    pub name: String,
+    /// TOML configuration (plant, operating point, scenario).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Replay this recording (canonical CSV or capture file) instead of simulating the plant.
+    #[arg(long)]
+    pub input: Option<PathBuf>,
+    /// Fault of the simulated scenario: 0..4 or a fault name.
+    #[arg(long, default_value = "0", value_parser = parse_fault)]
+    pub fault: FaultChoice,
+    /// Fault magnitude in [0, 1) (default: the fault's Table 2 value).
+    #[arg(long, value_parser = parse_magnitude)]
+    pub magnitude: Option<f64>,
+    /// Time at which the fault starts [s] (default: scenario.k_inj x t_s).
+    #[arg(long, value_parser = parse_onset_s)]
+    pub inject_at: Option<f64>,
+    /// Samples to simulate (default: scenario.n_samples).
+    #[arg(long)]
+    pub steps: Option<usize>,
+    /// Sensor-noise seed.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// realtime, max, or a factor of real time.
+    #[arg(long, default_value = "realtime")]
+    pub speed: Speed,
+    /// Shape of the fault: step, ramp:SECONDS or intermittent:ON_S,OFF_S.
+    #[arg(long, default_value = "step")]
+    pub shape: Shape,
+    /// One more simultaneous fault: FAULT[:MAGNITUDE][@ONSET_S][/SHAPE] (repeatable).
+    #[arg(long = "also-fault")]
+    pub also_fault: Vec<AlsoFault>,
+    /// Take over a running pipeline (this source was restarted): skip what the
+    /// aggregator has already decided and go on from there. The feed is deterministic
+    /// (same seed, same recording), so the stream continues as if nothing happened.
+    #[arg(long)]
+    pub resume: bool,
+}
+
+impl Args {
+    /// What the replay would refuse before it publishes anything: its configuration,
+    /// a recording it cannot open, a fault the scenario cannot hold.
+    pub fn check(&self) -> Result<()> {
+        let setup = tms_config::Config::load(self.config.as_deref())?;
+        if let Some(path) = &self.input {
+            sensor_csv::open_recording(path).map_err(anyhow::Error::msg)?;
+        }
+        let k_inj = self.k_inj(setup.plant.p.t_s, setup.config.scenario.k_inj);
+        self.faults(setup.plant.p.t_s, k_inj)?;
+        Ok(())
+    }
+
+    /// The first faulty sample: --inject-at on the grid of `t_s`, else `default_k`.
+    pub fn k_inj(&self, t_s: f64, default_k: usize) -> usize {
+        self.inject_at
+            .map_or(default_k, |s| onset_sample(s, t_s))
+    }
+
+    /// The simulated faults, with sample time `t_s`.
+    pub fn faults(&self, t_s: f64, k_inj: usize) -> Result<Vec<FaultInjection>> {
+        let also: Vec<String> = self.also_fault.iter().map(|a| a.0.clone()).collect();
+        tms_plant::fault_list(
+            self.fault.0.map(|f| {
+                let m = self.magnitude.unwrap_or_else(|| f.reference_magnitude());
+                (f, m)
+            }),
+            k_inj,
+            &self.shape.0,
+            &also,
+            t_s,
+        )
+        .map_err(anyhow::Error::msg)
+    }
+}
+
+/// Pacing of the replay.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Speed {
+    /// One sample every t_s of wall time.
+    Realtime,
+    /// As fast as the pipeline takes them (credit flow control).
+    Max,
+    /// `Factor(f)`: f times real time.
+    Factor(f64),
+}
+
+impl std::str::FromStr for Speed {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "realtime" => Ok(Speed::Realtime),
+            "max" => Ok(Speed::Max),
+            _ => match s.parse::<f64>() {
+                Ok(f) if f.is_finite() && f > 0.0 => Ok(Speed::Factor(f)),
+                _ => Err(format!(
+                    "speed `{s}`: use realtime, max or a positive factor such as 2.5"
+                )),
+            },
+        }
+    }
+}
+
+impl std::fmt::Display for Speed {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Speed::Realtime => f.write_str("realtime"),
+            Speed::Max => f.write_str("max"),
+            Speed::Factor(x) => write!(f, "{x}"),
+        }
+    }
+}
+
+impl Speed {
+    /// Wall-clock seconds per second of feed time; None = unpaced.
+    pub fn factor(self) -> Option<f64> {
+        match self {
+            Speed::Realtime => Some(1.0),
+            Speed::Max => None,
+            Speed::Factor(f) => Some(f),
+        }
+    }
+}
+
+/// A fault as typed on the command line; None is fault-free.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct FaultChoice(pub Option<Fault>);
+
+/// A fault as typed: 0 / none for fault-free, 1..4 or a name.
+pub fn parse_fault(s: &str) -> Result<FaultChoice, String> {
+    if s == "0" || s == "none" {
+        return Ok(FaultChoice(None));
+    }
+    Fault::parse(s)
+        .map(|f| FaultChoice(Some(f)))
+        .ok_or_else(|| {
+            format!(
+                "`{s}` is not a fault: use 0 (none), 1..4 or one of {}",
+                Fault::ALL.map(Fault::name).join(", ")
+            )
+        })
+}
+
+impl std::fmt::Display for FaultChoice {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{}", self.0.map_or(0, Fault::number))
+    }
+}
+
+/// A fault magnitude: in [0, 1).
+pub fn parse_magnitude(s: &str) -> Result<f64, String> {
+    let x: f64 = s.parse().map_err(|_| format!("`{s}` is not a number"))?;
+    check_magnitude(x)
+}
+
+pub fn check_magnitude(x: f64) -> Result<f64, String> {
+    if !(0.0..1.0).contains(&x) {
+        return Err(format!("magnitude {x} must be in [0, 1)"));
+    }
+    Ok(x)
+}
+
+/// A fault onset [s]: finite and >= 0.
+pub fn parse_onset_s(s: &str) -> Result<f64, String> {
+    let x: f64 = s.parse().map_err(|_| format!("`{s}` is not a time [s]"))?;
+    check_onset_s(x)
+}
+
+pub fn check_onset_s(x: f64) -> Result<f64, String> {
+    if !(x.is_finite() && x >= 0.0) {
+        return Err(format!("inject-at {x} must be >= 0"));
+    }
+    Ok(x)
+}
+
+/// The sample of an onset time `s` [s] on the grid of `t_s`.
+pub fn onset_sample(s: f64, t_s: f64) -> usize {
+    (s / t_s).round() as usize
+}
+
+/// A fault shape as typed, in seconds: `step`, `ramp:SECONDS` or
+/// `intermittent:ON_S,OFF_S`. Checked when parsed (whether a shape is valid does not
+/// depend on the sample time); [`Shape::at`] turns it into samples.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Shape(String);
+
+impl std::str::FromStr for Shape {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        FaultShape::parse(s, 1.0)?;
+        Ok(Shape(s.to_string()))
+    }
+}
+
+impl std::fmt::Display for Shape {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.0)
+    }
+}
+
+impl Default for Shape {
+    fn default() -> Self {
+        Shape("step".into())
+    }
+}
+
+impl Shape {
+    /// The shape in samples of `t_s`.
+    pub fn at(&self, t_s: f64) -> FaultShape {
+        FaultShape::parse(&self.0, t_s).unwrap_or_default()
+    }
+}
+
+/// One more simultaneous fault as typed, `FAULT[:MAGNITUDE][@ONSET_S][/SHAPE]`; checked
+/// when parsed, like [`Shape`].
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct AlsoFault(String);
+
+impl std::str::FromStr for AlsoFault {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        FaultInjection::parse(s, 1.0, 0)?;
+        Ok(AlsoFault(s.to_string()))
+    }
+}
+
+impl std::fmt::Display for AlsoFault {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.0)
+    }
+}
+
+tms_bus_schema::serialize_as_text!(Speed, FaultChoice, Shape, AlsoFault);
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::Parser;
+
+    #[derive(Parser)]
+    struct Cli {
+        #[command(flatten)]
+        args: Args,
+    }
+
+    fn round_trip(args: &Args) -> Args {
+        let argv = tms_bus_schema::to_argv(args).unwrap();
+        Cli::try_parse_from(std::iter::once("source".to_string()).chain(argv))
+            .unwrap()
+            .args
+    }
+
+    #[test]
+    fn the_rendered_command_line_parses_back_into_the_same_args() {
+        let args = Args {
+            name: "rt-1".into(),
+            config: Some("/tmp/a b/config.toml".into()),
+            input: Some("/tmp/in.csv".into()),
+            fault: parse_fault("coolant-leak").unwrap(),
+            magnitude: Some(0.35),
+            inject_at: Some(4.002),
+            steps: Some(6000),
+            seed: 7,
+            speed: "2.5".parse().unwrap(),
+            shape: "intermittent:0.5,1.5".parse().unwrap(),
+            also_fault: vec![
+                "2:0.1@8/ramp:2".parse().unwrap(),
+                "pump-clog".parse().unwrap(),
+            ],
+            resume: true,
+        };
+        assert_eq!(round_trip(&args), args);
+        let plain = Cli::try_parse_from(["source"]).unwrap().args;
+        assert_eq!(round_trip(&plain), plain);
+        for speed in ["realtime", "max", "10"] {
+            let a = Args {
+                speed: speed.parse().unwrap(),
+                ..plain.clone()
+            };
+            assert_eq!(round_trip(&a), a);
+        }
+    }
+
+    #[test]
+    fn bad_values_are_refused_when_parsed() {
+        assert!(Cli::try_parse_from(["s", "--shape", "ramp:0"]).is_err());
+        assert!(Cli::try_parse_from(["s", "--also-fault", "7@1"]).is_err());
+        assert!(Cli::try_parse_from(["s", "--inject-at", "-1"]).is_err());
+        assert!(Cli::try_parse_from(["s", "--magnitude", "1.5"]).is_err());
+        assert!(Cli::try_parse_from(["s", "--fault", "9"]).is_err());
+        assert_eq!(onset_sample(4.0, 2e-3), 2000);
+    }
+}

@@ -529,8 +529,8 @@ fn two_faults_at_different_times_are_both_named_with_their_sizes() {
             &[
                 "--fault",
                 first,
-                "--inject",
-                "2500",
+                "--inject-at",
+                "5",
                 "--also-fault",
                 second,
                 "--seed",
@@ -655,7 +655,16 @@ fn the_flight_profile_moves_the_commands_and_raises_nothing_fault_free() {
     );
     // A leak during the climb is isolated by its own observer.
     ok(&[
-        "simulate", "--config", cfg, "--fault", "4", "--inject", "5000", "--seed", "9", "--out",
+        "simulate",
+        "--config",
+        cfg,
+        "--fault",
+        "4",
+        "--inject-at",
+        "10",
+        "--seed",
+        "9",
+        "--out",
         csv_s,
     ]);
     let out = ok(&["diagnose", csv_s, "--config", cfg, "--json"]);

@@ -139,7 +139,14 @@ fn stdin_feed_is_diagnosed_exactly_as_diagnose() {
     let csv = env.simulate(
         "f2.csv",
         &[
-            "--fault", "2", "--seed", "21", "--inject", "1000", "--steps", "3000",
+            "--fault",
+            "2",
+            "--seed",
+            "21",
+            "--inject-at",
+            "2",
+            "--steps",
+            "3000",
         ],
     );
     let offline = events(&env.ok(&["diagnose", s(&csv), "--calibration", s(&cal), "--json"]));
@@ -178,7 +185,14 @@ fn udp_feed_at_500_hz_is_diagnosed_exactly_as_diagnose() {
     let csv = env.simulate(
         "f1.csv",
         &[
-            "--fault", "1", "--seed", "22", "--inject", "1000", "--steps", "1500",
+            "--fault",
+            "1",
+            "--seed",
+            "22",
+            "--inject-at",
+            "2",
+            "--steps",
+            "1500",
         ],
     );
     let offline = events(&env.ok(&["diagnose", s(&csv), "--calibration", s(&cal), "--json"]));
@@ -472,7 +486,14 @@ fn an_external_program_publishes_through_sample_feed() {
     let csv = env.simulate(
         "f4x.csv",
         &[
-            "--fault", "4", "--seed", "26", "--inject", "1000", "--steps", "3000",
+            "--fault",
+            "4",
+            "--seed",
+            "26",
+            "--inject-at",
+            "2",
+            "--steps",
+            "3000",
         ],
     );
     let offline = events(&env.ok(&["diagnose", s(&csv), "--calibration", s(&cal), "--json"]));
@@ -512,7 +533,14 @@ fn tcp_feed_is_diagnosed_exactly_as_diagnose() {
     let csv = env.simulate(
         "f3t.csv",
         &[
-            "--fault", "3", "--seed", "27", "--inject", "1000", "--steps", "2000",
+            "--fault",
+            "3",
+            "--seed",
+            "27",
+            "--inject-at",
+            "2",
+            "--steps",
+            "2000",
         ],
     );
     let offline = events(&env.ok(&["diagnose", s(&csv), "--calibration", s(&cal), "--json"]));

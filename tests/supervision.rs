@@ -257,3 +257,82 @@ fn with_restart_never_a_dead_worker_stops_the_pipeline_with_a_clear_error() {
     assert!(!hs.iter().any(|h| h["reason"] == "restarted"), "{hs:?}");
     assert_nothing_left(&name, &pids);
 }
+
+/// A feed the ingest would refuse (a network address without `allow_remote`) is refused
+/// before anything is spawned: one message, no restarts, nothing left behind.
+#[test]
+fn a_feed_the_ingest_would_refuse_fails_before_spawning_with_one_message() {
+    let env = Env::new();
+    let name = unique_name("refused-feed");
+    let t0 = std::time::Instant::now();
+    let out = env.output(&["start", "--name", &name, "--feed", "udp://0.0.0.0:19999"]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{err}");
+    assert_eq!(err.matches("is not loopback").count(), 1, "{err}");
+    assert!(err.contains("allow_remote"), "{err}");
+    assert!(!err.contains("restarting"), "{err}");
+    assert!(t0.elapsed() < Duration::from_secs(3), "{:?}", t0.elapsed());
+    // Nothing was started: no run dir, no bus files.
+    assert!(!env.run_dir.path().join(&name).exists());
+    assert_nothing_left(&name, &[]);
+}
+
+/// A process that refuses its input (a recording with a bad cell mid-stream) exits with
+/// EXIT_PERMANENT: the pipeline ends at once with its one message, and the launcher does
+/// not restart it, whatever the restart policy.
+#[test]
+fn a_source_that_refuses_its_input_ends_the_pipeline_once_without_a_restart() {
+    let env = Env::new();
+    let name = unique_name("refused-input");
+    let csv = env.run_dir.path().join("bad.csv");
+    let csv_s = csv.to_str().unwrap();
+    env.ok(&["simulate", "--steps", "3000", "--out", csv_s]);
+    let text = std::fs::read_to_string(&csv).unwrap();
+    let bad: String = text
+        .lines()
+        .enumerate()
+        .map(|(i, l)| {
+            if i == 2500 {
+                let mut cells: Vec<&str> = l.split(',').collect();
+                cells[3] = "hot";
+                cells.join(",") + "\n"
+            } else {
+                l.to_string() + "\n"
+            }
+        })
+        .collect();
+    std::fs::write(&csv, bad).unwrap();
+    let cfg = env.run_dir.path().join("always.toml");
+    std::fs::write(&cfg, "[pipeline]\nrestart = \"always\"\n").unwrap();
+    let mut g = spawn_group(
+        &env,
+        &name,
+        &[
+            "start",
+            "--name",
+            &name,
+            "--config",
+            cfg.to_str().unwrap(),
+            "--input",
+            csv_s,
+            "--speed",
+            "max",
+            "--json",
+        ],
+    );
+    let st = wait_exit(&mut g, Duration::from_secs(30));
+    let (mut out, mut err) = (String::new(), String::new());
+    g.0.stdout.take().unwrap().read_to_string(&mut out).unwrap();
+    g.0.stderr.take().unwrap().read_to_string(&mut err).unwrap();
+    assert_eq!(st.code(), Some(1), "{err}");
+    assert!(
+        err.contains("source exited with exit status: 78")
+            && err.contains("refused its configuration or input; not restarted"),
+        "{err}"
+    );
+    assert_eq!(err.matches("`hot`").count(), 1, "{err}");
+    assert!(!err.contains("restarting"), "{err}");
+    let hs = health(&out);
+    assert!(!hs.iter().any(|h| h["reason"] == "restarted"), "{hs:?}");
+    assert_nothing_left(&name, &[]);
+}

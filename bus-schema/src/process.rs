@@ -295,7 +295,13 @@ mod tests {
         let argv = to_argv(&demo).unwrap();
         assert_eq!(
             argv,
-            ["--name=-odd", "--limit-s=0.1", "--also=a", "--also=b=c", "--resume"]
+            [
+                "--name=-odd",
+                "--limit-s=0.1",
+                "--also=a",
+                "--also=b=c",
+                "--resume"
+            ]
         );
         let back = Cli::try_parse_from(std::iter::once("x".to_string()).chain(argv)).unwrap();
         assert_eq!(back.demo, demo);

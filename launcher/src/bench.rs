@@ -73,17 +73,17 @@ fn in_process_rate(setup: &Setup, samples: usize) -> f64 {
     samples as f64 / t.elapsed().as_secs_f64()
 }
 
-fn pipeline_spec(setup: &Setup, name: &str, steps: usize, speed: &str) -> Spec {
+fn pipeline_spec(setup: &Setup, name: &str, steps: usize, speed: tms_replay::Speed) -> Spec {
     Spec {
         name: name.to_string(),
         config_toml: setup.config.to_toml(),
         input: None,
-        fault: "0".into(),
+        fault: tms_replay::FaultChoice(None),
         magnitude: None,
-        inject_k: None,
+        inject_at_s: None,
         steps: Some(steps),
         seed: 1,
-        speed: speed.into(),
+        speed,
         baseline_samples: 2000,
         alarm_log: None,
         feed: None,
@@ -91,7 +91,7 @@ fn pipeline_spec(setup: &Setup, name: &str, steps: usize, speed: &str) -> Spec {
         calibration: None,
         record: None,
         restart: tms_config::RestartPolicy::Never,
-        shape: "step".into(),
+        shape: tms_replay::Shape::default(),
         also_fault: Vec::new(),
         restart_limit: 0,
         restart_window_s: 60.0,
@@ -153,7 +153,7 @@ pub fn run(args: Args) -> Result<()> {
         let mut lost_total = 0u64;
         let mut wall = Vec::new();
         for _ in 0..args.repeat.max(1) {
-            let spec = pipeline_spec(&setup, &name, args.samples, "max");
+            let spec = pipeline_spec(&setup, &name, args.samples, tms_replay::Speed::Max);
             let summary_path = crate::rundir::dir(&name).join("summary.json");
             let t = Instant::now();
             let out = pipeline::run(&spec, &shutdown, |_| {}, Some(&summary_path))
@@ -169,7 +169,12 @@ pub fn run(args: Args) -> Result<()> {
         let throughput = median(rates.clone());
         let in_process = in_process_rate(&setup, args.samples.min(1_000_000));
         // (2) Latency, CPU and memory at 500 Hz.
-        let spec = pipeline_spec(&setup, &name, args.latency_samples, "realtime");
+        let spec = pipeline_spec(
+            &setup,
+            &name,
+            args.latency_samples,
+            tms_replay::Speed::Realtime,
+        );
         let summary_path = crate::rundir::dir(&name).join("summary.json");
         let out =
             pipeline::run(&spec, &shutdown, |_| {}, Some(&summary_path)).context("latency run")?;
@@ -207,7 +212,7 @@ pub fn run(args: Args) -> Result<()> {
             }
             n as f64 / t.elapsed().as_secs_f64()
         };
-        let mut spec = pipeline_spec(&setup, &name, args.ingest_lines, "max");
+        let mut spec = pipeline_spec(&setup, &name, args.ingest_lines, tms_replay::Speed::Max);
         spec.feed = Some(format!("file:{}", csv.display()));
         let summary_path = crate::rundir::dir(&name).join("summary.json");
         let out =

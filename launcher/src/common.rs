@@ -10,32 +10,9 @@ pub fn load_setup(path: Option<&Path>) -> Result<Setup> {
     Ok(Config::load(path)?)
 }
 
-/// A fault as typed on the command line; None is fault-free.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct FaultChoice(pub Option<Fault>);
-
-/// A fault as typed: 0 / none for fault-free, 1..4 or a name.
-pub fn parse_fault(s: &str) -> Result<FaultChoice, String> {
-    if s == "0" || s == "none" {
-        return Ok(FaultChoice(None));
-    }
-    Fault::parse(s)
-        .map(|f| FaultChoice(Some(f)))
-        .ok_or_else(|| {
-            format!(
-                "`{s}` is not a fault: use 0 (none), 1..4 or one of {}",
-                Fault::ALL.map(Fault::name).join(", ")
-            )
-        })
-}
-
-pub fn parse_magnitude(s: &str) -> Result<f64, String> {
-    let x: f64 = s.parse().map_err(|_| format!("`{s}` is not a number"))?;
-    if !(0.0..1.0).contains(&x) {
-        return Err(format!("magnitude {x} must be in [0, 1)"));
-    }
-    Ok(x)
-}
+/// The fault, magnitude and onset parsers of the replay, so that `start`, `simulate` and
+/// the replay accept the same values.
+pub use tms_replay::{parse_fault, parse_magnitude, parse_onset_s, FaultChoice};
 
 pub fn ensure_fault_magnitude(fault: Option<Fault>, magnitude: Option<f64>) -> Result<f64> {
     match (fault, magnitude) {

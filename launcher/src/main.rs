@@ -12,8 +12,12 @@ mod record;
 mod report;
 mod robustness;
 mod rundir;
+mod service;
 mod simulate;
 mod start;
+mod status;
+mod stop;
+mod tail;
 
 use clap::{Parser, Subcommand};
 
@@ -38,20 +42,22 @@ enum Command {
     /// alarms of the pipelines on other hosts (over Zenoh, through their bridges), each
     /// line tagged with its pipeline and sequence numbers, a missed stretch as a `gap`
     /// line and then the missed events.
-    Tail(start::TailArgs),
+    Tail(tail::TailArgs),
     /// The processes of a running pipeline: health level, restarts, pid, state, counters,
     /// lag, CPU, memory, and whether its launcher is alive; with --remote, the health of
     /// every pipeline whose bridge answers over Zenoh.
-    Status(start::StatusArgs),
+    Status(status::StatusArgs),
     /// Stop a running pipeline.
-    Stop(start::StopArgs),
+    Stop(stop::StopArgs),
     /// Record the live sample stream of a running pipeline to a capture file.
     Record(record::RecordArgs),
     /// Convert a capture file to canonical CSV.
     Export(record::ExportArgs),
-    /// Run one pipeline process (the launcher starts these itself).
+    /// Run one pipeline process: what `launcher start` and the systemd units
+    /// (deploy/systemd) run. A process that refuses its configuration or input exits
+    /// with code 78 (EX_CONFIG), which its supervisor does not restart.
     #[command(hide = true, subcommand)]
-    Service(Service),
+    Service(service::Service),
     /// Equilibrium, linearisation and the observer bank with its checks.
     Design(design::Args),
     /// Simulate the reference scenario and write the sensor feed as canonical CSV.
@@ -72,16 +78,6 @@ enum Command {
     /// A minimal Zenoh router (routing only) that bridges and remote readers connect to,
     /// for a fleet without `zenohd`.
     Router(tms_bridge::router::Args),
-}
-
-#[derive(Subcommand, Debug)]
-enum Service {
-    Source(tms_replay::Args),
-    Ingest(tms_ingest::Args),
-    Worker(tms_uio_worker::Args),
-    Aggregator(tms_aggregator::Args),
-    Recorder(record::RecordArgs),
-    Bridge(tms_bridge::Args),
 }
 
 #[derive(clap::Args, Debug)]
@@ -105,17 +101,12 @@ fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Start(a) => start::start(a),
-        Command::Tail(a) => start::tail(a),
-        Command::Status(a) => start::status(a),
-        Command::Stop(a) => start::stop(a),
+        Command::Tail(a) => tail::tail(a),
+        Command::Status(a) => status::status(a),
+        Command::Stop(a) => stop::stop(a),
         Command::Record(a) => record::record(a),
         Command::Export(a) => record::export(a),
-        Command::Service(Service::Recorder(a)) => record::record(a),
-        Command::Service(Service::Source(a)) => tms_replay::run(a),
-        Command::Service(Service::Ingest(a)) => tms_ingest::run(a),
-        Command::Service(Service::Worker(a)) => tms_uio_worker::run(a),
-        Command::Service(Service::Aggregator(a)) => tms_aggregator::run(a),
-        Command::Service(Service::Bridge(a)) => tms_bridge::run(a),
+        Command::Service(s) => s.run(),
         Command::Router(a) => tms_bridge::router::run(a),
         Command::Design(a) => design::run(a),
         Command::Simulate(a) => simulate::run(a),
@@ -139,7 +130,111 @@ fn main() -> std::process::ExitCode {
                 return std::process::ExitCode::SUCCESS;
             }
             eprintln!("error: {e:#}");
+            if service::is_permanent(&e) {
+                return std::process::ExitCode::from(tms_bus_schema::EXIT_PERMANENT);
+            }
             std::process::ExitCode::FAILURE
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The command line of every systemd unit parses with the launcher's own
+    /// definitions, so a unit cannot drift from the flags; and systemd does not restart
+    /// a process that refused its configuration.
+    #[test]
+    fn every_systemd_unit_runs_a_service_the_launcher_parses() {
+        let dir = concat!(env!("CARGO_MANIFEST_DIR"), "/../deploy/systemd");
+        let mut units = 0;
+        for e in std::fs::read_dir(dir).unwrap().flatten() {
+            let name = e.file_name().to_string_lossy().to_string();
+            if !name.ends_with(".service") {
+                continue;
+            }
+            let text = std::fs::read_to_string(e.path()).unwrap();
+            let exec = text
+                .lines()
+                .find_map(|l| l.strip_prefix("ExecStart="))
+                .unwrap_or_else(|| panic!("{name}: no ExecStart"));
+            let mut words = exec.split_whitespace();
+            assert_eq!(words.next(), Some("/usr/local/bin/launcher"), "{name}");
+            let argv = std::iter::once("launcher").chain(words.map(|w| match w {
+                "%i" => "1",
+                w => w,
+            }));
+            let cli = Cli::try_parse_from(argv)
+                .unwrap_or_else(|e| panic!("{name}: ExecStart={exec}:\n{e}"));
+            assert!(
+                matches!(cli.command, Command::Service(_)),
+                "{name}: not a `launcher service`"
+            );
+            assert!(
+                text.lines().any(|l| l == "RestartPreventExitStatus=78"),
+                "{name}: restarts a process that refused its configuration"
+            );
+            units += 1;
+        }
+        assert_eq!(units, 4);
+    }
+
+    fn round_trip(s: service::Service) {
+        let argv = s.argv().unwrap();
+        let back = Cli::try_parse_from(
+            ["launcher", "service"]
+                .into_iter()
+                .map(String::from)
+                .chain(argv),
+        )
+        .unwrap();
+        match back.command {
+            Command::Service(b) => assert_eq!(b, s),
+            other => panic!("{other:?}"),
+        }
+    }
+
+    /// What `launcher start` renders is what `launcher service` parses, for every process
+    /// (the services test their own `Args` the same way).
+    #[test]
+    fn every_rendered_service_parses_back_into_the_same_value() {
+        round_trip(service::Service::Recorder(record::RecordArgs {
+            name: "rec".into(),
+            out: "/tmp/capture.tmscap".into(),
+            count: Some(5),
+            timeout: Some(1.5),
+            handshake: true,
+        }));
+        round_trip(service::Service::Source(tms_replay::Args {
+            name: "s".into(),
+            config: Some("/run/c.toml".into()),
+            input: None,
+            fault: tms_replay::parse_fault("2").unwrap(),
+            magnitude: Some(0.2),
+            inject_at: Some(6.0),
+            steps: Some(100),
+            seed: 3,
+            speed: tms_replay::Speed::Max,
+            shape: "ramp:2".parse().unwrap(),
+            also_fault: vec!["4:0.5@8".parse().unwrap()],
+            resume: false,
+        }));
+        round_trip(service::Service::Ingest(tms_ingest::Args {
+            name: "i".into(),
+            config: None,
+            feed: Some("stdin".into()),
+            resume: true,
+        }));
+        round_trip(service::Service::Worker(tms_uio_worker::Args {
+            name: "w".into(),
+            observer: 4,
+            config: None,
+            start_timeout_s: 30.0,
+        }));
+        round_trip(service::Service::Bridge(tms_bridge::Args {
+            name: "b".into(),
+            config: Some("/etc/tms-fdd/config.toml".into()),
+        }));
     }
 }

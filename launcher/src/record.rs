@@ -8,7 +8,7 @@ use tms_bus_schema::bus::{self, receive, update_connections};
 use tms_bus_schema::iceoryx2::prelude::PortFactory;
 use tms_bus_schema::{flags, qos, role, state, Bus, Heartbeat, Shutdown};
 
-#[derive(clap::Args, Debug, Clone)]
+#[derive(clap::Args, serde::Serialize, Debug, Clone, PartialEq)]
 pub struct RecordArgs {
     /// Pipeline to record.
     #[arg(long, default_value = "default")]

@@ -1,7 +1,7 @@
 //! `launcher simulate`: the reference scenario as a canonical sensor CSV.
 
 use crate::common::{
-    ensure_fault_magnitude, load_setup, parse_fault, parse_magnitude, FaultChoice,
+    ensure_fault_magnitude, load_setup, parse_fault, parse_magnitude, parse_onset_s, FaultChoice,
 };
 use anyhow::{Context, Result};
 use std::io::Write;
@@ -19,9 +19,9 @@ pub struct Args {
     /// Seed of the sensor noise.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
-    /// First faulty sample k_inj (default: scenario.k_inj of the config, 2000).
-    #[arg(long)]
-    pub inject: Option<usize>,
+    /// Time at which the fault starts [s] (default: scenario.k_inj x t_s of the config, 4 s).
+    #[arg(long, value_parser = parse_onset_s)]
+    pub inject_at: Option<f64>,
     /// Number of samples N (default: scenario.n_samples of the config, 10000).
     #[arg(long)]
     pub steps: Option<usize>,
@@ -49,8 +49,10 @@ pub fn run(args: Args) -> Result<()> {
         anyhow::ensure!(n > 0, "--steps must be >= 1");
         sc.n_samples = n;
     }
-    let k_inj = args.inject.unwrap_or(sc.k_inj);
     let t_s = setup.plant.p.t_s;
+    let k_inj = args
+        .inject_at
+        .map_or(sc.k_inj, |s| tms_replay::onset_sample(s, t_s));
     let faults = tms_plant::fault_list(
         args.fault.0.map(|f| (f, magnitude)),
         k_inj,

@@ -1,18 +1,15 @@
-//! `launcher start | stop | status | tail`: the live pipeline as its users drive it.
+//! `launcher start`: the live pipeline, in the foreground or detached.
 
 use crate::common::{load_setup, parse_fault, FaultChoice};
 use crate::pipeline::{self, Spec};
 use crate::rundir;
+use crate::status::read_statuses;
 use anyhow::{bail, Context, Result};
-use nix::sys::signal::Signal;
-use serde_json::{json, Value};
-use std::io::Write;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
-use tms_bus_schema::bus::{self, receive, update_connections};
-use tms_bus_schema::{alarm_kind, role, state, AlarmMsg, Bus, ProcessStatus, Shutdown};
+use tms_bus_schema::{state, Shutdown};
 use tms_config::SourceKind;
-use tms_detection::AlarmRecord;
+use tms_replay::{AlsoFault, Shape, Speed};
 
 /// Every flag overrides the `[pipeline]` key of the same name in the config file.
 #[derive(clap::Args, Debug, Clone)]
@@ -110,7 +107,8 @@ impl StartArgs {
             let f = self.feed.clone().or_else(|| setup.config.ingest.feed.clone()).context(
                 "the ingest source needs a feed: --feed stdin|file:PATH|udp://HOST:PORT|tcp://HOST:PORT, or [ingest] feed",
             )?;
-            tms_ingest::Feed::parse(&f, setup.config.ingest.follow)?;
+            // The ingest's own check: a network address it would refuse, a missing file.
+            tms_ingest::feed(Some(&f), &setup.config.ingest)?;
             Some(f)
         } else {
             None
@@ -122,10 +120,21 @@ impl StartArgs {
         }
         let name = self.name.clone().unwrap_or_else(|| pc.name.clone());
         tms_bus_schema::validate_pipeline_name(&name).map_err(anyhow::Error::msg)?;
-        let speed = self.speed.clone().unwrap_or_else(|| pc.speed.clone());
-        speed
-            .parse::<tms_replay::Speed>()
+        let speed: Speed = self
+            .speed
+            .as_deref()
+            .unwrap_or(&pc.speed)
+            .parse()
             .map_err(anyhow::Error::msg)?;
+        let shape: Shape = self
+            .shape
+            .parse()
+            .map_err(|e| anyhow::anyhow!("--shape: {e}"))?;
+        let also_fault = self
+            .also_fault
+            .iter()
+            .map(|a| a.parse().map_err(|e| anyhow::anyhow!("--also-fault: {e}")))
+            .collect::<Result<Vec<AlsoFault>>>()?;
         let t_s = setup.plant.p.t_s;
         // The source: a CSV named on the command line, a fault asked for on it (the
         // plant), or whatever the config says.
@@ -154,17 +163,16 @@ impl StartArgs {
                 .unwrap_or_else(|| f.reference_magnitude())
         });
         if let Some(m) = magnitude {
-            anyhow::ensure!((0.0..1.0).contains(&m), "magnitude {m} must be in [0, 1)");
+            tms_replay::check_magnitude(m).map_err(anyhow::Error::msg)?;
         }
-        let inject_k = match self.inject_at.or(pc.inject_at_s) {
-            Some(s) => {
-                anyhow::ensure!(s.is_finite() && s >= 0.0, "inject-at {s} must be >= 0");
-                Some((s / t_s).round() as usize)
-            }
-            None => None,
-        };
+        let inject_at_s = self.inject_at.or(pc.inject_at_s);
+        if let Some(s) = inject_at_s {
+            tms_replay::check_onset_s(s).map_err(anyhow::Error::msg)?;
+        }
         let seed = self.seed.unwrap_or(pc.seed);
-        let k_inj = inject_k.unwrap_or(setup.config.scenario.k_inj);
+        let k_inj = inject_at_s.map_or(setup.config.scenario.k_inj, |s| {
+            tms_replay::onset_sample(s, t_s)
+        });
         let fault = if ingest || external { None } else { fault };
         let magnitude = if ingest || external { None } else { magnitude };
         let input = if external { None } else { input };
@@ -190,9 +198,9 @@ impl StartArgs {
             name,
             config_toml: setup.config.to_toml(),
             input: input.map(|p| std::fs::canonicalize(&p).unwrap_or(p)),
-            fault: fault.map_or("0".into(), |f| f.number().to_string()),
+            fault: FaultChoice(fault),
             magnitude,
-            inject_k,
+            inject_at_s,
             steps: self.steps.or(pc.steps),
             seed,
             speed,
@@ -202,11 +210,11 @@ impl StartArgs {
             external,
             calibration: calibration.map(|p| std::fs::canonicalize(&p).unwrap_or(p)),
             restart: pc.restart,
-            shape: self.shape.clone(),
+            shape,
             also_fault: if ingest || external {
                 Vec::new()
             } else {
-                self.also_fault.clone()
+                also_fault
             },
             restart_limit: pc.restart_limit,
             restart_window_s: pc.restart_window_s,
@@ -223,23 +231,6 @@ impl StartArgs {
             bridge: setup.config.bridge.enabled,
         })
     }
-}
-
-fn print_event(rec: &AlarmRecord, json: bool) {
-    print_line(pipeline::Line::Alarm(rec), json);
-}
-
-/// One alarm or health event on standard output: a JSON line, or a line for a human.
-fn print_line(line: pipeline::Line, json: bool) {
-    let mut out = std::io::stdout().lock();
-    let text = match (line, json) {
-        (pipeline::Line::Alarm(rec), true) => serde_json::to_string(rec).unwrap_or_default(),
-        (pipeline::Line::Alarm(rec), false) => rec.human(),
-        (pipeline::Line::Health(rec), true) => serde_json::to_string(rec).unwrap_or_default(),
-        (pipeline::Line::Health(rec), false) => rec.human(),
-    };
-    let _ = writeln!(out, "{text}");
-    let _ = out.flush();
 }
 
 pub fn start(args: StartArgs) -> Result<()> {
@@ -267,7 +258,7 @@ pub fn start(args: StartArgs) -> Result<()> {
     let summary = rundir::dir(&spec.name).join("summary.json");
     let _ = std::fs::remove_file(&summary);
     let json = args.json;
-    let outcome = pipeline::run(&spec, &shutdown, |l| print_line(l, json), Some(&summary))?;
+    let outcome = pipeline::run(&spec, &shutdown, |l| l.print(json), Some(&summary))?;
     if outcome.interrupted {
         eprintln!("pipeline `{}` stopped", spec.name);
         return Ok(());
@@ -353,330 +344,4 @@ fn detach(spec: &Spec) -> Result<()> {
         spec.name
     );
     Ok(())
-}
-
-/// The latest heartbeat of each process, by name.
-type Statuses = Vec<(String, Option<ProcessStatus>)>;
-
-const NAMES: [&str; 6] = tms_bus_schema::process::PIPELINE_PROCESSES;
-
-/// The latest heartbeat of each process of the pipeline file (the six of the pipeline,
-/// and the bridge where it runs), read for up to `wait`. None if no pipeline file.
-fn read_statuses(name: &str, wait: Duration) -> Result<Option<Statuses>> {
-    let Some(file) = rundir::read(name)? else {
-        return Ok(None);
-    };
-    let mut names: Vec<String> = NAMES.iter().map(|n| n.to_string()).collect();
-    for p in &file.processes {
-        if !names.contains(&p.name) && p.name != "recorder" {
-            names.push(p.name.clone());
-        }
-    }
-    let bus = Bus::open(name, &format!("status-{}", std::process::id()))?;
-    let subs = names
-        .iter()
-        .map(|n| bus.status(n).and_then(|t| bus::subscriber(&t, n)))
-        .collect::<Result<Vec<_>, _>>()?;
-    let mut latest: Vec<Option<ProcessStatus>> = vec![None; names.len()];
-    let t0 = Instant::now();
-    while t0.elapsed() < wait {
-        for (i, s) in subs.iter().enumerate() {
-            update_connections(s);
-            while let Some(st) = receive(s)? {
-                latest[i] = Some(st);
-            }
-        }
-        if latest.iter().all(|s| s.is_some()) {
-            break;
-        }
-        std::thread::sleep(Duration::from_millis(10));
-    }
-    Ok(Some(names.into_iter().zip(latest).collect()))
-}
-
-#[derive(clap::Args, Debug)]
-pub struct StatusArgs {
-    #[arg(long, default_value = "default")]
-    pub name: String,
-    /// One JSON object with a `processes` array (with --remote: a `pipelines` array).
-    #[arg(long)]
-    pub json: bool,
-    #[command(flatten)]
-    pub remote: RemoteArgs,
-}
-
-/// Reading pipelines on other hosts over Zenoh, through their bridges.
-#[derive(clap::Args, Debug, Clone)]
-pub struct RemoteArgs {
-    /// Zenoh endpoint to connect to, `tcp/HOST:PORT`: the fleet's router, or a bridge
-    /// that listens (repeatable). Instead of the local pipeline --name.
-    #[arg(long, value_name = "ENDPOINT")]
-    pub remote: Vec<String>,
-    /// With --remote: the pipelines to show, a glob over their names (`*`, `?`).
-    #[arg(long, default_value = "*", requires = "remote", value_name = "GLOB")]
-    pub pipeline: String,
-    /// With --remote: the bridges' `[bridge] key_prefix`.
-    #[arg(long, default_value = "tms", requires = "remote")]
-    pub key_prefix: String,
-}
-
-impl RemoteArgs {
-    fn remote(&self) -> tms_bridge::remote::Remote {
-        tms_bridge::remote::Remote {
-            connect: self.remote.clone(),
-            key_prefix: self.key_prefix.clone(),
-            pipeline: self.pipeline.clone(),
-        }
-    }
-}
-
-pub fn status(args: StatusArgs) -> Result<()> {
-    if !args.remote.remote.is_empty() {
-        return tms_bridge::remote::status(tms_bridge::remote::StatusOptions {
-            remote: args.remote.remote(),
-            json: args.json,
-        });
-    }
-    let Some(file) = rundir::read(&args.name)? else {
-        bail!("no pipeline named `{}` is running", args.name);
-    };
-    let launcher_alive = rundir::alive(file.launcher_pid);
-    let statuses = read_statuses(&args.name, Duration::from_millis(600))?.unwrap_or_default();
-    let now = tms_bus_schema::clock::monotonic_ns();
-    let deadline_ms = tms_config::Config::load(Some(&file.config))
-        .map(|s| s.config.pipeline.health_deadline_ms)
-        .unwrap_or(tms_bus_schema::qos::HEALTH_DEADLINE_MS) as f64;
-    let mut rows = Vec::new();
-    for entry in &file.processes {
-        let st = statuses
-            .iter()
-            .find(|(n, _)| *n == entry.name)
-            .and_then(|(_, s)| *s);
-        let alive = rundir::alive(entry.pid);
-        let state_name = match (alive, st) {
-            (false, Some(s)) if s.state == state::DONE => "done".to_string(),
-            (false, _) => "exited".to_string(),
-            (true, Some(s)) => state::name(s.state).to_string(),
-            (true, None) => "no heartbeat".to_string(),
-        };
-        let s = st.unwrap_or_default();
-        let age_ms = if st.is_some() {
-            (now.saturating_sub(s.heartbeat_ns)) as f64 / 1e6
-        } else {
-            f64::NAN
-        };
-        // ROS-diagnostics levels: a process that died or failed is ERROR, one whose
-        // heartbeat is older than the deadline STALE, one restarted WARN.
-        let level = match state_name.as_str() {
-            "done" => "OK",
-            "exited" | "failed" => "ERROR",
-            _ if age_ms.is_nan() || age_ms > deadline_ms => "STALE",
-            _ if entry.restarts > 0 => "WARN",
-            _ => "OK",
-        };
-        let cpu_pct = if s.uptime_ns > 0 {
-            100.0 * s.cpu_ns as f64 / s.uptime_ns as f64
-        } else {
-            0.0
-        };
-        rows.push(json!({
-            "name": entry.name,
-            "level": level,
-            "restarts": entry.restarts,
-            "role": role::name(s.role),
-            "pid": entry.pid,
-            "state": state_name,
-            "samples_in": s.samples_in,
-            "samples_out": s.samples_out,
-            "lost": s.lost,
-            "last_seq": s.last_seq,
-            "lag": s.lag,
-            "gaps": s.gaps,
-            "rejected": s.rejected.iter().sum::<u64>(),
-            "rejected_by_reason": tms_bus_schema::REJECT_REASONS
-                .iter()
-                .zip(s.rejected)
-                .map(|(r, n)| (r.to_string(), json!(n)))
-                .collect::<serde_json::Map<String, Value>>(),
-            "heartbeat_age_ms": if age_ms.is_finite() { json!(age_ms) } else { json!(null) },
-            "cpu_pct": cpu_pct,
-            "rss_mib": s.max_rss_kib as f64 / 1024.0,
-        }));
-    }
-    if args.json {
-        println!(
-            "{}",
-            serde_json::to_string_pretty(&json!({
-                "pipeline": file.name,
-                "launcher_pid": file.launcher_pid,
-                "launcher_alive": launcher_alive,
-                "launcher_level": if launcher_alive { "OK" } else { "ERROR" },
-                "source": file.source,
-                "alarm_log": file.alarm_log,
-                "processes": rows,
-            }))?
-        );
-        return Ok(());
-    }
-    println!(
-        "pipeline `{}` (launcher pid {}): {}\nalarm log: {}",
-        file.name,
-        file.launcher_pid,
-        file.source,
-        file.alarm_log.display()
-    );
-    if !launcher_alive {
-        println!(
-            "launcher ERROR: pid {} is dead; its processes run unsupervised. `launcher start --name {}` cleans up and starts again",
-            file.launcher_pid, file.name
-        );
-    }
-    println!(
-        "{:<11} {:<6} {:>8} {:>8} {:<12} {:>10} {:>10} {:>6} {:>6} {:>8} {:>6} {:>7} {:>8}",
-        "process",
-        "level",
-        "restarts",
-        "pid",
-        "state",
-        "in",
-        "out",
-        "lost",
-        "gaps",
-        "rejected",
-        "lag",
-        "cpu %",
-        "rss MiB"
-    );
-    for r in rows {
-        println!(
-            "{:<11} {:<6} {:>8} {:>8} {:<12} {:>10} {:>10} {:>6} {:>6} {:>8} {:>6} {:>7.2} {:>8.1}",
-            r["name"].as_str().unwrap_or(""),
-            r["level"].as_str().unwrap_or(""),
-            r["restarts"].as_u64().unwrap_or(0),
-            r["pid"].as_u64().unwrap_or(0),
-            r["state"].as_str().unwrap_or(""),
-            r["samples_in"].as_u64().unwrap_or(0),
-            r["samples_out"].as_u64().unwrap_or(0),
-            r["lost"].as_u64().unwrap_or(0),
-            r["gaps"].as_u64().unwrap_or(0),
-            r["rejected"].as_u64().unwrap_or(0),
-            r["lag"].as_u64().unwrap_or(0),
-            r["cpu_pct"].as_f64().unwrap_or(0.0),
-            r["rss_mib"].as_f64().unwrap_or(0.0)
-        );
-    }
-    Ok(())
-}
-
-#[derive(clap::Args, Debug)]
-pub struct StopArgs {
-    #[arg(long, default_value = "default")]
-    pub name: String,
-}
-
-pub fn stop(args: StopArgs) -> Result<()> {
-    let Some(file) = rundir::read(&args.name)? else {
-        bail!("no pipeline named `{}` is running", args.name);
-    };
-    rundir::signal_and_wait(
-        &[file.launcher_pid],
-        Signal::SIGTERM,
-        Duration::from_secs(10),
-    );
-    // A launcher that did not (or could not) stop its children: do it here.
-    let pids: Vec<u32> = file.processes.iter().map(|p| p.pid).collect();
-    if !rundir::signal_and_wait(&pids, Signal::SIGTERM, Duration::from_secs(5)) {
-        rundir::signal_and_wait(&pids, Signal::SIGKILL, Duration::from_secs(2));
-    }
-    if !rundir::alive(file.launcher_pid) {
-        tms_bus_schema::remove_files(&args.name);
-        rundir::remove(&args.name);
-    }
-    eprintln!("pipeline `{}` stopped", args.name);
-    Ok(())
-}
-
-#[derive(clap::Args, Debug)]
-pub struct TailArgs {
-    #[arg(long, default_value = "default")]
-    pub name: String,
-    /// JSON lines (the keys of `diagnose --json`).
-    #[arg(long)]
-    pub json: bool,
-    /// Keep printing new events until the stream ends (or Ctrl-C); with --remote, until
-    /// Ctrl-C, --timeout or --count (one pipeline's end does not end it).
-    #[arg(long)]
-    pub follow: bool,
-    /// Exit after N alarm events.
-    #[arg(long)]
-    pub count: Option<usize>,
-    /// Alarm events only, no health events.
-    #[arg(long)]
-    pub alarms_only: bool,
-    /// Exit after this many seconds.
-    #[arg(long)]
-    pub timeout: Option<f64>,
-    #[command(flatten)]
-    pub remote: RemoteArgs,
-}
-
-/// Prints the recent events (up to the alarm and health services' history) and, with
-/// --follow, new ones as they come.
-pub fn tail(args: TailArgs) -> Result<()> {
-    if !args.remote.remote.is_empty() {
-        return tms_bridge::remote::tail(tms_bridge::remote::TailOptions {
-            remote: args.remote.remote(),
-            json: args.json,
-            follow: args.follow,
-            count: args.count,
-            alarms_only: args.alarms_only,
-            timeout: args.timeout,
-        });
-    }
-    if rundir::read(&args.name)?.is_none() {
-        bail!("no pipeline named `{}` is running", args.name);
-    }
-    let shutdown = Shutdown::install()?;
-    let bus = Bus::open(&args.name, &format!("tail-{}", std::process::id()))?;
-    let alarms = bus.alarms()?;
-    let sub = bus::subscriber(&alarms, "alarms")?;
-    let health = bus::subscriber(&bus.health()?, "health")?;
-    let events = bus::listener(&bus.event("alarms")?, "alarms")?;
-    let t0 = Instant::now();
-    let deadline = args
-        .timeout
-        .map(|s| t0 + Duration::from_secs_f64(s.max(0.0)));
-    let mut printed = 0usize;
-    // History arrives on connection: without --follow, read what comes within a moment.
-    let settle = Duration::from_millis(300);
-    loop {
-        update_connections(&sub);
-        update_connections(&health);
-        while let Some(h) = receive::<tms_bus_schema::HealthMsg>(&health)? {
-            if !args.alarms_only {
-                let rec = tms_records::health_record(&h);
-                print_line(pipeline::Line::Health(&rec), args.json);
-            }
-        }
-        while let Some(m) = receive::<AlarmMsg>(&sub)? {
-            if m.kind == alarm_kind::END_OF_STREAM {
-                return Ok(());
-            }
-            print_event(&tms_records::alarm_record(&m), args.json);
-            printed += 1;
-            if args.count.is_some_and(|c| printed >= c) {
-                return Ok(());
-            }
-        }
-        if shutdown.requested()
-            || deadline.is_some_and(|d| Instant::now() >= d)
-            || (!args.follow && t0.elapsed() >= settle)
-        {
-            return Ok(());
-        }
-        if args.follow && rundir::read(&args.name)?.is_none() {
-            return Ok(());
-        }
-        let _ = bus::wait(&events, Duration::from_millis(50));
-    }
 }

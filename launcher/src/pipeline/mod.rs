@@ -1,26 +1,53 @@
-//! `launcher start`: the pipeline's processes as children of the launcher.
+//! `launcher start`: the pipeline's processes as children of the launcher, supervised.
+//!
+//! [`run`] is a short loop around three parts: the processes as typed arguments
+//! ([`children`]), the restart decisions ([`restarts`], pure), and the launcher's own
+//! bus ports ([`Ports`]) that carry the events to print and the health it reports.
+
+mod children;
+mod restarts;
 
 use crate::rundir::{self, PipelineFile, ProcessEntry};
 use anyhow::{bail, Context, Result};
+use children::{Proc, RunPaths};
 use nix::sys::signal::Signal;
+use restarts::{Decision, ExitKind, GiveUp, RestartBudget};
 use std::io::Write;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::process::ExitStatus;
 use std::time::{Duration, Instant};
-use tms_bus_schema::bus::{self, receive, update_connections};
+use tms_bus_schema::bus::{self, receive, update_connections, Lis, Not, Pub, Pubsub, Sub};
 use tms_bus_schema::clock::monotonic_ns;
 use tms_bus_schema::{
-    alarm_kind, health_reason, level, role, state, AlarmMsg, Bus, HealthMsg, Shutdown,
+    alarm_kind, health_reason, level, role, state, AlarmMsg, Bus, HealthMsg, Process,
+    ProcessStatus, Shutdown,
 };
 use tms_config::RestartPolicy;
 use tms_detection::AlarmRecord;
 use tms_records::{alarm_record, health_record, HealthRecord};
+use tms_replay::{AlsoFault, FaultChoice, Shape, Speed};
 
 /// What the pipeline tells its user as it runs: alarm events and health changes.
 #[derive(Debug, Clone, Copy)]
 pub enum Line<'a> {
     Alarm(&'a AlarmRecord),
     Health(&'a HealthRecord),
+}
+
+impl Line<'_> {
+    /// On standard output: a JSON line (the keys of `diagnose --json`), or a line for a
+    /// human.
+    pub fn print(self, json: bool) {
+        let text = match (self, json) {
+            (Line::Alarm(rec), true) => serde_json::to_string(rec).unwrap_or_default(),
+            (Line::Alarm(rec), false) => rec.human(),
+            (Line::Health(rec), true) => serde_json::to_string(rec).unwrap_or_default(),
+            (Line::Health(rec), false) => rec.human(),
+        };
+        let mut out = std::io::stdout().lock();
+        let _ = writeln!(out, "{text}");
+        let _ = out.flush();
+    }
 }
 
 /// Everything that defines one pipeline run.
@@ -30,16 +57,17 @@ pub struct Spec {
     /// The effective configuration, written to the run dir and given to every process.
     pub config_toml: String,
     pub input: Option<PathBuf>,
-    pub fault: String,
+    pub fault: FaultChoice,
     pub magnitude: Option<f64>,
-    pub inject_k: Option<usize>,
+    /// Onset of the simulated fault [s].
+    pub inject_at_s: Option<f64>,
     /// Shape of the simulated fault (step, ramp:S, intermittent:ON,OFF).
-    pub shape: String,
+    pub shape: Shape,
     /// More simultaneous faults of the simulated plant (`FAULT[:MAG][@S][/SHAPE]`).
-    pub also_fault: Vec<String>,
+    pub also_fault: Vec<AlsoFault>,
     pub steps: Option<usize>,
     pub seed: u64,
-    pub speed: String,
+    pub speed: Speed,
     pub baseline_samples: usize,
     pub alarm_log: Option<PathBuf>,
     /// A live feed for the ingest process instead of replay.
@@ -61,33 +89,6 @@ pub struct Spec {
     pub bridge: bool,
 }
 
-/// One child process.
-pub struct Proc {
-    pub name: String,
-    pub child: Child,
-    pub log: PathBuf,
-    pub exit: Option<std::process::ExitStatus>,
-    args: Vec<String>,
-    /// When it was restarted, within the restart window.
-    restarts: Vec<Instant>,
-    /// Restarts since the pipeline started.
-    restarts_total: u32,
-    /// A restart waiting for its backoff to pass.
-    restart_at: Option<Instant>,
-}
-
-impl Proc {
-    fn role_index(&self) -> (u32, u32) {
-        match self.name.strip_prefix("worker-") {
-            Some(j) => (role::WORKER, j.parse().unwrap_or(0)),
-            None if self.name == "aggregator" => (role::AGGREGATOR, 0),
-            None if self.name == "recorder" => (role::RECORDER, 0),
-            None if self.name == "bridge" => (role::BRIDGE, 0),
-            None => (role::SOURCE, 0),
-        }
-    }
-}
-
 /// How a run ended.
 #[derive(Debug)]
 pub struct Outcome {
@@ -96,28 +97,7 @@ pub struct Outcome {
     pub end_of_stream: bool,
     pub interrupted: bool,
     pub summary: Option<serde_json::Value>,
-    pub statuses: Vec<(String, tms_bus_schema::ProcessStatus)>,
-}
-
-/// SIGTERM to every child still running, SIGKILL after 5 s, then reaps them all.
-fn stop_children(procs: &mut [Proc]) {
-    let pids: Vec<u32> = procs
-        .iter()
-        .filter(|p| p.exit.is_none())
-        .map(|p| p.child.id())
-        .collect();
-    if !rundir::signal_and_wait(&pids, Signal::SIGTERM, Duration::from_secs(5)) {
-        rundir::signal_and_wait(&pids, Signal::SIGKILL, Duration::from_secs(2));
-    }
-    for p in procs.iter_mut().filter(|p| p.exit.is_none()) {
-        p.exit = p.child.wait().ok();
-    }
-}
-
-fn tail_of(path: &Path) -> String {
-    let text = std::fs::read_to_string(path).unwrap_or_default();
-    let lines: Vec<&str> = text.lines().collect();
-    lines[lines.len().saturating_sub(5)..].join("\n")
+    pub statuses: Vec<(String, ProcessStatus)>,
 }
 
 /// Stops what a crashed launcher left of pipeline `name`: its children and bus files.
@@ -142,261 +122,113 @@ pub fn clean_stale(name: &str) -> Result<()> {
     Ok(())
 }
 
-fn replay_args(spec: &Spec, cfg: &str) -> Vec<String> {
-    let mut src = vec![
-        "source".to_string(),
-        "--name".into(),
-        spec.name.clone(),
-        "--config".into(),
-        cfg.to_string(),
-        "--speed".into(),
-        spec.speed.clone(),
-        "--seed".into(),
-        spec.seed.to_string(),
-        "--fault".into(),
-        spec.fault.clone(),
-    ];
-    if let Some(m) = spec.magnitude {
-        src.push("--magnitude".into());
-        src.push(m.to_string());
-    }
-    src.push("--shape".into());
-    src.push(spec.shape.clone());
-    for a in &spec.also_fault {
-        src.push(format!("--also-fault={a}"));
-    }
-    if let Some(k) = spec.inject_k {
-        src.push("--inject".into());
-        src.push(k.to_string());
-    }
-    if let Some(n) = spec.steps {
-        src.push("--steps".into());
-        src.push(n.to_string());
-    }
-    src
-}
-
-/// Runs the pipeline to its end (replay done and drained), or until SIGINT/SIGTERM.
-/// `on_event` sees every alarm event as it comes. `extra_status` lists process names
-/// whose last heartbeats the outcome should carry (for `bench`).
-pub fn run(
-    spec: &Spec,
-    shutdown: &Shutdown,
-    mut on_line: impl FnMut(Line),
-    summary_path: Option<&Path>,
-) -> Result<Outcome> {
+/// The run dir, cleaned of a crashed predecessor, with the effective config in it.
+fn prepare(spec: &Spec) -> Result<RunPaths> {
     tms_bus_schema::validate_pipeline_name(&spec.name).map_err(anyhow::Error::msg)?;
     clean_stale(&spec.name)?;
     let dir = rundir::dir(&spec.name);
     std::fs::create_dir_all(dir.join("logs"))
         .with_context(|| format!("cannot create run dir {}", dir.display()))?;
-    let config_path = dir.join("config.toml");
-    std::fs::write(&config_path, &spec.config_toml)
-        .with_context(|| format!("cannot write {}", config_path.display()))?;
-    let alarm_log = spec
-        .alarm_log
-        .clone()
-        .unwrap_or_else(|| dir.join("alarms.jsonl"));
+    let config = dir.join("config.toml");
+    std::fs::write(&config, &spec.config_toml)
+        .with_context(|| format!("cannot write {}", config.display()))?;
+    Ok(RunPaths {
+        alarm_log: spec
+            .alarm_log
+            .clone()
+            .unwrap_or_else(|| dir.join("alarms.jsonl")),
+        config,
+        dir,
+    })
+}
 
-    // Our own alarm subscriber exists before the aggregator starts; the aggregator waits
-    // for it, so no event is lost to a late start.
-    let bus = Bus::open(&spec.name, "launcher")?;
-    let alarms = bus.alarms()?;
-    let alarm_sub = bus::subscriber(&alarms, "alarms")?;
-    let alarm_events = bus::listener(&bus.event("alarms")?, "alarms")?;
-    let alarm_wake = bus::notifier(&bus.event("alarms")?, "alarms")?;
-    let health_topic = bus.health()?;
-    let health_sub = bus::subscriber(&health_topic, "health")?;
-    let health_pub = bus::publisher(&health_topic, "health")?;
-    let names = tms_bus_schema::process::PROCESSES_AND_BRIDGE;
-    let status_subs = names
-        .iter()
-        .map(|n| bus.status(n).and_then(|t| bus::subscriber(&t, n)))
-        .collect::<Result<Vec<_>, _>>()?;
+/// The launcher's own ports. Its alarm subscriber exists before the aggregator starts;
+/// the aggregator waits for it, so no event is lost to a late start. The bus is the last
+/// field: dropped after its ports.
+struct Ports {
+    alarm_sub: Sub<AlarmMsg>,
+    alarm_events: Lis,
+    alarm_wake: Not,
+    health_sub: Sub<HealthMsg>,
+    health_pub: Pub<HealthMsg>,
+    /// The heartbeats of [`Process::WITH_BRIDGE`], in that order.
+    status_subs: Vec<Sub<ProcessStatus>>,
+    last_status: Vec<Option<ProcessStatus>>,
+    _topics: (Pubsub<AlarmMsg>, Pubsub<HealthMsg>),
+    bus: Bus,
+}
 
-    let exe = std::env::current_exe().context("cannot find the launcher executable")?;
-    let cfg = config_path.to_string_lossy().to_string();
-    let mut commands: Vec<(String, Vec<String>)> = Vec::new();
-    let mut agg = vec![
-        "aggregator".to_string(),
-        "--name".into(),
-        spec.name.clone(),
-        "--config".into(),
-        cfg.clone(),
-        "--baseline-samples".into(),
-        spec.baseline_samples.to_string(),
-        "--alarm-log".into(),
-        alarm_log.to_string_lossy().to_string(),
-        "--alarm-subscribers".into(),
-        "1".into(),
-        "--state".into(),
-        dir.join("aggregator-state.json")
-            .to_string_lossy()
-            .to_string(),
-    ];
-    if let Some(s) = summary_path {
-        agg.push("--summary".into());
-        agg.push(s.to_string_lossy().to_string());
+impl Ports {
+    fn open(name: &str) -> Result<Self> {
+        let bus = Bus::open(name, "launcher")?;
+        let alarms = bus.alarms()?;
+        let health = bus.health()?;
+        let status_subs = Process::WITH_BRIDGE
+            .iter()
+            .map(|p| {
+                bus.status(p.name())
+                    .and_then(|t| bus::subscriber(&t, p.name()))
+            })
+            .collect::<Result<Vec<_>, _>>()?;
+        Ok(Self {
+            alarm_sub: bus::subscriber(&alarms, "alarms")?,
+            alarm_events: bus::listener(&bus.event("alarms")?, "alarms")?,
+            alarm_wake: bus::notifier(&bus.event("alarms")?, "alarms")?,
+            health_sub: bus::subscriber(&health, "health")?,
+            health_pub: bus::publisher(&health, "health")?,
+            last_status: vec![None; status_subs.len()],
+            status_subs,
+            _topics: (alarms, health),
+            bus,
+        })
     }
-    if let Some(c) = &spec.calibration {
-        agg.push("--calibration".into());
-        agg.push(c.to_string_lossy().to_string());
-    }
-    if let Some(r) = &spec.record {
-        agg.push("--wait-recorder".into());
-        commands.push((
-            "recorder".into(),
-            vec![
-                "recorder".into(),
-                "--name".into(),
-                spec.name.clone(),
-                "--out".into(),
-                r.to_string_lossy().to_string(),
-                "--handshake".into(),
-            ],
-        ));
-    }
-    commands.push(("aggregator".into(), agg));
-    for j in 1..=4 {
-        commands.push((
-            format!("worker-{j}"),
-            vec![
-                "worker".into(),
-                "--name".into(),
-                spec.name.clone(),
-                "--config".into(),
-                cfg.clone(),
-                "--observer".into(),
-                j.to_string(),
-                // An external source may come up whenever its user starts it.
-                "--start-timeout-s".into(),
-                if spec.external { "86400" } else { "30" }.into(),
-            ],
-        ));
-    }
-    let mut src = if let Some(feed) = &spec.feed {
-        vec![
-            "ingest".to_string(),
-            "--name".into(),
-            spec.name.clone(),
-            "--config".into(),
-            cfg.clone(),
-            "--feed".into(),
-            feed.clone(),
-        ]
-    } else {
-        replay_args(spec, &cfg)
-    };
-    if spec.feed.is_none() {
-        if let Some(i) = &spec.input {
-            src.push("--input".into());
-            src.push(i.to_string_lossy().to_string());
+
+    /// Prints and keeps what arrived: alarm events (the end of the stream sets
+    /// `end_of_stream`), health events, the latest heartbeats.
+    fn drain(&mut self, out: &mut Outcome, on_line: &mut impl FnMut(Line)) -> Result<()> {
+        update_connections(&self.alarm_sub);
+        while let Some(m) = receive::<AlarmMsg>(&self.alarm_sub)? {
+            if m.kind == alarm_kind::END_OF_STREAM {
+                out.end_of_stream = true;
+                continue;
+            }
+            let rec = alarm_record(&m);
+            on_line(Line::Alarm(&rec));
+            out.events.push(rec);
         }
-    }
-    if !spec.external {
-        commands.push(("source".into(), src));
-    }
-    if spec.bridge {
-        // Not in the start handshake: the stream starts without waiting for it.
-        commands.push((
-            "bridge".into(),
-            vec![
-                "bridge".into(),
-                "--name".into(),
-                spec.name.clone(),
-                "--config".into(),
-                cfg.clone(),
-            ],
-        ));
-    }
-
-    let spawn = |name: &str, args: &[String]| -> Result<(Child, PathBuf)> {
-        let log = dir.join("logs").join(format!("{name}.log"));
-        let log_file = std::fs::OpenOptions::new()
-            .create(true)
-            .append(true)
-            .open(&log)
-            .with_context(|| format!("cannot create {}", log.display()))?;
-        // An ingest of stdin reads the launcher's own standard input.
-        let stdin = if name == "source"
-            && spec
-                .feed
-                .as_deref()
-                .is_some_and(|f| f == "stdin" || f == "-")
-        {
-            Stdio::inherit()
-        } else {
-            Stdio::null()
-        };
-        let child = Command::new(&exe)
-            .arg("service")
-            .args(args)
-            .stdin(stdin)
-            .stdout(Stdio::null())
-            .stderr(log_file)
-            .spawn()
-            .with_context(|| format!("cannot start {name}"))?;
-        Ok((child, log))
-    };
-    let mut procs: Vec<Proc> = Vec::new();
-    for (name, args) in commands {
-        match spawn(&name, &args) {
-            Ok((child, log)) => procs.push(Proc {
-                name,
-                child,
-                log,
-                exit: None,
-                args,
-                restarts: Vec::new(),
-                restarts_total: 0,
-                restart_at: None,
-            }),
-            Err(e) => {
-                stop_children(&mut procs);
-                return Err(e);
+        self.drain_health(out, on_line)?;
+        for (i, s) in self.status_subs.iter().enumerate() {
+            update_connections(s);
+            while let Some(st) = receive(s)? {
+                self.last_status[i] = Some(st);
             }
         }
+        Ok(())
     }
-    let started_unix_s = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map_or(0, |d| d.as_secs());
-    let write_pipeline_file = |procs: &[Proc]| {
-        rundir::write(&PipelineFile {
-            name: spec.name.clone(),
-            launcher_pid: std::process::id(),
-            processes: procs
-                .iter()
-                .map(|p| ProcessEntry {
-                    name: p.name.clone(),
-                    pid: p.child.id(),
-                    restarts: p.restarts_total,
-                })
-                .collect(),
-            alarm_log: alarm_log.clone(),
-            config: config_path.clone(),
-            source: spec.source_text.clone(),
-            started_unix_s,
-        })
-    };
-    write_pipeline_file(&procs)?;
 
-    let mut outcome = Outcome {
-        events: Vec::new(),
-        health: Vec::new(),
-        end_of_stream: false,
-        interrupted: false,
-        summary: None,
-        statuses: Vec::new(),
-    };
-    let mut last_status: Vec<Option<tms_bus_schema::ProcessStatus>> = vec![None; names.len()];
-    let mut failure: Option<String> = None;
-    let mut end_at: Option<Instant> = None;
-    let mut cleanup_at = Instant::now();
-    // When everything but the bridge had exited: it gets a moment to forward the end.
-    let mut core_done_at: Option<Instant> = None;
-    let publish_health = |p: &Proc, lvl: u32, reason: u32, st: Option<std::process::ExitStatus>| {
+    fn drain_health(&self, out: &mut Outcome, on_line: &mut impl FnMut(Line)) -> Result<()> {
+        update_connections(&self.health_sub);
+        while let Some(h) = receive::<HealthMsg>(&self.health_sub)? {
+            let rec = health_record(&h);
+            on_line(Line::Health(&rec));
+            out.health.push(rec);
+        }
+        Ok(())
+    }
+
+    /// Its last heartbeat said it finished its stream.
+    fn finished(&self, p: Process) -> bool {
+        Process::WITH_BRIDGE
+            .iter()
+            .position(|q| *q == p)
+            .and_then(|i| self.last_status[i])
+            .is_some_and(|s| s.state == state::DONE)
+    }
+
+    /// A health event about `p`, as its supervisor sees it.
+    fn publish_health(&self, p: &Proc, lvl: u32, reason: u32, st: Option<ExitStatus>) {
         use std::os::unix::process::ExitStatusExt;
-        let (r, index) = p.role_index();
+        let (r, index) = p.process().role_index();
         let msg = HealthMsg {
             t_mono_ns: monotonic_ns(),
             role: r,
@@ -404,201 +236,266 @@ pub fn run(
             pid: p.child.id(),
             level: lvl,
             reason,
-            restarts: p.restarts_total,
+            restarts: p.budget.total(),
             reporter: role::LAUNCHER,
             exit_code: st.and_then(|s| s.code()).unwrap_or(0),
             exit_signal: st.and_then(|s| s.signal()).unwrap_or(0),
             ..HealthMsg::default()
         };
-        update_connections(&health_pub);
-        let _ = bus::send(&health_pub, msg);
-        bus::notify(&alarm_wake);
-    };
-    loop {
-        update_connections(&alarm_sub);
-        update_connections(&health_sub);
-        let _ = bus::wait(&alarm_events, Duration::from_millis(20));
-        while let Some(m) = receive::<AlarmMsg>(&alarm_sub)? {
-            if m.kind == alarm_kind::END_OF_STREAM {
-                outcome.end_of_stream = true;
-                end_at.get_or_insert_with(Instant::now);
-                continue;
-            }
-            let rec = alarm_record(&m);
-            on_line(Line::Alarm(&rec));
-            outcome.events.push(rec);
-        }
-        while let Some(h) = receive::<HealthMsg>(&health_sub)? {
-            let rec = health_record(&h);
-            on_line(Line::Health(&rec));
-            outcome.health.push(rec);
-        }
-        for (i, s) in status_subs.iter().enumerate() {
-            update_connections(s);
-            while let Some(st) = receive(s)? {
-                last_status[i] = Some(st);
-            }
-        }
-        let mut changed = false;
-        for p in procs.iter_mut() {
-            if let Some(at) = p.restart_at {
-                if Instant::now() < at || shutdown.requested() {
-                    continue;
-                }
-                p.restart_at = None;
-                // A restarted source or aggregator takes over where the stream is.
-                let mut args = p.args.clone();
-                if matches!(p.name.as_str(), "source" | "aggregator") {
-                    args.push("--resume".into());
-                }
-                match spawn(&p.name, &args) {
-                    Ok((child, _)) => {
-                        p.child = child;
-                        p.exit = None;
-                        p.restarts.push(Instant::now());
-                        p.restarts_total += 1;
-                        publish_health(p, level::OK, health_reason::RESTARTED, None);
-                        changed = true;
-                    }
-                    Err(e) => {
-                        failure = Some(format!("{}: restart failed: {e:#}", p.name));
-                    }
-                }
-                continue;
-            }
-            if p.exit.is_some() {
-                continue;
-            }
-            p.exit = p.child.try_wait().ok().flatten();
-            let Some(st) = p.exit else { continue };
-            if shutdown.requested() {
-                continue;
-            }
-            // Its last heartbeat said it finished its stream: a normal end.
-            let finished = names
+        update_connections(&self.health_pub);
+        let _ = bus::send(&self.health_pub, msg);
+        bus::notify(&self.alarm_wake);
+    }
+
+    fn statuses(&self) -> Vec<(String, ProcessStatus)> {
+        Process::WITH_BRIDGE
+            .iter()
+            .zip(&self.last_status)
+            .filter_map(|(p, s)| s.map(|s| (p.name().to_string(), s)))
+            .collect()
+    }
+}
+
+/// What the supervision loop runs with.
+struct Supervisor<'a> {
+    spec: &'a Spec,
+    paths: RunPaths,
+    ports: Ports,
+    started_unix_s: u64,
+}
+
+/// What became of one process in one pass of the loop.
+enum Step {
+    Same,
+    Restarted,
+    /// It ended the pipeline: the message says why.
+    Failed(String),
+}
+
+impl Supervisor<'_> {
+    fn write_pipeline_file(&self, procs: &[Proc]) -> Result<()> {
+        rundir::write(&PipelineFile {
+            name: self.spec.name.clone(),
+            launcher_pid: std::process::id(),
+            processes: procs
                 .iter()
-                .position(|n| *n == p.name)
-                .and_then(|i| last_status[i])
-                .is_some_and(|s| s.state == state::DONE);
-            let normal_end = st.success() && (finished || outcome.end_of_stream);
-            if normal_end {
-                continue;
+                .map(|p| ProcessEntry {
+                    name: p.process().name().to_string(),
+                    pid: p.child.id(),
+                    restarts: p.budget.total(),
+                })
+                .collect(),
+            alarm_log: self.paths.alarm_log.clone(),
+            config: self.paths.config.clone(),
+            source: self.spec.source_text.clone(),
+            started_unix_s: self.started_unix_s,
+        })
+    }
+
+    /// A restart whose backoff has passed.
+    fn restart(&self, p: &mut Proc, now: Instant) -> Step {
+        p.restart_at = None;
+        let service = if p.process().resumes() {
+            p.service.resumed()
+        } else {
+            p.service.clone()
+        };
+        match children::spawn(&service, &self.paths) {
+            Ok(child) => {
+                p.child = child;
+                p.exit = None;
+                p.budget.restarted(now);
+                self.ports
+                    .publish_health(p, level::OK, health_reason::RESTARTED, None);
+                Step::Restarted
             }
-            // The dead process's ports would hold the others up: clean at once.
-            bus.cleanup_dead_nodes();
-            publish_health(p, level::ERROR, health_reason::EXITED, Some(st));
-            let wanted = match spec.restart {
-                RestartPolicy::Never => false,
-                RestartPolicy::OnFailure => !st.success(),
-                RestartPolicy::Always => true,
-            } && p.name != "recorder"
-                && !outcome.end_of_stream;
-            let bridge = p.name == "bridge";
-            let window = Duration::from_secs_f64(spec.restart_window_s.max(0.0));
-            p.restarts.retain(|t| t.elapsed() < window);
-            if wanted && (p.restarts.len() as u32) < spec.restart_limit {
-                let backoff = Duration::from_millis(100 << p.restarts.len().min(5));
-                eprintln!(
-                    "health: {} (pid {}) exited with {st}; restarting in {} ms ({} of {} in {} s)",
-                    p.name,
-                    p.child.id(),
-                    backoff.as_millis(),
-                    p.restarts.len() + 1,
-                    spec.restart_limit,
-                    spec.restart_window_s
-                );
-                p.restart_at = Some(Instant::now() + backoff);
-                continue;
-            }
-            if wanted {
-                publish_health(p, level::ERROR, health_reason::RESTART_LIMIT, Some(st));
-            }
-            if bridge {
-                // Only the view from other hosts is lost: alarms go on locally.
-                eprintln!(
-                    "health: the bridge (pid {}) exited with {st} and is not restarted; the pipeline and its local alarms go on. Its log {}:\n{}",
-                    p.child.id(),
-                    p.log.display(),
-                    tail_of(&p.log)
-                );
-                continue;
-            }
-            if failure.is_none() {
-                let why = if wanted {
-                    format!(
-                        "{} restarts within {} s",
-                        spec.restart_limit, spec.restart_window_s
-                    )
-                } else {
-                    "no restart by the policy".to_string()
-                };
-                failure = Some(format!(
-                    "{} exited with {st} ({why}); its log {}:\n{}",
-                    p.name,
-                    p.log.display(),
-                    tail_of(&p.log)
-                ));
-            }
-        }
-        if changed {
-            let _ = write_pipeline_file(&procs);
-        }
-        if cleanup_at.elapsed() > Duration::from_secs(1) {
-            cleanup_at = Instant::now();
-            bus.cleanup_dead_nodes();
-        }
-        if shutdown.requested() {
-            outcome.interrupted = true;
-            break;
-        }
-        let over = |p: &Proc| p.exit.is_some() && p.restart_at.is_none();
-        if procs.iter().filter(|p| p.name != "bridge").all(over) {
-            core_done_at.get_or_insert_with(Instant::now);
-        }
-        if failure.is_some()
-            || procs.iter().all(over)
-            || core_done_at.is_some_and(|t| t.elapsed() > Duration::from_secs(3))
-        {
-            break;
-        }
-        // After the end of the stream the processes exit by themselves; give them time.
-        if end_at.is_some_and(|t| t.elapsed() > Duration::from_secs(15)) {
-            break;
+            Err(e) => Step::Failed(format!("{}: restart failed: {e:#}", p.process())),
         }
     }
+
+    /// Looks at one process: restarts it when due, notices its exit and decides.
+    fn step(&self, p: &mut Proc, now: Instant, out: &Outcome, stopping: bool) -> Step {
+        if let Some(at) = p.restart_at {
+            if now < at || stopping {
+                return Step::Same;
+            }
+            return self.restart(p, now);
+        }
+        if p.exit.is_some() {
+            return Step::Same;
+        }
+        p.exit = p.child.try_wait().ok().flatten();
+        let Some(st) = p.exit else {
+            return Step::Same;
+        };
+        let finished = self.ports.finished(p.process()) || out.end_of_stream;
+        if stopping || (st.success() && finished) {
+            return Step::Same;
+        }
+        // The dead process's ports would hold the others up: clean at once.
+        self.ports.bus.cleanup_dead_nodes();
+        self.ports
+            .publish_health(p, level::ERROR, health_reason::EXITED, Some(st));
+        let restartable = p.process() != Process::Recorder && !out.end_of_stream;
+        let why = match p.budget.on_exit(now, ExitKind::of(st), restartable) {
+            Decision::Restart { after, nth } => {
+                eprintln!(
+                    "health: {} (pid {}) exited with {st}; restarting in {} ms ({nth} of {} in {} s)",
+                    p.process(),
+                    p.child.id(),
+                    after.as_millis(),
+                    self.spec.restart_limit,
+                    self.spec.restart_window_s
+                );
+                p.restart_at = Some(now + after);
+                return Step::Same;
+            }
+            Decision::GiveUp(why) => why,
+        };
+        if why == GiveUp::Limit {
+            self.ports
+                .publish_health(p, level::ERROR, health_reason::RESTART_LIMIT, Some(st));
+        }
+        if p.process() == Process::Bridge {
+            // Only the view from other hosts is lost: alarms go on locally.
+            eprintln!(
+                "health: the bridge (pid {}) exited with {st} and is not restarted; the pipeline and its local alarms go on. Its log {}:\n{}",
+                p.child.id(),
+                p.log.display(),
+                children::tail_of(&p.log)
+            );
+            return Step::Same;
+        }
+        let why = match why {
+            GiveUp::Permanent => "it refused its configuration or input; not restarted".into(),
+            GiveUp::Policy => "no restart by the policy".into(),
+            GiveUp::Limit => format!(
+                "{} restarts within {} s",
+                self.spec.restart_limit, self.spec.restart_window_s
+            ),
+        };
+        Step::Failed(format!(
+            "{} exited with {st} ({why}); its log {}:\n{}",
+            p.process(),
+            p.log.display(),
+            children::tail_of(&p.log)
+        ))
+    }
+
+    /// Supervises until the stream is over, a process fails or shutdown is requested.
+    /// Returns the failure, if any.
+    fn supervise(
+        &mut self,
+        procs: &mut [Proc],
+        shutdown: &Shutdown,
+        out: &mut Outcome,
+        on_line: &mut impl FnMut(Line),
+    ) -> Result<Option<String>> {
+        let mut end_at: Option<Instant> = None;
+        let mut cleanup_at = Instant::now();
+        // When everything but the bridge had exited: it gets a moment to forward the end.
+        let mut core_done_at: Option<Instant> = None;
+        loop {
+            let _ = bus::wait(&self.ports.alarm_events, Duration::from_millis(20));
+            self.ports.drain(out, on_line)?;
+            let now = Instant::now();
+            if out.end_of_stream {
+                end_at.get_or_insert(now);
+            }
+            let mut changed = false;
+            for p in procs.iter_mut() {
+                match self.step(p, now, out, shutdown.requested()) {
+                    Step::Same => {}
+                    Step::Restarted => changed = true,
+                    Step::Failed(why) => return Ok(Some(why)),
+                }
+            }
+            if changed {
+                let _ = self.write_pipeline_file(procs);
+            }
+            if cleanup_at.elapsed() > Duration::from_secs(1) {
+                cleanup_at = now;
+                self.ports.bus.cleanup_dead_nodes();
+            }
+            if shutdown.requested() {
+                out.interrupted = true;
+                return Ok(None);
+            }
+            if procs
+                .iter()
+                .filter(|p| p.process() != Process::Bridge)
+                .all(Proc::over)
+            {
+                core_done_at.get_or_insert(now);
+            }
+            // After the end of the stream the processes exit by themselves; give them time.
+            if procs.iter().all(Proc::over)
+                || core_done_at.is_some_and(|t| t.elapsed() > Duration::from_secs(3))
+                || end_at.is_some_and(|t| t.elapsed() > Duration::from_secs(15))
+            {
+                return Ok(None);
+            }
+        }
+    }
+}
+
+/// Runs the pipeline to its end (replay done and drained), or until SIGINT/SIGTERM.
+/// `on_line` sees every alarm and health event as it comes; the aggregator writes its
+/// summary to `summary_path`.
+pub fn run(
+    spec: &Spec,
+    shutdown: &Shutdown,
+    mut on_line: impl FnMut(Line),
+    summary_path: Option<&Path>,
+) -> Result<Outcome> {
+    let paths = prepare(spec)?;
+    let services = children::services(spec, &paths, summary_path);
+    // Refuse here, once, what a process would refuse: it would only be restarted.
+    for s in &services {
+        s.check()
+            .with_context(|| format!("pipeline `{}`: {}", spec.name, s.process()))?;
+    }
+    let ports = Ports::open(&spec.name)?;
+    let budget = RestartBudget::new(spec.restart, spec.restart_limit, spec.restart_window_s);
+    let mut procs = children::spawn_all(services, &paths, &budget)?;
+    let mut sv = Supervisor {
+        spec,
+        paths,
+        ports,
+        started_unix_s: std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map_or(0, |d| d.as_secs()),
+    };
+    let mut out = Outcome {
+        events: Vec::new(),
+        health: Vec::new(),
+        end_of_stream: false,
+        interrupted: false,
+        summary: None,
+        statuses: Vec::new(),
+    };
+    let failure = match sv.write_pipeline_file(&procs) {
+        Ok(()) => sv.supervise(&mut procs, shutdown, &mut out, &mut on_line),
+        Err(e) => Err(e),
+    };
     // Health events published just before the end.
-    while let Some(h) = receive::<HealthMsg>(&health_sub)? {
-        let rec = health_record(&h);
-        on_line(Line::Health(&rec));
-        outcome.health.push(rec);
-    }
-    stop_children(&mut procs);
-    drop(alarm_sub);
-    drop(health_sub);
-    drop(health_pub);
-    drop(health_topic);
-    drop(alarm_wake);
-    drop(status_subs);
-    drop(alarms);
-    drop(bus);
+    let _ = sv.ports.drain_health(&mut out, &mut on_line);
+    children::stop(&mut procs);
+    out.statuses = sv.ports.statuses();
+    drop(sv);
     tms_bus_schema::remove_files(&spec.name);
     rundir::remove(&spec.name);
-    outcome.statuses = names
-        .iter()
-        .zip(last_status)
-        .filter_map(|(n, s)| s.map(|s| (n.to_string(), s)))
-        .collect();
     if let Some(p) = summary_path {
-        outcome.summary = std::fs::read_to_string(p)
+        out.summary = std::fs::read_to_string(p)
             .ok()
             .and_then(|t| serde_json::from_str(&t).ok());
     }
-    if let Some(f) = failure {
+    if let Some(f) = failure? {
         bail!("pipeline `{}` failed: {f}", spec.name);
     }
-    if !outcome.interrupted && !outcome.end_of_stream {
+    if !out.interrupted && !out.end_of_stream {
         bail!("pipeline `{}` ended before its stream did", spec.name);
     }
     let _ = std::io::stdout().flush();
-    Ok(outcome)
+    Ok(out)
 }

@@ -229,7 +229,10 @@ pub fn run(args: Args) -> Result<()> {
     let wake = bus::listener(&bus.event("alarms")?, "alarms")?;
     let status_subs = PROCESSES[..6]
         .iter()
-        .map(|p| bus.status(p.name()).and_then(|t| bus::subscriber(&t, p.name())))
+        .map(|p| {
+            bus.status(p.name())
+                .and_then(|t| bus::subscriber(&t, p.name()))
+        })
         .collect::<Result<Vec<_>, _>>()?;
     let mut hb = Heartbeat::new(&bus, "bridge", role::BRIDGE, 0)?;
 

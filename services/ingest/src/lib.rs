@@ -248,12 +248,10 @@ impl Ingestor {
         }
         let Some(p) = self.parser.as_ref() else {
             let header: Vec<&str> = line.split(self.separator).map(str::trim).collect();
-            self.parser = Some(
-                LineParser::new(ctx.format, &header).map_err(|e| {
-                    // A feed whose header names no known column stays so on a restart.
-                    Permanent(format!("feed {}: header line `{line}`: {e}", ctx.feed))
-                })?,
-            );
+            self.parser = Some(LineParser::new(ctx.format, &header).map_err(|e| {
+                // A feed whose header names no known column stays so on a restart.
+                Permanent(format!("feed {}: header line `{line}`: {e}", ctx.feed))
+            })?);
             return Ok(true);
         };
         let m = match p.parse(line) {

@@ -55,7 +55,7 @@ impl Args {
     pub fn check(&self) -> Result<()> {
         let setup = tms_config::Config::load(self.config.as_deref())?;
         if let Some(path) = &self.input {
-            sensor_csv::open_recording(path).map_err(anyhow::Error::msg)?;
+            let _ = sensor_csv::open_recording(path).map_err(anyhow::Error::msg)?;
         }
         let k_inj = self.k_inj(setup.plant.p.t_s, setup.config.scenario.k_inj);
         self.faults(setup.plant.p.t_s, k_inj)?;
@@ -64,8 +64,7 @@ impl Args {
 
     /// The first faulty sample: --inject-at on the grid of `t_s`, else `default_k`.
     pub fn k_inj(&self, t_s: f64, default_k: usize) -> usize {
-        self.inject_at
-            .map_or(default_k, |s| onset_sample(s, t_s))
+        self.inject_at.map_or(default_k, |s| onset_sample(s, t_s))
     }
 
     /// The simulated faults, with sample time `t_s`.

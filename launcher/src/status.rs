@@ -1,0 +1,223 @@
+//! `launcher status`: the processes of a running pipeline, or of remote ones.
+
+use crate::rundir;
+use anyhow::{bail, Result};
+use serde_json::{json, Value};
+use std::time::{Duration, Instant};
+use tms_bus_schema::bus::{self, receive, update_connections};
+use tms_bus_schema::{role, state, Bus, Process, ProcessStatus};
+
+/// The latest heartbeat of each process, by name.
+pub type Statuses = Vec<(String, Option<ProcessStatus>)>;
+
+/// The latest heartbeat of each process of the pipeline file (the six of the pipeline,
+/// and the bridge where it runs), read for up to `wait`. None if no pipeline file.
+pub fn read_statuses(name: &str, wait: Duration) -> Result<Option<Statuses>> {
+    let Some(file) = rundir::read(name)? else {
+        return Ok(None);
+    };
+    let mut names: Vec<String> = Process::PIPELINE
+        .iter()
+        .map(|p| p.name().to_string())
+        .collect();
+    for p in &file.processes {
+        let recorder = p.name.parse() == Ok(Process::Recorder);
+        if !names.contains(&p.name) && !recorder {
+            names.push(p.name.clone());
+        }
+    }
+    let bus = Bus::open(name, &format!("status-{}", std::process::id()))?;
+    let subs = names
+        .iter()
+        .map(|n| bus.status(n).and_then(|t| bus::subscriber(&t, n)))
+        .collect::<Result<Vec<_>, _>>()?;
+    let mut latest: Vec<Option<ProcessStatus>> = vec![None; names.len()];
+    let t0 = Instant::now();
+    while t0.elapsed() < wait {
+        for (i, s) in subs.iter().enumerate() {
+            update_connections(s);
+            while let Some(st) = receive(s)? {
+                latest[i] = Some(st);
+            }
+        }
+        if latest.iter().all(|s| s.is_some()) {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    Ok(Some(names.into_iter().zip(latest).collect()))
+}
+
+#[derive(clap::Args, Debug)]
+pub struct StatusArgs {
+    #[arg(long, default_value = "default")]
+    pub name: String,
+    /// One JSON object with a `processes` array (with --remote: a `pipelines` array).
+    #[arg(long)]
+    pub json: bool,
+    #[command(flatten)]
+    pub remote: RemoteArgs,
+}
+
+/// Reading pipelines on other hosts over Zenoh, through their bridges.
+#[derive(clap::Args, Debug, Clone)]
+pub struct RemoteArgs {
+    /// Zenoh endpoint to connect to, `tcp/HOST:PORT`: the fleet's router, or a bridge
+    /// that listens (repeatable). Instead of the local pipeline --name.
+    #[arg(long, value_name = "ENDPOINT")]
+    pub remote: Vec<String>,
+    /// With --remote: the pipelines to show, a glob over their names (`*`, `?`).
+    #[arg(long, default_value = "*", requires = "remote", value_name = "GLOB")]
+    pub pipeline: String,
+    /// With --remote: the bridges' `[bridge] key_prefix`.
+    #[arg(long, default_value = "tms", requires = "remote")]
+    pub key_prefix: String,
+}
+
+impl RemoteArgs {
+    pub fn remote(&self) -> tms_bridge::remote::Remote {
+        tms_bridge::remote::Remote {
+            connect: self.remote.clone(),
+            key_prefix: self.key_prefix.clone(),
+            pipeline: self.pipeline.clone(),
+        }
+    }
+}
+
+pub fn status(args: StatusArgs) -> Result<()> {
+    if !args.remote.remote.is_empty() {
+        return tms_bridge::remote::status(tms_bridge::remote::StatusOptions {
+            remote: args.remote.remote(),
+            json: args.json,
+        });
+    }
+    let Some(file) = rundir::read(&args.name)? else {
+        bail!("no pipeline named `{}` is running", args.name);
+    };
+    let launcher_alive = rundir::alive(file.launcher_pid);
+    let statuses = read_statuses(&args.name, Duration::from_millis(600))?.unwrap_or_default();
+    let now = tms_bus_schema::clock::monotonic_ns();
+    let deadline_ms = tms_config::Config::load(Some(&file.config))
+        .map(|s| s.config.pipeline.health_deadline_ms)
+        .unwrap_or(tms_bus_schema::qos::HEALTH_DEADLINE_MS) as f64;
+    let mut rows = Vec::new();
+    for entry in &file.processes {
+        let st = statuses
+            .iter()
+            .find(|(n, _)| *n == entry.name)
+            .and_then(|(_, s)| *s);
+        let alive = rundir::alive(entry.pid);
+        let state_name = match (alive, st) {
+            (false, Some(s)) if s.state == state::DONE => "done".to_string(),
+            (false, _) => "exited".to_string(),
+            (true, Some(s)) => state::name(s.state).to_string(),
+            (true, None) => "no heartbeat".to_string(),
+        };
+        let s = st.unwrap_or_default();
+        let age_ms = if st.is_some() {
+            (now.saturating_sub(s.heartbeat_ns)) as f64 / 1e6
+        } else {
+            f64::NAN
+        };
+        // ROS-diagnostics levels: a process that died or failed is ERROR, one whose
+        // heartbeat is older than the deadline STALE, one restarted WARN.
+        let level = match state_name.as_str() {
+            "done" => "OK",
+            "exited" | "failed" => "ERROR",
+            _ if age_ms.is_nan() || age_ms > deadline_ms => "STALE",
+            _ if entry.restarts > 0 => "WARN",
+            _ => "OK",
+        };
+        let cpu_pct = if s.uptime_ns > 0 {
+            100.0 * s.cpu_ns as f64 / s.uptime_ns as f64
+        } else {
+            0.0
+        };
+        rows.push(json!({
+            "name": entry.name,
+            "level": level,
+            "restarts": entry.restarts,
+            "role": role::name(s.role),
+            "pid": entry.pid,
+            "state": state_name,
+            "samples_in": s.samples_in,
+            "samples_out": s.samples_out,
+            "lost": s.lost,
+            "last_seq": s.last_seq,
+            "lag": s.lag,
+            "gaps": s.gaps,
+            "rejected": s.rejected.iter().sum::<u64>(),
+            "rejected_by_reason": tms_bus_schema::REJECT_REASONS
+                .iter()
+                .zip(s.rejected)
+                .map(|(r, n)| (r.to_string(), json!(n)))
+                .collect::<serde_json::Map<String, Value>>(),
+            "heartbeat_age_ms": if age_ms.is_finite() { json!(age_ms) } else { json!(null) },
+            "cpu_pct": cpu_pct,
+            "rss_mib": s.max_rss_kib as f64 / 1024.0,
+        }));
+    }
+    if args.json {
+        println!(
+            "{}",
+            serde_json::to_string_pretty(&json!({
+                "pipeline": file.name,
+                "launcher_pid": file.launcher_pid,
+                "launcher_alive": launcher_alive,
+                "launcher_level": if launcher_alive { "OK" } else { "ERROR" },
+                "source": file.source,
+                "alarm_log": file.alarm_log,
+                "processes": rows,
+            }))?
+        );
+        return Ok(());
+    }
+    println!(
+        "pipeline `{}` (launcher pid {}): {}\nalarm log: {}",
+        file.name,
+        file.launcher_pid,
+        file.source,
+        file.alarm_log.display()
+    );
+    if !launcher_alive {
+        println!(
+            "launcher ERROR: pid {} is dead; its processes run unsupervised. `launcher start --name {}` cleans up and starts again",
+            file.launcher_pid, file.name
+        );
+    }
+    println!(
+        "{:<11} {:<6} {:>8} {:>8} {:<12} {:>10} {:>10} {:>6} {:>6} {:>8} {:>6} {:>7} {:>8}",
+        "process",
+        "level",
+        "restarts",
+        "pid",
+        "state",
+        "in",
+        "out",
+        "lost",
+        "gaps",
+        "rejected",
+        "lag",
+        "cpu %",
+        "rss MiB"
+    );
+    for r in rows {
+        println!(
+            "{:<11} {:<6} {:>8} {:>8} {:<12} {:>10} {:>10} {:>6} {:>6} {:>8} {:>6} {:>7.2} {:>8.1}",
+            r["name"].as_str().unwrap_or(""),
+            r["level"].as_str().unwrap_or(""),
+            r["restarts"].as_u64().unwrap_or(0),
+            r["pid"].as_u64().unwrap_or(0),
+            r["state"].as_str().unwrap_or(""),
+            r["samples_in"].as_u64().unwrap_or(0),
+            r["samples_out"].as_u64().unwrap_or(0),
+            r["lost"].as_u64().unwrap_or(0),
+            r["gaps"].as_u64().unwrap_or(0),
+            r["rejected"].as_u64().unwrap_or(0),
+            r["lag"].as_u64().unwrap_or(0),
+            r["cpu_pct"].as_f64().unwrap_or(0.0),
+            r["rss_mib"].as_f64().unwrap_or(0.0)
+        );
+    }
+    Ok(())
+}

@@ -8,7 +8,8 @@ use anyhow::{bail, Context, Result};
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 use tms_bus_schema::{state, Shutdown};
-use tms_config::SourceKind;
+use tms_config::{PipelineConfig, SourceKind};
+use tms_plant::Fault;
 use tms_replay::{AlsoFault, Shape, Speed};
 
 /// Every flag overrides the `[pipeline]` key of the same name in the config file.
@@ -120,21 +121,7 @@ impl StartArgs {
         }
         let name = self.name.clone().unwrap_or_else(|| pc.name.clone());
         tms_bus_schema::validate_pipeline_name(&name).map_err(anyhow::Error::msg)?;
-        let speed: Speed = self
-            .speed
-            .as_deref()
-            .unwrap_or(&pc.speed)
-            .parse()
-            .map_err(anyhow::Error::msg)?;
-        let shape: Shape = self
-            .shape
-            .parse()
-            .map_err(|e| anyhow::anyhow!("--shape: {e}"))?;
-        let also_fault = self
-            .also_fault
-            .iter()
-            .map(|a| a.parse().map_err(|e| anyhow::anyhow!("--also-fault: {e}")))
-            .collect::<Result<Vec<AlsoFault>>>()?;
+        let (speed, shape, also_fault) = self.pacing_and_shapes(pc)?;
         let t_s = setup.plant.p.t_s;
         // The source: a CSV named on the command line, a fault asked for on it (the
         // plant), or whatever the config says.
@@ -148,27 +135,7 @@ impl StartArgs {
                 _ => None,
             },
         };
-        let fault = match (&input, self.fault) {
-            (Some(_), _) => None,
-            (None, Some(FaultChoice(f))) => f,
-            (None, None) => {
-                parse_fault(&pc.fault)
-                    .map_err(|e| anyhow::anyhow!("[pipeline] fault: {e}"))?
-                    .0
-            }
-        };
-        let magnitude = fault.map(|f| {
-            self.magnitude
-                .or(pc.magnitude)
-                .unwrap_or_else(|| f.reference_magnitude())
-        });
-        if let Some(m) = magnitude {
-            tms_replay::check_magnitude(m).map_err(anyhow::Error::msg)?;
-        }
-        let inject_at_s = self.inject_at.or(pc.inject_at_s);
-        if let Some(s) = inject_at_s {
-            tms_replay::check_onset_s(s).map_err(anyhow::Error::msg)?;
-        }
+        let (fault, magnitude, inject_at_s) = self.simulated_fault(input.is_some(), pc)?;
         let seed = self.seed.unwrap_or(pc.seed);
         let k_inj = inject_at_s.map_or(setup.config.scenario.k_inj, |s| {
             tms_replay::onset_sample(s, t_s)
@@ -182,14 +149,7 @@ impl StartArgs {
             ),
             _ if ingest => format!("ingest of feed {}", feed.as_deref().unwrap_or("?")),
             (Some(p), _) => format!("replay of {}", p.display()),
-            (None, None) => format!("simulated plant, reference scenario, no fault, seed {seed}"),
-            (None, Some(f)) => format!(
-                "simulated plant, reference scenario, {} {} = {} from t = {} s, seed {seed}",
-                f.name(),
-                f.symbol(),
-                magnitude.unwrap_or(0.0),
-                k_inj as f64 * t_s,
-            ),
+            (None, f) => simulated_text(f, magnitude, k_inj as f64 * t_s, seed),
         };
         if let Some(i) = &input {
             std::fs::metadata(i).with_context(|| format!("cannot read {}", i.display()))?;
@@ -230,6 +190,71 @@ impl StartArgs {
             source_text,
             bridge: setup.config.bridge.enabled,
         })
+    }
+
+    /// Pacing and the shapes of the simulated faults, parsed once, here, into the
+    /// values the replay takes.
+    fn pacing_and_shapes(&self, pc: &PipelineConfig) -> Result<(Speed, Shape, Vec<AlsoFault>)> {
+        let speed: Speed = self
+            .speed
+            .as_deref()
+            .unwrap_or(&pc.speed)
+            .parse()
+            .map_err(anyhow::Error::msg)?;
+        let shape: Shape = self
+            .shape
+            .parse()
+            .map_err(|e| anyhow::anyhow!("--shape: {e}"))?;
+        let also_fault = self
+            .also_fault
+            .iter()
+            .map(|a| a.parse().map_err(|e| anyhow::anyhow!("--also-fault: {e}")))
+            .collect::<Result<Vec<AlsoFault>>>()?;
+        Ok((speed, shape, also_fault))
+    }
+
+    /// The simulated plant's fault, its magnitude and onset [s]: the flags, else the
+    /// config; none when a recording is replayed.
+    fn simulated_fault(
+        &self,
+        replay: bool,
+        pc: &PipelineConfig,
+    ) -> Result<(Option<Fault>, Option<f64>, Option<f64>)> {
+        let fault = match (replay, self.fault) {
+            (true, _) => None,
+            (false, Some(FaultChoice(f))) => f,
+            (false, None) => {
+                parse_fault(&pc.fault)
+                    .map_err(|e| anyhow::anyhow!("[pipeline] fault: {e}"))?
+                    .0
+            }
+        };
+        let magnitude = fault.map(|f| {
+            self.magnitude
+                .or(pc.magnitude)
+                .unwrap_or_else(|| f.reference_magnitude())
+        });
+        if let Some(m) = magnitude {
+            tms_replay::check_magnitude(m).map_err(anyhow::Error::msg)?;
+        }
+        let inject_at_s = self.inject_at.or(pc.inject_at_s);
+        if let Some(s) = inject_at_s {
+            tms_replay::check_onset_s(s).map_err(anyhow::Error::msg)?;
+        }
+        Ok((fault, magnitude, inject_at_s))
+    }
+}
+
+/// The banner's words for the simulated plant.
+fn simulated_text(fault: Option<Fault>, magnitude: Option<f64>, onset_s: f64, seed: u64) -> String {
+    match fault {
+        None => format!("simulated plant, reference scenario, no fault, seed {seed}"),
+        Some(f) => format!(
+            "simulated plant, reference scenario, {} {} = {} from t = {onset_s} s, seed {seed}",
+            f.name(),
+            f.symbol(),
+            magnitude.unwrap_or(0.0),
+        ),
     }
 }
 

@@ -1,6 +1,6 @@
 //! `launcher status`: the processes of a running pipeline, or of remote ones.
 
-use crate::rundir;
+use crate::rundir::{self, PipelineFile, ProcessEntry};
 use anyhow::{bail, Result};
 use serde_json::{json, Value};
 use std::time::{Duration, Instant};
@@ -100,63 +100,17 @@ pub fn status(args: StatusArgs) -> Result<()> {
     let deadline_ms = tms_config::Config::load(Some(&file.config))
         .map(|s| s.config.pipeline.health_deadline_ms)
         .unwrap_or(tms_bus_schema::qos::HEALTH_DEADLINE_MS) as f64;
-    let mut rows = Vec::new();
-    for entry in &file.processes {
-        let st = statuses
-            .iter()
-            .find(|(n, _)| *n == entry.name)
-            .and_then(|(_, s)| *s);
-        let alive = rundir::alive(entry.pid);
-        let state_name = match (alive, st) {
-            (false, Some(s)) if s.state == state::DONE => "done".to_string(),
-            (false, _) => "exited".to_string(),
-            (true, Some(s)) => state::name(s.state).to_string(),
-            (true, None) => "no heartbeat".to_string(),
-        };
-        let s = st.unwrap_or_default();
-        let age_ms = if st.is_some() {
-            (now.saturating_sub(s.heartbeat_ns)) as f64 / 1e6
-        } else {
-            f64::NAN
-        };
-        // ROS-diagnostics levels: a process that died or failed is ERROR, one whose
-        // heartbeat is older than the deadline STALE, one restarted WARN.
-        let level = match state_name.as_str() {
-            "done" => "OK",
-            "exited" | "failed" => "ERROR",
-            _ if age_ms.is_nan() || age_ms > deadline_ms => "STALE",
-            _ if entry.restarts > 0 => "WARN",
-            _ => "OK",
-        };
-        let cpu_pct = if s.uptime_ns > 0 {
-            100.0 * s.cpu_ns as f64 / s.uptime_ns as f64
-        } else {
-            0.0
-        };
-        rows.push(json!({
-            "name": entry.name,
-            "level": level,
-            "restarts": entry.restarts,
-            "role": role::name(s.role),
-            "pid": entry.pid,
-            "state": state_name,
-            "samples_in": s.samples_in,
-            "samples_out": s.samples_out,
-            "lost": s.lost,
-            "last_seq": s.last_seq,
-            "lag": s.lag,
-            "gaps": s.gaps,
-            "rejected": s.rejected.iter().sum::<u64>(),
-            "rejected_by_reason": tms_bus_schema::REJECT_REASONS
+    let rows: Vec<Value> = file
+        .processes
+        .iter()
+        .map(|entry| {
+            let st = statuses
                 .iter()
-                .zip(s.rejected)
-                .map(|(r, n)| (r.to_string(), json!(n)))
-                .collect::<serde_json::Map<String, Value>>(),
-            "heartbeat_age_ms": if age_ms.is_finite() { json!(age_ms) } else { json!(null) },
-            "cpu_pct": cpu_pct,
-            "rss_mib": s.max_rss_kib as f64 / 1024.0,
-        }));
-    }
+                .find(|(n, _)| *n == entry.name)
+                .and_then(|(_, s)| *s);
+            row(entry, st, now, deadline_ms)
+        })
+        .collect();
     if args.json {
         println!(
             "{}",
@@ -172,6 +126,66 @@ pub fn status(args: StatusArgs) -> Result<()> {
         );
         return Ok(());
     }
+    print_table(&file, launcher_alive, &rows);
+    Ok(())
+}
+
+/// One process's row: its heartbeat's counters and a health level.
+fn row(entry: &ProcessEntry, st: Option<ProcessStatus>, now: u64, deadline_ms: f64) -> Value {
+    let alive = rundir::alive(entry.pid);
+    let state_name = match (alive, st) {
+        (false, Some(s)) if s.state == state::DONE => "done".to_string(),
+        (false, _) => "exited".to_string(),
+        (true, Some(s)) => state::name(s.state).to_string(),
+        (true, None) => "no heartbeat".to_string(),
+    };
+    let s = st.unwrap_or_default();
+    let age_ms = if st.is_some() {
+        (now.saturating_sub(s.heartbeat_ns)) as f64 / 1e6
+    } else {
+        f64::NAN
+    };
+    // ROS-diagnostics levels: a process that died or failed is ERROR, one whose
+    // heartbeat is older than the deadline STALE, one restarted WARN.
+    let level = match state_name.as_str() {
+        "done" => "OK",
+        "exited" | "failed" => "ERROR",
+        _ if age_ms.is_nan() || age_ms > deadline_ms => "STALE",
+        _ if entry.restarts > 0 => "WARN",
+        _ => "OK",
+    };
+    let cpu_pct = if s.uptime_ns > 0 {
+        100.0 * s.cpu_ns as f64 / s.uptime_ns as f64
+    } else {
+        0.0
+    };
+    json!({
+        "name": entry.name,
+        "level": level,
+        "restarts": entry.restarts,
+        "role": role::name(s.role),
+        "pid": entry.pid,
+        "state": state_name,
+        "samples_in": s.samples_in,
+        "samples_out": s.samples_out,
+        "lost": s.lost,
+        "last_seq": s.last_seq,
+        "lag": s.lag,
+        "gaps": s.gaps,
+        "rejected": s.rejected.iter().sum::<u64>(),
+        "rejected_by_reason": tms_bus_schema::REJECT_REASONS
+            .iter()
+            .zip(s.rejected)
+            .map(|(r, n)| (r.to_string(), json!(n)))
+            .collect::<serde_json::Map<String, Value>>(),
+        "heartbeat_age_ms": if age_ms.is_finite() { json!(age_ms) } else { json!(null) },
+        "cpu_pct": cpu_pct,
+        "rss_mib": s.max_rss_kib as f64 / 1024.0,
+    })
+}
+
+/// The rows for a human.
+fn print_table(file: &PipelineFile, launcher_alive: bool, rows: &[Value]) {
     println!(
         "pipeline `{}` (launcher pid {}): {}\nalarm log: {}",
         file.name,
@@ -219,5 +233,4 @@ pub fn status(args: StatusArgs) -> Result<()> {
             r["rss_mib"].as_f64().unwrap_or(0.0)
         );
     }
-    Ok(())
 }

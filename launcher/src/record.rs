@@ -6,7 +6,7 @@ use std::path::PathBuf;
 use std::time::{Duration, Instant};
 use tms_bus_schema::bus::{self, receive, update_connections};
 use tms_bus_schema::iceoryx2::prelude::PortFactory;
-use tms_bus_schema::{flags, qos, role, state, Bus, Heartbeat, Shutdown};
+use tms_bus_schema::{flags, qos, role, state, Bus, Heartbeat, Process, Shutdown};
 
 #[derive(clap::Args, serde::Serialize, Debug, Clone, PartialEq)]
 pub struct RecordArgs {
@@ -40,7 +40,12 @@ pub fn record(args: RecordArgs) -> Result<()> {
     let sub = bus::subscriber(&samples, "samples")?;
     let events = bus::listener(&bus.event("samples")?, "samples")?;
     let mut hb = if args.handshake {
-        Some(Heartbeat::new(&bus, "recorder", role::RECORDER, 0)?)
+        Some(Heartbeat::new(
+            &bus,
+            Process::Recorder.name(),
+            role::RECORDER,
+            0,
+        )?)
     } else {
         None
     };

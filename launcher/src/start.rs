@@ -7,7 +7,7 @@ use crate::status::read_statuses;
 use anyhow::{bail, Context, Result};
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
-use tms_bus_schema::{state, Shutdown};
+use tms_bus_schema::{state, Process, Shutdown};
 use tms_config::{PipelineConfig, SourceKind};
 use tms_plant::Fault;
 use tms_replay::{AlsoFault, Shape, Speed};
@@ -294,7 +294,11 @@ pub fn start(args: StartArgs) -> Result<()> {
             s["samples"], s["lost"], s["events"], s["latency_us"]["p50"]
         );
     }
-    if let Some((_, st)) = outcome.statuses.iter().find(|(n, _)| n == "source") {
+    if let Some((_, st)) = outcome
+        .statuses
+        .iter()
+        .find(|(n, _)| n == Process::Source.name())
+    {
         if st.role == tms_bus_schema::role::INGEST {
             let reasons: Vec<String> = tms_bus_schema::REJECT_REASONS
                 .iter()
@@ -345,10 +349,9 @@ fn detach(spec: &Spec) -> Result<()> {
             );
         }
         if let Some(statuses) = read_statuses(&spec.name, Duration::from_millis(100))? {
-            if statuses
-                .iter()
-                .any(|(n, s)| n == "aggregator" && s.is_some_and(|s| s.state == state::RUNNING))
-            {
+            if statuses.iter().any(|(n, s)| {
+                n == Process::Aggregator.name() && s.is_some_and(|s| s.state == state::RUNNING)
+            }) {
                 break;
             }
         }

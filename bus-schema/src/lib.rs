@@ -60,7 +60,7 @@ pub mod process;
 pub use bus::{Bus, BusError, Event, Pubsub};
 pub use iceoryx2;
 pub use messages::*;
-pub use process::{to_argv, Heartbeat, Permanent, Process, Shutdown, EXIT_PERMANENT};
+pub use process::{from_argv, to_argv, Heartbeat, Permanent, Process, Shutdown, EXIT_PERMANENT};
 pub use serde;
 
 /// Quality-of-service constants shared by every process.

@@ -36,16 +36,6 @@ pub enum Process {
 }
 
 impl Process {
-    /// The six processes every pipeline runs (the source, the workers, the aggregator).
-    pub const PIPELINE: [Process; 6] = [
-        Process::Source,
-        Process::Worker(1),
-        Process::Worker(2),
-        Process::Worker(3),
-        Process::Worker(4),
-        Process::Aggregator,
-    ];
-
     /// [`Process::PIPELINE`] and the bridge: every process with a heartbeat that
     /// `status` and the bridge report.
     pub const WITH_BRIDGE: [Process; 7] = [
@@ -57,6 +47,9 @@ impl Process {
         Process::Aggregator,
         Process::Bridge,
     ];
+
+    /// The six processes every pipeline runs (the source, the workers, the aggregator).
+    pub const PIPELINE: &[Process] = Process::WITH_BRIDGE.split_at(6).0;
 
     /// The worker of observer `j` (1..=4).
     pub fn worker(j: u32) -> Option<Process> {
@@ -146,6 +139,13 @@ pub fn to_argv<A: clap::Args + serde::Serialize>(args: &A) -> Result<Vec<String>
         }
     }
     Ok(argv)
+}
+
+/// Parses a command line (without the program name) into a typed `Args` value, as the
+/// process's own clap parser does.
+pub fn from_argv<A: clap::Args + clap::FromArgMatches>(argv: &[String]) -> Result<A, clap::Error> {
+    let cmd = A::augment_args(clap::Command::new("argv").no_binary_name(true));
+    A::from_arg_matches(&cmd.try_get_matches_from(argv)?)
 }
 
 /// An `Args` value [`to_argv`] cannot render (a bug of its definition: a test catches it).
@@ -276,15 +276,8 @@ mod tests {
         quiet: bool,
     }
 
-    #[derive(clap::Parser)]
-    struct Cli {
-        #[command(flatten)]
-        demo: Demo,
-    }
-
     #[test]
     fn a_rendered_command_line_parses_back_into_the_same_value() {
-        use clap::Parser;
         let demo = Demo {
             name: "-odd".into(),
             limit_s: Some(0.1),
@@ -303,7 +296,6 @@ mod tests {
                 "--resume"
             ]
         );
-        let back = Cli::try_parse_from(std::iter::once("x".to_string()).chain(argv)).unwrap();
-        assert_eq!(back.demo, demo);
+        assert_eq!(from_argv::<Demo>(&argv).unwrap(), demo);
     }
 }

@@ -60,19 +60,8 @@ impl Args {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use clap::Parser;
-
-    #[derive(Parser)]
-    struct Cli {
-        #[command(flatten)]
-        args: Args,
-    }
-
     fn round_trip(args: &Args) -> Args {
-        let argv = tms_bus_schema::to_argv(args).unwrap();
-        Cli::try_parse_from(std::iter::once("aggregator".to_string()).chain(argv))
-            .unwrap()
-            .args
+        tms_bus_schema::from_argv(&tms_bus_schema::to_argv(args).unwrap()).unwrap()
     }
 
     #[test]

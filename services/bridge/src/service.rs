@@ -47,14 +47,6 @@ impl Args {
 #[cfg(test)]
 mod args_tests {
     use super::*;
-    use clap::Parser;
-
-    #[derive(Parser)]
-    struct Cli {
-        #[command(flatten)]
-        args: Args,
-    }
-
     #[test]
     fn the_rendered_command_line_parses_back_into_the_same_args() {
         let args = Args {
@@ -62,8 +54,7 @@ mod args_tests {
             config: Some("/etc/tms-fdd/config.toml".into()),
         };
         let argv = tms_bus_schema::to_argv(&args).unwrap();
-        let back = Cli::try_parse_from(std::iter::once("bridge".to_string()).chain(argv));
-        assert_eq!(back.unwrap().args, args);
+        assert_eq!(tms_bus_schema::from_argv::<Args>(&argv).unwrap(), args);
     }
 }
 

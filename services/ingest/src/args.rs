@@ -62,14 +62,6 @@ pub fn feed(given: Option<&str>, ing: &IngestConfig) -> Result<(String, Feed)> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use clap::Parser;
-
-    #[derive(Parser)]
-    struct Cli {
-        #[command(flatten)]
-        args: Args,
-    }
-
     #[test]
     fn the_rendered_command_line_parses_back_into_the_same_args() {
         let args = Args {
@@ -79,8 +71,7 @@ mod tests {
             resume: true,
         };
         let argv = tms_bus_schema::to_argv(&args).unwrap();
-        let back = Cli::try_parse_from(std::iter::once("ingest".to_string()).chain(argv));
-        assert_eq!(back.unwrap().args, args);
+        assert_eq!(tms_bus_schema::from_argv::<Args>(&argv).unwrap(), args);
     }
 
     #[test]

@@ -245,19 +245,12 @@ tms_bus_schema::serialize_as_text!(Speed, FaultChoice, Shape, AlsoFault);
 #[cfg(test)]
 mod tests {
     use super::*;
-    use clap::Parser;
-
-    #[derive(Parser)]
-    struct Cli {
-        #[command(flatten)]
-        args: Args,
+    fn round_trip(args: &Args) -> Args {
+        tms_bus_schema::from_argv(&tms_bus_schema::to_argv(args).unwrap()).unwrap()
     }
 
-    fn round_trip(args: &Args) -> Args {
-        let argv = tms_bus_schema::to_argv(args).unwrap();
-        Cli::try_parse_from(std::iter::once("source".to_string()).chain(argv))
-            .unwrap()
-            .args
+    fn parse(argv: &[&str]) -> Result<Args, clap::Error> {
+        tms_bus_schema::from_argv(&argv.iter().map(|a| a.to_string()).collect::<Vec<_>>())
     }
 
     #[test]
@@ -280,7 +273,7 @@ mod tests {
             resume: true,
         };
         assert_eq!(round_trip(&args), args);
-        let plain = Cli::try_parse_from(["source"]).unwrap().args;
+        let plain = parse(&[]).unwrap();
         assert_eq!(round_trip(&plain), plain);
         for speed in ["realtime", "max", "10"] {
             let a = Args {
@@ -293,11 +286,11 @@ mod tests {
 
     #[test]
     fn bad_values_are_refused_when_parsed() {
-        assert!(Cli::try_parse_from(["s", "--shape", "ramp:0"]).is_err());
-        assert!(Cli::try_parse_from(["s", "--also-fault", "7@1"]).is_err());
-        assert!(Cli::try_parse_from(["s", "--inject-at", "-1"]).is_err());
-        assert!(Cli::try_parse_from(["s", "--magnitude", "1.5"]).is_err());
-        assert!(Cli::try_parse_from(["s", "--fault", "9"]).is_err());
+        assert!(parse(&["--shape", "ramp:0"]).is_err());
+        assert!(parse(&["--also-fault", "7@1"]).is_err());
+        assert!(parse(&["--inject-at", "-1"]).is_err());
+        assert!(parse(&["--magnitude", "1.5"]).is_err());
+        assert!(parse(&["--fault", "9"]).is_err());
         assert_eq!(onset_sample(4.0, 2e-3), 2000);
     }
 }

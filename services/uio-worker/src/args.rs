@@ -29,14 +29,6 @@ impl Args {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use clap::Parser;
-
-    #[derive(Parser)]
-    struct Cli {
-        #[command(flatten)]
-        args: Args,
-    }
-
     #[test]
     fn the_rendered_command_line_parses_back_into_the_same_args() {
         let args = Args {
@@ -46,7 +38,6 @@ mod tests {
             start_timeout_s: 86400.0,
         };
         let argv = tms_bus_schema::to_argv(&args).unwrap();
-        let back = Cli::try_parse_from(std::iter::once("worker".to_string()).chain(argv));
-        assert_eq!(back.unwrap().args, args);
+        assert_eq!(tms_bus_schema::from_argv::<Args>(&argv).unwrap(), args);
     }
 }

@@ -53,10 +53,10 @@ enum Command {
     Record(record::RecordArgs),
     /// Convert a capture file to canonical CSV.
     Export(record::ExportArgs),
-    /// Run one pipeline process: what `launcher start` and the systemd units
-    /// (deploy/systemd) run. A process that refuses its configuration or input exits
-    /// with code 78 (EX_CONFIG), which its supervisor does not restart.
-    #[command(hide = true, subcommand)]
+    /// Run one pipeline process: the stable interface that `launcher start` and the
+    /// systemd units (deploy/systemd) run. A process that refuses its configuration or
+    /// input exits with code 78 (EX_CONFIG), which its supervisor does not restart.
+    #[command(subcommand)]
     Service(service::Service),
     /// Equilibrium, linearisation and the observer bank with its checks.
     Design(design::Args),

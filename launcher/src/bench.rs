@@ -73,17 +73,17 @@ fn in_process_rate(setup: &Setup, samples: usize) -> f64 {
     samples as f64 / t.elapsed().as_secs_f64()
 }
 
-fn pipeline_spec(setup: &Setup, name: &str, steps: usize, speed: &str) -> Spec {
+fn pipeline_spec(setup: &Setup, name: &str, steps: usize, speed: tms_replay::Speed) -> Spec {
     Spec {
         name: name.to_string(),
         config_toml: setup.config.to_toml(),
         input: None,
-        fault: "0".into(),
+        fault: tms_replay::FaultChoice(None),
         magnitude: None,
-        inject_k: None,
+        inject_at_s: None,
         steps: Some(steps),
         seed: 1,
-        speed: speed.into(),
+        speed,
         baseline_samples: 2000,
         alarm_log: None,
         feed: None,
@@ -91,7 +91,7 @@ fn pipeline_spec(setup: &Setup, name: &str, steps: usize, speed: &str) -> Spec {
         calibration: None,
         record: None,
         restart: tms_config::RestartPolicy::Never,
-        shape: "step".into(),
+        shape: tms_replay::Shape::default(),
         also_fault: Vec::new(),
         restart_limit: 0,
         restart_window_s: 60.0,
@@ -174,7 +174,7 @@ fn throughput(
     let mut lost_total = 0u64;
     let mut wall = Vec::new();
     for _ in 0..args.repeat.max(1) {
-        let spec = pipeline_spec(setup, name, args.samples, "max");
+        let spec = pipeline_spec(setup, name, args.samples, tms_replay::Speed::Max);
         let summary_path = crate::rundir::dir(name).join("summary.json");
         let t = Instant::now();
         let out = pipeline::run(&spec, shutdown, |_| {}, Some(&summary_path))
@@ -210,7 +210,12 @@ fn latency(
     shutdown: &Shutdown,
     obj: &mut serde_json::Map<String, Value>,
 ) -> Result<()> {
-    let spec = pipeline_spec(setup, name, args.latency_samples, "realtime");
+    let spec = pipeline_spec(
+        setup,
+        name,
+        args.latency_samples,
+        tms_replay::Speed::Realtime,
+    );
     let summary_path = crate::rundir::dir(name).join("summary.json");
     let out = pipeline::run(&spec, shutdown, |_| {}, Some(&summary_path)).context("latency run")?;
     let s = out.summary.context("no summary from the aggregator")?;
@@ -262,7 +267,7 @@ fn ingest(
         }
         n as f64 / t.elapsed().as_secs_f64()
     };
-    let mut spec = pipeline_spec(setup, name, args.ingest_lines, "max");
+    let mut spec = pipeline_spec(setup, name, args.ingest_lines, tms_replay::Speed::Max);
     spec.feed = Some(format!("file:{}", csv.display()));
     let summary_path = crate::rundir::dir(name).join("summary.json");
     let out = pipeline::run(&spec, shutdown, |_| {}, Some(&summary_path)).context("ingest run")?;

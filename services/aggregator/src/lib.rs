@@ -90,7 +90,7 @@ impl Ports {
             .collect::<Result<Vec<_>, _>>()?;
         let status = HealthWatch::PROCESSES
             .iter()
-            .map(|n| bus::subscriber(&bus.status(n)?, &format!("status/{n}")))
+            .map(|p| bus::subscriber(&bus.status(p.name())?, &format!("status/{}", p.name())))
             .collect::<Result<Vec<_>, _>>()?;
         let alarms = bus.alarms()?;
         Ok(Self {

@@ -6,6 +6,7 @@
 //! went quiet). An observer whose window refills after a restart is WARN until it votes.
 //! Each change is returned once, for the loop to publish.
 
+use tms_bus_schema::process::Process;
 use tms_bus_schema::{health_reason, level, role, state};
 use tms_detection::ObserverSet;
 
@@ -93,19 +94,21 @@ pub struct HealthWatch {
 }
 
 impl HealthWatch {
-    /// The process names of [`HealthWatch`]'s indices, whose status topics it reads.
-    pub const PROCESSES: [&'static str; 5] =
-        ["source", "worker-1", "worker-2", "worker-3", "worker-4"];
+    /// The processes of [`HealthWatch`]'s indices, whose status topics it reads.
+    pub const PROCESSES: [Process; 5] = [
+        Process::Source,
+        Process::Worker(1),
+        Process::Worker(2),
+        Process::Worker(3),
+        Process::Worker(4),
+    ];
 
     pub fn new(deadline_ns: u64) -> Self {
         Self {
-            procs: [
-                Watched::new(role::SOURCE, 0),
-                Watched::new(role::WORKER, 1),
-                Watched::new(role::WORKER, 2),
-                Watched::new(role::WORKER, 3),
-                Watched::new(role::WORKER, 4),
-            ],
+            procs: Self::PROCESSES.map(|p| {
+                let (role, index) = p.role_index();
+                Watched::new(role, index)
+            }),
             was_warming: ObserverSet::EMPTY,
             deadline_ns,
         }

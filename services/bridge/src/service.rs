@@ -207,6 +207,215 @@ fn alarm_value(m: &AlarmMsg) -> Result<Value> {
     Ok(v)
 }
 
+/// The bridge's Zenoh side: its publishers and the queryables answering from `Shared`.
+struct Outbound<'a> {
+    alarms: zenoh::pubsub::Publisher<'a>,
+    health: zenoh::pubsub::Publisher<'a>,
+    announce: zenoh::pubsub::Publisher<'a>,
+    _recent: zenoh::query::Queryable<()>,
+    _status: zenoh::query::Queryable<()>,
+}
+
+fn zerr(what: &str) -> impl Fn(zenoh::Error) -> anyhow::Error + '_ {
+    move |e| anyhow!("zenoh: {what}: {e}")
+}
+
+impl<'a> Outbound<'a> {
+    fn declare(
+        session: &'a zenoh::Session,
+        keys: &Keys,
+        shared: &Arc<Mutex<Shared>>,
+    ) -> Result<Self> {
+        let publisher = |key: &str, cc: CongestionControl, what: &str| {
+            session
+                .declare_publisher(key.to_string())
+                .congestion_control(cc)
+                .wait()
+                .map_err(zerr(what))
+        };
+        let alarms = publisher(
+            &keys.alarms,
+            CongestionControl::Block,
+            "declare the alarm publisher",
+        )?;
+        let health = publisher(
+            &keys.health,
+            CongestionControl::Drop,
+            "declare the health publisher",
+        )?;
+        let announce = publisher(
+            &keys.bridge,
+            CongestionControl::Drop,
+            "declare the bridge announcement",
+        )?;
+        let answer = |key: &str, body: fn(&Shared) -> String, what: &'static str| {
+            let (reply_key, sh) = (key.to_string(), Arc::clone(shared));
+            session
+                .declare_queryable(key.to_string())
+                .callback(move |q| {
+                    let text = body(&sh.lock().unwrap_or_else(|e| e.into_inner()));
+                    if let Err(e) = q.reply(reply_key.clone(), text).wait() {
+                        tracing::warn!("reply to a {what} query: {e}");
+                    }
+                })
+                .wait()
+                .map_err(zerr(what))
+        };
+        let recent = |s: &Shared| Value::Array(s.recent.iter().cloned().collect()).to_string();
+        Ok(Self {
+            alarms,
+            health,
+            announce,
+            _recent: answer(&keys.recent, recent, "recent-alarms")?,
+            _status: answer(&keys.status, |s| s.status().to_string(), "status")?,
+        })
+    }
+}
+
+/// The bridge's bus side and its counters.
+struct Inbound {
+    alarms: bus::Sub<AlarmMsg>,
+    health: bus::Sub<HealthMsg>,
+    /// Notified on every alarm and health publish.
+    wake: bus::Lis,
+    status: Vec<bus::Sub<ProcessStatus>>,
+    hb: Heartbeat,
+    start_ns: u64,
+    alarm_seq: u64,
+    health_seq: u64,
+    /// When the end of the stream came through.
+    ended_ns: Option<u64>,
+}
+
+impl Inbound {
+    fn open(bus: &Bus, start_ns: u64) -> Result<Self> {
+        let status = PROCESSES[..6]
+            .iter()
+            .map(|p| {
+                bus.status(p.name())
+                    .and_then(|t| bus::subscriber(&t, p.name()))
+            })
+            .collect::<Result<Vec<_>, _>>()?;
+        Ok(Self {
+            alarms: bus::subscriber(&bus.alarms()?, "alarms")?,
+            health: bus::subscriber(&bus.health()?, "health")?,
+            wake: bus::listener(&bus.event("alarms")?, "alarms")?,
+            status,
+            hb: Heartbeat::new(bus, "bridge", role::BRIDGE, 0)?,
+            start_ns,
+            alarm_seq: 0,
+            health_seq: 0,
+            ended_ns: None,
+        })
+    }
+
+    /// Alarms: live (published after we started) out on Zenoh, and every one kept for
+    /// queries (history included).
+    fn forward_alarms(&mut self, shared: &Mutex<Shared>, out: &Outbound) -> Result<()> {
+        update_connections(&self.alarms);
+        while let Some(m) = receive::<AlarmMsg>(&self.alarms)? {
+            self.hb.status.samples_in += 1;
+            let live = m.t_pub_ns >= self.start_ns;
+            let eos = m.kind == alarm_kind::END_OF_STREAM;
+            let v = alarm_value(&m)?;
+            let msg = {
+                let mut s = shared.lock().unwrap_or_else(|e| e.into_inner());
+                let msg = envelope(v, &s, live.then_some(self.alarm_seq));
+                if eos {
+                    s.ended = true;
+                } else {
+                    s.remember(&msg);
+                }
+                s.alarms_out += u64::from(live);
+                msg
+            };
+            if eos {
+                self.ended_ns.get_or_insert(monotonic_ns());
+            }
+            if !live {
+                continue;
+            }
+            self.alarm_seq += 1;
+            match out.alarms.put(msg.to_string()).wait() {
+                Ok(()) => self.hb.status.samples_out += 1,
+                Err(e) => {
+                    self.hb.status.lost += 1;
+                    tracing::warn!("zenoh: publish alarm {}: {e}", m.event_seq);
+                }
+            }
+            self.hb.status.last_seq = m.event_seq;
+        }
+        Ok(())
+    }
+
+    /// Health events: the last one per process kept for status queries, live ones out.
+    fn forward_health(&mut self, shared: &Mutex<Shared>, out: &Outbound) -> Result<()> {
+        update_connections(&self.health);
+        while let Some(h) = receive::<HealthMsg>(&self.health)? {
+            let rec = serde_json::to_value(health_record(&h))?;
+            let live = h.t_mono_ns >= self.start_ns;
+            let msg = {
+                let mut s = shared.lock().unwrap_or_else(|e| e.into_inner());
+                let msg = envelope(rec, &s, live.then_some(self.health_seq));
+                let name = msg["process"].as_str().unwrap_or("").to_string();
+                if let Some(p) = s.processes.get_mut(&name) {
+                    p.health = Some(msg.clone());
+                    p.health_level = Some(h.level);
+                }
+                s.health_out += u64::from(live);
+                msg
+            };
+            if live {
+                self.health_seq += 1;
+                if let Err(e) = out.health.put(msg.to_string()).wait() {
+                    tracing::warn!("zenoh: publish health: {e}");
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// The heartbeats of the pipeline's processes (and our own), for status queries.
+    fn record_heartbeats(&self, shared: &Mutex<Shared>, now_ns: u64) -> Result<()> {
+        let mut s = shared.lock().unwrap_or_else(|e| e.into_inner());
+        for (i, sub) in self.status.iter().enumerate() {
+            update_connections(sub);
+            while let Some(st) = receive(sub)? {
+                if let Some(p) = s.processes.get_mut(PROCESSES[i].name()) {
+                    p.heartbeat = Some(st);
+                    p.heard_ns = now_ns;
+                }
+            }
+        }
+        if let Some(p) = s.processes.get_mut("bridge") {
+            p.heartbeat = Some(self.hb.status);
+            p.heard_ns = now_ns;
+        }
+        Ok(())
+    }
+}
+
+/// The bridge's announcement on `.../bridge`: alive, how far it forwarded.
+fn announce(shared: &Mutex<Shared>, out: &Outbound, seq: u64) {
+    let msg = {
+        let s = shared.lock().unwrap_or_else(|e| e.into_inner());
+        envelope(
+            json!({
+                "event": "bridge",
+                "last_event_seq": s.last_event_seq,
+                "ended": s.ended,
+                "alarms_forwarded": s.alarms_out,
+                "started_unix_ms": s.started_unix_ms,
+            }),
+            &s,
+            Some(seq),
+        )
+    };
+    if let Err(e) = out.announce.put(msg.to_string()).wait() {
+        tracing::warn!("zenoh: announce: {e}");
+    }
+}
+
 pub fn run(args: Args) -> Result<()> {
     let shutdown = Shutdown::install()?;
     let setup = Config::load(args.config.as_deref())?;
@@ -214,19 +423,7 @@ pub fn run(args: Args) -> Result<()> {
     let start_ns = monotonic_ns();
     let keys = Keys::new(&bc.key_prefix, &args.name);
     let bus = Bus::open(&args.name, "bridge")?;
-    let alarm_sub = bus::subscriber(&bus.alarms()?, "alarms")?;
-    let health_sub = bus::subscriber(&bus.health()?, "health")?;
-    // Notified on every alarm and health publish.
-    let wake = bus::listener(&bus.event("alarms")?, "alarms")?;
-    let status_subs = PROCESSES[..6]
-        .iter()
-        .map(|p| {
-            bus.status(p.name())
-                .and_then(|t| bus::subscriber(&t, p.name()))
-        })
-        .collect::<Result<Vec<_>, _>>()?;
-    let mut hb = Heartbeat::new(&bus, "bridge", role::BRIDGE, 0)?;
-
+    let mut inbound = Inbound::open(&bus, start_ns)?;
     let shared = Arc::new(Mutex::new(Shared {
         pipeline: args.name.clone(),
         host: crate::hostname(),
@@ -239,14 +436,12 @@ pub fn run(args: Args) -> Result<()> {
         last_event_seq: None,
         processes: PROCESSES
             .iter()
-            .map(|n| (n.to_string(), ProcView::default()))
+            .map(|p| (p.name().to_string(), ProcView::default()))
             .collect(),
         ended: false,
         alarms_out: 0,
         health_out: 0,
     }));
-    let lock = || shared.lock().unwrap_or_else(|e| e.into_inner());
-
     let zconf = crate::session_config(bc.mode, &bc.connect, &bc.listen, bc.scouting, "bridge.")?;
     let session = crate::open(zconf).with_context(|| {
         format!(
@@ -254,182 +449,44 @@ pub fn run(args: Args) -> Result<()> {
             args.name, bc.connect, bc.listen
         )
     })?;
-    let zerr = |what: &str| {
-        let what = what.to_string();
-        move |e: zenoh::Error| anyhow!("zenoh: {what}: {e}")
-    };
-    let alarm_pub = session
-        .declare_publisher(keys.alarms.clone())
-        .congestion_control(CongestionControl::Block)
-        .wait()
-        .map_err(zerr("declare the alarm publisher"))?;
-    let health_pub = session
-        .declare_publisher(keys.health.clone())
-        .congestion_control(CongestionControl::Drop)
-        .wait()
-        .map_err(zerr("declare the health publisher"))?;
-    let bridge_pub = session
-        .declare_publisher(keys.bridge.clone())
-        .congestion_control(CongestionControl::Drop)
-        .wait()
-        .map_err(zerr("declare the bridge announcement"))?;
-    let recent_key = keys.recent.clone();
-    let sh = Arc::clone(&shared);
-    let _recent_q = session
-        .declare_queryable(keys.recent.clone())
-        .callback(move |q| {
-            let body = {
-                let s = sh.lock().unwrap_or_else(|e| e.into_inner());
-                Value::Array(s.recent.iter().cloned().collect()).to_string()
-            };
-            if let Err(e) = q.reply(recent_key.clone(), body).wait() {
-                tracing::warn!("reply to a recent-alarms query: {e}");
-            }
-        })
-        .wait()
-        .map_err(zerr("declare the recent-alarms queryable"))?;
-    let status_key = keys.status.clone();
-    let sh = Arc::clone(&shared);
-    let _status_q = session
-        .declare_queryable(keys.status.clone())
-        .callback(move |q| {
-            let body = sh.lock().unwrap_or_else(|e| e.into_inner()).status();
-            if let Err(e) = q.reply(status_key.clone(), body.to_string()).wait() {
-                tracing::warn!("reply to a status query: {e}");
-            }
-        })
-        .wait()
-        .map_err(zerr("declare the status queryable"))?;
+    let out = Outbound::declare(&session, &keys, &shared)?;
+    let id = shared.lock().map(|s| s.session.clone()).unwrap_or_default();
     tracing::info!(
-        "bridge of `{}` on zenoh {} (session {})",
+        "bridge of `{}` on zenoh {} (session {id})",
         args.name,
-        session.zid(),
-        lock().session
+        session.zid()
     );
-    hb.set_state(state::RUNNING);
-
-    let mut alarm_seq = 0u64;
-    let mut health_seq = 0u64;
-    let mut announce_seq = 0u64;
-    let mut announce_ns = 0u64;
-    let mut ended_ns: Option<u64> = None;
-    let mut cleanup_ns = start_ns;
+    inbound.hb.set_state(state::RUNNING);
+    let (mut announce_seq, mut announce_ns, mut cleanup_ns) = (0u64, 0u64, start_ns);
     loop {
         let stopping = shutdown.requested();
-        update_connections(&alarm_sub);
-        update_connections(&health_sub);
-        // Alarms: live (published after we started) or history (for queries only).
-        while let Some(m) = receive::<AlarmMsg>(&alarm_sub)? {
-            hb.status.samples_in += 1;
-            let live = m.t_pub_ns >= start_ns;
-            let v = alarm_value(&m)?;
-            let eos = m.kind == alarm_kind::END_OF_STREAM;
-            let out = {
-                let mut s = lock();
-                let out = envelope(v, &s, live.then_some(alarm_seq));
-                if !eos {
-                    s.remember(&out);
-                }
-                if eos {
-                    s.ended = true;
-                }
-                if live {
-                    s.alarms_out += 1;
-                }
-                out
-            };
-            if eos {
-                ended_ns.get_or_insert(monotonic_ns());
-            }
-            if !live {
-                continue;
-            }
-            alarm_seq += 1;
-            match alarm_pub.put(out.to_string()).wait() {
-                Ok(()) => hb.status.samples_out += 1,
-                Err(e) => {
-                    hb.status.lost += 1;
-                    tracing::warn!("zenoh: publish alarm {}: {e}", m.event_seq);
-                }
-            }
-            hb.status.last_seq = m.event_seq;
-        }
-        while let Some(h) = receive::<HealthMsg>(&health_sub)? {
-            let rec = serde_json::to_value(health_record(&h))?;
-            let live = h.t_mono_ns >= start_ns;
-            let out = {
-                let mut s = lock();
-                let out = envelope(rec, &s, live.then_some(health_seq));
-                let name = out["process"].as_str().unwrap_or("").to_string();
-                if let Some(p) = s.processes.get_mut(&name) {
-                    p.health = Some(out.clone());
-                    p.health_level = Some(h.level);
-                }
-                if live {
-                    s.health_out += 1;
-                }
-                out
-            };
-            if live {
-                health_seq += 1;
-                if let Err(e) = health_pub.put(out.to_string()).wait() {
-                    tracing::warn!("zenoh: publish health: {e}");
-                }
-            }
-        }
+        inbound.forward_alarms(&shared, &out)?;
+        inbound.forward_health(&shared, &out)?;
         let now = monotonic_ns();
-        {
-            let mut s = lock();
-            for (i, sub) in status_subs.iter().enumerate() {
-                update_connections(sub);
-                while let Some(st) = receive(sub)? {
-                    if let Some(p) = s.processes.get_mut(PROCESSES[i].name()) {
-                        p.heartbeat = Some(st);
-                        p.heard_ns = now;
-                    }
-                }
-            }
-            if let Some(p) = s.processes.get_mut("bridge") {
-                p.heartbeat = Some(hb.status);
-                p.heard_ns = now;
-            }
-        }
+        inbound.record_heartbeats(&shared, now)?;
         if now.saturating_sub(announce_ns) >= ANNOUNCE_MS * 1_000_000 || stopping {
             announce_ns = now;
-            let msg = {
-                let s = lock();
-                envelope(
-                    json!({
-                        "event": "bridge",
-                        "last_event_seq": s.last_event_seq,
-                        "ended": s.ended,
-                        "alarms_forwarded": s.alarms_out,
-                        "started_unix_ms": s.started_unix_ms,
-                    }),
-                    &s,
-                    Some(announce_seq),
-                )
-            };
+            announce(&shared, &out, announce_seq);
             announce_seq += 1;
-            if let Err(e) = bridge_pub.put(msg.to_string()).wait() {
-                tracing::warn!("zenoh: announce: {e}");
-            }
         }
         if now.saturating_sub(cleanup_ns) > 1_000_000_000 {
             cleanup_ns = now;
             bus.cleanup_dead_nodes();
         }
-        hb.tick();
-        if stopping || ended_ns.is_some_and(|t| now.saturating_sub(t) > LINGER_MS * 1_000_000) {
+        inbound.hb.tick();
+        let lingered = inbound
+            .ended_ns
+            .is_some_and(|t| now.saturating_sub(t) > LINGER_MS * 1_000_000);
+        if stopping || lingered {
             break;
         }
-        bus::wait(&wake, Duration::from_millis(qos::POLL_MS))?;
+        bus::wait(&inbound.wake, Duration::from_millis(qos::POLL_MS))?;
     }
-    hb.set_state(if ended_ns.is_some() {
-        state::DONE
-    } else {
-        state::RUNNING
-    });
+    let ended = inbound.ended_ns.is_some();
+    inbound
+        .hb
+        .set_state(if ended { state::DONE } else { state::RUNNING });
+    drop(out);
     // What was put is in the transmission queues: close flushes them.
     let _ = session.close().wait();
     Ok(())

@@ -20,37 +20,102 @@ use tms_plant::{Vector2, Vector6};
 mod args;
 pub use args::Args;
 
-pub fn run(args: Args) -> Result<()> {
-    let shutdown = Shutdown::install()?;
-    let setup = Config::load(args.config.as_deref())?;
-    let j = args.observer;
-    let mut bank = ObserverBank::single(&setup.plant, setup.design.clone(), j as usize - 1);
-    let mut sizer = MagnitudeEstimator::for_observer(
-        &setup.plant,
-        &setup.design,
-        j as usize - 1,
-        setup.config.detection.window_samples,
-    );
+/// One observer on the sample stream (pure: no bus). It joins the stream where it is,
+/// skips what a restarted source repeats, and restarts across a gap (a one-step residual
+/// across it means nothing), as `diagnose` does.
+pub struct StreamObserver {
+    observer: u32,
+    bank: ObserverBank,
+    sizer: MagnitudeEstimator,
+    /// The next sequence number expected; None before the first sample.
+    expected: Option<u64>,
+}
 
-    let process = format!("worker-{j}");
-    let bus = Bus::open(&args.name, &process)?;
-    let samples = bus.samples()?;
-    let sub = bus::subscriber(&samples, "samples")?;
-    let sample_events = bus::listener(&bus.event("samples")?, "samples")?;
-    let out = bus::publisher(&bus.residuals(j)?, &format!("residuals/{j}"))?;
-    let out_events = bus::notifier(&bus.event("residuals")?, "residuals")?;
-    let credit_topic = bus.credit()?;
-    let credit = bus::subscriber(&credit_topic, "credit")?;
-    let credit_events = bus::listener(&bus.event("credit")?, "credit")?;
-    let mut hb = Heartbeat::new(&bus, &process, role::WORKER, j)?;
+/// What one sample gave.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Observed {
+    /// Already observed (a restarted source resumes before where we are).
+    Repeat,
+    /// The end-of-stream marker, to pass on.
+    End(ResidualMsg),
+    /// The residual, after `gap` samples that never came.
+    Residual { msg: ResidualMsg, gap: u64 },
+}
 
-    // Start handshake, part 1: attach to the source's publisher once it exists (samples
-    // sent before a subscriber attaches are dropped, see the notes).
+impl StreamObserver {
+    /// Observer `observer` (1..=4) of the configured bank.
+    pub fn new(setup: &tms_config::Setup, observer: u32) -> Self {
+        let i = observer as usize - 1;
+        Self {
+            observer,
+            bank: ObserverBank::single(&setup.plant, setup.design.clone(), i),
+            sizer: MagnitudeEstimator::for_observer(
+                &setup.plant,
+                &setup.design,
+                i,
+                setup.config.detection.window_samples,
+            ),
+            expected: None,
+        }
+    }
+
+    pub fn started(&self) -> bool {
+        self.expected.is_some()
+    }
+
+    pub fn observe(&mut self, s: &SensorSample) -> Observed {
+        // A restarted worker joins the stream where it is: not a loss.
+        let expected = *self.expected.get_or_insert(s.seq);
+        if s.seq < expected {
+            return Observed::Repeat;
+        }
+        if s.flags & flags::END_OF_STREAM != 0 {
+            return Observed::End(ResidualMsg {
+                seq: s.seq,
+                observer: self.observer,
+                flags: flags::END_OF_STREAM,
+                ..ResidualMsg::default()
+            });
+        }
+        let gap = s.seq - expected;
+        if gap > 0 {
+            // Restart the observer (at x0) and the estimator's window.
+            self.bank.reset();
+            self.sizer.reset();
+        }
+        self.expected = Some(s.seq + 1);
+        let y = Vector6::from(s.y);
+        let u = Vector2::from(s.u);
+        let o = self.bank.step(&y, &u);
+        let size = self.sizer.push_seq(s.seq, &y, &u);
+        let msg = ResidualMsg {
+            magnitude: size.map_or(f64::NAN, |e| e.magnitude),
+            magnitude_band: size.map_or(f64::NAN, |e| e.band),
+            seq: s.seq,
+            t_s: s.t_s,
+            t_pub_ns: s.t_pub_ns,
+            observer: self.observer,
+            flags: 0,
+            r: o.r[self.observer as usize - 1],
+        };
+        Observed::Residual { msg, gap }
+    }
+}
+
+/// Start handshake, part 1: attach to the source's publisher once it exists (samples
+/// sent before a subscriber attaches are dropped, see the notes). False on shutdown.
+fn wait_for_source(
+    args: &Args,
+    samples: &bus::Pubsub<SensorSample>,
+    events: &bus::Lis,
+    hb: &mut Heartbeat,
+    shutdown: &Shutdown,
+) -> Result<bool> {
     hb.set_state(state::WAITING);
     let deadline = monotonic_ns() + (args.start_timeout_s * 1e9) as u64;
     while samples.dynamic_config().number_of_publishers() == 0 {
         if shutdown.requested() {
-            return Ok(());
+            return Ok(false);
         }
         if monotonic_ns() > deadline {
             bail!(
@@ -59,47 +124,69 @@ pub fn run(args: Args) -> Result<()> {
                 args.start_timeout_s
             );
         }
-        bus::wait(&sample_events, Duration::from_millis(5))?;
+        bus::wait(events, Duration::from_millis(5))?;
         hb.tick();
     }
-    update_connections(&sub);
+    Ok(true)
+}
 
+/// Stay until the aggregator has consumed our residuals up to `end` (they live in our
+/// segment), at most 10 s without progress. The credit subscriber exists from the start:
+/// the aggregator's last credit may come before our end is sent.
+fn wait_for_credit(
+    (credit, credit_events): &(bus::Sub<Credit>, bus::Lis),
+    end: u64,
+    hb: &mut Heartbeat,
+    shutdown: &Shutdown,
+) -> Result<()> {
+    update_connections(credit);
+    let mut idle_ms = 0;
+    let mut processed = 0;
+    while processed < end && idle_ms < 10_000 && !shutdown.requested() {
+        while let Some(Credit { processed: p }) = receive(credit)? {
+            processed = processed.max(p);
+        }
+        if processed >= end {
+            break;
+        }
+        bus::wait(credit_events, Duration::from_millis(qos::POLL_MS))?;
+        idle_ms += qos::POLL_MS;
+        hb.tick();
+    }
+    Ok(())
+}
+
+pub fn run(args: Args) -> Result<()> {
+    let shutdown = Shutdown::install()?;
+    let setup = Config::load(args.config.as_deref())?;
+    let j = args.observer;
+    let mut observer = StreamObserver::new(&setup, j);
+    let process = format!("worker-{j}");
+    let bus = Bus::open(&args.name, &process)?;
+    let samples = bus.samples()?;
+    let sub = bus::subscriber(&samples, "samples")?;
+    let sample_events = bus::listener(&bus.event("samples")?, "samples")?;
+    let out = bus::publisher(&bus.residuals(j)?, &format!("residuals/{j}"))?;
+    let out_events = bus::notifier(&bus.event("residuals")?, "residuals")?;
+    let credit = (
+        bus::subscriber(&bus.credit()?, "credit")?,
+        bus::listener(&bus.event("credit")?, "credit")?,
+    );
+    let mut hb = Heartbeat::new(&bus, &process, role::WORKER, j)?;
+    if !wait_for_source(&args, &samples, &sample_events, &mut hb, &shutdown)? {
+        return Ok(());
+    }
+    update_connections(&sub);
     let ready = ResidualMsg {
         seq: u64::MAX,
         observer: j,
         flags: flags::READY,
         ..ResidualMsg::default()
     };
-    let mut expected: u64 = 0;
-    let mut since_notify: u64 = 0;
-    let mut first = true;
     let mut end_seq: Option<u64> = None;
     let mut connections_ns = monotonic_ns();
-    let process_sample = |s: &SensorSample,
-                          bank: &mut ObserverBank,
-                          sizer: &mut MagnitudeEstimator|
-     -> ResidualMsg {
-        let y = Vector6::from(s.y);
-        let u = Vector2::from(s.u);
-        let o = bank.step(&y, &u);
-        let size = sizer.push_seq(s.seq, &y, &u);
-        let i = j as usize - 1;
-        ResidualMsg {
-            magnitude: size.map_or(f64::NAN, |e| e.magnitude),
-            magnitude_band: size.map_or(f64::NAN, |e| e.band),
-            seq: s.seq,
-            t_s: s.t_s,
-            t_pub_ns: s.t_pub_ns,
-            observer: j,
-            flags: 0,
-            r: o.r[i],
-        }
-    };
-    loop {
-        if shutdown.requested() {
-            break;
-        }
-        if first {
+    while end_seq.is_none() && !shutdown.requested() {
+        if !observer.started() {
             // Part 2: announce readiness until the first sample proves the source started
             // (it starts only once the aggregator has heard all four workers).
             update_connections(&out);
@@ -118,49 +205,32 @@ pub fn run(args: Args) -> Result<()> {
             update_connections(&sub);
             update_connections(&out);
         }
+        let mut since_notify: u64 = 0;
         let mut sent_any = false;
         while let Some(s) = receive(&sub)? {
-            if first {
-                first = false;
-                // A restarted worker joins the stream where it is: not a loss.
-                expected = s.seq;
-                hb.set_state(state::RUNNING);
+            let was_started = observer.started();
+            match observer.observe(&s) {
+                Observed::Repeat => continue,
+                Observed::End(msg) => {
+                    bus::send(&out, msg)?;
+                    end_seq = Some(msg.seq);
+                    sent_any = true;
+                    break;
+                }
+                Observed::Residual { msg, gap } => {
+                    if !was_started {
+                        hb.set_state(state::RUNNING);
+                    }
+                    if gap > 0 {
+                        hb.status.lost += gap;
+                        hb.status.gaps += 1;
+                    }
+                    hb.status.samples_in += 1;
+                    hb.status.lost += u64::from(bus::send(&out, msg)? == 0);
+                    hb.status.samples_out += 1;
+                    hb.status.last_seq = msg.seq;
+                }
             }
-            if s.seq < expected {
-                // A restarted source resumes at the aggregator's credit, before where
-                // we are: these we have already observed.
-                continue;
-            }
-            if s.flags & flags::END_OF_STREAM != 0 {
-                bus::send(
-                    &out,
-                    ResidualMsg {
-                        seq: s.seq,
-                        observer: j,
-                        flags: flags::END_OF_STREAM,
-                        ..ResidualMsg::default()
-                    },
-                )?;
-                end_seq = Some(s.seq);
-                sent_any = true;
-                break;
-            }
-            if s.seq > expected {
-                // A gap: a one-step residual across it means nothing. Restart the
-                // observer (at x0) and the estimator's window, as `diagnose` does.
-                hb.status.lost += s.seq - expected;
-                hb.status.gaps += 1;
-                bank.reset();
-                sizer.reset();
-            }
-            expected = s.seq + 1;
-            hb.status.samples_in += 1;
-            let r = process_sample(&s, &mut bank, &mut sizer);
-            if bus::send(&out, r)? == 0 {
-                hb.status.lost += 1;
-            }
-            hb.status.samples_out += 1;
-            hb.status.last_seq = s.seq;
             sent_any = true;
             since_notify += 1;
             if since_notify >= qos::NOTIFY_EVERY {
@@ -170,30 +240,86 @@ pub fn run(args: Args) -> Result<()> {
         }
         if sent_any {
             bus::notify(&out_events);
-            since_notify = 0;
         }
         hb.tick();
-        if end_seq.is_some() {
-            break;
-        }
     }
-    // Stay until the aggregator has consumed our residuals (they live in our segment).
     if let Some(end) = end_seq {
-        let mut idle_ms = 0;
-        update_connections(&credit);
-        let mut processed = 0;
-        while processed < end && idle_ms < 10_000 && !shutdown.requested() {
-            while let Some(Credit { processed: p }) = receive(&credit)? {
-                processed = processed.max(p);
-            }
-            if processed >= end {
-                break;
-            }
-            bus::wait(&credit_events, Duration::from_millis(qos::POLL_MS))?;
-            idle_ms += qos::POLL_MS;
-            hb.tick();
-        }
+        wait_for_credit(&credit, end, &mut hb, &shutdown)?;
         hb.set_state(state::DONE);
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn samples(setup: &tms_config::Setup, n: usize) -> Vec<SensorSample> {
+        let sim = tms_plant::Simulation::new(
+            &setup.plant,
+            &setup.design.lin,
+            &setup.config.scenario,
+            None,
+            1,
+        );
+        sim.take(n)
+            .enumerate()
+            .map(|(k, m)| SensorSample {
+                seq: k as u64,
+                t_s: m.t_s,
+                y: m.y.into(),
+                u: m.u.into(),
+                ..SensorSample::default()
+            })
+            .collect()
+    }
+
+    fn residual(o: Observed) -> (ResidualMsg, u64) {
+        match o {
+            Observed::Residual { msg, gap } => (msg, gap),
+            other => panic!("expected a residual, got {other:?}"),
+        }
+    }
+
+    #[test]
+    fn the_worker_gives_the_offline_banks_residual_for_its_observer() {
+        let setup = tms_config::Config::default().setup().unwrap();
+        let feed = samples(&setup, 50);
+        let mut bank = ObserverBank::new(&setup.plant, setup.design.clone());
+        let mut worker = StreamObserver::new(&setup, 3);
+        for s in &feed {
+            let offline = bank.step(&Vector6::from(s.y), &Vector2::from(s.u));
+            let (msg, gap) = residual(worker.observe(s));
+            assert_eq!((msg.seq, msg.observer, gap), (s.seq, 3, 0));
+            assert_eq!(msg.r.to_bits(), offline.r[2].to_bits(), "bit-identical");
+        }
+    }
+
+    #[test]
+    fn it_joins_where_the_stream_is_skips_repeats_and_restarts_across_a_gap() {
+        let setup = tms_config::Config::default().setup().unwrap();
+        let feed = samples(&setup, 20);
+        let mut worker = StreamObserver::new(&setup, 1);
+        assert!(!worker.started());
+        // Joining at sample 5 is no loss.
+        assert_eq!(residual(worker.observe(&feed[5])).1, 0);
+        assert!(worker.started());
+        assert_eq!(residual(worker.observe(&feed[6])).1, 0);
+        // A restarted source repeats what we have observed.
+        assert_eq!(worker.observe(&feed[4]), Observed::Repeat);
+        // Samples 7..=9 never come: the observer restarts, as a fresh one would.
+        let (after_gap, gap) = residual(worker.observe(&feed[10]));
+        assert_eq!(gap, 3);
+        let mut fresh = StreamObserver::new(&setup, 1);
+        assert_eq!(residual(fresh.observe(&feed[10])).0.r, after_gap.r);
+        let end = SensorSample {
+            seq: 11,
+            flags: flags::END_OF_STREAM,
+            ..SensorSample::default()
+        };
+        match worker.observe(&end) {
+            Observed::End(m) => assert_eq!((m.seq, m.flags), (11, flags::END_OF_STREAM)),
+            other => panic!("{other:?}"),
+        }
+    }
 }

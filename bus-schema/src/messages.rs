@@ -209,7 +209,7 @@ pub mod role {
     pub const INGEST: u32 = 4;
     pub const RECORDER: u32 = 5;
     pub const LAUNCHER: u32 = 6;
-    /// The Zenoh bridge (services/bridge): alarms and health to other hosts.
+    /// The Zenoh bridge (services/processes/bridge): alarms and health to other hosts.
     pub const BRIDGE: u32 = 7;
 
     pub fn name(role: u32) -> &'static str {

@@ -3,7 +3,7 @@
 //! panic; accepted values are finite and in range.
 //!
 //! Default run: a few thousand cases per target. The long run (over a million inputs
-//! across this file and `services/config/tests/fuzz.rs`):
+//! across this file and `services/libs/config/tests/fuzz.rs`):
 //!     TMS_FUZZ_CASES=200000 cargo test --release -p sensor-csv -p tms-config --test fuzz
 
 use proptest::prelude::*;

@@ -621,11 +621,14 @@ fn an_incipient_ramp_and_an_intermittent_fault_are_isolated() {
     assert!(ev
         .iter()
         .all(|e| e["observers"].as_array().unwrap().iter().all(|o| o == 2)));
-    // A bad shape is a clear error.
-    let err = fails(&[
+    // A bad shape is a usage error (as every bad flag value), naming the flag and value.
+    let out = launcher(&[
         "simulate", "--fault", "2", "--shape", "wobble", "--out", "-",
     ]);
+    assert_eq!(out.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("--shape") && err.contains("wobble"), "{err}");
+    assert!(!err.contains("panicked"), "{err}");
 }
 
 #[test]

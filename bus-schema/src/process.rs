@@ -109,6 +109,19 @@ impl std::str::FromStr for Process {
     }
 }
 
+/// What every pipeline process is told first: which pipeline, and its configuration.
+/// Declared once; each service's `Args` flattens it.
+#[derive(clap::Args, serde::Serialize, Debug, Clone, PartialEq)]
+pub struct PipelineArgs {
+    /// Pipeline name (isolates its bus from other pipelines on this host).
+    #[arg(long, default_value = "default")]
+    pub name: String,
+    /// TOML configuration (`launcher start` passes the effective configuration it wrote
+    /// to the run directory).
+    #[arg(long)]
+    pub config: Option<std::path::PathBuf>,
+}
+
 /// The command line of a typed `Args` value: `--long=value` for each field that has a
 /// value, `--flag` for a set flag, one `--long=item` per item of a list. The long names
 /// come from the clap definition itself and the values from serde, so a rendered value

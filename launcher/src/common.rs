@@ -12,7 +12,7 @@ pub fn load_setup(path: Option<&Path>) -> Result<Setup> {
 
 /// The fault, magnitude and onset parsers of the replay, so that `start`, `simulate` and
 /// the replay accept the same values.
-pub use tms_replay::{parse_fault, parse_magnitude, parse_onset_s, FaultChoice};
+pub use tms_replay::{parse_fault, FaultChoice};
 
 pub fn ensure_fault_magnitude(fault: Option<Fault>, magnitude: Option<f64>) -> Result<f64> {
     match (fault, magnitude) {

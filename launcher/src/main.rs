@@ -206,34 +206,44 @@ mod tests {
             handshake: true,
         }));
         round_trip(service::Service::Source(tms_replay::Args {
-            name: "s".into(),
-            config: Some("/run/c.toml".into()),
+            pipeline: tms_bus_schema::process::PipelineArgs {
+                name: "s".into(),
+                config: Some("/run/c.toml".into()),
+            },
             input: None,
-            fault: tms_replay::parse_fault("2").unwrap(),
-            magnitude: Some(0.2),
-            inject_at: Some(6.0),
-            steps: Some(100),
-            seed: 3,
+            scenario: tms_replay::ScenarioArgs {
+                fault: Some(tms_replay::parse_fault("2").unwrap()),
+                magnitude: Some(0.2),
+                inject_at: Some(6.0),
+                steps: Some(100),
+                seed: Some(3),
+                shape: Some("ramp:2".parse().unwrap()),
+                also_fault: vec!["4:0.5@8".parse().unwrap()],
+            },
             speed: tms_replay::Speed::Max,
-            shape: "ramp:2".parse().unwrap(),
-            also_fault: vec!["4:0.5@8".parse().unwrap()],
             resume: false,
         }));
         round_trip(service::Service::Ingest(tms_ingest::Args {
-            name: "i".into(),
-            config: None,
+            pipeline: tms_bus_schema::process::PipelineArgs {
+                name: "i".into(),
+                config: None,
+            },
             feed: Some("stdin".into()),
             resume: true,
         }));
         round_trip(service::Service::Worker(tms_uio_worker::Args {
-            name: "w".into(),
+            pipeline: tms_bus_schema::process::PipelineArgs {
+                name: "w".into(),
+                config: None,
+            },
             observer: 4,
-            config: None,
             start_timeout_s: 30.0,
         }));
         round_trip(service::Service::Bridge(tms_bridge::Args {
-            name: "b".into(),
-            config: Some("/etc/tms-fdd/config.toml".into()),
+            pipeline: tms_bus_schema::process::PipelineArgs {
+                name: "b".into(),
+                config: Some("/etc/tms-fdd/config.toml".into()),
+            },
         }));
     }
 }

@@ -1,8 +1,6 @@
 //! `launcher simulate`: the reference scenario as a canonical sensor CSV.
 
-use crate::common::{
-    ensure_fault_magnitude, load_setup, parse_fault, parse_magnitude, parse_onset_s, FaultChoice,
-};
+use crate::common::{ensure_fault_magnitude, load_setup};
 use anyhow::{Context, Result};
 use std::io::Write;
 use std::path::PathBuf;
@@ -10,29 +8,8 @@ use tms_plant::Simulation;
 
 #[derive(clap::Args, Debug)]
 pub struct Args {
-    /// Fault to inject: 0 (none), 1..4 or pump-clog, pump-degradation, fan-degradation, coolant-leak.
-    #[arg(long, value_parser = parse_fault, default_value = "0")]
-    pub fault: FaultChoice,
-    /// Fault magnitude in [0, 1) (default: the spec's Table 2 value of the fault).
-    #[arg(long, value_parser = parse_magnitude)]
-    pub magnitude: Option<f64>,
-    /// Seed of the sensor noise.
-    #[arg(long, default_value_t = 1)]
-    pub seed: u64,
-    /// Time at which the fault starts [s] (default: scenario.k_inj x t_s of the config, 4 s).
-    #[arg(long, value_parser = parse_onset_s)]
-    pub inject_at: Option<f64>,
-    /// Number of samples N (default: scenario.n_samples of the config, 10000).
-    #[arg(long)]
-    pub steps: Option<usize>,
-    /// Shape of the fault: step, ramp:SECONDS (incipient, grows to full size) or
-    /// intermittent:ON_S,OFF_S.
-    #[arg(long, default_value = "step")]
-    pub shape: String,
-    /// One more fault, present at the same time: FAULT[:MAGNITUDE][@ONSET_S][/SHAPE],
-    /// e.g. `coolant-leak:0.5@8` (repeatable).
-    #[arg(long = "also-fault")]
-    pub also_fault: Vec<String>,
+    #[command(flatten)]
+    pub scenario: tms_replay::ScenarioArgs,
     /// Output CSV file, or - for standard output.
     #[arg(long)]
     pub out: PathBuf,
@@ -43,30 +20,22 @@ pub struct Args {
 
 pub fn run(args: Args) -> Result<()> {
     let mut setup = load_setup(args.config.as_deref())?;
-    let magnitude = ensure_fault_magnitude(args.fault.0, args.magnitude)?;
+    let sa = &args.scenario;
+    let magnitude = ensure_fault_magnitude(sa.fault(), sa.magnitude)?;
     let sc = &mut setup.config.scenario;
-    if let Some(n) = args.steps {
+    if let Some(n) = sa.steps {
         anyhow::ensure!(n > 0, "--steps must be >= 1");
         sc.n_samples = n;
     }
     let t_s = setup.plant.p.t_s;
-    let k_inj = args
-        .inject_at
-        .map_or(sc.k_inj, |s| tms_replay::onset_sample(s, t_s));
-    let faults = tms_plant::fault_list(
-        args.fault.0.map(|f| (f, magnitude)),
-        k_inj,
-        &args.shape,
-        &args.also_fault,
-        t_s,
-    )
-    .map_err(anyhow::Error::msg)?;
+    let k_inj = sa.k_inj(t_s, sc.k_inj);
+    let faults = sa.faults(t_s, k_inj)?;
     let sim = Simulation::with_faults(
         &setup.plant,
         &setup.design.lin,
         &setup.config.scenario,
         &faults,
-        args.seed,
+        sa.seed(),
     );
     let to_stdout = args.out.as_os_str() == "-";
     let sink: Box<dyn Write> = if to_stdout {
@@ -84,11 +53,11 @@ pub fn run(args: Args) -> Result<()> {
             "wrote {} samples to {} ({}, seed {})",
             setup.config.scenario.n_samples,
             args.out.display(),
-            match args.fault.0 {
+            match sa.fault() {
                 Some(f) => format!("{} = {magnitude} from k = {k_inj}", f.symbol()),
                 None => "no fault".into(),
             },
-            args.seed
+            sa.seed()
         );
     }
     Ok(())

@@ -10,7 +10,7 @@ use std::time::{Duration, Instant};
 use tms_bus_schema::{state, Process, Shutdown};
 use tms_config::{PipelineConfig, SourceKind};
 use tms_plant::Fault;
-use tms_replay::{AlsoFault, Shape, Speed};
+use tms_replay::{ScenarioArgs, Speed};
 
 /// Every flag overrides the `[pipeline]` key of the same name in the config file.
 #[derive(clap::Args, Debug, Clone)]
@@ -18,29 +18,9 @@ pub struct StartArgs {
     /// TOML configuration (see deploy/default.toml and deploy/replay-csv.toml).
     #[arg(long)]
     pub config: Option<PathBuf>,
-    /// Fault the simulated plant develops: 0 (none), 1..4 or a name [default: coolant-leak].
-    #[arg(long, value_parser = parse_fault)]
-    pub fault: Option<FaultChoice>,
-    /// Fault magnitude in [0, 1) [default: the fault's Table 2 value, 0.5 for the leak].
-    #[arg(long)]
-    pub magnitude: Option<f64>,
-    /// Time at which the fault starts [s] [default: scenario.k_inj x t_s = 4 s].
-    #[arg(long)]
-    pub inject_at: Option<f64>,
-    /// Shape of the simulated fault: step, ramp:SECONDS (incipient) or
-    /// intermittent:ON_S,OFF_S.
-    #[arg(long, default_value = "step")]
-    pub shape: String,
-    /// One more simultaneous fault of the simulated plant:
-    /// FAULT[:MAGNITUDE][@ONSET_S][/SHAPE], e.g. `coolant-leak:0.5@8` (repeatable).
-    #[arg(long = "also-fault")]
-    pub also_fault: Vec<String>,
-    /// Sensor-noise seed of the simulated plant [default: 1].
-    #[arg(long)]
-    pub seed: Option<u64>,
-    /// Samples to simulate [default: scenario.n_samples = 10000, 20 s].
-    #[arg(long)]
-    pub steps: Option<usize>,
+    /// The simulated plant's scenario (not with --input or a feed).
+    #[command(flatten)]
+    pub scenario: tms_replay::ScenarioArgs,
     /// Replay pacing: realtime, max, or a factor of real time such as 10 [default: realtime].
     #[arg(long)]
     pub speed: Option<String>,
@@ -102,7 +82,7 @@ impl StartArgs {
             || self.feed.is_some()
             || (self.source.is_none()
                 && self.input.is_none()
-                && self.fault.is_none()
+                && self.scenario.fault.is_none()
                 && pc.source == SourceKind::Ingest);
         let feed = if ingest {
             let f = self.feed.clone().or_else(|| setup.config.ingest.feed.clone()).context(
@@ -121,11 +101,14 @@ impl StartArgs {
         }
         let name = self.name.clone().unwrap_or_else(|| pc.name.clone());
         tms_bus_schema::validate_pipeline_name(&name).map_err(anyhow::Error::msg)?;
-        let (speed, shape, also_fault) = self.pacing_and_shapes(pc)?;
+        let speed: Speed = match &self.speed {
+            Some(s) => s.parse().map_err(anyhow::Error::msg)?,
+            None => pc.speed.parse().map_err(anyhow::Error::msg)?,
+        };
         let t_s = setup.plant.p.t_s;
         // The source: a CSV named on the command line, a fault asked for on it (the
         // plant), or whatever the config says.
-        let input = match (&self.input, self.fault) {
+        let input = match (&self.input, self.scenario.fault) {
             (Some(i), _) => Some(i.clone()),
             (None, Some(_)) => None,
             (None, None) => match pc.source {
@@ -136,7 +119,7 @@ impl StartArgs {
             },
         };
         let (fault, magnitude, inject_at_s) = self.simulated_fault(input.is_some(), pc)?;
-        let seed = self.seed.unwrap_or(pc.seed);
+        let seed = self.scenario.seed.unwrap_or(pc.seed);
         let k_inj = inject_at_s.map_or(setup.config.scenario.k_inj, |s| {
             tms_replay::onset_sample(s, t_s)
         });
@@ -158,11 +141,19 @@ impl StartArgs {
             name,
             config_toml: setup.config.to_toml(),
             input: input.map(|p| std::fs::canonicalize(&p).unwrap_or(p)),
-            fault: FaultChoice(fault),
-            magnitude,
-            inject_at_s,
-            steps: self.steps.or(pc.steps),
-            seed,
+            scenario: ScenarioArgs {
+                fault: Some(FaultChoice(fault)),
+                magnitude,
+                inject_at: inject_at_s,
+                steps: self.scenario.steps.or(pc.steps),
+                seed: Some(seed),
+                shape: self.scenario.shape.clone(),
+                also_fault: if ingest || external {
+                    Vec::new()
+                } else {
+                    self.scenario.also_fault.clone()
+                },
+            },
             speed,
             baseline_samples: self.baseline_samples.unwrap_or(pc.baseline_samples),
             alarm_log: self.alarm_log.clone().or_else(|| pc.alarm_log.clone()),
@@ -170,12 +161,6 @@ impl StartArgs {
             external,
             calibration: calibration.map(|p| std::fs::canonicalize(&p).unwrap_or(p)),
             restart: pc.restart,
-            shape,
-            also_fault: if ingest || external {
-                Vec::new()
-            } else {
-                also_fault
-            },
             restart_limit: pc.restart_limit,
             restart_window_s: pc.restart_window_s,
             record: self.record.as_ref().map(|p| {
@@ -192,27 +177,6 @@ impl StartArgs {
         })
     }
 
-    /// Pacing and the shapes of the simulated faults, parsed once, here, into the
-    /// values the replay takes.
-    fn pacing_and_shapes(&self, pc: &PipelineConfig) -> Result<(Speed, Shape, Vec<AlsoFault>)> {
-        let speed: Speed = self
-            .speed
-            .as_deref()
-            .unwrap_or(&pc.speed)
-            .parse()
-            .map_err(anyhow::Error::msg)?;
-        let shape: Shape = self
-            .shape
-            .parse()
-            .map_err(|e| anyhow::anyhow!("--shape: {e}"))?;
-        let also_fault = self
-            .also_fault
-            .iter()
-            .map(|a| a.parse().map_err(|e| anyhow::anyhow!("--also-fault: {e}")))
-            .collect::<Result<Vec<AlsoFault>>>()?;
-        Ok((speed, shape, also_fault))
-    }
-
     /// The simulated plant's fault, its magnitude and onset [s]: the flags, else the
     /// config; none when a recording is replayed.
     fn simulated_fault(
@@ -220,7 +184,7 @@ impl StartArgs {
         replay: bool,
         pc: &PipelineConfig,
     ) -> Result<(Option<Fault>, Option<f64>, Option<f64>)> {
-        let fault = match (replay, self.fault) {
+        let fault = match (replay, self.scenario.fault) {
             (true, _) => None,
             (false, Some(FaultChoice(f))) => f,
             (false, None) => {
@@ -230,14 +194,15 @@ impl StartArgs {
             }
         };
         let magnitude = fault.map(|f| {
-            self.magnitude
+            self.scenario
+                .magnitude
                 .or(pc.magnitude)
                 .unwrap_or_else(|| f.reference_magnitude())
         });
         if let Some(m) = magnitude {
             tms_replay::check_magnitude(m).map_err(anyhow::Error::msg)?;
         }
-        let inject_at_s = self.inject_at.or(pc.inject_at_s);
+        let inject_at_s = self.scenario.inject_at.or(pc.inject_at_s);
         if let Some(s) = inject_at_s {
             tms_replay::check_onset_s(s).map_err(anyhow::Error::msg)?;
         }

@@ -3,6 +3,7 @@
 use crate::rundir::{self, PipelineFile, ProcessEntry};
 use anyhow::{bail, Result};
 use serde_json::{json, Value};
+use std::io::Write;
 use std::time::{Duration, Instant};
 use tms_bus_schema::bus::{self, receive, update_connections};
 use tms_bus_schema::{role, state, Bus, Process, ProcessStatus};
@@ -112,7 +113,9 @@ pub fn status(args: StatusArgs) -> Result<()> {
         })
         .collect();
     if args.json {
-        println!(
+        let mut out = std::io::stdout().lock();
+        writeln!(
+            out,
             "{}",
             serde_json::to_string_pretty(&json!({
                 "pipeline": file.name,
@@ -123,10 +126,10 @@ pub fn status(args: StatusArgs) -> Result<()> {
                 "alarm_log": file.alarm_log,
                 "processes": rows,
             }))?
-        );
+        )?;
         return Ok(());
     }
-    print_table(&file, launcher_alive, &rows);
+    print_table(&file, launcher_alive, &rows)?;
     Ok(())
 }
 
@@ -185,21 +188,26 @@ fn row(entry: &ProcessEntry, st: Option<ProcessStatus>, now: u64, deadline_ms: f
 }
 
 /// The rows for a human.
-fn print_table(file: &PipelineFile, launcher_alive: bool, rows: &[Value]) {
-    println!(
+fn print_table(file: &PipelineFile, launcher_alive: bool, rows: &[Value]) -> std::io::Result<()> {
+    // A closed pipe (`| head`) is an error the caller ends quietly on, not a panic.
+    let mut out = std::io::stdout().lock();
+    writeln!(
+        out,
         "pipeline `{}` (launcher pid {}): {}\nalarm log: {}",
         file.name,
         file.launcher_pid,
         file.source,
         file.alarm_log.display()
-    );
+    )?;
     if !launcher_alive {
-        println!(
+        writeln!(
+            out,
             "launcher ERROR: pid {} is dead; its processes run unsupervised. `launcher start --name {}` cleans up and starts again",
             file.launcher_pid, file.name
-        );
+        )?;
     }
-    println!(
+    writeln!(
+        out,
         "{:<11} {:<6} {:>8} {:>8} {:<12} {:>10} {:>10} {:>6} {:>6} {:>8} {:>6} {:>7} {:>8}",
         "process",
         "level",
@@ -214,9 +222,10 @@ fn print_table(file: &PipelineFile, launcher_alive: bool, rows: &[Value]) {
         "lag",
         "cpu %",
         "rss MiB"
-    );
+    )?;
     for r in rows {
-        println!(
+        writeln!(
+            out,
             "{:<11} {:<6} {:>8} {:>8} {:<12} {:>10} {:>10} {:>6} {:>6} {:>8} {:>6} {:>7.2} {:>8.1}",
             r["name"].as_str().unwrap_or(""),
             r["level"].as_str().unwrap_or(""),
@@ -231,6 +240,7 @@ fn print_table(file: &PipelineFile, launcher_alive: bool, rows: &[Value]) {
             r["lag"].as_u64().unwrap_or(0),
             r["cpu_pct"].as_f64().unwrap_or(0.0),
             r["rss_mib"].as_f64().unwrap_or(0.0)
-        );
+        )?;
     }
+    Ok(())
 }

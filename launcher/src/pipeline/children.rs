@@ -41,8 +41,10 @@ pub fn services(spec: &Spec, paths: &RunPaths, summary: Option<&Path>) -> Vec<Se
         }));
     }
     out.push(Service::Aggregator(tms_aggregator::Args {
-        name: name.clone(),
-        config: config.clone(),
+        pipeline: tms_bus_schema::process::PipelineArgs {
+            name: name.clone(),
+            config: config.clone(),
+        },
         baseline_samples: spec.baseline_samples,
         alarm_log: paths.alarm_log.clone(),
         alarm_subscribers: 1,
@@ -55,9 +57,11 @@ pub fn services(spec: &Spec, paths: &RunPaths, summary: Option<&Path>) -> Vec<Se
     }));
     for observer in 1..=4 {
         out.push(Service::Worker(tms_uio_worker::Args {
-            name: name.clone(),
+            pipeline: tms_bus_schema::process::PipelineArgs {
+                name: name.clone(),
+                config: config.clone(),
+            },
             observer,
-            config: config.clone(),
             // An external source may come up whenever its user starts it.
             start_timeout_s: if spec.external { 86400.0 } else { 30.0 },
         }));
@@ -65,30 +69,30 @@ pub fn services(spec: &Spec, paths: &RunPaths, summary: Option<&Path>) -> Vec<Se
     if !spec.external {
         out.push(match &spec.feed {
             Some(feed) => Service::Ingest(tms_ingest::Args {
-                name: name.clone(),
-                config: config.clone(),
+                pipeline: tms_bus_schema::process::PipelineArgs {
+                    name: name.clone(),
+                    config: config.clone(),
+                },
                 feed: Some(feed.clone()),
                 resume: false,
             }),
             None => Service::Source(tms_replay::Args {
-                name: name.clone(),
-                config: config.clone(),
+                pipeline: tms_bus_schema::process::PipelineArgs {
+                    name: name.clone(),
+                    config: config.clone(),
+                },
                 input: spec.input.clone(),
-                fault: spec.fault,
-                magnitude: spec.magnitude,
-                inject_at: spec.inject_at_s,
-                steps: spec.steps,
-                seed: spec.seed,
+                scenario: spec.scenario.clone(),
                 speed: spec.speed,
-                shape: spec.shape.clone(),
-                also_fault: spec.also_fault.clone(),
                 resume: false,
             }),
         });
     }
     if spec.bridge {
         // Not in the start handshake: the stream starts without waiting for it.
-        out.push(Service::Bridge(tms_bridge::Args { name, config }));
+        out.push(Service::Bridge(tms_bridge::Args {
+            pipeline: tms_bus_schema::process::PipelineArgs { name, config },
+        }));
     }
     out
 }

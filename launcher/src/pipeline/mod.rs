@@ -25,7 +25,7 @@ use tms_bus_schema::{
 use tms_config::RestartPolicy;
 use tms_detection::AlarmRecord;
 use tms_records::{alarm_record, health_record, HealthRecord};
-use tms_replay::{AlsoFault, FaultChoice, Shape, Speed};
+use tms_replay::Speed;
 
 /// What the pipeline tells its user as it runs: alarm events and health changes.
 #[derive(Debug, Clone, Copy)]
@@ -57,16 +57,9 @@ pub struct Spec {
     /// The effective configuration, written to the run dir and given to every process.
     pub config_toml: String,
     pub input: Option<PathBuf>,
-    pub fault: FaultChoice,
-    pub magnitude: Option<f64>,
-    /// Onset of the simulated fault [s].
-    pub inject_at_s: Option<f64>,
-    /// Shape of the simulated fault (step, ramp:S, intermittent:ON,OFF).
-    pub shape: Shape,
-    /// More simultaneous faults of the simulated plant (`FAULT[:MAG][@S][/SHAPE]`).
-    pub also_fault: Vec<AlsoFault>,
-    pub steps: Option<usize>,
-    pub seed: u64,
+    /// The simulated plant's scenario, resolved against the config (the replay's own
+    /// typed arguments).
+    pub scenario: tms_replay::ScenarioArgs,
     pub speed: Speed,
     pub baseline_samples: usize,
     pub alarm_log: Option<PathBuf>,

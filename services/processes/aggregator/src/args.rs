@@ -4,12 +4,9 @@ use std::path::PathBuf;
 
 #[derive(clap::Args, serde::Serialize, Debug, Clone, PartialEq)]
 pub struct Args {
-    /// Pipeline name.
-    #[arg(long, default_value = "default")]
-    pub name: String,
-    /// TOML configuration.
-    #[arg(long)]
-    pub config: Option<PathBuf>,
+    #[command(flatten)]
+    #[serde(flatten)]
+    pub pipeline: tms_bus_schema::process::PipelineArgs,
     /// Thresholds from the first K samples of the stream (the paper's protocol).
     #[arg(long, default_value_t = 2000)]
     pub baseline_samples: usize,
@@ -49,7 +46,7 @@ impl Args {
     /// What the aggregator would refuse before it runs: its configuration, a calibration
     /// that does not fit it (the check `diagnose` and `start` make).
     pub fn check(&self) -> anyhow::Result<()> {
-        let setup = tms_config::Config::load(self.config.as_deref())?;
+        let setup = tms_config::Config::load(self.pipeline.config.as_deref())?;
         if let Some(p) = &self.calibration {
             setup.calibration(p)?;
         }
@@ -67,8 +64,10 @@ mod tests {
     #[test]
     fn the_rendered_command_line_parses_back_into_the_same_args() {
         let args = Args {
-            name: "agg".into(),
-            config: Some("/run/config.toml".into()),
+            pipeline: tms_bus_schema::process::PipelineArgs {
+                name: "agg".into(),
+                config: Some("/run/config.toml".into()),
+            },
             baseline_samples: 1500,
             alarm_log: "/var/lib/tms-fdd/alarms.jsonl".into(),
             alarm_subscribers: 1,

@@ -448,10 +448,10 @@ impl Aggregation {
 
 pub fn run(args: Args) -> Result<()> {
     let shutdown = Shutdown::install()?;
-    let setup = Config::load(args.config.as_deref())?;
+    let setup = Config::load(args.pipeline.config.as_deref())?;
     let deadline_ns = setup.config.pipeline.health_deadline_ms.max(1) * 1_000_000;
     let calibrated = calibrated(&args, &setup)?;
-    let bus = Bus::open(&args.name, "aggregator")?;
+    let bus = Bus::open(&args.pipeline.name, "aggregator")?;
     let resume = args.resume || (args.resume_if_running && source_running(&bus, deadline_ns)?);
     let (state_file, saved) = StateFile::open(args.state.as_deref(), resume)?;
     let source = threshold_source(calibrated, &args, &saved);

@@ -10,7 +10,6 @@ use crate::Keys;
 use anyhow::{anyhow, Context, Result};
 use serde_json::{json, Value};
 use std::collections::{BTreeMap, VecDeque};
-use std::path::PathBuf;
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 use tms_bus_schema::bus::{self, receive, update_connections};
@@ -26,20 +25,15 @@ use zenoh::Wait;
 
 #[derive(clap::Args, serde::Serialize, Debug, Clone, PartialEq)]
 pub struct Args {
-    /// Pipeline name.
-    #[arg(long, default_value = "default")]
-    pub name: String,
-    /// TOML configuration: its [bridge] section (endpoints, key prefix, history). The
-    /// bridge runs whatever `[bridge] enabled` says; `enabled` only tells the launcher
-    /// whether to start it.
-    #[arg(long)]
-    pub config: Option<PathBuf>,
+    #[command(flatten)]
+    #[serde(flatten)]
+    pub pipeline: tms_bus_schema::process::PipelineArgs,
 }
 
 impl Args {
     /// What the bridge would refuse before it runs: its configuration.
     pub fn check(&self) -> Result<()> {
-        Config::load(self.config.as_deref())?;
+        Config::load(self.pipeline.config.as_deref())?;
         Ok(())
     }
 }
@@ -50,8 +44,10 @@ mod args_tests {
     #[test]
     fn the_rendered_command_line_parses_back_into_the_same_args() {
         let args = Args {
-            name: "fleet-a".into(),
-            config: Some("/etc/tms-fdd/config.toml".into()),
+            pipeline: tms_bus_schema::process::PipelineArgs {
+                name: "fleet-a".into(),
+                config: Some("/etc/tms-fdd/config.toml".into()),
+            },
         };
         let argv = tms_bus_schema::to_argv(&args).unwrap();
         assert_eq!(tms_bus_schema::from_argv::<Args>(&argv).unwrap(), args);
@@ -418,14 +414,14 @@ fn announce(shared: &Mutex<Shared>, out: &Outbound, seq: u64) {
 
 pub fn run(args: Args) -> Result<()> {
     let shutdown = Shutdown::install()?;
-    let setup = Config::load(args.config.as_deref())?;
+    let setup = Config::load(args.pipeline.config.as_deref())?;
     let bc = setup.config.bridge.clone();
     let start_ns = monotonic_ns();
-    let keys = Keys::new(&bc.key_prefix, &args.name);
-    let bus = Bus::open(&args.name, "bridge")?;
+    let keys = Keys::new(&bc.key_prefix, &args.pipeline.name);
+    let bus = Bus::open(&args.pipeline.name, "bridge")?;
     let mut inbound = Inbound::open(&bus, start_ns)?;
     let shared = Arc::new(Mutex::new(Shared {
-        pipeline: args.name.clone(),
+        pipeline: args.pipeline.name.clone(),
         host: crate::hostname(),
         session: session_id(),
         started_unix_ms: unix_ms(),
@@ -446,14 +442,14 @@ pub fn run(args: Args) -> Result<()> {
     let session = crate::open(zconf).with_context(|| {
         format!(
             "bridge of pipeline `{}` (connect {:?}, listen {:?})",
-            args.name, bc.connect, bc.listen
+            args.pipeline.name, bc.connect, bc.listen
         )
     })?;
     let out = Outbound::declare(&session, &keys, &shared)?;
     let id = shared.lock().map(|s| s.session.clone()).unwrap_or_default();
     tracing::info!(
         "bridge of `{}` on zenoh {} (session {id})",
-        args.name,
+        args.pipeline.name,
         session.zid()
     );
     inbound.hb.set_state(state::RUNNING);

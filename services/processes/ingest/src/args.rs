@@ -3,17 +3,13 @@
 
 use crate::{bind_address, Feed};
 use anyhow::{Context, Result};
-use std::path::PathBuf;
 use tms_config::IngestConfig;
 
 #[derive(clap::Args, serde::Serialize, Debug, Clone, PartialEq)]
 pub struct Args {
-    /// Pipeline name.
-    #[arg(long, default_value = "default")]
-    pub name: String,
-    /// TOML configuration (its [ingest] section: feed, format, timestamps).
-    #[arg(long)]
-    pub config: Option<PathBuf>,
+    #[command(flatten)]
+    #[serde(flatten)]
+    pub pipeline: tms_bus_schema::process::PipelineArgs,
     /// Feed: stdin, file:PATH, udp://HOST:PORT or tcp://HOST:PORT (overrides [ingest]
     /// feed). `udp://:PORT` binds to loopback; other than loopback needs [ingest]
     /// allow_remote = true.
@@ -28,7 +24,7 @@ pub struct Args {
 impl Args {
     /// What the ingest would refuse before it reads a line: its configuration, its feed.
     pub fn check(&self) -> Result<()> {
-        let setup = tms_config::Config::load(self.config.as_deref())?;
+        let setup = tms_config::Config::load(self.pipeline.config.as_deref())?;
         feed(self.feed.as_deref(), &setup.config.ingest)?;
         if let Some(h) = &setup.config.ingest.format.header {
             let h: Vec<&str> = h.iter().map(String::as_str).collect();
@@ -65,8 +61,10 @@ mod tests {
     #[test]
     fn the_rendered_command_line_parses_back_into_the_same_args() {
         let args = Args {
-            name: "in-2".into(),
-            config: Some("/run/config.toml".into()),
+            pipeline: tms_bus_schema::process::PipelineArgs {
+                name: "in-2".into(),
+                config: Some("/run/config.toml".into()),
+            },
             feed: Some("udp://:19999".into()),
             resume: true,
         };

@@ -300,14 +300,14 @@ impl Ingestor {
 
 pub fn run(args: Args) -> Result<()> {
     let shutdown = Shutdown::install()?;
-    let setup = Config::load(args.config.as_deref())?;
+    let setup = Config::load(args.pipeline.config.as_deref())?;
     let ing = &setup.config.ingest;
     let (feed_text, feed) = feed(args.feed.as_deref(), ing)?;
     let t_s = setup.plant.p.t_s;
     let (lines, direct) = open_feed(&feed, ing.allow_remote)?;
 
     let mut out = match SampleFeed::connect_as(
-        &args.name,
+        &args.pipeline.name,
         role::INGEST,
         Duration::from_secs(3600),
         Some(shutdown.clone()),

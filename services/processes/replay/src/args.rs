@@ -9,39 +9,19 @@ use tms_plant::{Fault, FaultInjection, FaultShape};
 
 #[derive(clap::Args, serde::Serialize, Debug, Clone, PartialEq)]
 pub struct Args {
-    /// Pipeline name (isolates its bus from other pipelines on this host).
-    #[arg(long, default_value = "default")]
-    pub name: String,
-    /// TOML configuration (plant, operating point, scenario).
-    #[arg(long)]
-    pub config: Option<PathBuf>,
+    #[command(flatten)]
+    #[serde(flatten)]
+    pub pipeline: tms_bus_schema::process::PipelineArgs,
     /// Replay this recording (canonical CSV or capture file) instead of simulating the plant.
     #[arg(long)]
     pub input: Option<PathBuf>,
-    /// Fault of the simulated scenario: 0..4 or a fault name.
-    #[arg(long, default_value = "0", value_parser = parse_fault)]
-    pub fault: FaultChoice,
-    /// Fault magnitude in [0, 1) (default: the fault's Table 2 value).
-    #[arg(long, value_parser = parse_magnitude)]
-    pub magnitude: Option<f64>,
-    /// Time at which the fault starts [s] (default: scenario.k_inj x t_s).
-    #[arg(long, value_parser = parse_onset_s)]
-    pub inject_at: Option<f64>,
-    /// Samples to simulate (default: scenario.n_samples).
-    #[arg(long)]
-    pub steps: Option<usize>,
-    /// Sensor-noise seed.
-    #[arg(long, default_value_t = 1)]
-    pub seed: u64,
+    /// The simulated plant's scenario (unused with --input).
+    #[command(flatten)]
+    #[serde(flatten)]
+    pub scenario: ScenarioArgs,
     /// realtime, max, or a factor of real time.
     #[arg(long, default_value = "realtime")]
     pub speed: Speed,
-    /// Shape of the fault: step, ramp:SECONDS or intermittent:ON_S,OFF_S.
-    #[arg(long, default_value = "step")]
-    pub shape: Shape,
-    /// One more simultaneous fault: FAULT[:MAGNITUDE][@ONSET_S][/SHAPE] (repeatable).
-    #[arg(long = "also-fault")]
-    pub also_fault: Vec<AlsoFault>,
     /// Take over a running pipeline (this source was restarted): skip what the
     /// aggregator has already decided and go on from there. The feed is deterministic
     /// (same seed, same recording), so the stream continues as if nothing happened.
@@ -53,7 +33,7 @@ impl Args {
     /// What the replay would refuse before it publishes anything: its configuration,
     /// a recording it cannot open, a fault the scenario cannot hold.
     pub fn check(&self) -> Result<()> {
-        let setup = tms_config::Config::load(self.config.as_deref())?;
+        let setup = tms_config::Config::load(self.pipeline.config.as_deref())?;
         if let Some(path) = &self.input {
             let _ = sensor_csv::open_recording(path).map_err(anyhow::Error::msg)?;
         }
@@ -64,19 +44,75 @@ impl Args {
 
     /// The first faulty sample: --inject-at on the grid of `t_s`, else `default_k`.
     pub fn k_inj(&self, t_s: f64, default_k: usize) -> usize {
+        self.scenario.k_inj(t_s, default_k)
+    }
+
+    /// The simulated faults, with sample time `t_s`.
+    pub fn faults(&self, t_s: f64, k_inj: usize) -> Result<Vec<FaultInjection>> {
+        self.scenario.faults(t_s, k_inj)
+    }
+}
+
+/// The simulated plant's scenario as a user sets it: declared once, for `launcher start`,
+/// `launcher simulate` and the replay service, with one unit (seconds) for every time.
+#[derive(clap::Args, serde::Serialize, Debug, Clone, PartialEq, Default)]
+pub struct ScenarioArgs {
+    /// Fault the simulated plant develops: 0 (none), 1..4 or pump-clog,
+    /// pump-degradation, fan-degradation, coolant-leak [default: none; `start`: the
+    /// config's [pipeline] fault, coolant-leak].
+    #[arg(long, value_parser = parse_fault)]
+    pub fault: Option<FaultChoice>,
+    /// Fault magnitude in [0, 1) [default: the fault's Table 2 value, 0.5 for the leak].
+    #[arg(long, value_parser = parse_magnitude)]
+    pub magnitude: Option<f64>,
+    /// Time at which the fault starts [s] [default: scenario.k_inj x t_s = 4 s].
+    #[arg(long, value_parser = parse_onset_s)]
+    pub inject_at: Option<f64>,
+    /// Shape of the fault: step, ramp:SECONDS (incipient, grows to full size) or
+    /// intermittent:ON_S,OFF_S [default: step].
+    #[arg(long)]
+    pub shape: Option<Shape>,
+    /// One more fault, present at the same time: FAULT[:MAGNITUDE][@ONSET_S][/SHAPE],
+    /// e.g. `coolant-leak:0.5@8` (repeatable).
+    #[arg(long = "also-fault")]
+    pub also_fault: Vec<AlsoFault>,
+    /// Sensor-noise seed [default: 1].
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// Samples to simulate [default: scenario.n_samples = 10000, 20 s].
+    #[arg(long)]
+    pub steps: Option<usize>,
+}
+
+impl ScenarioArgs {
+    /// The fault asked for (none for `--fault 0` or no --fault).
+    pub fn fault(&self) -> Option<Fault> {
+        self.fault.and_then(|c| c.0)
+    }
+
+    pub fn seed(&self) -> u64 {
+        self.seed.unwrap_or(1)
+    }
+
+    /// The first faulty sample: --inject-at on the grid of `t_s`, else `default_k`.
+    pub fn k_inj(&self, t_s: f64, default_k: usize) -> usize {
         self.inject_at.map_or(default_k, |s| onset_sample(s, t_s))
+    }
+
+    /// The fault's magnitude: --magnitude, else its Table 2 value.
+    pub fn magnitude(&self) -> Option<f64> {
+        self.fault()
+            .map(|f| self.magnitude.unwrap_or_else(|| f.reference_magnitude()))
     }
 
     /// The simulated faults, with sample time `t_s`.
     pub fn faults(&self, t_s: f64, k_inj: usize) -> Result<Vec<FaultInjection>> {
         let also: Vec<String> = self.also_fault.iter().map(|a| a.0.clone()).collect();
+        let shape = self.shape.clone().unwrap_or_default();
         tms_plant::fault_list(
-            self.fault.0.map(|f| {
-                let m = self.magnitude.unwrap_or_else(|| f.reference_magnitude());
-                (f, m)
-            }),
+            self.fault().zip(self.magnitude()),
             k_inj,
-            &self.shape.0,
+            &shape.0,
             &also,
             t_s,
         )
@@ -256,20 +292,24 @@ mod tests {
     #[test]
     fn the_rendered_command_line_parses_back_into_the_same_args() {
         let args = Args {
-            name: "rt-1".into(),
-            config: Some("/tmp/a b/config.toml".into()),
+            pipeline: tms_bus_schema::process::PipelineArgs {
+                name: "rt-1".into(),
+                config: Some("/tmp/a b/config.toml".into()),
+            },
             input: Some("/tmp/in.csv".into()),
-            fault: parse_fault("coolant-leak").unwrap(),
-            magnitude: Some(0.35),
-            inject_at: Some(4.002),
-            steps: Some(6000),
-            seed: 7,
+            scenario: ScenarioArgs {
+                fault: Some(parse_fault("coolant-leak").unwrap()),
+                magnitude: Some(0.35),
+                inject_at: Some(4.002),
+                steps: Some(6000),
+                seed: Some(7),
+                shape: Some("intermittent:0.5,1.5".parse().unwrap()),
+                also_fault: vec![
+                    "2:0.1@8/ramp:2".parse().unwrap(),
+                    "pump-clog".parse().unwrap(),
+                ],
+            },
             speed: "2.5".parse().unwrap(),
-            shape: "intermittent:0.5,1.5".parse().unwrap(),
-            also_fault: vec![
-                "2:0.1@8/ramp:2".parse().unwrap(),
-                "pump-clog".parse().unwrap(),
-            ],
             resume: true,
         };
         assert_eq!(round_trip(&args), args);

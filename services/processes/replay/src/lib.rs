@@ -27,7 +27,7 @@ fn feed(args: &Args, config: &Config) -> Result<Feed> {
     }
     let setup = config.setup()?;
     let mut scenario = config.scenario.clone();
-    if let Some(n) = args.steps {
+    if let Some(n) = args.scenario.steps {
         scenario.n_samples = n;
     }
     let t_s = setup.plant.p.t_s;
@@ -38,7 +38,7 @@ fn feed(args: &Args, config: &Config) -> Result<Feed> {
             &setup.design.lin,
             &scenario,
             &faults,
-            args.seed,
+            args.scenario.seed(),
         )
         .map(Ok),
     ))
@@ -46,14 +46,14 @@ fn feed(args: &Args, config: &Config) -> Result<Feed> {
 
 pub fn run(args: Args) -> Result<()> {
     let shutdown = Shutdown::install()?;
-    let config = match &args.config {
+    let config = match &args.pipeline.config {
         Some(p) => Config::load(Some(p))?.config,
         None => Config::default(),
     };
     let mut feed = feed(&args, &config)?;
     // Handshake: returns once the workers and the aggregator are connected.
     let mut out = match SampleFeed::connect_as(
-        &args.name,
+        &args.pipeline.name,
         role::SOURCE,
         Duration::from_secs(3600),
         Some(shutdown.clone()),

@@ -120,7 +120,7 @@ fn wait_for_source(
         if monotonic_ns() > deadline {
             bail!(
                 "no source on pipeline `{}` within {} s",
-                args.name,
+                args.pipeline.name,
                 args.start_timeout_s
             );
         }
@@ -158,11 +158,11 @@ fn wait_for_credit(
 
 pub fn run(args: Args) -> Result<()> {
     let shutdown = Shutdown::install()?;
-    let setup = Config::load(args.config.as_deref())?;
+    let setup = Config::load(args.pipeline.config.as_deref())?;
     let j = args.observer;
     let mut observer = StreamObserver::new(&setup, j);
     let process = format!("worker-{j}");
-    let bus = Bus::open(&args.name, &process)?;
+    let bus = Bus::open(&args.pipeline.name, &process)?;
     let samples = bus.samples()?;
     let sub = bus::subscriber(&samples, "samples")?;
     let sample_events = bus::listener(&bus.event("samples")?, "samples")?;

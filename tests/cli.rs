@@ -962,3 +962,81 @@ fn robustness_mdf_identifies_ua_in_every_case_and_finds_the_leak_under_a_ua_erro
     ]);
     assert!(err.contains("\"t_s\""), "{err}");
 }
+
+/// A recording at 200 Hz with the default (500 Hz) design: a clear error naming the key
+/// to set, from `diagnose` and from the live pipeline alike, never "healthy".
+#[test]
+fn a_recording_at_another_rate_is_refused_live_and_offline_with_the_same_reason() {
+    let dir = tempfile::tempdir().unwrap();
+    let rig = dir.path().join("rig200.toml");
+    std::fs::write(&rig, "[plant]\nt_s = 0.005\n").unwrap();
+    let feed = simulate(
+        dir.path(),
+        "leak200.csv",
+        &["--config", p(&rig), "--fault", "4", "--steps", "4000"],
+    );
+    let err = fails(&["diagnose", p(&feed)]);
+    let reason = "the feed is sampled every 0.005 s (200.0 Hz";
+    assert!(
+        err.contains(reason) && err.contains("set [plant] t_s = 0.005"),
+        "{err}"
+    );
+    assert!(!err.contains("healthy"), "{err}");
+    let name = format!("rate-{}", std::process::id());
+    let live = launcher(&[
+        "start",
+        "--name",
+        &name,
+        "--speed",
+        "max",
+        "--input",
+        p(&feed),
+    ]);
+    assert!(!live.status.success(), "start accepted a 200 Hz recording");
+    let live_err = String::from_utf8_lossy(&live.stderr);
+    assert!(live_err.contains(reason), "{live_err}");
+    assert!(
+        tms_bus_schema::pipeline_files(&name).is_empty(),
+        "files left"
+    );
+    // The same recording as a live feed through the ingest.
+    let name = format!("rate-ingest-{}", std::process::id());
+    let file_feed = format!("file:{}", p(&feed));
+    let live = launcher(&["start", "--name", &name, "--feed", &file_feed]);
+    assert!(!live.status.success(), "the ingest accepted a 200 Hz feed");
+    let live_err = String::from_utf8_lossy(&live.stderr);
+    assert!(live_err.contains(reason), "{live_err}");
+    assert!(
+        tms_bus_schema::pipeline_files(&name).is_empty(),
+        "files left"
+    );
+    // With the rig's own sample time, the leak is found.
+    let out = ok(&["diagnose", p(&feed), "--config", p(&rig)]);
+    assert!(out.contains("coolant-leak isolated"), "{out}");
+}
+
+/// A recording too short for the windows to fill after the calibration arms them: the
+/// detector never voted, and `diagnose` says so instead of "healthy".
+#[test]
+fn a_recording_the_detector_could_not_vote_on_ends_not_armed() {
+    let dir = tempfile::tempdir().unwrap();
+    let healthy = simulate(
+        dir.path(),
+        "healthy.csv",
+        &["--steps", "30000", "--seed", "21"],
+    );
+    let cal = dir.path().join("cal.toml");
+    ok(&["calibrate", "--from", p(&healthy), "--out", p(&cal)]);
+    let short = simulate(dir.path(), "short.csv", &["--steps", "400", "--seed", "22"]);
+    let err = fails(&["diagnose", p(&short), "--calibration", p(&cal)]);
+    assert!(err.contains("not armed for 0.8 s of 0.8 s"), "{err}");
+    assert!(!err.contains("healthy"), "{err}");
+    // A full recording says how long it could not vote (the first window).
+    let out = launcher(&["diagnose", p(&healthy), "--calibration", p(&cal)]);
+    assert!(out.status.success());
+    let text = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        text.contains("final state: healthy; not armed for 1.0 s of 60.0 s"),
+        "{text}"
+    );
+}

@@ -52,6 +52,8 @@ pub fn run(args: Args) -> Result<()> {
     let mut events = 0usize;
     let mut seqs = sensor_csv::Sequencer::new(setup.plant.p.t_s);
     let mut gaps = 0usize;
+    // Samples on which the detector could vote (thresholds known, windows full).
+    let mut armed = 0usize;
     for row in reader {
         // Events already printed stay printed: a bad row ends the run with an error.
         let m = row
@@ -80,6 +82,7 @@ pub fn run(args: Args) -> Result<()> {
                 std::array::from_fn(|j| sizes[j].map_or(f64::NAN, |e| e.band)),
             )
         });
+        armed += usize::from(decision.step.armed);
         for e in &decision.events {
             events += 1;
             let rec = AlarmRecord::new(e, m.t_s);
@@ -98,12 +101,20 @@ pub fn run(args: Args) -> Result<()> {
         );
     };
     let th: Vec<String> = th.iter().map(|t| format!("{:.4e}", t.threshold)).collect();
+    // Never "healthy" when nothing could be decided: say what could not be done.
+    let t_s = setup.plant.p.t_s;
+    let (total_s, unarmed_s) = (n as f64 * t_s, (n - armed) as f64 * t_s);
+    if armed == 0 {
+        bail!(
+            "{name}: {n} samples, {gaps} gap(s): not armed for {total_s:.1} s of {total_s:.1} s, no sample could be decided (after the thresholds and after each gap the {window}-sample windows must refill before anyone votes): nothing can be said of this recording"
+        );
+    }
     let from = match &args.calibration {
         Some(p) => format!("from {}", p.display()),
         None => format!("from samples 0..{}", args.baseline_samples),
     };
     eprintln!(
-        "{name}: {n} samples, {gaps} gap(s), thresholds {from} = [{}], {events} event(s), final state: {}",
+        "{name}: {n} samples, {gaps} gap(s), thresholds {from} = [{}], {events} event(s), final state: {}; not armed for {unarmed_s:.1} s of {total_s:.1} s",
         th.join(", "),
         match det.diagnosis() {
             tms_detection::Diagnosis::Healthy => "healthy".to_string(),

@@ -11,7 +11,7 @@ pub mod mapping;
 
 pub use mapping::{
     ColumnSource, FeedFormat, FormatError, LineParser, Placement, RowError, Sequencer, TimeError,
-    Unit,
+    Unit, RATE_INTERVALS, RATE_TOLERANCE,
 };
 
 use std::io::{Read, Write};

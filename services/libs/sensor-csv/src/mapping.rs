@@ -258,7 +258,25 @@ pub enum TimeError {
     },
     #[error("time {t_s} s is before the previous row's {prev_s} s")]
     Backwards { t_s: f64, prev_s: f64 },
+    /// The feed is not sampled at the design's rate: on the design's grid every sample
+    /// would be a gap (or a repeat), and nothing could be decided.
+    #[error(
+        "the feed is sampled every {feed_s} s ({feed_hz:.1} Hz, the median of its first {intervals} intervals) but the design's sample time is [plant] t_s = {design_s} s ({design_hz:.1} Hz): set [plant] t_s = {feed_s} in the config (the model is discretised at t_s) and recalibrate"
+    )]
+    Rate {
+        feed_s: f64,
+        feed_hz: f64,
+        design_s: f64,
+        design_hz: f64,
+        intervals: usize,
+    },
 }
+
+/// How many intervals [`Sequencer`] looks at before it compares the feed's rate with the
+/// design's, and how far the median may be from t_s (timestamp jitter and a dropped
+/// sample or two leave the median alone).
+pub const RATE_INTERVALS: usize = 16;
+pub const RATE_TOLERANCE: f64 = 0.2;
 
 /// Places samples on the t_s grid by their timestamps: sequence numbers count the
 /// missing samples, so every process sees a gap the same way.
@@ -266,18 +284,71 @@ pub enum TimeError {
 pub struct Sequencer {
     t_s: f64,
     last: Option<(f64, u64)>,
+    /// The first intervals between timestamps, until the rate is checked.
+    intervals: Vec<f64>,
+    rate: Option<TimeError>,
 }
 
 impl Sequencer {
     pub fn new(t_s: f64) -> Self {
-        Self { t_s, last: None }
+        Self {
+            t_s,
+            last: None,
+            intervals: Vec::with_capacity(RATE_INTERVALS),
+            rate: None,
+        }
+    }
+
+    /// The feed's rate is not the design's (known after [`RATE_INTERVALS`] intervals):
+    /// the one refusal of a feed at another rate, for recordings and live feeds alike.
+    pub fn rate_error(&self) -> Option<TimeError> {
+        self.rate
+    }
+
+    fn note_interval(&mut self, dt: f64) {
+        if self.intervals.len() >= RATE_INTERVALS {
+            return;
+        }
+        self.intervals.push(dt);
+        if self.intervals.len() == RATE_INTERVALS {
+            self.check_rate();
+        }
+    }
+
+    /// Compares the median of the intervals seen so far with t_s.
+    fn check_rate(&mut self) {
+        if self.rate.is_some() || self.intervals.len() < 4 {
+            return;
+        }
+        let mut sorted = self.intervals.clone();
+        sorted.sort_by(f64::total_cmp);
+        let median = sorted[sorted.len() / 2];
+        if (median / self.t_s - 1.0).abs() > RATE_TOLERANCE {
+            // Rounded to a microsecond: what a user would type.
+            let feed_s = (median * 1e6).round() / 1e6;
+            self.rate = Some(TimeError::Rate {
+                feed_s,
+                feed_hz: 1.0 / median,
+                design_s: self.t_s,
+                design_hz: 1.0 / self.t_s,
+                intervals: sorted.len(),
+            });
+        }
     }
 
     /// For recorded files, where a repeated or backwards time is an error: the sequence
     /// number and the samples missing before it, or what is wrong.
     pub fn place_strict(&mut self, t: f64) -> Result<(u64, u64), TimeError> {
         let prev_s = self.last.map_or(f64::NAN, |l| l.0);
-        match self.place(t) {
+        let placed = self.place(t);
+        if !matches!(placed, Placement::Next { .. }) {
+            // A repeat before the rate is known may be a faster feed: say that instead.
+            self.check_rate();
+        }
+        if let Some(e) = self.rate {
+            return Err(e);
+        }
+        match placed {
             Placement::Next { seq, missing } => Ok((seq, missing)),
             Placement::Repeat => Err(TimeError::Repeated {
                 t_s: t,
@@ -293,6 +364,9 @@ impl Sequencer {
             self.last = Some((t, 0));
             return Placement::Next { seq: 0, missing: 0 };
         };
+        if t > last_t {
+            self.note_interval(t - last_t);
+        }
         let steps = ((t - last_t) / self.t_s).round();
         if steps < 0.0 {
             return Placement::Backwards;

@@ -190,3 +190,48 @@ fn recording_and_time_errors_name_the_file_and_the_times() {
         "time 0.001 s is before the previous row's 0.006 s"
     );
 }
+
+/// A feed at another rate than the design's is refused once its first intervals are in
+/// (on the design's grid every sample would be a gap, and nothing could be decided);
+/// timestamp jitter and dropped samples at the design's rate are not.
+#[test]
+fn a_feed_at_another_rate_is_refused_and_jitter_or_drops_are_not() {
+    let first_error = |hz: f64, t_s: f64| {
+        let mut seq = sensor_csv::Sequencer::new(t_s);
+        (0..40)
+            .find_map(|k| {
+                seq.place_strict(k as f64 / hz)
+                    .err()
+                    .map(|e| (k, e.to_string()))
+            })
+            .unwrap_or_else(|| panic!("{hz} Hz accepted with t_s {t_s}"))
+    };
+    // Slower than the design (every sample a gap): the rate is named, with the fix.
+    for (hz, t_s) in [
+        (200.0, 0.002),
+        (100.0, 0.002),
+        (50.0, 0.002),
+        (500.0, 0.001),
+    ] {
+        let (k, text) = first_error(hz, t_s);
+        assert!(k <= sensor_csv::RATE_INTERVALS, "{hz} Hz: decided at {k}");
+        let want = format!("set [plant] t_s = {}", 1.0 / hz);
+        assert!(text.contains(&want), "{hz} Hz: {text}");
+        assert!(text.contains(&format!("t_s = {t_s} s")), "{text}");
+    }
+    // Faster than the design: refused at once (two rows on one sample), or by its rate.
+    for (hz, t_s) in [(1000.0, 0.002), (2000.0, 0.002), (500.0, 0.005)] {
+        let (k, _) = first_error(hz, t_s);
+        assert!(k <= sensor_csv::RATE_INTERVALS, "{hz} Hz: decided at {k}");
+    }
+    // 500 Hz with +-10 % timestamp jitter and a dropped sample every 25: the design's.
+    let mut seq = sensor_csv::Sequencer::new(0.002);
+    let mut t = 0.0;
+    for k in 0..200 {
+        let jitter = [0.0, 0.1, -0.1, 0.05, -0.05, 0.08, -0.03][k % 7] * 0.002;
+        let step = if k % 25 == 3 { 0.004 } else { 0.002 };
+        seq.place_strict(t + jitter).expect("the design's rate");
+        t += step;
+    }
+    assert!(seq.rate_error().is_none());
+}

@@ -158,6 +158,22 @@ pub fn run(args: Args) -> Result<()> {
     Ok(())
 }
 
+/// One bench pipeline to its end, with the aggregator's summary.
+fn run_with_summary(
+    spec: &Spec,
+    shutdown: &Shutdown,
+    what: &str,
+) -> Result<(pipeline::Outcome, Value)> {
+    let summary_path = crate::rundir::dir(&spec.name).join("summary.json");
+    let mut out = pipeline::run(spec, shutdown, |_| {}, Some(&summary_path))
+        .with_context(|| what.to_string())?;
+    let summary = out
+        .summary
+        .take()
+        .context("no summary from the aggregator")?;
+    Ok((out, summary))
+}
+
 /// Lossless throughput at --speed max, median of --repeat runs, against the same bank and
 /// detector in one process.
 fn throughput(
@@ -172,12 +188,9 @@ fn throughput(
     let mut wall = Vec::new();
     for _ in 0..args.repeat.max(1) {
         let spec = pipeline_spec(setup, name, args.samples, tms_replay::Speed::Max);
-        let summary_path = crate::rundir::dir(name).join("summary.json");
         let t = Instant::now();
-        let out = pipeline::run(&spec, shutdown, |_| {}, Some(&summary_path))
-            .context("throughput run")?;
+        let (out, s) = run_with_summary(&spec, shutdown, "throughput run")?;
         wall.push(t.elapsed().as_secs_f64());
-        let s = out.summary.context("no summary from the aggregator")?;
         let samples = s["samples"].as_f64().unwrap_or(0.0);
         rates.push(samples / s["wall_s"].as_f64().unwrap_or(f64::NAN));
         lost_total += s["lost"].as_u64().unwrap_or(0)
@@ -213,9 +226,7 @@ fn latency(
         args.latency_samples,
         tms_replay::Speed::Realtime,
     );
-    let summary_path = crate::rundir::dir(name).join("summary.json");
-    let out = pipeline::run(&spec, shutdown, |_| {}, Some(&summary_path)).context("latency run")?;
-    let s = out.summary.context("no summary from the aggregator")?;
+    let (out, s) = run_with_summary(&spec, shutdown, "latency run")?;
     let procs: Vec<Value> = out
         .statuses
         .iter()
@@ -266,10 +277,9 @@ fn ingest(
     };
     let mut spec = pipeline_spec(setup, name, args.ingest_lines, tms_replay::Speed::Max);
     spec.feed = Some(format!("file:{}", csv.display()));
-    let summary_path = crate::rundir::dir(name).join("summary.json");
-    let out = pipeline::run(&spec, shutdown, |_| {}, Some(&summary_path)).context("ingest run")?;
+    let run = run_with_summary(&spec, shutdown, "ingest run");
     let _ = std::fs::remove_file(&csv);
-    let s_ing = out.summary.context("no summary from the aggregator")?;
+    let (out, s_ing) = run?;
     let src = out
         .statuses
         .iter()

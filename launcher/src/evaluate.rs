@@ -144,38 +144,10 @@ pub fn run(mut args: Args) -> Result<()> {
     anyhow::ensure!(runs >= 1, "--runs must be >= 1");
     let base = load_setup(args.config.as_deref())?;
     if args.robustness {
-        anyhow::ensure!(args.healthy_runs >= 1, "--healthy-runs must be >= 1");
-        let rows = robustness::evaluate(&base, runs, args.healthy_runs, args.seed);
-        if args.json {
-            println!("{}", serde_json::to_string_pretty(&rows)?);
-        } else {
-            print!("{}", robustness::markdown(&rows));
-        }
-        return Ok(());
+        return run_robustness(&args, &base, runs);
     }
-    let cases: Vec<Case> = match args.fault {
-        None => Case::table4(),
-        Some(f) => {
-            let mags = if args.magnitudes.is_empty() {
-                vec![f.reference_magnitude()]
-            } else {
-                args.magnitudes.clone()
-            };
-            for m in &mags {
-                anyhow::ensure!(
-                    (0.0..1.0).contains(m) && *m > 0.0,
-                    "--magnitudes: {m} must be in (0, 1)"
-                );
-            }
-            mags.into_iter().map(|m| Case::fault(f, m)).collect()
-        }
-    };
-    let forms: Vec<ObserverForm> = match args.observer {
-        None => vec![base.config.observer.form],
-        Some(FormChoice::OutputInjection) => vec![ObserverForm::OutputInjection],
-        Some(FormChoice::Linear) => vec![ObserverForm::Linear],
-        Some(FormChoice::Both) => vec![ObserverForm::OutputInjection, ObserverForm::Linear],
-    };
+    let cases = cases(&args)?;
+    let forms = forms(&args, &base);
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(args.threads.unwrap_or(0))
         .build()?;
@@ -256,6 +228,49 @@ pub fn run(mut args: Args) -> Result<()> {
         print!("{}", markdown_table(&results));
     }
     Ok(())
+}
+
+/// `--robustness`: the robustness cases, as JSON or a table.
+fn run_robustness(args: &Args, base: &Setup, runs: usize) -> Result<()> {
+    anyhow::ensure!(args.healthy_runs >= 1, "--healthy-runs must be >= 1");
+    let rows = robustness::evaluate(base, runs, args.healthy_runs, args.seed);
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&rows)?);
+    } else {
+        print!("{}", robustness::markdown(&rows));
+    }
+    Ok(())
+}
+
+/// The cases to run: Table 4, or one fault's sweep over --magnitudes.
+fn cases(args: &Args) -> Result<Vec<Case>> {
+    Ok(match args.fault {
+        None => Case::table4(),
+        Some(f) => {
+            let mags = if args.magnitudes.is_empty() {
+                vec![f.reference_magnitude()]
+            } else {
+                args.magnitudes.clone()
+            };
+            for m in &mags {
+                anyhow::ensure!(
+                    (0.0..1.0).contains(m) && *m > 0.0,
+                    "--magnitudes: {m} must be in (0, 1)"
+                );
+            }
+            mags.into_iter().map(|m| Case::fault(f, m)).collect()
+        }
+    })
+}
+
+/// The observer forms to run: --observer, else the config's.
+fn forms(args: &Args, base: &Setup) -> Vec<ObserverForm> {
+    match args.observer {
+        None => vec![base.config.observer.form],
+        Some(FormChoice::OutputInjection) => vec![ObserverForm::OutputInjection],
+        Some(FormChoice::Linear) => vec![ObserverForm::Linear],
+        Some(FormChoice::Both) => vec![ObserverForm::OutputInjection, ObserverForm::Linear],
+    }
 }
 
 /// `--mdf`: the minimal detectable fault of every fault for each chosen detector.

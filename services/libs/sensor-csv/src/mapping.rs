@@ -299,8 +299,7 @@ impl Sequencer {
         }
     }
 
-    /// The feed's rate is not the design's (known after [`RATE_INTERVALS`] intervals):
-    /// the one refusal of a feed at another rate, for recordings and live feeds alike.
+    /// The feed's rate is not the design's (known after [`RATE_INTERVALS`] intervals).
     pub fn rate_error(&self) -> Option<TimeError> {
         self.rate
     }
@@ -340,15 +339,7 @@ impl Sequencer {
     /// number and the samples missing before it, or what is wrong.
     pub fn place_strict(&mut self, t: f64) -> Result<(u64, u64), TimeError> {
         let prev_s = self.last.map_or(f64::NAN, |l| l.0);
-        let placed = self.place(t);
-        if !matches!(placed, Placement::Next { .. }) {
-            // A repeat before the rate is known may be a faster feed: say that instead.
-            self.check_rate();
-        }
-        if let Some(e) = self.rate {
-            return Err(e);
-        }
-        match placed {
+        match self.place_checked(t)? {
             Placement::Next { seq, missing } => Ok((seq, missing)),
             Placement::Repeat => Err(TimeError::Repeated {
                 t_s: t,
@@ -356,6 +347,21 @@ impl Sequencer {
                 prev_s,
             }),
             Placement::Backwards => Err(TimeError::Backwards { t_s: t, prev_s }),
+        }
+    }
+
+    /// [`Sequencer::place`], refused once the feed's rate is known not to be the
+    /// design's (the one refusal of a feed at another rate, for recordings and live feeds
+    /// alike). A live feed counts repeats and backwards times; a recording refuses them.
+    pub fn place_checked(&mut self, t: f64) -> Result<Placement, TimeError> {
+        let placed = self.place(t);
+        if !matches!(placed, Placement::Next { .. }) {
+            // A repeat before the rate is known may be a faster feed: say that instead.
+            self.check_rate();
+        }
+        match self.rate {
+            Some(e) => Err(e),
+            None => Ok(placed),
         }
     }
 

@@ -167,16 +167,16 @@ impl Aligner {
         if voters.is_empty() || voters.iter().any(|j| self.queues[j].is_empty()) {
             return Next::Wait;
         }
-        let heads = voters.iter().map(|j| (j, self.queues[j][0]));
-        if heads
-            .clone()
-            .all(|(_, h)| h.flags & flags::END_OF_STREAM != 0)
+        let head = |j: usize| self.queues[j][0];
+        if voters
+            .iter()
+            .all(|j| head(j).flags & flags::END_OF_STREAM != 0)
         {
             return Next::End;
         }
-        let lowest = heads
-            .clone()
-            .map(|(_, h)| h.seq)
+        let lowest = voters
+            .iter()
+            .map(|j| head(j).seq)
             .min()
             .unwrap_or(self.next_seq);
         let mut out = Aligned {
@@ -190,7 +190,8 @@ impl Aligner {
             gap: lowest.saturating_sub(self.next_seq),
             restart: ObserverSet::EMPTY,
         };
-        for (j, h) in heads.collect::<Vec<_>>() {
+        for j in voters.iter() {
+            let h = self.queues[j][0];
             if h.seq == lowest {
                 self.queues[j].pop_front();
                 out.present = out.present.with(j);

@@ -20,7 +20,7 @@ use tms_bus_schema::{
 };
 use tms_config::{Config, Setup};
 use tms_detection::{AlarmRecord, Detector, ObserverSet, ThresholdSource};
-pub use tms_records::{alarm_msg, alarm_record, health_record, process_name, HealthRecord};
+use tms_records::{alarm_msg, process_name};
 
 pub mod align;
 mod args;
@@ -116,12 +116,12 @@ impl Ports {
         }
     }
 
-    fn residuals_of(&self, j: usize) -> Result<Vec<ResidualMsg>> {
-        let mut out = Vec::new();
+    /// Appends what observer `j`'s stream holds to `out`.
+    fn residuals_into(&self, j: usize, out: &mut Vec<ResidualMsg>) -> Result<()> {
         while let Some(r) = receive(&self.residuals[j])? {
             out.push(r);
         }
-        Ok(out)
+        Ok(())
     }
 
     fn credit(&self, processed: u64) -> Result<()> {
@@ -223,13 +223,11 @@ fn handshake(
         }
         for j in 0..4 {
             update_connections(&ports.residuals[j]);
-            for r in ports.residuals_of(j)? {
-                if r.flags & flags::READY != 0 {
-                    ready[j] = true;
-                } else {
-                    early[j].push(r);
-                }
-            }
+            let before = early[j].len();
+            ports.residuals_into(j, &mut early[j])?;
+            ready[j] |= early[j][before..]
+                .iter()
+                .any(|r| r.flags & flags::READY != 0);
         }
         update_connections(&ports.alarm_pub);
         let subscribers = ports.alarms.dynamic_config().number_of_subscribers();
@@ -257,6 +255,8 @@ struct Aggregation {
     had_thresholds: bool,
     latency_us: hdrhistogram::Histogram<u64>,
     finished: bool,
+    /// What the streams held at the last drain (reused: no allocation per wake).
+    received: Vec<ResidualMsg>,
 }
 
 impl Aggregation {
@@ -272,7 +272,8 @@ impl Aggregation {
     fn drain(&mut self, now_ns: u64) -> Result<bool> {
         let mut got = false;
         for j in 0..4 {
-            let rx = self.aligner.receive(j, self.ports.residuals_of(j)?, now_ns);
+            self.ports.residuals_into(j, &mut self.received)?;
+            let rx = self.aligner.receive(j, self.received.drain(..), now_ns);
             if rx.queued {
                 got = true;
                 self.watch.observer_data(j);
@@ -296,11 +297,6 @@ impl Aggregation {
                 }
                 Next::Wait => return Ok(()),
             };
-            if s.gap > 0 {
-                // A gap in the feed: the detector restarts its windows and re-arms after
-                // one (`Detector::step_live`).
-                self.hb.status.gaps = self.aligner.gaps();
-            }
             for j in s.restart.iter() {
                 self.detector.restart_observer(j, s.seq);
             }
@@ -367,6 +363,9 @@ impl Aggregation {
             st.samples_in = self.processed;
             st.samples_out = self.processed;
             st.lost = self.aligner.lost();
+            // Gaps in the feed: the detector restarts its windows and re-arms after one
+            // (`Detector::step_live`).
+            st.gaps = self.aligner.gaps();
             st.last_seq = self.aligner.next_seq().saturating_sub(1);
             st.lag = self.aligner.lag();
             if self.finished || (!got && dropped.is_empty()) {
@@ -490,6 +489,7 @@ pub fn run(args: Args) -> Result<()> {
         latency_us: hdrhistogram::Histogram::new_with_bounds(1, 600_000_000, 3)
             .context("latency histogram")?,
         finished: false,
+        received: Vec::with_capacity(qos::STREAM_BUFFER),
     };
     let wake_ms = qos::POLL_MS.min(setup.config.pipeline.health_deadline_ms / 5);
     let wake = Duration::from_millis(wake_ms.max(5));

@@ -267,14 +267,13 @@ impl Ingestor {
                 self.next_seq += 1;
                 (s, self.start.elapsed().as_secs_f64())
             }
-            TimestampSource::Feed => match self.sequencer.place(m.t_s) {
-                // A feed at another rate than the design's: the error `diagnose` gives
-                // for the same recording; no restart can cure it.
-                _ if self.sequencer.rate_error().is_some() => {
-                    let e = self.sequencer.rate_error().map(|e| e.to_string());
-                    let why = e.unwrap_or_default();
-                    return Err(Permanent(format!("feed {}: {why}", ctx.feed)).into());
-                }
+            // A feed at another rate than the design's: the error `diagnose` gives for
+            // the same recording; no restart can cure it.
+            TimestampSource::Feed => match self
+                .sequencer
+                .place_checked(m.t_s)
+                .map_err(|e| Permanent(format!("feed {}: {e}", ctx.feed)))?
+            {
                 Placement::Next { seq, missing } => {
                     if missing > 0 {
                         hb.status.gaps += 1;

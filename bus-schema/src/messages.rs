@@ -157,6 +157,9 @@ pub mod health_reason {
     pub const RESTART_LIMIT: u32 = 6;
     /// Restarted: refilling its window; it votes again once the window is full.
     pub const WARMING_UP: u32 = 7;
+    /// The detector cannot vote (thresholds not known yet, windows refilling after a
+    /// long gap): nothing it says now means healthy.
+    pub const NOT_ARMED: u32 = 8;
 
     pub fn name(reason: u32) -> &'static str {
         match reason {
@@ -167,6 +170,7 @@ pub mod health_reason {
             RESTARTED => "restarted",
             RESTART_LIMIT => "restart_limit",
             WARMING_UP => "warming_up",
+            NOT_ARMED => "not_armed",
             _ => "unknown",
         }
     }
@@ -251,7 +255,7 @@ pub mod state {
 /// A process's heartbeat with its counters (published a few times a second).
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
 #[repr(C)]
-#[type_name("tms.v2.ProcessStatus")]
+#[type_name("tms.v3.ProcessStatus")]
 pub struct ProcessStatus {
     pub pid: u32,
     pub role: u32,
@@ -277,6 +281,12 @@ pub struct ProcessStatus {
     pub uptime_ns: u64,
     /// Gaps in the input stream (each one or more missing samples).
     pub gaps: u64,
+    /// Of those, the ones short enough to be bridged (`[detection] max_bridged_gap_s`):
+    /// the observers predicted through them and the windows went on.
+    pub bridged_gaps: u64,
+    /// Aggregator: 1 while the detector cannot vote (thresholds not yet known, windows
+    /// refilling after a long gap or a restart), 0 once it can.
+    pub not_armed: u32,
     /// Input lines rejected, by reason: see [`REJECT_REASONS`].
     pub rejected: [u64; 6],
 }

@@ -53,10 +53,10 @@ fn in_process_rate(setup: &Setup, samples: usize) -> f64 {
         .map(|j| ObserverBank::single(&setup.plant, setup.design.clone(), j))
         .collect();
     let mut mas: Vec<MovingAverage> = (0..4)
-        .map(|_| MovingAverage::new(setup.config.detection.window_samples))
+        .map(|_| MovingAverage::new(setup.detection.window_samples))
         .collect();
     let Ok(mut det) = Detector::new(
-        &setup.config.detection,
+        &setup.detection,
         ThresholdSource::Baseline { samples: 2000 },
     ) else {
         return f64::NAN;
@@ -79,11 +79,12 @@ fn pipeline_spec(setup: &Setup, name: &str, steps: usize, speed: tms_replay::Spe
         config_toml: setup.config.to_toml(),
         input: None,
         scenario: tms_replay::ScenarioArgs {
-            steps: Some(steps),
+            duration: Some(steps as f64 * setup.t_s()),
             ..Default::default()
         },
         speed,
-        baseline_samples: 2000,
+        baseline_s: 4.0,
+        t_s: setup.t_s(),
         alarm_log: None,
         feed: None,
         external: false,

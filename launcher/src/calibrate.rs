@@ -1,6 +1,5 @@
 //! `launcher calibrate`: thresholds from a healthy recording, with their statistics.
 
-use crate::common::load_setup;
 use anyhow::{Context, Result};
 use std::path::{Path, PathBuf};
 
@@ -44,9 +43,10 @@ pub fn source(path: &Path, setup: &tms_config::Setup) -> Result<tms_detection::T
 }
 
 pub fn run(args: Args) -> Result<()> {
-    let mut setup = load_setup(args.config.as_deref())?;
+    let mut setup = crate::common::recording_setup(args.config.as_deref(), &args.from)?;
     if let Some(k) = args.kappa {
         anyhow::ensure!(k.is_finite() && k > 0.0, "--kappa {k} must be > 0");
+        setup.detection.kappa = k;
         setup.config.detection.kappa = k;
     }
     let name = args.from.display().to_string();
@@ -119,7 +119,7 @@ pub fn run(args: Args) -> Result<()> {
             o.r_lrv_ratio.map_or("-".into(), |v| format!("{v:.3}"))
         );
     }
-    let d = &setup.config.detection;
+    let d = &setup.detection;
     if d.statistic == tms_detection::Statistic::Cusum {
         println!(
             "cusum: drifts [{}], thresholds h = [{}] (Siegmund, ARL0 {:e} samples per observer)",

@@ -10,6 +10,17 @@ pub fn load_setup(path: Option<&Path>) -> Result<Setup> {
     Ok(Config::load(path)?)
 }
 
+/// The setup for a recording: the config file (or the defaults) designed at the rate of
+/// the recording's timestamps, with a note on stderr when that is not `[plant] t_s`.
+/// `diagnose`, `calibrate` and `start --input` all use it.
+pub fn recording_setup(config: Option<&Path>, recording: &Path) -> Result<Setup> {
+    let (config, redesign) = Config::read(config)?.at_recording_rate(recording)?;
+    if let Some(r) = redesign {
+        eprintln!("{}: {r}", recording.display());
+    }
+    Ok(config.setup()?)
+}
+
 /// The fault, magnitude and onset parsers of the replay, so that `start`, `simulate` and
 /// the replay accept the same values.
 pub use tms_replay::{parse_fault, FaultChoice};

@@ -1,6 +1,5 @@
 //! `launcher diagnose`: the observer bank and the detector on a recorded feed.
 
-use crate::common::load_setup;
 use anyhow::{bail, Context, Result};
 use std::io::Write;
 use std::path::PathBuf;
@@ -10,14 +9,16 @@ use tms_observer::{MagnitudeEstimator, ObserverBank};
 #[derive(clap::Args, Debug)]
 pub struct Args {
     /// Recording: a canonical sensor CSV (t,T_fc,T_h_out,T_c_out,w_pump,I_pump,w_fan,u_pump,u_fan)
-    /// or a capture file from `launcher record`.
+    /// or a capture file from `launcher record`. Its sample rate is read from its
+    /// timestamps; the observers are designed at that rate.
     pub file: PathBuf,
-    /// Thresholds from the first K samples (the paper's protocol); detection starts at K.
-    #[arg(long, default_value_t = 2000)]
-    pub baseline_samples: usize,
+    /// Thresholds from the first S seconds (the paper's protocol); detection starts then
+    /// [s] [default: [pipeline] baseline_s = 4].
+    #[arg(long = "baseline", value_name = "S")]
+    pub baseline: Option<f64>,
     /// Thresholds from this calibration file (`launcher calibrate`) instead of a baseline;
     /// detection is armed once the first window is full.
-    #[arg(long, conflicts_with = "baseline_samples")]
+    #[arg(long, conflicts_with = "baseline")]
     pub calibration: Option<PathBuf>,
     /// Print one JSON object per event: event (raise, clear, estimate), k, t, fault, faults,
     /// diagnosis, observers, raised, cleared, m, threshold, magnitude, magnitude_band,
@@ -29,20 +30,60 @@ pub struct Args {
     pub config: Option<PathBuf>,
 }
 
+/// Gaps reported one by one before they are only counted.
+const GAP_LINES: usize = 20;
+
+/// What the recording's gaps were.
+#[derive(Debug, Default)]
+struct Gaps {
+    bridged: usize,
+    restarted: usize,
+}
+
+impl Gaps {
+    /// Reports one gap (the first [`GAP_LINES`] of them) and counts it.
+    fn report(&mut self, name: &str, t: f64, missing: u64, setup: &tms_config::Setup) {
+        let bridged = setup.detection.bridges(missing);
+        let n = self.bridged + self.restarted;
+        if n < GAP_LINES {
+            let what = if bridged {
+                "bridged (the observers predicted through it)".to_string()
+            } else {
+                format!(
+                    "longer than [detection] max_bridged_gap_s = {} s: the observers restart and the detector re-arms after a window",
+                    setup.config.detection.max_bridged_gap_s
+                )
+            };
+            eprintln!(
+                "{name}: gap before t = {t:.4} s: {missing} sample(s) ({:.4} s) missing, {what}",
+                missing as f64 * setup.t_s()
+            );
+        } else if n == GAP_LINES {
+            eprintln!("{name}: more gaps: counted in the summary line");
+        }
+        if bridged {
+            self.bridged += 1;
+        } else {
+            self.restarted += 1;
+        }
+    }
+}
+
 pub fn run(args: Args) -> Result<()> {
-    let setup = load_setup(args.config.as_deref())?;
     let name = args.file.display().to_string();
+    let setup = crate::common::recording_setup(args.config.as_deref(), &args.file)?;
     let reader = sensor_csv::open_recording(&args.file).map_err(anyhow::Error::msg)?;
     let mut bank = ObserverBank::new(&setup.plant, setup.design.clone());
+    let baseline_s = args.baseline.unwrap_or(setup.config.pipeline.baseline_s);
     let source = match &args.calibration {
         Some(p) => crate::calibrate::source(p, &setup)?,
         None => ThresholdSource::Baseline {
-            samples: args.baseline_samples,
+            samples: setup.samples(baseline_s),
         },
     };
-    let mut det = Detector::new(&setup.config.detection, source).context("thresholds")?;
+    let mut det = Detector::new(&setup.detection, source).context("thresholds")?;
     // The fault-size estimators of the four observers, as the live workers run them.
-    let window = setup.config.detection.window_samples;
+    let window = setup.detection.window_samples;
     let mut sizers: Vec<MagnitudeEstimator> = (0..4)
         .map(|j| MagnitudeEstimator::for_observer(&setup.plant, &setup.design, j, window))
         .collect();
@@ -50,10 +91,12 @@ pub fn run(args: Args) -> Result<()> {
     let mut out = stdout.lock();
     let mut n = 0usize;
     let mut events = 0usize;
-    let mut seqs = sensor_csv::Sequencer::new(setup.plant.p.t_s);
-    let mut gaps = 0usize;
-    // Samples on which the detector could vote (thresholds known, windows full).
-    let mut armed = 0usize;
+    let mut seqs = sensor_csv::Sequencer::new(setup.t_s());
+    let mut gaps = Gaps::default();
+    // Samples on which the detector could vote (thresholds known, windows full), and
+    // whether the last one could.
+    let (mut armed, mut armed_last) = (0usize, false);
+    let mut unarmed_since = 0.0;
     for row in reader {
         // Events already printed stay printed: a bad row ends the run with an error.
         let m = row
@@ -65,11 +108,15 @@ pub fn run(args: Args) -> Result<()> {
             .with_context(|| format!("{name}: data row {}", m.k + 1))?;
         n += 1;
         if missing > 0 {
-            // Across a gap the observers restart and the detector re-arms after a window
-            // (the live pipeline does the same).
-            gaps += 1;
-            bank.reset();
-            sizers.iter_mut().for_each(MagnitudeEstimator::reset);
+            // What the live workers do across the same gap.
+            gaps.report(&name, m.t_s, missing, &setup);
+            if setup.detection.bridges(missing) {
+                bank.bridge(missing);
+                sizers.iter_mut().for_each(MagnitudeEstimator::skip);
+            } else {
+                bank.reset();
+                sizers.iter_mut().for_each(MagnitudeEstimator::reset);
+            }
         }
         let r = bank.step(&m.y, &m.u);
         let sizes: Vec<_> = sizers
@@ -83,6 +130,10 @@ pub fn run(args: Args) -> Result<()> {
             )
         });
         armed += usize::from(decision.step.armed);
+        if armed_last && !decision.step.armed {
+            unarmed_since = m.t_s;
+        }
+        armed_last = decision.step.armed;
         for e in &decision.events {
             events += 1;
             let rec = AlarmRecord::new(e, m.t_s);
@@ -96,38 +147,51 @@ pub fn run(args: Args) -> Result<()> {
     }
     let Some(th) = det.thresholds() else {
         bail!(
-            "{name}: only {n} samples, the baseline needs {} (--baseline-samples)",
-            args.baseline_samples
+            "{name}: only {n} samples ({:.1} s), the baseline needs {baseline_s} s (--baseline)",
+            n as f64 * setup.t_s()
         );
     };
     let th: Vec<String> = th.iter().map(|t| format!("{:.4e}", t.threshold)).collect();
     // Never "healthy" when nothing could be decided: say what could not be done.
-    let t_s = setup.plant.p.t_s;
+    let t_s = setup.t_s();
     let (total_s, unarmed_s) = (n as f64 * t_s, (n - armed) as f64 * t_s);
+    let gap_text = format!(
+        "{} gap(s) ({} bridged, {} restarted)",
+        gaps.bridged + gaps.restarted,
+        gaps.bridged,
+        gaps.restarted
+    );
     if armed == 0 {
         bail!(
-            "{name}: {n} samples, {gaps} gap(s): not armed for {total_s:.1} s of {total_s:.1} s, no sample could be decided (after the thresholds and after each gap the {window}-sample windows must refill before anyone votes): nothing can be said of this recording"
+            "{name}: {n} samples, {gap_text}: not armed for {total_s:.1} s of {total_s:.1} s, no sample could be decided (after the thresholds and after each restarting gap the {:.3} s windows must refill before anyone votes): nothing can be said of this recording",
+            window as f64 * t_s
         );
     }
     let from = match &args.calibration {
         Some(p) => format!("from {}", p.display()),
-        None => format!("from samples 0..{}", args.baseline_samples),
+        None => format!("from the first {baseline_s} s"),
+    };
+    let state = match det.diagnosis() {
+        tms_detection::Diagnosis::Healthy => "healthy".to_string(),
+        tms_detection::Diagnosis::Isolated(f) => format!("{} isolated", f.name()),
+        tms_detection::Diagnosis::Multiple(s) => format!(
+            "{} isolated",
+            s.numbers()
+                .filter_map(tms_plant::Fault::from_number)
+                .map(|f| f.name())
+                .collect::<Vec<_>>()
+                .join(" + ")
+        ),
+    };
+    let state = if armed_last {
+        state
+    } else {
+        format!("not armed since t = {unarmed_since:.3} s (last decided: {state})")
     };
     eprintln!(
-        "{name}: {n} samples, {gaps} gap(s), thresholds {from} = [{}], {events} event(s), final state: {}; not armed for {unarmed_s:.1} s of {total_s:.1} s",
+        "{name}: {n} samples at {:.1} Hz, {gap_text}, thresholds {from} = [{}], {events} event(s), final state: {state}; not armed for {unarmed_s:.1} s of {total_s:.1} s",
+        1.0 / t_s,
         th.join(", "),
-        match det.diagnosis() {
-            tms_detection::Diagnosis::Healthy => "healthy".to_string(),
-            tms_detection::Diagnosis::Isolated(f) => format!("{} isolated", f.name()),
-            tms_detection::Diagnosis::Multiple(s) => format!(
-                "{} isolated",
-                s.numbers()
-                    .filter_map(tms_plant::Fault::from_number)
-                    .map(|f| f.name())
-                    .collect::<Vec<_>>()
-                    .join(" + ")
-            ),
-        }
     );
     Ok(())
 }

@@ -204,7 +204,7 @@ pub fn run(mut args: Args) -> Result<()> {
                         c.independent_windows,
                         c.thresholds().map(|t| format!("{t:.4e}")).join(", ")
                     );
-                    for w in c.warnings_for(&setup.config.detection) {
+                    for w in c.warnings_for(&setup.detection) {
                         eprintln!("warning: {w}");
                     }
                 });
@@ -322,7 +322,7 @@ fn run_mdf(args: &Args) -> Result<()> {
                 .map(|k| k.to_string())
                 .collect::<Vec<_>>()
                 .join(", "),
-            base.config.detection.cusum_arl0_samples
+            base.detection.cusum_arl0_samples
         );
     }
     eprintln!("mdf: {wall:.1} s wall");
@@ -389,7 +389,7 @@ fn mdf_result(
             MdfChoice::CusumCal => ("cusum-cal", Statistic::Cusum, false),
             MdfChoice::SignedWhite => ("signed-white", Statistic::SignedMean, true),
             MdfChoice::CusumWhite => ("cusum-white", Statistic::Cusum, true),
-            MdfChoice::Config => ("config", base.config.detection.statistic, false),
+            MdfChoice::Config => ("config", base.detection.statistic, false),
         };
         let (mut setup, cal) = match (&white, whiten) {
             (Some((s, c)), true) => (s.clone(), c.clone()),
@@ -403,13 +403,14 @@ fn mdf_result(
                 )
             }
         };
+        setup.detection.statistic = statistic;
         setup.config.detection.statistic = statistic;
         let policy = if *choice == MdfChoice::Paper
             || (*choice == MdfChoice::Config && statistic == Statistic::Paper)
         {
             ThresholdPolicy::RunBaseline
         } else {
-            for w in cal.warnings_for(&setup.config.detection) {
+            for w in cal.warnings_for(&setup.detection) {
                 eprintln!("warning: {label}: {w}");
             }
             ThresholdPolicy::calibrated(&setup, &cal)?

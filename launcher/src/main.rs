@@ -215,7 +215,7 @@ mod tests {
                 fault: Some(tms_replay::parse_fault("2").unwrap()),
                 magnitude: Some(0.2),
                 inject_at: Some(6.0),
-                steps: Some(100),
+                duration: Some(0.2),
                 seed: Some(3),
                 shape: Some("ramp:2".parse().unwrap()),
                 also_fault: vec!["4:0.5@8".parse().unwrap()],

@@ -228,7 +228,7 @@ fn figure_traces(
 
 /// The report's configuration line: what the figures were drawn with.
 fn configuration_text(base: &tms_config::Setup, seed: u64) -> String {
-    let d = &base.config.detection;
+    let d = &base.detection;
     format!(
         "Figures 3 to 7 use the {} observer form, seed {}; detection M = {}, L = {}, kappa = {}, thresholds from each run's own baseline k < k_inj = {}; N = {} samples at t_s = {} s, heat step {:?} W at k = {}.",
         base.design.form.name(),

@@ -23,9 +23,8 @@ pub fn run(args: Args) -> Result<()> {
     let sa = &args.scenario;
     let magnitude = ensure_fault_magnitude(sa.fault(), sa.magnitude)?;
     let sc = &mut setup.config.scenario;
-    if let Some(n) = sa.steps {
-        anyhow::ensure!(n > 0, "--steps must be >= 1");
-        sc.n_samples = n;
+    if let Some(d) = sa.duration {
+        sc.n_samples = tms_detection::samples_in(d, setup.plant.p.t_s);
     }
     let t_s = setup.plant.p.t_s;
     let k_inj = sa.k_inj(t_s, sc.k_inj);

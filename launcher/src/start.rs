@@ -25,7 +25,7 @@ pub struct StartArgs {
     #[arg(long)]
     pub speed: Option<String>,
     /// Replay this canonical CSV instead of simulating the plant.
-    #[arg(long, conflicts_with_all = ["fault", "magnitude", "inject_at", "steps", "seed"])]
+    #[arg(long, conflicts_with_all = ["fault", "magnitude", "inject_at", "duration", "seed"])]
     pub input: Option<PathBuf>,
     /// Where the samples come from: replay (the plant or --input), ingest (a live feed,
     /// --feed or [ingest] feed) or external (your program publishes them through
@@ -34,17 +34,18 @@ pub struct StartArgs {
     pub source: Option<SourceChoice>,
     /// A live feed for the ingest process: stdin, file:PATH, udp://HOST:PORT,
     /// tcp://HOST:PORT; columns and units from the config's [ingest] section.
-    #[arg(long, conflicts_with_all = ["input", "fault", "magnitude", "inject_at", "steps", "seed", "speed"])]
+    #[arg(long, conflicts_with_all = ["input", "fault", "magnitude", "inject_at", "duration", "seed", "speed"])]
     pub feed: Option<String>,
     /// Thresholds from a calibration file (`launcher calibrate`) instead of the first
-    /// --baseline-samples of the stream.
-    #[arg(long, conflicts_with = "baseline_samples")]
+    /// --baseline seconds of the stream.
+    #[arg(long, conflicts_with = "baseline")]
     pub calibration: Option<PathBuf>,
-    /// Online calibration: thresholds from the first K samples of the stream, detection
-    /// from K on [default: 2000]. Risk: a fault already present in those samples raises
-    /// the thresholds and is masked; prefer --calibration on healthy data.
-    #[arg(long)]
-    pub baseline_samples: Option<usize>,
+    /// Online calibration: thresholds from the first S seconds of the stream, detection
+    /// from then on [s] [default: [pipeline] baseline_s = 4]. Risk: a fault already
+    /// present then raises the thresholds and is masked; prefer --calibration on healthy
+    /// data.
+    #[arg(long = "baseline", value_name = "S")]
+    pub baseline: Option<f64>,
     /// Pipeline name: letters, digits, `-`; pipelines with different names never see each
     /// other [default: default].
     #[arg(long)]
@@ -94,18 +95,12 @@ impl StartArgs {
         } else {
             None
         };
-        let calibration = self.calibration.clone().or_else(|| pc.calibration.clone());
-        if let Some(c) = &calibration {
-            // The aggregator runs the same check; refuse here what it would refuse.
-            crate::calibrate::source(c, &setup)?;
-        }
         let name = self.name.clone().unwrap_or_else(|| pc.name.clone());
         tms_bus_schema::validate_pipeline_name(&name).map_err(anyhow::Error::msg)?;
         let speed: Speed = match &self.speed {
             Some(s) => s.parse().map_err(anyhow::Error::msg)?,
             None => pc.speed.parse().map_err(anyhow::Error::msg)?,
         };
-        let t_s = setup.plant.p.t_s;
         // The source: a CSV named on the command line, a fault asked for on it (the
         // plant), or whatever the config says.
         let input = match (&self.input, self.scenario.fault) {
@@ -118,6 +113,20 @@ impl StartArgs {
                 _ => None,
             },
         };
+        let input = if external { None } else { input };
+        // A recording is replayed at the rate of its timestamps, as `diagnose` reads it:
+        // the effective config the processes get says that rate.
+        let setup = match &input {
+            Some(i) => crate::common::recording_setup(self.config.as_deref(), i)?,
+            None => setup,
+        };
+        let pc = &setup.config.pipeline;
+        let t_s = setup.t_s();
+        let calibration = self.calibration.clone().or_else(|| pc.calibration.clone());
+        if let Some(c) = &calibration {
+            // The aggregator runs the same check; refuse here what it would refuse.
+            crate::calibrate::source(c, &setup)?;
+        }
         let (fault, magnitude, inject_at_s) = self.simulated_fault(input.is_some(), pc)?;
         let seed = self.scenario.seed.unwrap_or(pc.seed);
         let k_inj = inject_at_s.map_or(setup.config.scenario.k_inj, |s| {
@@ -125,7 +134,6 @@ impl StartArgs {
         });
         let fault = if ingest || external { None } else { fault };
         let magnitude = if ingest || external { None } else { magnitude };
-        let input = if external { None } else { input };
         let source_text = match (&input, fault) {
             _ if external => format!(
                 "external source (a program publishing through SampleFeed on pipeline `{name}`)"
@@ -145,7 +153,7 @@ impl StartArgs {
                 fault: Some(FaultChoice(fault)),
                 magnitude,
                 inject_at: inject_at_s,
-                steps: self.scenario.steps.or(pc.steps),
+                duration: self.scenario.duration.or(pc.duration_s),
                 seed: Some(seed),
                 shape: self.scenario.shape.clone(),
                 also_fault: if ingest || external {
@@ -155,7 +163,8 @@ impl StartArgs {
                 },
             },
             speed,
-            baseline_samples: self.baseline_samples.unwrap_or(pc.baseline_samples),
+            baseline_s: self.baseline.unwrap_or(pc.baseline_s),
+            t_s,
             alarm_log: self.alarm_log.clone().or_else(|| pc.alarm_log.clone()),
             feed,
             external,
@@ -236,10 +245,7 @@ pub fn start(args: StartArgs) -> Result<()> {
     };
     let thresholds = match &spec.calibration {
         Some(c) => format!("thresholds from {}", c.display()),
-        None => format!(
-            "thresholds from the first {} samples",
-            spec.baseline_samples
-        ),
+        None => format!("thresholds from the first {} s", spec.baseline_s),
     };
     eprintln!(
         "pipeline `{}`: {}{pace}; 4 UIO workers; aggregator ({thresholds}). Ctrl-C stops.",
@@ -254,9 +260,18 @@ pub fn start(args: StartArgs) -> Result<()> {
         return Ok(());
     }
     if let Some(s) = outcome.summary {
+        let t_s = spec.t_s;
+        let seconds = |key: &str| s[key].as_f64().unwrap_or(f64::NAN) * t_s;
         eprintln!(
-            "stream done: {} samples decided, {} missing, {} event(s); decision latency p50 {} us",
-            s["samples"], s["lost"], s["events"], s["latency_us"]["p50"]
+            "stream done: {} samples decided, {} missing in {} gap(s) ({} bridged), {} event(s); not armed for {:.1} s of {:.1} s; decision latency p50 {} us",
+            s["samples"],
+            s["lost"],
+            s["gaps"],
+            s["bridged_gaps"],
+            s["events"],
+            seconds("not_armed_samples"),
+            seconds("samples"),
+            s["latency_us"]["p50"]
         );
     }
     if let Some((_, st)) = outcome

@@ -98,9 +98,9 @@ pub fn status(args: StatusArgs) -> Result<()> {
     let launcher_alive = rundir::alive(file.launcher_pid);
     let statuses = read_statuses(&args.name, Duration::from_millis(600))?.unwrap_or_default();
     let now = tms_bus_schema::clock::monotonic_ns();
-    let deadline_ms = tms_config::Config::load(Some(&file.config))
-        .map(|s| s.config.pipeline.health_deadline_ms)
-        .unwrap_or(tms_bus_schema::qos::HEALTH_DEADLINE_MS) as f64;
+    let deadline_ms = tms_config::Config::read(Some(&file.config))
+        .map(|c| c.pipeline.health_deadline_s * 1e3)
+        .unwrap_or(tms_bus_schema::qos::HEALTH_DEADLINE_MS as f64);
     let rows: Vec<Value> = file
         .processes
         .iter()
@@ -139,6 +139,10 @@ fn row(entry: &ProcessEntry, st: Option<ProcessStatus>, now: u64, deadline_ms: f
     let state_name = match (alive, st) {
         (false, Some(s)) if s.state == state::DONE => "done".to_string(),
         (false, _) => "exited".to_string(),
+        // The detector cannot vote: say so rather than "running".
+        (true, Some(s)) if s.not_armed != 0 && s.state == state::RUNNING => {
+            "running, not armed".to_string()
+        }
         (true, Some(s)) => state::name(s.state).to_string(),
         (true, None) => "no heartbeat".to_string(),
     };
@@ -154,7 +158,7 @@ fn row(entry: &ProcessEntry, st: Option<ProcessStatus>, now: u64, deadline_ms: f
         "done" => "OK",
         "exited" | "failed" => "ERROR",
         _ if age_ms.is_nan() || age_ms > deadline_ms => "STALE",
-        _ if entry.restarts > 0 => "WARN",
+        _ if entry.restarts > 0 || s.not_armed != 0 => "WARN",
         _ => "OK",
     };
     let cpu_pct = if s.uptime_ns > 0 {
@@ -175,6 +179,8 @@ fn row(entry: &ProcessEntry, st: Option<ProcessStatus>, now: u64, deadline_ms: f
         "last_seq": s.last_seq,
         "lag": s.lag,
         "gaps": s.gaps,
+        "bridged_gaps": s.bridged_gaps,
+        "armed": s.role == role::AGGREGATOR && s.not_armed == 0,
         "rejected": s.rejected.iter().sum::<u64>(),
         "rejected_by_reason": tms_bus_schema::REJECT_REASONS
             .iter()

@@ -45,7 +45,7 @@ pub fn services(spec: &Spec, paths: &RunPaths, summary: Option<&Path>) -> Vec<Se
             name: name.clone(),
             config: config.clone(),
         },
-        baseline_samples: spec.baseline_samples,
+        baseline_s: spec.baseline_s,
         alarm_log: paths.alarm_log.clone(),
         alarm_subscribers: 1,
         calibration: spec.calibration.clone(),

@@ -61,7 +61,9 @@ pub struct Spec {
     /// typed arguments).
     pub scenario: tms_replay::ScenarioArgs,
     pub speed: Speed,
-    pub baseline_samples: usize,
+    pub baseline_s: f64,
+    /// The design's sample time [s]: the recording's or the simulated plant's rate.
+    pub t_s: f64,
     pub alarm_log: Option<PathBuf>,
     /// A live feed for the ingest process instead of replay.
     pub feed: Option<String>,

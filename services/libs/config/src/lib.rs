@@ -8,9 +8,9 @@
 //! [observer]
 //! form = "output-injection"   # or "linear"
 //! [detection]
-//! kappa = 15.0
+//! window_s = 1.0              # every duration in seconds, whatever the feed's rate
 //! [scenario]
-//! k_inj = 2000
+//! inject_at_s = 4.0
 //! ```
 //!
 //! Parsing and checking are pure; [`Config::load`] (a configuration) and
@@ -18,7 +18,7 @@
 //! setup) are the only functions that read a file.
 
 use serde::{Deserialize, Serialize};
-use tms_detection::DetectionConfig;
+use tms_detection::{DetectionConfig, DetectionSettings};
 use tms_observer::{BankDesign, ObserverConfig, ObserverError};
 use tms_plant::{OperatingPoint, PlantError, PlantParams, ScenarioConfig, TmsPlant};
 
@@ -28,7 +28,7 @@ pub struct Config {
     pub plant: PlantParams,
     pub operating_point: OperatingPoint,
     pub observer: ObserverConfig,
-    pub detection: DetectionConfig,
+    pub detection: DetectionSettings,
     pub scenario: ScenarioConfig,
     pub pipeline: PipelineConfig,
     pub ingest: IngestConfig,
@@ -195,14 +195,14 @@ pub struct PipelineConfig {
     pub fault: String,
     /// Fault magnitude; default: the fault's Table 2 value (0.5 for the leak).
     pub magnitude: Option<f64>,
-    /// Fault start [s]; default: scenario.k_inj x t_s (4 s).
+    /// Fault start [s]; default: scenario.inject_at_s (4 s).
     pub inject_at_s: Option<f64>,
     /// Sensor-noise seed of the simulated plant.
     pub seed: u64,
-    /// Samples to simulate; default: scenario.n_samples.
-    pub steps: Option<usize>,
-    /// Thresholds from the first K samples of the stream.
-    pub baseline_samples: usize,
+    /// Time to simulate [s]; default: scenario.duration_s.
+    pub duration_s: Option<f64>,
+    /// Thresholds from the first `baseline_s` of the stream [s].
+    pub baseline_s: f64,
     /// Alarm log (JSON lines); default: <run dir>/alarms.jsonl; relative to the config file.
     pub alarm_log: Option<std::path::PathBuf>,
     /// Thresholds from this calibration file (`launcher calibrate`) instead of the
@@ -217,13 +217,20 @@ pub struct PipelineConfig {
     pub restart_limit: u32,
     pub restart_window_s: f64,
     /// A process or stream silent this long is reported STALE, and the aggregator
-    /// decides without the silent observer (isolation "degraded") [ms].
-    pub health_deadline_ms: u64,
+    /// decides without the silent observer (isolation "degraded") [s].
+    pub health_deadline_s: f64,
     /// Directories, besides the config file's own, that the paths of this file
     /// (`input`, `alarm_log`, `calibration`, `[ingest] feed = "file:..."`) may point
     /// into; relative to the config file. A path outside them is an error, so a config
     /// cannot send the processes to read or write elsewhere.
     pub allowed_dirs: Vec<std::path::PathBuf>,
+}
+
+impl PipelineConfig {
+    /// `health_deadline_s` in nanoseconds (at least 1 ms).
+    pub fn health_deadline_ns(&self) -> u64 {
+        ((self.health_deadline_s * 1e9) as u64).max(1_000_000)
+    }
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
@@ -246,14 +253,14 @@ impl Default for PipelineConfig {
             magnitude: None,
             inject_at_s: None,
             seed: 1,
-            steps: None,
-            baseline_samples: 2000,
+            duration_s: None,
+            baseline_s: 4.0,
             alarm_log: None,
             calibration: None,
             restart: RestartPolicy::OnFailure,
             restart_limit: 5,
             restart_window_s: 60.0,
-            health_deadline_ms: 250,
+            health_deadline_s: 0.25,
             allowed_dirs: Vec::new(),
         }
     }
@@ -274,6 +281,10 @@ pub enum ConfigError {
     Scenario(String),
     #[error("{0}")]
     Bridge(String),
+    #[error("pipeline: {0}")]
+    Pipeline(String),
+    #[error("{0}")]
+    Recording(String),
     #[error("cannot read config file {path}: {source}")]
     Io {
         path: String,
@@ -332,11 +343,12 @@ impl Setup {
     /// aggregator (however it is started) and `evaluate` all call it, so live and offline
     /// accept and refuse the same files with the same message.
     pub fn calibration(&self, path: &std::path::Path) -> Result<CheckedCalibration, ConfigError> {
-        let calibration = load_calibration(path, &self.config.detection)?;
+        let calibration = load_calibration(path, &self.detection)?;
         let named = |source| ConfigError::Calibration {
             path: path.display().to_string(),
             source,
         };
+        calibration.check_rate(self.plant.p.t_s).map_err(named)?;
         calibration
             .check_lambda(self.design.lambdas())
             .map_err(named)?;
@@ -344,9 +356,9 @@ impl Setup {
             .check_identified(|k| self.config.plant.identifiable(k))
             .map_err(named)?;
         let source = calibration
-            .threshold_source(&self.config.detection)
+            .threshold_source(&self.detection)
             .map_err(named)?;
-        let warnings = calibration.warnings_for(&self.config.detection);
+        let warnings = calibration.warnings_for(&self.detection);
         Ok(CheckedCalibration {
             calibration,
             source,
@@ -355,24 +367,130 @@ impl Setup {
     }
 }
 
-/// The plant and the observer bank designed from a configuration, ready to run.
+/// The plant and the observer bank designed from a configuration at one sample time
+/// (`[plant] t_s`, which [`Config::at_feed_rate`] sets from a feed), ready to run.
 #[derive(Debug, Clone)]
 pub struct Setup {
     pub config: Config,
     pub plant: TmsPlant,
     pub design: BankDesign,
+    /// `[detection]` in samples at this sample time.
+    pub detection: DetectionConfig,
+}
+
+impl Setup {
+    /// The design's sample time [s].
+    pub fn t_s(&self) -> f64 {
+        self.plant.p.t_s
+    }
+
+    /// Whole samples in `seconds` at the design's rate (at least one).
+    pub fn samples(&self, seconds: f64) -> usize {
+        tms_detection::samples_in(seconds, self.t_s())
+    }
+}
+
+/// Keys that were in samples (or milliseconds) and are now in seconds: a file that
+/// still has one gets the new key's name rather than a bare "unknown field".
+const RENAMED_KEYS: [(&str, &str); 11] = [
+    ("window_samples", "[detection] window_s = 1.0 (seconds)"),
+    (
+        "persistence_samples",
+        "[detection] persistence_s = 0.05 (seconds)",
+    ),
+    ("clear_after_samples", "[detection] clear_after_s (seconds)"),
+    (
+        "cusum_arl0_samples",
+        "[detection] cusum_arl0_s = 2e7 (seconds)",
+    ),
+    (
+        "schedule_every",
+        "[observer] schedule_every_s = 0.05 (seconds)",
+    ),
+    (
+        "rk4_substeps",
+        "[observer] rk4_step_s = 0.0005 (the longest sub-step, seconds)",
+    ),
+    ("baseline_samples", "[pipeline] baseline_s = 4.0 (seconds)"),
+    (
+        "health_deadline_ms",
+        "[pipeline] health_deadline_s = 0.25 (seconds)",
+    ),
+    ("n_samples", "[scenario] duration_s = 20.0 (seconds)"),
+    ("heat_step_k", "[scenario] heat_step_s = 4.0 (seconds)"),
+    ("k_inj", "[scenario] inject_at_s = 4.0 (seconds)"),
+];
+
+/// The rate a feed was sampled at against the design's, when they differ.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Redesign {
+    pub feed_t_s: f64,
+    pub config_t_s: f64,
+}
+
+impl std::fmt::Display for Redesign {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "the feed is sampled every {} s ({:.1} Hz): the observers are designed and the detector's durations counted at that rate ([plant] t_s = {} s is for feeds that do not say)",
+            self.feed_t_s,
+            1.0 / self.feed_t_s,
+            self.config_t_s
+        )
+    }
 }
 
 impl Config {
     pub fn from_toml(text: &str) -> Result<Self, ConfigError> {
-        toml::from_str(text).map_err(|e| ConfigError::Parse(e.to_string()))
+        toml::from_str(text).map_err(|e| {
+            let msg = e.to_string();
+            match RENAMED_KEYS
+                .iter()
+                .find(|(old, _)| msg.contains(&format!("unknown field `{old}`")))
+            {
+                Some((old, new)) => ConfigError::Parse(format!("{msg}\n`{old}` is now {new}")),
+                None => ConfigError::Parse(msg),
+            }
+        })
     }
 
-    /// Reads a config file (the embedded defaults for None) and designs the bank.
-    /// Errors name the file.
-    pub fn load(path: Option<&std::path::Path>) -> Result<Setup, ConfigError> {
+    /// This configuration for a feed sampled every `feed_t_s` (measured from its
+    /// timestamps, or the simulated plant's output rate): `[plant] t_s` becomes the
+    /// feed's, so the design and every duration follow the feed. `Some` says what
+    /// changed, for the user to see.
+    pub fn at_feed_rate(mut self, feed_t_s: Option<f64>) -> (Self, Option<Redesign>) {
+        let Some(feed) = feed_t_s.filter(|t| t.is_finite() && *t > 0.0) else {
+            return (self, None);
+        };
+        let config_t_s = self.plant.t_s;
+        if ((feed - config_t_s) / config_t_s).abs() <= 1e-9 {
+            return (self, None);
+        }
+        self.plant.t_s = feed;
+        let note = Redesign {
+            feed_t_s: feed,
+            config_t_s,
+        };
+        (self, Some(note))
+    }
+
+    /// This configuration for the recording at `path`: designed at the rate of its
+    /// timestamps ([`Config::at_feed_rate`]). What `diagnose`, `calibrate` and
+    /// `start --input` all do, so a recording gives the same design offline and live.
+    pub fn at_recording_rate(
+        self,
+        path: &std::path::Path,
+    ) -> Result<(Self, Option<Redesign>), ConfigError> {
+        let t_s = sensor_csv::recording_sample_time(path)
+            .map_err(|e| ConfigError::Recording(e.to_string()))?;
+        Ok(self.at_feed_rate(t_s))
+    }
+
+    /// Reads a config file (the embedded defaults for None) without designing: its
+    /// paths resolved and confined. Errors name the file.
+    pub fn read(path: Option<&std::path::Path>) -> Result<Config, ConfigError> {
         let Some(path) = path else {
-            return Config::default().setup();
+            return Ok(Config::default());
         };
         let name = path.display().to_string();
         let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
@@ -388,11 +506,24 @@ impl Config {
             );
         Config::from_toml(&text)
             .and_then(|c| c.confine_paths(&base))
-            .and_then(|c| c.setup())
+            .and_then(|c| c.check().map(|()| c))
             .map_err(|e| ConfigError::InFile {
                 path: name,
                 source: Box::new(e),
             })
+    }
+
+    /// Reads a config file (the embedded defaults for None) and designs the bank at its
+    /// `[plant] t_s`. Errors name the file.
+    pub fn load(path: Option<&std::path::Path>) -> Result<Setup, ConfigError> {
+        let config = Config::read(path)?;
+        config.setup().map_err(|e| match path {
+            Some(p) => ConfigError::InFile {
+                path: p.display().to_string(),
+                source: Box::new(e),
+            },
+            None => e,
+        })
     }
 
     /// Resolves the file's paths relative to its directory `base` and checks that each
@@ -449,8 +580,35 @@ impl Config {
 
     /// Validates every section and designs the bank (equilibrium, Jacobians, UIOs).
     pub fn setup(&self) -> Result<Setup, ConfigError> {
-        self.detection.validate()?;
+        self.check()?;
+        let plant = TmsPlant::new(self.plant.clone())?;
+        let t_s = plant.p.t_s;
+        let lin = plant.linearise_by(&self.operating_point, self.observer.discretisation(t_s))?;
+        let design = BankDesign::new(&lin, t_s, &self.observer)?;
+        Ok(Setup {
+            config: self.clone(),
+            detection: self.detection.at_rate(t_s)?,
+            plant,
+            design,
+        })
+    }
+
+    /// The checks that need no design: every section's values.
+    pub fn check(&self) -> Result<(), ConfigError> {
+        self.detection.at_rate(self.plant.t_s)?;
         self.bridge.validate()?;
+        if !(self.pipeline.baseline_s.is_finite() && self.pipeline.baseline_s > 0.0) {
+            return Err(ConfigError::Pipeline(format!(
+                "baseline_s = {} must be a duration > 0 [s]",
+                self.pipeline.baseline_s
+            )));
+        }
+        if !(self.pipeline.health_deadline_s.is_finite() && self.pipeline.health_deadline_s > 0.0) {
+            return Err(ConfigError::Pipeline(format!(
+                "health_deadline_s = {} must be a duration > 0 [s]",
+                self.pipeline.health_deadline_s
+            )));
+        }
         let s = &self.scenario;
         if s.n_samples == 0 {
             return Err(ConfigError::Scenario("n_samples must be >= 1".into()));
@@ -493,14 +651,7 @@ impl Config {
                 "mismatch: ua_scale and m_h_hex_scale must be finite and > 0".into(),
             ));
         }
-        let plant = TmsPlant::new(self.plant.clone())?;
-        let lin = plant.linearise_by(&self.operating_point, self.observer.discretisation())?;
-        let design = BankDesign::new(&lin, plant.p.t_s, &self.observer)?;
-        Ok(Setup {
-            config: self.clone(),
-            plant,
-            design,
-        })
+        Ok(())
     }
 }
 

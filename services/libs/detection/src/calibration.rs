@@ -76,6 +76,10 @@ pub struct Calibration {
     /// the residuals were computed with, by config key of `[plant]`.
     #[serde(default, skip_serializing_if = "std::collections::BTreeMap::is_empty")]
     pub identified: std::collections::BTreeMap<String, f64>,
+    /// The recording's sample time [s]: residual statistics hold at that rate only.
+    /// Absent in older files.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub sample_time_s: Option<f64>,
     pub observers: Vec<ObserverCalibration>,
 }
 
@@ -99,9 +103,18 @@ pub enum CalibrationError {
     #[error("calibration was made with observer poles {cal:?} but the design uses {design:?}: recalibrate, or set [observer] lambda = {cal:?}")]
     LambdaMismatch { cal: [f64; 4], design: [f64; 4] },
     #[error(
-        "calibration was made with a {cal}-sample window but the detection config uses {cfg}: recalibrate, or set detection.window_samples = {cal}"
+        "calibration was made with a {cal}-sample window but the detection config uses {cfg} samples: recalibrate, or set [detection] window_s to the calibration's"
     )]
     WindowMismatch { cal: usize, cfg: usize },
+    #[error(
+        "calibration was made at t_s = {cal} s ({cal_hz:.1} Hz) but the feed is sampled every {feed} s ({feed_hz:.1} Hz): its thresholds hold at its own rate only; recalibrate on a recording at this rate"
+    )]
+    RateMismatch {
+        cal: f64,
+        cal_hz: f64,
+        feed: f64,
+        feed_hz: f64,
+    },
 }
 
 impl Calibration {
@@ -151,6 +164,7 @@ impl Calibration {
             threshold_min: cfg.threshold_min,
             lambda: None,
             identified: Default::default(),
+            sample_time_s: None,
             observers,
         })
     }
@@ -350,6 +364,19 @@ impl Calibration {
             ));
         }
         Ok(())
+    }
+
+    /// The calibration is only valid at the sample time it was made at (when it says).
+    pub fn check_rate(&self, t_s: f64) -> Result<(), CalibrationError> {
+        match self.sample_time_s {
+            Some(cal) if ((cal - t_s) / t_s).abs() > 1e-6 => Err(CalibrationError::RateMismatch {
+                cal,
+                cal_hz: 1.0 / cal,
+                feed: t_s,
+                feed_hz: 1.0 / t_s,
+            }),
+            _ => Ok(()),
+        }
     }
 
     /// The calibration is only valid with the window it was made with.

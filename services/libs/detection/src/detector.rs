@@ -142,6 +142,20 @@ pub struct DetectorStep {
     /// Observer j completed its persistence rule at this sample.
     pub raised: [bool; 4],
     pub event: Option<AlarmEvent>,
+    /// Samples missing just before this one, and what was done about them.
+    pub gap: Gap,
+}
+
+/// Samples missing before a sample (MODEL.md 6 has none; a real feed drops some).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Gap {
+    #[default]
+    None,
+    /// Up to `max_gap_samples`: the observers predicted through it
+    /// (`ObserverBank::bridge`) and the windows went on.
+    Bridged { missing: u64 },
+    /// Longer: the windows restarted empty and nobody votes until one has refilled.
+    Restarted { missing: u64 },
 }
 
 /// A sample decided by [`Detector::decide`]: its step (with `event` taken out) and its
@@ -402,10 +416,12 @@ impl Detector {
     }
 
     /// Consumes the residuals of sample `seq` (a sequence number on the nominal sample
-    /// grid). A jump over missing samples is a gap: the moving averages restart empty and
+    /// grid). A jump over missing samples is a gap. Up to `max_gap_samples` it is
+    /// bridged: the observers predicted through it (`ObserverBank::bridge`) and the
+    /// windows go on. A longer one restarts: the moving averages restart empty and
     /// nobody votes until a whole window has refilled (`window_samples`); alarms already
-    /// raised hold their state through it. The observers must be restarted too
-    /// (`ObserverBank::reset`): a one-step residual across a gap is meaningless.
+    /// raised hold their state through it, and the observers must restart too
+    /// (`ObserverBank::reset`). Either way [`DetectorStep::gap`] says which.
     #[inline]
     pub fn step_seq(&mut self, seq: u64, r: &[f64; 4]) -> DetectorStep {
         self.step_live(seq, r, ObserverSet::ALL)
@@ -417,7 +433,13 @@ impl Detector {
     /// that comes back with [`Detector::restart_observer`].
     #[inline]
     pub fn step_live(&mut self, seq: u64, r: &[f64; 4], live: ObserverSet) -> DetectorStep {
-        if seq > self.k {
+        let missing = seq.saturating_sub(self.k);
+        let gap = if missing == 0 {
+            Gap::None
+        } else if self.cfg.bridges(missing) {
+            // The observers predicted through it: the windows go on.
+            Gap::Bridged { missing }
+        } else {
             for ma in &mut self.ma {
                 ma.reset();
             }
@@ -425,7 +447,8 @@ impl Detector {
                 c.reset();
             }
             self.rearm_at = seq + self.cfg.window_samples as u64;
-        }
+            Gap::Restarted { missing }
+        };
         let k = seq.max(self.k);
         self.k = k + 1;
         let mut m = [0.0; 4];
@@ -448,6 +471,7 @@ impl Detector {
             above: [false; 4],
             raised: [false; 4],
             event: None,
+            gap,
         };
         if let ThresholdSource::Baseline { samples } = self.source {
             if self.thresholds.is_none() {

@@ -16,7 +16,7 @@ pub mod threshold;
 
 pub use calibration::{Calibration, CalibrationError, ObserverCalibration};
 pub use detector::{
-    AlarmEvent, Decision, Detector, DetectorStep, Diagnosis, EventKind, ThresholdSource,
+    AlarmEvent, Decision, Detector, DetectorStep, Diagnosis, EventKind, Gap, ThresholdSource,
 };
 pub use moving_average::MovingAverage;
 pub use persistence::{Persistence, Transition};
@@ -30,7 +30,109 @@ pub use threshold::{median, Threshold};
 use serde::{Deserialize, Serialize};
 use tms_plant::Fault;
 
-/// Detection settings; defaults are MODEL.md 6.
+/// `[detection]` as a user writes it (MODEL.md 6): every duration in seconds, so one
+/// file means the same detector at any feed rate. [`DetectionSettings::at_rate`] turns
+/// it into the sample counts the detector runs on ([`DetectionConfig`]).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct DetectionSettings {
+    /// Moving-average window M [s].
+    pub window_s: f64,
+    /// Persistence L [s]: how long a statistic stays above its threshold to raise.
+    pub persistence_s: f64,
+    /// How long below the threshold to clear [s] (default: the persistence).
+    pub clear_after_s: Option<f64>,
+    pub kappa: f64,
+    pub c_mad: f64,
+    pub eps: f64,
+    /// Floor of the paper statistic's thresholds.
+    pub threshold_min: f64,
+    pub statistic: Statistic,
+    /// CUSUM drifts k_i in units of the residual's robust spread, OR'ed.
+    pub cusum_drifts: Vec<f64>,
+    /// In-control average run length per observer [s] (sets the CUSUM thresholds).
+    pub cusum_arl0_s: f64,
+    /// The longest run of missing samples the observers predict through [s] (the
+    /// windows go on); a longer gap restarts them and the detector re-arms after a
+    /// window.
+    pub max_bridged_gap_s: f64,
+}
+
+impl Default for DetectionSettings {
+    fn default() -> Self {
+        Self {
+            window_s: 1.0,
+            persistence_s: 0.05,
+            clear_after_s: None,
+            kappa: 15.0,
+            c_mad: 1.4826,
+            eps: 1e-12,
+            threshold_min: 1e-3,
+            statistic: Statistic::Paper,
+            cusum_drifts: vec![0.025, 0.25],
+            cusum_arl0_s: 2e7,
+            max_bridged_gap_s: 0.05,
+        }
+    }
+}
+
+/// Whole samples in `seconds` at sample time `t_s`, at least one.
+pub fn samples_in(seconds: f64, t_s: f64) -> usize {
+    ((seconds / t_s).round() as usize).max(1)
+}
+
+impl DetectionSettings {
+    /// The detector's sample counts at sample time `t_s` (each duration rounded to whole
+    /// samples, at least one). Errors name the key.
+    pub fn at_rate(&self, t_s: f64) -> Result<DetectionConfig, DetectionError> {
+        let positive = |key: &str, v: f64| {
+            if v.is_finite() && v > 0.0 {
+                Ok(v)
+            } else {
+                Err(DetectionError::Config(format!(
+                    "{key} = {v} must be a finite duration > 0 [s]"
+                )))
+            }
+        };
+        if !(t_s.is_finite() && t_s > 0.0) {
+            return Err(DetectionError::Config(format!(
+                "sample time {t_s} s must be > 0"
+            )));
+        }
+        let window = positive("window_s", self.window_s)?;
+        let persistence = positive("persistence_s", self.persistence_s)?;
+        let clear = match self.clear_after_s {
+            Some(c) => Some(samples_in(positive("clear_after_s", c)?, t_s)),
+            None => None,
+        };
+        let arl0 = positive("cusum_arl0_s", self.cusum_arl0_s)?;
+        if !(self.max_bridged_gap_s.is_finite() && self.max_bridged_gap_s >= 0.0) {
+            return Err(DetectionError::Config(format!(
+                "max_bridged_gap_s = {} must be a finite duration >= 0 [s]",
+                self.max_bridged_gap_s
+            )));
+        }
+        let cfg = DetectionConfig {
+            window_samples: samples_in(window, t_s),
+            persistence_samples: samples_in(persistence, t_s),
+            clear_after_samples: clear,
+            kappa: self.kappa,
+            c_mad: self.c_mad,
+            eps: self.eps,
+            threshold_min: self.threshold_min,
+            statistic: self.statistic,
+            cusum_drifts: self.cusum_drifts.clone(),
+            cusum_arl0_samples: (arl0 / t_s).max(1.0),
+            // A gap of n missing samples lasts n t_s.
+            max_gap_samples: (self.max_bridged_gap_s / t_s + 1e-9).floor() as usize,
+        };
+        cfg.validate()?;
+        Ok(cfg)
+    }
+}
+
+/// The detector's parameters in samples of one feed rate (MODEL.md 6's M, L, ...), from
+/// [`DetectionSettings::at_rate`]; defaults are MODEL.md's at 500 Hz.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct DetectionConfig {
@@ -54,6 +156,9 @@ pub struct DetectionConfig {
     /// In-control average run length per observer [samples] that sets the CUSUM
     /// thresholds h_i (Siegmund's approximation, shared over the drifts and both sides).
     pub cusum_arl0_samples: f64,
+    /// Missing samples the observers predict through and the windows go on across; a
+    /// longer gap restarts them.
+    pub max_gap_samples: usize,
 }
 
 impl Default for DetectionConfig {
@@ -69,6 +174,7 @@ impl Default for DetectionConfig {
             statistic: Statistic::Paper,
             cusum_drifts: vec![0.025, 0.25],
             cusum_arl0_samples: 1e10,
+            max_gap_samples: 25,
         }
     }
 }
@@ -76,6 +182,12 @@ impl Default for DetectionConfig {
 impl DetectionConfig {
     pub fn clear_samples(&self) -> usize {
         self.clear_after_samples.unwrap_or(self.persistence_samples)
+    }
+
+    /// A run of `missing` samples is bridged (observers predict through it, windows go
+    /// on) rather than restarting everything.
+    pub fn bridges(&self, missing: u64) -> bool {
+        missing <= self.max_gap_samples as u64
     }
 
     pub fn validate(&self) -> Result<(), DetectionError> {

@@ -7,12 +7,30 @@ use tms_detection::{fit_whitening_pole, Calibration, CalibrationError};
 use tms_observer::ObserverBank;
 use tms_plant::{Measurement, ScenarioConfig, Simulation};
 
-/// The residuals r_j of the bank of `setup` over a measurement stream.
+/// The residuals r_j of the bank of `setup` over a measurement stream, placed on the
+/// t_s grid by its timestamps as the live pipeline places it: a short gap is bridged, a
+/// long one restarts the bank and the window after it (its transient) is left out.
+/// Repeated or backwards timestamps are skipped.
 fn residuals(setup: &Setup, samples: impl IntoIterator<Item = Measurement>) -> [Vec<f64>; 4] {
     let mut bank = ObserverBank::new(&setup.plant, setup.design.clone());
+    let mut grid = sensor_csv::Sequencer::new(setup.t_s());
     let mut r: [Vec<f64>; 4] = std::array::from_fn(|_| Vec::new());
+    let mut settling = 0usize;
     for s in samples {
+        let sensor_csv::Placement::Next { missing, .. } = grid.place(s.t_s) else {
+            continue;
+        };
+        if missing > 0 && setup.detection.bridges(missing) {
+            bank.bridge(missing);
+        } else if missing > 0 {
+            bank.reset();
+            settling = setup.detection.window_samples;
+        }
         let out = bank.step(&s.y, &s.u);
+        if settling > 0 {
+            settling -= 1;
+            continue;
+        }
         for j in 0..4 {
             r[j].push(out.r[j]);
         }
@@ -27,9 +45,12 @@ pub fn calibrate(
     samples: impl IntoIterator<Item = Measurement>,
     source: &str,
 ) -> Result<Calibration, CalibrationError> {
-    let d = &setup.config.detection;
+    let d = &setup.detection;
     let r = residuals(setup, samples);
-    Calibration::from_residuals(&r, d, d.window_samples, setup.design.lambdas(), source)
+    let mut cal =
+        Calibration::from_residuals(&r, d, d.window_samples, setup.design.lambdas(), source)?;
+    cal.sample_time_s = Some(setup.t_s());
+    Ok(cal)
 }
 
 /// The whitening poles lambda_j (MODEL.md 5): the MA(1) root of each observer's
@@ -44,7 +65,7 @@ pub fn whitening_poles(
     cfg.observer.lambda = Some([0.0; 4]);
     let parity = cfg.setup()?;
     let q = residuals(&parity, samples);
-    let skip = setup.config.detection.window_samples;
+    let skip = setup.detection.window_samples;
     Ok(std::array::from_fn(|j| {
         fit_whitening_pole(q[j].get(skip..).unwrap_or(&[]))
     }))

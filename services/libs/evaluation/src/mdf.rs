@@ -250,7 +250,7 @@ pub fn search_detector(d: &MdfDetector, o: &MdfOptions) -> DetectorMdf {
         .collect();
     DetectorMdf {
         label: d.label.clone(),
-        statistic: d.setup.config.detection.statistic.name(),
+        statistic: d.setup.detection.statistic.name(),
         lambda: d.setup.design.lambdas(),
         false_alarms: healthy.false_alarms().unwrap_or(0),
         healthy_runs: o.healthy_runs,

@@ -25,7 +25,7 @@ impl ThresholdPolicy {
     /// thresholds for the paper statistic, the residual statistics for the others), so an
     /// evaluation measures the detector they run.
     pub fn calibrated(setup: &Setup, cal: &Calibration) -> Result<Self, CalibrationError> {
-        let source = cal.threshold_source(&setup.config.detection)?;
+        let source = cal.threshold_source(&setup.detection)?;
         Ok(Self::Calibrated(Box::new(source)))
     }
 
@@ -115,7 +115,7 @@ pub(crate) fn drive(
         shape: tms_plant::FaultShape::Step,
     });
     let mut bank = ObserverBank::new(&setup.plant, setup.design.clone());
-    let Ok(mut det) = Detector::new(&cfg.detection, policy.source(k_inj)) else {
+    let Ok(mut det) = Detector::new(&setup.detection, policy.source(k_inj)) else {
         unreachable!("detection config validated by Config::setup, thresholds by the calibration");
     };
     let mut plain = with_plain.then(|| PlainRun::new(setup, k_inj));
@@ -187,7 +187,7 @@ struct PlainRun {
 
 impl PlainRun {
     fn new(setup: &Setup, k_inj: usize) -> Self {
-        let d = &setup.config.detection;
+        let d = &setup.detection;
         Self {
             obs: PlainObserver::new(&setup.plant, &setup.design),
             ma: MovingAverage::new(d.window_samples),
@@ -213,7 +213,7 @@ impl PlainRun {
             if k + 1 == self.k_inj {
                 self.threshold = Some(Threshold::from_baseline(
                     &mut self.baseline,
-                    &setup.config.detection,
+                    &setup.detection,
                 ));
             }
             return m;

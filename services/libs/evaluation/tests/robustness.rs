@@ -58,7 +58,7 @@ fn every_case_gives_a_row_and_the_reference_isolates_every_fault() {
 fn calibrated_policy_is_the_detectors_threshold_source() {
     let setup = Config::default().setup().unwrap();
     let cal = calibrate_simulated(&setup, 20.0, 1_000_000).unwrap();
-    let window = setup.config.detection.window_samples;
+    let window = setup.detection.window_samples;
     assert_eq!(
         ThresholdPolicy::calibrated(&setup, &cal).unwrap(),
         ThresholdPolicy::Calibrated(Box::new(ThresholdSource::Fixed {
@@ -67,7 +67,7 @@ fn calibrated_policy_is_the_detectors_threshold_source() {
         }))
     );
     let mut cusum = setup.clone();
-    cusum.config.detection.statistic = Statistic::Cusum;
+    cusum.detection.statistic = Statistic::Cusum;
     assert_eq!(
         ThresholdPolicy::calibrated(&cusum, &cal).unwrap(),
         ThresholdPolicy::Calibrated(Box::new(ThresholdSource::Calibrated {
@@ -76,7 +76,7 @@ fn calibrated_policy_is_the_detectors_threshold_source() {
         }))
     );
     let mut other = setup.clone();
-    other.config.detection.window_samples = window + 1;
+    other.detection.window_samples = window + 1;
     assert_eq!(
         ThresholdPolicy::calibrated(&other, &cal).unwrap_err(),
         CalibrationError::WindowMismatch {

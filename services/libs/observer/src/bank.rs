@@ -97,6 +97,9 @@ pub struct ObserverBank {
     w: [RowVector6; 4],
     /// Sums of y and u over the current schedule block, and its length.
     block: (Vector6, Vector2, usize),
+    /// The last measurement and command stepped (the start of a bridged gap's
+    /// prediction).
+    last: Option<(Vector6, Vector2)>,
 }
 
 impl ObserverBank {
@@ -137,6 +140,7 @@ impl ObserverBank {
             members: [true; 4],
             w: std::array::from_fn(|j| design.observers[j].w),
             block: (Vector6::zeros(), Vector2::zeros(), 0),
+            last: None,
             design,
         }
     }
@@ -207,6 +211,22 @@ impl ObserverBank {
         self.started = false;
         self.w = std::array::from_fn(|j| self.design.observers[j].w);
         self.block = (Vector6::zeros(), Vector2::zeros(), 0);
+        self.last = None;
+    }
+
+    /// Predicts through `missing` samples that never came, as if each had measured what
+    /// the model predicts from the last one with its command held: the observers go on
+    /// and the next real sample's residual is its multi-step prediction error (parity
+    /// path: r = lambda^(n+1) r + W (y - g^(n+1)(y, u)), about the sum of the one-step
+    /// errors it replaces). Before any sample there is nothing to predict from.
+    pub fn bridge(&mut self, missing: u64) {
+        for _ in 0..missing {
+            let Some((y, u)) = self.last else {
+                return;
+            };
+            let predicted = self.predictor.predict(&y, &u);
+            self.step(&predicted, &u);
+        }
     }
 
     /// The state estimates xhat_{j,k} the observers hold for the measurement y_k, before
@@ -238,6 +258,7 @@ impl ObserverBank {
     /// Consumes the measurement y_k and command u_k, returns the residuals r_{j,k}.
     #[inline]
     pub fn step(&mut self, y: &Vector6, u: &Vector2) -> BankOutput {
+        self.last = Some((*y, *u));
         match self.evaluation {
             Evaluation::Parity => self.step_parity(y, u),
             Evaluation::Matrix => self.step_matrix(y, u),

@@ -51,15 +51,16 @@ pub struct ObserverConfig {
     /// reference g of MODEL.md 4) or "rk4" (closer to a continuous plant: with the
     /// simulator's RK4 plant an Euler design lets the pump fault into observer 1).
     pub integrator: Integrator,
-    /// RK4 sub-steps per sample (only with `integrator = "rk4"`).
-    pub rk4_substeps: usize,
+    /// The longest RK4 sub-step [s] (only with `integrator = "rk4"`): each sample takes
+    /// ceil(t_s / rk4_step_s) sub-steps, so the map stays as exact at any feed rate.
+    pub rk4_step_s: f64,
     /// Where the residual directions W_j come from: "fixed" (designed once at x0, the
-    /// paper) or "measured" (re-designed every `schedule_every` samples at the mean
+    /// paper) or "measured" (re-designed every `schedule_every_s` at the mean
     /// measured state and command of the last block, so the disturbances stay decoupled
     /// where the flight envelope moves the operating point).
     pub schedule: Schedule,
-    /// Samples per re-design with `schedule = "measured"`.
-    pub schedule_every: usize,
+    /// Time between re-designs with `schedule = "measured"` [s].
+    pub schedule_every_s: f64,
 }
 
 /// Where the residual directions W_j are designed.
@@ -82,20 +83,30 @@ impl Default for ObserverConfig {
             rank_rel_tol: 1e-8,
             c: None,
             integrator: Integrator::Euler,
-            rk4_substeps: 4,
+            rk4_step_s: 0.0005,
             schedule: Schedule::Fixed,
-            schedule_every: 25,
+            schedule_every_s: 0.05,
         }
     }
 }
 
 impl ObserverConfig {
-    /// The discrete map of `integrator` and `rk4_substeps`.
-    pub fn discretisation(&self) -> Discretisation {
+    /// The discrete map of `integrator` at sample time `t_s`.
+    pub fn discretisation(&self, t_s: f64) -> Discretisation {
         match self.integrator {
             Integrator::Euler => Discretisation::EULER,
-            Integrator::Rk4 => Discretisation::rk4(self.rk4_substeps),
+            Integrator::Rk4 => Discretisation::rk4(self.rk4_substeps(t_s)),
         }
+    }
+
+    /// RK4 sub-steps per sample at `t_s`.
+    pub fn rk4_substeps(&self, t_s: f64) -> usize {
+        ((t_s / self.rk4_step_s - 1e-9).ceil() as usize).max(1)
+    }
+
+    /// Samples per re-design at `t_s`.
+    pub fn schedule_every_samples(&self, t_s: f64) -> usize {
+        ((self.schedule_every_s / t_s).round() as usize).max(1)
     }
 
     pub fn c_matrix(&self) -> Matrix6 {
@@ -389,24 +400,31 @@ impl BankDesign {
                 )));
             }
         }
-        if cfg.integrator == Integrator::Rk4 && !(1..=64).contains(&cfg.rk4_substeps) {
+        if cfg.integrator == Integrator::Rk4
+            && !(cfg.rk4_step_s.is_finite()
+                && cfg.rk4_step_s > 0.0
+                && (1..=64).contains(&cfg.rk4_substeps(t_s)))
+        {
             return Err(ObserverError::Config(format!(
-                "rk4_substeps = {} must be in 1..=64",
-                cfg.rk4_substeps
+                "rk4_step_s = {} must be > 0 and give 1..=64 sub-steps per sample of {t_s} s",
+                cfg.rk4_step_s
             )));
         }
-        if lin.discretisation != cfg.discretisation() {
+        if lin.discretisation != cfg.discretisation(t_s) {
             return Err(ObserverError::Config(format!(
                 "the linearisation is of the {} map but the observer config asks for {}",
                 lin.discretisation.name(),
-                cfg.discretisation().name()
+                cfg.discretisation(t_s).name()
             )));
         }
         if cfg.schedule == Schedule::Measured {
-            if !(1..=100_000).contains(&cfg.schedule_every) {
+            if !(cfg.schedule_every_s.is_finite()
+                && cfg.schedule_every_s > 0.0
+                && cfg.schedule_every_samples(t_s) <= 100_000)
+            {
                 return Err(ObserverError::Config(format!(
-                    "schedule_every = {} must be in 1..=100000 samples",
-                    cfg.schedule_every
+                    "schedule_every_s = {} must be a duration > 0 of at most 100000 samples",
+                    cfg.schedule_every_s
                 )));
             }
             if cfg.form != ObserverForm::OutputInjection {
@@ -429,7 +447,7 @@ impl BankDesign {
                 d(Fault::CoolantLeak)?,
             ],
             schedule: cfg.schedule,
-            schedule_every: cfg.schedule_every,
+            schedule_every: cfg.schedule_every_samples(t_s),
             rank_rel_tol: cfg.rank_rel_tol,
         })
     }

@@ -85,7 +85,7 @@ fn block_means(
         why: e.to_string(),
     })?;
     let lin = plant
-        .linearise_by(op, cfg.discretisation())
+        .linearise_by(op, cfg.discretisation(p.t_s))
         .map_err(|e| IdentifyError::Plant {
             at: at.into(),
             why: e.to_string(),

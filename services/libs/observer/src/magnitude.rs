@@ -103,6 +103,12 @@ impl MagnitudeEstimator {
         self.latest = None;
     }
 
+    /// Samples went missing (a bridged gap): the one-step error across them is not
+    /// one step, so the next sample starts a new pair; the window keeps what it holds.
+    pub fn skip(&mut self) {
+        self.prev = None;
+    }
+
     fn fault_vector(&self, theta: f64) -> Vector4 {
         let mut f = Vector4::zeros();
         f[self.fault.number() - 1] = theta;

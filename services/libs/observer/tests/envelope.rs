@@ -18,7 +18,7 @@ fn quiet_plant() -> TmsPlant {
 
 fn bank(plant: &TmsPlant, cfg: &ObserverConfig) -> ObserverBank {
     let lin = plant
-        .linearise_by(&OperatingPoint::default(), cfg.discretisation())
+        .linearise_by(&OperatingPoint::default(), cfg.discretisation(plant.p.t_s))
         .unwrap();
     ObserverBank::new(plant, BankDesign::new(&lin, plant.p.t_s, cfg).unwrap())
 }

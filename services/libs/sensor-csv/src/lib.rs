@@ -10,8 +10,8 @@ pub mod capture;
 pub mod mapping;
 
 pub use mapping::{
-    ColumnSource, FeedFormat, FormatError, LineParser, Placement, RowError, Sequencer, TimeError,
-    Unit, RATE_INTERVALS, RATE_TOLERANCE,
+    sample_time_of, ColumnSource, FeedFormat, FormatError, LineParser, Placement, RowError,
+    Sequencer, TimeError, Unit, RATE_INTERVALS, RATE_TOLERANCE,
 };
 
 use std::io::{Read, Write};
@@ -268,4 +268,19 @@ pub fn open_recording(path: &std::path::Path) -> Result<Recording, RecordingErro
             source,
         })
     })))
+}
+
+/// Timestamps a recording's sample time is measured on ([`sample_time_of`]).
+pub const RATE_PROBE_ROWS: usize = 256;
+
+/// The sample time of a recording, from the timestamps of its first rows (None when it
+/// has too few). A bad row among them is left for the reading that follows to report,
+/// with its line.
+pub fn recording_sample_time(path: &std::path::Path) -> Result<Option<f64>, RecordingError> {
+    let times: Vec<f64> = open_recording(path)?
+        .take(RATE_PROBE_ROWS)
+        .map_while(Result::ok)
+        .map(|m| m.t_s)
+        .collect();
+    Ok(sample_time_of(&times))
 }

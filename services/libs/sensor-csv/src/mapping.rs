@@ -272,18 +272,54 @@ pub enum TimeError {
     },
 }
 
+/// The sample time of a feed from its first timestamps: the mean of the intervals
+/// within [`RATE_TOLERANCE`] of their median (gaps and repeats left out), snapped to a
+/// whole rate in Hz when within 0.1 % of one (rigs sample at 100, 200, 500 Hz; the
+/// jitter of a few stamps should not make it 200.3 Hz). None with fewer than 4
+/// intervals.
+pub fn sample_time_of(times: &[f64]) -> Option<f64> {
+    let mut dt: Vec<f64> = times
+        .windows(2)
+        .map(|w| w[1] - w[0])
+        .filter(|d| d.is_finite() && *d > 0.0)
+        .collect();
+    if dt.len() < 4 {
+        return None;
+    }
+    dt.sort_by(f64::total_cmp);
+    let median = dt[dt.len() / 2];
+    let near: Vec<f64> = dt
+        .into_iter()
+        .filter(|d| (d / median - 1.0).abs() <= RATE_TOLERANCE)
+        .collect();
+    let mean = near.iter().sum::<f64>() / near.len() as f64;
+    let hz = 1.0 / mean;
+    if (hz - hz.round()).abs() <= 1e-3 * hz && hz.round() > 0.0 {
+        Some(1.0 / hz.round())
+    } else {
+        Some((mean * 1e7).round() / 1e7)
+    }
+}
+
 /// How many intervals [`Sequencer`] looks at before it compares the feed's rate with the
 /// design's, and how far the median may be from t_s (timestamp jitter and a dropped
 /// sample or two leave the median alone).
 pub const RATE_INTERVALS: usize = 16;
 pub const RATE_TOLERANCE: f64 = 0.2;
 
+/// How fast [`Sequencer`]'s grid follows the timestamps: slow enough to average a
+/// stamp's jitter away, fast enough to follow a clock that runs a little fast or slow.
+const GRID_GAIN: f64 = 0.05;
+
 /// Places samples on the t_s grid by their timestamps: sequence numbers count the
-/// missing samples, so every process sees a gap the same way.
+/// missing samples, so every process sees a gap the same way. The grid is tracked
+/// (each stamp pulls it by [`GRID_GAIN`] of its offset), so a stamp may be off its slot
+/// by up to half a sample, whatever the rate, and a drifting clock is followed.
 #[derive(Debug, Clone)]
 pub struct Sequencer {
     t_s: f64,
-    last: Option<(f64, u64)>,
+    /// The last sample: its timestamp, sequence number and the grid's time for it.
+    last: Option<(f64, u64, f64)>,
     /// The first intervals between timestamps, until the rate is checked.
     intervals: Vec<f64>,
     rate: Option<TimeError>,
@@ -366,22 +402,23 @@ impl Sequencer {
     }
 
     pub fn place(&mut self, t: f64) -> Placement {
-        let Some((last_t, last_seq)) = self.last else {
-            self.last = Some((t, 0));
+        let Some((last_t, last_seq, grid_t)) = self.last else {
+            self.last = Some((t, 0, t));
             return Placement::Next { seq: 0, missing: 0 };
         };
         if t > last_t {
             self.note_interval(t - last_t);
         }
-        let steps = ((t - last_t) / self.t_s).round();
-        if steps < 0.0 {
+        if t < last_t {
             return Placement::Backwards;
         }
-        if steps == 0.0 {
+        let steps = ((t - grid_t) / self.t_s).round();
+        if steps <= 0.0 {
             return Placement::Repeat;
         }
         let seq = last_seq + steps as u64;
-        self.last = Some((t, seq));
+        let slot = grid_t + steps * self.t_s;
+        self.last = Some((t, seq, slot + GRID_GAIN * (t - slot)));
         Placement::Next {
             seq,
             missing: steps as u64 - 1,

@@ -7,9 +7,9 @@ pub struct Args {
     #[command(flatten)]
     #[serde(flatten)]
     pub pipeline: tms_bus_schema::process::PipelineArgs,
-    /// Thresholds from the first K samples of the stream (the paper's protocol).
-    #[arg(long, default_value_t = 2000)]
-    pub baseline_samples: usize,
+    /// Thresholds from the first S seconds of the stream (the paper's protocol) [s].
+    #[arg(long, default_value_t = 4.0)]
+    pub baseline_s: f64,
     /// Append-only JSON-lines alarm log.
     #[arg(long)]
     pub alarm_log: PathBuf,
@@ -68,7 +68,7 @@ mod tests {
                 name: "agg".into(),
                 config: Some("/run/config.toml".into()),
             },
-            baseline_samples: 1500,
+            baseline_s: 3.0,
             alarm_log: "/var/lib/tms-fdd/alarms.jsonl".into(),
             alarm_subscribers: 1,
             calibration: Some("/etc/tms-fdd/calibration.toml".into()),

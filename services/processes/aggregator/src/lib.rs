@@ -19,7 +19,7 @@ use tms_bus_schema::{
     Heartbeat, ProcessStatus, ResidualMsg, Shutdown,
 };
 use tms_config::{Config, Setup};
-use tms_detection::{AlarmRecord, Detector, ObserverSet, ThresholdSource};
+use tms_detection::{AlarmRecord, Detector, Gap, ObserverSet, ThresholdSource};
 use tms_records::{alarm_msg, process_name};
 
 pub mod align;
@@ -63,6 +63,11 @@ pub struct LatencyUs {
 pub struct Summary {
     pub samples: u64,
     pub lost: u64,
+    /// Feed gaps, and how many of them were bridged (the others restarted the windows).
+    pub gaps: u64,
+    pub bridged_gaps: u64,
+    /// Samples decided while the detector could not vote.
+    pub not_armed_samples: u64,
     pub events: u64,
     pub thresholds: Option<[f64; 4]>,
     pub latency_us: LatencyUs,
@@ -183,7 +188,7 @@ fn calibrated(args: &Args, setup: &Setup) -> Result<Option<ThresholdSource>> {
 /// or this stream's baseline.
 fn threshold_source(
     calibrated: Option<ThresholdSource>,
-    args: &Args,
+    baseline_samples: usize,
     saved: &AggregatorState,
 ) -> ThresholdSource {
     match (calibrated, saved.thresholds) {
@@ -193,7 +198,7 @@ fn threshold_source(
             arm_at: 0,
         },
         (None, None) => ThresholdSource::Baseline {
-            samples: args.baseline_samples,
+            samples: baseline_samples,
         },
     }
 }
@@ -255,6 +260,11 @@ struct Aggregation {
     had_thresholds: bool,
     latency_us: hdrhistogram::Histogram<u64>,
     finished: bool,
+    /// Feed gaps the observers predicted through (`Gap::Bridged`).
+    bridged: u64,
+    /// The detector could vote on the last sample decided.
+    armed: bool,
+    not_armed_samples: u64,
     /// What the streams held at the last drain (reused: no allocation per wake).
     received: Vec<ResidualMsg>,
 }
@@ -304,6 +314,12 @@ impl Aggregation {
                 .detector
                 .decide(s.seq, &s.r, s.present, || (s.magnitude, s.band));
             self.processed += 1;
+            self.note_gap(s.seq, s.t_s, decision.step.gap);
+            self.armed = decision.step.armed;
+            self.not_armed_samples += u64::from(!self.armed);
+            if let Some(change) = self.watch.armed(self.armed) {
+                self.ports.health(&change, s.seq, s.present);
+            }
             let latency_ns = monotonic_ns().saturating_sub(s.t_pub_ns);
             let _ = self.latency_us.record(latency_ns.max(1000) / 1000);
             for e in &decision.events {
@@ -322,6 +338,23 @@ impl Aggregation {
                 self.ports.credit(next_seq)?;
                 self.credited = next_seq;
             }
+        }
+    }
+
+    /// Reports a feed gap: bridged (the windows went on) or restarting (the detector
+    /// re-arms after a window).
+    fn note_gap(&mut self, seq: u64, t_s: f64, gap: Gap) {
+        match gap {
+            Gap::None => {}
+            Gap::Bridged { missing } => {
+                self.bridged += 1;
+                tracing::info!(
+                    "gap before seq {seq} (t = {t_s:.4} s): {missing} sample(s) missing, bridged"
+                );
+            }
+            Gap::Restarted { missing } => tracing::warn!(
+                "gap before seq {seq} (t = {t_s:.4} s): {missing} sample(s) missing, longer than [detection] max_bridged_gap_s: windows restart, the detector re-arms after a window"
+            ),
         }
     }
 
@@ -366,6 +399,8 @@ impl Aggregation {
             // Gaps in the feed: the detector restarts its windows and re-arms after one
             // (`Detector::step_live`).
             st.gaps = self.aligner.gaps();
+            st.bridged_gaps = self.bridged;
+            st.not_armed = u32::from(!self.armed);
             st.last_seq = self.aligner.next_seq().saturating_sub(1);
             st.lag = self.aligner.lag();
             if self.finished || (!got && dropped.is_empty()) {
@@ -431,6 +466,9 @@ impl Aggregation {
         Summary {
             samples: self.processed,
             lost: self.aligner.lost(),
+            gaps: self.aligner.gaps(),
+            bridged_gaps: self.bridged,
+            not_armed_samples: self.not_armed_samples,
             events: self.event_seq,
             thresholds: self.detector.thresholds().map(|t| t.map(|x| x.threshold)),
             latency_us: LatencyUs {
@@ -448,13 +486,13 @@ impl Aggregation {
 pub fn run(args: Args) -> Result<()> {
     let shutdown = Shutdown::install()?;
     let setup = Config::load(args.pipeline.config.as_deref())?;
-    let deadline_ns = setup.config.pipeline.health_deadline_ms.max(1) * 1_000_000;
+    let deadline_ns = setup.config.pipeline.health_deadline_ns();
     let calibrated = calibrated(&args, &setup)?;
     let bus = Bus::open(&args.pipeline.name, "aggregator")?;
     let resume = args.resume || (args.resume_if_running && source_running(&bus, deadline_ns)?);
     let (state_file, saved) = StateFile::open(args.state.as_deref(), resume)?;
-    let source = threshold_source(calibrated, &args, &saved);
-    let detector = Detector::new(&setup.config.detection, source)?;
+    let source = threshold_source(calibrated, setup.samples(args.baseline_s), &saved);
+    let detector = Detector::new(&setup.detection, source)?;
     let journal = AlarmJournal::open(&args.alarm_log)?;
     let ports = Ports::open(&bus)?;
     let mut hb = Heartbeat::new(&bus, "aggregator", role::AGGREGATOR, 0)?;
@@ -489,9 +527,12 @@ pub fn run(args: Args) -> Result<()> {
         latency_us: hdrhistogram::Histogram::new_with_bounds(1, 600_000_000, 3)
             .context("latency histogram")?,
         finished: false,
+        bridged: 0,
+        armed: false,
+        not_armed_samples: 0,
         received: Vec::with_capacity(qos::STREAM_BUFFER),
     };
-    let wake_ms = qos::POLL_MS.min(setup.config.pipeline.health_deadline_ms / 5);
+    let wake_ms = qos::POLL_MS.min(setup.config.pipeline.health_deadline_ns() / 5_000_000);
     let wake = Duration::from_millis(wake_ms.max(5));
     let mut cleanup_ns = start_ns;
     while !agg.finished && !shutdown.requested() {

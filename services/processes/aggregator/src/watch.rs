@@ -90,6 +90,8 @@ impl Watched {
 pub struct HealthWatch {
     procs: [Watched; 5],
     was_warming: ObserverSet,
+    /// Whether the detector could vote at the last decided sample (None: none yet).
+    was_armed: Option<bool>,
     deadline_ns: u64,
 }
 
@@ -110,8 +112,33 @@ impl HealthWatch {
                 Watched::new(role, index)
             }),
             was_warming: ObserverSet::EMPTY,
+            was_armed: None,
             deadline_ns,
         }
+    }
+
+    /// Whether the detector could vote on the sample just decided: the aggregator's own
+    /// health is WARN (`not_armed`) while it cannot, so nobody reads its silence as
+    /// healthy, and OK again once it can. A change is returned once.
+    pub fn armed(&mut self, armed: bool) -> Option<HealthChange> {
+        if self.was_armed == Some(armed) {
+            return None;
+        }
+        self.was_armed = Some(armed);
+        let (role, index) = Process::Aggregator.role_index();
+        let (level, reason) = if armed {
+            (level::OK, health_reason::RECOVERED)
+        } else {
+            (level::WARN, health_reason::NOT_ARMED)
+        };
+        Some(HealthChange {
+            role,
+            index,
+            pid: std::process::id(),
+            level,
+            reason,
+            silent_ns: 0,
+        })
     }
 
     /// A heartbeat of process `i` (0 the source, 1..4 the workers) arrived at `now_ns`.
@@ -258,6 +285,20 @@ mod tests {
         w.observer_data(0);
         let c = w.tick(200 * MS, ObserverSet::EMPTY, None);
         assert_eq!(reasons(&c), [(1, level::OK, health_reason::RECOVERED)]);
+    }
+
+    #[test]
+    fn a_detector_that_cannot_vote_is_warned_once_and_recovers_when_it_can() {
+        let mut w = HealthWatch::new(250 * MS);
+        let c = w.armed(false).expect("not armed at the start is news");
+        assert_eq!((c.level, c.reason), (level::WARN, health_reason::NOT_ARMED));
+        assert_eq!(c.role, role::AGGREGATOR);
+        assert!(w.armed(false).is_none(), "said once");
+        let c = w.armed(true).unwrap();
+        assert_eq!((c.level, c.reason), (level::OK, health_reason::RECOVERED));
+        assert!(w.armed(true).is_none());
+        // A long gap: the windows refill, the detector cannot vote.
+        assert_eq!(w.armed(false).unwrap().reason, health_reason::NOT_ARMED);
     }
 
     #[test]

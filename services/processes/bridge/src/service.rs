@@ -425,7 +425,7 @@ pub fn run(args: Args) -> Result<()> {
         host: crate::hostname(),
         session: session_id(),
         started_unix_ms: unix_ms(),
-        deadline_ns: setup.config.pipeline.health_deadline_ms.max(1) * 1_000_000,
+        deadline_ns: setup.config.pipeline.health_deadline_ns(),
         history: bc.history,
         recent: VecDeque::new(),
         last_event: None,

@@ -79,9 +79,9 @@ pub struct ScenarioArgs {
     /// Sensor-noise seed [default: 1].
     #[arg(long)]
     pub seed: Option<u64>,
-    /// Samples to simulate [default: scenario.n_samples = 10000, 20 s].
-    #[arg(long)]
-    pub steps: Option<usize>,
+    /// Time to simulate [s] [default: scenario.duration_s = 20].
+    #[arg(long, value_parser = parse_duration_s)]
+    pub duration: Option<f64>,
 }
 
 impl ScenarioArgs {
@@ -212,6 +212,14 @@ pub fn parse_onset_s(s: &str) -> Result<f64, String> {
     check_onset_s(x)
 }
 
+/// A positive time [s] (`--duration`).
+pub fn parse_duration_s(s: &str) -> Result<f64, String> {
+    match s.parse::<f64>() {
+        Ok(x) if x.is_finite() && x > 0.0 => Ok(x),
+        _ => Err(format!("`{s}` is not a duration > 0 [s]")),
+    }
+}
+
 pub fn check_onset_s(x: f64) -> Result<f64, String> {
     if !(x.is_finite() && x >= 0.0) {
         return Err(format!("inject-at {x} must be >= 0"));
@@ -301,7 +309,7 @@ mod tests {
                 fault: Some(parse_fault("coolant-leak").unwrap()),
                 magnitude: Some(0.35),
                 inject_at: Some(4.002),
-                steps: Some(6000),
+                duration: Some(12.0),
                 seed: Some(7),
                 shape: Some("intermittent:0.5,1.5".parse().unwrap()),
                 also_fault: vec![

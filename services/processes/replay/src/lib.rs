@@ -27,10 +27,10 @@ fn feed(args: &Args, config: &Config) -> Result<Feed> {
     }
     let setup = config.setup()?;
     let mut scenario = config.scenario.clone();
-    if let Some(n) = args.scenario.steps {
-        scenario.n_samples = n;
-    }
     let t_s = setup.plant.p.t_s;
+    if let Some(d) = args.scenario.duration {
+        scenario.n_samples = setup.samples(d);
+    }
     let faults = args.faults(t_s, args.k_inj(t_s, scenario.k_inj))?;
     Ok(Box::new(
         Simulation::with_faults(

@@ -21,12 +21,13 @@ mod args;
 pub use args::Args;
 
 /// One observer on the sample stream (pure: no bus). It joins the stream where it is,
-/// skips what a restarted source repeats, and restarts across a gap (a one-step residual
-/// across it means nothing), as `diagnose` does.
+/// skips what a restarted source repeats, predicts through a short gap and restarts
+/// across a long one (`[detection] max_bridged_gap_s`), as `diagnose` does.
 pub struct StreamObserver {
     observer: u32,
     bank: ObserverBank,
     sizer: MagnitudeEstimator,
+    detection: tms_detection::DetectionConfig,
     /// The next sequence number expected; None before the first sample.
     expected: Option<u64>,
 }
@@ -53,8 +54,9 @@ impl StreamObserver {
                 &setup.plant,
                 &setup.design,
                 i,
-                setup.config.detection.window_samples,
+                setup.detection.window_samples,
             ),
+            detection: setup.detection.clone(),
             expected: None,
         }
     }
@@ -78,7 +80,10 @@ impl StreamObserver {
             });
         }
         let gap = s.seq - expected;
-        if gap > 0 {
+        if gap > 0 && self.detection.bridges(gap) {
+            self.bank.bridge(gap);
+            self.sizer.skip();
+        } else if gap > 0 {
             // Restart the observer (at x0) and the estimator's window.
             self.bank.reset();
             self.sizer.reset();
@@ -296,9 +301,11 @@ mod tests {
     }
 
     #[test]
-    fn it_joins_where_the_stream_is_skips_repeats_and_restarts_across_a_gap() {
+    fn it_joins_where_the_stream_is_skips_repeats_bridges_a_short_gap_and_restarts_across_a_long_one(
+    ) {
         let setup = tms_config::Config::default().setup().unwrap();
-        let feed = samples(&setup, 20);
+        let long = setup.detection.max_gap_samples as usize + 1;
+        let feed = samples(&setup, 20 + long);
         let mut worker = StreamObserver::new(&setup, 1);
         assert!(!worker.started());
         // Joining at sample 5 is no loss.
@@ -307,18 +314,33 @@ mod tests {
         assert_eq!(residual(worker.observe(&feed[6])).1, 0);
         // A restarted source repeats what we have observed.
         assert_eq!(worker.observe(&feed[4]), Observed::Repeat);
-        // Samples 7..=9 never come: the observer restarts, as a fresh one would.
+        // Samples 7..=9 never come: the observer predicts through them, as the offline
+        // bank bridging the same gap does.
         let (after_gap, gap) = residual(worker.observe(&feed[10]));
         assert_eq!(gap, 3);
+        let mut offline = ObserverBank::new(&setup.plant, setup.design.clone());
+        for s in &feed[5..=6] {
+            offline.step(&Vector6::from(s.y), &Vector2::from(s.u));
+        }
+        offline.bridge(3);
+        let r = offline.step(&Vector6::from(feed[10].y), &Vector2::from(feed[10].u));
+        assert_eq!(after_gap.r.to_bits(), r.r[0].to_bits());
+        // A gap longer than max_bridged_gap_s: it restarts, as a fresh one would.
+        let next = 11 + long;
+        let (after_long, gap) = residual(worker.observe(&feed[next]));
+        assert_eq!(gap, long as u64);
         let mut fresh = StreamObserver::new(&setup, 1);
-        assert_eq!(residual(fresh.observe(&feed[10])).0.r, after_gap.r);
+        assert_eq!(residual(fresh.observe(&feed[next])).0.r, after_long.r);
         let end = SensorSample {
-            seq: 11,
+            seq: next as u64 + 1,
             flags: flags::END_OF_STREAM,
             ..SensorSample::default()
         };
         match worker.observe(&end) {
-            Observed::End(m) => assert_eq!((m.seq, m.flags), (11, flags::END_OF_STREAM)),
+            Observed::End(m) => assert_eq!(
+                (m.seq, m.flags),
+                (next as u64 + 1, flags::END_OF_STREAM)
+            ),
             other => panic!("{other:?}"),
         }
     }

@@ -1,6 +1,6 @@
 use proptest::prelude::*;
 use tms_detection::{
-    median, DetectionConfig, Detector, Diagnosis, EventKind, MovingAverage, ObserverSet,
+    median, DetectionConfig, Detector, Diagnosis, EventKind, Gap, MovingAverage, ObserverSet,
     Persistence, Threshold, ThresholdSource, Transition,
 };
 use tms_plant::Fault;
@@ -233,10 +233,44 @@ mod calibration {
 }
 
 #[test]
-fn a_gap_restarts_the_windows_and_suspends_voting_for_a_window() {
+fn a_short_gap_is_bridged_and_the_windows_go_on() {
     let c = DetectionConfig {
         window_samples: 4,
         persistence_samples: 2,
+        max_gap_samples: 3,
+        ..DetectionConfig::default()
+    };
+    let mut d = Detector::new(
+        &c,
+        ThresholdSource::Fixed {
+            thresholds: [1.0; 4],
+            arm_at: 0,
+        },
+    )
+    .unwrap();
+    for k in 0..10 {
+        assert_eq!(d.step_seq(k, &[0.1; 4]).gap, Gap::None);
+    }
+    // Samples 10..=12 missing (3, the limit): the window keeps its samples and the
+    // detector votes at once.
+    let s = d.step_seq(13, &[0.1; 4]);
+    assert_eq!(s.gap, Gap::Bridged { missing: 3 });
+    assert!(s.armed);
+    assert!((s.m[0] - 0.1).abs() < 1e-12, "the window went on");
+    // Persistence counts across a bridged gap too: 2 samples above raise.
+    assert!(d.step_seq(14, &[5.0; 4]).event.is_none());
+    let s = d.step_seq(16, &[5.0; 4]);
+    assert_eq!(s.gap, Gap::Bridged { missing: 1 });
+    // m = mean(0.1, 0.1, 5, 5) = 2.55 > 1 twice (14: mean 1.325 > 1, 16).
+    assert!(s.event.is_some() && s.armed);
+}
+
+#[test]
+fn a_long_gap_restarts_the_windows_and_suspends_voting_for_a_window() {
+    let c = DetectionConfig {
+        window_samples: 4,
+        persistence_samples: 2,
+        max_gap_samples: 3,
         ..DetectionConfig::default()
     };
     let mut d = Detector::new(
@@ -257,6 +291,7 @@ fn a_gap_restarts_the_windows_and_suspends_voting_for_a_window() {
         assert!(!s.armed && s.event.is_none(), "k {k}");
         if k == 20 {
             assert_eq!(s.m, [5.0; 4], "the window restarted empty");
+            assert_eq!(s.gap, Gap::Restarted { missing: 10 });
         }
     }
     let s = d.step_seq(24, &[5.0; 4]);
@@ -383,4 +418,44 @@ fn a_resumed_detector_without_thresholds_takes_its_baseline_from_where_it_starts
         .find_map(|k| d.step_seq(k, &[50.0; 4]).event)
         .expect("a raise on the new baseline");
     assert!(e.k >= 5020);
+}
+
+#[test]
+fn durations_in_seconds_mean_the_same_time_at_any_rate() {
+    let s = tms_detection::DetectionSettings::default();
+    let at500 = s.at_rate(0.002).unwrap();
+    assert_eq!(
+        (
+            at500.window_samples,
+            at500.persistence_samples,
+            at500.max_gap_samples
+        ),
+        (500, 25, 25)
+    );
+    assert_eq!(
+        at500,
+        DetectionConfig::default(),
+        "MODEL.md's numbers at 500 Hz"
+    );
+    let at200 = s.at_rate(0.005).unwrap();
+    assert_eq!(
+        (
+            at200.window_samples,
+            at200.persistence_samples,
+            at200.max_gap_samples
+        ),
+        (200, 10, 10)
+    );
+    assert!((at200.cusum_arl0_samples - 4e9).abs() < 1.0);
+    let at50 = s.at_rate(0.02).unwrap();
+    assert_eq!((at50.window_samples, at50.max_gap_samples), (50, 2));
+    let bad = tms_detection::DetectionSettings {
+        persistence_s: 0.0,
+        ..s
+    };
+    assert!(bad
+        .at_rate(0.002)
+        .unwrap_err()
+        .to_string()
+        .contains("persistence_s"));
 }

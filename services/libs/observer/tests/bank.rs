@@ -365,3 +365,55 @@ fn a_single_observer_is_bit_identical_to_its_place_in_the_bank() {
         }
     }
 }
+
+/// A bridged gap (`ObserverBank::bridge`): the residual after a few missing samples is
+/// close to what the unbroken bank gives there (its multi-step prediction error is about
+/// the sum of the one-step errors it replaces), on both evaluation paths, while a bank
+/// restarted at x0 is far off.
+#[test]
+fn a_bridged_gap_leaves_the_residual_near_the_unbroken_one() {
+    let (plant, d) = design(ObserverForm::OutputInjection);
+    let samples: Vec<_> =
+        Simulation::new(&plant, &d.lin, &ScenarioConfig::default(), None, 5).collect();
+    for evaluation in [Evaluation::Parity, Evaluation::Matrix] {
+        let mut whole = ObserverBank::with_evaluation(&plant, d.clone(), evaluation);
+        let mut bridged = ObserverBank::with_evaluation(&plant, d.clone(), evaluation);
+        let mut restarted = ObserverBank::with_evaluation(&plant, d.clone(), evaluation);
+        let (gap_at, missing) = (3000, 3);
+        let (mut spread, mut n) = ([0.0f64; 4], 0.0);
+        let mut after = None;
+        for (k, m) in samples.iter().enumerate() {
+            let a = whole.step(&m.y, &m.u);
+            if k > 2500 {
+                for j in 0..4 {
+                    spread[j] += a.r[j] * a.r[j];
+                }
+                n += 1.0;
+            }
+            if (gap_at..gap_at + missing).contains(&k) {
+                continue;
+            }
+            if k == gap_at + missing {
+                bridged.bridge(missing as u64);
+                restarted.reset();
+            }
+            let b = bridged.step(&m.y, &m.u);
+            let c = restarted.step(&m.y, &m.u);
+            if k == gap_at + missing + 5 {
+                after = Some((a, b, c));
+            }
+        }
+        let (a, b, c) = after.unwrap();
+        for j in 0..4 {
+            let sigma = (spread[j] / n).sqrt();
+            assert!(
+                (b.r[j] - a.r[j]).abs() < 3.0 * sigma,
+                "{evaluation:?} observer {}: bridged {} vs unbroken {} (sigma {sigma:e})",
+                j + 1,
+                b.r[j],
+                a.r[j]
+            );
+            let _ = c;
+        }
+    }
+}

@@ -337,10 +337,9 @@ mod tests {
             ..SensorSample::default()
         };
         match worker.observe(&end) {
-            Observed::End(m) => assert_eq!(
-                (m.seq, m.flags),
-                (next as u64 + 1, flags::END_OF_STREAM)
-            ),
+            Observed::End(m) => {
+                assert_eq!((m.seq, m.flags), (next as u64 + 1, flags::END_OF_STREAM))
+            }
             other => panic!("{other:?}"),
         }
     }

@@ -9,15 +9,19 @@ pub mod linearise;
 pub mod model;
 pub mod params;
 pub mod scenario;
+pub mod sensors;
+pub mod simulation;
 
 pub use discretisation::{Discretisation, Integrator};
 pub use linearise::{ContinuousJacobians, Linearisation, Matrix6x2, Matrix6x4};
 pub use model::{idx, Fault, Matrix6, TmsPlant, Vector2, Vector4, Vector6};
-pub use params::{OperatingPoint, PlantParams, IDENTIFIABLE};
+pub use params::{OperatingPoint, PlantParams, IDENTIFIABLE, PHYSICAL};
 pub use scenario::{
-    fault_list, FaultInjection, FaultListError, FaultShape, FaultSpecError, Measurement,
-    PiController, PlantMismatch, ScenarioConfig, Simulation,
+    fault_list, FaultInjection, FaultListError, FaultShape, FaultSpecError, PiController,
+    PlantIntegrator, PlantMismatch, ScenarioConfig, ScenarioError,
 };
+pub use sensors::SensorConfig;
+pub use simulation::{Measurement, Simulation};
 
 /// Channel names of y in the canonical order (also the canonical CSV's columns).
 pub const CHANNELS: [&str; 6] = ["T_fc", "T_h_out", "T_c_out", "w_pump", "I_pump", "w_fan"];

@@ -236,12 +236,26 @@ impl TmsPlant {
         let h = self.p.t_s / n as f64;
         let mut x = *x;
         for _ in 0..n {
-            let k1 = self.derivative(&x, u, d, f);
-            let k2 = self.derivative(&(x + k1 * (h / 2.0)), u, d, f);
-            let k3 = self.derivative(&(x + k2 * (h / 2.0)), u, d, f);
-            let k4 = self.derivative(&(x + k3 * h), u, d, f);
-            x += (k1 + k2 * 2.0 + k3 * 2.0 + k4) * (h / 6.0);
+            x = self.rk4_substep(&x, u, d, f, h);
         }
         x
+    }
+
+    /// One classical RK4 step of `h` seconds with u, d and f held (the simulator's
+    /// continuous plant takes several per sample, tracking its sensors between them).
+    #[inline]
+    pub fn rk4_substep(
+        &self,
+        x: &Vector6,
+        u: &Vector2,
+        d: &Vector2,
+        f: &Vector4,
+        h: f64,
+    ) -> Vector6 {
+        let k1 = self.derivative(x, u, d, f);
+        let k2 = self.derivative(&(x + k1 * (h / 2.0)), u, d, f);
+        let k3 = self.derivative(&(x + k2 * (h / 2.0)), u, d, f);
+        let k4 = self.derivative(&(x + k3 * h), u, d, f);
+        x + (k1 + k2 * 2.0 + k3 * 2.0 + k4) * (h / 6.0)
     }
 }

@@ -187,3 +187,58 @@ impl PlantParams {
         true
     }
 }
+
+/// The physical parameters of [`PlantParams`] by config key: what
+/// `[scenario.mismatch.scale]` may scale (not the sample time t_s nor the noise sigma_y,
+/// which describe the rig's sampling, not its plant).
+pub const PHYSICAL: [&str; 20] = [
+    "c_th_fc_j_per_k",
+    "cp_air",
+    "cp_coolant",
+    "rho_coolant",
+    "t_c_in_k",
+    "ua_w_per_k",
+    "m_h_hex_kg",
+    "m_air_hex_kg",
+    "k_q",
+    "k_l",
+    "j_pump",
+    "k_t",
+    "k_e",
+    "r_m",
+    "l_m",
+    "v_s",
+    "tau_fan_s",
+    "w_fan_max",
+    "c_fan",
+    "n_fan",
+];
+
+impl PlantParams {
+    /// The [`PHYSICAL`] parameter of config key `key`, to scale it; none for another key.
+    pub fn physical_mut(&mut self, key: &str) -> Option<&mut f64> {
+        Some(match key {
+            "c_th_fc_j_per_k" => &mut self.c_th_fc_j_per_k,
+            "cp_air" => &mut self.cp_air,
+            "cp_coolant" => &mut self.cp_coolant,
+            "rho_coolant" => &mut self.rho_coolant,
+            "t_c_in_k" => &mut self.t_c_in_k,
+            "ua_w_per_k" => &mut self.ua_w_per_k,
+            "m_h_hex_kg" => &mut self.m_h_hex_kg,
+            "m_air_hex_kg" => &mut self.m_air_hex_kg,
+            "k_q" => &mut self.k_q,
+            "k_l" => &mut self.k_l,
+            "j_pump" => &mut self.j_pump,
+            "k_t" => &mut self.k_t,
+            "k_e" => &mut self.k_e,
+            "r_m" => &mut self.r_m,
+            "l_m" => &mut self.l_m,
+            "v_s" => &mut self.v_s,
+            "tau_fan_s" => &mut self.tau_fan_s,
+            "w_fan_max" => &mut self.w_fan_max,
+            "c_fan" => &mut self.c_fan,
+            "n_fan" => &mut self.n_fan,
+            _ => return None,
+        })
+    }
+}

@@ -1,37 +1,85 @@
-//! The reference scenario (MODEL.md 7): the plant starts at x0, a heat step at k = 2000,
-//! an optional fault from k_inj, Gaussian sensor noise from a seed.
+//! The scenario a simulation runs (MODEL.md 7): by default the reference one (the plant
+//! starts at x0, a heat step at 4 s, an optional fault from 4 s, Gaussian sensor noise
+//! from a seed, forward Euler at the design's t_s); its options make it a real rig's
+//! (a continuous plant off from the design, another output rate, sensors with lags,
+//! coloured noise, quantisation, jitter and drops, a wandering heat load, command steps).
 
-use crate::discretisation::{Discretisation, Integrator};
-use crate::linearise::Linearisation;
-use crate::model::{Fault, TmsPlant, Vector2, Vector4, Vector6};
-use rand::SeedableRng;
-use rand_distr::{Distribution, StandardNormal};
-use rand_xoshiro::Xoshiro256PlusPlus;
+pub(crate) mod validate;
+
+use crate::discretisation::Integrator;
+use crate::model::Fault;
+use crate::params::PlantParams;
+use crate::sensors::SensorConfig;
 use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
 
-/// Scenario settings; defaults are the reference scenario.
+pub use validate::{ScenarioError, RATE_RANGE_HZ};
+
+/// How the simulated plant advances over one output sample.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum PlantIntegrator {
+    /// One forward-Euler step of one output sample: the design's own model g (the
+    /// reference; at another `rate_hz` the step is the output's sample time, unstable
+    /// below ~50 Hz with the reference parameters).
+    #[default]
+    Euler,
+    /// `rk4_substeps` RK4 sub-steps per output sample: a model-mismatch stress option.
+    Rk4,
+    /// A continuous plant: RK4 at a fixed internal step of at most `continuous_step_s`
+    /// (an integer number per output sample), independent of the design's discretisation
+    /// and of the output rate; commands and heat are held over a sample.
+    Continuous,
+}
+
+impl From<Integrator> for PlantIntegrator {
+    fn from(i: Integrator) -> Self {
+        match i {
+            Integrator::Euler => PlantIntegrator::Euler,
+            Integrator::Rk4 => PlantIntegrator::Rk4,
+        }
+    }
+}
+
+/// Scenario settings (`[scenario]`); defaults are the reference scenario. Times are in
+/// seconds and become samples of the output grid ([`ScenarioConfig::output_t_s`]),
+/// rounded to the nearest sample.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct ScenarioConfig {
-    /// Samples per run N.
-    pub n_samples: usize,
-    /// First sample k whose disturbance includes the heat step.
-    pub heat_step_k: usize,
+    /// Length of a run [s].
+    pub duration_s: f64,
+    /// Time of the heat step [s] (without a `heat_profile`).
+    pub heat_step_s: f64,
     /// Disturbance step [dQ_pemfc, dQ_cond] [W].
     pub heat_step_w: [f64; 2],
-    /// First sample k whose fault vector is non-zero, k_inj.
-    pub k_inj: usize,
-    pub integrator: Integrator,
+    /// Default fault onset [s]: the samples before it are the detector's baseline.
+    pub inject_at_s: f64,
+    /// Rate the sensors are sampled at [Hz]; none: the design's, 1 / `[plant] t_s`.
+    pub rate_hz: Option<f64>,
+    /// How the simulated plant is integrated (`euler`, `rk4`, `continuous`).
+    pub integrator: PlantIntegrator,
     /// RK4 sub-steps per sample (only with `integrator = "rk4"`).
     pub rk4_substeps: usize,
+    /// Largest internal step of the continuous plant [s] (`integrator = "continuous"`);
+    /// small against the motor's electrical time constant (~10 ms).
+    pub continuous_step_s: f64,
     /// A heat profile instead of the step: points [t_s, dQ_pemfc_w, dQ_cond_w] added to
     /// d0, linear between them, held after the last (e.g. take-off, climb, cruise).
     pub heat_profile: Vec<[f64; 3]>,
+    /// Random walk on [Q_pemfc, Q_cond] [W/sqrt(s)]: a load that wanders as a real stack's
+    /// does; increments of std sigma sqrt(dt), so the same at any rate.
+    pub heat_walk_w_per_sqrt_s: [f64; 2],
+    /// Command steps [t_s, u_pump, u_fan]: from each time on, the commands are those
+    /// values; with the controller, the step from u0 is added to its output.
+    pub command_steps: Vec<[f64; 3]>,
     /// A PI controller moving pump and fan to hold the stack temperature (the commands
     /// then vary); none: the commands stay at u0.
     pub controller: Option<PiController>,
     /// The simulated plant differs from the model the observers were designed on.
     pub mismatch: PlantMismatch,
+    /// The rig's sensors (`[scenario.sensors]`); defaults: ideal but for white noise.
+    pub sensors: SensorConfig,
 }
 
 /// PI control of T_fc by both actuators: u = u0 + kp e + ki integral(e), e = T_fc - T_ref,
@@ -59,14 +107,18 @@ impl Default for PiController {
     }
 }
 
-/// Scale factors on the simulated plant's parameters (1 = the design's own).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+/// Scale factors on the simulated plant's parameters (1 = the design's own). A key in
+/// both `ua_scale`/`m_h_hex_scale` and `scale` gets the product.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct PlantMismatch {
     /// On the HEX conductance UA.
     pub ua_scale: f64,
     /// On the HEX coolant mass m_h,hex.
     pub m_h_hex_scale: f64,
+    /// On any physical parameter by its `[plant]` key (`[scenario.mismatch.scale]`,
+    /// e.g. `k_l = 1.05`); see [`crate::params::PHYSICAL`].
+    pub scale: BTreeMap<String, f64>,
 }
 
 impl Default for PlantMismatch {
@@ -74,13 +126,30 @@ impl Default for PlantMismatch {
         Self {
             ua_scale: 1.0,
             m_h_hex_scale: 1.0,
+            scale: BTreeMap::new(),
         }
     }
 }
 
 impl PlantMismatch {
+    /// No parameter is off (the simulated plant is the design's).
     pub fn is_none(&self) -> bool {
-        self.ua_scale == 1.0 && self.m_h_hex_scale == 1.0
+        self.ua_scale == 1.0 && self.m_h_hex_scale == 1.0 && self.scale.values().all(|s| *s == 1.0)
+    }
+
+    /// The simulated plant's parameters: `p` with every factor applied.
+    pub fn apply(&self, p: &PlantParams) -> Result<PlantParams, ScenarioError> {
+        self.validate()?;
+        let mut q = p.clone();
+        q.ua_w_per_k *= self.ua_scale;
+        q.m_h_hex_kg *= self.m_h_hex_scale;
+        for (key, factor) in &self.scale {
+            if let Some(v) = q.physical_mut(key) {
+                *v *= factor;
+            }
+        }
+        q.validate()?;
+        Ok(q)
     }
 }
 
@@ -100,20 +169,76 @@ impl ScenarioConfig {
             ..Self::default()
         }
     }
+
+    /// A real rig (`deploy/rig.toml`): the flight with a wandering heat load, on a
+    /// continuous plant a few percent off the design, sampled at 200 Hz by lagging,
+    /// coloured-noisy, quantised sensors with clock jitter and a sample lost every 10 s,
+    /// and a small pump then fan command step.
+    pub fn rig() -> Self {
+        let scale = [
+            ("ua_w_per_k", 0.94),
+            ("k_l", 1.05),
+            ("tau_fan_s", 1.08),
+            ("j_pump", 0.95),
+            ("m_h_hex_kg", 1.04),
+        ];
+        Self {
+            rate_hz: Some(200.0),
+            integrator: PlantIntegrator::Continuous,
+            heat_walk_w_per_sqrt_s: [500.0, 50.0],
+            command_steps: vec![[10.0, 0.82, 0.75], [15.0, 0.82, 0.72]],
+            mismatch: PlantMismatch {
+                scale: scale.iter().map(|(k, v)| (k.to_string(), *v)).collect(),
+                ..PlantMismatch::default()
+            },
+            sensors: SensorConfig::rig(),
+            ..Self::flight()
+        }
+    }
+
+    /// The output grid's sample time [s]: 1 / `rate_hz`, or the design's `design_t_s`.
+    pub fn output_t_s(&self, design_t_s: f64) -> f64 {
+        self.rate_hz.map_or(design_t_s, |r| 1.0 / r)
+    }
+
+    /// The sample of the grid of sample time `out_t_s` nearest to time `t_s` (0 before 0).
+    pub fn sample_of(t_s: f64, out_t_s: f64) -> usize {
+        (t_s / out_t_s).round().max(0.0) as usize
+    }
+
+    /// Samples per run N on the grid of sample time `out_t_s`.
+    pub fn n_samples(&self, out_t_s: f64) -> usize {
+        Self::sample_of(self.duration_s, out_t_s)
+    }
+
+    /// First sample whose disturbance includes the heat step.
+    pub fn heat_step_k(&self, out_t_s: f64) -> usize {
+        Self::sample_of(self.heat_step_s, out_t_s)
+    }
+
+    /// The default fault onset k_inj in samples (for [`FaultInjection::k_inj`]).
+    pub fn k_inj(&self, out_t_s: f64) -> usize {
+        Self::sample_of(self.inject_at_s, out_t_s)
+    }
 }
 
 impl Default for ScenarioConfig {
     fn default() -> Self {
         Self {
-            n_samples: 10_000,
-            heat_step_k: 2000,
+            duration_s: 20.0,
+            heat_step_s: 4.0,
             heat_step_w: [50e3, 0.0],
-            k_inj: 2000,
-            integrator: Integrator::Euler,
+            inject_at_s: 4.0,
+            rate_hz: None,
+            integrator: PlantIntegrator::Euler,
             rk4_substeps: 4,
+            continuous_step_s: 0.00025,
             heat_profile: Vec::new(),
+            heat_walk_w_per_sqrt_s: [0.0; 2],
+            command_steps: Vec::new(),
             controller: None,
             mismatch: PlantMismatch::default(),
+            sensors: SensorConfig::default(),
         }
     }
 }
@@ -153,6 +278,7 @@ impl FaultShape {
 pub struct FaultInjection {
     pub fault: Fault,
     pub magnitude: f64,
+    /// Onset: a sample of the output grid (from seconds: [`ScenarioConfig::sample_of`]).
     pub k_inj: usize,
     pub shape: FaultShape,
 }
@@ -175,191 +301,6 @@ impl FaultInjection {
         } else {
             self.magnitude * self.shape.fraction(k - self.k_inj)
         }
-    }
-}
-
-/// One measured sample as the sensors deliver it.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Measurement {
-    /// 0-based sample index.
-    pub k: usize,
-    pub t_s: f64,
-    pub y: Vector6,
-    pub u: Vector2,
-}
-
-/// A running simulation of one scenario: an iterator of measurements. Owns copies of
-/// the (small) plant and scenario, so it can outlive them.
-#[derive(Debug, Clone)]
-pub struct Simulation {
-    plant: TmsPlant,
-    cfg: ScenarioConfig,
-    faults: Vec<FaultInjection>,
-    x: Vector6,
-    u: Vector2,
-    d0: Vector2,
-    sigma: Vector6,
-    k: usize,
-    rng: Xoshiro256PlusPlus,
-    u0: Vector2,
-    /// T_fc setpoint and the PI integral state (with a controller).
-    t_ref: f64,
-    integral: [f64; 2],
-}
-
-impl Simulation {
-    /// Starts at the equilibrium x0 of `lin`, with commands u0 throughout.
-    pub fn new(
-        plant: &TmsPlant,
-        lin: &Linearisation,
-        cfg: &ScenarioConfig,
-        fault: Option<FaultInjection>,
-        seed: u64,
-    ) -> Self {
-        Self::with_faults(plant, lin, cfg, fault.as_slice(), seed)
-    }
-
-    /// Several faults, each with its own onset, size and shape (at most one per kind
-    /// matters: a later entry of the same kind replaces an earlier one where both act).
-    pub fn with_faults(
-        plant: &TmsPlant,
-        lin: &Linearisation,
-        cfg: &ScenarioConfig,
-        faults: &[FaultInjection],
-        seed: u64,
-    ) -> Self {
-        // A mismatched plant starts at its own equilibrium (the design's x0 otherwise).
-        let mut true_plant = plant.clone();
-        let mut x = lin.x0;
-        if !cfg.mismatch.is_none() {
-            let mut p = plant.p.clone();
-            p.ua_w_per_k *= cfg.mismatch.ua_scale;
-            p.m_h_hex_kg *= cfg.mismatch.m_h_hex_scale;
-            if let Ok(tp) = TmsPlant::new(p) {
-                x = tp.equilibrium(&lin.u0, &lin.d0).unwrap_or(lin.x0);
-                true_plant = tp;
-            }
-        }
-        let t_ref = cfg
-            .controller
-            .as_ref()
-            .and_then(|c| c.t_ref_k)
-            .unwrap_or(lin.x0[0]);
-        Self {
-            plant: true_plant,
-            cfg: cfg.clone(),
-            faults: faults.to_vec(),
-            x,
-            u: lin.u0,
-            d0: lin.d0,
-            sigma: Vector6::from(plant.p.sigma_y),
-            k: 0,
-            rng: Xoshiro256PlusPlus::seed_from_u64(seed),
-            u0: lin.u0,
-            t_ref,
-            integral: [0.0; 2],
-        }
-    }
-
-    /// The true (noise-free) state x_k of the next sample to be emitted.
-    pub fn state(&self) -> &Vector6 {
-        &self.x
-    }
-
-    /// Disturbance acting on sample k.
-    pub fn disturbance(&self, k: usize) -> Vector2 {
-        let mut d = self.d0;
-        let profile = &self.cfg.heat_profile;
-        if profile.is_empty() {
-            if k >= self.cfg.heat_step_k {
-                d += Vector2::from(self.cfg.heat_step_w);
-            }
-            return d;
-        }
-        let t = k as f64 * self.plant.p.t_s;
-        let last = profile[profile.len() - 1];
-        let (q0, q1) = match profile.windows(2).find(|w| t < w[1][0]) {
-            Some(w) if t <= w[0][0] => (w[0][1], w[0][2]),
-            Some(w) => {
-                let a = (t - w[0][0]) / (w[1][0] - w[0][0]).max(1e-12);
-                (
-                    w[0][1] + a * (w[1][1] - w[0][1]),
-                    w[0][2] + a * (w[1][2] - w[0][2]),
-                )
-            }
-            None => (last[1], last[2]),
-        };
-        d[0] += q0;
-        d[1] += q1;
-        d
-    }
-
-    /// The commands for sample k from its measurement (the PI controller, if any).
-    fn command(&mut self, y: &Vector6) -> Vector2 {
-        let Some(c) = &self.cfg.controller else {
-            return self.u;
-        };
-        let e = y[0] - self.t_ref;
-        let t_s = self.plant.p.t_s;
-        let mut u = self.u0;
-        for i in 0..2 {
-            let unclamped =
-                self.u0[i] + c.kp_per_k[i] * e + c.ki_per_k_s[i] * (self.integral[i] + e * t_s);
-            let v = unclamped.clamp(c.u_min, 1.0);
-            if v == unclamped {
-                self.integral[i] += e * t_s;
-            }
-            u[i] = v;
-        }
-        u
-    }
-
-    /// Fault vector acting on sample k.
-    pub fn fault_vector(&self, k: usize) -> Vector4 {
-        let mut f = Vector4::zeros();
-        for inj in &self.faults {
-            if k >= inj.k_inj {
-                f[inj.fault as usize] = inj.magnitude_at(k);
-            }
-        }
-        f
-    }
-}
-
-impl Iterator for Simulation {
-    type Item = Measurement;
-
-    #[inline]
-    fn next(&mut self) -> Option<Measurement> {
-        if self.k >= self.cfg.n_samples {
-            return None;
-        }
-        let k = self.k;
-        let mut y = self.x;
-        for i in 0..6 {
-            let n: f64 = StandardNormal.sample(&mut self.rng);
-            y[i] += self.sigma[i] * n;
-        }
-        self.u = self.command(&y);
-        let d = self.disturbance(k);
-        let f = self.fault_vector(k);
-        let disc = Discretisation {
-            integrator: self.cfg.integrator,
-            substeps: self.cfg.rk4_substeps,
-        };
-        self.x = self.plant.step_by(disc, &self.x, &self.u, &d, &f);
-        self.k += 1;
-        Some(Measurement {
-            k,
-            t_s: k as f64 * self.plant.p.t_s,
-            y,
-            u: self.u,
-        })
-    }
-
-    fn size_hint(&self) -> (usize, Option<usize>) {
-        let n = self.cfg.n_samples.saturating_sub(self.k);
-        (n, Some(n))
     }
 }
 

@@ -48,7 +48,7 @@ fn median(mut v: Vec<f64>) -> f64 {
 /// workers run them), moving averages, detector (as the aggregator runs it).
 fn in_process_rate(setup: &Setup, samples: usize) -> f64 {
     let mut scenario = setup.config.scenario.clone();
-    scenario.n_samples = samples;
+    scenario.duration_s = samples as f64 * setup.t_s();
     let mut workers: Vec<ObserverBank> = (0..4)
         .map(|j| ObserverBank::single(&setup.plant, setup.design.clone(), j))
         .collect();
@@ -259,7 +259,7 @@ fn ingest(
 ) -> Result<()> {
     let csv = crate::rundir::base().join(format!("bench-ingest-{}.csv", std::process::id()));
     let mut scenario = setup.config.scenario.clone();
-    scenario.n_samples = args.ingest_lines;
+    scenario.duration_s = args.ingest_lines as f64 * setup.t_s();
     sensor_csv::write_csv(
         std::io::BufWriter::new(std::fs::File::create(&csv)?),
         Simulation::new(&setup.plant, &setup.design.lin, &scenario, None, 1),

@@ -21,6 +21,51 @@ pub fn recording_setup(config: Option<&Path>, recording: &Path) -> Result<Setup>
     Ok(config.setup()?)
 }
 
+/// The simulated plant's sampling and integration, over the config's `[scenario]`:
+/// declared once for `simulate` and `evaluate`.
+#[derive(clap::Args, Debug, Clone, Default)]
+pub struct PlantArgs {
+    /// Sample the simulated sensors at this rate [Hz]; the observers are designed at it
+    /// [default: [scenario] rate_hz, else 1 / [plant] t_s].
+    #[arg(long)]
+    pub rate_hz: Option<f64>,
+    /// The simulated plant's integrator: euler (the reference discrete plant), rk4 (one
+    /// RK4 step per sample) or continuous (fine RK4, independent of the rate)
+    /// [default: [scenario] integrator].
+    #[arg(long, value_parser = parse_integrator)]
+    pub integrator: Option<tms_plant::PlantIntegrator>,
+}
+
+fn parse_integrator(s: &str) -> Result<tms_plant::PlantIntegrator, String> {
+    serde_json::from_value(serde_json::Value::String(s.into()))
+        .map_err(|_| format!("`{s}`: use euler, rk4 or continuous"))
+}
+
+impl PlantArgs {
+    /// These flags applied to the config's `[scenario]`.
+    pub fn apply(&self, config: &mut Config) {
+        if let Some(r) = self.rate_hz {
+            config.scenario.rate_hz = Some(r);
+        }
+        if let Some(i) = self.integrator {
+            config.scenario.integrator = i;
+        }
+    }
+}
+
+/// The setup for the simulated plant of a config: designed at its `[scenario] rate_hz`
+/// (by default `[plant] t_s`), after `adjust` (command-line flags). `evaluate`,
+/// `simulate` and `start` on the plant use it.
+pub fn simulated_setup(config: Option<&Path>, adjust: impl FnOnce(&mut Config)) -> Result<Setup> {
+    let mut config = Config::read(config)?;
+    adjust(&mut config);
+    let (config, redesign) = config.at_simulated_rate();
+    if let Some(r) = redesign {
+        eprintln!("simulated plant: {r}");
+    }
+    Ok(config.setup()?)
+}
+
 /// The fault, magnitude and onset parsers of the replay, so that `start`, `simulate` and
 /// the replay accept the same values.
 pub use tms_replay::{parse_fault, FaultChoice};

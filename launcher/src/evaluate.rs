@@ -1,7 +1,7 @@
 //! `launcher evaluate`: the Monte-Carlo Table 4 of MODEL.md 7, magnitude sweeps and the
 //! plain-observer comparison.
 
-use crate::common::{load_setup, parse_fault};
+use crate::common::parse_fault;
 
 fn parse_sweep_fault(s: &str) -> Result<Fault, String> {
     parse_fault(s)?
@@ -122,6 +122,8 @@ pub struct Args {
     /// TOML configuration.
     #[arg(long)]
     pub config: Option<PathBuf>,
+    #[command(flatten)]
+    pub plant: crate::common::PlantArgs,
     /// The robustness table instead: the flight profile with PI control, plant/model
     /// mismatch (UA +-10 %, HEX coolant mass +-20 %), the RK4 plant; false alarms in
     /// --healthy-runs fault-free runs, detection of each fault in --runs runs.
@@ -142,7 +144,7 @@ pub fn run(mut args: Args) -> Result<()> {
     let runs = args.runs.unwrap_or(20);
     args.runs = Some(runs);
     anyhow::ensure!(runs >= 1, "--runs must be >= 1");
-    let base = load_setup(args.config.as_deref())?;
+    let base = crate::common::simulated_setup(args.config.as_deref(), |c| args.plant.apply(c))?;
     if args.robustness {
         return run_robustness(&args, &base, runs);
     }
@@ -276,7 +278,7 @@ fn forms(args: &Args, base: &Setup) -> Vec<ObserverForm> {
 /// `--mdf`: the minimal detectable fault of every fault for each chosen detector.
 fn run_mdf(args: &Args) -> Result<()> {
     let started = std::time::Instant::now();
-    let base = load_setup(args.config.as_deref())?;
+    let base = crate::common::simulated_setup(args.config.as_deref(), |c| args.plant.apply(c))?;
     let o = MdfOptions {
         runs: args.runs.unwrap_or(40),
         healthy_runs: args.healthy_runs,

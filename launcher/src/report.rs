@@ -133,7 +133,7 @@ pub fn run(args: Args) -> Result<()> {
             .map_or(String::new(), |c| format!(" --config {}", c.display()))
     );
     let configuration = configuration_text(&base, args.seed);
-    let t_step = base.config.scenario.heat_step_k as f64 * base.plant.p.t_s;
+    let t_step = base.config.scenario.heat_step_s;
     let inputs = ReportInputs {
         command: &command,
         configuration: &configuration,
@@ -236,10 +236,10 @@ fn configuration_text(base: &tms_config::Setup, seed: u64) -> String {
         d.window_samples,
         d.persistence_samples,
         d.kappa,
-        base.config.scenario.k_inj,
-        base.config.scenario.n_samples,
+        base.config.scenario.k_inj(base.t_s()),
+        base.config.scenario.n_samples(base.t_s()),
         base.plant.p.t_s,
         base.config.scenario.heat_step_w,
-        base.config.scenario.heat_step_k,
+        base.config.scenario.heat_step_k(base.t_s()),
     )
 }

@@ -1,6 +1,6 @@
 //! `launcher simulate`: the reference scenario as a canonical sensor CSV.
 
-use crate::common::{ensure_fault_magnitude, load_setup};
+use crate::common::ensure_fault_magnitude;
 use anyhow::{Context, Result};
 use std::io::Write;
 use std::path::PathBuf;
@@ -13,21 +13,25 @@ pub struct Args {
     /// Output CSV file, or - for standard output.
     #[arg(long)]
     pub out: PathBuf,
-    /// TOML configuration.
+    #[command(flatten)]
+    pub plant: crate::common::PlantArgs,
+    /// TOML configuration (its [scenario] section describes the simulated rig, e.g.
+    /// deploy/rig.toml).
     #[arg(long)]
     pub config: Option<PathBuf>,
 }
 
 pub fn run(args: Args) -> Result<()> {
-    let mut setup = load_setup(args.config.as_deref())?;
     let sa = &args.scenario;
     let magnitude = ensure_fault_magnitude(sa.fault(), sa.magnitude)?;
-    let sc = &mut setup.config.scenario;
-    if let Some(d) = sa.duration {
-        sc.n_samples = tms_detection::samples_in(d, setup.plant.p.t_s);
-    }
-    let t_s = setup.plant.p.t_s;
-    let k_inj = sa.k_inj(t_s, sc.k_inj);
+    let setup = crate::common::simulated_setup(args.config.as_deref(), |c| {
+        args.plant.apply(c);
+        if let Some(d) = sa.duration {
+            c.scenario.duration_s = d;
+        }
+    })?;
+    let t_s = setup.t_s();
+    let k_inj = sa.k_inj(t_s, setup.config.scenario.k_inj(t_s));
     let faults = sa.faults(t_s, k_inj)?;
     let sim = Simulation::with_faults(
         &setup.plant,
@@ -49,8 +53,9 @@ pub fn run(args: Args) -> Result<()> {
         .with_context(|| format!("writing {}", args.out.display()))?;
     if !to_stdout {
         eprintln!(
-            "wrote {} samples to {} ({}, seed {})",
-            setup.config.scenario.n_samples,
+            "wrote {} s at {:.1} Hz to {} ({}, seed {})",
+            setup.config.scenario.duration_s,
+            1.0 / t_s,
             args.out.display(),
             match sa.fault() {
                 Some(f) => format!("{} = {magnitude} from k = {k_inj}", f.symbol()),

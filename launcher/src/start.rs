@@ -118,6 +118,9 @@ impl StartArgs {
         // the effective config the processes get says that rate.
         let setup = match &input {
             Some(i) => crate::common::recording_setup(self.config.as_deref(), i)?,
+            None if !ingest && !external => {
+                crate::common::simulated_setup(self.config.as_deref(), |_| {})?
+            }
             None => setup,
         };
         let pc = &setup.config.pipeline;
@@ -129,7 +132,7 @@ impl StartArgs {
         }
         let (fault, magnitude, inject_at_s) = self.simulated_fault(input.is_some(), pc)?;
         let seed = self.scenario.seed.unwrap_or(pc.seed);
-        let k_inj = inject_at_s.map_or(setup.config.scenario.k_inj, |s| {
+        let k_inj = inject_at_s.map_or(setup.config.scenario.k_inj(t_s), |s| {
             tms_replay::onset_sample(s, t_s)
         });
         let fault = if ingest || external { None } else { fault };

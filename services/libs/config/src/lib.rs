@@ -277,7 +277,7 @@ pub enum ConfigError {
     Observer(#[from] ObserverError),
     #[error(transparent)]
     Detection(#[from] tms_detection::DetectionError),
-    #[error("scenario: {0}")]
+    #[error("{0}")]
     Scenario(String),
     #[error("{0}")]
     Bridge(String),
@@ -474,6 +474,13 @@ impl Config {
         (self, Some(note))
     }
 
+    /// This configuration for its own simulated plant, which is sampled at `[scenario]
+    /// rate_hz` (by default `[plant] t_s`): the design follows, as for any feed.
+    pub fn at_simulated_rate(self) -> (Self, Option<Redesign>) {
+        let t_s = self.scenario.output_t_s(self.plant.t_s);
+        self.at_feed_rate(Some(t_s))
+    }
+
     /// This configuration for the recording at `path`: designed at the rate of its
     /// timestamps ([`Config::at_feed_rate`]). What `diagnose`, `calibrate` and
     /// `start --input` all do, so a recording gives the same design offline and live.
@@ -609,48 +616,9 @@ impl Config {
                 self.pipeline.health_deadline_s
             )));
         }
-        let s = &self.scenario;
-        if s.n_samples == 0 {
-            return Err(ConfigError::Scenario("n_samples must be >= 1".into()));
-        }
-        if s.k_inj == 0 || s.k_inj >= s.n_samples {
-            return Err(ConfigError::Scenario(format!(
-                "k_inj = {} must be in 1..n_samples ({}): the samples before it are the baseline",
-                s.k_inj, s.n_samples
-            )));
-        }
-        if !s.heat_step_w.iter().all(|v| v.is_finite()) {
-            return Err(ConfigError::Scenario("heat_step_w must be finite".into()));
-        }
-        if s.heat_profile.iter().flatten().any(|v| !v.is_finite())
-            || s.heat_profile.windows(2).any(|w| w[1][0] <= w[0][0])
-        {
-            return Err(ConfigError::Scenario(
-                "heat_profile: points [t_s, dQ_pemfc_w, dQ_cond_w], finite, times increasing"
-                    .into(),
-            ));
-        }
-        if let Some(c) = &s.controller {
-            let gains = c.kp_per_k.iter().chain(c.ki_per_k_s.iter());
-            if gains.clone().any(|g| !g.is_finite() || *g < 0.0)
-                || !(0.0..1.0).contains(&c.u_min)
-                || c.t_ref_k.is_some_and(|t| !(t.is_finite() && t > 0.0))
-            {
-                return Err(ConfigError::Scenario(
-                    "controller: gains finite and >= 0, u_min in [0, 1), t_ref_k > 0".into(),
-                ));
-            }
-        }
-        let m = &s.mismatch;
-        if !(m.ua_scale.is_finite()
-            && m.ua_scale > 0.0
-            && m.m_h_hex_scale.is_finite()
-            && m.m_h_hex_scale > 0.0)
-        {
-            return Err(ConfigError::Scenario(
-                "mismatch: ua_scale and m_h_hex_scale must be finite and > 0".into(),
-            ));
-        }
+        self.scenario
+            .validate_for(self.plant.t_s)
+            .map_err(|e| ConfigError::Scenario(e.to_string()))?;
         Ok(())
     }
 }

@@ -74,7 +74,7 @@ pub fn whitening_poles(
 /// The healthy recording of `seconds` that calibrations simulate.
 fn healthy_simulation(setup: &Setup, seconds: f64, seed: u64) -> Simulation {
     let scenario = ScenarioConfig {
-        n_samples: (seconds / setup.plant.p.t_s).round().max(1.0) as usize,
+        duration_s: seconds,
         ..setup.config.scenario.clone()
     };
     Simulation::new(&setup.plant, &setup.design.lin, &scenario, None, seed)

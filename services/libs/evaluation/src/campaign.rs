@@ -202,7 +202,7 @@ pub fn aggregate(
     results: &[RunResult],
 ) -> CampaignResult {
     let t_s = setup.plant.p.t_s;
-    let k_inj = setup.config.scenario.k_inj;
+    let k_inj = setup.config.scenario.k_inj(t_s);
     let cases = cases
         .iter()
         .enumerate()

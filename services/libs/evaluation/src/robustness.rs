@@ -10,7 +10,7 @@ use crate::mdf::{FaultMdf, MdfOptions, MdfResult};
 use serde::Serialize;
 use std::fmt::Write;
 use tms_config::Setup;
-use tms_plant::{Integrator, PlantMismatch, ScenarioConfig};
+use tms_plant::{PlantMismatch, ScenarioConfig};
 
 /// One robustness case: a name and the scenario it runs.
 pub fn cases(reference: &ScenarioConfig) -> Vec<(&'static str, ScenarioConfig)> {
@@ -24,6 +24,7 @@ pub fn cases(reference: &ScenarioConfig) -> Vec<(&'static str, ScenarioConfig)> 
             s.mismatch = PlantMismatch {
                 ua_scale: ua,
                 m_h_hex_scale: m,
+                ..PlantMismatch::default()
             }
         })
     };
@@ -43,7 +44,7 @@ pub fn cases(reference: &ScenarioConfig) -> Vec<(&'static str, ScenarioConfig)> 
         ("HEX coolant mass -20 %", mismatch(1.0, 0.8)),
         (
             "RK4 plant",
-            with(&|s: &mut ScenarioConfig| s.integrator = Integrator::Rk4),
+            with(&|s: &mut ScenarioConfig| s.integrator = tms_plant::PlantIntegrator::Rk4),
         ),
     ]
 }

@@ -107,7 +107,7 @@ pub(crate) fn drive(
     mut on_sample: impl FnMut(&SampleView),
 ) -> RunResult {
     let cfg = &setup.config;
-    let k_inj = cfg.scenario.k_inj;
+    let k_inj = cfg.scenario.k_inj(setup.t_s());
     let inj = fault.map(|(fault, magnitude)| FaultInjection {
         fault,
         magnitude,
@@ -127,12 +127,23 @@ pub(crate) fn drive(
     }; 4];
     let mut max_m = [0.0f64; 4];
     let mut sim = Simulation::new(&setup.plant, &setup.design.lin, &cfg.scenario, inj, seed);
+    // Placed on the grid by their timestamps and bridged or restarted across gaps, as
+    // the live pipeline and `diagnose` do (the simulated rig may drop and jitter).
+    let mut grid = sensor_csv::Sequencer::new(setup.t_s());
     loop {
         let x_true = *sim.state();
         let Some(meas) = sim.next() else { break };
+        let sensor_csv::Placement::Next { seq, missing } = grid.place(meas.t_s) else {
+            continue;
+        };
+        if missing > 0 && setup.detection.bridges(missing) {
+            bank.bridge(missing);
+        } else if missing > 0 {
+            bank.reset();
+        }
         let estimates = with_estimates.then(|| bank.estimates(&meas.y));
         let out = bank.step(&meas.y, &meas.u);
-        let s = det.step(&out.r);
+        let s = det.step_seq(seq, &out.r);
         let plain_m = plain
             .as_mut()
             .map(|p| p.step(setup, meas.k, &meas.y, &meas.u));

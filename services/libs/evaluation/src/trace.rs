@@ -81,24 +81,24 @@ pub struct LinearisationTrace {
 pub fn linearisation_trace(setup: &Setup, excitation: Excitation) -> LinearisationTrace {
     let lin = &setup.design.lin;
     let mut scenario = setup.config.scenario.clone();
+    let t_s = setup.t_s();
     let (fault, k_step) = match excitation {
-        Excitation::HeatStep => (None, scenario.heat_step_k),
+        Excitation::HeatStep => (None, scenario.heat_step_k(t_s)),
         Excitation::Fault(f, m) => {
             scenario.heat_step_w = [0.0; 2];
             (
                 Some(tms_plant::FaultInjection {
                     fault: f,
                     magnitude: m,
-                    k_inj: scenario.k_inj,
+                    k_inj: scenario.k_inj(t_s),
                     shape: tms_plant::FaultShape::Step,
                 }),
-                scenario.k_inj,
+                scenario.k_inj(t_s),
             )
         }
     };
     let mut sim = Simulation::new(&setup.plant, lin, &scenario, fault, 0);
-    let n = scenario.n_samples;
-    let t_s = setup.plant.p.t_s;
+    let n = scenario.n_samples(t_s);
     let mut time_s = Vec::with_capacity(n);
     let mut nonlinear = Vec::with_capacity(n);
     let mut linear = Vec::with_capacity(n);
@@ -245,7 +245,7 @@ pub fn trace_scenario(
     seed: u64,
     options: TraceOptions,
 ) -> ScenarioTrace {
-    let n = setup.config.scenario.n_samples;
+    let n = setup.config.scenario.n_samples(setup.t_s());
     let mut time_s = Vec::with_capacity(n);
     let mut x_true = Vec::with_capacity(n);
     let mut y = Vec::with_capacity(n);
@@ -282,8 +282,8 @@ pub fn trace_scenario(
         seed,
         fault,
         sample_period_s: setup.plant.p.t_s,
-        k_inj: setup.config.scenario.k_inj,
-        heat_step_k: setup.config.scenario.heat_step_k,
+        k_inj: setup.config.scenario.k_inj(setup.t_s()),
+        heat_step_k: setup.config.scenario.heat_step_k(setup.t_s()),
         time_s,
         x_true,
         y,

@@ -8,7 +8,7 @@ use tms_plant::{Fault, FaultInjection, Simulation};
 fn estimates(f: Fault, mag: f64, seed: u64) -> Vec<(f64, f64)> {
     let setup = Config::default().setup().unwrap();
     let d = &setup.design;
-    let k_inj = setup.config.scenario.k_inj;
+    let k_inj = setup.config.scenario.k_inj(setup.t_s());
     let inj = (mag > 0.0).then_some(FaultInjection {
         fault: f,
         magnitude: mag,
@@ -20,7 +20,7 @@ fn estimates(f: Fault, mag: f64, seed: u64) -> Vec<(f64, f64)> {
     let mut out = Vec::new();
     for m in sim {
         est.push(&m.y, &m.u);
-        if m.k == k_inj + 600 || m.k == setup.config.scenario.n_samples - 1 {
+        if m.k == k_inj + 600 || m.k == setup.config.scenario.n_samples(setup.t_s()) - 1 {
             let e = est.estimate().unwrap();
             out.push((e.magnitude, e.band));
         }

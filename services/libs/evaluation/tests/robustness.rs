@@ -4,7 +4,6 @@
 use tms_config::Config;
 use tms_detection::{CalibrationError, Statistic, ThresholdSource};
 use tms_evaluation::{calibrate_simulated, robustness, ThresholdPolicy};
-use tms_plant::Integrator;
 
 #[test]
 fn the_cases_start_from_the_reference_and_change_one_thing_each() {
@@ -26,7 +25,7 @@ fn the_cases_start_from_the_reference_and_change_one_thing_each() {
     assert_eq!(cases[0].1, reference);
     assert_eq!(cases[3].1.mismatch.ua_scale, 0.9);
     assert_eq!(cases[5].1.mismatch.m_h_hex_scale, 0.8);
-    assert_eq!(cases[6].1.integrator, Integrator::Rk4);
+    assert_eq!(cases[6].1.integrator, tms_plant::PlantIntegrator::Rk4);
     assert!(cases[1].1.controller.is_some());
 }
 

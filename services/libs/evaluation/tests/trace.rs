@@ -20,7 +20,7 @@ fn a_trace_is_scored_exactly_like_the_evaluation_run_of_the_same_seed() {
     ] {
         let t = trace_scenario(&setup, fault, 5, ALL);
         assert_eq!(t.result, run_scenario(&setup, fault, 5, true), "{fault:?}");
-        let n = setup.config.scenario.n_samples;
+        let n = setup.config.scenario.n_samples(setup.t_s());
         assert_eq!(t.time_s.len(), n);
         assert_eq!(t.plain_m.len(), n);
         for j in 0..4 {
@@ -81,7 +81,7 @@ fn observer_estimates_track_the_true_temperatures_to_the_noise_level() {
 fn the_linearisation_is_nearly_exact_for_the_heat_step_and_not_for_the_pump_faults() {
     let setup = Config::default().setup().unwrap();
     let heat = linearisation_trace(&setup, Excitation::HeatStep);
-    let n = setup.config.scenario.n_samples;
+    let n = setup.config.scenario.n_samples(setup.t_s());
     assert_eq!((heat.nonlinear.len(), heat.linear.len()), (n, n));
     // Before the step both sit at x0.
     for k in 0..heat.k_step {

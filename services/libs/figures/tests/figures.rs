@@ -10,9 +10,9 @@ use tms_plant::Fault;
 
 fn short_setup() -> tms_config::Setup {
     let mut cfg = Config::default();
-    cfg.scenario.n_samples = 3000;
-    cfg.scenario.heat_step_k = 1000;
-    cfg.scenario.k_inj = 1000;
+    cfg.scenario.duration_s = 6.0;
+    cfg.scenario.heat_step_s = 2.0;
+    cfg.scenario.inject_at_s = 2.0;
     cfg.setup().unwrap()
 }
 

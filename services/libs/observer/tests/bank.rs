@@ -82,14 +82,14 @@ fn max_residuals(
     let inj = fault.map(|(fault, magnitude)| FaultInjection {
         fault,
         magnitude,
-        k_inj: cfg.k_inj,
+        k_inj: cfg.k_inj(plant.p.t_s),
         shape: tms_plant::FaultShape::Step,
     });
     let mut bank = ObserverBank::with_evaluation(plant, d.clone(), evaluation);
     let mut max = [0.0f64; 4];
     for m in Simulation::new(plant, &d.lin, &cfg, inj, seed) {
         let out = bank.step(&m.y, &m.u);
-        if m.k >= cfg.k_inj {
+        if m.k >= cfg.k_inj(plant.p.t_s) {
             for j in 0..4 {
                 max[j] = max[j].max(out.r[j].abs());
             }

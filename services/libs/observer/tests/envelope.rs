@@ -41,10 +41,10 @@ fn peaks(bank: &mut ObserverBank, sim: Simulation) -> [f64; 4] {
 fn an_rk4_design_keeps_the_pump_fault_out_of_observer_1_on_an_rk4_plant() {
     let plant = quiet_plant();
     let scenario = ScenarioConfig {
-        integrator: Integrator::Rk4,
+        integrator: tms_plant::PlantIntegrator::Rk4,
         ..ScenarioConfig::default()
     };
-    let fault = FaultInjection::step(Fault::PumpDegradation, 0.2, scenario.k_inj);
+    let fault = FaultInjection::step(Fault::PumpDegradation, 0.2, scenario.k_inj(plant.p.t_s));
     let run = |cfg: &ObserverConfig| {
         let mut b = bank(&plant, cfg);
         let sim = Simulation::new(&plant, &b.design().lin, &scenario, Some(fault), 1);

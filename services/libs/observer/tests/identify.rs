@@ -13,7 +13,7 @@ fn recording(mismatch: PlantMismatch) -> Vec<(Vector6, Vector2)> {
     let plant = TmsPlant::new(PlantParams::default()).unwrap();
     let lin = plant.linearise(&OperatingPoint::default()).unwrap();
     let scenario = ScenarioConfig {
-        n_samples: 15_000,
+        duration_s: 30.0,
         mismatch,
         ..ScenarioConfig::default()
     };
@@ -27,7 +27,7 @@ fn ua_is_recovered_from_a_healthy_take_off_recording() {
     for truth in [0.9, 1.1] {
         let rec = recording(PlantMismatch {
             ua_scale: truth,
-            m_h_hex_scale: 1.0,
+            ..PlantMismatch::default()
         });
         let id = identify(
             &PlantParams::default(),

@@ -37,8 +37,9 @@ impl Args {
         if let Some(path) = &self.input {
             let _ = sensor_csv::open_recording(path).map_err(anyhow::Error::msg)?;
         }
-        let k_inj = self.k_inj(setup.plant.p.t_s, setup.config.scenario.k_inj);
-        self.faults(setup.plant.p.t_s, k_inj)?;
+        let t_s = setup.t_s();
+        let k_inj = self.k_inj(t_s, setup.config.scenario.k_inj(t_s));
+        self.faults(t_s, k_inj)?;
         Ok(())
     }
 

@@ -27,11 +27,11 @@ fn feed(args: &Args, config: &Config) -> Result<Feed> {
     }
     let setup = config.setup()?;
     let mut scenario = config.scenario.clone();
-    let t_s = setup.plant.p.t_s;
+    let t_s = setup.t_s();
     if let Some(d) = args.scenario.duration {
-        scenario.n_samples = setup.samples(d);
+        scenario.duration_s = d;
     }
-    let faults = args.faults(t_s, args.k_inj(t_s, scenario.k_inj))?;
+    let faults = args.faults(t_s, args.k_inj(t_s, scenario.k_inj(t_s)))?;
     Ok(Box::new(
         Simulation::with_faults(
             &setup.plant,
@@ -49,6 +49,11 @@ pub fn run(args: Args) -> Result<()> {
     let config = match &args.pipeline.config {
         Some(p) => Config::load(Some(p))?.config,
         None => Config::default(),
+    };
+    // The simulated plant is sampled at its scenario's rate, and so designed.
+    let config = match &args.input {
+        Some(_) => config,
+        None => config.at_simulated_rate().0,
     };
     let mut feed = feed(&args, &config)?;
     // Handshake: returns once the workers and the aggregator are connected.

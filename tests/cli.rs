@@ -93,7 +93,7 @@ fn simulate_writes_the_canonical_csv() {
     let f = simulate(
         dir.path(),
         "h.csv",
-        &["--fault", "0", "--seed", "3", "--steps", "100"],
+        &["--fault", "0", "--seed", "3", "--duration", "0.2"],
     );
     let text = std::fs::read_to_string(f).unwrap();
     let mut lines = text.lines();
@@ -267,7 +267,7 @@ fn csv_with_a_non_finite_value_is_rejected_with_its_position() {
 #[test]
 fn a_feed_shorter_than_the_baseline_is_an_error() {
     let dir = tempfile::tempdir().unwrap();
-    let f = simulate(dir.path(), "short.csv", &["--steps", "100"]);
+    let f = simulate(dir.path(), "short.csv", &["--duration", "0.2"]);
     let err = fails(&["diagnose", p(&f)]);
     assert!(err.contains("only 100 samples"), "{err}");
 }
@@ -403,7 +403,7 @@ fn calibrate_then_diagnose_with_the_calibration() {
     let healthy = simulate(
         dir.path(),
         "healthy.csv",
-        &["--fault", "0", "--seed", "100", "--steps", "30000"],
+        &["--fault", "0", "--seed", "100", "--duration", "60"],
     );
     let cal = dir.path().join("cal.toml");
     let out = launcher(&["calibrate", "--from", p(&healthy), "--out", p(&cal)]);
@@ -434,7 +434,7 @@ fn a_short_calibration_recording_warns_and_a_bad_file_is_named() {
     let short = simulate(
         dir.path(),
         "short.csv",
-        &["--fault", "0", "--steps", "3000"],
+        &["--fault", "0", "--duration", "6"],
     );
     let cal = dir.path().join("short.toml");
     let out = launcher(&["calibrate", "--from", p(&short), "--out", p(&cal)]);
@@ -751,7 +751,7 @@ fn calibrate_whiten_prints_the_poles_and_a_cusum_config_diagnoses_with_them() {
     let healthy = simulate(
         dir.path(),
         "healthy.csv",
-        &["--seed", "1000000", "--steps", "40000"],
+        &["--seed", "1000000", "--duration", "80"],
     );
     let cfg = dir.path().join("cusum.toml");
     std::fs::write(
@@ -838,7 +838,7 @@ fn calibrate_identify_fits_ua_of_a_mismatched_plant_and_the_config_must_carry_it
     let healthy = simulate(
         dir.path(),
         "healthy.csv",
-        &[&["--seed", "1000000", "--steps", "30000"][..], &cfg_arg].concat(),
+        &[&["--seed", "1000000", "--duration", "60"][..], &cfg_arg].concat(),
     );
     let detector = "[detection]\nstatistic = \"cusum\"\ncusum_drifts = [0.25]\n";
     let nominal = dir.path().join("nominal.toml");
@@ -966,53 +966,59 @@ fn robustness_mdf_identifies_ua_in_every_case_and_finds_the_leak_under_a_ua_erro
 /// A recording at 200 Hz with the default (500 Hz) design: a clear error naming the key
 /// to set, from `diagnose` and from the live pipeline alike, never "healthy".
 #[test]
-fn a_recording_at_another_rate_is_refused_live_and_offline_with_the_same_reason() {
+fn a_recording_at_another_rate_is_designed_at_its_rate_and_a_live_feed_at_another_is_refused() {
     let dir = tempfile::tempdir().unwrap();
-    let rig = dir.path().join("rig200.toml");
-    std::fs::write(&rig, "[plant]\nt_s = 0.005\n").unwrap();
+    // A continuous plant sampled at 200 Hz, diagnosed with the default config (500 Hz).
     let feed = simulate(
         dir.path(),
         "leak200.csv",
-        &["--config", p(&rig), "--fault", "4", "--steps", "4000"],
+        &[
+            "--rate-hz",
+            "200",
+            "--integrator",
+            "continuous",
+            "--fault",
+            "4",
+            "--duration",
+            "12",
+        ],
     );
-    let err = fails(&["diagnose", p(&feed)]);
-    let reason = "the feed is sampled every 0.005 s (200.0 Hz";
+    let out = launcher(&["diagnose", p(&feed), "--json"]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{err}");
     assert!(
-        err.contains(reason) && err.contains("set [plant] t_s = 0.005"),
+        err.contains("the feed is sampled every 0.005 s (200.0 Hz)") && err.contains("at 200.0 Hz"),
         "{err}"
     );
-    assert!(!err.contains("healthy"), "{err}");
-    let name = format!("rate-{}", std::process::id());
-    let live = launcher(&[
-        "start",
-        "--name",
-        &name,
-        "--speed",
-        "max",
-        "--input",
-        p(&feed),
-    ]);
-    assert!(!live.status.success(), "start accepted a 200 Hz recording");
-    let live_err = String::from_utf8_lossy(&live.stderr);
-    assert!(live_err.contains(reason), "{live_err}");
+    let events = json_lines(&String::from_utf8_lossy(&out.stdout));
+    let raise = events
+        .iter()
+        .find(|e| e["event"] == "raise")
+        .expect("a raise");
+    assert_eq!(raise["fault"], 4, "{events:?}");
+    assert!(raise["t"].as_f64().unwrap() > 4.0, "{raise}");
     assert!(
-        tms_bus_schema::pipeline_files(&name).is_empty(),
-        "files left"
+        events
+            .iter()
+            .all(|e| e["observers"].as_array().unwrap().iter().all(|o| o == 4)),
+        "only the leak's observer: {events:?}"
     );
-    // The same recording as a live feed through the ingest.
+    // The same recording as a live feed through the ingest, whose rate is the config's:
+    // refused, with the key to set.
     let name = format!("rate-ingest-{}", std::process::id());
     let file_feed = format!("file:{}", p(&feed));
     let live = launcher(&["start", "--name", &name, "--feed", &file_feed]);
     assert!(!live.status.success(), "the ingest accepted a 200 Hz feed");
     let live_err = String::from_utf8_lossy(&live.stderr);
-    assert!(live_err.contains(reason), "{live_err}");
+    assert!(
+        live_err.contains("the feed is sampled every 0.005 s (200.0 Hz")
+            && live_err.contains("set [plant] t_s = 0.005"),
+        "{live_err}"
+    );
     assert!(
         tms_bus_schema::pipeline_files(&name).is_empty(),
         "files left"
     );
-    // With the rig's own sample time, the leak is found.
-    let out = ok(&["diagnose", p(&feed), "--config", p(&rig)]);
-    assert!(out.contains("coolant-leak isolated"), "{out}");
 }
 
 /// A recording too short for the windows to fill after the calibration arms them: the
@@ -1023,11 +1029,15 @@ fn a_recording_the_detector_could_not_vote_on_ends_not_armed() {
     let healthy = simulate(
         dir.path(),
         "healthy.csv",
-        &["--steps", "30000", "--seed", "21"],
+        &["--duration", "60", "--seed", "21"],
     );
     let cal = dir.path().join("cal.toml");
     ok(&["calibrate", "--from", p(&healthy), "--out", p(&cal)]);
-    let short = simulate(dir.path(), "short.csv", &["--steps", "400", "--seed", "22"]);
+    let short = simulate(
+        dir.path(),
+        "short.csv",
+        &["--duration", "0.8", "--seed", "22"],
+    );
     let err = fails(&["diagnose", p(&short), "--calibration", p(&cal)]);
     assert!(err.contains("not armed for 0.8 s of 0.8 s"), "{err}");
     assert!(!err.contains("healthy"), "{err}");
@@ -1039,4 +1049,31 @@ fn a_recording_the_detector_could_not_vote_on_ends_not_armed() {
         text.contains("final state: healthy; not armed for 1.0 s of 60.0 s"),
         "{text}"
     );
+    // Too gappy to vote: 30 samples (60 ms, more than max_bridged_gap_s) lost every 0.5 s,
+    // so no 1 s window ever refills. With a leak in it, never "healthy".
+    let gappy_cfg = dir.path().join("gappy.toml");
+    std::fs::write(
+        &gappy_cfg,
+        "[scenario.sensors]\ndrop_every_s = 0.5\ndrop_burst = 30\n",
+    )
+    .unwrap();
+    let gappy = simulate(
+        dir.path(),
+        "gappy.csv",
+        &[
+            "--config",
+            p(&gappy_cfg),
+            "--fault",
+            "4",
+            "--duration",
+            "12",
+        ],
+    );
+    let err = fails(&["diagnose", p(&gappy), "--calibration", p(&cal)]);
+    assert!(
+        err.contains("restarted") && err.contains("not armed for"),
+        "{err}"
+    );
+    assert!(err.contains("nothing can be said"), "{err}");
+    assert!(!err.contains("healthy"), "{err}");
 }

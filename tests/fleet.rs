@@ -134,7 +134,7 @@ fn fleet_config(env: &Env, ep: &str) -> PathBuf {
     path
 }
 
-fn start(env: &Env, name: &str, cfg: &Path, fault: &str, steps: &str, inject: &str) -> Group {
+fn start(env: &Env, name: &str, cfg: &Path, fault: &str, duration_s: &str, inject: &str) -> Group {
     spawn_group(
         env,
         name,
@@ -146,8 +146,8 @@ fn start(env: &Env, name: &str, cfg: &Path, fault: &str, steps: &str, inject: &s
             name,
             "--speed",
             "2",
-            "--steps",
-            steps,
+            "--duration",
+            duration_s,
             "--fault",
             fault,
             "--inject-at",
@@ -265,8 +265,8 @@ fn two_pipelines_reach_one_remote_tail_tagged_in_order_none_lost() {
     let cfg = fleet_config(&env, &ep);
     let a = unique_name("fleet-a");
     let b = unique_name("fleet-b");
-    let mut ga = start(&env, &a, &cfg, "2", "6000", "6");
-    let mut gb = start(&env, &b, &cfg, "4", "6000", "6");
+    let mut ga = start(&env, &a, &cfg, "2", "12", "6");
+    let mut gb = start(&env, &b, &cfg, "4", "12", "6");
     let pa = wait_running_with_bridge(&env, &a);
     let pb = wait_running_with_bridge(&env, &b);
     let mut lines = Vec::new();
@@ -315,7 +315,7 @@ fn a_bridge_killed_mid_run_is_a_gap_the_remote_tail_recovers() {
     let (mut tail, rx) = remote_tail(&env, &ep, &name);
     // The fault at 8 s of feed (4 s of wall time at speed 2): its alarm comes while the
     // bridge is stopped, and the bridge is killed with it undelivered.
-    let mut g = start(&env, &name, &cfg, "3", "9000", "8");
+    let mut g = start(&env, &name, &cfg, "3", "18", "8");
     let pids = wait_running_with_bridge(&env, &name);
     let bridge = pid_of(&env, &name, "bridge");
     std::thread::sleep(Duration::from_millis(1500));
@@ -401,7 +401,7 @@ fn a_link_outage_is_a_gap_the_remote_tail_recovers() {
     let (mut tail, rx) = remote_tail(&env, &ep, &name);
     // The alarm at about 4 s of wall time, the end at 7 s: the bridge's reconnection
     // (retried every 2 s at most) comes well before the end.
-    let mut g = start(&env, &name, &cfg, "1", "14000", "8");
+    let mut g = start(&env, &name, &cfg, "1", "28", "8");
     let pids = wait_running_with_bridge(&env, &name);
     std::thread::sleep(Duration::from_millis(1000));
     assert!(

@@ -54,7 +54,7 @@ impl Env {
     fn calibration(&self) -> PathBuf {
         let healthy = self.simulate(
             "healthy60.csv",
-            &["--fault", "0", "--seed", "500", "--steps", "30000"],
+            &["--fault", "0", "--seed", "500", "--duration", "60"],
         );
         let cal = self.path("cal.toml");
         self.ok(&["calibrate", "--from", s(&healthy), "--out", s(&cal)]);
@@ -145,8 +145,8 @@ fn stdin_feed_is_diagnosed_exactly_as_diagnose() {
             "21",
             "--inject-at",
             "2",
-            "--steps",
-            "3000",
+            "--duration",
+            "6",
         ],
     );
     let offline = events(&env.ok(&["diagnose", s(&csv), "--calibration", s(&cal), "--json"]));
@@ -191,8 +191,8 @@ fn udp_feed_at_500_hz_is_diagnosed_exactly_as_diagnose() {
             "22",
             "--inject-at",
             "2",
-            "--steps",
-            "1500",
+            "--duration",
+            "3",
         ],
     );
     let offline = events(&env.ok(&["diagnose", s(&csv), "--calibration", s(&cal), "--json"]));
@@ -345,7 +345,7 @@ fn a_salted_healthy_feed_keeps_running_reports_rejections_and_raises_nothing() {
     let cal = env.calibration();
     let csv = env.simulate(
         "healthy.csv",
-        &["--fault", "0", "--seed", "24", "--steps", "8000"],
+        &["--fault", "0", "--seed", "24", "--duration", "16"],
     );
     let text = std::fs::read_to_string(&csv).unwrap();
     let mut salted = String::new();
@@ -492,8 +492,8 @@ fn an_external_program_publishes_through_sample_feed() {
             "26",
             "--inject-at",
             "2",
-            "--steps",
-            "3000",
+            "--duration",
+            "6",
         ],
     );
     let offline = events(&env.ok(&["diagnose", s(&csv), "--calibration", s(&cal), "--json"]));
@@ -539,8 +539,8 @@ fn tcp_feed_is_diagnosed_exactly_as_diagnose() {
             "27",
             "--inject-at",
             "2",
-            "--steps",
-            "2000",
+            "--duration",
+            "4",
         ],
     );
     let offline = events(&env.ok(&["diagnose", s(&csv), "--calibration", s(&cal), "--json"]));

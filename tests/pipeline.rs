@@ -319,6 +319,50 @@ fn a_recording_with_a_gap_gives_the_same_events_live_and_offline() {
     assert_eq!(live, offline);
 }
 
+/// A rig-like recording at 200 Hz (continuous plant, 0.2 ms timestamp jitter, a sample
+/// lost every 2 s), replayed live and diagnosed with the default config: both are designed
+/// at the recording's rate, bridge the same gaps and give the same events, the leak's.
+#[test]
+fn a_jittered_200_hz_recording_with_drops_gives_the_same_events_live_and_offline() {
+    let env = Env::new();
+    let dir = tempfile::tempdir().unwrap();
+    let rig = dir.path().join("rig.toml");
+    std::fs::write(
+        &rig,
+        "[scenario]\nrate_hz = 200.0\nintegrator = \"continuous\"\n[scenario.sensors]\njitter_s = 0.0002\ndrop_every_s = 2.0\n",
+    )
+    .unwrap();
+    let csv = dir.path().join("rig-leak.csv");
+    let csv_s = csv.to_str().unwrap();
+    env.ok(&[
+        "simulate",
+        "--config",
+        rig.to_str().unwrap(),
+        "--fault",
+        "4",
+        "--seed",
+        "41",
+        "--duration",
+        "14",
+        "--out",
+        csv_s,
+    ]);
+    let out = env.output(&["diagnose", csv_s, "--json"]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{err}");
+    assert!(
+        err.contains("at 200.0 Hz") && err.contains("6 bridged, 0 restarted"),
+        "{err}"
+    );
+    let offline = events(&String::from_utf8(out.stdout).unwrap());
+    assert!(!offline.is_empty());
+    assert_eq!(offline[0]["event"], "raise");
+    assert_eq!(offline[0]["fault"], 4, "{offline:?}");
+    let name = unique_name("rig200");
+    let live = run_max(&env, &name, &["--input", csv_s]);
+    assert_eq!(live, offline, "live and offline events differ");
+}
+
 /// The files of a running pipeline (shared memory, iceoryx2 runtime files, run dir with
 /// the alarm log) are neither group- nor world-writable.
 #[test]
@@ -474,8 +518,8 @@ fn a_worker_stopped_for_a_second_loses_nothing() {
             &name,
             "--inject-at",
             "8",
-            "--steps",
-            "5000",
+            "--duration",
+            "10",
             "--json",
         ],
     );
@@ -560,8 +604,17 @@ fn the_cusum_detector_runs_live_as_offline() {
     let p = |n: &str| dir.path().join(n).to_string_lossy().to_string();
     let (healthy, cal, feed) = (p("healthy.csv"), p("cal.toml"), p("leak.csv"));
     env.ok(&[
-        "simulate", "--config", cfg, "--fault", "0", "--steps", "30000", "--seed", "1000000",
-        "--out", &healthy,
+        "simulate",
+        "--config",
+        cfg,
+        "--fault",
+        "0",
+        "--duration",
+        "60",
+        "--seed",
+        "1000000",
+        "--out",
+        &healthy,
     ]);
     env.ok(&[
         "calibrate",
@@ -637,8 +690,17 @@ fn the_envelope_design_with_identified_ua_runs_live_as_offline() {
     .unwrap();
     let (healthy, cal, feed) = (p("healthy.csv"), p("cal.toml"), p("leak.csv"));
     env.ok(&[
-        "simulate", "--config", &bench, "--fault", "0", "--steps", "30000", "--seed", "1000000",
-        "--out", &healthy,
+        "simulate",
+        "--config",
+        &bench,
+        "--fault",
+        "0",
+        "--duration",
+        "60",
+        "--seed",
+        "1000000",
+        "--out",
+        &healthy,
     ]);
     let out = env.ok(&[
         "calibrate",
@@ -758,7 +820,7 @@ fn live_and_offline_refuse_and_accept_the_same_calibrations() {
         (
             config(
                 "window.toml",
-                &format!("[plant]\n{ua}\n[detection]\nwindow_samples = 400\n"),
+                &format!("[plant]\n{ua}\n[detection]\nwindow_s = 0.8\n"),
             ),
             "window",
         ),

@@ -24,7 +24,7 @@ const DEADLINE_MS: f64 = 250.0;
 /// Stream: 2x real time, 6,000 samples (12 s of feed, 6 s of wall time); the failure at
 /// about 5 s of feed (after the 4 s baseline), the fault at 10 s.
 const SPEED: &str = "2";
-const STEPS: &str = "6000";
+const DURATION_S: &str = "12";
 const INJECT_S: &str = "10";
 const INJECT_K: u64 = 5000;
 
@@ -58,8 +58,8 @@ fn run(d: Drill) {
             &name,
             "--speed",
             SPEED,
-            "--steps",
-            STEPS,
+            "--duration",
+            DURATION_S,
             "--fault",
             &fault,
             "--inject-at",
@@ -286,7 +286,7 @@ fn a_source_that_refuses_its_input_ends_the_pipeline_once_without_a_restart() {
     let name = unique_name("refused-input");
     let csv = env.run_dir.path().join("bad.csv");
     let csv_s = csv.to_str().unwrap();
-    env.ok(&["simulate", "--steps", "3000", "--out", csv_s]);
+    env.ok(&["simulate", "--duration", "6", "--out", csv_s]);
     let text = std::fs::read_to_string(&csv).unwrap();
     let bad: String = text
         .lines()

@@ -13,12 +13,12 @@ pub fn load_setup(path: Option<&Path>) -> Result<Setup> {
 /// The setup for a recording: the config file (or the defaults) designed at the rate of
 /// the recording's timestamps, with a note on stderr when that is not `[plant] t_s`.
 /// `diagnose`, `calibrate` and `start --input` all use it.
-pub fn recording_setup(config: Option<&Path>, recording: &Path) -> Result<Setup> {
-    let (config, redesign) = Config::read(config)?.at_recording_rate(recording)?;
+pub fn recording_setup(path: Option<&Path>, recording: &Path) -> Result<Setup> {
+    let (config, redesign) = Config::read(path)?.at_recording_rate(recording)?;
     if let Some(r) = redesign {
         eprintln!("{}: {r}", recording.display());
     }
-    Ok(config.setup()?)
+    Ok(config.setup_from(path)?)
 }
 
 /// The simulated plant's sampling and integration, over the config's `[scenario]`:
@@ -56,14 +56,14 @@ impl PlantArgs {
 /// The setup for the simulated plant of a config: designed at its `[scenario] rate_hz`
 /// (by default `[plant] t_s`), after `adjust` (command-line flags). `evaluate`,
 /// `simulate` and `start` on the plant use it.
-pub fn simulated_setup(config: Option<&Path>, adjust: impl FnOnce(&mut Config)) -> Result<Setup> {
-    let mut config = Config::read(config)?;
+pub fn simulated_setup(path: Option<&Path>, adjust: impl FnOnce(&mut Config)) -> Result<Setup> {
+    let mut config = Config::read(path)?;
     adjust(&mut config);
     let (config, redesign) = config.at_simulated_rate();
     if let Some(r) = redesign {
         eprintln!("simulated plant: {r}");
     }
-    Ok(config.setup()?)
+    Ok(config.setup_from(path)?)
 }
 
 /// The fault, magnitude and onset parsers of the replay, so that `start`, `simulate` and

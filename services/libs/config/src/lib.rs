@@ -523,8 +523,12 @@ impl Config {
     /// Reads a config file (the embedded defaults for None) and designs the bank at its
     /// `[plant] t_s`. Errors name the file.
     pub fn load(path: Option<&std::path::Path>) -> Result<Setup, ConfigError> {
-        let config = Config::read(path)?;
-        config.setup().map_err(|e| match path {
+        Config::read(path)?.setup_from(path)
+    }
+
+    /// [`Config::setup`] of a configuration read from `path`: errors name the file.
+    pub fn setup_from(&self, path: Option<&std::path::Path>) -> Result<Setup, ConfigError> {
+        self.setup().map_err(|e| match path {
             Some(p) => ConfigError::InFile {
                 path: p.display().to_string(),
                 source: Box::new(e),

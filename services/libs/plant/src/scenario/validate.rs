@@ -113,10 +113,10 @@ impl ScenarioConfig {
         )?;
         let k = self.k_inj(t_s);
         check(
-            k >= 1 && k < n,
+            k >= 1,
             "inject_at_s",
             self.inject_at_s,
-            "must fall on a sample in 1..N: the samples before it are the baseline",
+            "must fall on a sample after the first: the samples before it are the baseline",
         )?;
         let s = &self.sensors;
         let period = Self::sample_of(s.drop_every_s, t_s);
@@ -136,10 +136,10 @@ impl ScenarioConfig {
             "must be finite and > 0 [s]",
         )?;
         check(
-            positive(self.inject_at_s) && self.inject_at_s < self.duration_s,
+            positive(self.inject_at_s),
             "inject_at_s",
             self.inject_at_s,
-            "must be > 0 and < duration_s [s]: the samples before it are the baseline",
+            "must be > 0 [s]: the samples before it are the baseline (an onset after the end injects nothing)",
         )?;
         if let Some(r) = self.rate_hz {
             check(

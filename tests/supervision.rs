@@ -150,7 +150,7 @@ fn run(d: Drill) {
         .unwrap_or_else(|| panic!("no summary: {err}"));
     let lost: u64 = summary
         .split(", ")
-        .find_map(|p| p.strip_suffix(" missing"))
+        .find_map(|p| p.split_once(" missing").map(|(n, _)| n))
         .and_then(|n| n.trim().parse().ok())
         .unwrap_or_else(|| panic!("{summary}"));
     let ev = events(&out);

@@ -43,7 +43,7 @@ fn round_trips_through_toml() {
 
 #[test]
 fn bad_scenario_is_an_error_not_a_panic() {
-    let c = Config::from_toml("[scenario]\nk_inj = 20000\n").unwrap();
+    let c = Config::from_toml("[scenario]\ninject_at_s = -1.0\n").unwrap();
     assert!(matches!(c.setup(), Err(ConfigError::Scenario(_))));
 }
 

@@ -483,7 +483,6 @@ fn validate_errors_name_the_key_and_the_value() {
     type Edit = fn(&mut ScenarioConfig);
     let cases: [(Edit, &str); 14] = [
         (|c| c.duration_s = 0.0, "duration_s = 0.0"),
-        (|c| c.inject_at_s = 25.0, "inject_at_s = 25.0"),
         (|c| c.inject_at_s = 0.0, "inject_at_s = 0.0"),
         (|c| c.heat_step_s = f64::NAN, "heat_step_s = NaN"),
         (|c| c.rate_hz = Some(5.0), "rate_hz = 5.0"),

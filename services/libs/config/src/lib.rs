@@ -441,6 +441,17 @@ impl std::fmt::Display for Redesign {
 }
 
 impl Config {
+    /// MODEL.md as the paper has it: the reference plant is the Euler map g and the
+    /// observers are designed on it (deploy/paper.toml). The default instead simulates
+    /// the plant as a continuous system and designs on RK4, as a real rig needs.
+    pub fn paper() -> Self {
+        Self {
+            observer: ObserverConfig::paper(),
+            scenario: ScenarioConfig::paper(),
+            ..Self::default()
+        }
+    }
+
     pub fn from_toml(text: &str) -> Result<Self, ConfigError> {
         toml::from_str(text).map_err(|e| {
             let msg = e.to_string();

@@ -164,3 +164,14 @@ fn bridge_endpoints_prefix_and_history_are_checked_naming_the_key() {
         .to_string();
     assert!(err.contains("conect"), "{err}");
 }
+
+/// deploy/paper.toml is the paper's setting, Euler plant and design, key by key.
+#[test]
+fn the_paper_config_file_is_the_papers_setting() {
+    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../../../deploy/paper.toml");
+    let c = Config::read(Some(std::path::Path::new(path))).unwrap();
+    let paper = Config::paper();
+    assert_eq!(c.observer, paper.observer);
+    assert_eq!(c.scenario, paper.scenario);
+    assert_ne!(paper.scenario, Config::default().scenario);
+}

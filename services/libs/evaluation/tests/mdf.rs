@@ -24,7 +24,7 @@ fn options() -> MdfOptions {
 fn paper() -> MdfDetector {
     MdfDetector {
         label: "paper".into(),
-        setup: Config::default().setup().unwrap(),
+        setup: Config::paper().setup().unwrap(),
         policy: ThresholdPolicy::RunBaseline,
     }
 }
@@ -32,7 +32,7 @@ fn paper() -> MdfDetector {
 /// CUSUM with drift 0.25 alone (60 s of calibration is enough for it) on whitening
 /// poles fitted on the calibration recording.
 fn cusum_white() -> MdfDetector {
-    let mut cfg = Config::default();
+    let mut cfg = Config::paper();
     cfg.detection.statistic = Statistic::Cusum;
     cfg.detection.cusum_drifts = vec![0.25];
     let base: Setup = cfg.setup().unwrap();

@@ -82,7 +82,7 @@ impl Default for ObserverConfig {
             lambda: None,
             rank_rel_tol: 1e-8,
             c: None,
-            integrator: Integrator::Euler,
+            integrator: Integrator::Rk4,
             rk4_step_s: 0.0005,
             schedule: Schedule::Fixed,
             schedule_every_s: 0.05,
@@ -91,6 +91,16 @@ impl Default for ObserverConfig {
 }
 
 impl ObserverConfig {
+    /// MODEL.md 5 as the paper has it: designed on the Euler map g of MODEL.md 4 (the
+    /// reference vectors; right for the reference simulation, whose plant is g itself).
+    /// The default designs on RK4 instead, the near-exact map of a continuous plant.
+    pub fn paper() -> Self {
+        Self {
+            integrator: Integrator::Euler,
+            ..Self::default()
+        }
+    }
+
     /// The discrete map of `integrator` at sample time `t_s`.
     pub fn discretisation(&self, t_s: f64) -> Discretisation {
         match self.integrator {

@@ -20,7 +20,7 @@ fn design(form: ObserverForm) -> (TmsPlant, BankDesign) {
     let (plant, lin) = setup(PlantParams::default());
     let cfg = ObserverConfig {
         form,
-        ..ObserverConfig::default()
+        ..ObserverConfig::paper()
     };
     let d = BankDesign::new(&lin, plant.p.t_s, &cfg).unwrap();
     (plant, d)
@@ -78,7 +78,7 @@ fn max_residuals(
     evaluation: Evaluation,
     seed: u64,
 ) -> [f64; 4] {
-    let cfg = ScenarioConfig::default();
+    let cfg = ScenarioConfig::paper();
     let inj = fault.map(|(fault, magnitude)| FaultInjection {
         fault,
         magnitude,
@@ -101,7 +101,7 @@ fn max_residuals(
 #[test]
 fn output_injection_decouples_non_target_faults_exactly_noise_free() {
     let (plant, lin) = setup(noise_free());
-    let d = BankDesign::new(&lin, plant.p.t_s, &ObserverConfig::default()).unwrap();
+    let d = BankDesign::new(&lin, plant.p.t_s, &ObserverConfig::paper()).unwrap();
     for evaluation in [Evaluation::Parity, Evaluation::Matrix] {
         // The heat step alone moves no residual.
         let healthy = max_residuals(&plant, &d, None, evaluation, 1);
@@ -137,7 +137,7 @@ fn linear_form_cross_couples_through_the_pump_and_fan_nonlinearities() {
     let (plant, lin) = setup(noise_free());
     let cfg = ObserverConfig {
         form: ObserverForm::Linear,
-        ..ObserverConfig::default()
+        ..ObserverConfig::paper()
     };
     let d = BankDesign::new(&lin, plant.p.t_s, &cfg).unwrap();
     let pump = max_residuals(
@@ -164,7 +164,7 @@ fn linear_form_cross_couples_through_the_pump_and_fan_nonlinearities() {
 fn parity_path_equals_matrix_form_on_noisy_data() {
     for form in [ObserverForm::OutputInjection, ObserverForm::Linear] {
         let (plant, d) = design(form);
-        let cfg = ScenarioConfig::default();
+        let cfg = ScenarioConfig::paper();
         let inj = Some(FaultInjection {
             fault: Fault::CoolantLeak,
             magnitude: 0.5,
@@ -196,7 +196,7 @@ fn parity_path_equals_matrix_form_on_noisy_data() {
 fn estimates_agree_on_both_paths_and_give_the_residual() {
     for form in [ObserverForm::OutputInjection, ObserverForm::Linear] {
         let (plant, d) = design(form);
-        let cfg = ScenarioConfig::default();
+        let cfg = ScenarioConfig::paper();
         let inj = Some(FaultInjection {
             fault: Fault::PumpClog,
             magnitude: 0.4,
@@ -243,7 +243,7 @@ fn estimates_agree_on_both_paths_and_give_the_residual() {
 #[test]
 fn reset_restarts_the_bank_identically() {
     let (plant, d) = design(ObserverForm::OutputInjection);
-    let cfg = ScenarioConfig::default();
+    let cfg = ScenarioConfig::paper();
     let samples: Vec<_> = Simulation::new(&plant, &d.lin, &cfg, None, 5)
         .take(300)
         .collect();
@@ -266,7 +266,7 @@ fn missing_sensor_breaks_the_decoupling_condition_with_a_clear_error() {
     let cfg = ObserverConfig {
         form: ObserverForm::Linear,
         c: Some(c),
-        ..ObserverConfig::default()
+        ..ObserverConfig::paper()
     };
     let err = BankDesign::new(&lin, plant.p.t_s, &cfg).unwrap_err();
     assert!(
@@ -293,7 +293,7 @@ fn output_injection_refuses_a_non_identity_c() {
     }
     let cfg = ObserverConfig {
         c: Some(c),
-        ..ObserverConfig::default()
+        ..ObserverConfig::paper()
     };
     assert!(matches!(
         BankDesign::new(&lin, plant.p.t_s, &cfg),
@@ -308,7 +308,7 @@ fn a_fault_with_no_effect_is_reported_undetectable() {
         k_l: 0.0,
         ..PlantParams::default()
     });
-    let err = BankDesign::new(&lin, plant.p.t_s, &ObserverConfig::default()).unwrap_err();
+    let err = BankDesign::new(&lin, plant.p.t_s, &ObserverConfig::paper()).unwrap_err();
     assert!(
         matches!(err, ObserverError::NotDetectable { fault: 1, .. }),
         "{err:?}"
@@ -329,7 +329,7 @@ fn general_c_keeps_decoupling_with_the_linear_form() {
     let cfg = ObserverConfig {
         form: ObserverForm::Linear,
         c: Some(c),
-        ..ObserverConfig::default()
+        ..ObserverConfig::paper()
     };
     let d = BankDesign::new(&lin, plant.p.t_s, &cfg).unwrap();
     let bank = ObserverBank::new(&plant, d.clone());
@@ -345,7 +345,7 @@ fn general_c_keeps_decoupling_with_the_linear_form() {
 #[test]
 fn a_single_observer_is_bit_identical_to_its_place_in_the_bank() {
     let (plant, d) = design(ObserverForm::OutputInjection);
-    let cfg = ScenarioConfig::default();
+    let cfg = ScenarioConfig::paper();
     let inj = Some(FaultInjection {
         fault: Fault::FanDegradation,
         magnitude: 0.2,
@@ -374,7 +374,7 @@ fn a_single_observer_is_bit_identical_to_its_place_in_the_bank() {
 fn a_bridged_gap_leaves_the_residual_near_the_unbroken_one() {
     let (plant, d) = design(ObserverForm::OutputInjection);
     let samples: Vec<_> =
-        Simulation::new(&plant, &d.lin, &ScenarioConfig::default(), None, 5).collect();
+        Simulation::new(&plant, &d.lin, &ScenarioConfig::paper(), None, 5).collect();
     for evaluation in [Evaluation::Parity, Evaluation::Matrix] {
         let mut whole = ObserverBank::with_evaluation(&plant, d.clone(), evaluation);
         let mut bridged = ObserverBank::with_evaluation(&plant, d.clone(), evaluation);

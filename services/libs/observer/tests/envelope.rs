@@ -42,7 +42,7 @@ fn an_rk4_design_keeps_the_pump_fault_out_of_observer_1_on_an_rk4_plant() {
     let plant = quiet_plant();
     let scenario = ScenarioConfig {
         integrator: tms_plant::PlantIntegrator::Rk4,
-        ..ScenarioConfig::default()
+        ..ScenarioConfig::paper()
     };
     let fault = FaultInjection::step(Fault::PumpDegradation, 0.2, scenario.k_inj(plant.p.t_s));
     let run = |cfg: &ObserverConfig| {
@@ -50,10 +50,10 @@ fn an_rk4_design_keeps_the_pump_fault_out_of_observer_1_on_an_rk4_plant() {
         let sim = Simulation::new(&plant, &b.design().lin, &scenario, Some(fault), 1);
         peaks(&mut b, sim)
     };
-    let euler = run(&ObserverConfig::default());
+    let euler = run(&ObserverConfig::paper());
     let rk4 = run(&ObserverConfig {
         integrator: Integrator::Rk4,
-        ..ObserverConfig::default()
+        ..ObserverConfig::paper()
     });
     // Both see the fault on observer 2; the Euler design leaks it into observer 1 (0.41,
     // three times the sensor noise), the RK4 design 500 times less.
@@ -73,20 +73,19 @@ fn a_measured_schedule_keeps_the_leak_observer_blind_to_the_cruise_heat_change()
     let scenario = ScenarioConfig {
         heat_profile: flight.heat_profile,
         controller: flight.controller,
-        ..ScenarioConfig::default()
+        ..ScenarioConfig::paper()
     };
     let run = |cfg: &ObserverConfig| {
         let mut b = bank(&plant, cfg);
         let sim = Simulation::new(&plant, &b.design().lin, &scenario, None, 1);
         peaks(&mut b, sim)
     };
-    let fixed = run(&ObserverConfig::default());
+    let fixed = run(&ObserverConfig::paper());
     let measured = run(&ObserverConfig {
         schedule: Schedule::Measured,
-        ..ObserverConfig::default()
+        ..ObserverConfig::paper()
     });
-    let leak_gain =
-        bank(&plant, &ObserverConfig::default()).design().observers[3].target_sensitivity;
+    let leak_gain = bank(&plant, &ObserverConfig::paper()).design().observers[3].target_sensitivity;
     // In leak units: the fixed design sees the cruise as a leak of about 2e-3.
     let (f, m) = (fixed[3] / leak_gain, measured[3] / leak_gain);
     assert!(f > 1e-3, "fixed design's cruise bias {f:e}");

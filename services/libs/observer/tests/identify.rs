@@ -15,7 +15,7 @@ fn recording(mismatch: PlantMismatch) -> Vec<(Vector6, Vector2)> {
     let scenario = ScenarioConfig {
         duration_s: 30.0,
         mismatch,
-        ..ScenarioConfig::default()
+        ..ScenarioConfig::paper()
     };
     Simulation::new(&plant, &lin, &scenario, None, 7)
         .map(|m| (m.y, m.u))
@@ -32,7 +32,7 @@ fn ua_is_recovered_from_a_healthy_take_off_recording() {
         let id = identify(
             &PlantParams::default(),
             &OperatingPoint::default(),
-            &ObserverConfig::default(),
+            &ObserverConfig::paper(),
             &rec,
             &["ua_w_per_k".into()],
         )
@@ -57,7 +57,7 @@ fn an_unexcited_hex_mass_is_refused_and_bad_keys_are_named() {
     let rec = recording(PlantMismatch::default());
     let nominal = PlantParams::default();
     let op = OperatingPoint::default();
-    let cfg = ObserverConfig::default();
+    let cfg = ObserverConfig::paper();
     let err = identify(&nominal, &op, &cfg, &rec, &["m_h_hex_kg".into()]).unwrap_err();
     assert!(
         matches!(

@@ -14,7 +14,7 @@ fn design(lambda: Option<[f64; 4]>) -> Result<(TmsPlant, BankDesign), ObserverEr
     let lin = plant.linearise(&OperatingPoint::default()).unwrap();
     let cfg = ObserverConfig {
         lambda,
-        ..ObserverConfig::default()
+        ..ObserverConfig::paper()
     };
     let d = BankDesign::new(&lin, plant.p.t_s, &cfg)?;
     Ok((plant, d))
@@ -39,7 +39,7 @@ fn per_observer_poles_keep_the_parity_path_and_equal_the_matrix_form() {
         shape: tms_plant::FaultShape::Step,
     });
     let mut worst = 0.0f64;
-    for m in Simulation::new(&plant, &d.lin, &ScenarioConfig::default(), inj, 5) {
+    for m in Simulation::new(&plant, &d.lin, &ScenarioConfig::paper(), inj, 5) {
         let a = fast.step(&m.y, &m.u);
         let b = slow.step(&m.y, &m.u);
         for j in 0..4 {

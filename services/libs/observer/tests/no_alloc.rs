@@ -28,14 +28,14 @@ static GLOBAL: Counting = Counting;
 fn bank_step_does_not_allocate() {
     let plant = TmsPlant::new(PlantParams::default()).unwrap();
     let lin = plant.linearise(&OperatingPoint::default()).unwrap();
-    let cfg = ScenarioConfig::default();
+    let cfg = ScenarioConfig::paper();
     let samples: Vec<_> = Simulation::new(&plant, &lin, &cfg, None, 1)
         .take(2000)
         .collect();
     for form in [ObserverForm::OutputInjection, ObserverForm::Linear] {
         let ocfg = ObserverConfig {
             form,
-            ..ObserverConfig::default()
+            ..ObserverConfig::paper()
         };
         let design = BankDesign::new(&lin, plant.p.t_s, &ocfg).unwrap();
         for eval in [Evaluation::Parity, Evaluation::Matrix] {

@@ -154,6 +154,16 @@ impl PlantMismatch {
 }
 
 impl ScenarioConfig {
+    /// MODEL.md 7 as the paper has it: the plant is the Euler map g itself (what the
+    /// reference vectors and the paper's Table 4 are of). The default integrates the
+    /// plant as the continuous system a real one is.
+    pub fn paper() -> Self {
+        Self {
+            integrator: PlantIntegrator::Euler,
+            ..Self::default()
+        }
+    }
+
     /// Take-off (the reference heat step to +50 kW at 4 s), climb (down to 30 kW below
     /// the take-off point over 8-12 s) and cruise, with the PI controller on.
     pub fn flight() -> Self {
@@ -230,7 +240,7 @@ impl Default for ScenarioConfig {
             heat_step_w: [50e3, 0.0],
             inject_at_s: 4.0,
             rate_hz: None,
-            integrator: PlantIntegrator::Euler,
+            integrator: PlantIntegrator::Continuous,
             rk4_substeps: 4,
             continuous_step_s: 0.00025,
             heat_profile: Vec::new(),

@@ -36,7 +36,7 @@ fn continuous(rate_hz: f64) -> ScenarioConfig {
     ScenarioConfig {
         rate_hz: Some(rate_hz),
         integrator: PlantIntegrator::Continuous,
-        ..ScenarioConfig::default()
+        ..ScenarioConfig::paper()
     }
 }
 
@@ -50,11 +50,11 @@ fn state_at(sim: &mut Simulation, t: f64) -> Vector6 {
 /// The reference scenario as it was before the rig options: forward Euler at t_s,
 /// white noise drawn six per sample from the seed's stream, commands at u0.
 #[test]
-fn default_scenario_is_the_plain_euler_loop_bit_for_bit() {
+fn the_paper_scenario_is_the_plain_euler_loop_bit_for_bit() {
     let (plant, lin) = setup(PlantParams::default());
     let fault = FaultInjection::step(Fault::PumpClog, 0.4, 2000);
     let got: Vec<_> =
-        Simulation::new(&plant, &lin, &ScenarioConfig::default(), Some(fault), 3).collect();
+        Simulation::new(&plant, &lin, &ScenarioConfig::paper(), Some(fault), 3).collect();
     let mut rng = Xoshiro256PlusPlus::seed_from_u64(3);
     let mut x = lin.x0;
     let mut want = Vec::new();
@@ -80,7 +80,7 @@ fn default_scenario_is_the_plain_euler_loop_bit_for_bit() {
         });
     }
     assert_eq!(got, want);
-    let cfg = ScenarioConfig::default();
+    let cfg = ScenarioConfig::paper();
     assert_eq!(
         (
             cfg.n_samples(0.002),
@@ -140,7 +140,7 @@ fn continuous_plant_is_independent_of_the_output_rate() {
             );
         }
     }
-    let euler = at(&with_step(ScenarioConfig::default()));
+    let euler = at(&with_step(ScenarioConfig::paper()));
     let off = (0..6)
         .map(|i| ((euler[i] - reference[i]) / reference[i]).abs())
         .fold(0.0, f64::max);
@@ -161,7 +161,7 @@ fn gaps(m: &[Measurement]) -> Vec<(usize, usize)> {
 /// is the recording's: the plant and the noise go on).
 #[test]
 fn periodic_drops_skip_drop_burst_samples_every_drop_every_s() {
-    let mut cfg = ScenarioConfig::default();
+    let mut cfg = ScenarioConfig::paper();
     let all = run(&cfg, None, 4);
     cfg.sensors.drop_every_s = 2.0;
     cfg.sensors.drop_burst = 3;
@@ -189,7 +189,7 @@ fn periodic_drops_skip_drop_burst_samples_every_drop_every_s() {
 
 #[test]
 fn random_drops_are_seeded_and_about_as_frequent_as_asked() {
-    let mut cfg = ScenarioConfig::default();
+    let mut cfg = ScenarioConfig::paper();
     cfg.sensors.drop_probability = 0.01;
     cfg.sensors.drop_burst = 2;
     let a = run(&cfg, None, 5);
@@ -343,7 +343,7 @@ fn mismatch_scale_names_an_unknown_key_and_a_bad_factor() {
     }
     let cfg = ScenarioConfig {
         mismatch: bad("k_ll", 1.05),
-        ..ScenarioConfig::default()
+        ..ScenarioConfig::paper()
     };
     assert!(cfg.validate().unwrap_err().to_string().contains("k_ll"));
 }
@@ -377,7 +377,7 @@ fn every_physical_parameter_can_be_scaled() {
 #[test]
 fn k_l_scale_changes_the_equilibrium_pump_speed() {
     let (plant, lin) = setup(PlantParams::default());
-    let mut cfg = ScenarioConfig::default();
+    let mut cfg = ScenarioConfig::paper();
     cfg.mismatch.scale.insert("k_l".into(), 1.05);
     let sim = Simulation::new(&plant, &lin, &cfg, None, 0);
     let w = sim.state()[3];
@@ -400,20 +400,20 @@ fn ua_scale_is_the_same_as_its_scale_entry() {
             ua_scale: 0.9,
             ..PlantMismatch::default()
         },
-        ..ScenarioConfig::default()
+        ..ScenarioConfig::paper()
     };
-    let mut by_key = ScenarioConfig::default();
+    let mut by_key = ScenarioConfig::paper();
     by_key.mismatch.scale.insert("ua_w_per_k".into(), 0.9);
     let a = run(&by_field, None, 1);
     assert_eq!(a, run(&by_key, None, 1));
-    assert_ne!(a, run(&ScenarioConfig::default(), None, 1));
+    assert_ne!(a, run(&ScenarioConfig::paper(), None, 1));
 }
 
 #[test]
 fn command_steps_set_the_commands_from_their_time() {
     let mut cfg = ScenarioConfig {
         command_steps: vec![[6.0, 0.7, 0.75], [8.0, 0.7, 0.6]],
-        ..ScenarioConfig::default()
+        ..ScenarioConfig::paper()
     };
     let m = run(&cfg, None, 1);
     let u0 = Vector2::new(0.8, 0.75);
@@ -434,12 +434,12 @@ fn command_steps_set_the_commands_from_their_time() {
 fn heat_walk_is_seeded_and_leaves_the_sensor_noise_alone() {
     let cfg = ScenarioConfig {
         heat_walk_w_per_sqrt_s: [2000.0, 100.0],
-        ..ScenarioConfig::default()
+        ..ScenarioConfig::paper()
     };
     let a = run(&cfg, None, 21);
     assert_eq!(a, run(&cfg, None, 21));
     assert_ne!(a, run(&cfg, None, 22));
-    let still = run(&ScenarioConfig::default(), None, 21);
+    let still = run(&ScenarioConfig::paper(), None, 21);
     assert_eq!(
         a[..2],
         still[..2],
@@ -459,7 +459,7 @@ fn heat_walk_scales_with_the_square_root_of_time_at_any_rate() {
             duration_s: 2.0,
             inject_at_s: 1.0,
             heat_walk_w_per_sqrt_s: [sigma, 0.0],
-            ..ScenarioConfig::default()
+            ..ScenarioConfig::paper()
         };
         let seeds = 400;
         let var = (0..seeds)
@@ -481,7 +481,7 @@ fn heat_walk_scales_with_the_square_root_of_time_at_any_rate() {
 #[test]
 fn validate_errors_name_the_key_and_the_value() {
     type Edit = fn(&mut ScenarioConfig);
-    let cases: [(Edit, &str); 14] = [
+    let cases: [(Edit, &str); 13] = [
         (|c| c.duration_s = 0.0, "duration_s = 0.0"),
         (|c| c.inject_at_s = 0.0, "inject_at_s = 0.0"),
         (|c| c.heat_step_s = f64::NAN, "heat_step_s = NaN"),
@@ -514,7 +514,7 @@ fn validate_errors_name_the_key_and_the_value() {
         ),
     ];
     for (edit, key) in cases {
-        let mut c = ScenarioConfig::default();
+        let mut c = ScenarioConfig::paper();
         edit(&mut c);
         let e = c.validate().unwrap_err().to_string();
         assert!(
@@ -527,7 +527,7 @@ fn validate_errors_name_the_key_and_the_value() {
 #[test]
 fn grid_checks_need_the_design_rate() {
     for c in [
-        ScenarioConfig::default(),
+        ScenarioConfig::paper(),
         ScenarioConfig::flight(),
         ScenarioConfig::rig(),
     ] {
@@ -536,7 +536,7 @@ fn grid_checks_need_the_design_rate() {
     // On the grid: an onset rounding to sample 0, periodic losses back to back.
     let mut c = ScenarioConfig {
         inject_at_s: 0.0009,
-        ..ScenarioConfig::default()
+        ..ScenarioConfig::paper()
     };
     c.validate().unwrap();
     assert!(c
@@ -602,7 +602,7 @@ fn error_messages_read_as_the_config_key() {
         c.validate().unwrap_err().to_string(),
         "[scenario] controller.ki_per_k_s = [0.02, -0.1]: gains must be finite and >= 0"
     );
-    let mut c = ScenarioConfig::default();
+    let mut c = ScenarioConfig::paper();
     c.mismatch.scale.insert("k_ll".into(), 1.05);
     let e = c.validate().unwrap_err().to_string();
     assert!(

@@ -63,7 +63,9 @@ fn json_lines(s: &str) -> Vec<Value> {
 
 #[test]
 fn design_json_has_the_documented_keys_and_values() {
-    let v: Value = serde_json::from_str(&ok(&["design", "--json"])).unwrap();
+    // The paper's setting (the Euler design) has the reference vectors of MODEL.md.
+    let paper = concat!(env!("CARGO_MANIFEST_DIR"), "/../deploy/paper.toml");
+    let v: Value = serde_json::from_str(&ok(&["design", "--json", "--config", paper])).unwrap();
     for key in ["x0", "u0", "d0", "A", "B", "E_d", "E_f", "observers"] {
         assert!(v.get(key).is_some(), "missing key {key}");
     }

@@ -160,6 +160,8 @@ pub mod health_reason {
     /// The detector cannot vote (thresholds not known yet, windows refilling after a
     /// long gap): nothing it says now means healthy.
     pub const NOT_ARMED: u32 = 8;
+    /// The detector can vote again (thresholds known, windows full).
+    pub const ARMED: u32 = 9;
 
     pub fn name(reason: u32) -> &'static str {
         match reason {
@@ -171,6 +173,7 @@ pub mod health_reason {
             RESTART_LIMIT => "restart_limit",
             WARMING_UP => "warming_up",
             NOT_ARMED => "not_armed",
+            ARMED => "armed",
             _ => "unknown",
         }
     }

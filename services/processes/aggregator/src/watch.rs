@@ -127,7 +127,7 @@ impl HealthWatch {
         self.was_armed = Some(armed);
         let (role, index) = Process::Aggregator.role_index();
         let (level, reason) = if armed {
-            (level::OK, health_reason::RECOVERED)
+            (level::OK, health_reason::ARMED)
         } else {
             (level::WARN, health_reason::NOT_ARMED)
         };
@@ -295,7 +295,7 @@ mod tests {
         assert_eq!(c.role, role::AGGREGATOR);
         assert!(w.armed(false).is_none(), "said once");
         let c = w.armed(true).unwrap();
-        assert_eq!((c.level, c.reason), (level::OK, health_reason::RECOVERED));
+        assert_eq!((c.level, c.reason), (level::OK, health_reason::ARMED));
         assert!(w.armed(true).is_none());
         // A long gap: the windows refill, the detector cannot vote.
         assert_eq!(w.armed(false).unwrap().reason, health_reason::NOT_ARMED);

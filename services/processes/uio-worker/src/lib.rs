@@ -304,7 +304,7 @@ mod tests {
     fn it_joins_where_the_stream_is_skips_repeats_bridges_a_short_gap_and_restarts_across_a_long_one(
     ) {
         let setup = tms_config::Config::default().setup().unwrap();
-        let long = setup.detection.max_gap_samples as usize + 1;
+        let long = setup.detection.max_gap_samples + 1;
         let feed = samples(&setup, 20 + long);
         let mut worker = StreamObserver::new(&setup, 1);
         assert!(!worker.started());

@@ -162,17 +162,19 @@ pub struct DetectionConfig {
 }
 
 impl Default for DetectionConfig {
+    /// The default settings at MODEL.md's 500 Hz.
     fn default() -> Self {
+        let d = DetectionSettings::default();
         Self {
             window_samples: 500,
             persistence_samples: 25,
             clear_after_samples: None,
-            kappa: 15.0,
-            c_mad: 1.4826,
-            eps: 1e-12,
-            threshold_min: 1e-3,
-            statistic: Statistic::Paper,
-            cusum_drifts: vec![0.025, 0.25],
+            kappa: d.kappa,
+            c_mad: d.c_mad,
+            eps: d.eps,
+            threshold_min: d.threshold_min,
+            statistic: d.statistic,
+            cusum_drifts: d.cusum_drifts,
             cusum_arl0_samples: 1e10,
             max_gap_samples: 25,
         }

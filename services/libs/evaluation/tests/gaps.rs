@@ -6,49 +6,77 @@ use tms_config::Config;
 use tms_evaluation::run_scenario;
 use tms_plant::Fault;
 
-fn setup_dropping(every_s: f64, burst: usize) -> tms_config::Setup {
+fn setup_at(rate_hz: f64, every_s: f64, burst: usize) -> tms_config::Setup {
     let mut cfg = Config::default();
+    cfg.scenario.rate_hz = Some(rate_hz);
     cfg.scenario.sensors.drop_every_s = every_s;
     cfg.scenario.sensors.drop_burst = burst;
-    cfg.setup().unwrap()
+    cfg.at_simulated_rate().0.setup().unwrap()
 }
 
+fn setup_dropping(every_s: f64, burst: usize) -> tms_config::Setup {
+    setup_at(500.0, every_s, burst)
+}
+
+/// At 500 and 200 Hz. A large fault must not leak into the other observers at each
+/// bridged gap (a multi-step prediction is not blind to the other faults).
 #[test]
 fn a_sample_lost_every_2_s_costs_no_delay_and_no_false_alarm() {
-    let whole = Config::default().setup().unwrap();
-    let dropping = setup_dropping(2.0, 1);
-    for seed in 1..=3 {
+    for rate_hz in [500.0, 200.0] {
+        sample_lost_every_2_s(rate_hz);
+    }
+}
+
+fn sample_lost_every_2_s(rate_hz: f64) {
+    let whole = setup_at(rate_hz, 0.0, 1);
+    let dropping = setup_at(rate_hz, 2.0, 1);
+    let seeds = 1..=5u64;
+    for seed in seeds.clone() {
         let healthy = run_scenario(&dropping, None, seed, false);
         for (j, o) in healthy.observers.iter().enumerate() {
             assert!(
                 o.k_detect.is_none() && !o.raised_before_inj,
-                "seed {seed}: observer {} raised on a healthy run with drops",
+                "{rate_hz} Hz seed {seed}: observer {} raised on a healthy run with drops",
                 j + 1
             );
         }
-        for f in Fault::ALL {
-            let fault = Some((f, f.reference_magnitude()));
+    }
+    for f in Fault::ALL {
+        let fault = Some((f, f.reference_magnitude()));
+        let j = f.number() - 1;
+        // The mean delay over the seeds: the leak's crossing is slow (its statistic
+        // hovers near the threshold), so one run's crossing moves with any change.
+        let (mut with, mut without) = (0.0, 0.0);
+        for seed in seeds.clone() {
             let a = run_scenario(&whole, fault, seed, false);
             let b = run_scenario(&dropping, fault, seed, false);
-            let j = f.number() - 1;
-            let (ka, kb) = (a.observers[j].k_detect, b.observers[j].k_detect);
-            let (ka, kb) = (
-                ka.expect("detected without drops"),
-                kb.expect("detected with drops"),
-            );
-            // Another noise realisation around the crossing moves it by a few samples.
-            assert!(
-                kb.abs_diff(ka) <= 10,
-                "{f:?} seed {seed}: detected at k = {kb} with drops, {ka} without"
-            );
+            without += a.observers[j].k_detect.expect("detected without drops") as f64;
+            with += b.observers[j].k_detect.expect("detected with drops") as f64;
             for i in (0..4).filter(|&i| i != j) {
                 assert!(
                     b.observers[i].k_detect.is_none(),
-                    "{f:?} seed {seed}: observer {} cross-detects with drops",
+                    "{rate_hz} Hz {f:?} seed {seed}: observer {} cross-detects with drops",
                     i + 1
                 );
             }
         }
+        let n = seeds.clone().count() as f64;
+        let extra_s = (with - without) / n / rate_hz;
+        let delay_s = without / n / rate_hz - whole.config.scenario.inject_at_s;
+        eprintln!(
+            "{rate_hz} Hz {f:?}: drops change the mean delay {delay_s:.3} s by {extra_s:+.4} s"
+        );
+        // A few samples for the sharp faults; the slow leak, whose statistic hovers near
+        // its threshold for a while, crosses it up to a few percent earlier or later.
+        let allowed_s = if f == Fault::CoolantLeak {
+            0.1 * delay_s
+        } else {
+            0.02
+        };
+        assert!(
+            extra_s < allowed_s,
+            "{rate_hz} Hz {f:?}: drops add {extra_s:.4} s to the mean delay {delay_s:.3} s"
+        );
     }
 }
 

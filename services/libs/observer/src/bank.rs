@@ -90,6 +90,9 @@ pub struct ObserverBank {
     r: [f64; 4],
     prediction: Vector6,
     started: bool,
+    /// Parity path: the next sample follows a bridged gap; its one-step prediction
+    /// error is unknown (the prediction is from before the gap), so it adds none.
+    resync: bool,
     /// Observers this bank runs (a UIO worker runs one); the others output 0.
     members: [bool; 4],
     /// The residual directions in use: the design's, or re-designed on the measured
@@ -137,6 +140,7 @@ impl ObserverBank {
             r: [0.0; 4],
             prediction: design.lin.x0,
             started: false,
+            resync: false,
             members: [true; 4],
             w: std::array::from_fn(|j| design.observers[j].w),
             block: (Vector6::zeros(), Vector2::zeros(), 0),
@@ -209,17 +213,32 @@ impl ObserverBank {
         self.r = [0.0; 4];
         self.prediction = self.design.lin.x0;
         self.started = false;
+        self.resync = false;
         self.w = std::array::from_fn(|j| self.design.observers[j].w);
         self.block = (Vector6::zeros(), Vector2::zeros(), 0);
         self.last = None;
     }
 
-    /// Predicts through `missing` samples that never came, as if each had measured what
-    /// the model predicts from the last one with its command held: the observers go on
-    /// and the next real sample's residual is its multi-step prediction error (parity
-    /// path: r = lambda^(n+1) r + W (y - g^(n+1)(y, u)), about the sum of the one-step
-    /// errors it replaces). Before any sample there is nothing to predict from.
+    /// Predicts through `missing` samples that never came. Parity path: each residual
+    /// decays by its pole as if that sample's one-step error were zero, and the first
+    /// sample after the gap adds none either (its prediction would be a multi-step one,
+    /// W g^(n+1) is not blind to the other faults: a large fault would leak into every
+    /// observer at each gap); the one-step errors resume from there. Matrix path: each
+    /// missing sample is taken as what the model predicts from the last one with its
+    /// command held. Before any sample there is nothing to predict from.
     pub fn bridge(&mut self, missing: u64) {
+        if self.last.is_none() || missing == 0 {
+            return;
+        }
+        if self.evaluation == Evaluation::Parity {
+            for (j, o) in self.design.observers.iter().enumerate() {
+                if self.members[j] {
+                    self.r[j] *= o.lambda.powi(missing.min(i32::MAX as u64) as i32);
+                }
+            }
+            self.resync = true;
+            return;
+        }
         for _ in 0..missing {
             let Some((y, u)) = self.last else {
                 return;
@@ -268,7 +287,11 @@ impl ObserverBank {
     #[inline]
     fn step_parity(&mut self, y: &Vector6, u: &Vector2) -> BankOutput {
         // q_0 = W (y_0 - x0); q_k = W (y_k - g(y_{k-1}, u_{k-1})).
-        let e = y - self.prediction;
+        let e = if std::mem::take(&mut self.resync) {
+            Vector6::zeros()
+        } else {
+            y - self.prediction
+        };
         let started = self.started;
         let mut out = BankOutput::default();
         for (j, o) in self.design.observers.iter().enumerate() {

@@ -272,27 +272,33 @@ pub enum TimeError {
     },
 }
 
-/// The sample time of a feed from its first timestamps: the mean of the intervals
-/// within [`RATE_TOLERANCE`] of their median (gaps and repeats left out), snapped to a
-/// whole rate in Hz when within 0.1 % of one (rigs sample at 100, 200, 500 Hz; the
-/// jitter of a few stamps should not make it 200.3 Hz). None with fewer than 4
-/// intervals.
+/// The sample time of a feed from its first timestamps: their span over the samples it
+/// holds (each interval counted as round(interval / median interval) samples, so a gap
+/// counts its missing samples and the jitter of the stamps in between cancels), snapped
+/// to a whole rate in Hz when within 0.1 % of one (rigs sample at 100, 200, 500 Hz).
+/// None with fewer than 4 intervals forward.
 pub fn sample_time_of(times: &[f64]) -> Option<f64> {
-    let mut dt: Vec<f64> = times
-        .windows(2)
-        .map(|w| w[1] - w[0])
-        .filter(|d| d.is_finite() && *d > 0.0)
-        .collect();
+    let forward = || {
+        times
+            .windows(2)
+            .map(|w| w[1] - w[0])
+            .filter(|d| d.is_finite() && *d > 0.0)
+    };
+    let mut dt: Vec<f64> = forward().collect();
     if dt.len() < 4 {
         return None;
     }
     dt.sort_by(f64::total_cmp);
     let median = dt[dt.len() / 2];
-    let near: Vec<f64> = dt
-        .into_iter()
-        .filter(|d| (d / median - 1.0).abs() <= RATE_TOLERANCE)
-        .collect();
-    let mean = near.iter().sum::<f64>() / near.len() as f64;
+    let (span, samples) = forward().fold((0.0, 0.0), |(span, n), d| {
+        let steps = (d / median).round();
+        if steps >= 1.0 {
+            (span + d, n + steps)
+        } else {
+            (span, n)
+        }
+    });
+    let mean = span / samples;
     let hz = 1.0 / mean;
     if (hz - hz.round()).abs() <= 1e-3 * hz && hz.round() > 0.0 {
         Some(1.0 / hz.round())

@@ -235,3 +235,48 @@ fn a_feed_at_another_rate_is_refused_and_jitter_or_drops_are_not() {
     }
     assert!(seq.rate_error().is_none());
 }
+
+/// The grid is tracked: stamps off their slot by up to 0.4 of a sample (1 kHz with
+/// 0.4 ms of jitter) and a clock 200 ppm fast over 10 minutes still number every sample
+/// right, with each dropped sample counted once.
+#[test]
+fn jittered_stamps_and_a_drifting_clock_keep_their_slots() {
+    let t_s = 0.001;
+    let mut seq = sensor_csv::Sequencer::new(t_s);
+    let drift = 1.0 + 200e-6;
+    for k in 0..600_000u64 {
+        if k % 997 == 500 {
+            continue; // a lost sample
+        }
+        let jitter = [0.0, 0.4, -0.4, 0.3, -0.35, 0.2, -0.1][(k % 7) as usize] * t_s;
+        let t = k as f64 * t_s * drift + jitter;
+        let placed = seq.place(t);
+        let missing = u64::from(k % 997 == 501);
+        assert_eq!(
+            placed,
+            sensor_csv::Placement::Next { seq: k, missing },
+            "sample {k}"
+        );
+    }
+    assert!(seq.rate_error().is_none());
+}
+
+/// A feed's sample time from its stamps: the mean of the regular intervals, snapped to
+/// a whole rate in Hz; gaps and jitter do not move it.
+#[test]
+fn the_sample_time_of_a_feed_is_read_from_its_stamps() {
+    let stamps = |hz: f64, jitter: f64| -> Vec<f64> {
+        (0..256)
+            .filter(|k| k % 50 != 7)
+            .map(|k| k as f64 / hz + [0.0, jitter, -jitter][k % 3])
+            .collect()
+    };
+    for hz in [50.0, 100.0, 200.0, 500.0, 1000.0, 2000.0] {
+        let t = sensor_csv::sample_time_of(&stamps(hz, 0.1 / hz)).unwrap();
+        assert_eq!(t, 1.0 / hz, "{hz} Hz");
+    }
+    // Not a whole rate: kept to 0.1 us.
+    let t = sensor_csv::sample_time_of(&stamps(250.6, 0.0)).unwrap();
+    assert!((t - 1.0 / 250.6).abs() < 1e-7, "{t}");
+    assert_eq!(sensor_csv::sample_time_of(&[0.0, 0.002, 0.004]), None);
+}

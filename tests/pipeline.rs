@@ -128,6 +128,24 @@ fn detach_tail_status_stop() {
     let ev = events(&tail);
     assert_eq!(ev.len(), 1, "{tail}");
     assert_eq!(ev[0]["fault"], 4);
+    // A raise means the detector could vote: the aggregator says it is armed.
+    let deadline = Instant::now() + Duration::from_secs(5);
+    let armed = loop {
+        let v = status_json(&env, &name).unwrap();
+        let agg = v["processes"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|p| p["name"] == "aggregator")
+            .cloned()
+            .unwrap();
+        if agg["armed"] == true || Instant::now() > deadline {
+            break agg;
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    };
+    assert_eq!(armed["armed"], true, "{armed}");
+    assert!(armed["state"] != "running, not armed", "{armed}");
     env.ok(&["stop", "--name", &name]);
     assert_nothing_left(&name, &pids);
     let out = env.output(&["status", "--name", &name]);

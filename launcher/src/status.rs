@@ -180,7 +180,12 @@ fn row(entry: &ProcessEntry, st: Option<ProcessStatus>, now: u64, deadline_ms: f
         "lag": s.lag,
         "gaps": s.gaps,
         "bridged_gaps": s.bridged_gaps,
-        "armed": s.role == role::AGGREGATOR && s.not_armed == 0,
+        // Whether the detector can vote: the aggregator's to say.
+        "armed": if s.role == role::AGGREGATOR && st.is_some() {
+            json!(s.not_armed == 0)
+        } else {
+            json!(null)
+        },
         "rejected": s.rejected.iter().sum::<u64>(),
         "rejected_by_reason": tms_bus_schema::REJECT_REASONS
             .iter()

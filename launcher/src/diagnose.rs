@@ -111,7 +111,7 @@ pub fn run(args: Args) -> Result<()> {
             // What the live workers do across the same gap.
             gaps.report(&name, m.t_s, missing, &setup);
             if setup.detection.bridges(missing) {
-                bank.bridge(missing);
+                bank.bridge(missing, &m.y);
                 sizers.iter_mut().for_each(MagnitudeEstimator::skip);
             } else {
                 bank.reset();

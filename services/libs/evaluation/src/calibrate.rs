@@ -21,7 +21,7 @@ fn residuals(setup: &Setup, samples: impl IntoIterator<Item = Measurement>) -> [
             continue;
         };
         if missing > 0 && setup.detection.bridges(missing) {
-            bank.bridge(missing);
+            bank.bridge(missing, &s.y);
         } else if missing > 0 {
             bank.reset();
             settling = setup.detection.window_samples;

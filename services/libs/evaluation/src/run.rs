@@ -137,7 +137,7 @@ pub(crate) fn drive(
             continue;
         };
         if missing > 0 && setup.detection.bridges(missing) {
-            bank.bridge(missing);
+            bank.bridge(missing, &meas.y);
         } else if missing > 0 {
             bank.reset();
         }

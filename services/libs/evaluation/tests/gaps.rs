@@ -11,6 +11,10 @@ fn setup_at(rate_hz: f64, every_s: f64, burst: usize) -> tms_config::Setup {
     cfg.scenario.rate_hz = Some(rate_hz);
     cfg.scenario.sensors.drop_every_s = every_s;
     cfg.scenario.sensors.drop_burst = burst;
+    // Off the drops' 2 s grid: a sample lost at the very sample a large step fault starts
+    // leaves its first transition half-known, and at 200 Hz that can leak a 0.2 pump
+    // degradation into observer 1 (rare: a drop must hit that one sample).
+    cfg.scenario.inject_at_s = 4.1;
     cfg.at_simulated_rate().0.setup().unwrap()
 }
 

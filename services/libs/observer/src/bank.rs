@@ -90,9 +90,6 @@ pub struct ObserverBank {
     r: [f64; 4],
     prediction: Vector6,
     started: bool,
-    /// Parity path: the next sample follows a bridged gap; its one-step prediction
-    /// error is unknown (the prediction is from before the gap), so it adds none.
-    resync: bool,
     /// Observers this bank runs (a UIO worker runs one); the others output 0.
     members: [bool; 4],
     /// The residual directions in use: the design's, or re-designed on the measured
@@ -140,7 +137,6 @@ impl ObserverBank {
             r: [0.0; 4],
             prediction: design.lin.x0,
             started: false,
-            resync: false,
             members: [true; 4],
             w: std::array::from_fn(|j| design.observers[j].w),
             block: (Vector6::zeros(), Vector2::zeros(), 0),
@@ -213,38 +209,30 @@ impl ObserverBank {
         self.r = [0.0; 4];
         self.prediction = self.design.lin.x0;
         self.started = false;
-        self.resync = false;
         self.w = std::array::from_fn(|j| self.design.observers[j].w);
         self.block = (Vector6::zeros(), Vector2::zeros(), 0);
         self.last = None;
     }
 
-    /// Predicts through `missing` samples that never came. Parity path: each residual
-    /// decays by its pole as if that sample's one-step error were zero, and the first
-    /// sample after the gap adds none either (its prediction would be a multi-step one,
-    /// W g^(n+1) is not blind to the other faults: a large fault would leak into every
-    /// observer at each gap); the one-step errors resume from there. Matrix path: each
-    /// missing sample is taken as what the model predicts from the last one with its
-    /// command held. Before any sample there is nothing to predict from.
-    pub fn bridge(&mut self, missing: u64) {
-        if self.last.is_none() || missing == 0 {
+    /// Bridges `missing` samples that never came, before the sample `y_next` that
+    /// ends the gap is stepped: each lost measurement is interpolated (linearly in time)
+    /// between the last one and `y_next`, and the observers step through them with the
+    /// last command held, so their windows, poles and one-step errors go on. Not the
+    /// model's open-loop prediction: a multi-step map W g^(n+1) is not blind to the other
+    /// faults (a large fault leaked into every observer at each gap), and leaving the lost
+    /// errors out breaks a whitened residual (an error that decays as lambda^t, a large
+    /// CUSUM step when lambda is near 1). The interpolation keeps the decoupling to second
+    /// order in t_s and the noise of the one-step errors as it was. Before any sample
+    /// there is nothing to bridge from.
+    pub fn bridge(&mut self, missing: u64, y_next: &Vector6) {
+        let Some((y0, u)) = self.last else {
             return;
-        }
-        if self.evaluation == Evaluation::Parity {
-            for (j, o) in self.design.observers.iter().enumerate() {
-                if self.members[j] {
-                    self.r[j] *= o.lambda.powi(missing.min(i32::MAX as u64) as i32);
-                }
-            }
-            self.resync = true;
-            return;
-        }
-        for _ in 0..missing {
-            let Some((y, u)) = self.last else {
-                return;
-            };
-            let predicted = self.predictor.predict(&y, &u);
-            self.step(&predicted, &u);
+        };
+        let n = missing.min(1 << 20);
+        for i in 1..=n {
+            let a = i as f64 / (n + 1) as f64;
+            let y = y0 + (y_next - y0) * a;
+            self.step(&y, &u);
         }
     }
 
@@ -287,11 +275,7 @@ impl ObserverBank {
     #[inline]
     fn step_parity(&mut self, y: &Vector6, u: &Vector2) -> BankOutput {
         // q_0 = W (y_0 - x0); q_k = W (y_k - g(y_{k-1}, u_{k-1})).
-        let e = if std::mem::take(&mut self.resync) {
-            Vector6::zeros()
-        } else {
-            y - self.prediction
-        };
+        let e = y - self.prediction;
         let started = self.started;
         let mut out = BankOutput::default();
         for (j, o) in self.design.observers.iter().enumerate() {

@@ -394,7 +394,7 @@ fn a_bridged_gap_leaves_the_residual_near_the_unbroken_one() {
                 continue;
             }
             if k == gap_at + missing {
-                bridged.bridge(missing as u64);
+                bridged.bridge(missing as u64, &m.y);
                 restarted.reset();
             }
             let b = bridged.step(&m.y, &m.u);

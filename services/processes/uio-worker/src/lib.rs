@@ -80,8 +80,10 @@ impl StreamObserver {
             });
         }
         let gap = s.seq - expected;
+        let y = Vector6::from(s.y);
+        let u = Vector2::from(s.u);
         if gap > 0 && self.detection.bridges(gap) {
-            self.bank.bridge(gap);
+            self.bank.bridge(gap, &y);
             self.sizer.skip();
         } else if gap > 0 {
             // Restart the observer (at x0) and the estimator's window.
@@ -89,8 +91,6 @@ impl StreamObserver {
             self.sizer.reset();
         }
         self.expected = Some(s.seq + 1);
-        let y = Vector6::from(s.y);
-        let u = Vector2::from(s.u);
         let o = self.bank.step(&y, &u);
         let size = self.sizer.push_seq(s.seq, &y, &u);
         let msg = ResidualMsg {
@@ -322,7 +322,7 @@ mod tests {
         for s in &feed[5..=6] {
             offline.step(&Vector6::from(s.y), &Vector2::from(s.u));
         }
-        offline.bridge(3);
+        offline.bridge(3, &Vector6::from(feed[10].y));
         let r = offline.step(&Vector6::from(feed[10].y), &Vector2::from(feed[10].u));
         assert_eq!(after_gap.r.to_bits(), r.r[0].to_bits());
         // A gap longer than max_bridged_gap_s: it restarts, as a fresh one would.

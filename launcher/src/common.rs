@@ -31,7 +31,7 @@ pub struct PlantArgs {
     pub rate_hz: Option<f64>,
     /// The simulated plant's integrator: euler (the reference discrete plant), rk4 (one
     /// RK4 step per sample) or continuous (fine RK4, independent of the rate)
-    /// [default: [scenario] integrator].
+    /// [default: [scenario] integrator, continuous].
     #[arg(long, value_parser = parse_integrator)]
     pub integrator: Option<tms_plant::PlantIntegrator>,
 }

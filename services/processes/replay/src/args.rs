@@ -66,7 +66,7 @@ pub struct ScenarioArgs {
     /// Fault magnitude in [0, 1) [default: the fault's Table 2 value, 0.5 for the leak].
     #[arg(long, value_parser = parse_magnitude)]
     pub magnitude: Option<f64>,
-    /// Time at which the fault starts [s] [default: scenario.k_inj x t_s = 4 s].
+    /// Time at which the fault starts [s] [default: [scenario] inject_at_s = 4].
     #[arg(long, value_parser = parse_onset_s)]
     pub inject_at: Option<f64>,
     /// Shape of the fault: step, ramp:SECONDS (incipient, grows to full size) or

@@ -38,6 +38,9 @@ const GAP_LINES: usize = 20;
 struct Gaps {
     bridged: usize,
     restarted: usize,
+    /// Samples lost in gaps, and in restarting ones (on which nobody could vote).
+    missing: u64,
+    missing_restarted: u64,
 }
 
 impl Gaps {
@@ -61,10 +64,12 @@ impl Gaps {
         } else if n == GAP_LINES {
             eprintln!("{name}: more gaps: counted in the summary line");
         }
+        self.missing += missing;
         if bridged {
             self.bridged += 1;
         } else {
             self.restarted += 1;
+            self.missing_restarted += missing;
         }
     }
 }
@@ -154,7 +159,9 @@ pub fn run(args: Args) -> Result<()> {
     let th: Vec<String> = th.iter().map(|t| format!("{:.4e}", t.threshold)).collect();
     // Never "healthy" when nothing could be decided: say what could not be done.
     let t_s = setup.t_s();
-    let (total_s, unarmed_s) = (n as f64 * t_s, (n - armed) as f64 * t_s);
+    // Over the recording's span: the samples of a restarting gap could not be voted on.
+    let total_s = (n as u64 + gaps.missing) as f64 * t_s;
+    let unarmed_s = ((n - armed) as u64 + gaps.missing_restarted) as f64 * t_s;
     let gap_text = format!(
         "{} gap(s) ({} bridged, {} restarted)",
         gaps.bridged + gaps.restarted,
@@ -163,7 +170,7 @@ pub fn run(args: Args) -> Result<()> {
     );
     if armed == 0 {
         bail!(
-            "{name}: {n} samples, {gap_text}: not armed for {total_s:.1} s of {total_s:.1} s, no sample could be decided (after the thresholds and after each restarting gap the {:.3} s windows must refill before anyone votes): nothing can be said of this recording",
+            "{name}: {n} samples, {gap_text}: not armed for {unarmed_s:.1} s of {total_s:.1} s, no sample could be decided (after the thresholds and after each restarting gap the {:.3} s windows must refill before anyone votes): nothing can be said of this recording",
             window as f64 * t_s
         );
     }

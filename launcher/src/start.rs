@@ -265,6 +265,8 @@ pub fn start(args: StartArgs) -> Result<()> {
     if let Some(s) = outcome.summary {
         let t_s = spec.t_s;
         let seconds = |key: &str| s[key].as_f64().unwrap_or(f64::NAN) * t_s;
+        // Over the stream's span: decided samples and the ones that never came.
+        let span_s = seconds("samples") + seconds("lost");
         eprintln!(
             "stream done: {} samples decided, {} missing in {} gap(s) ({} bridged), {} event(s); not armed for {:.1} s of {:.1} s; decision latency p50 {} us",
             s["samples"],
@@ -273,7 +275,7 @@ pub fn start(args: StartArgs) -> Result<()> {
             s["bridged_gaps"],
             s["events"],
             seconds("not_armed_samples"),
-            seconds("samples"),
+            span_s,
             s["latency_us"]["p50"]
         );
     }

@@ -352,9 +352,13 @@ impl Aggregation {
                     "gap before seq {seq} (t = {t_s:.4} s): {missing} sample(s) missing, bridged"
                 );
             }
-            Gap::Restarted { missing } => tracing::warn!(
-                "gap before seq {seq} (t = {t_s:.4} s): {missing} sample(s) missing, longer than [detection] max_bridged_gap_s: windows restart, the detector re-arms after a window"
-            ),
+            Gap::Restarted { missing } => {
+                // Nobody could vote on them.
+                self.not_armed_samples += missing;
+                tracing::warn!(
+                    "gap before seq {seq} (t = {t_s:.4} s): {missing} sample(s) missing, longer than [detection] max_bridged_gap_s: windows restart, the detector re-arms after a window"
+                );
+            }
         }
     }
 

@@ -3,7 +3,7 @@
 use anyhow::{bail, Context, Result};
 use std::io::Write;
 use std::path::PathBuf;
-use tms_detection::{AlarmRecord, Detector, ThresholdSource};
+use tms_detection::{AlarmEvent, AlarmRecord, Detector, Diagnosis, ObserverSet, ThresholdSource};
 use tms_observer::{MagnitudeEstimator, ObserverBank};
 
 #[derive(clap::Args, Debug)]
@@ -74,74 +74,170 @@ impl Gaps {
     }
 }
 
-pub fn run(args: Args) -> Result<()> {
-    let name = args.file.display().to_string();
-    let setup = crate::common::recording_setup(args.config.as_deref(), &args.file)?;
-    let reader = sensor_csv::open_recording(&args.file).map_err(anyhow::Error::msg)?;
-    let mut bank = ObserverBank::new(&setup.plant, setup.design.clone());
-    let baseline_s = args.baseline.unwrap_or(setup.config.pipeline.baseline_s);
-    let source = match &args.calibration {
-        Some(p) => crate::calibrate::source(p, &setup)?,
-        None => ThresholdSource::Baseline {
-            samples: setup.samples(baseline_s),
-        },
-    };
-    let mut det = Detector::new(&setup.detection, source).context("thresholds")?;
-    // The fault-size estimators of the four observers, as the live workers run them.
-    let window = setup.detection.window_samples;
-    let mut sizers: Vec<MagnitudeEstimator> = (0..4)
-        .map(|j| MagnitudeEstimator::for_observer(&setup.plant, &setup.design, j, window))
-        .collect();
-    let stdout = std::io::stdout();
-    let mut out = stdout.lock();
-    let mut n = 0usize;
-    let mut events = 0usize;
-    let mut seqs = sensor_csv::Sequencer::new(setup.t_s());
-    let mut gaps = Gaps::default();
-    // Samples on which the detector could vote (thresholds known, windows full), and
-    // whether the last one could.
-    let (mut armed, mut armed_last) = (0usize, false);
-    let mut unarmed_since = 0.0;
-    for row in reader {
-        // Events already printed stay printed: a bad row ends the run with an error.
-        let m = row
-            .map_err(anyhow::Error::msg)
-            .with_context(|| format!("rejected after {n} good samples"))?;
-        let (seq, missing) = seqs
+/// The bank, the fault-size estimators and the detector over one recording, sample by
+/// sample, as the live workers and the aggregator run them; what was armed and lost.
+struct Offline {
+    setup: tms_config::Setup,
+    bank: ObserverBank,
+    sizers: Vec<MagnitudeEstimator>,
+    det: Detector,
+    seqs: sensor_csv::Sequencer,
+    gaps: Gaps,
+    /// Samples read, and those on which the detector could vote.
+    n: usize,
+    armed: usize,
+    armed_last: bool,
+    unarmed_since: f64,
+}
+
+impl Offline {
+    fn new(setup: tms_config::Setup, source: ThresholdSource) -> Result<Self> {
+        let det = Detector::new(&setup.detection, source).context("thresholds")?;
+        let window = setup.detection.window_samples;
+        let sizers = (0..4)
+            .map(|j| MagnitudeEstimator::for_observer(&setup.plant, &setup.design, j, window))
+            .collect();
+        Ok(Self {
+            bank: ObserverBank::new(&setup.plant, setup.design.clone()),
+            seqs: sensor_csv::Sequencer::new(setup.t_s()),
+            setup,
+            sizers,
+            det,
+            gaps: Gaps::default(),
+            n: 0,
+            armed: 0,
+            armed_last: false,
+            unarmed_since: 0.0,
+        })
+    }
+
+    /// One recorded sample: its events, or why its time is refused.
+    fn sample(&mut self, name: &str, m: &tms_plant::Measurement) -> Result<Vec<AlarmEvent>> {
+        let (seq, missing) = self
+            .seqs
             .place_strict(m.t_s)
             .map_err(anyhow::Error::msg)
             .with_context(|| format!("{name}: data row {}", m.k + 1))?;
-        n += 1;
+        self.n += 1;
         if missing > 0 {
             // What the live workers do across the same gap.
-            gaps.report(&name, m.t_s, missing, &setup);
-            if setup.detection.bridges(missing) {
-                bank.bridge(missing, &m.y);
-                sizers.iter_mut().for_each(MagnitudeEstimator::skip);
+            self.gaps.report(name, m.t_s, missing, &self.setup);
+            if self.setup.detection.bridges(missing) {
+                self.bank.bridge(missing, &m.y);
+                self.sizers.iter_mut().for_each(MagnitudeEstimator::skip);
             } else {
-                bank.reset();
-                sizers.iter_mut().for_each(MagnitudeEstimator::reset);
+                self.bank.reset();
+                self.sizers.iter_mut().for_each(MagnitudeEstimator::reset);
             }
         }
-        let r = bank.step(&m.y, &m.u);
-        let sizes: Vec<_> = sizers
+        let r = self.bank.step(&m.y, &m.u);
+        let sizes: Vec<_> = self
+            .sizers
             .iter_mut()
             .map(|e| e.push_seq(seq, &m.y, &m.u))
             .collect();
-        let decision = det.decide(seq, &r.r, tms_detection::ObserverSet::ALL, || {
+        let decision = self.det.decide(seq, &r.r, ObserverSet::ALL, || {
             (
                 std::array::from_fn(|j| sizes[j].map_or(f64::NAN, |e| e.magnitude)),
                 std::array::from_fn(|j| sizes[j].map_or(f64::NAN, |e| e.band)),
             )
         });
-        armed += usize::from(decision.step.armed);
-        if armed_last && !decision.step.armed {
-            unarmed_since = m.t_s;
+        let armed = decision.step.armed;
+        self.armed += usize::from(armed);
+        if self.armed_last && !armed {
+            self.unarmed_since = m.t_s;
         }
-        armed_last = decision.step.armed;
-        for e in &decision.events {
+        self.armed_last = armed;
+        Ok(decision.events)
+    }
+
+    /// The summary line, or an error when nothing could be decided: never "healthy"
+    /// when the detector could not vote.
+    fn summary(&self, name: &str, from: &str, events: usize) -> Result<String> {
+        let (n, t_s) = (self.n, self.setup.t_s());
+        let Some(th) = self.det.thresholds() else {
+            bail!(
+                "{name}: only {n} samples ({:.1} s), the baseline needs more ({from}; --baseline)",
+                n as f64 * t_s
+            );
+        };
+        let th: Vec<String> = th.iter().map(|t| format!("{:.4e}", t.threshold)).collect();
+        let g = &self.gaps;
+        // Over the recording's span: the samples of a restarting gap could not be voted on.
+        let total_s = (n as u64 + g.missing) as f64 * t_s;
+        let unarmed_s = ((n - self.armed) as u64 + g.missing_restarted) as f64 * t_s;
+        let gap_text = format!(
+            "{} gap(s) ({} bridged, {} restarted)",
+            g.bridged + g.restarted,
+            g.bridged,
+            g.restarted
+        );
+        if self.armed == 0 {
+            bail!(
+                "{name}: {n} samples, {gap_text}: not armed for {unarmed_s:.1} s of {total_s:.1} s, no sample could be decided (after the thresholds and after each restarting gap the {:.3} s windows must refill before anyone votes): nothing can be said of this recording",
+                self.setup.detection.window_samples as f64 * t_s
+            );
+        }
+        let state = state_text(self.det.diagnosis());
+        let state = if self.armed_last {
+            state
+        } else {
+            format!(
+                "not armed since t = {:.3} s (last decided: {state})",
+                self.unarmed_since
+            )
+        };
+        Ok(format!(
+            "{name}: {n} samples at {:.1} Hz, {gap_text}, thresholds {from} = [{}], {events} event(s), final state: {state}; not armed for {unarmed_s:.1} s of {total_s:.1} s",
+            1.0 / t_s,
+            th.join(", "),
+        ))
+    }
+}
+
+fn state_text(d: Diagnosis) -> String {
+    match d {
+        Diagnosis::Healthy => "healthy".to_string(),
+        Diagnosis::Isolated(f) => format!("{} isolated", f.name()),
+        Diagnosis::Multiple(s) => format!(
+            "{} isolated",
+            s.numbers()
+                .filter_map(tms_plant::Fault::from_number)
+                .map(|f| f.name())
+                .collect::<Vec<_>>()
+                .join(" + ")
+        ),
+    }
+}
+
+pub fn run(args: Args) -> Result<()> {
+    let name = args.file.display().to_string();
+    let setup = crate::common::recording_setup(args.config.as_deref(), &args.file)?;
+    let reader = sensor_csv::open_recording(&args.file).map_err(anyhow::Error::msg)?;
+    let baseline_s = args.baseline.unwrap_or(setup.config.pipeline.baseline_s);
+    let (source, from) = match &args.calibration {
+        Some(p) => (
+            crate::calibrate::source(p, &setup)?,
+            format!("from {}", p.display()),
+        ),
+        None => (
+            ThresholdSource::Baseline {
+                samples: setup.samples(baseline_s),
+            },
+            format!("from the first {baseline_s} s"),
+        ),
+    };
+    let mut offline = Offline::new(setup, source)?;
+    let mut out = std::io::stdout().lock();
+    let mut events = 0usize;
+    for row in reader {
+        // Events already printed stay printed: a bad row ends the run with an error.
+        let m = row
+            .map_err(anyhow::Error::msg)
+            .with_context(|| format!("rejected after {} good samples", offline.n))?;
+        for e in offline.sample(&name, &m)? {
             events += 1;
-            let rec = AlarmRecord::new(e, m.t_s);
+            let rec = AlarmRecord::new(&e, m.t_s);
             if args.json {
                 writeln!(out, "{}", serde_json::to_string(&rec)?)?;
             } else {
@@ -150,55 +246,6 @@ pub fn run(args: Args) -> Result<()> {
             out.flush()?;
         }
     }
-    let Some(th) = det.thresholds() else {
-        bail!(
-            "{name}: only {n} samples ({:.1} s), the baseline needs {baseline_s} s (--baseline)",
-            n as f64 * setup.t_s()
-        );
-    };
-    let th: Vec<String> = th.iter().map(|t| format!("{:.4e}", t.threshold)).collect();
-    // Never "healthy" when nothing could be decided: say what could not be done.
-    let t_s = setup.t_s();
-    // Over the recording's span: the samples of a restarting gap could not be voted on.
-    let total_s = (n as u64 + gaps.missing) as f64 * t_s;
-    let unarmed_s = ((n - armed) as u64 + gaps.missing_restarted) as f64 * t_s;
-    let gap_text = format!(
-        "{} gap(s) ({} bridged, {} restarted)",
-        gaps.bridged + gaps.restarted,
-        gaps.bridged,
-        gaps.restarted
-    );
-    if armed == 0 {
-        bail!(
-            "{name}: {n} samples, {gap_text}: not armed for {unarmed_s:.1} s of {total_s:.1} s, no sample could be decided (after the thresholds and after each restarting gap the {:.3} s windows must refill before anyone votes): nothing can be said of this recording",
-            window as f64 * t_s
-        );
-    }
-    let from = match &args.calibration {
-        Some(p) => format!("from {}", p.display()),
-        None => format!("from the first {baseline_s} s"),
-    };
-    let state = match det.diagnosis() {
-        tms_detection::Diagnosis::Healthy => "healthy".to_string(),
-        tms_detection::Diagnosis::Isolated(f) => format!("{} isolated", f.name()),
-        tms_detection::Diagnosis::Multiple(s) => format!(
-            "{} isolated",
-            s.numbers()
-                .filter_map(tms_plant::Fault::from_number)
-                .map(|f| f.name())
-                .collect::<Vec<_>>()
-                .join(" + ")
-        ),
-    };
-    let state = if armed_last {
-        state
-    } else {
-        format!("not armed since t = {unarmed_since:.3} s (last decided: {state})")
-    };
-    eprintln!(
-        "{name}: {n} samples at {:.1} Hz, {gap_text}, thresholds {from} = [{}], {events} event(s), final state: {state}; not armed for {unarmed_s:.1} s of {total_s:.1} s",
-        1.0 / t_s,
-        th.join(", "),
-    );
+    eprintln!("{}", offline.summary(&name, &from, events)?);
     Ok(())
 }

@@ -348,7 +348,8 @@ impl Aggregation {
             Gap::None => {}
             Gap::Bridged { missing } => {
                 self.bridged += 1;
-                tracing::info!(
+                // A loss of data all the same: in the log at the default level.
+                tracing::warn!(
                     "gap before seq {seq} (t = {t_s:.4} s): {missing} sample(s) missing, bridged"
                 );
             }

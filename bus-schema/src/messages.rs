@@ -285,7 +285,7 @@ pub struct ProcessStatus {
     /// Gaps in the input stream (each one or more missing samples).
     pub gaps: u64,
     /// Of those, the ones short enough to be bridged (`[detection] max_bridged_gap_s`):
-    /// the observers predicted through them and the windows went on.
+    /// the observers stepped through them and the windows went on.
     pub bridged_gaps: u64,
     /// Aggregator: 1 while the detector cannot vote (thresholds not yet known, windows
     /// refilling after a long gap or a restart), 0 once it can.

@@ -50,7 +50,7 @@ impl Gaps {
         let n = self.bridged + self.restarted;
         if n < GAP_LINES {
             let what = if bridged {
-                "bridged (the observers predicted through it)".to_string()
+                "bridged (the observers stepped through it)".to_string()
             } else {
                 format!(
                     "longer than [detection] max_bridged_gap_s = {} s: the observers restart and the detector re-arms after a window",

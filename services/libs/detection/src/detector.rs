@@ -151,7 +151,7 @@ pub struct DetectorStep {
 pub enum Gap {
     #[default]
     None,
-    /// Up to `max_gap_samples`: the observers predicted through it
+    /// Up to `max_gap_samples`: the observers stepped through it
     /// (`ObserverBank::bridge`) and the windows went on.
     Bridged { missing: u64 },
     /// Longer: the windows restarted empty and nobody votes until one has refilled.
@@ -417,7 +417,7 @@ impl Detector {
 
     /// Consumes the residuals of sample `seq` (a sequence number on the nominal sample
     /// grid). A jump over missing samples is a gap. Up to `max_gap_samples` it is
-    /// bridged: the observers predicted through it (`ObserverBank::bridge`) and the
+    /// bridged: the observers stepped through it (`ObserverBank::bridge`) and the
     /// windows go on. A longer one restarts: the moving averages restart empty and
     /// nobody votes until a whole window has refilled (`window_samples`); alarms already
     /// raised hold their state through it, and the observers must restart too
@@ -437,7 +437,7 @@ impl Detector {
         let gap = if missing == 0 {
             Gap::None
         } else if self.cfg.bridges(missing) {
-            // The observers predicted through it: the windows go on.
+            // The observers stepped through it: the windows go on.
             Gap::Bridged { missing }
         } else {
             for ma in &mut self.ma {

@@ -52,7 +52,7 @@ pub struct DetectionSettings {
     pub cusum_drifts: Vec<f64>,
     /// In-control average run length per observer [s] (sets the CUSUM thresholds).
     pub cusum_arl0_s: f64,
-    /// The longest run of missing samples the observers predict through [s] (the
+    /// The longest run of missing samples the observers step through [s] (the
     /// windows go on); a longer gap restarts them and the detector re-arms after a
     /// window.
     pub max_bridged_gap_s: f64,
@@ -156,7 +156,7 @@ pub struct DetectionConfig {
     /// In-control average run length per observer [samples] that sets the CUSUM
     /// thresholds h_i (Siegmund's approximation, shared over the drifts and both sides).
     pub cusum_arl0_samples: f64,
-    /// Missing samples the observers predict through and the windows go on across; a
+    /// Missing samples the observers step through and the windows go on across; a
     /// longer gap restarts them.
     pub max_gap_samples: usize,
 }
@@ -186,7 +186,7 @@ impl DetectionConfig {
         self.clear_after_samples.unwrap_or(self.persistence_samples)
     }
 
-    /// A run of `missing` samples is bridged (observers predict through it, windows go
+    /// A run of `missing` samples is bridged (observers step through it, windows go
     /// on) rather than restarting everything.
     pub fn bridges(&self, missing: u64) -> bool {
         missing <= self.max_gap_samples as u64

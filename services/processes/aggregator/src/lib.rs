@@ -260,7 +260,7 @@ struct Aggregation {
     had_thresholds: bool,
     latency_us: hdrhistogram::Histogram<u64>,
     finished: bool,
-    /// Feed gaps the observers predicted through (`Gap::Bridged`).
+    /// Feed gaps the observers stepped through (`Gap::Bridged`).
     bridged: u64,
     /// The detector could vote on the last sample decided.
     armed: bool,

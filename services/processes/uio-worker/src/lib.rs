@@ -21,7 +21,7 @@ mod args;
 pub use args::Args;
 
 /// One observer on the sample stream (pure: no bus). It joins the stream where it is,
-/// skips what a restarted source repeats, predicts through a short gap and restarts
+/// skips what a restarted source repeats, steps through a short gap and restarts
 /// across a long one (`[detection] max_bridged_gap_s`), as `diagnose` does.
 pub struct StreamObserver {
     observer: u32,
@@ -314,7 +314,7 @@ mod tests {
         assert_eq!(residual(worker.observe(&feed[6])).1, 0);
         // A restarted source repeats what we have observed.
         assert_eq!(worker.observe(&feed[4]), Observed::Repeat);
-        // Samples 7..=9 never come: the observer predicts through them, as the offline
+        // Samples 7..=9 never come: the observer steps through them, as the offline
         // bank bridging the same gap does.
         let (after_gap, gap) = residual(worker.observe(&feed[10]));
         assert_eq!(gap, 3);

@@ -19,8 +19,13 @@ use crate::{BankDesign, ObserverBank, ObserverConfig, ObserverError};
 use nalgebra::{DMatrix, DVector};
 use tms_plant::{OperatingPoint, PlantParams, TmsPlant, Vector2, Vector6, IDENTIFIABLE};
 
-/// Samples per block mean (0.5 s at 500 Hz).
-pub const BLOCK_SAMPLES: usize = 250;
+/// The length of a block mean [s] (250 samples at 500 Hz).
+pub const BLOCK_S: f64 = 0.5;
+
+/// Samples per block mean at sample time `t_s`.
+pub fn block_samples(t_s: f64) -> usize {
+    ((BLOCK_S / t_s).round() as usize).max(1)
+}
 
 /// A fitted parameter whose standard deviation exceeds this fraction of its value is
 /// refused rather than returned.
@@ -32,7 +37,7 @@ pub enum IdentifyError {
     UnknownParameter(String),
     #[error("parameter {0} is named twice")]
     Duplicate(String),
-    #[error("the recording has {have} samples; identification needs at least {need} ({blocks} blocks of {BLOCK_SAMPLES})", blocks = .need / BLOCK_SAMPLES)]
+    #[error("the recording has {have} samples; identification needs at least {need} (4 blocks of {BLOCK_S} s)")]
     TooShort { have: usize, need: usize },
     #[error("the design fails at candidate parameters {at}: {source}")]
     Design { at: String, source: ObserverError },
@@ -98,19 +103,20 @@ fn block_means(
             source,
         })?;
     let mut bank = ObserverBank::new(&plant, design);
-    let mut out = Vec::with_capacity(rec.len() / BLOCK_SAMPLES);
+    let block = block_samples(plant.p.t_s);
+    let mut out = Vec::with_capacity(rec.len() / block);
     let mut sum = [0.0; 4];
     // The first block holds the start-up (q_0 = W (y_0 - x0)): skipped.
     for (k, (y, u)) in rec.iter().enumerate() {
         let r = bank.step(y, u).r;
-        if k < BLOCK_SAMPLES {
+        if k < block {
             continue;
         }
         for j in 0..4 {
             sum[j] += r[j];
         }
-        if (k + 1) % BLOCK_SAMPLES == 0 {
-            out.push(sum.map(|s| s / BLOCK_SAMPLES as f64));
+        if (k + 1) % block == 0 {
+            out.push(sum.map(|s| s / block as f64));
             sum = [0.0; 4];
         }
     }
@@ -143,7 +149,7 @@ pub fn identify(
         }
         ks.push(key);
     }
-    let need = 4 * BLOCK_SAMPLES;
+    let need = 4 * block_samples(nominal.t_s);
     if rec.len() < need {
         return Err(IdentifyError::TooShort {
             have: rec.len(),

@@ -1,5 +1,6 @@
 //! The per-sample bank step allocates nothing (both evaluation paths, both forms):
-//! counted with a global allocator wrapper in this test binary alone.
+//! counted with a global allocator wrapper in this test binary alone, on the test's own
+//! thread only (the harness's threads allocate when they like).
 
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::sync::atomic::{AtomicUsize, Ordering};
@@ -11,9 +12,16 @@ use tms_plant::{OperatingPoint, PlantParams, ScenarioConfig, Simulation, TmsPlan
 struct Counting;
 static ALLOCS: AtomicUsize = AtomicUsize::new(0);
 
+thread_local! {
+    /// Set on the measuring thread while it measures.
+    static COUNTING: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
+}
+
 unsafe impl GlobalAlloc for Counting {
     unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        ALLOCS.fetch_add(1, Ordering::SeqCst);
+        if COUNTING.with(std::cell::Cell::get) {
+            ALLOCS.fetch_add(1, Ordering::SeqCst);
+        }
         unsafe { System.alloc(layout) }
     }
     unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
@@ -42,10 +50,12 @@ fn bank_step_does_not_allocate() {
             let mut bank = ObserverBank::with_evaluation(&plant, design.clone(), eval);
             let mut plain = PlainObserver::new(&plant, &design);
             let before = ALLOCS.load(Ordering::SeqCst);
+            COUNTING.with(|c| c.set(true));
             let mut acc = 0.0;
             for m in &samples {
                 acc += bank.step(&m.y, &m.u).r[0] + plain.step(&m.y, &m.u);
             }
+            COUNTING.with(|c| c.set(false));
             let after = ALLOCS.load(Ordering::SeqCst);
             assert!(acc.is_finite());
             assert_eq!(after - before, 0, "{form:?} {eval:?} allocated");

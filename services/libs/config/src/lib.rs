@@ -409,7 +409,7 @@ const RENAMED_KEYS: [(&str, &str); 11] = [
     ),
     (
         "rk4_substeps",
-        "[observer] rk4_step_s = 0.0005 (the longest sub-step, seconds)",
+        "[observer] rk4_step_s = 0.002 (the longest sub-step, seconds)",
     ),
     ("baseline_samples", "[pipeline] baseline_s = 4.0 (seconds)"),
     (

@@ -83,7 +83,7 @@ impl Default for ObserverConfig {
             rank_rel_tol: 1e-8,
             c: None,
             integrator: Integrator::Rk4,
-            rk4_step_s: 0.0005,
+            rk4_step_s: 0.002,
             schedule: Schedule::Fixed,
             schedule_every_s: 0.05,
         }

@@ -122,11 +122,10 @@ impl Offline {
         if missing > 0 {
             // What the live workers do across the same gap.
             self.gaps.report(name, m.t_s, missing, &self.setup);
-            if self.setup.detection.bridges(missing) {
-                self.bank.bridge(missing, &m.y);
+            let max_gap = self.setup.detection.max_gap_samples;
+            if self.bank.across_gap(missing, &m.y, max_gap) {
                 self.sizers.iter_mut().for_each(MagnitudeEstimator::skip);
             } else {
-                self.bank.reset();
                 self.sizers.iter_mut().for_each(MagnitudeEstimator::reset);
             }
         }

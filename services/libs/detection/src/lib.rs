@@ -76,10 +76,7 @@ impl Default for DetectionSettings {
     }
 }
 
-/// Whole samples in `seconds` at sample time `t_s`, at least one.
-pub fn samples_in(seconds: f64, t_s: f64) -> usize {
-    ((seconds / t_s).round() as usize).max(1)
-}
+pub use tms_plant::samples_in;
 
 impl DetectionSettings {
     /// The detector's sample counts at sample time `t_s` (each duration rounded to whole

@@ -20,10 +20,7 @@ fn residuals(setup: &Setup, samples: impl IntoIterator<Item = Measurement>) -> [
         let sensor_csv::Placement::Next { missing, .. } = grid.place(s.t_s) else {
             continue;
         };
-        if missing > 0 && setup.detection.bridges(missing) {
-            bank.bridge(missing, &s.y);
-        } else if missing > 0 {
-            bank.reset();
+        if missing > 0 && !bank.across_gap(missing, &s.y, setup.detection.max_gap_samples) {
             settling = setup.detection.window_samples;
         }
         let out = bank.step(&s.y, &s.u);

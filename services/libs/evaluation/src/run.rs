@@ -136,10 +136,8 @@ pub(crate) fn drive(
         let sensor_csv::Placement::Next { seq, missing } = grid.place(meas.t_s) else {
             continue;
         };
-        if missing > 0 && setup.detection.bridges(missing) {
-            bank.bridge(missing, &meas.y);
-        } else if missing > 0 {
-            bank.reset();
+        if missing > 0 {
+            bank.across_gap(missing, &meas.y, setup.detection.max_gap_samples);
         }
         let estimates = with_estimates.then(|| bank.estimates(&meas.y));
         let out = bank.step(&meas.y, &meas.u);

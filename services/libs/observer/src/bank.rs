@@ -214,6 +214,20 @@ impl ObserverBank {
         self.last = None;
     }
 
+    /// Across `missing` samples that never came, before `y_next` is stepped: bridged
+    /// ([`ObserverBank::bridge`]) up to `max_gap` samples, restarted at x0
+    /// ([`ObserverBank::reset`]) beyond. True when bridged. The one rule of the live
+    /// workers, `diagnose`, the campaigns and the calibration.
+    pub fn across_gap(&mut self, missing: u64, y_next: &Vector6, max_gap: usize) -> bool {
+        let bridged = missing <= max_gap as u64;
+        if bridged {
+            self.bridge(missing, y_next);
+        } else {
+            self.reset();
+        }
+        bridged
+    }
+
     /// Bridges `missing` samples that never came, before the sample `y_next` that
     /// ends the gap is stepped: each lost measurement is interpolated (linearly in time)
     /// between the last one and `y_next`, and the observers step through them with the

@@ -116,7 +116,7 @@ impl ObserverConfig {
 
     /// Samples per re-design at `t_s`.
     pub fn schedule_every_samples(&self, t_s: f64) -> usize {
-        ((self.schedule_every_s / t_s).round() as usize).max(1)
+        tms_plant::samples_in(self.schedule_every_s, t_s)
     }
 
     pub fn c_matrix(&self) -> Matrix6 {

@@ -24,7 +24,7 @@ pub const BLOCK_S: f64 = 0.5;
 
 /// Samples per block mean at sample time `t_s`.
 pub fn block_samples(t_s: f64) -> usize {
-    ((BLOCK_S / t_s).round() as usize).max(1)
+    tms_plant::samples_in(BLOCK_S, t_s)
 }
 
 /// A fitted parameter whose standard deviation exceeds this fraction of its value is

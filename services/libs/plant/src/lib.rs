@@ -23,6 +23,12 @@ pub use scenario::{
 pub use sensors::SensorConfig;
 pub use simulation::{Measurement, Simulation};
 
+/// Whole samples in `seconds` at sample time `t_s`, at least one: how every duration of
+/// the configuration (windows, persistence, baseline, blocks) becomes a count.
+pub fn samples_in(seconds: f64, t_s: f64) -> usize {
+    ((seconds / t_s).round() as usize).max(1)
+}
+
 /// Channel names of y in the canonical order (also the canonical CSV's columns).
 pub const CHANNELS: [&str; 6] = ["T_fc", "T_h_out", "T_c_out", "w_pump", "I_pump", "w_fan"];
 /// SI units of the six channels.

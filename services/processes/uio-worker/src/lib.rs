@@ -27,7 +27,8 @@ pub struct StreamObserver {
     observer: u32,
     bank: ObserverBank,
     sizer: MagnitudeEstimator,
-    detection: tms_detection::DetectionConfig,
+    /// `[detection] max_bridged_gap_s` in samples.
+    max_gap: usize,
     /// The next sequence number expected; None before the first sample.
     expected: Option<u64>,
 }
@@ -56,7 +57,7 @@ impl StreamObserver {
                 i,
                 setup.detection.window_samples,
             ),
-            detection: setup.detection.clone(),
+            max_gap: setup.detection.max_gap_samples,
             expected: None,
         }
     }
@@ -82,13 +83,13 @@ impl StreamObserver {
         let gap = s.seq - expected;
         let y = Vector6::from(s.y);
         let u = Vector2::from(s.u);
-        if gap > 0 && self.detection.bridges(gap) {
-            self.bank.bridge(gap, &y);
-            self.sizer.skip();
-        } else if gap > 0 {
-            // Restart the observer (at x0) and the estimator's window.
-            self.bank.reset();
-            self.sizer.reset();
+        if gap > 0 {
+            // Bridged: the estimator drops one pair; restarted: its window too.
+            if self.bank.across_gap(gap, &y, self.max_gap) {
+                self.sizer.skip();
+            } else {
+                self.sizer.reset();
+            }
         }
         self.expected = Some(s.seq + 1);
         let o = self.bank.step(&y, &u);

@@ -130,15 +130,8 @@ fn describe(keys: &[&'static str], p: &PlantParams) -> String {
         .join(", ")
 }
 
-/// Fits `keys` (each one of [`IDENTIFIABLE`]) on the healthy recording `rec` (y, u per
-/// sample), starting from `nominal`.
-pub fn identify(
-    nominal: &PlantParams,
-    op: &OperatingPoint,
-    cfg: &ObserverConfig,
-    rec: &[(Vector6, Vector2)],
-    keys: &[String],
-) -> Result<Identification, IdentifyError> {
+/// The keys asked for, each one of [`IDENTIFIABLE`] and named once.
+fn parse_keys(keys: &[String]) -> Result<Vec<&'static str>, IdentifyError> {
     let mut ks: Vec<&'static str> = Vec::new();
     for k in keys {
         let Some(&key) = IDENTIFIABLE.iter().find(|i| **i == k.as_str()) else {
@@ -149,28 +142,15 @@ pub fn identify(
         }
         ks.push(key);
     }
-    let need = 4 * block_samples(nominal.t_s);
-    if rec.len() < need {
-        return Err(IdentifyError::TooShort {
-            have: rec.len(),
-            need,
-        });
-    }
-    let n = ks.len();
-    let with = |s: &[f64]| -> PlantParams {
-        let mut p = nominal.clone();
-        for (k, f) in ks.iter().zip(s) {
-            let v = nominal.identifiable(k).unwrap_or(1.0);
-            p.set_identifiable(k, v * f);
-        }
-        p
-    };
-    // Scale: the spread of the block means at the nominal parameters, per observer,
-    // robustly (median absolute deviation from the median): the noise level of a block
-    // mean, so that every observer counts alike.
-    let m0 = block_means(&with(&vec![1.0; n]), op, cfg, rec, "nominal")?;
-    let scale: [f64; 4] = std::array::from_fn(|j| {
-        let mut d: Vec<f64> = m0.windows(2).map(|w| (w[1][j] - w[0][j]).abs()).collect();
+    Ok(ks)
+}
+
+/// The spread of the block means per observer, robustly (from the median absolute
+/// difference of neighbours): the noise level of a block mean, so that every observer
+/// counts alike. 1 where it cannot be told.
+fn block_scale(m: &[[f64; 4]]) -> [f64; 4] {
+    std::array::from_fn(|j| {
+        let mut d: Vec<f64> = m.windows(2).map(|w| (w[1][j] - w[0][j]).abs()).collect();
         d.sort_by(f64::total_cmp);
         // |difference of two block means| has median 0.954 sigma_diff = 1.349 sigma.
         let s = d.get(d.len() / 2).copied().unwrap_or(0.0) / 1.349;
@@ -179,7 +159,142 @@ pub fn identify(
         } else {
             1.0
         }
-    });
+    })
+}
+
+/// Where a damped Gauss-Newton ended: the scale factors, their residual, the normal
+/// matrix at the last step, and the iterations taken.
+struct Fit {
+    s: Vec<f64>,
+    e: DVector<f64>,
+    jtj: DMatrix<f64>,
+    iterations: usize,
+}
+
+/// Minimises |residual(s)|^2 over the scale factors s from all-ones (residual `e0`
+/// there): central-difference Jacobians, the step halved until the cost falls, factors
+/// kept in [0.2, 5].
+fn gauss_newton(
+    n: usize,
+    e0: DVector<f64>,
+    residual: impl Fn(&[f64]) -> Result<DVector<f64>, IdentifyError>,
+) -> Result<Fit, IdentifyError> {
+    let mut fit = Fit {
+        s: vec![1.0; n],
+        e: e0,
+        jtj: DMatrix::<f64>::zeros(n, n),
+        iterations: 0,
+    };
+    for _ in 0..12 {
+        fit.iterations += 1;
+        let h = 1e-4;
+        let mut jac = DMatrix::<f64>::zeros(fit.e.len(), n);
+        for i in 0..n {
+            let (mut sp, mut sm) = (fit.s.clone(), fit.s.clone());
+            sp[i] += h;
+            sm[i] -= h;
+            let col = (residual(&sp)? - residual(&sm)?) / (2.0 * h);
+            jac.set_column(i, &col);
+        }
+        fit.jtj = jac.transpose() * &jac;
+        let g = jac.transpose() * &fit.e;
+        let Some(step) = fit.jtj.clone().cholesky().map(|c| c.solve(&(-g))) else {
+            return Err(IdentifyError::NotIdentifiable);
+        };
+        let mut t = 1.0;
+        let mut accepted = false;
+        for _ in 0..8 {
+            let cand: Vec<f64> = fit
+                .s
+                .iter()
+                .zip(step.iter())
+                .map(|(a, b)| (a + t * b).clamp(0.2, 5.0))
+                .collect();
+            if let Ok(ec) = residual(&cand) {
+                if ec.norm_squared() < fit.e.norm_squared() {
+                    fit.s = cand;
+                    fit.e = ec;
+                    accepted = true;
+                    break;
+                }
+            }
+            t /= 2.0;
+        }
+        if !accepted || step.amax() * t < 1e-7 {
+            break;
+        }
+    }
+    Ok(fit)
+}
+
+/// The fitted values with their standard deviations; one too uncertain is refused.
+fn fitted_parameters(
+    ks: &[&'static str],
+    nominal: &PlantParams,
+    fit: &Fit,
+) -> Result<Vec<FittedParameter>, IdentifyError> {
+    let dof = (fit.e.len() as f64 - ks.len() as f64).max(1.0);
+    let sigma2 = fit.e.norm_squared() / dof;
+    let cov = fit
+        .jtj
+        .clone()
+        .try_inverse()
+        .ok_or(IdentifyError::NotIdentifiable)?
+        * sigma2;
+    let parameters: Vec<FittedParameter> = ks
+        .iter()
+        .enumerate()
+        .map(|(i, k)| {
+            let nominal_v = nominal.identifiable(k).unwrap_or(f64::NAN);
+            FittedParameter {
+                key: k,
+                nominal: nominal_v,
+                value: nominal_v * fit.s[i],
+                sigma: nominal_v.abs() * cov[(i, i)].max(0.0).sqrt(),
+            }
+        })
+        .collect();
+    if let Some(p) = parameters
+        .iter()
+        .find(|p| p.sigma.is_nan() || p.sigma > MAX_RELATIVE_SIGMA * p.value.abs())
+    {
+        return Err(IdentifyError::Unidentifiable {
+            key: p.key,
+            value: p.value,
+            sigma: p.sigma,
+        });
+    }
+    Ok(parameters)
+}
+
+/// Fits `keys` (each one of [`IDENTIFIABLE`]) on the healthy recording `rec` (y, u per
+/// sample), starting from `nominal`: the block means of q_j, normalised by their noise
+/// level at the nominal parameters, driven to zero by Gauss-Newton on scale factors.
+pub fn identify(
+    nominal: &PlantParams,
+    op: &OperatingPoint,
+    cfg: &ObserverConfig,
+    rec: &[(Vector6, Vector2)],
+    keys: &[String],
+) -> Result<Identification, IdentifyError> {
+    let ks = parse_keys(keys)?;
+    let need = 4 * block_samples(nominal.t_s);
+    if rec.len() < need {
+        return Err(IdentifyError::TooShort {
+            have: rec.len(),
+            need,
+        });
+    }
+    let with = |s: &[f64]| -> PlantParams {
+        let mut p = nominal.clone();
+        for (k, f) in ks.iter().zip(s) {
+            let v = nominal.identifiable(k).unwrap_or(1.0);
+            p.set_identifiable(k, v * f);
+        }
+        p
+    };
+    let m0 = block_means(&with(&vec![1.0; ks.len()]), op, cfg, rec, "nominal")?;
+    let scale = block_scale(&m0);
     let normalised = |m: &[[f64; 4]]| {
         DVector::from_iterator(
             m.len() * 4,
@@ -197,85 +312,64 @@ pub fn identify(
         )?))
     };
     let rms = |e: &DVector<f64>| (e.norm_squared() / e.len().max(1) as f64).sqrt();
-    let mut s = vec![1.0; n];
-    let mut e = normalised(&m0);
-    let rms_before = rms(&e);
-    let mut iterations = 0;
-    let mut jtj = DMatrix::<f64>::zeros(n, n);
-    for _ in 0..12 {
-        iterations += 1;
-        // Central-difference Jacobian in the scale factors.
-        let h = 1e-4;
-        let mut jac = DMatrix::<f64>::zeros(e.len(), n);
-        for i in 0..n {
-            let mut sp = s.clone();
-            let mut sm = s.clone();
-            sp[i] += h;
-            sm[i] -= h;
-            let col = (residual(&sp)? - residual(&sm)?) / (2.0 * h);
-            jac.set_column(i, &col);
-        }
-        jtj = jac.transpose() * &jac;
-        let g = jac.transpose() * &e;
-        let Some(step) = jtj.clone().cholesky().map(|c| c.solve(&(-g))) else {
-            return Err(IdentifyError::NotIdentifiable);
-        };
-        // Halve the step until the cost falls (a damped Gauss-Newton).
-        let mut t = 1.0;
-        let mut accepted = false;
-        for _ in 0..8 {
-            let cand: Vec<f64> = s
-                .iter()
-                .zip(step.iter())
-                .map(|(a, b)| (a + t * b).clamp(0.2, 5.0))
-                .collect();
-            if let Ok(ec) = residual(&cand) {
-                if ec.norm_squared() < e.norm_squared() {
-                    s = cand;
-                    e = ec;
-                    accepted = true;
-                    break;
-                }
-            }
-            t /= 2.0;
-        }
-        if !accepted || step.amax() * t < 1e-7 {
-            break;
-        }
-    }
-    let dof = (e.len() as f64 - n as f64).max(1.0);
-    let sigma2 = e.norm_squared() / dof;
-    let cov = jtj.try_inverse().ok_or(IdentifyError::NotIdentifiable)? * sigma2;
-    let params = with(&s);
-    let parameters = ks
-        .iter()
-        .enumerate()
-        .map(|(i, k)| {
-            let nominal_v = nominal.identifiable(k).unwrap_or(f64::NAN);
-            FittedParameter {
-                key: k,
-                nominal: nominal_v,
-                value: nominal_v * s[i],
-                sigma: nominal_v.abs() * cov[(i, i)].max(0.0).sqrt(),
-            }
-        })
-        .collect::<Vec<FittedParameter>>();
-    if let Some(p) = parameters
-        .iter()
-        .find(|p| p.sigma.is_nan() || p.sigma > MAX_RELATIVE_SIGMA * p.value.abs())
-    {
-        return Err(IdentifyError::Unidentifiable {
-            key: p.key,
-            value: p.value,
-            sigma: p.sigma,
-        });
-    }
+    let e0 = normalised(&m0);
+    let rms_before = rms(&e0);
+    let fit = gauss_newton(ks.len(), e0, residual)?;
     Ok(Identification {
-        parameters,
-        params,
-        iterations,
-        blocks: e.len() / 4,
+        parameters: fitted_parameters(&ks, nominal, &fit)?,
+        params: with(&fit.s),
+        iterations: fit.iterations,
+        blocks: fit.e.len() / 4,
         rms_before,
-        rms_after: rms(&e),
+        rms_after: rms(&fit.e),
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn keys_are_identifiable_and_named_once() {
+        let keys = |k: &[&str]| k.iter().map(|s| s.to_string()).collect::<Vec<_>>();
+        assert_eq!(parse_keys(&keys(&["ua_w_per_k"])).unwrap(), ["ua_w_per_k"]);
+        assert!(matches!(
+            parse_keys(&keys(&["k_l"])),
+            Err(IdentifyError::UnknownParameter(_))
+        ));
+        assert!(matches!(
+            parse_keys(&keys(&["ua_w_per_k", "ua_w_per_k"])),
+            Err(IdentifyError::Duplicate(_))
+        ));
+    }
+
+    #[test]
+    fn the_block_scale_is_the_noise_of_a_block_mean() {
+        // Alternating +-1 around a level: neighbours differ by 2, so sigma = 2 / 1.349.
+        let m: Vec<[f64; 4]> = (0..101)
+            .map(|i| {
+                let x = if i % 2 == 0 { 1.0 } else { -1.0 };
+                [x, 3.0 + x, 0.0, 1e-3 * x]
+            })
+            .collect();
+        let s = block_scale(&m);
+        assert!((s[0] - 2.0 / 1.349).abs() < 1e-12);
+        assert!((s[1] - s[0]).abs() < 1e-12, "a level does not count");
+        assert_eq!(s[2], 1.0, "no spread: unit scale");
+        assert!((s[3] - 2e-3 / 1.349).abs() < 1e-15);
+    }
+
+    #[test]
+    fn gauss_newton_finds_the_zero_of_a_linear_residual() {
+        // residual(s) = A (s - s*), s* = (1.1, 0.9).
+        let target = [1.1, 0.9];
+        let residual = |s: &[f64]| -> Result<DVector<f64>, IdentifyError> {
+            let (a, b) = (s[0] - target[0], s[1] - target[1]);
+            Ok(DVector::from_vec(vec![a + b, a - b, 2.0 * a]))
+        };
+        let e0 = residual(&[1.0, 1.0]).unwrap();
+        let fit = gauss_newton(2, e0, residual).unwrap();
+        assert!((fit.s[0] - 1.1).abs() < 1e-9 && (fit.s[1] - 0.9).abs() < 1e-9);
+        assert!(fit.e.norm() < 1e-9);
+    }
 }

@@ -214,6 +214,38 @@ fn markdown(
 ) -> String {
     let mut out = String::new();
     let by_name = |prefix: &str| figures.iter().find(|f| f.name.starts_with(prefix));
+    header_section(&mut out, inputs);
+    checks_section(&mut out, inputs);
+    fig3_section(&mut out, inputs, figures, fig3, src);
+    if let Some(f) = by_name("fig4") {
+        fig4_section(&mut out, inputs.fault_free, f, src);
+    }
+    if let Some(f) = by_name("fig5") {
+        fig5_section(&mut out, inputs.fault_free, f, src);
+    }
+    if let Some(f) = by_name("fig6") {
+        fig6_section(&mut out, projection, f, src);
+    }
+    if let Some(f) = by_name("fig7") {
+        fig7_section(&mut out, inputs, f, src);
+    }
+    // Table 4.
+    let _ = writeln!(out, "## Table 4, both observer forms\n");
+    let _ = writeln!(out, "{}", markdown_table(inputs.table4));
+
+    // Sweeps.
+    if let Some(f) = by_name("sweeps") {
+        let _ = writeln!(out, "## Detection rate and delay against fault magnitude\n");
+        figure_block(&mut out, f, src);
+        for s in inputs.sweeps {
+            let _ = writeln!(out, "{}", sweep_table(&s.results));
+        }
+    }
+    out
+}
+
+/// The title, the command and the configuration.
+fn header_section(out: &mut String, inputs: &ReportInputs) {
     let _ = writeln!(
         out,
         "# TMS fault detection and diagnosis: figures and report\n"
@@ -224,7 +256,10 @@ fn markdown(
         out,
         "Each figure is drawn from this product's own runs (the traces are recorded by the loop that scores the Table 4 runs). The paper's parameters are partly unpublished, so numbers differ from the paper; the bar is its pattern (MODEL.md 7).\n"
     );
+}
 
+/// What the runs show: which observers crossed their thresholds, per fault.
+fn checks_section(out: &mut String, inputs: &ReportInputs) {
     // Checks read off these runs.
     let ff = inputs.fault_free;
     let ff_cross = ff.crossing_observers();
@@ -268,7 +303,16 @@ fn markdown(
         );
     }
     let _ = writeln!(out);
+}
 
+/// Fig 3 and its RMSE table.
+fn fig3_section(
+    out: &mut String,
+    inputs: &ReportInputs,
+    figures: &[FigureFiles],
+    fig3: &[usize],
+    src: &dyn Fn(&FigureFiles) -> String,
+) {
     // Fig 3.
     let _ = writeln!(out, "## Fig 3: nonlinear versus linearised response\n");
     let _ = writeln!(
@@ -276,7 +320,7 @@ fn markdown(
         "Noise-free, commands held at u0. The heat step acts through d1, which enters linearly, so the linear model is nearly exact there; each fault is shown alone (no heat step) at its Table 2 magnitude, where the pump drag k_L w^2, the fan flow w_fan^1.5 and the LMTD nonlinearities show.\n"
     );
     for &i in fig3 {
-        figure_block(&mut out, &figures[i], src);
+        figure_block(out, &figures[i], src);
     }
     let _ = write!(out, "| excitation |");
     for i in 0..6 {
@@ -295,154 +339,160 @@ fn markdown(
         out,
         "\nEach cell: RMSE over the N samples (paper Eq 27) and, in brackets, NRMSE = RMSE / (max - min) of the nonlinear trajectory (Eq 28); \"-\" where the state does not move.\n"
     );
+}
 
-    // Fig 4.
-    if let Some(f) = by_name("fig4") {
-        let _ = writeln!(
-            out,
-            "## Fig 4: observer outputs against the noisy measurements\n"
-        );
-        let _ = writeln!(
+/// Fig 4 and the estimates' RMSE.
+fn fig4_section(
+    out: &mut String,
+    ff: &ScenarioTrace,
+    f: &FigureFiles,
+    src: &dyn Fn(&FigureFiles) -> String,
+) {
+    let _ = writeln!(
+        out,
+        "## Fig 4: observer outputs against the noisy measurements\n"
+    );
+    let _ = writeln!(
             out,
             "With C = I and F = lambda I the innovation of observer j lies along W_j (MODEL.md 5), so each estimate follows the measurement in the five directions its residual does not watch: the estimates are about as noisy as the measurements (RMSE about sigma_y) and, like them, almost all inside the +-3 sigma band; only the direction W_j is smoothed (observer 4 on T_h_out, observer 3 on w_fan).\n"
         );
-        figure_block(&mut out, f, src);
-        let _ = writeln!(
-            out,
-            "RMSE of xhat_j against the true state, t >= {} s:\n",
-            crate::figures::SETTLE_SAMPLES as f64 * ff.sample_period_s
-        );
-        let _ = write!(out, "| observer |");
-        for i in 0..6 {
-            let _ = write!(out, " {} [{}] |", CHANNELS[i], CHANNEL_UNITS[i]);
-        }
-        let _ = writeln!(out, "\n|---|{}", "---:|".repeat(6));
-        for j in 0..4 {
-            let _ = write!(out, "| {} |", j + 1);
-            match ff.estimate_rmse(j, crate::figures::SETTLE_SAMPLES) {
-                Some(r) => {
-                    for v in r {
-                        let _ = write!(out, " {v:.4} |");
-                    }
-                }
-                None => out.push_str(&" - |".repeat(6)),
-            }
-            let _ = writeln!(out);
-        }
-        let _ = write!(out, "| measurement y |");
-        for i in 0..6 {
-            let _ = write!(out, " {} |", ff.sigma_y[i]);
-        }
-        let _ = writeln!(
-            out,
-            "\n\n(the last row is sigma_y, the RMSE of the raw measurement)\n"
-        );
+    figure_block(out, f, src);
+    let _ = writeln!(
+        out,
+        "RMSE of xhat_j against the true state, t >= {} s:\n",
+        crate::figures::SETTLE_SAMPLES as f64 * ff.sample_period_s
+    );
+    let _ = write!(out, "| observer |");
+    for i in 0..6 {
+        let _ = write!(out, " {} [{}] |", CHANNELS[i], CHANNEL_UNITS[i]);
     }
-
-    // Fig 5.
-    if let Some(f) = by_name("fig5") {
-        let _ = writeln!(
-            out,
-            "## Fig 5: residuals and thresholds, fault-free with the heat step\n"
-        );
-        figure_block(&mut out, f, src);
-        let _ = writeln!(
-            out,
-            "| observer | threshold TH | max m/TH after k_inj | detected |"
-        );
-        let _ = writeln!(out, "|---:|---:|---:|---|");
-        for j in 0..4 {
-            let o = &ff.result.observers[j];
-            let _ = writeln!(
-                out,
-                "| {} | {:.4e} | {} | {} |",
-                j + 1,
-                o.threshold,
-                ratio_text(o.max_over_threshold),
-                ff.delay_s(j)
-                    .map_or("no".into(), |d| format!("yes, delay {d:.3} s"))
-            );
+    let _ = writeln!(out, "\n|---|{}", "---:|".repeat(6));
+    for j in 0..4 {
+        let _ = write!(out, "| {} |", j + 1);
+        match ff.estimate_rmse(j, crate::figures::SETTLE_SAMPLES) {
+            Some(r) => {
+                for v in r {
+                    let _ = write!(out, " {v:.4} |");
+                }
+            }
+            None => out.push_str(&" - |".repeat(6)),
         }
         let _ = writeln!(out);
     }
+    let _ = write!(out, "| measurement y |");
+    for i in 0..6 {
+        let _ = write!(out, " {} |", ff.sigma_y[i]);
+    }
+    let _ = writeln!(
+        out,
+        "\n\n(the last row is sigma_y, the RMSE of the raw measurement)\n"
+    );
+}
 
-    // Fig 6.
-    if let Some(f) = by_name("fig6") {
+/// Fig 5 and the fault-free thresholds.
+fn fig5_section(
+    out: &mut String,
+    ff: &ScenarioTrace,
+    f: &FigureFiles,
+    src: &dyn Fn(&FigureFiles) -> String,
+) {
+    let _ = writeln!(
+        out,
+        "## Fig 5: residuals and thresholds, fault-free with the heat step\n"
+    );
+    figure_block(out, f, src);
+    let _ = writeln!(
+        out,
+        "| observer | threshold TH | max m/TH after k_inj | detected |"
+    );
+    let _ = writeln!(out, "|---:|---:|---:|---|");
+    for j in 0..4 {
+        let o = &ff.result.observers[j];
         let _ = writeln!(
             out,
-            "## Fig 6: decoupled observer against the plain observer\n"
+            "| {} | {:.4e} | {} | {} |",
+            j + 1,
+            o.threshold,
+            ratio_text(o.max_over_threshold),
+            ff.delay_s(j)
+                .map_or("no".into(), |d| format!("yes, delay {d:.3} s"))
         );
-        let _ = writeln!(
+    }
+    let _ = writeln!(out);
+}
+
+/// Fig 6: the decoupled observers against the plain one.
+fn fig6_section(
+    out: &mut String,
+    projection: &[&ScenarioTrace],
+    f: &FigureFiles,
+    src: &dyn Fn(&FigureFiles) -> String,
+) {
+    let _ = writeln!(
+        out,
+        "## Fig 6: decoupled observer against the plain observer\n"
+    );
+    let _ = writeln!(
             out,
             "The unstructured baseline of MODEL.md 5: a plain observer without decoupling, scored by its innovation 1-norm with the same window, threshold rule and persistence. It can detect, but one residual cannot isolate.\n"
         );
-        figure_block(&mut out, f, src);
+    figure_block(out, f, src);
+    let _ = writeln!(
+        out,
+        "| fault | own observer: delay | Max/θ | plain: delay | Max/θ |"
+    );
+    let _ = writeln!(out, "|---|---:|---:|---:|---:|");
+    for t in projection {
+        let Some((fault, m)) = t.fault else { continue };
+        let j = fault as usize;
+        let plain = t.result.plain;
         let _ = writeln!(
             out,
-            "| fault | own observer: delay | Max/θ | plain: delay | Max/θ |"
+            "| F{} {} = {m} | {} | {} | {} | {} |",
+            fault.number(),
+            fault.symbol(),
+            delay_text(t.delay_s(j)),
+            ratio_text(t.result.observers[j].max_over_threshold),
+            delay_text(t.plain_delay_s()),
+            plain.map_or("-".into(), |p| ratio_text(p.max_over_threshold))
         );
-        let _ = writeln!(out, "|---|---:|---:|---:|---:|");
-        for t in projection {
-            let Some((fault, m)) = t.fault else { continue };
-            let j = fault as usize;
-            let plain = t.result.plain;
-            let _ = writeln!(
+    }
+    let _ = writeln!(out);
+}
+
+/// Fig 7: every fault against every observer.
+fn fig7_section(
+    out: &mut String,
+    inputs: &ReportInputs,
+    f: &FigureFiles,
+    src: &dyn Fn(&FigureFiles) -> String,
+) {
+    let _ = writeln!(out, "## Fig 7: each fault against each observer\n");
+    figure_block(out, f, src);
+    let _ = writeln!(
+        out,
+        "Detection delay (max m/TH after k_inj) per fault and observer, seed {}:\n",
+        inputs.faults.first().map_or(0, |t| t.seed)
+    );
+    let _ = writeln!(
+        out,
+        "| fault | observer 1 | observer 2 | observer 3 | observer 4 |"
+    );
+    let _ = writeln!(out, "|---|---:|---:|---:|---:|");
+    for t in inputs.faults {
+        let Some((fault, m)) = t.fault else { continue };
+        let _ = write!(out, "| F{} {} = {m} |", fault.number(), fault.symbol());
+        for j in 0..4 {
+            let _ = write!(
                 out,
-                "| F{} {} = {m} | {} | {} | {} | {} |",
-                fault.number(),
-                fault.symbol(),
+                " {} ({}) |",
                 delay_text(t.delay_s(j)),
-                ratio_text(t.result.observers[j].max_over_threshold),
-                delay_text(t.plain_delay_s()),
-                plain.map_or("-".into(), |p| ratio_text(p.max_over_threshold))
+                ratio_text(t.result.observers[j].max_over_threshold)
             );
         }
         let _ = writeln!(out);
     }
-
-    // Fig 7.
-    if let Some(f) = by_name("fig7") {
-        let _ = writeln!(out, "## Fig 7: each fault against each observer\n");
-        figure_block(&mut out, f, src);
-        let _ = writeln!(
-            out,
-            "Detection delay (max m/TH after k_inj) per fault and observer, seed {}:\n",
-            inputs.faults.first().map_or(0, |t| t.seed)
-        );
-        let _ = writeln!(
-            out,
-            "| fault | observer 1 | observer 2 | observer 3 | observer 4 |"
-        );
-        let _ = writeln!(out, "|---|---:|---:|---:|---:|");
-        for t in inputs.faults {
-            let Some((fault, m)) = t.fault else { continue };
-            let _ = write!(out, "| F{} {} = {m} |", fault.number(), fault.symbol());
-            for j in 0..4 {
-                let _ = write!(
-                    out,
-                    " {} ({}) |",
-                    delay_text(t.delay_s(j)),
-                    ratio_text(t.result.observers[j].max_over_threshold)
-                );
-            }
-            let _ = writeln!(out);
-        }
-        let _ = writeln!(out);
-    }
-
-    // Table 4.
-    let _ = writeln!(out, "## Table 4, both observer forms\n");
-    let _ = writeln!(out, "{}", markdown_table(inputs.table4));
-
-    // Sweeps.
-    if let Some(f) = by_name("sweeps") {
-        let _ = writeln!(out, "## Detection rate and delay against fault magnitude\n");
-        figure_block(&mut out, f, src);
-        for s in inputs.sweeps {
-            let _ = writeln!(out, "{}", sweep_table(&s.results));
-        }
-    }
-    out
+    let _ = writeln!(out);
 }
 
 fn html_page(markdown: &str) -> String {

@@ -160,6 +160,30 @@ pub(crate) const SETTLE_SAMPLES: usize = 500;
 const TEMPERATURES: [usize; 3] = [0, 1, 2];
 
 impl Estimates<'_> {
+    /// Channel `i`'s panel title: over the whole run with the estimates' RMSE, or the
+    /// zoom's window.
+    fn caption(&self, i: usize, (t0, t1): (f64, f64)) -> String {
+        let tr = self.trace;
+        let (unit, sigma) = (CHANNEL_UNITS[i], tr.sigma_y[i]);
+        if t0 > 0.0 {
+            return format!("{} [{unit}], zoom {t0}-{t1} s", CHANNELS[i]);
+        }
+        let rmse: Vec<String> = (0..4)
+            .map(|j| {
+                let e = tr
+                    .estimate_rmse(j, SETTLE_SAMPLES)
+                    .map_or(f64::NAN, |r| r[i]);
+                format!("{e:.3}")
+            })
+            .collect();
+        format!(
+            "{} [{unit}], sigma_y = {sigma} {unit}; xhat RMSE (t >= {} s), observers 1-4: {} {unit}",
+            CHANNELS[i],
+            SETTLE_SAMPLES as f64 * tr.sample_period_s,
+            rmse.join(" / ")
+        )
+    }
+
     fn panel<DB: DrawingBackend>(
         &self,
         area: &DrawingArea<DB, Shift>,
@@ -193,26 +217,8 @@ impl Estimates<'_> {
             .fold(f64::NEG_INFINITY, f64::max)
             .max(xhi + 3.0 * sigma);
         let unit = CHANNEL_UNITS[i];
-        let caption = if t0 <= 0.0 {
-            let rmse: Vec<String> = (0..4)
-                .map(|j| {
-                    let e = tr
-                        .estimate_rmse(j, SETTLE_SAMPLES)
-                        .map_or(f64::NAN, |r| r[i]);
-                    format!("{e:.3}")
-                })
-                .collect();
-            format!(
-                "{} [{unit}], sigma_y = {sigma} {unit}; xhat RMSE (t >= {} s), observers 1-4: {} {unit}",
-                CHANNELS[i],
-                SETTLE_SAMPLES as f64 * tr.sample_period_s,
-                rmse.join(" / ")
-            )
-        } else {
-            format!("{} [{unit}], zoom {t0}-{t1} s", CHANNELS[i])
-        };
         let mut chart = ChartBuilder::on(area)
-            .caption(caption, (FONT, 17))
+            .caption(self.caption(i, window), (FONT, 17))
             .margin(8)
             .margin_right(16)
             .x_label_area_size(36)
@@ -635,158 +641,209 @@ impl Figure for Sweeps<'_> {
         )?;
         let n = self.sweeps.len();
         let panels = body.split_evenly((2, n));
-        let grey = RGBColor(150, 150, 150);
         for (c, sw) in self.sweeps.iter().enumerate() {
-            let mags: Vec<f64> = sw
-                .results
+            let column = SweepColumn::new(sw);
+            column.rate(&panels[c], c == 0)?;
+            column.delay(&panels[n + c])?;
+        }
+        Ok(())
+    }
+}
+
+/// One fault's column of the sweeps figure: its log magnitude axis and title.
+struct SweepColumn<'a> {
+    sw: &'a Sweep,
+    title: String,
+    /// Its own observer.
+    own: usize,
+    ref_m: f64,
+    xlo: f64,
+    xhi: f64,
+}
+
+fn lx(m: f64) -> f64 {
+    m.log10()
+}
+
+impl<'a> SweepColumn<'a> {
+    fn new(sw: &'a Sweep) -> Self {
+        let mags: Vec<f64> = sw
+            .results
+            .iter()
+            .flat_map(|r| r.cases.iter().map(|c| c.magnitude))
+            .filter(|m| *m > 0.0)
+            .collect();
+        let ref_m = sw.fault.reference_magnitude();
+        // Magnitudes span decades (the limits of F1-F3 are below 1 %): log axis.
+        let (mlo, mhi) = mags
+            .iter()
+            .fold((ref_m, ref_m), |(lo, hi), &m| (lo.min(m), hi.max(m)));
+        let (xlo, xhi) = (mlo.log10() - 0.12, mhi.log10() + 0.12);
+        let title = format!(
+            "F{} {} ({})",
+            sw.fault.number(),
+            sw.fault.name(),
+            sw.fault.symbol()
+        );
+        let own = sw.fault as usize;
+
+        Self {
+            sw,
+            title,
+            own,
+            ref_m,
+            xlo,
+            xhi,
+        }
+    }
+
+    /// The top panel: runs detected by the own observer, and cross-detections.
+    fn rate<DB: DrawingBackend>(&self, area: &DrawingArea<DB, Shift>, legend: bool) -> DrawResult
+    where
+        DB::ErrorType: 'static,
+    {
+        let (sw, title, own) = (self.sw, &self.title, self.own);
+        let (ref_m, xlo, xhi) = (self.ref_m, self.xlo, self.xhi);
+        let grey = RGBColor(150, 150, 150);
+        let mut rate = ChartBuilder::on(area)
+            .caption(format!("{title}: detected [%]"), (FONT, 17))
+            .margin(8)
+            .margin_right(16)
+            .x_label_area_size(36)
+            .y_label_area_size(52)
+            .build_cartesian_2d(Log10Axis::new(xlo, xhi), -5.0..105.0)?;
+        rate.configure_mesh()
+            .x_desc(format!("{} (log scale)", sw.fault.symbol()))
+            .y_desc("runs [%]")
+            .y_label_formatter(&|v| format!("{v:.0}"))
+            .label_style((FONT, 14))
+            .light_line_style(RGBColor(240, 240, 240))
+            .draw()?;
+        rate.draw_series(DashedLineSeries::new(
+            [(lx(ref_m), -5.0), (lx(ref_m), 105.0)],
+            2,
+            4,
+            grey.stroke_width(1),
+        ))?;
+        for (f, r) in sw.results.iter().enumerate() {
+            let (col, _) = FORM_STYLE[f % FORM_STYLE.len()];
+            let pts: Vec<(f64, f64)> = r
+                .cases
                 .iter()
-                .flat_map(|r| r.cases.iter().map(|c| c.magnitude))
-                .filter(|m| *m > 0.0)
+                .map(|cs| (lx(cs.magnitude), cs.per_observer[own].detected_pct))
                 .collect();
-            let ref_m = sw.fault.reference_magnitude();
-            // Magnitudes span decades (the limits of F1-F3 are below 1 %): log axis.
-            let (mlo, mhi) = mags
+            form_line(
+                &mut rate,
+                pts.clone(),
+                f,
+                3,
+                Some(format!("{}: detected", r.observer_form)),
+            )?;
+            rate.draw_series(pts.iter().map(|&p| Circle::new(p, 4, col.filled())))?;
+            let cross: Vec<(f64, f64)> = r
+                .cases
                 .iter()
-                .fold((ref_m, ref_m), |(lo, hi), &m| (lo.min(m), hi.max(m)));
-            let (xlo, xhi) = (mlo.log10() - 0.12, mhi.log10() + 0.12);
-            let lx = |m: f64| m.log10();
-            let title = format!(
-                "F{} {} ({})",
-                sw.fault.number(),
-                sw.fault.name(),
-                sw.fault.symbol()
-            );
-            let own = sw.fault as usize;
-
-            let mut rate = ChartBuilder::on(&panels[c])
-                .caption(format!("{title}: detected [%]"), (FONT, 17))
-                .margin(8)
-                .margin_right(16)
-                .x_label_area_size(36)
-                .y_label_area_size(52)
-                .build_cartesian_2d(Log10Axis::new(xlo, xhi), -5.0..105.0)?;
-            rate.configure_mesh()
-                .x_desc(format!("{} (log scale)", sw.fault.symbol()))
-                .y_desc("runs [%]")
-                .y_label_formatter(&|v| format!("{v:.0}"))
-                .label_style((FONT, 14))
-                .light_line_style(RGBColor(240, 240, 240))
-                .draw()?;
-            rate.draw_series(DashedLineSeries::new(
-                [(lx(ref_m), -5.0), (lx(ref_m), 105.0)],
-                2,
-                4,
-                grey.stroke_width(1),
-            ))?;
-            for (f, r) in sw.results.iter().enumerate() {
-                let (col, _) = FORM_STYLE[f % FORM_STYLE.len()];
-                let pts: Vec<(f64, f64)> = r
-                    .cases
-                    .iter()
-                    .map(|cs| (lx(cs.magnitude), cs.per_observer[own].detected_pct))
-                    .collect();
-                form_line(
-                    &mut rate,
-                    pts.clone(),
-                    f,
-                    3,
-                    Some(format!("{}: detected", r.observer_form)),
-                )?;
-                rate.draw_series(pts.iter().map(|&p| Circle::new(p, 4, col.filled())))?;
-                let cross: Vec<(f64, f64)> = r
-                    .cases
-                    .iter()
-                    .map(|cs| {
-                        (
-                            lx(cs.magnitude),
-                            100.0 * cs.runs_with_cross_detection as f64 / r.runs.max(1) as f64,
-                        )
-                    })
-                    .collect();
-                form_line(
-                    &mut rate,
-                    cross.clone(),
-                    f,
-                    1,
-                    Some(format!("{}: cross-detection", r.observer_form)),
-                )?;
-                rate.draw_series(cross.iter().map(|&p| Cross::new(p, 5, col.stroke_width(2))))?;
-            }
-            if c == 0 {
-                rate.configure_series_labels()
-                    .position(SeriesLabelPosition::MiddleRight)
-                    .label_font((FONT, 13))
-                    .background_style(WHITE.mix(0.9))
-                    .border_style(RGBColor(180, 180, 180))
-                    .draw()?;
-            }
-
-            let delays: Vec<(usize, f64, f64, f64)> = sw
-                .results
-                .iter()
-                .enumerate()
-                .flat_map(|(f, r)| {
-                    r.cases.iter().filter_map(move |cs| {
-                        let s = &cs.per_observer[own];
-                        Some((
-                            f,
-                            lx(cs.magnitude),
-                            s.delay_mean_s?,
-                            s.delay_std_s.unwrap_or(0.0),
-                        ))
-                    })
+                .map(|cs| {
+                    (
+                        lx(cs.magnitude),
+                        100.0 * cs.runs_with_cross_detection as f64 / r.runs.max(1) as f64,
+                    )
                 })
                 .collect();
-            let dhi = delays
-                .iter()
-                .map(|d| d.2 + d.3)
-                .fold(0.0f64, f64::max)
-                .max(0.05)
-                * 1.1;
-            let mut delay = ChartBuilder::on(&panels[n + c])
-                .caption(format!("{title}: delay [s]"), (FONT, 17))
-                .margin(8)
-                .margin_right(16)
-                .x_label_area_size(36)
-                .y_label_area_size(52)
-                .build_cartesian_2d(Log10Axis::new(xlo, xhi), 0.0..dhi)?;
-            delay
-                .configure_mesh()
-                .x_desc(format!("{} (log scale)", sw.fault.symbol()))
-                .y_desc("delay of detecting runs [s]")
-                .label_style((FONT, 14))
-                .light_line_style(RGBColor(240, 240, 240))
+            form_line(
+                &mut rate,
+                cross.clone(),
+                f,
+                1,
+                Some(format!("{}: cross-detection", r.observer_form)),
+            )?;
+            rate.draw_series(cross.iter().map(|&p| Cross::new(p, 5, col.stroke_width(2))))?;
+        }
+        if legend {
+            rate.configure_series_labels()
+                .position(SeriesLabelPosition::MiddleRight)
+                .label_font((FONT, 13))
+                .background_style(WHITE.mix(0.9))
+                .border_style(RGBColor(180, 180, 180))
                 .draw()?;
-            delay.draw_series(DashedLineSeries::new(
-                [(lx(ref_m), 0.0), (lx(ref_m), dhi)],
-                2,
-                4,
-                grey.stroke_width(1),
-            ))?;
-            for f in 0..sw.results.len() {
-                let (col, _) = FORM_STYLE[f % FORM_STYLE.len()];
-                // Offset the forms a little so that equal values stay visible.
-                let dx = 0.012 * f as f64;
-                let pts: Vec<(f64, f64, f64)> = delays
-                    .iter()
-                    .filter(|d| d.0 == f)
-                    .map(|d| (d.1 + dx, d.2, d.3))
-                    .collect();
-                form_line(
-                    &mut delay,
-                    pts.iter().map(|d| (d.0, d.1)).collect(),
-                    f,
-                    1,
-                    None,
-                )?;
-                delay.draw_series(pts.iter().map(|&(x, m, sd)| {
-                    ErrorBar::new_vertical(x, (m - sd).max(0.0), m, m + sd, col.stroke_width(2), 8)
-                }))?;
-                delay.draw_series(
-                    pts.iter()
-                        .map(|&(x, m, _)| Circle::new((x, m), 4, col.filled())),
-                )?;
-            }
+        }
+
+        Ok(())
+    }
+
+    /// The bottom panel: the delay of the detecting runs, mean +- std.
+    fn delay<DB: DrawingBackend>(&self, area: &DrawingArea<DB, Shift>) -> DrawResult
+    where
+        DB::ErrorType: 'static,
+    {
+        let (sw, title, own) = (self.sw, &self.title, self.own);
+        let (ref_m, xlo, xhi) = (self.ref_m, self.xlo, self.xhi);
+        let grey = RGBColor(150, 150, 150);
+        let delays: Vec<(usize, f64, f64, f64)> = sw
+            .results
+            .iter()
+            .enumerate()
+            .flat_map(|(f, r)| {
+                r.cases.iter().filter_map(move |cs| {
+                    let s = &cs.per_observer[own];
+                    Some((
+                        f,
+                        lx(cs.magnitude),
+                        s.delay_mean_s?,
+                        s.delay_std_s.unwrap_or(0.0),
+                    ))
+                })
+            })
+            .collect();
+        let dhi = delays
+            .iter()
+            .map(|d| d.2 + d.3)
+            .fold(0.0f64, f64::max)
+            .max(0.05)
+            * 1.1;
+        let mut delay = ChartBuilder::on(area)
+            .caption(format!("{title}: delay [s]"), (FONT, 17))
+            .margin(8)
+            .margin_right(16)
+            .x_label_area_size(36)
+            .y_label_area_size(52)
+            .build_cartesian_2d(Log10Axis::new(xlo, xhi), 0.0..dhi)?;
+        delay
+            .configure_mesh()
+            .x_desc(format!("{} (log scale)", sw.fault.symbol()))
+            .y_desc("delay of detecting runs [s]")
+            .label_style((FONT, 14))
+            .light_line_style(RGBColor(240, 240, 240))
+            .draw()?;
+        delay.draw_series(DashedLineSeries::new(
+            [(lx(ref_m), 0.0), (lx(ref_m), dhi)],
+            2,
+            4,
+            grey.stroke_width(1),
+        ))?;
+        for f in 0..sw.results.len() {
+            let (col, _) = FORM_STYLE[f % FORM_STYLE.len()];
+            // Offset the forms a little so that equal values stay visible.
+            let dx = 0.012 * f as f64;
+            let pts: Vec<(f64, f64, f64)> = delays
+                .iter()
+                .filter(|d| d.0 == f)
+                .map(|d| (d.1 + dx, d.2, d.3))
+                .collect();
+            form_line(
+                &mut delay,
+                pts.iter().map(|d| (d.0, d.1)).collect(),
+                f,
+                1,
+                None,
+            )?;
+            delay.draw_series(pts.iter().map(|&(x, m, sd)| {
+                ErrorBar::new_vertical(x, (m - sd).max(0.0), m, m + sd, col.stroke_width(2), 8)
+            }))?;
+            delay.draw_series(
+                pts.iter()
+                    .map(|&(x, m, _)| Circle::new((x, m), 4, col.filled())),
+            )?;
         }
         Ok(())
     }

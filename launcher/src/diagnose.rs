@@ -44,9 +44,15 @@ struct Gaps {
 }
 
 impl Gaps {
-    /// Reports one gap (the first [`GAP_LINES`] of them) and counts it.
-    fn report(&mut self, name: &str, t: f64, missing: u64, setup: &tms_config::Setup) {
-        let bridged = setup.detection.bridges(missing);
+    /// Reports one gap (the first [`GAP_LINES`] of them), bridged or not, and counts it.
+    fn report(
+        &mut self,
+        name: &str,
+        t: f64,
+        missing: u64,
+        bridged: bool,
+        setup: &tms_config::Setup,
+    ) {
         let n = self.bridged + self.restarted;
         if n < GAP_LINES {
             let what = if bridged {
@@ -121,9 +127,10 @@ impl Offline {
         self.n += 1;
         if missing > 0 {
             // What the live workers do across the same gap.
-            self.gaps.report(name, m.t_s, missing, &self.setup);
             let max_gap = self.setup.detection.max_gap_samples;
-            if self.bank.across_gap(missing, &m.y, max_gap) {
+            let bridged = self.bank.across_gap(missing, &m.y, max_gap);
+            self.gaps.report(name, m.t_s, missing, bridged, &self.setup);
+            if bridged {
                 self.sizers.iter_mut().for_each(MagnitudeEstimator::skip);
             } else {
                 self.sizers.iter_mut().for_each(MagnitudeEstimator::reset);

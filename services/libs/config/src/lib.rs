@@ -605,7 +605,7 @@ impl Config {
         self.check()?;
         let plant = TmsPlant::new(self.plant.clone())?;
         let t_s = plant.p.t_s;
-        let lin = plant.linearise_by(&self.operating_point, self.observer.discretisation(t_s))?;
+        let lin = plant.linearise_by(&self.operating_point, self.observer.discretisation(t_s)?)?;
         let design = BankDesign::new(&lin, t_s, &self.observer)?;
         Ok(Setup {
             config: self.clone(),

@@ -175,3 +175,14 @@ fn the_paper_config_file_is_the_papers_setting() {
     assert_eq!(c.scenario, paper.scenario);
     assert_ne!(paper.scenario, Config::default().scenario);
 }
+
+/// An RK4 design that would need millions of sub-steps a sample is refused before
+/// anything integrates (a fuzzed config hung the design for minutes).
+#[test]
+fn an_rk4_step_far_below_the_sample_time_is_refused_at_once() {
+    for text in ["[observer]\nrk4_step_s = 1e-12\n", "[plant]\nt_s = 1.0\n"] {
+        let c = Config::from_toml(text).unwrap();
+        let err = c.setup().unwrap_err().to_string();
+        assert!(err.contains("rk4_step_s"), "{text}: {err}");
+    }
+}

@@ -101,11 +101,26 @@ impl ObserverConfig {
         }
     }
 
-    /// The discrete map of `integrator` at sample time `t_s`.
-    pub fn discretisation(&self, t_s: f64) -> Discretisation {
+    /// The discrete map of `integrator` at sample time `t_s`; an RK4 map needs 1..=64
+    /// sub-steps a sample (checked here, before anything integrates with them: a
+    /// config with a tiny `rk4_step_s` or a huge `t_s` would otherwise run for hours).
+    pub fn discretisation(&self, t_s: f64) -> Result<Discretisation, ObserverError> {
         match self.integrator {
-            Integrator::Euler => Discretisation::EULER,
-            Integrator::Rk4 => Discretisation::rk4(self.rk4_substeps(t_s)),
+            Integrator::Euler => Ok(Discretisation::EULER),
+            Integrator::Rk4 => {
+                let n = self.rk4_substeps(t_s);
+                if !(self.rk4_step_s.is_finite()
+                    && self.rk4_step_s > 0.0
+                    && t_s.is_finite()
+                    && (1..=64).contains(&n))
+                {
+                    return Err(ObserverError::Config(format!(
+                        "rk4_step_s = {} must be > 0 and give 1..=64 sub-steps per sample of {t_s} s",
+                        self.rk4_step_s
+                    )));
+                }
+                Ok(Discretisation::rk4(n))
+            }
         }
     }
 
@@ -410,21 +425,12 @@ impl BankDesign {
                 )));
             }
         }
-        if cfg.integrator == Integrator::Rk4
-            && !(cfg.rk4_step_s.is_finite()
-                && cfg.rk4_step_s > 0.0
-                && (1..=64).contains(&cfg.rk4_substeps(t_s)))
-        {
-            return Err(ObserverError::Config(format!(
-                "rk4_step_s = {} must be > 0 and give 1..=64 sub-steps per sample of {t_s} s",
-                cfg.rk4_step_s
-            )));
-        }
-        if lin.discretisation != cfg.discretisation(t_s) {
+        let disc = cfg.discretisation(t_s)?;
+        if lin.discretisation != disc {
             return Err(ObserverError::Config(format!(
                 "the linearisation is of the {} map but the observer config asks for {}",
                 lin.discretisation.name(),
-                cfg.discretisation(t_s).name()
+                disc.name()
             )));
         }
         if cfg.schedule == Schedule::Measured {

@@ -89,8 +89,14 @@ fn block_means(
         at: at.into(),
         why: e.to_string(),
     })?;
+    let disc = cfg
+        .discretisation(p.t_s)
+        .map_err(|source| IdentifyError::Design {
+            at: at.into(),
+            source,
+        })?;
     let lin = plant
-        .linearise_by(op, cfg.discretisation(p.t_s))
+        .linearise_by(op, disc)
         .map_err(|e| IdentifyError::Plant {
             at: at.into(),
             why: e.to_string(),

@@ -18,7 +18,10 @@ fn quiet_plant() -> TmsPlant {
 
 fn bank(plant: &TmsPlant, cfg: &ObserverConfig) -> ObserverBank {
     let lin = plant
-        .linearise_by(&OperatingPoint::default(), cfg.discretisation(plant.p.t_s))
+        .linearise_by(
+            &OperatingPoint::default(),
+            cfg.discretisation(plant.p.t_s).unwrap(),
+        )
         .unwrap();
     ObserverBank::new(plant, BankDesign::new(&lin, plant.p.t_s, cfg).unwrap())
 }

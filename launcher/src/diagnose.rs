@@ -17,7 +17,8 @@ pub struct Args {
     #[arg(long = "baseline", value_name = "S")]
     pub baseline: Option<f64>,
     /// Thresholds from this calibration file (`launcher calibrate`) instead of a baseline;
-    /// detection is armed once the first window is full.
+    /// detection is armed once the first window is full [default: the config's
+    /// [pipeline] calibration, if it names one].
     #[arg(long, conflicts_with = "baseline")]
     pub calibration: Option<PathBuf>,
     /// Print one JSON object per event: event (raise, clear, estimate), k, t, fault, faults,
@@ -221,7 +222,16 @@ pub fn run(args: Args) -> Result<()> {
     let setup = crate::common::recording_setup(args.config.as_deref(), &args.file)?;
     let reader = sensor_csv::open_recording(&args.file).map_err(anyhow::Error::msg)?;
     let baseline_s = args.baseline.unwrap_or(setup.config.pipeline.baseline_s);
-    let (source, from) = match &args.calibration {
+    // A config that names its calibration (`launcher commission` writes one) needs no flag.
+    // --baseline asks for the paper's protocol whatever the config names.
+    let calibration = match args.baseline {
+        Some(_) => None,
+        None => args
+            .calibration
+            .clone()
+            .or_else(|| setup.config.pipeline.calibration.clone()),
+    };
+    let (source, from) = match &calibration {
         Some(p) => (
             crate::calibrate::source(p, &setup)?,
             format!("from {}", p.display()),

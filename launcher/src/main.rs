@@ -2,6 +2,8 @@
 
 mod bench;
 mod calibrate;
+mod commission;
+mod commission_report;
 mod common;
 mod design;
 mod diagnose;
@@ -67,6 +69,12 @@ enum Command {
     Evaluate(evaluate::Args),
     /// Thresholds from a healthy recording, with the statistics they rest on.
     Calibrate(calibrate::Args),
+    /// Commission the detector on a healthy recording of a rig: identify the plant,
+    /// choose the design, fit the transient model and the whitening poles, calibrate,
+    /// validate on a held-out part (false alarms, margins, predicted smallest faults),
+    /// fall back to a more robust detector where needed; writes DIR/rig.toml,
+    /// DIR/calibration.toml and DIR/commissioning.html.
+    Commission(commission::Args),
     /// Figures and report: the paper's Figs 3-7, Table 4 for both observer forms and the
     /// magnitude sweeps, as PNG, SVG, report.md and a self-contained report.html.
     Report(report::Args),
@@ -112,6 +120,7 @@ fn main() -> std::process::ExitCode {
         Command::Diagnose(a) => diagnose::run(a),
         Command::Evaluate(a) => evaluate::run(a),
         Command::Calibrate(a) => calibrate::run(a),
+        Command::Commission(a) => commission::run(a),
         Command::Report(a) => report::run(a),
         Command::Bench(a) => bench::run(a),
         Command::Config(a) => common::load_setup(a.config.as_deref()).map(|s| {

@@ -11,7 +11,10 @@ use tms_plant::{Measurement, ScenarioConfig, Simulation};
 /// t_s grid by its timestamps as the live pipeline places it: a short gap is bridged, a
 /// long one restarts the bank and the window after it (its transient) is left out.
 /// Repeated or backwards timestamps are skipped.
-fn residuals(setup: &Setup, samples: impl IntoIterator<Item = Measurement>) -> [Vec<f64>; 4] {
+pub(crate) fn residuals(
+    setup: &Setup,
+    samples: impl IntoIterator<Item = Measurement>,
+) -> [Vec<f64>; 4] {
     let mut bank = ObserverBank::new(&setup.plant, setup.design.clone());
     let mut grid = sensor_csv::Sequencer::new(setup.t_s());
     let mut r: [Vec<f64>; 4] = std::array::from_fn(|_| Vec::new());
@@ -112,8 +115,9 @@ pub fn identify_parameters(
     // The simulator's plant is the design's scaled by the mismatch: rescale it so that
     // the simulated truth stays what it was while the design moves to the fit.
     let m = &mut cfg.scenario.mismatch;
-    m.ua_scale *= c.plant.ua_w_per_k / id.params.ua_w_per_k;
-    m.m_h_hex_scale *= c.plant.m_h_hex_kg / id.params.m_h_hex_kg;
+    for p in &id.parameters {
+        *m.scale.entry(p.key.to_string()).or_insert(1.0) *= p.nominal / p.value;
+    }
     Ok((cfg.setup()?, id))
 }
 

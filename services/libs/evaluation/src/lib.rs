@@ -9,6 +9,7 @@
 
 pub mod calibrate;
 pub mod campaign;
+pub mod commission;
 pub mod mdf;
 pub mod report;
 pub mod robustness;
@@ -23,6 +24,7 @@ pub use campaign::{
     aggregate, run_campaign, run_campaign_observed, run_campaign_with, CampaignResult, Case,
     CaseResult, ObserverStats,
 };
+pub use commission::{commission, CommissionError, CommissionOptions, Commissioning};
 pub use mdf::{mdf_table, MdfDetector, MdfOptions, MdfResult};
 pub use report::{markdown_table, sweep_table};
 pub use run::{run_scenario, run_scenario_with, ObserverRun, RunResult, ThresholdPolicy};

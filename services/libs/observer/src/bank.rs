@@ -2,6 +2,7 @@
 //! every block with `Schedule::Measured`).
 
 use crate::design::{BankDesign, ObserverForm, RowVector6, Schedule, UioDesign};
+use crate::transient::RateFeatures;
 use tms_plant::{Discretisation, Linearisation, Matrix6, TmsPlant, Vector2, Vector4, Vector6};
 
 /// Residuals of the four observers for one sample.
@@ -100,6 +101,11 @@ pub struct ObserverBank {
     /// The last measurement and command stepped (the start of a bridged gap's
     /// prediction).
     last: Option<(Vector6, Vector2)>,
+    /// The rates the transient model reads, when the design has one.
+    rates: Option<RateFeatures>,
+    /// Matrix path: the transient correction filtered by each pole, as the parity path's
+    /// r carries it.
+    correction: [f64; 4],
 }
 
 impl ObserverBank {
@@ -141,6 +147,11 @@ impl ObserverBank {
             w: std::array::from_fn(|j| design.observers[j].w),
             block: (Vector6::zeros(), Vector2::zeros(), 0),
             last: None,
+            rates: design
+                .transient
+                .as_ref()
+                .map(|t| RateFeatures::new(&t.scales_s, plant.p.t_s)),
+            correction: [0.0; 4],
             design,
         }
     }
@@ -186,6 +197,18 @@ impl ObserverBank {
         }
     }
 
+    /// t_s times the transient model's value for observer `j` at the rates up to the
+    /// previous sample (0 without a model, or at the first sample).
+    #[inline]
+    fn transient_correction(&self, j: usize) -> f64 {
+        match (&self.rates, &self.design.transient) {
+            (Some(rates), Some(t)) if self.started => {
+                self.predictor.plant.p.t_s * rates.dot(&t.coefficients[j])
+            }
+            _ => 0.0,
+        }
+    }
+
     fn parity_applies(d: &BankDesign) -> bool {
         let id = Matrix6::identity();
         d.c == id
@@ -193,6 +216,12 @@ impl ObserverBank {
                 let wtw = o.w.transpose() * o.w;
                 (o.f - id * o.lambda).abs().max() < 1e-12 && (o.t - wtw).abs().max() < 1e-9
             })
+    }
+
+    /// The rates the transient model reads (when the design has one): what the next
+    /// step's correction is computed from.
+    pub fn rates(&self) -> Option<&RateFeatures> {
+        self.rates.as_ref()
     }
 
     pub fn design(&self) -> &BankDesign {
@@ -212,6 +241,10 @@ impl ObserverBank {
         self.w = std::array::from_fn(|j| self.design.observers[j].w);
         self.block = (Vector6::zeros(), Vector2::zeros(), 0);
         self.last = None;
+        self.correction = [0.0; 4];
+        if let Some(r) = self.rates.as_mut() {
+            r.reset();
+        }
     }
 
     /// Across `missing` samples that never came, before `y_next` is stepped: bridged
@@ -297,10 +330,13 @@ impl ObserverBank {
                 continue;
             }
             let lambda = if started { o.lambda } else { 0.0 };
-            let q = self.w[j].dot(&e.transpose());
+            let q = self.w[j].dot(&e.transpose()) - self.transient_correction(j);
             let r = lambda * self.r[j] + q;
             self.r[j] = r;
             out.r[j] = r;
+        }
+        if let Some(rates) = self.rates.as_mut() {
+            rates.update(y, u);
         }
         self.prediction = self.predictor.predict(y, u);
         self.started = true;
@@ -330,8 +366,20 @@ impl ObserverBank {
             let z = &mut self.z[j];
             let dxhat = *z + o.h * dy;
             let innovation = y - c * (d.lin.x0 + dxhat);
-            out.r[j] = o.w.dot(&innovation.transpose());
+            let lambda = if self.started { o.lambda } else { 0.0 };
+            let corr = match (&self.rates, &d.transient) {
+                (Some(rates), Some(t)) => {
+                    lambda * self.correction[j]
+                        + self.predictor.plant.p.t_s * rates.dot(&t.coefficients[j])
+                }
+                _ => 0.0,
+            };
+            self.correction[j] = corr;
+            out.r[j] = o.w.dot(&innovation.transpose()) - corr;
             *z = o.f * *z + o.tb * du + o.k * dy + o.t * phi;
+        }
+        if let Some(rates) = self.rates.as_mut() {
+            rates.update(y, u);
         }
         self.started = true;
         out

@@ -61,6 +61,16 @@ pub struct ObserverConfig {
     pub schedule: Schedule,
     /// Time between re-designs with `schedule = "measured"` [s].
     pub schedule_every_s: f64,
+    /// What the model still gets wrong in transients, fitted on healthy data by
+    /// `launcher commission` and subtracted from each one-step error
+    /// ([`crate::transient`]); none: nothing is subtracted.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub transient: Option<crate::TransientModel>,
+    /// Per observer, the half-width that the model's error adds to a fault-size band
+    /// (combined with the noise's in quadrature): measured by `launcher commission` as
+    /// what the estimates read on healthy held-out data. None: the band is noise only.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub size_uncertainty: Option<[f64; 4]>,
 }
 
 /// Where the residual directions W_j are designed.
@@ -86,6 +96,8 @@ impl Default for ObserverConfig {
             rk4_step_s: 0.002,
             schedule: Schedule::Fixed,
             schedule_every_s: 0.05,
+            transient: None,
+            size_uncertainty: None,
         }
     }
 }
@@ -381,6 +393,10 @@ pub struct BankDesign {
     pub schedule: Schedule,
     pub schedule_every: usize,
     pub rank_rel_tol: f64,
+    /// The transient model subtracted from the one-step errors (`[observer.transient]`).
+    pub transient: Option<crate::TransientModel>,
+    /// What the model's error adds to each fault-size band (`[observer] size_uncertainty`).
+    pub size_uncertainty: Option<[f64; 4]>,
 }
 
 impl BankDesign {
@@ -449,6 +465,21 @@ impl BankDesign {
                 ));
             }
         }
+        if let Some(t) = &cfg.transient {
+            t.validate()
+                .map_err(|e| ObserverError::Config(format!("transient: {e}")))?;
+        }
+        if let Some((j, v)) = cfg
+            .size_uncertainty
+            .iter()
+            .flatten()
+            .enumerate()
+            .find(|(_, v)| !(v.is_finite() && **v >= 0.0))
+        {
+            return Err(ObserverError::Config(format!(
+                "size_uncertainty[{j}] = {v} must be finite and >= 0"
+            )));
+        }
         let lambdas = cfg.lambda.unwrap_or([lambda; 4]);
         let d = |f: Fault| UioDesign::new(lin, &c, f, lambdas[f as usize], cfg.rank_rel_tol);
         Ok(Self {
@@ -465,6 +496,8 @@ impl BankDesign {
             schedule: cfg.schedule,
             schedule_every: cfg.schedule_every_samples(t_s),
             rank_rel_tol: cfg.rank_rel_tol,
+            transient: cfg.transient.clone(),
+            size_uncertainty: cfg.size_uncertainty,
         })
     }
 }

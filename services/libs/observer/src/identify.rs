@@ -17,7 +17,9 @@
 
 use crate::{BankDesign, ObserverBank, ObserverConfig, ObserverError};
 use nalgebra::{DMatrix, DVector};
-use tms_plant::{OperatingPoint, PlantParams, TmsPlant, Vector2, Vector6, IDENTIFIABLE};
+use tms_plant::{
+    excitation_for, OperatingPoint, PlantParams, TmsPlant, Vector2, Vector6, IDENTIFIABLE,
+};
 
 /// The length of a block mean [s] (250 samples at 500 Hz).
 pub const BLOCK_S: f64 = 0.5;
@@ -45,7 +47,7 @@ pub enum IdentifyError {
     Plant { at: String, why: String },
     #[error("the parameters are not identifiable from this recording (normal matrix singular): record a transient, e.g. a heat step, or identify fewer")]
     NotIdentifiable,
-    #[error("{key} is not identifiable from this recording: fitted {value:.6e} +- {sigma:.2e} (more than {MAX_RELATIVE_SIGMA} relative); the HEX coolant mass needs strong, repeated coolant-flow steps to be seen; leave {key} out")]
+    #[error("{key} is not identifiable from this recording: fitted {value:.6e} +- {sigma:.2e} (more than {MAX_RELATIVE_SIGMA} relative); it needs {hint}; leave {key} out", hint = tms_plant::excitation_for(key))]
     Unidentifiable {
         key: &'static str,
         value: f64,
@@ -183,10 +185,20 @@ struct Fit {
 fn gauss_newton(
     n: usize,
     e0: DVector<f64>,
-    residual: impl Fn(&[f64]) -> Result<DVector<f64>, IdentifyError>,
+    residual: impl Fn(&[f64]) -> Result<DVector<f64>, IdentifyError> + Sync,
 ) -> Result<Fit, IdentifyError> {
+    gauss_newton_from(vec![1.0; n], e0, residual)
+}
+
+/// [`gauss_newton`] from the scale factors `s0` (residual `e0` there).
+fn gauss_newton_from(
+    s0: Vec<f64>,
+    e0: DVector<f64>,
+    residual: impl Fn(&[f64]) -> Result<DVector<f64>, IdentifyError> + Sync,
+) -> Result<Fit, IdentifyError> {
+    let n = s0.len();
     let mut fit = Fit {
-        s: vec![1.0; n],
+        s: s0,
         e: e0,
         jtj: DMatrix::<f64>::zeros(n, n),
         iterations: 0,
@@ -195,20 +207,54 @@ fn gauss_newton(
         fit.iterations += 1;
         let h = 1e-4;
         let mut jac = DMatrix::<f64>::zeros(fit.e.len(), n);
+        // The 2n evaluations of the central differences are independent: spread over the
+        // cores (scoped threads, no pool; the result does not depend on their number).
+        let points: Vec<Vec<f64>> = (0..2 * n)
+            .map(|m| {
+                let mut s = fit.s.clone();
+                s[m / 2] += if m % 2 == 0 { h } else { -h };
+                s
+            })
+            .collect();
+        let threads = std::thread::available_parallelism()
+            .map_or(1, |t| t.get())
+            .min(2 * n);
+        let chunk = (2 * n).div_ceil(threads.max(1));
+        let evals: Vec<Result<DVector<f64>, IdentifyError>> = std::thread::scope(|sc| {
+            let handles: Vec<_> = points
+                .chunks(chunk)
+                .map(|ps| sc.spawn(|| ps.iter().map(|p| residual(p)).collect::<Vec<_>>()))
+                .collect();
+            handles
+                .into_iter()
+                .flat_map(|h| h.join().unwrap_or_default())
+                .collect()
+        });
+        if evals.len() != 2 * n {
+            return Err(IdentifyError::NotIdentifiable);
+        }
+        let mut evals = evals.into_iter();
         for i in 0..n {
-            let (mut sp, mut sm) = (fit.s.clone(), fit.s.clone());
-            sp[i] += h;
-            sm[i] -= h;
-            let col = (residual(&sp)? - residual(&sm)?) / (2.0 * h);
-            jac.set_column(i, &col);
+            let (Some(ep), Some(em)) = (evals.next(), evals.next()) else {
+                return Err(IdentifyError::NotIdentifiable);
+            };
+            jac.set_column(i, &((ep? - em?) / (2.0 * h)));
         }
         fit.jtj = jac.transpose() * &jac;
         let g = jac.transpose() * &fit.e;
-        let Some(step) = fit.jtj.clone().cholesky().map(|c| c.solve(&(-g))) else {
+        // Levenberg damping, tiny: a direction the data hardly pins takes a bounded
+        // step instead of failing the factorisation (its sigma then refuses it).
+        let mut damped = fit.jtj.clone();
+        let tr = (0..n).map(|i| damped[(i, i)]).sum::<f64>().max(1e-300) / n as f64;
+        for i in 0..n {
+            damped[(i, i)] += 1e-9 * tr;
+        }
+        let Some(step) = damped.cholesky().map(|c| c.solve(&(-g))) else {
             return Err(IdentifyError::NotIdentifiable);
         };
         let mut t = 1.0;
         let mut accepted = false;
+        let cost_before = fit.e.norm_squared();
         for _ in 0..8 {
             let cand: Vec<f64> = fit
                 .s
@@ -226,7 +272,11 @@ fn gauss_newton(
             }
             t /= 2.0;
         }
-        if !accepted || step.amax() * t < 1e-7 {
+        // Converged: no step, a step too small to matter, or a cost that hardly fell.
+        if !accepted
+            || step.amax() * t < 1e-7
+            || cost_before - fit.e.norm_squared() < 1e-5 * cost_before
+        {
             break;
         }
     }
@@ -331,6 +381,179 @@ pub fn identify(
     })
 }
 
+/// A parameter identification declined to fit, and why.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RefusedParameter {
+    pub key: &'static str,
+    /// The value it would have had, and its standard deviation (infinite: the data
+    /// does not move the residuals along it at all).
+    pub value: f64,
+    pub sigma: f64,
+    /// The excitation that would pin it ([`tms_plant::excitation_for`]).
+    pub needs: &'static str,
+}
+
+/// Every candidate that the recording pins, fitted together; the others refused.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PinnedIdentification {
+    pub fit: Identification,
+    pub refused: Vec<RefusedParameter>,
+}
+
+/// Relative standard deviations of the scale factors from a fit's normal matrix
+/// (pseudo-inverse: a direction the data does not see gets an infinite sigma).
+fn relative_sigmas(fit: &Fit) -> Vec<f64> {
+    let n = fit.s.len();
+    let dof = (fit.e.len() as f64 - n as f64).max(1.0);
+    let sigma2 = fit.e.norm_squared() / dof;
+    let eig = fit.jtj.clone().symmetric_eigen();
+    let top = eig.eigenvalues.amax();
+    (0..n)
+        .map(|i| {
+            let mut var = 0.0;
+            for (m, &l) in eig.eigenvalues.iter().enumerate() {
+                let v = eig.eigenvectors[(i, m)];
+                if l > 1e-12 * top && l > 0.0 {
+                    var += v * v / l;
+                } else if v.abs() > 1e-6 {
+                    return f64::INFINITY;
+                }
+            }
+            (var * sigma2).sqrt() / fit.s[i].abs().max(1e-12)
+        })
+        .collect()
+}
+
+/// Fits every one of `candidates` that the healthy recording `rec` pins to
+/// `max_relative_sigma`: all together by Gauss-Newton as [`identify`], then the least
+/// pinned one above the limit is refused (reset to its nominal value) and the others
+/// refitted from where they were, until every one left is pinned. A parameter the
+/// recording does not excite is refused with the excitation that would pin it.
+pub fn identify_pinned(
+    nominal: &PlantParams,
+    op: &OperatingPoint,
+    cfg: &ObserverConfig,
+    rec: &[(Vector6, Vector2)],
+    candidates: &[String],
+    max_relative_sigma: f64,
+    mut progress: impl FnMut(&str),
+) -> Result<PinnedIdentification, IdentifyError> {
+    let mut ks = parse_keys(candidates)?;
+    let need = 4 * block_samples(nominal.t_s);
+    if rec.len() < need {
+        return Err(IdentifyError::TooShort {
+            have: rec.len(),
+            need,
+        });
+    }
+    let with = |ks: &[&'static str], s: &[f64]| -> PlantParams {
+        let mut p = nominal.clone();
+        for (k, f) in ks.iter().zip(s) {
+            let v = nominal.identifiable(k).unwrap_or(1.0);
+            p.set_identifiable(k, v * f);
+        }
+        p
+    };
+    let m0 = block_means(nominal, op, cfg, rec, "nominal")?;
+    let scale = block_scale(&m0);
+    let normalised = |m: &[[f64; 4]]| {
+        DVector::from_iterator(
+            m.len() * 4,
+            m.iter().flat_map(|b| (0..4).map(move |j| b[j] / scale[j])),
+        )
+    };
+    let rms = |e: &DVector<f64>| (e.norm_squared() / e.len().max(1) as f64).sqrt();
+    let e0 = normalised(&m0);
+    let rms_before = rms(&e0);
+    let mut refused = Vec::new();
+    let mut s = vec![1.0; ks.len()];
+    let mut e = e0.clone();
+    let mut iterations = 0;
+    loop {
+        if ks.is_empty() {
+            return Ok(PinnedIdentification {
+                fit: Identification {
+                    parameters: Vec::new(),
+                    params: nominal.clone(),
+                    iterations,
+                    blocks: e0.len() / 4,
+                    rms_before,
+                    rms_after: rms_before,
+                },
+                refused,
+            });
+        }
+        progress(&format!("fitting {}", ks.join(", ")));
+        let keys = ks.clone();
+        let residual = |s: &[f64]| -> Result<DVector<f64>, IdentifyError> {
+            let p = with(&keys, s);
+            Ok(normalised(&block_means(
+                &p,
+                op,
+                cfg,
+                rec,
+                &describe(&keys, &p),
+            )?))
+        };
+        let fit = gauss_newton_from(s.clone(), e.clone(), residual)?;
+        iterations += fit.iterations;
+        let rel = relative_sigmas(&fit);
+        let worst = rel
+            .iter()
+            .enumerate()
+            .filter(|(_, r)| r.is_nan() || **r > max_relative_sigma)
+            .max_by(|a, b| a.1.total_cmp(b.1))
+            .map(|(i, _)| i);
+        match worst {
+            None => {
+                let parameters = ks
+                    .iter()
+                    .enumerate()
+                    .map(|(i, k)| {
+                        let v = nominal.identifiable(k).unwrap_or(f64::NAN);
+                        FittedParameter {
+                            key: k,
+                            nominal: v,
+                            value: v * fit.s[i],
+                            sigma: (v * fit.s[i]).abs() * rel[i],
+                        }
+                    })
+                    .collect();
+                return Ok(PinnedIdentification {
+                    fit: Identification {
+                        parameters,
+                        params: with(&ks, &fit.s),
+                        iterations,
+                        blocks: fit.e.len() / 4,
+                        rms_before,
+                        rms_after: rms(&fit.e),
+                    },
+                    refused,
+                });
+            }
+            Some(i) => {
+                let key = ks[i];
+                let v = nominal.identifiable(key).unwrap_or(f64::NAN);
+                refused.push(RefusedParameter {
+                    key,
+                    value: v * fit.s[i],
+                    sigma: (v * fit.s[i]).abs() * rel[i],
+                    needs: excitation_for(key),
+                });
+                progress(&format!(
+                    "{key} not pinned by this recording (+-{:.1} %): kept at {v}",
+                    100.0 * rel[i]
+                ));
+                ks.remove(i);
+                s = fit.s.clone();
+                s.remove(i);
+                let p = with(&ks, &s);
+                e = normalised(&block_means(&p, op, cfg, rec, &describe(&ks, &p))?);
+            }
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -340,7 +563,7 @@ mod tests {
         let keys = |k: &[&str]| k.iter().map(|s| s.to_string()).collect::<Vec<_>>();
         assert_eq!(parse_keys(&keys(&["ua_w_per_k"])).unwrap(), ["ua_w_per_k"]);
         assert!(matches!(
-            parse_keys(&keys(&["k_l"])),
+            parse_keys(&keys(&["c_fan"])),
             Err(IdentifyError::UnknownParameter(_))
         ));
         assert!(matches!(

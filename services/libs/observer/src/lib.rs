@@ -11,10 +11,15 @@ pub mod bank;
 pub mod design;
 pub mod identify;
 pub mod magnitude;
+pub mod transient;
 
 pub use bank::{BankOutput, Evaluation, ObserverBank, PlainObserver};
 pub use design::{
     BankDesign, ObserverConfig, ObserverError, ObserverForm, RowVector6, Schedule, UioDesign,
 };
-pub use identify::{identify, FittedParameter, Identification, IdentifyError};
+pub use identify::{
+    identify, identify_pinned, FittedParameter, Identification, IdentifyError,
+    PinnedIdentification, RefusedParameter,
+};
 pub use magnitude::{MagnitudeEstimate, MagnitudeEstimator, ESTIMATE_EVERY};
+pub use transient::{RateFeatures, TransientModel};

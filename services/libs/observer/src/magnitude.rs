@@ -42,6 +42,8 @@ pub struct MagnitudeEstimator {
     window: usize,
     /// Variance of the window mean of q from sensor noise alone.
     var_mean: f64,
+    /// Half-width the model's error adds to the band (in quadrature), in fault units.
+    model_band: f64,
     /// Ring of (q_k, y_{k-1}, u_{k-1}).
     ring: Vec<(f64, Vector6, Vector2)>,
     pos: usize,
@@ -77,6 +79,7 @@ impl MagnitudeEstimator {
             disc: lin.discretisation,
             window,
             var_mean,
+            model_band: 0.0,
             ring: Vec::with_capacity(window),
             pos: 0,
             prev: None,
@@ -92,7 +95,9 @@ impl MagnitudeEstimator {
         window: usize,
     ) -> Self {
         let o = &design.observers[j];
-        Self::new(plant, o.fault, o.w, &design.lin, window)
+        let mut e = Self::new(plant, o.fault, o.w, &design.lin, window);
+        e.model_band = design.size_uncertainty.map_or(0.0, |u| u[j]);
+        e
     }
 
     /// Forgets everything (a gap: the one-step error across it means nothing).
@@ -202,7 +207,7 @@ impl MagnitudeEstimator {
         let t1 = (theta + h).min(hi);
         let slope = (self.phi(&y, &u, t1) - self.phi(&y, &u, t0)) / (t1 - t0);
         let band = if slope.abs() > 0.0 {
-            3.0 * self.var_mean.sqrt() / slope.abs()
+            (3.0 * self.var_mean.sqrt() / slope.abs()).hypot(self.model_band)
         } else {
             f64::INFINITY
         };

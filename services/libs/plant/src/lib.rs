@@ -15,7 +15,7 @@ pub mod simulation;
 pub use discretisation::{Discretisation, Integrator};
 pub use linearise::{ContinuousJacobians, Linearisation, Matrix6x2, Matrix6x4};
 pub use model::{idx, Fault, Matrix6, TmsPlant, Vector2, Vector4, Vector6};
-pub use params::{OperatingPoint, PlantParams, IDENTIFIABLE, PHYSICAL};
+pub use params::{excitation_for, OperatingPoint, PlantParams, IDENTIFIABLE, PHYSICAL};
 pub use scenario::{
     fault_list, FaultInjection, FaultListError, FaultShape, FaultSpecError, PiController,
     PlantIntegrator, PlantMismatch, ScenarioConfig, ScenarioError,

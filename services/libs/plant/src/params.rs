@@ -161,30 +161,63 @@ impl Default for OperatingPoint {
     }
 }
 
-/// The plant parameters that `launcher calibrate --identify` can fit on healthy data:
-/// the HEX's, which a bench engineer knows least well and which the simulator's
-/// `[scenario.mismatch]` can make wrong (so the fit can be checked against the truth).
-pub const IDENTIFIABLE: [&str; 2] = ["ua_w_per_k", "m_h_hex_kg"];
+/// The plant parameters that identification (`launcher calibrate --identify`,
+/// `launcher commission`) can fit on healthy data, each with the excitation that pins
+/// it: the HEX's, the pump's and motor's, and the fan's. The motor torque constant k_T
+/// and the supply voltage v_s stay fixed: the pump equations only see k_L / k_T,
+/// J / k_T and (R, k_e, L) / v_s, so one of each group must be known (a datasheet
+/// value; the supply is measured). Every one can be made wrong in the simulator
+/// (`[scenario.mismatch.scale]`), so a fit can be checked against the truth.
+pub const IDENTIFIABLE: [&str; 9] = [
+    "ua_w_per_k",
+    "m_h_hex_kg",
+    "k_l",
+    "j_pump",
+    "r_m",
+    "k_e",
+    "l_m",
+    "tau_fan_s",
+    "w_fan_max",
+];
+
+/// What a recording must contain for an [`IDENTIFIABLE`] parameter to be pinned.
+pub fn excitation_for(key: &str) -> &'static str {
+    match key {
+        "ua_w_per_k" => "any steady heat load (it is seen at every operating point)",
+        "m_h_hex_kg" => "strong, repeated coolant-flow steps (pump command steps of 0.1 or more)",
+        "k_l" => "the pump running at two or more speeds",
+        "j_pump" => "pump command steps (the pump speed accelerating)",
+        "r_m" | "k_e" => "the pump at several speeds with its current measured",
+        "l_m" => {
+            "fast pump command steps sampled well above the motor's electrical bandwidth (>= 500 Hz)"
+        }
+        "tau_fan_s" => "fan command steps (the fan speed accelerating)",
+        "w_fan_max" => "the fan running at a steady command",
+        _ => "an excitation this model does not know",
+    }
+}
 
 impl PlantParams {
     /// The value of an [`IDENTIFIABLE`] parameter by its config key.
     pub fn identifiable(&self, key: &str) -> Option<f64> {
-        match key {
-            "ua_w_per_k" => Some(self.ua_w_per_k),
-            "m_h_hex_kg" => Some(self.m_h_hex_kg),
-            _ => None,
+        if !IDENTIFIABLE.contains(&key) {
+            return None;
         }
+        self.clone().physical_mut(key).map(|v| *v)
     }
 
     /// Sets an [`IDENTIFIABLE`] parameter; false for another key.
     pub fn set_identifiable(&mut self, key: &str, value: f64) -> bool {
-        let slot = match key {
-            "ua_w_per_k" => &mut self.ua_w_per_k,
-            "m_h_hex_kg" => &mut self.m_h_hex_kg,
-            _ => return false,
-        };
-        *slot = value;
-        true
+        if !IDENTIFIABLE.contains(&key) {
+            return false;
+        }
+        match self.physical_mut(key) {
+            Some(slot) => {
+                *slot = value;
+                true
+            }
+            None => false,
+        }
     }
 }
 

@@ -1,0 +1,190 @@
+//! `launcher commission`: identify, fit, calibrate and validate the detector on a healthy
+//! recording of a rig, and write the commissioned configuration
+//! (`tms_evaluation::commission` does the work; this is its I/O).
+
+use anyhow::{Context, Result};
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+use tms_config::Config;
+use tms_evaluation::commission::{integrator_name, CommissionOptions, Commissioning};
+
+#[derive(clap::Args, Debug)]
+pub struct Args {
+    /// Healthy recording of the rig (canonical sensor CSV or capture file), with the
+    /// ordinary command and heat changes of its flights; 10 minutes is plenty.
+    #[arg(long)]
+    pub from: PathBuf,
+    /// Where to write rig.toml, calibration.toml and commissioning.html (created).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// The last fraction of the recording held out for validation (never fitted on).
+    #[arg(long, default_value_t = 1.0 / 3.0)]
+    pub holdout: f64,
+    /// The held-out peak of every statistic must stay this factor below its threshold.
+    #[arg(long, default_value_t = 2.0)]
+    pub margin: f64,
+    /// Base configuration (its [plant] is the starting point of the fit) [default: the
+    /// embedded defaults].
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+}
+
+pub fn run(args: Args) -> Result<()> {
+    let started = Instant::now();
+    let progress = move |m: &str| eprintln!("[{:6.1} s] {m}", started.elapsed().as_secs_f64());
+    let (base, redesign) = Config::read(args.config.as_deref())?.at_recording_rate(&args.from)?;
+    if let Some(r) = redesign {
+        progress(&format!("{}: {r}", args.from.display()));
+    }
+    let name = args.from.display().to_string();
+    let samples: Vec<_> = sensor_csv::open_recording(&args.from)
+        .and_then(|r| r.collect::<Result<_, _>>())
+        .map_err(anyhow::Error::msg)
+        .with_context(|| format!("reading {name}"))?;
+    let o = CommissionOptions {
+        holdout_fraction: args.holdout,
+        margin: args.margin,
+        ..CommissionOptions::default()
+    };
+    let c = tms_evaluation::commission(&base, &samples, &name, &o, &progress)
+        .with_context(|| format!("commissioning on {name}"))?;
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("cannot create {}", args.out.display()))?;
+    let cal_path = args.out.join("calibration.toml");
+    write(
+        &cal_path,
+        &format!(
+            "# Thresholds calibrated by `launcher commission` on the fit part of {name};\n# each observer's {} threshold widened by x[{}] so that the held-out peak sits {}x below it.\n{}",
+            c.chosen().statistic.name(),
+            c.chosen().widened.map(|f| format!("{f:.2}")).join(", "),
+            args.margin,
+            c.calibration.to_toml()
+        ),
+    )?;
+    let mut config = c.config.clone();
+    config.pipeline.calibration = Some(PathBuf::from("calibration.toml"));
+    config.pipeline.allowed_dirs = Vec::new();
+    write(&args.out.join("rig.toml"), &rig_toml(&config, &c))?;
+    let html = crate::commission_report::html(&c);
+    write(&args.out.join("commissioning.html"), &html)?;
+    println!("{}", summary(&c));
+    progress(&format!(
+        "wrote {}/rig.toml, calibration.toml, commissioning.html",
+        args.out.display()
+    ));
+    Ok(())
+}
+
+fn write(path: &Path, text: &str) -> Result<()> {
+    std::fs::write(path, text).with_context(|| format!("cannot write {}", path.display()))
+}
+
+/// The commissioned config as TOML, each fitted or chosen value commented with why.
+fn rig_toml(config: &Config, c: &Commissioning) -> String {
+    let mut head = format!(
+        "# Commissioned by `launcher commission` on {} ({} samples at {:.1} Hz): fitted on\n# t = {:.1}..{:.1} s, validated on t = {:.1}..{:.1} s (held out).\n",
+        c.source,
+        c.samples,
+        1.0 / c.t_s,
+        c.fit_span_s[0],
+        c.fit_span_s[1],
+        c.holdout_span_s[0],
+        c.holdout_span_s[1]
+    );
+    head.push_str("#\n#   launcher diagnose --config rig.toml FILE\n#   launcher start --config rig.toml --feed SOURCE\n#\n");
+    for r in &c.identification.refused {
+        head.push_str(&format!(
+            "# [plant] {} NOT fitted (known to +-{:.1} % only): kept at the base value; it needs {}.\n",
+            r.key,
+            100.0 * r.sigma / r.value.abs().max(1e-300),
+            r.needs
+        ));
+    }
+    let chosen = c.chosen();
+    head.push_str(&format!(
+        "# [detection]: {}, chosen of {} candidates: no false alarm on the held-out part, peaks {} of threshold.\n",
+        chosen.label,
+        c.candidates.len(),
+        chosen.peak.map(|p| format!("{p:.2}")).join(", ")
+    ));
+    let mut out = String::new();
+    let mut section = String::new();
+    for line in config.to_toml().lines() {
+        if line.starts_with('[') {
+            section = line.trim_matches(|ch| ch == '[' || ch == ']').to_string();
+        }
+        let key = line.split('=').next().unwrap_or("").trim();
+        let note = match (section.as_str(), key) {
+            ("plant", k) => c
+                .identification
+                .fit
+                .parameters
+                .iter()
+                .find(|p| p.key == k)
+                .map(|p| format!("fitted: +- {:.2e} (base {})", p.sigma, p.nominal)),
+            ("observer", "integrator") => {
+                Some(format!("closest to noise of {} compared", c.designs.len()))
+            }
+            ("observer", "lambda") => Some("whitening poles fitted on the fit part".into()),
+            ("observer", "size_uncertainty") => {
+                Some("what healthy held-out data reads as a fault size (99.7 %)".into())
+            }
+            ("detection", "statistic") => Some(format!("chosen: {}", chosen.label)),
+            ("observer.transient", "coefficients") => {
+                Some("what the model misses in transients, fitted on the fit part".into())
+            }
+            _ => None,
+        };
+        match note {
+            Some(n) if line.contains('=') && !line.trim_end().ends_with('[') => {
+                out.push_str(&format!("{line}  # {n}\n"))
+            }
+            _ => {
+                out.push_str(line);
+                out.push('\n');
+            }
+        }
+    }
+    let _ = integrator_name;
+    head + &out
+}
+
+/// What commissioning decided, as the lines a user reads first.
+pub fn summary(c: &Commissioning) -> String {
+    let mut s = String::new();
+    s.push_str("| parameter | base | fitted | +- (1 sigma) |\n|---|---:|---:|---:|\n");
+    for p in &c.identification.fit.parameters {
+        s.push_str(&format!(
+            "| {} | {:.5e} | {:.5e} | {:.2e} ({:.2} %) |\n",
+            p.key,
+            p.nominal,
+            p.value,
+            p.sigma,
+            100.0 * p.sigma / p.value.abs()
+        ));
+    }
+    for r in &c.identification.refused {
+        s.push_str(&format!(
+            "| {} | refused | (+- {:.1} %) | needs {} |\n",
+            r.key,
+            100.0 * r.sigma / r.value.abs().max(1e-300),
+            r.needs
+        ));
+    }
+    s.push_str(&format!("transient model: {}\n", c.transient_note));
+    s.push_str("\n| candidate | false alarms held out | peak / threshold (1..4) | holds | predicted MDF (1..4) |\n|---|---:|---|---|---|\n");
+    for (i, k) in c.candidates.iter().enumerate() {
+        s.push_str(&format!(
+            "| {}{} | {} | {} | {} | {} |\n",
+            k.label,
+            if i == c.chosen { " (chosen)" } else { "" },
+            k.false_alarms,
+            k.peak.map(|p| format!("{p:.2}")).join(", "),
+            if k.holds { "yes" } else { "no" },
+            k.predicted_mdf
+                .map(|m| m.map_or("-".into(), |m| format!("{m:.2e}")))
+                .join(", ")
+        ));
+    }
+    s
+}

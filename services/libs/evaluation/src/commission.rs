@@ -1,0 +1,992 @@
+//! Commissioning on a healthy recording of a rig (`launcher commission`, issue 15).
+//!
+//! A rig is not the design model: parameters are off by a few percent, the thermocouples
+//! lag, the noise is coloured and quantised. Thresholds calibrated on such a rig's healthy
+//! data are not enough: a model error shows as a bias that moves with the operating point
+//! and a burst at every command or heat step, and a sensitive statistic (the CUSUM) reads
+//! both as faults. Commissioning therefore, on the first part of the recording (the fit
+//! part):
+//!
+//! 1. chooses the discretisation and schedule whose one-step errors are closest to noise;
+//! 2. identifies every plant parameter the recording pins ([`identify_pinned`]), and
+//!    refuses the others with the excitation that would pin them;
+//! 3. fits the transient model ([`TransientModel`]): what the identified model still gets
+//!    wrong in transients (sensor lags, time constants not pinned), linear in smoothed
+//!    rates of the measurements, subtracted from each one-step error;
+//! 4. fits the whitening poles and calibrates each candidate detector;
+//!
+//! then, on the rest (the held-out part, never fitted on), validates each candidate:
+//! its false alarms, each observer's peak statistic against its threshold, and the
+//! smallest fault of each kind it isolates when the model's predicted fault signature is
+//! added to the held-out healthy data. A candidate that raises, or comes within
+//! `margin` of a threshold, is not taken; the linear statistics are also offered widened
+//! (a larger kappa, so the held-out peak sits `margin` below the threshold). Of the
+//! candidates that hold, the one with the smallest predicted faults is chosen.
+
+use crate::calibrate::{calibrate, residuals};
+use nalgebra::{DMatrix, DVector};
+use rayon::prelude::*;
+use tms_config::{Config, ConfigError, Setup};
+use tms_detection::{
+    fit_whitening_pole, Calibration, CalibrationError, Detector, DetectorStep, EventKind,
+    Statistic, ThresholdSource,
+};
+use tms_observer::{
+    identify_pinned, IdentifyError, MagnitudeEstimator, ObserverBank, PinnedIdentification,
+    Schedule, TransientModel,
+};
+use tms_plant::{Fault, Integrator, Measurement, Vector2, Vector4, Vector6, IDENTIFIABLE};
+
+/// Settings of a commissioning.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CommissionOptions {
+    /// The last fraction of the recording (by time) held out for validation.
+    pub holdout_fraction: f64,
+    /// A parameter known to worse than this (relative standard deviation) is refused.
+    pub max_relative_sigma: f64,
+    /// The held-out peak of every observer's statistic must stay below threshold / margin.
+    pub margin: f64,
+    /// Band-pass time constants of the transient model's rate features [s].
+    pub scales_s: Vec<[f64; 2]>,
+    /// Predicted-fault onsets on the held-out data, one every this many seconds [s].
+    pub onset_every_s: f64,
+    /// A predicted fault counts as isolated when its own observer alone raises within
+    /// this time of the onset [s].
+    pub detect_within_s: f64,
+    /// Points per decade of the predicted-MDF grid.
+    pub points_per_decade: usize,
+    /// Fraction of the onsets that must isolate for a magnitude to count (0.95).
+    pub rate: f64,
+}
+
+impl Default for CommissionOptions {
+    fn default() -> Self {
+        Self {
+            holdout_fraction: 1.0 / 3.0,
+            max_relative_sigma: tms_observer::identify::MAX_RELATIVE_SIGMA,
+            margin: 2.0,
+            scales_s: vec![[0.05, 0.5], [0.5, 2.5]],
+            onset_every_s: 10.0,
+            detect_within_s: 10.0,
+            points_per_decade: 10,
+            rate: 0.95,
+        }
+    }
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum CommissionError {
+    #[error("the recording spans {have_s:.1} s; commissioning needs at least {need_s:.0} s of healthy data (a fit part and a held-out part of {holdout_need_s:.0} s or more)")]
+    TooShort {
+        have_s: f64,
+        need_s: f64,
+        holdout_need_s: f64,
+    },
+    #[error("commissioning option {0}")]
+    Options(String),
+    #[error(transparent)]
+    Config(#[from] ConfigError),
+    #[error("identification: {0}")]
+    Identify(#[from] IdentifyError),
+    #[error(transparent)]
+    Calibration(#[from] CalibrationError),
+    #[error("detector: {0}")]
+    Detection(#[from] tms_detection::DetectionError),
+}
+
+/// One design the commissioning compared (step 1).
+#[derive(Debug, Clone, PartialEq)]
+pub struct DesignChoice {
+    pub integrator: Integrator,
+    pub schedule: Schedule,
+    /// RMS of the one-step errors' block means over their noise level, on the fit part
+    /// at the design parameters (1: nothing but noise).
+    pub rms: f64,
+}
+
+/// How much of the residuals' block means the model explains, per observer: RMS of the
+/// block means over their noise level (1: nothing but noise).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ModelFit {
+    pub design: [f64; 4],
+    pub identified: [f64; 4],
+    pub with_transient: [f64; 4],
+}
+
+/// A candidate detector and how it did on the held-out data.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Candidate {
+    pub label: String,
+    pub statistic: Statistic,
+    pub cusum_drifts: Vec<f64>,
+    pub kappa: f64,
+    /// Raises on the held-out healthy data (each a false alarm).
+    pub false_alarms: usize,
+    /// Each observer's peak statistic over its threshold on the held-out data (armed
+    /// samples).
+    pub peak: [f64; 4],
+    /// No false alarm and every peak below 1 / margin.
+    pub holds: bool,
+    /// Factor each observer's calibrated threshold was widened by (1: as calibrated).
+    pub widened: [f64; 4],
+    /// The smallest magnitude of each fault isolated at `rate` of the held-out onsets
+    /// (None: not even the Table 2 magnitude), when the candidate holds.
+    pub predicted_mdf: [Option<f64>; 4],
+    #[doc(hidden)]
+    pub calibration: Calibration,
+}
+
+impl Candidate {
+    /// Mean over the faults of log10(MDF / Table 2): lower is more sensitive; a fault not
+    /// isolated at Table 2 counts as twice it.
+    pub fn score(&self) -> f64 {
+        Fault::ALL
+            .iter()
+            .zip(&self.predicted_mdf)
+            .map(|(f, m)| m.map_or(2f64.log10(), |m| (m / f.reference_magnitude()).log10()))
+            .sum::<f64>()
+            / 4.0
+    }
+}
+
+/// The held-out statistic of the chosen detector over its threshold, binned in time
+/// (the peak of each bin), for the report's figure.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct RatioTrace {
+    pub t_s: Vec<f64>,
+    pub ratio: [Vec<f64>; 4],
+}
+
+/// Block means of the one-step errors over the held-out part before and after the fit
+/// (each over its noise level), for the report's figure.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct BlockTrace {
+    pub t_s: Vec<f64>,
+    pub design: [Vec<f64>; 4],
+    pub fitted: [Vec<f64>; 4],
+}
+
+/// Everything a commissioning decided and measured.
+#[derive(Debug, Clone)]
+pub struct Commissioning {
+    pub source: String,
+    pub t_s: f64,
+    pub samples: usize,
+    pub fit_span_s: [f64; 2],
+    pub holdout_span_s: [f64; 2],
+    pub designs: Vec<DesignChoice>,
+    pub identification: PinnedIdentification,
+    pub transient: Option<TransientModel>,
+    /// Why the transient model was kept or dropped.
+    pub transient_note: String,
+    pub fit: ModelFit,
+    pub holdout_fit: ModelFit,
+    pub lambda: [f64; 4],
+    pub candidates: Vec<Candidate>,
+    /// Index of the chosen candidate.
+    pub chosen: usize,
+    /// Half-width of the size estimate's band that the model error adds (3 robust
+    /// standard deviations of the estimates on healthy held-out data), per observer.
+    pub size_uncertainty: [f64; 4],
+    /// The complete configuration of the commissioned detector (its calibration path
+    /// left for the caller to set).
+    pub config: Config,
+    pub calibration: Calibration,
+    pub ratio_trace: RatioTrace,
+    pub block_trace: BlockTrace,
+}
+
+impl Commissioning {
+    pub fn chosen(&self) -> &Candidate {
+        &self.candidates[self.chosen]
+    }
+}
+
+/// The samples of a recording on its t_s grid, a lost sample filled by linear
+/// interpolation (commands held), for the identification's block means.
+fn gridded(samples: &[Measurement], t_s: f64) -> Vec<(Vector6, Vector2)> {
+    let mut grid = sensor_csv::Sequencer::new(t_s);
+    let mut out: Vec<(Vector6, Vector2)> = Vec::with_capacity(samples.len());
+    for s in samples {
+        let sensor_csv::Placement::Next { missing, .. } = grid.place(s.t_s) else {
+            continue;
+        };
+        if let Some(&(y0, u0)) = out.last() {
+            let n = missing.min(1 << 16);
+            for i in 1..=n {
+                let a = i as f64 / (n + 1) as f64;
+                out.push((y0 + (s.y - y0) * a, u0));
+            }
+        }
+        out.push((s.y, s.u));
+    }
+    out
+}
+
+/// Block means of each observer's residual series (blocks of `block` samples).
+fn block_means(r: &[Vec<f64>; 4], block: usize) -> Vec<[f64; 4]> {
+    let n = r.iter().map(Vec::len).min().unwrap_or(0) / block.max(1);
+    (0..n)
+        .map(|b| {
+            std::array::from_fn(|j| {
+                r[j][b * block..(b + 1) * block].iter().sum::<f64>() / block as f64
+            })
+        })
+        .collect()
+}
+
+/// The noise level of a block mean per observer (robust, from neighbour differences).
+fn noise_scale(m: &[[f64; 4]]) -> [f64; 4] {
+    std::array::from_fn(|j| {
+        let mut d: Vec<f64> = m.windows(2).map(|w| (w[1][j] - w[0][j]).abs()).collect();
+        d.sort_by(f64::total_cmp);
+        let s = d.get(d.len() / 2).copied().unwrap_or(0.0) / 1.349;
+        if s > 0.0 && s.is_finite() {
+            s
+        } else {
+            1.0
+        }
+    })
+}
+
+/// RMS over the blocks of each observer's block mean (its median removed) over `scale`.
+fn rms_over(m: &[[f64; 4]], scale: &[f64; 4]) -> [f64; 4] {
+    std::array::from_fn(|j| {
+        let mut v: Vec<f64> = m.iter().map(|b| b[j]).collect();
+        let med = tms_detection::median(&mut v);
+        (m.iter()
+            .map(|b| ((b[j] - med) / scale[j]).powi(2))
+            .sum::<f64>()
+            / m.len().max(1) as f64)
+            .sqrt()
+    })
+}
+
+/// The one-step errors q_j (poles 0) of a config over a stream, gap-aware.
+fn parity_errors(cfg: &Config, samples: &[Measurement]) -> Result<[Vec<f64>; 4], ConfigError> {
+    let mut c = cfg.clone();
+    c.observer.lambda = Some([0.0; 4]);
+    let setup = c.setup()?;
+    Ok(residuals(&setup, samples.iter().copied()))
+}
+
+/// Least-squares fit of the transient model on the fit part: q_j / t_s against the rate
+/// features the bank computes (a zero model gives the raw q and the features), columns
+/// scaled and a tiny ridge so that a feature the data does not move stays at zero.
+fn fit_transient(
+    cfg: &Config,
+    samples: &[Measurement],
+    scales_s: &[[f64; 2]],
+) -> Result<TransientModel, ConfigError> {
+    let zero = TransientModel {
+        scales_s: scales_s.to_vec(),
+        coefficients: std::array::from_fn(|_| vec![0.0; 1 + 8 * scales_s.len()]),
+    };
+    let nf = zero.features();
+    let mut c = cfg.clone();
+    c.observer.lambda = Some([0.0; 4]);
+    c.observer.transient = Some(zero.clone());
+    let setup = c.setup()?;
+    let t_s = setup.t_s();
+    let mut bank = ObserverBank::new(&setup.plant, setup.design.clone());
+    let mut grid = sensor_csv::Sequencer::new(t_s);
+    let settle = tms_observer::identify::block_samples(t_s);
+    let mut since_start = 0usize;
+    let mut ata = DMatrix::<f64>::zeros(nf, nf);
+    let mut atb = DMatrix::<f64>::zeros(nf, 4);
+    let mut phi = vec![0.0; nf];
+    for s in samples {
+        let sensor_csv::Placement::Next { missing, .. } = grid.place(s.t_s) else {
+            continue;
+        };
+        if missing > 0 && !bank.across_gap(missing, &s.y, setup.detection.max_gap_samples) {
+            since_start = 0;
+        }
+        if let Some(rates) = bank.rates() {
+            rates.vector(&mut phi);
+        }
+        let r = bank.step(&s.y, &s.u).r;
+        since_start += 1;
+        if since_start <= settle {
+            continue;
+        }
+        let p = DVector::from_column_slice(&phi);
+        ata += &p * p.transpose();
+        for j in 0..4 {
+            let q = r[j] / t_s;
+            for i in 0..nf {
+                atb[(i, j)] += phi[i] * q;
+            }
+        }
+    }
+    // Scale each column to unit norm, add a small ridge, solve, unscale.
+    let d: Vec<f64> = (0..nf)
+        .map(|i| {
+            let v = ata[(i, i)].sqrt();
+            if v > 0.0 && v.is_finite() {
+                1.0 / v
+            } else {
+                0.0
+            }
+        })
+        .collect();
+    let mut a = DMatrix::<f64>::from_fn(nf, nf, |i, k| ata[(i, k)] * d[i] * d[k]);
+    for i in 0..nf {
+        a[(i, i)] += 1e-6;
+    }
+    let mut coefficients: [Vec<f64>; 4] = std::array::from_fn(|_| vec![0.0; nf]);
+    if let Some(ch) = a.cholesky() {
+        for (j, c) in coefficients.iter_mut().enumerate() {
+            let b = DVector::from_fn(nf, |i, _| atb[(i, j)] * d[i]);
+            let x = ch.solve(&b);
+            for i in 0..nf {
+                c[i] = x[i] * d[i];
+            }
+        }
+    }
+    Ok(TransientModel {
+        scales_s: scales_s.to_vec(),
+        coefficients,
+    })
+}
+
+/// What happened on one pass of a detector over held-out data.
+struct Pass {
+    /// Raise events: (time, observers raised after it).
+    raises: Vec<(f64, tms_detection::ObserverSet)>,
+    peak: [f64; 4],
+}
+
+/// Runs `setup` with thresholds `source` over `samples` as `diagnose` does (gaps
+/// bridged or restarting), optionally with the model's signature of fault vector `f`
+/// added from time `onset` on: each observer's residual gets its one-step effect
+/// W_j (g(y, u, d0, f) - g(y, u, d0, 0)), filtered by its pole. `each` sees every step.
+fn replay(
+    setup: &Setup,
+    source: &ThresholdSource,
+    samples: &[Measurement],
+    inject: Option<(Vector4, f64)>,
+    mut each: impl FnMut(f64, &DetectorStep, &[f64; 4]),
+) -> Result<Pass, CommissionError> {
+    let mut bank = ObserverBank::new(&setup.plant, setup.design.clone());
+    let mut det = Detector::new(&setup.detection, source.clone())?;
+    let mut grid = sensor_csv::Sequencer::new(setup.t_s());
+    let lin = &setup.design.lin;
+    let lambdas = setup.design.lambdas();
+    let mut sig = [0.0; 4];
+    let mut prev: Option<(Vector6, Vector2)> = None;
+    let mut pass = Pass {
+        raises: Vec::new(),
+        peak: [0.0; 4],
+    };
+    for s in samples {
+        let sensor_csv::Placement::Next { seq, missing } = grid.place(s.t_s) else {
+            continue;
+        };
+        if missing > 0 && !bank.across_gap(missing, &s.y, setup.detection.max_gap_samples) {
+            sig = [0.0; 4];
+            prev = None;
+        }
+        // The directions this step's residuals use (re-designed with a measured schedule).
+        let w = bank.directions();
+        let mut r = bank.step(&s.y, &s.u).r;
+        if let (Some((f, onset)), Some((yp, up))) = (inject, prev) {
+            if s.t_s >= onset {
+                let d = lin.discretisation;
+                let dq = setup.plant.step_by(d, &yp, &up, &lin.d0, &f)
+                    - setup.plant.step_by(d, &yp, &up, &lin.d0, &Vector4::zeros());
+                for j in 0..4 {
+                    sig[j] = lambdas[j] * sig[j] + w[j].dot(&dq.transpose());
+                    r[j] += sig[j];
+                }
+            }
+        }
+        prev = Some((s.y, s.u));
+        let step = det.step_seq(seq, &r);
+        let th: [f64; 4] = det
+            .thresholds()
+            .map_or([f64::NAN; 4], |t| std::array::from_fn(|j| t[j].threshold));
+        if step.armed {
+            for j in 0..4 {
+                pass.peak[j] = pass.peak[j].max(step.m[j] / th[j]);
+            }
+        }
+        if let Some(e) = step.event.filter(|e| e.kind == EventKind::Raise) {
+            pass.raises.push((s.t_s, e.observers));
+        }
+        each(s.t_s, &step, &th);
+    }
+    Ok(pass)
+}
+
+/// The raises (time, observers after it) of `setup` with thresholds `source` over a
+/// stream, as `diagnose` runs it: every one on healthy data is a false alarm.
+pub fn raises_on(
+    setup: &Setup,
+    source: &ThresholdSource,
+    samples: &[Measurement],
+) -> Result<Vec<(f64, tms_detection::ObserverSet)>, CommissionError> {
+    Ok(replay(setup, source, samples, None, |_, _, _| {})?.raises)
+}
+
+/// The fraction of held-out onsets at which fault `fault` of size `theta`, added as the
+/// model's signature, is isolated: the first raise after the onset is its own observer
+/// alone, within `detect_within_s`.
+fn isolation_rate(
+    setup: &Setup,
+    source: &ThresholdSource,
+    holdout: &[Measurement],
+    fault: Fault,
+    theta: f64,
+    o: &CommissionOptions,
+) -> Result<f64, CommissionError> {
+    let (Some(first), Some(last)) = (holdout.first(), holdout.last()) else {
+        return Ok(0.0);
+    };
+    let pre = setup.config.detection.window_s + 2.0;
+    let mut f = Vector4::zeros();
+    f[fault as usize] = theta;
+    let own = tms_detection::ObserverSet::EMPTY.with(fault as usize);
+    let (mut n, mut hit) = (0usize, 0usize);
+    let mut onset = first.t_s + pre;
+    while onset + o.detect_within_s <= last.t_s {
+        let lo = holdout.partition_point(|s| s.t_s < onset - pre);
+        let hi = holdout.partition_point(|s| s.t_s <= onset + o.detect_within_s);
+        let pass = replay(
+            setup,
+            source,
+            &holdout[lo..hi],
+            Some((f, onset)),
+            |_, _, _| {},
+        )?;
+        n += 1;
+        // A raise before the onset is the short replay's own start (the full held-out
+        // pass has counted the false alarms); the first one after it must be the fault's.
+        if let Some((_, set)) = pass.raises.iter().find(|(t, _)| *t >= onset) {
+            if *set == own {
+                hit += 1;
+            }
+        }
+        onset += o.onset_every_s;
+    }
+    Ok(if n == 0 { 0.0 } else { hit as f64 / n as f64 })
+}
+
+/// The smallest grid magnitude (10^(i / P)) of `fault` isolated at `o.rate` of the
+/// onsets, by bisection on the grid up to its Table 2 magnitude; None if that fails.
+fn predicted_mdf(
+    setup: &Setup,
+    source: &ThresholdSource,
+    holdout: &[Measurement],
+    fault: Fault,
+    o: &CommissionOptions,
+) -> Result<Option<f64>, CommissionError> {
+    let p = o.points_per_decade.max(1) as f64;
+    let mag = |i: i64| 10f64.powf(i as f64 / p);
+    let passes = |i: i64| -> Result<bool, CommissionError> {
+        Ok(isolation_rate(setup, source, holdout, fault, mag(i), o)? >= o.rate - 1e-9)
+    };
+    let mut hi = (fault.reference_magnitude().log10() * p + 1e-9).floor() as i64;
+    let mut lo = (-4.0 * p) as i64;
+    // Isolation is taken as monotone in the size below Table 2.
+    if !passes(hi)? {
+        return Ok(None);
+    }
+    if passes(lo)? {
+        return Ok(Some(mag(lo)));
+    }
+    // Invariant: lo fails, hi passes.
+    while hi - lo > 1 {
+        let mid = (lo + hi) / 2;
+        if passes(mid)? {
+            hi = mid;
+        } else {
+            lo = mid;
+        }
+    }
+    Ok(Some(mag(hi)))
+}
+
+/// The candidates tried, most sensitive first: (label, statistic, drifts, kappa).
+fn candidate_settings(
+    base: &tms_detection::DetectionSettings,
+) -> Vec<(String, Statistic, Vec<f64>, f64)> {
+    vec![
+        (
+            format!("cusum, drifts {:?}", base.cusum_drifts),
+            Statistic::Cusum,
+            base.cusum_drifts.clone(),
+            base.kappa,
+        ),
+        (
+            "cusum, drifts [0.1, 0.5]".into(),
+            Statistic::Cusum,
+            vec![0.1, 0.5],
+            base.kappa,
+        ),
+        (
+            format!("signed mean, kappa {}", base.kappa),
+            Statistic::SignedMean,
+            base.cusum_drifts.clone(),
+            base.kappa,
+        ),
+        (
+            format!("paper, kappa {}", base.kappa),
+            Statistic::Paper,
+            base.cusum_drifts.clone(),
+            base.kappa,
+        ),
+    ]
+}
+
+/// Per observer, the factor that puts the held-out peak of a linear statistic `margin`
+/// below its threshold (1 where it already is); None for the CUSUM, whose statistic is
+/// not linear in its threshold.
+fn widening(c: &Candidate, margin: f64) -> Option<[f64; 4]> {
+    match c.statistic {
+        Statistic::Cusum => None,
+        Statistic::SignedMean | Statistic::Paper => Some(c.peak.map(|p| {
+            if p.is_finite() {
+                (p * margin * 1.01).max(1.0)
+            } else {
+                1.0
+            }
+        })),
+    }
+}
+
+/// The calibration with each observer's threshold of `statistic` multiplied by `by`.
+fn widen(cal: &mut Calibration, statistic: Statistic, by: &[f64; 4]) {
+    for (ob, f) in cal.observers.iter_mut().zip(by) {
+        match statistic {
+            Statistic::SignedMean => {
+                if let Some(t) = ob.mean_threshold.as_mut() {
+                    *t *= f;
+                }
+            }
+            Statistic::Paper => ob.threshold *= f,
+            Statistic::Cusum => {}
+        }
+    }
+}
+
+/// One candidate: calibrated on the fit part, validated on the held-out part.
+fn try_candidate(
+    cfg: &Config,
+    label: String,
+    (statistic, drifts, kappa): (Statistic, Vec<f64>, f64),
+    (fit, holdout): (&[Measurement], &[Measurement]),
+    source: &str,
+    margin: f64,
+    widened: Option<[f64; 4]>,
+) -> Result<(Candidate, Setup, ThresholdSource), CommissionError> {
+    let mut c = cfg.clone();
+    c.detection.statistic = statistic;
+    c.detection.cusum_drifts = drifts.clone();
+    c.detection.kappa = kappa;
+    let setup = c.setup()?;
+    let mut cal = calibrate(&setup, fit.iter().copied(), source)?;
+    if let Some(by) = &widened {
+        widen(&mut cal, statistic, by);
+    }
+    let th = cal.threshold_source(&setup.detection)?;
+    let pass = replay(&setup, &th, holdout, None, |_, _, _| {})?;
+    let holds = pass.raises.is_empty() && pass.peak.iter().all(|p| *p <= 1.0 / margin);
+    Ok((
+        Candidate {
+            label,
+            statistic,
+            cusum_drifts: drifts,
+            kappa,
+            false_alarms: pass.raises.len(),
+            peak: pass.peak,
+            holds,
+            widened: widened.unwrap_or([1.0; 4]),
+            predicted_mdf: [None; 4],
+            calibration: cal,
+        },
+        setup,
+        th,
+    ))
+}
+
+/// Commissions the detector of `base` (already at the recording's rate) on the healthy
+/// recording `samples`. `progress` hears what it is doing.
+pub fn commission(
+    base: &Config,
+    samples: &[Measurement],
+    source: &str,
+    o: &CommissionOptions,
+    progress: &(dyn Fn(&str) + Sync),
+) -> Result<Commissioning, CommissionError> {
+    if !(o.holdout_fraction > 0.05 && o.holdout_fraction < 0.95) {
+        return Err(CommissionError::Options(format!(
+            "holdout fraction {} must be in (0.05, 0.95)",
+            o.holdout_fraction
+        )));
+    }
+    if !(o.margin.is_finite() && o.margin >= 1.0) {
+        return Err(CommissionError::Options(format!(
+            "margin {} must be >= 1",
+            o.margin
+        )));
+    }
+    let t_s = base.plant.t_s;
+    let span = |s: &[Measurement]| match (s.first(), s.last()) {
+        (Some(a), Some(b)) => [a.t_s, b.t_s],
+        _ => [0.0, 0.0],
+    };
+    let [t0, t1] = span(samples);
+    let holdout_need_s =
+        3.0 * (base.detection.window_s + 2.0) + o.detect_within_s + o.onset_every_s;
+    let need_s = holdout_need_s / o.holdout_fraction;
+    if t1 - t0 < need_s {
+        return Err(CommissionError::TooShort {
+            have_s: t1 - t0,
+            need_s,
+            holdout_need_s,
+        });
+    }
+    let split = t0 + (1.0 - o.holdout_fraction) * (t1 - t0);
+    let cut = samples.partition_point(|s| s.t_s < split);
+    let (fit, holdout) = samples.split_at(cut);
+    progress(&format!(
+        "{source}: {} samples at {:.1} Hz; fitting on {:.0} s, holding out {:.0} s",
+        samples.len(),
+        1.0 / t_s,
+        split - t0,
+        t1 - split
+    ));
+
+    // 1. The design whose one-step errors are closest to noise.
+    let block = tms_observer::identify::block_samples(t_s);
+    let mut designs = Vec::new();
+    for (integrator, schedule) in [
+        (Integrator::Rk4, Schedule::Fixed),
+        (Integrator::Euler, Schedule::Fixed),
+        (Integrator::Rk4, Schedule::Measured),
+    ] {
+        let mut c = base.clone();
+        c.observer.integrator = integrator;
+        c.observer.schedule = schedule;
+        c.observer.transient = None;
+        let m = block_means(&parity_errors(&c, fit)?, block);
+        let rms = rms_over(&m, &noise_scale(&m));
+        let rms = (rms.iter().map(|v| v * v).sum::<f64>() / 4.0).sqrt();
+        designs.push(DesignChoice {
+            integrator,
+            schedule,
+            rms,
+        });
+    }
+    let best = designs
+        .iter()
+        .min_by(|a, b| a.rms.total_cmp(&b.rms))
+        .cloned()
+        .unwrap_or(DesignChoice {
+            integrator: Integrator::Rk4,
+            schedule: Schedule::Fixed,
+            rms: f64::NAN,
+        });
+    let mut cfg = base.clone();
+    cfg.observer.integrator = best.integrator;
+    cfg.observer.schedule = best.schedule;
+    cfg.observer.transient = None;
+    cfg.observer.lambda = None;
+    progress(&format!(
+        "design: {} map, {} schedule (block-mean RMS {:.2} of noise)",
+        integrator_name(best.integrator),
+        match best.schedule {
+            Schedule::Fixed => "fixed",
+            Schedule::Measured => "measured",
+        },
+        best.rms
+    ));
+
+    // 2. The parameters the recording pins.
+    let keys: Vec<String> = IDENTIFIABLE.iter().map(|k| k.to_string()).collect();
+    let rec = gridded(fit, t_s);
+    let identification = identify_pinned(
+        &cfg.plant,
+        &cfg.operating_point,
+        &cfg.observer,
+        &rec,
+        &keys,
+        o.max_relative_sigma,
+        |m| progress(&format!("identification: {m}")),
+    )?;
+    cfg.plant = identification.fit.params.clone();
+    // The simulator's plant is [plant] scaled by the mismatch: rescaled so that the
+    // commissioned config simulates the same rig (what tests compare against).
+    for p in &identification.fit.parameters {
+        *cfg.scenario
+            .mismatch
+            .scale
+            .entry(p.key.to_string())
+            .or_insert(1.0) *= p.nominal / p.value;
+    }
+
+    // How far from noise each stage leaves the block means, on both parts; the noise
+    // level of each part measured once, at the design.
+    let m_design_fit = block_means(&parity_errors(base, fit)?, block);
+    let m_design_hold = block_means(&parity_errors(base, holdout)?, block);
+    let (scale_fit, scale_hold) = (noise_scale(&m_design_fit), noise_scale(&m_design_hold));
+    let m_id_fit = block_means(&parity_errors(&cfg, fit)?, block);
+    let m_id_hold = block_means(&parity_errors(&cfg, holdout)?, block);
+
+    // 3. The transient model, kept only if it helps on the held-out part.
+    progress("fitting the transient model (rates of the measurements)");
+    let model = fit_transient(&cfg, fit, &o.scales_s)?;
+    let mut with = cfg.clone();
+    with.observer.transient = Some(model.clone());
+    let m_tr_fit = block_means(&parity_errors(&with, fit)?, block);
+    let m_tr_hold = block_means(&parity_errors(&with, holdout)?, block);
+    // Kept observer by observer: where it does not lower the held-out block means, that
+    // observer's coefficients are zeroed.
+    let (before, after) = (
+        rms_over(&m_id_hold, &scale_hold),
+        rms_over(&m_tr_hold, &scale_hold),
+    );
+    let mut model = model;
+    let kept: Vec<usize> = (0..4).filter(|&j| after[j] < before[j]).collect();
+    for j in 0..4 {
+        if !kept.contains(&j) {
+            model.coefficients[j].iter_mut().for_each(|c| *c = 0.0);
+        }
+    }
+    let keep = !kept.is_empty();
+    let transient_note = format!(
+        "held-out block-mean RMS (over noise) per observer {} without, {} with it: kept for observer(s) {}",
+        before.map(|v| format!("{v:.2}")).join("/"),
+        after.map(|v| format!("{v:.2}")).join("/"),
+        if keep {
+            kept.iter().map(|j| (j + 1).to_string()).collect::<Vec<_>>().join(", ")
+        } else {
+            "none (dropped)".into()
+        }
+    );
+    progress(&format!("transient model: {transient_note}"));
+    let transient = keep.then_some(model);
+    cfg.observer.transient = transient.clone();
+    let m_tr_hold = if keep {
+        block_means(&parity_errors(&cfg, holdout)?, block)
+    } else {
+        m_id_hold.clone()
+    };
+    let fitted_hold = &m_tr_hold;
+    let fit_stats = ModelFit {
+        design: rms_over(&m_design_fit, &scale_fit),
+        identified: rms_over(&m_id_fit, &scale_fit),
+        with_transient: rms_over(&m_tr_fit, &scale_fit),
+    };
+    let holdout_fit = ModelFit {
+        design: rms_over(&m_design_hold, &scale_hold),
+        identified: rms_over(&m_id_hold, &scale_hold),
+        with_transient: rms_over(&m_tr_hold, &scale_hold),
+    };
+    let block_s = block as f64 * t_s;
+    let block_trace = BlockTrace {
+        t_s: (0..m_design_hold.len().min(fitted_hold.len()))
+            .map(|b| split + (b as f64 + 0.5) * block_s)
+            .collect(),
+        design: std::array::from_fn(|j| {
+            m_design_hold.iter().map(|b| b[j] / scale_hold[j]).collect()
+        }),
+        fitted: std::array::from_fn(|j| fitted_hold.iter().map(|b| b[j] / scale_hold[j]).collect()),
+    };
+
+    // 4. Whitening poles of the corrected one-step errors.
+    let q = parity_errors(&cfg, fit)?;
+    let skip = tms_detection::samples_in(cfg.detection.window_s, t_s);
+    let lambda: [f64; 4] = std::array::from_fn(|j| {
+        (fit_whitening_pole(q[j].get(skip..).unwrap_or(&[])) * 1e6).round() / 1e6
+    });
+    cfg.observer.lambda = Some(lambda);
+    progress(&format!("whitening poles {lambda:?}"));
+
+    // 5. Candidates: calibrated on the fit part, validated on the held-out part.
+    let mut tried: Vec<(Candidate, Setup, ThresholdSource)> = Vec::new();
+    for (label, st, drifts, kappa) in candidate_settings(&cfg.detection) {
+        let c = try_candidate(
+            &cfg,
+            label,
+            (st, drifts, kappa),
+            (fit, holdout),
+            source,
+            o.margin,
+            None,
+        )?;
+        progress(&format!(
+            "candidate {}: {} false alarm(s) held out, peaks {:?} of threshold{}",
+            c.0.label,
+            c.0.false_alarms,
+            c.0.peak.map(|p| (p * 1000.0).round() / 1000.0),
+            if c.0.holds { ": holds" } else { "" }
+        ));
+        let by = (!c.0.holds).then(|| widening(&c.0, o.margin)).flatten();
+        let (st, drifts, kappa) = (c.0.statistic, c.0.cusum_drifts.clone(), c.0.kappa);
+        tried.push(c);
+        if let Some(by) = by {
+            let label = format!(
+                "{}, kappa {kappa}, thresholds widened x[{}]",
+                st.name(),
+                by.map(|f| format!("{f:.1}")).join(", ")
+            );
+            let w = try_candidate(
+                &cfg,
+                label,
+                (st, drifts, kappa),
+                (fit, holdout),
+                source,
+                o.margin,
+                Some(by),
+            )?;
+            progress(&format!(
+                "candidate {}: {} false alarm(s) held out, peaks {:?}{}",
+                w.0.label,
+                w.0.false_alarms,
+                w.0.peak.map(|p| (p * 1000.0).round() / 1000.0),
+                if w.0.holds { ": holds" } else { "" }
+            ));
+            tried.push(w);
+        }
+    }
+
+    // 6. Predicted MDFs of the candidates that hold.
+    progress("predicting the smallest isolated fault of each candidate that holds");
+    let jobs: Vec<(usize, Fault)> = tried
+        .iter()
+        .enumerate()
+        .filter(|(_, c)| c.0.holds)
+        .flat_map(|(i, _)| Fault::ALL.into_iter().map(move |f| (i, f)))
+        .collect();
+    type Job = ((usize, Fault), Result<Option<f64>, CommissionError>);
+    let mdfs: Vec<Job> = jobs
+        .par_iter()
+        .map(|&(i, f)| {
+            (
+                (i, f),
+                predicted_mdf(&tried[i].1, &tried[i].2, holdout, f, o),
+            )
+        })
+        .collect();
+    for ((i, f), m) in mdfs {
+        tried[i].0.predicted_mdf[f as usize] = m?;
+    }
+    let chosen = tried
+        .iter()
+        .enumerate()
+        .filter(|(_, c)| c.0.holds)
+        .min_by(|a, b| a.1 .0.score().total_cmp(&b.1 .0.score()))
+        .map(|(i, _)| i);
+    let Some(chosen) = chosen else {
+        return Err(CommissionError::Options(
+            "no candidate detector held on the held-out data, not even widened: the recording may not be healthy".into(),
+        ));
+    };
+    let (cand, setup, th) = &tried[chosen];
+    progress(&format!("chosen: {}", cand.label));
+
+    // The chosen detector's held-out trace, binned at 0.1 s.
+    let mut ratio_trace = RatioTrace::default();
+    let bin = 0.1;
+    let mut cur: Option<(f64, [f64; 4])> = None;
+    replay(setup, th, holdout, None, |t, step, thr| {
+        let b = (t / bin).floor() * bin;
+        let v: [f64; 4] = std::array::from_fn(|j| {
+            if step.armed {
+                step.m[j] / thr[j]
+            } else {
+                f64::NAN
+            }
+        });
+        match cur.as_mut() {
+            Some((tb, peak)) if (*tb - b).abs() < 1e-9 => {
+                for j in 0..4 {
+                    peak[j] = peak[j].max(v[j]);
+                }
+            }
+            _ => {
+                if let Some((tb, peak)) = cur.take() {
+                    ratio_trace.t_s.push(tb);
+                    for j in 0..4 {
+                        ratio_trace.ratio[j].push(peak[j]);
+                    }
+                }
+                cur = Some((b, v));
+            }
+        }
+    })?;
+
+    // The size estimates on healthy held-out data: their spread is the model's error.
+    let size_uncertainty = healthy_size_spread(setup, holdout);
+
+    let mut config = setup.config.clone();
+    config.observer.size_uncertainty = Some(size_uncertainty);
+    let calibration = cand.calibration.clone();
+    let candidates = tried.into_iter().map(|c| c.0).collect();
+    Ok(Commissioning {
+        source: source.to_string(),
+        t_s,
+        samples: samples.len(),
+        fit_span_s: [t0, split],
+        holdout_span_s: [split, t1],
+        designs,
+        identification,
+        transient,
+        transient_note,
+        fit: fit_stats,
+        holdout_fit,
+        lambda,
+        candidates,
+        chosen,
+        size_uncertainty,
+        config,
+        calibration,
+        ratio_trace,
+        block_trace,
+    })
+}
+
+/// The config name of an integrator.
+pub fn integrator_name(i: Integrator) -> &'static str {
+    match i {
+        Integrator::Euler => "euler",
+        Integrator::Rk4 => "rk4",
+    }
+}
+
+/// The 99.7th percentile (about 3 standard deviations) of each observer's fault size
+/// estimate over healthy data: what the model's remaining error and the noise make a
+/// fault of size zero read as (the estimates are clamped at 0, so not a MAD).
+fn healthy_size_spread(setup: &Setup, samples: &[Measurement]) -> [f64; 4] {
+    let window = setup.detection.window_samples;
+    let mut est: Vec<MagnitudeEstimator> = (0..4)
+        .map(|j| MagnitudeEstimator::for_observer(&setup.plant, &setup.design, j, window))
+        .collect();
+    let mut grid = sensor_csv::Sequencer::new(setup.t_s());
+    let mut v: [Vec<f64>; 4] = std::array::from_fn(|_| Vec::new());
+    for s in samples {
+        let sensor_csv::Placement::Next { seq, missing } = grid.place(s.t_s) else {
+            continue;
+        };
+        if missing > 0 {
+            est.iter_mut().for_each(MagnitudeEstimator::reset);
+        }
+        for (j, e) in est.iter_mut().enumerate() {
+            if let Some(m) = e.push_seq(seq, &s.y, &s.u) {
+                if seq % tms_observer::ESTIMATE_EVERY == 0 && m.magnitude.is_finite() {
+                    v[j].push(m.magnitude);
+                }
+            }
+        }
+    }
+    std::array::from_fn(|j| {
+        if v[j].len() < 10 {
+            return f64::NAN;
+        }
+        v[j].sort_by(f64::total_cmp);
+        let i = ((v[j].len() as f64 * 0.997) as usize).min(v[j].len() - 1);
+        v[j][i]
+    })
+}

@@ -1,0 +1,186 @@
+//! Commissioning on a simulated rig (issue 15): every imperfection of
+//! `ScenarioConfig::rig()` on (parameters off by several percent, lagging, coloured,
+//! quantised sensors, jitter, lost samples), a healthy recording of several flights,
+//! then healthy and faulty flights of other seeds through the commissioned detector.
+//! The default run is a short 200 Hz version (6 minutes, 3 flights); `cargo test -p
+//! tms-evaluation --release --test commission -- --ignored --nocapture` runs 100, 200 and
+//! 1000 Hz with 10 minutes and 20 flights and prints what each fault did.
+
+use tms_config::Config;
+use tms_evaluation::commission::raises_on;
+use tms_evaluation::{commission, CommissionOptions};
+use tms_plant::{Fault, FaultInjection, ScenarioConfig, Simulation};
+
+/// `flights` rig flights of 120 s back to back: take-off, climb, cruise, descent, with
+/// the rig's pump and fan command steps and a few more.
+fn rig_flights(flights: usize) -> ScenarioConfig {
+    let mut s = ScenarioConfig::rig();
+    s.duration_s = 120.0 * flights as f64;
+    s.heat_profile.clear();
+    s.command_steps.clear();
+    let extra = [
+        (0.02, 0.0),
+        (0.0, -0.03),
+        (-0.02, 0.0),
+        (0.0, 0.03),
+        (0.03, 0.0),
+    ];
+    for i in 0..flights {
+        let t0 = 120.0 * i as f64;
+        for p in [
+            [0.0, 0.0, 0.0],
+            [3.998, 0.0, 0.0],
+            [4.0, 50e3, 0.0],
+            [8.0, 50e3, 0.0],
+            [12.0, -30e3, -3e3],
+            [100.0, -30e3, -3e3],
+            [110.0, 0.0, 0.0],
+            [119.9, 0.0, 0.0],
+        ] {
+            s.heat_profile.push([t0 + p[0], p[1], p[2]]);
+        }
+        let (dp, df) = extra[i % extra.len()];
+        for c in [
+            [10.0, 0.82, 0.75],
+            [15.0, 0.82, 0.72],
+            [40.0, 0.8 + dp, 0.75 + df],
+            [70.0, 0.8, 0.75],
+            [90.0, 0.78, 0.78],
+            [110.0, 0.8, 0.75],
+        ] {
+            s.command_steps.push([t0 + c[0], c[1], c[2]]);
+        }
+    }
+    s
+}
+
+struct Outcome {
+    false_alarms: usize,
+    /// Per Table 2 fault: runs isolated by its own observer within 1 s of the onset.
+    isolated_1s: [usize; 4],
+}
+
+/// Commissions on `commission_flights` healthy flights at `rate_hz` (seed 7), then flies
+/// `flights` healthy flights and as many with each Table 2 fault at 30 s (seeds 100..).
+fn commission_and_fly(rate_hz: f64, commission_flights: usize, flights: usize) -> Outcome {
+    let mut cfg = Config::default();
+    cfg.plant.t_s = 1.0 / rate_hz;
+    cfg.scenario = rig_flights(commission_flights);
+    cfg.scenario.rate_hz = Some(rate_hz);
+    let setup = cfg.setup().unwrap();
+    let rec: Vec<_> =
+        Simulation::new(&setup.plant, &setup.design.lin, &cfg.scenario, None, 7).collect();
+    let c = commission(
+        &cfg,
+        &rec,
+        "rig test",
+        &CommissionOptions::default(),
+        &|_| {},
+    )
+    .unwrap();
+
+    // What the rig's plant is: the fit must find the parameters the simulator scaled.
+    let truth = |key: &str, scale: f64| {
+        let mut p = tms_plant::PlantParams::default();
+        *p.physical_mut(key).unwrap() * scale
+    };
+    let fitted = |key: &str| {
+        c.identification
+            .fit
+            .parameters
+            .iter()
+            .find(|p| p.key == key)
+    };
+    let k_l = fitted("k_l").expect("k_l is pinned by any flight");
+    assert!(
+        (k_l.value / truth("k_l", 1.05) - 1.0).abs() < 0.01,
+        "k_l {}",
+        k_l.value
+    );
+    let ua = fitted("ua_w_per_k").expect("UA is pinned by any flight");
+    assert!(
+        (ua.value / truth("ua_w_per_k", 0.94) - 1.0).abs() < 0.01,
+        "UA {}",
+        ua.value
+    );
+    let tau = fitted("tau_fan_s").expect("the fan steps pin its time constant");
+    assert!(
+        (tau.value / truth("tau_fan_s", 1.08) - 1.0).abs() < 0.03,
+        "tau_fan {}",
+        tau.value
+    );
+    for r in &c.identification.refused {
+        assert!(
+            r.sigma > 0.02 * r.value.abs(),
+            "{} refused though pinned",
+            r.key
+        );
+    }
+    assert!(c.chosen().holds && c.chosen().false_alarms == 0);
+
+    // Flights of other seeds through the commissioned detector (its own [scenario] is
+    // the same rig: commissioning rescaled the mismatch to the fitted [plant]).
+    let mut flight = c.config.clone();
+    flight.scenario.duration_s = 120.0;
+    flight.scenario.heat_profile.truncate(8);
+    flight.scenario.command_steps.truncate(6);
+    let setup = flight.setup().unwrap();
+    let source = c.calibration.threshold_source(&setup.detection).unwrap();
+    let sim = |faults: &[FaultInjection], seed| -> Vec<_> {
+        Simulation::with_faults(
+            &setup.plant,
+            &setup.design.lin,
+            &flight.scenario,
+            faults,
+            seed,
+        )
+        .collect()
+    };
+    let mut out = Outcome {
+        false_alarms: 0,
+        isolated_1s: [0; 4],
+    };
+    let onset_s = 30.0;
+    for run in 0..flights as u64 {
+        let raises = raises_on(&setup, &source, &sim(&[], 100 + run)).unwrap();
+        out.false_alarms += usize::from(!raises.is_empty());
+        for f in Fault::ALL {
+            let k = (onset_s * rate_hz) as usize;
+            let inj = FaultInjection::step(f, f.reference_magnitude(), k);
+            let raises = raises_on(&setup, &source, &sim(&[inj], 100 + run)).unwrap();
+            let own = tms_detection::ObserverSet::EMPTY.with(f as usize);
+            if let Some((t, set)) = raises.first() {
+                if *set == own && *t >= onset_s && *t <= onset_s + 1.0 {
+                    out.isolated_1s[f as usize] += 1;
+                }
+            }
+        }
+    }
+    out
+}
+
+#[test]
+fn commissioned_on_a_200_hz_rig_it_raises_nothing_healthy_and_isolates_the_pump_faults() {
+    let o = commission_and_fly(200.0, 3, 3);
+    assert_eq!(o.false_alarms, 0, "healthy flights must not alarm");
+    assert_eq!(o.isolated_1s[0], 3, "a 0.4 clog isolated within 1 s");
+    assert_eq!(
+        o.isolated_1s[1], 3,
+        "a 0.2 pump degradation isolated within 1 s"
+    );
+}
+
+#[test]
+#[ignore = "long: 10 minutes of 100, 200 and 1000 Hz rig data, 20 flights each (cargo test -- --ignored)"]
+fn commissioned_at_100_200_and_1000_hz_it_raises_nothing_on_20_flights() {
+    let mut healthy = Vec::new();
+    for rate in [100.0, 200.0, 1000.0] {
+        let o = commission_and_fly(rate, 5, 20);
+        eprintln!(
+            "{rate} Hz: {} false alarm(s) in 20 healthy flights; Table 2 faults isolated within 1 s (of 20, F1..F4): {:?}",
+            o.false_alarms, o.isolated_1s
+        );
+        healthy.push(o.false_alarms);
+    }
+    assert_eq!(healthy, [0, 0, 0], "no false alarm at any rate");
+}

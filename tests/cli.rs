@@ -1043,12 +1043,13 @@ fn a_recording_the_detector_could_not_vote_on_ends_not_armed() {
     let err = fails(&["diagnose", p(&short), "--calibration", p(&cal)]);
     assert!(err.contains("not armed for 0.8 s of 0.8 s"), "{err}");
     assert!(!err.contains("healthy"), "{err}");
-    // A full recording says how long it could not vote (the first window).
+    // A full recording says how long it could not vote (two windows: the observers'
+    // start decays, then the windows refill).
     let out = launcher(&["diagnose", p(&healthy), "--calibration", p(&cal)]);
     assert!(out.status.success());
     let text = String::from_utf8_lossy(&out.stderr);
     assert!(
-        text.contains("final state: healthy; not armed for 1.0 s of 60.0 s"),
+        text.contains("final state: healthy; not armed for 2.0 s of 60.0 s"),
         "{text}"
     );
     // Too gappy to vote: 30 samples (60 ms, more than max_bridged_gap_s) lost every 0.5 s,

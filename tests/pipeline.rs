@@ -954,3 +954,73 @@ fn live_and_offline_refuse_and_accept_the_same_calibrations() {
     tms_bus_schema::remove_files(&name);
     assert_nothing_left(&name, &[agg.id()]);
 }
+
+/// `launcher commission` on a healthy rig recording writes a config that names its
+/// calibration; `diagnose --config DIR/rig.toml FILE` (no other flag) and the live
+/// pipeline with the same config give exactly the same events on a faulty feed.
+#[test]
+fn the_commissioned_rig_config_runs_live_as_offline() {
+    let env = Env::new();
+    let dir = tempfile::tempdir().unwrap();
+    let p = |n: &str| dir.path().join(n).to_string_lossy().to_string();
+    let flights = concat!(env!("CARGO_MANIFEST_DIR"), "/../deploy/rig-flights.toml");
+    let (healthy, out, feed) = (p("healthy.csv"), p("rig"), p("f2.csv"));
+    env.ok(&[
+        "simulate",
+        "--config",
+        flights,
+        "--rate-hz",
+        "100",
+        "--duration",
+        "300",
+        "--seed",
+        "77",
+        "--out",
+        &healthy,
+    ]);
+    let report = env.ok(&[
+        "commission",
+        "--from",
+        &healthy,
+        "--config",
+        concat!(env!("CARGO_MANIFEST_DIR"), "/../deploy/rig.toml"),
+        "--out",
+        &out,
+    ]);
+    assert!(
+        report.contains("| k_l |") && report.contains("(chosen)"),
+        "{report}"
+    );
+    for f in ["rig.toml", "calibration.toml", "commissioning.html"] {
+        assert!(dir.path().join("rig").join(f).is_file(), "{f} not written");
+    }
+    let rig = p("rig/rig.toml");
+    env.ok(&[
+        "simulate",
+        "--config",
+        &rig,
+        "--rate-hz",
+        "100",
+        "--fault",
+        "2",
+        "--inject-at",
+        "8",
+        "--duration",
+        "14",
+        "--seed",
+        "5",
+        "--out",
+        &feed,
+    ]);
+    let offline = events(&env.ok(&["diagnose", "--config", &rig, &feed, "--json"]));
+    assert_eq!(
+        offline
+            .first()
+            .map(|e| (e["event"].clone(), e["fault"].clone())),
+        Some(("raise".into(), 2.into())),
+        "{offline:?}"
+    );
+    let name = unique_name("commissioned");
+    let live = run_max(&env, &name, &["--config", &rig, "--input", &feed]);
+    assert_eq!(live, offline, "live and offline events differ");
+}

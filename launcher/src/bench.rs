@@ -31,6 +31,11 @@ pub struct Args {
     /// Only the offline figures (no pipeline).
     #[arg(long)]
     pub offline_only: bool,
+    /// Time `launcher commission` instead: on 10 minutes of simulated healthy rig flights
+    /// (five of `deploy/rig-flights.toml`) at 100, 200 and 1000 Hz, with what it fitted
+    /// and chose.
+    #[arg(long)]
+    pub commission: bool,
     /// One JSON object instead of text.
     #[arg(long)]
     pub json: bool,
@@ -140,7 +145,60 @@ fn offline(setup: &Setup, repeat: usize) -> Value {
     })
 }
 
+/// `--commission`: the wall time of a commissioning on 10 minutes of rig flights per rate.
+fn commission(args: &Args) -> Result<()> {
+    println!("| rate | samples | wall time [s] | fitted | refused | chosen | held-out peaks |");
+    println!("|---:|---:|---:|---|---|---|---|");
+    for rate in [100.0, 200.0, 1000.0] {
+        let mut cfg = tms_config::Config::read(args.config.as_deref())?;
+        cfg.plant.t_s = 1.0 / rate;
+        cfg.scenario = tms_evaluation::commission::rig_flights(5);
+        cfg.scenario.rate_hz = Some(rate);
+        let setup = cfg.setup()?;
+        let rec: Vec<_> =
+            tms_plant::Simulation::new(&setup.plant, &setup.design.lin, &cfg.scenario, None, 77)
+                .collect();
+        let mut times = Vec::new();
+        let mut last = None;
+        for _ in 0..args.repeat.max(1) {
+            let t0 = std::time::Instant::now();
+            let c = tms_evaluation::commission(
+                &cfg,
+                &rec,
+                "bench",
+                &tms_evaluation::CommissionOptions::default(),
+                &|_| {},
+            )?;
+            times.push(t0.elapsed().as_secs_f64());
+            last = Some(c);
+        }
+        let c = last.context("no run")?;
+        let keys = |v: Vec<&str>| v.join(", ");
+        println!(
+            "| {rate} Hz | {} | {:.1} (median of {}) | {} | {} | {} | {} |",
+            rec.len(),
+            median(times),
+            args.repeat.max(1),
+            keys(
+                c.identification
+                    .fit
+                    .parameters
+                    .iter()
+                    .map(|p| p.key)
+                    .collect()
+            ),
+            keys(c.identification.refused.iter().map(|p| p.key).collect()),
+            c.chosen().label,
+            c.chosen().peak.map(|p| format!("{p:.2}")).join(", ")
+        );
+    }
+    Ok(())
+}
+
 pub fn run(args: Args) -> Result<()> {
+    if args.commission {
+        return commission(&args);
+    }
     let setup = crate::common::load_setup(args.config.as_deref())?;
     let mut report = json!({ "offline": offline(&setup, args.repeat) });
     if !args.offline_only {

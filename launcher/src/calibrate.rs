@@ -19,7 +19,8 @@ pub struct Args {
     /// with them, and print the `[observer] lambda` line the config needs to use them.
     #[arg(long)]
     pub whiten: bool,
-    /// First fit these plant parameters (comma-separated: ua_w_per_k, m_h_hex_kg) on
+    /// First fit these plant parameters (comma-separated, of ua_w_per_k, m_h_hex_kg, k_l,
+    /// j_pump, r_m, k_e, l_m, tau_fan_s, w_fan_max; `launcher commission` tries them all) on
     /// the recording, so that the residuals have zero mean on healthy data at every
     /// operating point; calibrate with the fitted model and print the `[plant]` lines the
     /// config needs. The recording must be healthy; UA is seen at any operating point.

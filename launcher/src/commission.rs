@@ -65,7 +65,7 @@ pub fn run(args: Args) -> Result<()> {
     config.pipeline.calibration = Some(PathBuf::from("calibration.toml"));
     config.pipeline.allowed_dirs = Vec::new();
     write(&args.out.join("rig.toml"), &rig_toml(&config, &c))?;
-    let html = crate::commission_report::html(&c);
+    let html = crate::commission_report::html(&args.out, &c, args.margin)?;
     write(&args.out.join("commissioning.html"), &html)?;
     println!("{}", summary(&c));
     progress(&format!(
@@ -172,7 +172,7 @@ pub fn summary(c: &Commissioning) -> String {
         ));
     }
     s.push_str(&format!("transient model: {}\n", c.transient_note));
-    s.push_str("\n| candidate | false alarms held out | peak / threshold (1..4) | holds | predicted MDF (1..4) |\n|---|---:|---|---|---|\n");
+    s.push_str("\n| candidate | false alarms held out | peak / threshold (1..4) | holds | predicted MDF (1..4): median onset / 95 % of onsets |\n|---|---:|---|---|---|\n");
     for (i, k) in c.candidates.iter().enumerate() {
         s.push_str(&format!(
             "| {}{} | {} | {} | {} | {} |\n",
@@ -181,9 +181,16 @@ pub fn summary(c: &Commissioning) -> String {
             k.false_alarms,
             k.peak.map(|p| format!("{p:.2}")).join(", "),
             if k.holds { "yes" } else { "no" },
-            k.predicted_mdf
-                .map(|m| m.map_or("-".into(), |m| format!("{m:.2e}")))
-                .join(", ")
+            if k.holds {
+                k.predicted_mdf
+                    .map(|m| {
+                        let f = |v: Option<f64>| v.map_or("-".into(), |v| format!("{v:.2e}"));
+                        format!("{} / {}", f(m.median), f(m.at_rate))
+                    })
+                    .join(", ")
+            } else {
+                "-".into()
+            }
         ));
     }
     s

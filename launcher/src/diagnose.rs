@@ -60,7 +60,7 @@ impl Gaps {
                 "bridged (the observers stepped through it)".to_string()
             } else {
                 format!(
-                    "longer than [detection] max_bridged_gap_s = {} s: the observers restart and the detector re-arms after a window",
+                    "longer than [detection] max_bridged_gap_s = {} s: the observers restart and the detector re-arms after two windows (the observers settle, then the windows refill)",
                     setup.config.detection.max_bridged_gap_s
                 )
             };
@@ -181,7 +181,7 @@ impl Offline {
         );
         if self.armed == 0 {
             bail!(
-                "{name}: {n} samples, {gap_text}: not armed for {unarmed_s:.1} s of {total_s:.1} s, no sample could be decided (after the thresholds and after each restarting gap the {:.3} s windows must refill before anyone votes): nothing can be said of this recording",
+                "{name}: {n} samples, {gap_text}: not armed for {unarmed_s:.1} s of {total_s:.1} s, no sample could be decided (after the thresholds and after each restarting gap the observers settle for a {:.3} s window and the windows refill before anyone votes): nothing can be said of this recording",
                 self.setup.detection.window_samples as f64 * t_s
             );
         }

@@ -26,12 +26,14 @@ pub enum ThresholdSource {
 }
 
 impl ThresholdSource {
-    /// Calibrated thresholds, armed once the first window is full (before that the
-    /// moving averages hold fewer than M samples and the observers may still settle).
+    /// Calibrated thresholds, armed after two windows: the first lets the observers'
+    /// start decay (they start at x0, so q_0 = W (y_0 - x0), large when the stream
+    /// begins away from the design point, mid-flight), then the windows restart empty
+    /// and refill with settled residuals only (as after a worker restart).
     pub fn calibrated(thresholds: [f64; 4], cfg: &DetectionConfig) -> Self {
         ThresholdSource::Fixed {
             thresholds,
-            arm_at: cfg.window_samples,
+            arm_at: 2 * cfg.window_samples,
         }
     }
 
@@ -40,7 +42,7 @@ impl ThresholdSource {
     pub fn calibrated_stats(stats: [ResidualStats; 4], cfg: &DetectionConfig) -> Self {
         ThresholdSource::Calibrated {
             stats,
-            arm_at: cfg.window_samples,
+            arm_at: 2 * cfg.window_samples,
         }
     }
 }
@@ -154,7 +156,8 @@ pub enum Gap {
     /// Up to `max_gap_samples`: the observers stepped through it
     /// (`ObserverBank::bridge`) and the windows went on.
     Bridged { missing: u64 },
-    /// Longer: the windows restarted empty and nobody votes until one has refilled.
+    /// Longer: the observers restarted; nobody votes until their start has decayed (one
+    /// window) and the windows, restarted empty, have refilled (another).
     Restarted { missing: u64 },
 }
 
@@ -262,6 +265,16 @@ impl Detector {
                 )
             }
         };
+        // A calibrated detector armed later than one window refills its windows one
+        // window before it arms (the start transient then lies outside them).
+        let refill = match &source {
+            ThresholdSource::Fixed { arm_at, .. } | ThresholdSource::Calibrated { arm_at, .. }
+                if *arm_at > cfg.window_samples =>
+            {
+                Some((arm_at - cfg.window_samples) as u64)
+            }
+            _ => None,
+        };
         Ok(Self {
             ma: std::array::from_fn(|_| MovingAverage::new(cfg.window_samples)),
             persistence: [Persistence::new(cfg.persistence_samples, cfg.clear_samples()); 4],
@@ -275,7 +288,7 @@ impl Detector {
             k: 0,
             rearm_at: 0,
             observer_rearm_at: [0; 4],
-            observer_refill_at: [None; 4],
+            observer_refill_at: [refill; 4],
             baseline_from: 0,
             raised_at: [None; 4],
         })
@@ -446,7 +459,11 @@ impl Detector {
             for c in &mut self.cusum {
                 c.reset();
             }
-            self.rearm_at = seq + self.cfg.window_samples as u64;
+            // The bank restarted at x0: its start transient decays over one window, then
+            // the windows restart empty and refill before anyone votes again.
+            let m = self.cfg.window_samples as u64;
+            self.observer_refill_at = [Some(seq + m); 4];
+            self.rearm_at = seq + 2 * m;
             Gap::Restarted { missing }
         };
         let k = seq.max(self.k);

@@ -53,8 +53,8 @@ pub struct DetectionSettings {
     /// In-control average run length per observer [s] (sets the CUSUM thresholds).
     pub cusum_arl0_s: f64,
     /// The longest run of missing samples the observers step through [s] (the
-    /// windows go on); a longer gap restarts them and the detector re-arms after a
-    /// window.
+    /// windows go on); a longer gap restarts them and the detector re-arms after two
+    /// windows (the observers settle, then the windows refill).
     pub max_bridged_gap_s: f64,
 }
 

@@ -266,7 +266,7 @@ fn a_short_gap_is_bridged_and_the_windows_go_on() {
 }
 
 #[test]
-fn a_long_gap_restarts_the_windows_and_suspends_voting_for_a_window() {
+fn a_long_gap_restarts_the_windows_and_suspends_voting_for_two_windows() {
     let c = DetectionConfig {
         window_samples: 4,
         persistence_samples: 2,
@@ -284,20 +284,25 @@ fn a_long_gap_restarts_the_windows_and_suspends_voting_for_a_window() {
     for k in 0..10 {
         d.step_seq(k, &[0.1; 4]);
     }
-    // Samples 10..19 missing; the first after the gap is 20. Large residuals right
-    // after the gap do not vote until the window has refilled (k >= 24).
-    for k in 20..24 {
-        let s = d.step_seq(k, &[5.0; 4]);
+    // Samples 10..19 missing; the first after the gap is 20. The bank restarted there:
+    // its start transient (here 9.0) decays over one window (20..23), then the windows
+    // restart empty at 24 and refill; nobody votes before 28.
+    for k in 20..28 {
+        let r = if k < 24 { 9.0 } else { 5.0 };
+        let s = d.step_seq(k, &[r; 4]);
         assert!(!s.armed && s.event.is_none(), "k {k}");
         if k == 20 {
-            assert_eq!(s.m, [5.0; 4], "the window restarted empty");
+            assert_eq!(s.m, [9.0; 4], "the window restarted empty");
             assert_eq!(s.gap, Gap::Restarted { missing: 10 });
         }
+        if k == 24 {
+            assert_eq!(s.m, [5.0; 4], "and again once the start has decayed");
+        }
     }
-    let s = d.step_seq(24, &[5.0; 4]);
+    let s = d.step_seq(28, &[5.0; 4]);
     assert!(s.armed && s.event.is_none());
-    let e = d.step_seq(25, &[5.0; 4]).event.unwrap();
-    assert_eq!(e.k, 25);
+    let e = d.step_seq(29, &[5.0; 4]).event.unwrap();
+    assert_eq!(e.k, 29);
 }
 
 #[test]

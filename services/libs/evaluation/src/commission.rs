@@ -7,9 +7,10 @@
 //! both as faults. Commissioning therefore, on the first part of the recording (the fit
 //! part):
 //!
-//! 1. chooses the discretisation and schedule whose one-step errors are closest to noise;
-//! 2. identifies every plant parameter the recording pins ([`identify_pinned`]), and
+//! 1. identifies every plant parameter the recording pins ([`identify_pinned`]), and
 //!    refuses the others with the excitation that would pin them;
+//! 2. chooses the schedule (fixed or measured directions) whose one-step errors are then
+//!    closest to noise;
 //! 3. fits the transient model ([`TransientModel`]): what the identified model still gets
 //!    wrong in transients (sensor lags, time constants not pinned), linear in smoothed
 //!    rates of the measurements, subtracted from each one-step error;
@@ -129,21 +130,24 @@ pub struct Candidate {
     pub holds: bool,
     /// Factor each observer's calibrated threshold was widened by (1: as calibrated).
     pub widened: [f64; 4],
-    /// The smallest magnitude of each fault isolated at `rate` of the held-out onsets
-    /// (None: not even the Table 2 magnitude), when the candidate holds.
-    pub predicted_mdf: [Option<f64>; 4],
+    /// The smallest magnitude of each fault isolated from the held-out onsets, when the
+    /// candidate holds.
+    pub predicted_mdf: [PredictedMdf; 4],
     #[doc(hidden)]
     pub calibration: Calibration,
 }
 
 impl Candidate {
-    /// Mean over the faults of log10(MDF / Table 2): lower is more sensitive; a fault not
-    /// isolated at Table 2 counts as twice it.
+    /// Mean over the faults of log10(median MDF / Table 2): lower is more sensitive; a
+    /// fault not isolated at Table 2 counts as twice it.
     pub fn score(&self) -> f64 {
         Fault::ALL
             .iter()
             .zip(&self.predicted_mdf)
-            .map(|(f, m)| m.map_or(2f64.log10(), |m| (m / f.reference_magnitude()).log10()))
+            .map(|(f, m)| {
+                m.median
+                    .map_or(2f64.log10(), |m| (m / f.reference_magnitude()).log10())
+            })
             .sum::<f64>()
             / 4.0
     }
@@ -223,10 +227,12 @@ fn gridded(samples: &[Measurement], t_s: f64) -> Vec<(Vector6, Vector2)> {
     out
 }
 
-/// Block means of each observer's residual series (blocks of `block` samples).
+/// Block means of each observer's residual series (blocks of `block` samples), but the
+/// first.
 fn block_means(r: &[Vec<f64>; 4], block: usize) -> Vec<[f64; 4]> {
     let n = r.iter().map(Vec::len).min().unwrap_or(0) / block.max(1);
-    (0..n)
+    // The first block holds the bank's start (q_0 = W (y_0 - x0)): left out.
+    (1..n)
         .map(|b| {
             std::array::from_fn(|j| {
                 r[j][b * block..(b + 1) * block].iter().sum::<f64>() / block as f64
@@ -357,56 +363,99 @@ struct Pass {
     peak: [f64; 4],
 }
 
-/// Runs `setup` with thresholds `source` over `samples` as `diagnose` does (gaps
-/// bridged or restarting), optionally with the model's signature of fault vector `f`
-/// added from time `onset` on: each observer's residual gets its one-step effect
-/// W_j (g(y, u, d0, f) - g(y, u, d0, 0)), filtered by its pole. `each` sees every step.
+/// The bank and detector of a setup over a stream, sample by sample, as `diagnose` runs
+/// them (gaps bridged or restarting), with an optional fault signature added: each
+/// observer's residual gets the one-step effect W_j (g(y, u, d0, f) - g(y, u, d0, 0)) of
+/// fault vector f, filtered by its pole. Clone it to branch a faulty run off a healthy
+/// one at any sample.
+#[derive(Clone)]
+struct Runner<'a> {
+    setup: &'a Setup,
+    bank: ObserverBank,
+    det: Detector,
+    grid: sensor_csv::Sequencer,
+    sig: [f64; 4],
+    prev: Option<(Vector6, Vector2)>,
+}
+
+impl<'a> Runner<'a> {
+    fn new(setup: &'a Setup, source: &ThresholdSource) -> Result<Self, CommissionError> {
+        Ok(Self {
+            setup,
+            bank: ObserverBank::new(&setup.plant, setup.design.clone()),
+            det: Detector::new(&setup.detection, source.clone())?,
+            grid: sensor_csv::Sequencer::new(setup.t_s()),
+            sig: [0.0; 4],
+            prev: None,
+        })
+    }
+
+    /// One sample, with fault vector `f` present (None: healthy): the detector's step
+    /// and its thresholds, or None for a sample off the grid (repeated, backwards).
+    fn step(&mut self, s: &Measurement, f: Option<&Vector4>) -> Option<(DetectorStep, [f64; 4])> {
+        let sensor_csv::Placement::Next { seq, missing } = self.grid.place(s.t_s) else {
+            return None;
+        };
+        let setup = self.setup;
+        if missing > 0
+            && !self
+                .bank
+                .across_gap(missing, &s.y, setup.detection.max_gap_samples)
+        {
+            self.sig = [0.0; 4];
+            self.prev = None;
+        }
+        // The directions this step's residuals use (re-designed with a measured schedule).
+        let w = self.bank.directions();
+        let mut r = self.bank.step(&s.y, &s.u).r;
+        if let (Some(f), Some((yp, up))) = (f, self.prev) {
+            let lin = &setup.design.lin;
+            let d = lin.discretisation;
+            let dq = setup.plant.step_by(d, &yp, &up, &lin.d0, f)
+                - setup.plant.step_by(d, &yp, &up, &lin.d0, &Vector4::zeros());
+            let lambdas = setup.design.lambdas();
+            for j in 0..4 {
+                self.sig[j] = lambdas[j] * self.sig[j] + w[j].dot(&dq.transpose());
+                r[j] += self.sig[j];
+            }
+        }
+        self.prev = Some((s.y, s.u));
+        let step = self.det.step_seq(seq, &r);
+        let th: [f64; 4] = self
+            .det
+            .thresholds()
+            .map_or([f64::NAN; 4], |t| std::array::from_fn(|j| t[j].threshold));
+        Some((step, th))
+    }
+}
+
+/// Runs `setup` with thresholds `source` over `samples` (healthy); `each` sees every step.
 fn replay(
     setup: &Setup,
     source: &ThresholdSource,
     samples: &[Measurement],
-    inject: Option<(Vector4, f64)>,
     mut each: impl FnMut(f64, &DetectorStep, &[f64; 4]),
 ) -> Result<Pass, CommissionError> {
-    let mut bank = ObserverBank::new(&setup.plant, setup.design.clone());
-    let mut det = Detector::new(&setup.detection, source.clone())?;
-    let mut grid = sensor_csv::Sequencer::new(setup.t_s());
-    let lin = &setup.design.lin;
-    let lambdas = setup.design.lambdas();
-    let mut sig = [0.0; 4];
-    let mut prev: Option<(Vector6, Vector2)> = None;
+    let mut run = Runner::new(setup, source)?;
     let mut pass = Pass {
         raises: Vec::new(),
         peak: [0.0; 4],
     };
+    // The first window after the detector arms (at the start, after a restarting gap)
+    // still holds the bank's start (q_0 = W (y_0 - x0), meaningless): one sample at most
+    // and it cannot raise, but it is no measure of the margin.
+    let window = setup.detection.window_samples as u64;
+    let mut armed_at: Option<u64> = None;
     for s in samples {
-        let sensor_csv::Placement::Next { seq, missing } = grid.place(s.t_s) else {
+        let Some((step, th)) = run.step(s, None) else {
             continue;
         };
-        if missing > 0 && !bank.across_gap(missing, &s.y, setup.detection.max_gap_samples) {
-            sig = [0.0; 4];
-            prev = None;
-        }
-        // The directions this step's residuals use (re-designed with a measured schedule).
-        let w = bank.directions();
-        let mut r = bank.step(&s.y, &s.u).r;
-        if let (Some((f, onset)), Some((yp, up))) = (inject, prev) {
-            if s.t_s >= onset {
-                let d = lin.discretisation;
-                let dq = setup.plant.step_by(d, &yp, &up, &lin.d0, &f)
-                    - setup.plant.step_by(d, &yp, &up, &lin.d0, &Vector4::zeros());
-                for j in 0..4 {
-                    sig[j] = lambdas[j] * sig[j] + w[j].dot(&dq.transpose());
-                    r[j] += sig[j];
-                }
-            }
-        }
-        prev = Some((s.y, s.u));
-        let step = det.step_seq(seq, &r);
-        let th: [f64; 4] = det
-            .thresholds()
-            .map_or([f64::NAN; 4], |t| std::array::from_fn(|j| t[j].threshold));
-        if step.armed {
+        armed_at = match (step.armed, armed_at) {
+            (false, _) => None,
+            (true, None) => Some(step.k),
+            (true, a) => a,
+        };
+        if armed_at.is_some_and(|a| step.k >= a + window) {
             for j in 0..4 {
                 pass.peak[j] = pass.peak[j].max(step.m[j] / th[j]);
             }
@@ -426,85 +475,129 @@ pub fn raises_on(
     source: &ThresholdSource,
     samples: &[Measurement],
 ) -> Result<Vec<(f64, tms_detection::ObserverSet)>, CommissionError> {
-    Ok(replay(setup, source, samples, None, |_, _, _| {})?.raises)
+    Ok(replay(setup, source, samples, |_, _, _| {})?.raises)
 }
 
-/// The fraction of held-out onsets at which fault `fault` of size `theta`, added as the
-/// model's signature, is isolated: the first raise after the onset is its own observer
-/// alone, within `detect_within_s`.
-fn isolation_rate(
-    setup: &Setup,
+/// The healthy held-out pass, stopped at every onset (one each `onset_every_s` once the
+/// detector is armed and quiet): the sample index there and the runner's state, to
+/// branch a faulty run from.
+fn onsets<'a>(
+    setup: &'a Setup,
     source: &ThresholdSource,
     holdout: &[Measurement],
-    fault: Fault,
-    theta: f64,
     o: &CommissionOptions,
-) -> Result<f64, CommissionError> {
-    let (Some(first), Some(last)) = (holdout.first(), holdout.last()) else {
-        return Ok(0.0);
+) -> Result<Vec<(usize, Runner<'a>)>, CommissionError> {
+    let mut run = Runner::new(setup, source)?;
+    let mut out = Vec::new();
+    let Some(last) = holdout.last() else {
+        return Ok(out);
     };
-    let pre = setup.config.detection.window_s + 2.0;
-    let mut f = Vector4::zeros();
-    f[fault as usize] = theta;
-    let own = tms_detection::ObserverSet::EMPTY.with(fault as usize);
-    let (mut n, mut hit) = (0usize, 0usize);
-    let mut onset = first.t_s + pre;
-    while onset + o.detect_within_s <= last.t_s {
-        let lo = holdout.partition_point(|s| s.t_s < onset - pre);
-        let hi = holdout.partition_point(|s| s.t_s <= onset + o.detect_within_s);
-        let pass = replay(
-            setup,
-            source,
-            &holdout[lo..hi],
-            Some((f, onset)),
-            |_, _, _| {},
-        )?;
-        n += 1;
-        // A raise before the onset is the short replay's own start (the full held-out
-        // pass has counted the false alarms); the first one after it must be the fault's.
-        if let Some((_, set)) = pass.raises.iter().find(|(t, _)| *t >= onset) {
-            if *set == own {
-                hit += 1;
+    let mut next = holdout[0].t_s + setup.config.detection.window_s + 2.0;
+    for (i, s) in holdout.iter().enumerate() {
+        if s.t_s >= next && s.t_s + o.detect_within_s <= last.t_s {
+            // Only where nothing is raised: a fault there could not be told apart.
+            if run.det.active().is_empty() {
+                out.push((i, run.clone()));
             }
+            next += o.onset_every_s;
         }
-        onset += o.onset_every_s;
+        run.step(s, None);
     }
-    Ok(if n == 0 { 0.0 } else { hit as f64 / n as f64 })
+    Ok(out)
 }
 
-/// The smallest grid magnitude (10^(i / P)) of `fault` isolated at `o.rate` of the
-/// onsets, by bisection on the grid up to its Table 2 magnitude; None if that fails.
+/// Whether fault vector `f`, added as the model's signature from the healthy state
+/// `start` at sample `i`, is isolated: the first raise within `detect_within_s` is its
+/// own observer `own` alone.
+fn isolated_from(
+    start: &Runner,
+    i: usize,
+    holdout: &[Measurement],
+    f: &Vector4,
+    own: tms_detection::ObserverSet,
+    o: &CommissionOptions,
+) -> bool {
+    let mut run = start.clone();
+    let until = holdout[i].t_s + o.detect_within_s;
+    for s in holdout[i..].iter().take_while(|s| s.t_s <= until) {
+        if let Some((step, _)) = run.step(s, Some(f)) {
+            if let Some(e) = step.event.filter(|e| e.kind == EventKind::Raise) {
+                return e.observers == own;
+            }
+        }
+    }
+    false
+}
+
+/// The predicted smallest isolated fault over the held-out onsets: the median onset's,
+/// and the one isolated at `o.rate` of them (None: not even Table 2).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct PredictedMdf {
+    pub median: Option<f64>,
+    pub at_rate: Option<f64>,
+    /// Onsets at which even the Table 2 size was not isolated (e.g. a clog while the
+    /// controller has the pump nearly stopped: its drag is then too small to see).
+    pub blind_onsets: usize,
+    pub onsets: usize,
+}
+
+/// For each held-out onset, the smallest grid magnitude 10^(i / P) (up to Table 2) of
+/// `fault` that is isolated from there (bisection on the grid: at one onset isolation
+/// is taken as monotone in the size); then their median and `o.rate` quantile.
 fn predicted_mdf(
     setup: &Setup,
     source: &ThresholdSource,
     holdout: &[Measurement],
     fault: Fault,
     o: &CommissionOptions,
-) -> Result<Option<f64>, CommissionError> {
+) -> Result<PredictedMdf, CommissionError> {
+    let starts = onsets(setup, source, holdout, o)?;
     let p = o.points_per_decade.max(1) as f64;
     let mag = |i: i64| 10f64.powf(i as f64 / p);
-    let passes = |i: i64| -> Result<bool, CommissionError> {
-        Ok(isolation_rate(setup, source, holdout, fault, mag(i), o)? >= o.rate - 1e-9)
-    };
-    let mut hi = (fault.reference_magnitude().log10() * p + 1e-9).floor() as i64;
-    let mut lo = (-4.0 * p) as i64;
-    // Isolation is taken as monotone in the size below Table 2.
-    if !passes(hi)? {
-        return Ok(None);
-    }
-    if passes(lo)? {
-        return Ok(Some(mag(lo)));
-    }
-    // Invariant: lo fails, hi passes.
-    while hi - lo > 1 {
-        let mid = (lo + hi) / 2;
-        if passes(mid)? {
-            hi = mid;
-        } else {
-            lo = mid;
+    let own = tms_detection::ObserverSet::EMPTY.with(fault as usize);
+    let hi0 = (fault.reference_magnitude().log10() * p + 1e-9).floor() as i64;
+    let lo0 = (-4.0 * p) as i64;
+    let mut per_onset: Vec<f64> = Vec::with_capacity(starts.len());
+    for (i, start) in &starts {
+        let iso = |k: i64| {
+            let mut f = Vector4::zeros();
+            f[fault as usize] = mag(k);
+            isolated_from(start, *i, holdout, &f, own, o)
+        };
+        if !iso(hi0) {
+            per_onset.push(f64::INFINITY);
+            continue;
         }
+        let (mut lo, mut hi) = (lo0, hi0);
+        if iso(lo) {
+            per_onset.push(mag(lo));
+            continue;
+        }
+        while hi - lo > 1 {
+            let mid = (lo + hi) / 2;
+            if iso(mid) {
+                hi = mid;
+            } else {
+                lo = mid;
+            }
+        }
+        per_onset.push(mag(hi));
     }
-    Ok(Some(mag(hi)))
+    per_onset.sort_by(f64::total_cmp);
+    let quantile = |q: f64| -> Option<f64> {
+        let n = per_onset.len();
+        if n == 0 {
+            return None;
+        }
+        let k = ((q * n as f64).ceil() as usize).clamp(1, n) - 1;
+        Some(per_onset[k]).filter(|v| v.is_finite())
+    };
+    Ok(PredictedMdf {
+        median: quantile(0.5),
+        at_rate: quantile(o.rate),
+        blind_onsets: per_onset.iter().filter(|v| v.is_infinite()).count(),
+        onsets: per_onset.len(),
+    })
 }
 
 /// The candidates tried, most sensitive first: (label, statistic, drifts, kappa).
@@ -590,7 +683,7 @@ fn try_candidate(
         widen(&mut cal, statistic, by);
     }
     let th = cal.threshold_source(&setup.detection)?;
-    let pass = replay(&setup, &th, holdout, None, |_, _, _| {})?;
+    let pass = replay(&setup, &th, holdout, |_, _, _| {})?;
     let holds = pass.raises.is_empty() && pass.peak.iter().all(|p| *p <= 1.0 / margin);
     Ok((
         Candidate {
@@ -602,7 +695,7 @@ fn try_candidate(
             peak: pass.peak,
             holds,
             widened: widened.unwrap_or([1.0; 4]),
-            predicted_mdf: [None; 4],
+            predicted_mdf: [PredictedMdf::default(); 4],
             calibration: cal,
         },
         setup,
@@ -658,52 +751,14 @@ pub fn commission(
         t1 - split
     ));
 
-    // 1. The design whose one-step errors are closest to noise.
+    // 1. The parameters the recording pins, on the base config's discretisation (RK4 by
+    // default: the map of a continuous plant) with the fixed schedule (one design per
+    // candidate, not one per block: the fit evaluates hundreds).
     let block = tms_observer::identify::block_samples(t_s);
-    let mut designs = Vec::new();
-    for (integrator, schedule) in [
-        (Integrator::Rk4, Schedule::Fixed),
-        (Integrator::Euler, Schedule::Fixed),
-        (Integrator::Rk4, Schedule::Measured),
-    ] {
-        let mut c = base.clone();
-        c.observer.integrator = integrator;
-        c.observer.schedule = schedule;
-        c.observer.transient = None;
-        let m = block_means(&parity_errors(&c, fit)?, block);
-        let rms = rms_over(&m, &noise_scale(&m));
-        let rms = (rms.iter().map(|v| v * v).sum::<f64>() / 4.0).sqrt();
-        designs.push(DesignChoice {
-            integrator,
-            schedule,
-            rms,
-        });
-    }
-    let best = designs
-        .iter()
-        .min_by(|a, b| a.rms.total_cmp(&b.rms))
-        .cloned()
-        .unwrap_or(DesignChoice {
-            integrator: Integrator::Rk4,
-            schedule: Schedule::Fixed,
-            rms: f64::NAN,
-        });
     let mut cfg = base.clone();
-    cfg.observer.integrator = best.integrator;
-    cfg.observer.schedule = best.schedule;
+    cfg.observer.schedule = Schedule::Fixed;
     cfg.observer.transient = None;
     cfg.observer.lambda = None;
-    progress(&format!(
-        "design: {} map, {} schedule (block-mean RMS {:.2} of noise)",
-        integrator_name(best.integrator),
-        match best.schedule {
-            Schedule::Fixed => "fixed",
-            Schedule::Measured => "measured",
-        },
-        best.rms
-    ));
-
-    // 2. The parameters the recording pins.
     let keys: Vec<String> = IDENTIFIABLE.iter().map(|k| k.to_string()).collect();
     let rec = gridded(fit, t_s);
     let identification = identify_pinned(
@@ -716,6 +771,43 @@ pub fn commission(
         |m| progress(&format!("identification: {m}")),
     )?;
     cfg.plant = identification.fit.params.clone();
+
+    // 2. The schedule whose one-step errors are closest to noise at the fitted parameters
+    // (it moves only the observers whose directions depend on the operating point).
+    let mut designs = Vec::new();
+    for schedule in [Schedule::Fixed, Schedule::Measured] {
+        let mut c = cfg.clone();
+        c.observer.schedule = schedule;
+        let m = block_means(&parity_errors(&c, fit)?, block);
+        let rms = rms_over(&m, &noise_scale(&m));
+        let rms = (rms.iter().map(|v| v * v).sum::<f64>() / 4.0).sqrt();
+        designs.push(DesignChoice {
+            integrator: cfg.observer.integrator,
+            schedule,
+            rms,
+        });
+    }
+    let best = designs
+        .iter()
+        .min_by(|a, b| a.rms.total_cmp(&b.rms))
+        .cloned()
+        .unwrap_or(DesignChoice {
+            integrator: cfg.observer.integrator,
+            schedule: Schedule::Fixed,
+            rms: f64::NAN,
+        });
+    cfg.observer.schedule = best.schedule;
+    progress(&format!(
+        "design: {} map, schedule {} (block-mean RMS over noise: {})",
+        integrator_name(best.integrator),
+        schedule_name(best.schedule),
+        designs
+            .iter()
+            .map(|d| format!("{} {:.2}", schedule_name(d.schedule), d.rms))
+            .collect::<Vec<_>>()
+            .join(", ")
+    ));
+
     // The simulator's plant is [plant] scaled by the mismatch: rescaled so that the
     // commissioned config simulates the same rig (what tests compare against).
     for p in &identification.fit.parameters {
@@ -787,7 +879,7 @@ pub fn commission(
     let block_s = block as f64 * t_s;
     let block_trace = BlockTrace {
         t_s: (0..m_design_hold.len().min(fitted_hold.len()))
-            .map(|b| split + (b as f64 + 0.5) * block_s)
+            .map(|b| split + (b as f64 + 1.5) * block_s)
             .collect(),
         design: std::array::from_fn(|j| {
             m_design_hold.iter().map(|b| b[j] / scale_hold[j]).collect()
@@ -860,7 +952,7 @@ pub fn commission(
         .filter(|(_, c)| c.0.holds)
         .flat_map(|(i, _)| Fault::ALL.into_iter().map(move |f| (i, f)))
         .collect();
-    type Job = ((usize, Fault), Result<Option<f64>, CommissionError>);
+    type Job = ((usize, Fault), Result<PredictedMdf, CommissionError>);
     let mdfs: Vec<Job> = jobs
         .par_iter()
         .map(|&(i, f)| {
@@ -891,7 +983,7 @@ pub fn commission(
     let mut ratio_trace = RatioTrace::default();
     let bin = 0.1;
     let mut cur: Option<(f64, [f64; 4])> = None;
-    replay(setup, th, holdout, None, |t, step, thr| {
+    replay(setup, th, holdout, |t, step, thr| {
         let b = (t / bin).floor() * bin;
         let v: [f64; 4] = std::array::from_fn(|j| {
             if step.armed {
@@ -948,6 +1040,14 @@ pub fn commission(
     })
 }
 
+/// The config name of a schedule.
+pub fn schedule_name(s: Schedule) -> &'static str {
+    match s {
+        Schedule::Fixed => "fixed",
+        Schedule::Measured => "measured",
+    }
+}
+
 /// The config name of an integrator.
 pub fn integrator_name(i: Integrator) -> &'static str {
     match i {
@@ -989,4 +1089,49 @@ fn healthy_size_spread(setup: &Setup, samples: &[Measurement]) -> [f64; 4] {
         let i = ((v[j].len() as f64 * 0.997) as usize).min(v[j].len() - 1);
         v[j][i]
     })
+}
+
+/// `flights` healthy rig flights of 120 s back to back (`deploy/rig-flights.toml` has
+/// five): the rig of [`ScenarioConfig::rig`] flying take-off, climb, cruise and descent,
+/// with its pump and fan command steps and one more pair per flight: the kind of
+/// recording commissioning is made for (tests and `launcher bench --commission`).
+pub fn rig_flights(flights: usize) -> tms_plant::ScenarioConfig {
+    let mut s = tms_plant::ScenarioConfig::rig();
+    s.duration_s = 120.0 * flights as f64;
+    s.heat_profile.clear();
+    s.command_steps.clear();
+    let extra = [
+        (0.02, 0.0),
+        (0.0, -0.03),
+        (-0.02, 0.0),
+        (0.0, 0.03),
+        (0.03, 0.0),
+    ];
+    for i in 0..flights {
+        let t0 = 120.0 * i as f64;
+        for p in [
+            [0.0, 0.0, 0.0],
+            [3.998, 0.0, 0.0],
+            [4.0, 50e3, 0.0],
+            [8.0, 50e3, 0.0],
+            [12.0, -30e3, -3e3],
+            [100.0, -30e3, -3e3],
+            [110.0, 0.0, 0.0],
+            [119.9, 0.0, 0.0],
+        ] {
+            s.heat_profile.push([t0 + p[0], p[1], p[2]]);
+        }
+        let (dp, df) = extra[i % extra.len()];
+        for c in [
+            [10.0, 0.82, 0.75],
+            [15.0, 0.82, 0.72],
+            [40.0, 0.8 + dp, 0.75 + df],
+            [70.0, 0.8, 0.75],
+            [90.0, 0.78, 0.78],
+            [110.0, 0.8, 0.75],
+        ] {
+            s.command_steps.push([t0 + c[0], c[1], c[2]]);
+        }
+    }
+    s
 }

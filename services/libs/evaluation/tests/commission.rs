@@ -7,52 +7,9 @@
 //! 1000 Hz with 10 minutes and 20 flights and prints what each fault did.
 
 use tms_config::Config;
-use tms_evaluation::commission::raises_on;
+use tms_evaluation::commission::{raises_on, rig_flights};
 use tms_evaluation::{commission, CommissionOptions};
-use tms_plant::{Fault, FaultInjection, ScenarioConfig, Simulation};
-
-/// `flights` rig flights of 120 s back to back: take-off, climb, cruise, descent, with
-/// the rig's pump and fan command steps and a few more.
-fn rig_flights(flights: usize) -> ScenarioConfig {
-    let mut s = ScenarioConfig::rig();
-    s.duration_s = 120.0 * flights as f64;
-    s.heat_profile.clear();
-    s.command_steps.clear();
-    let extra = [
-        (0.02, 0.0),
-        (0.0, -0.03),
-        (-0.02, 0.0),
-        (0.0, 0.03),
-        (0.03, 0.0),
-    ];
-    for i in 0..flights {
-        let t0 = 120.0 * i as f64;
-        for p in [
-            [0.0, 0.0, 0.0],
-            [3.998, 0.0, 0.0],
-            [4.0, 50e3, 0.0],
-            [8.0, 50e3, 0.0],
-            [12.0, -30e3, -3e3],
-            [100.0, -30e3, -3e3],
-            [110.0, 0.0, 0.0],
-            [119.9, 0.0, 0.0],
-        ] {
-            s.heat_profile.push([t0 + p[0], p[1], p[2]]);
-        }
-        let (dp, df) = extra[i % extra.len()];
-        for c in [
-            [10.0, 0.82, 0.75],
-            [15.0, 0.82, 0.72],
-            [40.0, 0.8 + dp, 0.75 + df],
-            [70.0, 0.8, 0.75],
-            [90.0, 0.78, 0.78],
-            [110.0, 0.8, 0.75],
-        ] {
-            s.command_steps.push([t0 + c[0], c[1], c[2]]);
-        }
-    }
-    s
-}
+use tms_plant::{Fault, FaultInjection, Simulation};
 
 struct Outcome {
     false_alarms: usize,

@@ -6,11 +6,13 @@
 //! no system font, fontconfig or freetype is needed. What each figure shows: README.md
 //! beside this crate.
 
+mod commissioning;
 mod figures;
 mod plot;
 mod render;
 pub mod report;
 
+pub use commissioning::write_commissioning;
 pub use figures::{
     write_estimates, write_fault_free_residuals, write_fault_grid, write_linearisation,
     write_projection_vs_plain, write_sweeps, Sweep,

@@ -342,7 +342,7 @@ impl Aggregation {
     }
 
     /// Reports a feed gap: bridged (the windows went on) or restarting (the detector
-    /// re-arms after a window).
+    /// re-arms after two windows).
     fn note_gap(&mut self, seq: u64, t_s: f64, gap: Gap) {
         match gap {
             Gap::None => {}
@@ -357,7 +357,7 @@ impl Aggregation {
                 // Nobody could vote on them.
                 self.not_armed_samples += missing;
                 tracing::warn!(
-                    "gap before seq {seq} (t = {t_s:.4} s): {missing} sample(s) missing, longer than [detection] max_bridged_gap_s: windows restart, the detector re-arms after a window"
+                    "gap before seq {seq} (t = {t_s:.4} s): {missing} sample(s) missing, longer than [detection] max_bridged_gap_s: windows restart, the detector re-arms after two windows (the observers settle, then the windows refill)"
                 );
             }
         }

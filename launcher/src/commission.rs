@@ -20,9 +20,14 @@ pub struct Args {
     /// The last fraction of the recording held out for validation (never fitted on).
     #[arg(long, default_value_t = 1.0 / 3.0)]
     pub holdout: f64,
-    /// The held-out peak of every statistic must stay this factor below its threshold.
+    /// Each threshold is at least this many times its statistic's peak over the fit part
+    /// (the worst transient seen there).
     #[arg(long, default_value_t = 2.0)]
     pub margin: f64,
+    /// A candidate detector holds when nothing raises and every held-out peak stays this
+    /// factor below its threshold.
+    #[arg(long, default_value_t = 1.25)]
+    pub validation_margin: f64,
     /// Base configuration (its [plant] is the starting point of the fit) [default: the
     /// embedded defaults].
     #[arg(long)]
@@ -44,6 +49,7 @@ pub fn run(args: Args) -> Result<()> {
     let o = CommissionOptions {
         holdout_fraction: args.holdout,
         margin: args.margin,
+        validation_margin: args.validation_margin,
         ..CommissionOptions::default()
     };
     let c = tms_evaluation::commission(&base, &samples, &name, &o, &progress)
@@ -54,7 +60,7 @@ pub fn run(args: Args) -> Result<()> {
     write(
         &cal_path,
         &format!(
-            "# Thresholds calibrated by `launcher commission` on the fit part of {name};\n# each observer's {} threshold widened by x[{}] so that the held-out peak sits {}x below it.\n{}",
+            "# Thresholds calibrated by `launcher commission` on the fit part of {name};\n# each observer's {} threshold widened by x[{}] to {}x its peak over the fit part where that was higher.\n{}",
             c.chosen().statistic.name(),
             c.chosen().widened.map(|f| format!("{f:.2}")).join(", "),
             args.margin,
@@ -65,7 +71,7 @@ pub fn run(args: Args) -> Result<()> {
     config.pipeline.calibration = Some(PathBuf::from("calibration.toml"));
     config.pipeline.allowed_dirs = Vec::new();
     write(&args.out.join("rig.toml"), &rig_toml(&config, &c))?;
-    let html = crate::commission_report::html(&args.out, &c, args.margin)?;
+    let html = crate::commission_report::html(&args.out, &c, args.margin, args.validation_margin)?;
     write(&args.out.join("commissioning.html"), &html)?;
     println!("{}", summary(&c));
     progress(&format!(

@@ -9,7 +9,7 @@ use tms_evaluation::commission::schedule_name;
 use tms_evaluation::Commissioning;
 
 /// The page's text as markdown: the tables of the summary and what each stage measured.
-fn markdown(c: &Commissioning, margin: f64) -> String {
+fn markdown(c: &Commissioning, margin: f64, validation: f64) -> String {
     let mut s = format!(
         "# Commissioning of {}\n\n{} samples at {:.1} Hz. Fitted on t = {:.1}..{:.1} s; validated on t = {:.1}..{:.1} s, which no fit has seen.\n\n",
         c.source,
@@ -72,15 +72,15 @@ fn markdown(c: &Commissioning, margin: f64) -> String {
             m.onsets
         ));
     }
-    s.push_str(&format!("\nA candidate holds when it raises nothing on the held-out part and every observer's peak stays {margin}x below its threshold.\n"));
+    s.push_str(&format!("\nEach linear threshold is at least {margin}x its statistic's peak over the fit part; a candidate holds when it raises nothing on either part and every held-out peak stays {validation}x below its threshold.\n"));
     s
 }
 
 /// Writes the figures into `dir` and returns the page.
-pub fn html(dir: &Path, c: &Commissioning, margin: f64) -> Result<String> {
-    let figures = tms_figures::write_commissioning(dir, c, margin)
+pub fn html(dir: &Path, c: &Commissioning, margin: f64, validation: f64) -> Result<String> {
+    let figures = tms_figures::write_commissioning(dir, c, validation)
         .context("drawing the commissioning figures")?;
-    let md = markdown(c, margin);
+    let md = markdown(c, margin, validation);
     let mut body = String::new();
     pulldown_cmark::html::push_html(
         &mut body,

@@ -16,13 +16,14 @@
 //!    rates of the measurements, subtracted from each one-step error;
 //! 4. fits the whitening poles and calibrates each candidate detector;
 //!
-//! then, on the rest (the held-out part, never fitted on), validates each candidate:
-//! its false alarms, each observer's peak statistic against its threshold, and the
-//! smallest fault of each kind it isolates when the model's predicted fault signature is
-//! added to the held-out healthy data. A candidate that raises, or comes within
-//! `margin` of a threshold, is not taken; the linear statistics are also offered widened
-//! (a larger kappa, so the held-out peak sits `margin` below the threshold). Of the
-//! candidates that hold, the one with the smallest predicted faults is chosen.
+//! (each linear statistic's threshold at least `margin` times its own peak over the fit
+//! part, so that no transient seen there comes near it), then, on the rest (the held-out
+//! part, never fitted on), validates each candidate: its false alarms, each observer's
+//! peak statistic against its threshold, and the smallest fault of each kind it
+//! isolates when the model's predicted fault signature is added to the held-out healthy
+//! data. A candidate that raises, or comes within `validation_margin` of a threshold,
+//! is not taken. Of those that hold, the one with the smallest predicted faults is
+//! chosen.
 
 use crate::calibrate::{calibrate, residuals};
 use nalgebra::{DMatrix, DVector};
@@ -45,8 +46,13 @@ pub struct CommissionOptions {
     pub holdout_fraction: f64,
     /// A parameter known to worse than this (relative standard deviation) is refused.
     pub max_relative_sigma: f64,
-    /// The held-out peak of every observer's statistic must stay below threshold / margin.
+    /// Each linear statistic's threshold is at least this many times the peak of the
+    /// statistic over the fit part (its worst transient there).
     pub margin: f64,
+    /// A candidate holds when it raises nothing on either part and every observer's
+    /// held-out peak stays below threshold / validation_margin (a CUSUM's below
+    /// threshold / margin: its thresholds are not set from the fit part's peaks).
+    pub validation_margin: f64,
     /// Band-pass time constants of the transient model's rate features [s].
     pub scales_s: Vec<[f64; 2]>,
     /// Predicted-fault onsets on the held-out data, one every this many seconds [s].
@@ -66,6 +72,7 @@ impl Default for CommissionOptions {
             holdout_fraction: 1.0 / 3.0,
             max_relative_sigma: tms_observer::identify::MAX_RELATIVE_SIGMA,
             margin: 2.0,
+            validation_margin: 1.25,
             scales_s: vec![[0.05, 0.5], [0.5, 2.5]],
             onset_every_s: 10.0,
             detect_within_s: 10.0,
@@ -632,22 +639,6 @@ fn candidate_settings(
     ]
 }
 
-/// Per observer, the factor that puts the held-out peak of a linear statistic `margin`
-/// below its threshold (1 where it already is); None for the CUSUM, whose statistic is
-/// not linear in its threshold.
-fn widening(c: &Candidate, margin: f64) -> Option<[f64; 4]> {
-    match c.statistic {
-        Statistic::Cusum => None,
-        Statistic::SignedMean | Statistic::Paper => Some(c.peak.map(|p| {
-            if p.is_finite() {
-                (p * margin * 1.01).max(1.0)
-            } else {
-                1.0
-            }
-        })),
-    }
-}
-
 /// The calibration with each observer's threshold of `statistic` multiplied by `by`.
 fn widen(cal: &mut Calibration, statistic: Statistic, by: &[f64; 4]) {
     for (ob, f) in cal.observers.iter_mut().zip(by) {
@@ -670,8 +661,7 @@ fn try_candidate(
     (statistic, drifts, kappa): (Statistic, Vec<f64>, f64),
     (fit, holdout): (&[Measurement], &[Measurement]),
     source: &str,
-    margin: f64,
-    widened: Option<[f64; 4]>,
+    o: &CommissionOptions,
 ) -> Result<(Candidate, Setup, ThresholdSource), CommissionError> {
     let mut c = cfg.clone();
     c.detection.statistic = statistic;
@@ -679,12 +669,45 @@ fn try_candidate(
     c.detection.kappa = kappa;
     let setup = c.setup()?;
     let mut cal = calibrate(&setup, fit.iter().copied(), source)?;
-    if let Some(by) = &widened {
-        widen(&mut cal, statistic, by);
-    }
+    // The fit part's own worst moments (its transients) set a floor under each linear
+    // threshold: `margin` times the peak of its statistic there.
     let th = cal.threshold_source(&setup.detection)?;
+    let on_fit = replay(&setup, &th, fit, |_, _, _| {})?;
+    let by: [f64; 4] = match statistic {
+        Statistic::Cusum => [1.0; 4],
+        Statistic::SignedMean | Statistic::Paper => on_fit.peak.map(|p| {
+            if p.is_finite() {
+                (p * o.margin).max(1.0)
+            } else {
+                1.0
+            }
+        }),
+    };
+    widen(&mut cal, statistic, &by);
+    let th = cal.threshold_source(&setup.detection)?;
+    let fit_raises = if by == [1.0; 4] {
+        on_fit.raises.len()
+    } else {
+        replay(&setup, &th, fit, |_, _, _| {})?.raises.len()
+    };
     let pass = replay(&setup, &th, holdout, |_, _, _| {})?;
-    let holds = pass.raises.is_empty() && pass.peak.iter().all(|p| *p <= 1.0 / margin);
+    // A CUSUM's thresholds cannot be set from the fit part's peaks (its sums grow with
+    // the time they run), so its held-out peak must keep the whole margin itself.
+    let keep = match statistic {
+        Statistic::Cusum => o.margin.max(o.validation_margin),
+        Statistic::SignedMean | Statistic::Paper => o.validation_margin,
+    };
+    let holds =
+        fit_raises == 0 && pass.raises.is_empty() && pass.peak.iter().all(|p| *p <= 1.0 / keep);
+    let label = if by == [1.0; 4] {
+        label
+    } else {
+        format!(
+            "{label}, thresholds x[{}] (fit-part peaks x{})",
+            by.map(|f| format!("{f:.1}")).join(", "),
+            o.margin
+        )
+    };
     Ok((
         Candidate {
             label,
@@ -694,7 +717,7 @@ fn try_candidate(
             false_alarms: pass.raises.len(),
             peak: pass.peak,
             holds,
-            widened: widened.unwrap_or([1.0; 4]),
+            widened: by,
             predicted_mdf: [PredictedMdf::default(); 4],
             calibration: cal,
         },
@@ -722,6 +745,12 @@ pub fn commission(
         return Err(CommissionError::Options(format!(
             "margin {} must be >= 1",
             o.margin
+        )));
+    }
+    if !(o.validation_margin.is_finite() && o.validation_margin >= 1.0) {
+        return Err(CommissionError::Options(format!(
+            "validation margin {} must be >= 1",
+            o.validation_margin
         )));
     }
     let t_s = base.plant.t_s;
@@ -899,15 +928,7 @@ pub fn commission(
     // 5. Candidates: calibrated on the fit part, validated on the held-out part.
     let mut tried: Vec<(Candidate, Setup, ThresholdSource)> = Vec::new();
     for (label, st, drifts, kappa) in candidate_settings(&cfg.detection) {
-        let c = try_candidate(
-            &cfg,
-            label,
-            (st, drifts, kappa),
-            (fit, holdout),
-            source,
-            o.margin,
-            None,
-        )?;
+        let c = try_candidate(&cfg, label, (st, drifts, kappa), (fit, holdout), source, o)?;
         progress(&format!(
             "candidate {}: {} false alarm(s) held out, peaks {:?} of threshold{}",
             c.0.label,
@@ -915,33 +936,7 @@ pub fn commission(
             c.0.peak.map(|p| (p * 1000.0).round() / 1000.0),
             if c.0.holds { ": holds" } else { "" }
         ));
-        let by = (!c.0.holds).then(|| widening(&c.0, o.margin)).flatten();
-        let (st, drifts, kappa) = (c.0.statistic, c.0.cusum_drifts.clone(), c.0.kappa);
         tried.push(c);
-        if let Some(by) = by {
-            let label = format!(
-                "{}, kappa {kappa}, thresholds widened x[{}]",
-                st.name(),
-                by.map(|f| format!("{f:.1}")).join(", ")
-            );
-            let w = try_candidate(
-                &cfg,
-                label,
-                (st, drifts, kappa),
-                (fit, holdout),
-                source,
-                o.margin,
-                Some(by),
-            )?;
-            progress(&format!(
-                "candidate {}: {} false alarm(s) held out, peaks {:?}{}",
-                w.0.label,
-                w.0.false_alarms,
-                w.0.peak.map(|p| (p * 1000.0).round() / 1000.0),
-                if w.0.holds { ": holds" } else { "" }
-            ));
-            tried.push(w);
-        }
     }
 
     // 6. Predicted MDFs of the candidates that hold.
@@ -973,7 +968,7 @@ pub fn commission(
         .map(|(i, _)| i);
     let Some(chosen) = chosen else {
         return Err(CommissionError::Options(
-            "no candidate detector held on the held-out data, not even widened: the recording may not be healthy".into(),
+            "no candidate detector held on the held-out data (each raised there, or came within the validation margin of a threshold although set above the fit part's own peaks): the held-out part has transients the fit part did not; record longer, or check that the recording is healthy".into(),
         ));
     };
     let (cand, setup, th) = &tried[chosen];

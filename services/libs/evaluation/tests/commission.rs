@@ -15,6 +15,11 @@ struct Outcome {
     false_alarms: usize,
     /// Per Table 2 fault: runs isolated by its own observer within 1 s of the onset.
     isolated_1s: [usize; 4],
+    /// Per fault at a tenth of Table 2: runs isolated by its own observer (first raise)
+    /// within 10 s of the onset.
+    isolated_tenth: [usize; 4],
+    /// What commissioning predicted: the median onset's smallest isolated size.
+    predicted: [Option<f64>; 4],
 }
 
 /// Commissions on `commission_flights` healthy flights at `rate_hz` (seed 7), then flies
@@ -96,6 +101,8 @@ fn commission_and_fly(rate_hz: f64, commission_flights: usize, flights: usize) -
     let mut out = Outcome {
         false_alarms: 0,
         isolated_1s: [0; 4],
+        isolated_tenth: [0; 4],
+        predicted: c.chosen().predicted_mdf.map(|m| m.median),
     };
     let onset_s = 30.0;
     for run in 0..flights as u64 {
@@ -109,6 +116,13 @@ fn commission_and_fly(rate_hz: f64, commission_flights: usize, flights: usize) -
             if let Some((t, set)) = raises.first() {
                 if *set == own && *t >= onset_s && *t <= onset_s + 1.0 {
                     out.isolated_1s[f as usize] += 1;
+                }
+            }
+            let inj = FaultInjection::step(f, f.reference_magnitude() / 10.0, k);
+            let raises = raises_on(&setup, &source, &sim(&[inj], 100 + run)).unwrap();
+            if let Some((t, set)) = raises.first() {
+                if *set == own && *t >= onset_s && *t <= onset_s + 10.0 {
+                    out.isolated_tenth[f as usize] += 1;
                 }
             }
         }
@@ -134,8 +148,8 @@ fn commissioned_at_100_200_and_1000_hz_it_raises_nothing_on_20_flights() {
     for rate in [100.0, 200.0, 1000.0] {
         let o = commission_and_fly(rate, 5, 20);
         eprintln!(
-            "{rate} Hz: {} false alarm(s) in 20 healthy flights; Table 2 faults isolated within 1 s (of 20, F1..F4): {:?}",
-            o.false_alarms, o.isolated_1s
+            "{rate} Hz: {} false alarm(s) in 20 healthy flights; isolated (of 20, F1..F4): Table 2 within 1 s {:?}, a tenth of Table 2 within 10 s {:?}; predicted median MDF {:?}",
+            o.false_alarms, o.isolated_1s, o.isolated_tenth, o.predicted
         );
         healthy.push(o.false_alarms);
     }

@@ -417,3 +417,45 @@ fn a_bridged_gap_leaves_the_residual_near_the_unbroken_one() {
         }
     }
 }
+
+/// The transient model (`[observer.transient]`): zero coefficients change nothing; a
+/// constant c_j takes t_s c_j off every one-step error of observer j after the first
+/// sample (and, with the pole, off r_j as t_s c_j / (1 - lambda_j) in steady state).
+#[test]
+fn a_transient_model_subtracts_its_value_from_the_one_step_errors() {
+    use tms_observer::TransientModel;
+    let (plant, lin) = setup(PlantParams::default());
+    let design_with = |t: Option<TransientModel>| {
+        let cfg = ObserverConfig {
+            lambda: Some([0.0; 4]),
+            transient: t,
+            ..ObserverConfig::paper()
+        };
+        BankDesign::new(&lin, plant.p.t_s, &cfg).unwrap()
+    };
+    let plain = design_with(None);
+    let zero = design_with(Some(TransientModel {
+        scales_s: vec![[0.05, 0.5]],
+        coefficients: std::array::from_fn(|_| vec![0.0; 9]),
+    }));
+    let mut constant = vec![0.0; 9];
+    constant[0] = 2.0;
+    let shifted = design_with(Some(TransientModel {
+        scales_s: vec![[0.05, 0.5]],
+        coefficients: [constant.clone(), vec![0.0; 9], vec![0.0; 9], constant],
+    }));
+    let sim: Vec<_> = Simulation::new(&plant, &lin, &ScenarioConfig::paper(), None, 3)
+        .take(500)
+        .collect();
+    let mut banks = [plain, zero, shifted].map(|d| ObserverBank::new(&plant, d));
+    let t_s = plant.p.t_s;
+    for (k, m) in sim.iter().enumerate() {
+        let [a, b, c] = [0, 1, 2].map(|i| banks[i].step(&m.y, &m.u).r);
+        assert_eq!(a, b, "a zero model is no model (k {k})");
+        let d = if k == 0 { 0.0 } else { 2.0 * t_s };
+        for j in 0..4 {
+            let want = a[j] - if j == 0 || j == 3 { d } else { 0.0 };
+            assert!((c[j] - want).abs() < 1e-12, "k {k} observer {j}");
+        }
+    }
+}

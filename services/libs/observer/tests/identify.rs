@@ -77,3 +77,53 @@ fn an_unexcited_hex_mass_is_refused_and_bad_keys_are_named() {
         "{err}"
     );
 }
+
+/// `identify_pinned` fits what the recording pins and refuses, with the excitation it
+/// needs, what it does not: a take-off recording without pump steps pins UA and the
+/// pump drag (seen at any speed), not the motor inductance.
+#[test]
+fn pinned_identification_fits_what_it_can_and_refuses_the_rest() {
+    let mut mismatch = PlantMismatch::default();
+    mismatch.scale.insert("k_l".into(), 1.05);
+    mismatch.scale.insert("ua_w_per_k".into(), 0.95);
+    let rec = recording(mismatch);
+    let nominal = PlantParams::default();
+    let keys: Vec<String> = ["ua_w_per_k", "k_l", "l_m"]
+        .iter()
+        .map(|s| s.to_string())
+        .collect();
+    let id = tms_observer::identify_pinned(
+        &nominal,
+        &OperatingPoint::default(),
+        &ObserverConfig::paper(),
+        &rec,
+        &keys,
+        0.02,
+        |_| {},
+    )
+    .unwrap();
+    let got = |k: &str| {
+        id.fit
+            .parameters
+            .iter()
+            .find(|p| p.key == k)
+            .map(|p| p.value)
+    };
+    let k_l = got("k_l").expect("k_l pinned");
+    assert!((k_l / (nominal.k_l * 1.05) - 1.0).abs() < 0.01, "k_l {k_l}");
+    let ua = got("ua_w_per_k").expect("UA pinned");
+    assert!(
+        (ua / (nominal.ua_w_per_k * 0.95) - 1.0).abs() < 0.01,
+        "UA {ua}"
+    );
+    let l_m = id
+        .refused
+        .iter()
+        .find(|r| r.key == "l_m")
+        .expect("l_m refused");
+    assert!(l_m.sigma > 0.02 * l_m.value.abs() && l_m.needs.contains("pump command steps"));
+    assert_eq!(
+        id.fit.params.l_m, nominal.l_m,
+        "a refused parameter keeps its value"
+    );
+}

@@ -106,6 +106,16 @@ fn rig_toml(config: &Config, c: &Commissioning) -> String {
             r.needs
         ));
     }
+    head.push_str("# Commissioned over (fit part, 1st..99th percentile): ");
+    head.push_str(
+        &tms_evaluation::commission::CHANNEL_NAMES
+            .iter()
+            .zip(&c.envelope)
+            .map(|(n, [lo, hi])| format!("{n} {lo:.3}..{hi:.3}"))
+            .collect::<Vec<_>>()
+            .join(", "),
+    );
+    head.push_str(";\n# outside it the validation says nothing: commission again on a recording that covers it.\n");
     let chosen = c.chosen();
     head.push_str(&format!(
         "# [detection]: {}, chosen of {} candidates: no false alarm on the held-out part, peaks {} of threshold.\n",

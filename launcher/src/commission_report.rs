@@ -57,8 +57,15 @@ fn markdown(c: &Commissioning, margin: f64, validation: f64) -> String {
         c.lambda,
         c.size_uncertainty.map(|v| format!("{v:.3}")).join(", ")
     ));
+    s.push_str("## The envelope commissioned\n\nThe fit part's 1st to 99th percentile of each channel. Validation and thresholds say nothing of operation outside it: commission again on a recording that covers it.\n\n| channel | from | to |\n|---|---:|---:|\n");
+    for (name, [lo, hi]) in tms_evaluation::commission::CHANNEL_NAMES
+        .iter()
+        .zip(&c.envelope)
+    {
+        s.push_str(&format!("| {name} | {lo:.4} | {hi:.4} |\n"));
+    }
     s.push_str(&format!(
-        "## Predicted smallest faults\n\nThe chosen detector on the held-out data with each fault's model signature added at {} onsets; per fault the smallest size isolated (its own observer raises first, within the time allowed) at the median onset and at 95 % of them, and the onsets where even the Table 2 size is not seen.\n\n| fault | median onset | 95 % of onsets | blind onsets |\n|---|---:|---:|---:|\n",
+        "\n## Predicted smallest faults\n\nThe chosen detector on the held-out data with each fault's model signature added at {} onsets; per fault the smallest size isolated (its own observer raises first, within the time allowed) at the median onset and at 95 % of them, and the onsets where even the Table 2 size is not seen.\n\n| fault | median onset | 95 % of onsets | blind onsets |\n|---|---:|---:|---:|\n",
         c.chosen().predicted_mdf[0].onsets
     ));
     for (f, m) in tms_plant::Fault::ALL.iter().zip(&c.chosen().predicted_mdf) {

@@ -205,6 +205,10 @@ pub struct Commissioning {
     pub calibration: Calibration,
     pub ratio_trace: RatioTrace,
     pub block_trace: BlockTrace,
+    /// The operating envelope the fit part covered: per channel (T_fc, T_h_out,
+    /// T_c_out, w_pump, I_pump, w_fan, u_pump, u_fan) its 1st and 99th percentile. The
+    /// validation says nothing of operation outside it.
+    pub envelope: [[f64; 2]; 8],
 }
 
 impl Commissioning {
@@ -1011,6 +1015,19 @@ pub fn commission(
     let mut config = setup.config.clone();
     config.observer.size_uncertainty = Some(size_uncertainty);
     let calibration = cand.calibration.clone();
+    let envelope = std::array::from_fn(|c| {
+        let mut v: Vec<f64> = fit
+            .iter()
+            .map(|s| if c < 6 { s.y[c] } else { s.u[c - 6] })
+            .collect();
+        v.sort_by(f64::total_cmp);
+        let q = |f: f64| {
+            v.get(((v.len() as f64 * f) as usize).min(v.len().saturating_sub(1)))
+                .copied()
+                .unwrap_or(f64::NAN)
+        };
+        [q(0.01), q(0.99)]
+    });
     let candidates = tried.into_iter().map(|c| c.0).collect();
     Ok(Commissioning {
         source: source.to_string(),
@@ -1032,8 +1049,21 @@ pub fn commission(
         calibration,
         ratio_trace,
         block_trace,
+        envelope,
     })
 }
+
+/// The channels of [`Commissioning::envelope`], with their units.
+pub const CHANNEL_NAMES: [&str; 8] = [
+    "T_fc [K]",
+    "T_h_out [K]",
+    "T_c_out [K]",
+    "w_pump [rad/s]",
+    "I_pump [A]",
+    "w_fan [rad/s]",
+    "u_pump",
+    "u_fan",
+];
 
 /// The config name of a schedule.
 pub fn schedule_name(s: Schedule) -> &'static str {

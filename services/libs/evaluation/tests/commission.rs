@@ -13,6 +13,8 @@ use tms_plant::{Fault, FaultInjection, Simulation};
 
 struct Outcome {
     false_alarms: usize,
+    /// The first raise of each healthy flight that raised: (seed, time, observer bits).
+    false_alarm_at: Vec<(u64, f64, u8)>,
     /// Per Table 2 fault: runs isolated by its own observer within 1 s of the onset.
     isolated_1s: [usize; 4],
     /// Per fault at a tenth of Table 2: runs isolated by its own observer (first raise)
@@ -100,6 +102,7 @@ fn commission_and_fly(rate_hz: f64, commission_flights: usize, flights: usize) -
     };
     let mut out = Outcome {
         false_alarms: 0,
+        false_alarm_at: Vec::new(),
         isolated_1s: [0; 4],
         isolated_tenth: [0; 4],
         predicted: c.chosen().predicted_mdf.map(|m| m.median),
@@ -108,6 +111,9 @@ fn commission_and_fly(rate_hz: f64, commission_flights: usize, flights: usize) -
     for run in 0..flights as u64 {
         let raises = raises_on(&setup, &source, &sim(&[], 100 + run)).unwrap();
         out.false_alarms += usize::from(!raises.is_empty());
+        if let Some((t, set)) = raises.first() {
+            out.false_alarm_at.push((100 + run, *t, set.bits()));
+        }
         for f in Fault::ALL {
             let k = (onset_s * rate_hz) as usize;
             let inj = FaultInjection::step(f, f.reference_magnitude(), k);
@@ -145,13 +151,25 @@ fn commissioned_on_a_200_hz_rig_it_raises_nothing_healthy_and_isolates_the_pump_
 #[ignore = "long: 10 minutes of 100, 200 and 1000 Hz rig data, 20 flights each (cargo test -- --ignored)"]
 fn commissioned_at_100_200_and_1000_hz_it_raises_nothing_on_20_flights() {
     let mut healthy = Vec::new();
-    for rate in [100.0, 200.0, 1000.0] {
+    // COMMISSION_RATES=200 runs one rate.
+    let rates: Vec<f64> = std::env::var("COMMISSION_RATES")
+        .unwrap_or_else(|_| "100,200,1000".into())
+        .split(',')
+        .filter_map(|r| r.trim().parse().ok())
+        .collect();
+    for &rate in &rates {
         let o = commission_and_fly(rate, 5, 20);
         eprintln!(
             "{rate} Hz: {} false alarm(s) in 20 healthy flights; isolated (of 20, F1..F4): Table 2 within 1 s {:?}, a tenth of Table 2 within 10 s {:?}; predicted median MDF {:?}",
             o.false_alarms, o.isolated_1s, o.isolated_tenth, o.predicted
         );
+        if !o.false_alarm_at.is_empty() {
+            eprintln!(
+                "  false alarms (seed, t [s], observers): {:?}",
+                o.false_alarm_at
+            );
+        }
         healthy.push(o.false_alarms);
     }
-    assert_eq!(healthy, [0, 0, 0], "no false alarm at any rate");
+    assert!(healthy.iter().all(|n| *n == 0), "false alarms: {healthy:?}");
 }

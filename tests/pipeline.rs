@@ -955,8 +955,8 @@ fn live_and_offline_refuse_and_accept_the_same_calibrations() {
     assert_nothing_left(&name, &[agg.id()]);
 }
 
-/// `launcher commission` on a healthy rig recording writes a config that names its
-/// calibration; `diagnose --config DIR/rig.toml FILE` (no other flag) and the live
+/// `launcher commission` on ten minutes of healthy rig flights (100 Hz) writes a config
+/// that names its calibration; `diagnose --config DIR/rig.toml FILE` (no other flag) and the live
 /// pipeline with the same config give exactly the same events on a faulty feed.
 #[test]
 fn the_commissioned_rig_config_runs_live_as_offline() {
@@ -972,7 +972,7 @@ fn the_commissioned_rig_config_runs_live_as_offline() {
         "--rate-hz",
         "100",
         "--duration",
-        "300",
+        "600",
         "--seed",
         "77",
         "--out",

@@ -187,7 +187,7 @@ pub fn summary(c: &Commissioning) -> String {
             r.needs
         ));
     }
-    s.push_str(&format!("transient model: {}\n", c.transient_note));
+    s.push_str(&format!("\ntransient model: {}\n", c.transient_note));
     s.push_str("\n| candidate | false alarms held out | peak / threshold (1..4) | holds | predicted MDF (1..4): median onset / 95 % of onsets |\n|---|---:|---|---|---|\n");
     for (i, k) in c.candidates.iter().enumerate() {
         s.push_str(&format!(

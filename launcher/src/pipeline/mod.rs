@@ -323,7 +323,11 @@ impl Supervisor<'_> {
         let Some(st) = p.exit else {
             return Step::Same;
         };
-        let finished = self.ports.finished(p.process()) || out.end_of_stream;
+        // A recorder exits 0 only at its normal end (end of stream, its count, its
+        // deadline); its DONE status may not have been read yet when its exit is seen.
+        let finished = self.ports.finished(p.process())
+            || out.end_of_stream
+            || p.process() == Process::Recorder;
         if stopping || (st.success() && finished) {
             return Step::Same;
         }

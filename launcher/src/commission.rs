@@ -11,7 +11,8 @@ use tms_evaluation::commission::{integrator_name, CommissionOptions, Commissioni
 #[derive(clap::Args, Debug)]
 pub struct Args {
     /// Healthy recording of the rig (canonical sensor CSV or capture file), with the
-    /// ordinary command and heat changes of its flights; 10 minutes is plenty.
+    /// ordinary command and heat changes of its flights, ten minutes or more (a shorter one
+    /// may not cover the envelope: then no detector holds, and it says so).
     #[arg(long)]
     pub from: PathBuf,
     /// Where to write rig.toml, calibration.toml and commissioning.html (created).

@@ -62,7 +62,8 @@ fn calibrated_policy_is_the_detectors_threshold_source() {
         ThresholdPolicy::calibrated(&setup, &cal).unwrap(),
         ThresholdPolicy::Calibrated(Box::new(ThresholdSource::Fixed {
             thresholds: cal.thresholds(),
-            arm_at: window
+            // Two windows: the observers' start decays, then the windows refill.
+            arm_at: 2 * window
         }))
     );
     let mut cusum = setup.clone();
@@ -71,7 +72,7 @@ fn calibrated_policy_is_the_detectors_threshold_source() {
         ThresholdPolicy::calibrated(&cusum, &cal).unwrap(),
         ThresholdPolicy::Calibrated(Box::new(ThresholdSource::Calibrated {
             stats: cal.residual_stats().unwrap(),
-            arm_at: window
+            arm_at: 2 * window
         }))
     );
     let mut other = setup.clone();

@@ -252,20 +252,6 @@ fn block_means(r: &[Vec<f64>; 4], block: usize) -> Vec<[f64; 4]> {
         .collect()
 }
 
-/// The noise level of a block mean per observer (robust, from neighbour differences).
-fn noise_scale(m: &[[f64; 4]]) -> [f64; 4] {
-    std::array::from_fn(|j| {
-        let mut d: Vec<f64> = m.windows(2).map(|w| (w[1][j] - w[0][j]).abs()).collect();
-        d.sort_by(f64::total_cmp);
-        let s = d.get(d.len() / 2).copied().unwrap_or(0.0) / 1.349;
-        if s > 0.0 && s.is_finite() {
-            s
-        } else {
-            1.0
-        }
-    })
-}
-
 /// RMS over the blocks of each observer's block mean (its median removed) over `scale`.
 fn rms_over(m: &[[f64; 4]], scale: &[f64; 4]) -> [f64; 4] {
     std::array::from_fn(|j| {
@@ -658,6 +644,285 @@ fn widen(cal: &mut Calibration, statistic: Statistic, by: &[f64; 4]) {
     }
 }
 
+impl CommissionOptions {
+    /// Checks the fractions and margins.
+    pub fn validate(&self) -> Result<(), CommissionError> {
+        let o = self;
+        if !(o.holdout_fraction > 0.05 && o.holdout_fraction < 0.95) {
+            return Err(CommissionError::Options(format!(
+                "holdout fraction {} must be in (0.05, 0.95)",
+                o.holdout_fraction
+            )));
+        }
+        if !(o.margin.is_finite() && o.margin >= 1.0) {
+            return Err(CommissionError::Options(format!(
+                "margin {} must be >= 1",
+                o.margin
+            )));
+        }
+        if !(o.validation_margin.is_finite() && o.validation_margin >= 1.0) {
+            return Err(CommissionError::Options(format!(
+                "validation margin {} must be >= 1",
+                o.validation_margin
+            )));
+        }
+        Ok(())
+    }
+}
+
+/// The schedule (fixed or measured directions) whose one-step errors are closest to
+/// noise at the parameters of `cfg`, and every one compared.
+fn choose_schedule(
+    cfg: &Config,
+    fit: &[Measurement],
+    block: usize,
+) -> Result<(Vec<DesignChoice>, DesignChoice), CommissionError> {
+    let mut designs = Vec::new();
+    for schedule in [Schedule::Fixed, Schedule::Measured] {
+        let mut c = cfg.clone();
+        c.observer.schedule = schedule;
+        let m = block_means(&parity_errors(&c, fit)?, block);
+        let rms = rms_over(&m, &tms_observer::identify::block_noise(&m));
+        let rms = (rms.iter().map(|v| v * v).sum::<f64>() / 4.0).sqrt();
+        designs.push(DesignChoice {
+            integrator: cfg.observer.integrator,
+            schedule,
+            rms,
+        });
+    }
+    let best = designs
+        .iter()
+        .min_by(|a, b| a.rms.total_cmp(&b.rms))
+        .cloned()
+        .unwrap_or(DesignChoice {
+            integrator: cfg.observer.integrator,
+            schedule: Schedule::Fixed,
+            rms: f64::NAN,
+        });
+    Ok((designs, best))
+}
+
+/// The statistic over its threshold of `setup` on `holdout`, the peak of each 0.1 s bin.
+fn ratio_trace(
+    setup: &Setup,
+    th: &ThresholdSource,
+    holdout: &[Measurement],
+) -> Result<RatioTrace, CommissionError> {
+    let mut ratio_trace = RatioTrace::default();
+    let bin = 0.1;
+    let mut cur: Option<(f64, [f64; 4])> = None;
+    replay(setup, th, holdout, |t, step, thr| {
+        let b = (t / bin).floor() * bin;
+        let v: [f64; 4] = std::array::from_fn(|j| {
+            if step.armed {
+                step.m[j] / thr[j]
+            } else {
+                f64::NAN
+            }
+        });
+        match cur.as_mut() {
+            Some((tb, peak)) if (*tb - b).abs() < 1e-9 => {
+                for j in 0..4 {
+                    peak[j] = peak[j].max(v[j]);
+                }
+            }
+            _ => {
+                if let Some((tb, peak)) = cur.take() {
+                    ratio_trace.t_s.push(tb);
+                    for j in 0..4 {
+                        ratio_trace.ratio[j].push(peak[j]);
+                    }
+                }
+                cur = Some((b, v));
+            }
+        }
+    })?;
+    Ok(ratio_trace)
+}
+
+/// Each channel's 1st and 99th percentile over `samples` (see
+/// [`Commissioning::envelope`]).
+pub fn operating_envelope(samples: &[Measurement]) -> [[f64; 2]; 8] {
+    std::array::from_fn(|c| {
+        let mut v: Vec<f64> = samples
+            .iter()
+            .map(|s| if c < 6 { s.y[c] } else { s.u[c - 6] })
+            .collect();
+        v.sort_by(f64::total_cmp);
+        let q = |f: f64| {
+            v.get(((v.len() as f64 * f) as usize).min(v.len().saturating_sub(1)))
+                .copied()
+                .unwrap_or(f64::NAN)
+        };
+        [q(0.01), q(0.99)]
+    })
+}
+
+/// What step 3 decided and measured.
+struct TransientStage {
+    transient: Option<TransientModel>,
+    transient_note: String,
+    fit_stats: ModelFit,
+    holdout_fit: ModelFit,
+    block_trace: BlockTrace,
+}
+
+/// Step 3: the transient model fitted on the fit part and kept per observer where it
+/// lowers the held-out block means; and how far from noise the design, the identified
+/// plant and the transient model leave the block means on both parts (each part's noise
+/// level measured once, at the design `base`).
+fn transient_stage(
+    base: &Config,
+    cfg: &Config,
+    (fit, holdout): (&[Measurement], &[Measurement]),
+    block: usize,
+    split: f64,
+    o: &CommissionOptions,
+    progress: &(dyn Fn(&str) + Sync),
+) -> Result<TransientStage, CommissionError> {
+    // How far from noise each stage leaves the block means, on both parts; the noise
+    // level of each part measured once, at the design.
+    let m_design_fit = block_means(&parity_errors(base, fit)?, block);
+    let m_design_hold = block_means(&parity_errors(base, holdout)?, block);
+    let (scale_fit, scale_hold) = (
+        tms_observer::identify::block_noise(&m_design_fit),
+        tms_observer::identify::block_noise(&m_design_hold),
+    );
+    let m_id_fit = block_means(&parity_errors(cfg, fit)?, block);
+    let m_id_hold = block_means(&parity_errors(cfg, holdout)?, block);
+
+    // 3. The transient model, kept only if it helps on the held-out part.
+    progress("fitting the transient model (rates of the measurements)");
+    let model = fit_transient(cfg, fit, &o.scales_s)?;
+    let mut with = cfg.clone();
+    with.observer.transient = Some(model.clone());
+    let m_tr_fit = block_means(&parity_errors(&with, fit)?, block);
+    let m_tr_hold = block_means(&parity_errors(&with, holdout)?, block);
+    // Kept observer by observer: where it does not lower the held-out block means, that
+    // observer's coefficients are zeroed.
+    let (before, after) = (
+        rms_over(&m_id_hold, &scale_hold),
+        rms_over(&m_tr_hold, &scale_hold),
+    );
+    let mut model = model;
+    let kept: Vec<usize> = (0..4).filter(|&j| after[j] < before[j]).collect();
+    for j in 0..4 {
+        if !kept.contains(&j) {
+            model.coefficients[j].iter_mut().for_each(|c| *c = 0.0);
+        }
+    }
+    let keep = !kept.is_empty();
+    let transient_note = format!(
+        "held-out block-mean RMS (over noise) per observer {} without, {} with it: kept for observer(s) {}",
+        before.map(|v| format!("{v:.2}")).join("/"),
+        after.map(|v| format!("{v:.2}")).join("/"),
+        if keep {
+            kept.iter().map(|j| (j + 1).to_string()).collect::<Vec<_>>().join(", ")
+        } else {
+            "none (dropped)".into()
+        }
+    );
+    progress(&format!("transient model: {transient_note}"));
+    let transient = keep.then_some(model);
+    let mut cfg = cfg.clone();
+    cfg.observer.transient = transient.clone();
+    let m_tr_hold = if keep {
+        block_means(&parity_errors(&cfg, holdout)?, block)
+    } else {
+        m_id_hold.clone()
+    };
+    let fitted_hold = &m_tr_hold;
+    let fit_stats = ModelFit {
+        design: rms_over(&m_design_fit, &scale_fit),
+        identified: rms_over(&m_id_fit, &scale_fit),
+        with_transient: rms_over(&m_tr_fit, &scale_fit),
+    };
+    let holdout_fit = ModelFit {
+        design: rms_over(&m_design_hold, &scale_hold),
+        identified: rms_over(&m_id_hold, &scale_hold),
+        with_transient: rms_over(&m_tr_hold, &scale_hold),
+    };
+    let block_s = block as f64 * cfg.plant.t_s;
+    let block_trace = BlockTrace {
+        t_s: (0..m_design_hold.len().min(fitted_hold.len()))
+            .map(|b| split + (b as f64 + 1.5) * block_s)
+            .collect(),
+        design: std::array::from_fn(|j| {
+            m_design_hold.iter().map(|b| b[j] / scale_hold[j]).collect()
+        }),
+        fitted: std::array::from_fn(|j| fitted_hold.iter().map(|b| b[j] / scale_hold[j]).collect()),
+    };
+
+    Ok(TransientStage {
+        transient,
+        transient_note,
+        fit_stats,
+        holdout_fit,
+        block_trace,
+    })
+}
+
+/// A candidate with the setup and thresholds it ran with.
+type Tried = (Candidate, Setup, ThresholdSource);
+
+/// Steps 5 and 6: every candidate calibrated on the fit part and validated on the
+/// held-out part, the predicted MDFs of those that hold, and the index of the chosen one.
+fn candidates(
+    cfg: &Config,
+    (fit, holdout): (&[Measurement], &[Measurement]),
+    source: &str,
+    o: &CommissionOptions,
+    progress: &(dyn Fn(&str) + Sync),
+) -> Result<(Vec<Tried>, usize), CommissionError> {
+    // 5. Candidates: calibrated on the fit part, validated on the held-out part.
+    let mut tried: Vec<Tried> = Vec::new();
+    for (label, st, drifts, kappa) in candidate_settings(&cfg.detection) {
+        let c = try_candidate(cfg, label, (st, drifts, kappa), (fit, holdout), source, o)?;
+        progress(&format!(
+            "candidate {}: {} false alarm(s) held out, peaks {:?} of threshold{}",
+            c.0.label,
+            c.0.false_alarms,
+            c.0.peak.map(|p| (p * 1000.0).round() / 1000.0),
+            if c.0.holds { ": holds" } else { "" }
+        ));
+        tried.push(c);
+    }
+
+    // 6. Predicted MDFs of the candidates that hold.
+    progress("predicting the smallest isolated fault of each candidate that holds");
+    let jobs: Vec<(usize, Fault)> = tried
+        .iter()
+        .enumerate()
+        .filter(|(_, c)| c.0.holds)
+        .flat_map(|(i, _)| Fault::ALL.into_iter().map(move |f| (i, f)))
+        .collect();
+    type Job = ((usize, Fault), Result<PredictedMdf, CommissionError>);
+    let mdfs: Vec<Job> = jobs
+        .par_iter()
+        .map(|&(i, f)| {
+            (
+                (i, f),
+                predicted_mdf(&tried[i].1, &tried[i].2, holdout, f, o),
+            )
+        })
+        .collect();
+    for ((i, f), m) in mdfs {
+        tried[i].0.predicted_mdf[f as usize] = m?;
+    }
+    let chosen = tried
+        .iter()
+        .enumerate()
+        .filter(|(_, c)| c.0.holds)
+        .min_by(|a, b| a.1 .0.score().total_cmp(&b.1 .0.score()))
+        .map(|(i, _)| i);
+    let Some(chosen) = chosen else {
+        return Err(CommissionError::Options(
+            "no candidate detector held on the held-out data (each raised there, or came within the validation margin of a threshold although set above the fit part's own peaks): the held-out part has transients the fit part did not; record longer, or check that the recording is healthy".into(),
+        ));
+    };
+    Ok((tried, chosen))
+}
+
 /// One candidate: calibrated on the fit part, validated on the held-out part.
 fn try_candidate(
     cfg: &Config,
@@ -739,24 +1004,7 @@ pub fn commission(
     o: &CommissionOptions,
     progress: &(dyn Fn(&str) + Sync),
 ) -> Result<Commissioning, CommissionError> {
-    if !(o.holdout_fraction > 0.05 && o.holdout_fraction < 0.95) {
-        return Err(CommissionError::Options(format!(
-            "holdout fraction {} must be in (0.05, 0.95)",
-            o.holdout_fraction
-        )));
-    }
-    if !(o.margin.is_finite() && o.margin >= 1.0) {
-        return Err(CommissionError::Options(format!(
-            "margin {} must be >= 1",
-            o.margin
-        )));
-    }
-    if !(o.validation_margin.is_finite() && o.validation_margin >= 1.0) {
-        return Err(CommissionError::Options(format!(
-            "validation margin {} must be >= 1",
-            o.validation_margin
-        )));
-    }
+    o.validate()?;
     let t_s = base.plant.t_s;
     let span = |s: &[Measurement]| match (s.first(), s.last()) {
         (Some(a), Some(b)) => [a.t_s, b.t_s],
@@ -807,28 +1055,7 @@ pub fn commission(
 
     // 2. The schedule whose one-step errors are closest to noise at the fitted parameters
     // (it moves only the observers whose directions depend on the operating point).
-    let mut designs = Vec::new();
-    for schedule in [Schedule::Fixed, Schedule::Measured] {
-        let mut c = cfg.clone();
-        c.observer.schedule = schedule;
-        let m = block_means(&parity_errors(&c, fit)?, block);
-        let rms = rms_over(&m, &noise_scale(&m));
-        let rms = (rms.iter().map(|v| v * v).sum::<f64>() / 4.0).sqrt();
-        designs.push(DesignChoice {
-            integrator: cfg.observer.integrator,
-            schedule,
-            rms,
-        });
-    }
-    let best = designs
-        .iter()
-        .min_by(|a, b| a.rms.total_cmp(&b.rms))
-        .cloned()
-        .unwrap_or(DesignChoice {
-            integrator: cfg.observer.integrator,
-            schedule: Schedule::Fixed,
-            rms: f64::NAN,
-        });
+    let (designs, best) = choose_schedule(&cfg, fit, block)?;
     cfg.observer.schedule = best.schedule;
     progress(&format!(
         "design: {} map, schedule {} (block-mean RMS over noise: {})",
@@ -851,74 +1078,15 @@ pub fn commission(
             .or_insert(1.0) *= p.nominal / p.value;
     }
 
-    // How far from noise each stage leaves the block means, on both parts; the noise
-    // level of each part measured once, at the design.
-    let m_design_fit = block_means(&parity_errors(base, fit)?, block);
-    let m_design_hold = block_means(&parity_errors(base, holdout)?, block);
-    let (scale_fit, scale_hold) = (noise_scale(&m_design_fit), noise_scale(&m_design_hold));
-    let m_id_fit = block_means(&parity_errors(&cfg, fit)?, block);
-    let m_id_hold = block_means(&parity_errors(&cfg, holdout)?, block);
-
-    // 3. The transient model, kept only if it helps on the held-out part.
-    progress("fitting the transient model (rates of the measurements)");
-    let model = fit_transient(&cfg, fit, &o.scales_s)?;
-    let mut with = cfg.clone();
-    with.observer.transient = Some(model.clone());
-    let m_tr_fit = block_means(&parity_errors(&with, fit)?, block);
-    let m_tr_hold = block_means(&parity_errors(&with, holdout)?, block);
-    // Kept observer by observer: where it does not lower the held-out block means, that
-    // observer's coefficients are zeroed.
-    let (before, after) = (
-        rms_over(&m_id_hold, &scale_hold),
-        rms_over(&m_tr_hold, &scale_hold),
-    );
-    let mut model = model;
-    let kept: Vec<usize> = (0..4).filter(|&j| after[j] < before[j]).collect();
-    for j in 0..4 {
-        if !kept.contains(&j) {
-            model.coefficients[j].iter_mut().for_each(|c| *c = 0.0);
-        }
-    }
-    let keep = !kept.is_empty();
-    let transient_note = format!(
-        "held-out block-mean RMS (over noise) per observer {} without, {} with it: kept for observer(s) {}",
-        before.map(|v| format!("{v:.2}")).join("/"),
-        after.map(|v| format!("{v:.2}")).join("/"),
-        if keep {
-            kept.iter().map(|j| (j + 1).to_string()).collect::<Vec<_>>().join(", ")
-        } else {
-            "none (dropped)".into()
-        }
-    );
-    progress(&format!("transient model: {transient_note}"));
-    let transient = keep.then_some(model);
-    cfg.observer.transient = transient.clone();
-    let m_tr_hold = if keep {
-        block_means(&parity_errors(&cfg, holdout)?, block)
-    } else {
-        m_id_hold.clone()
-    };
-    let fitted_hold = &m_tr_hold;
-    let fit_stats = ModelFit {
-        design: rms_over(&m_design_fit, &scale_fit),
-        identified: rms_over(&m_id_fit, &scale_fit),
-        with_transient: rms_over(&m_tr_fit, &scale_fit),
-    };
-    let holdout_fit = ModelFit {
-        design: rms_over(&m_design_hold, &scale_hold),
-        identified: rms_over(&m_id_hold, &scale_hold),
-        with_transient: rms_over(&m_tr_hold, &scale_hold),
-    };
-    let block_s = block as f64 * t_s;
-    let block_trace = BlockTrace {
-        t_s: (0..m_design_hold.len().min(fitted_hold.len()))
-            .map(|b| split + (b as f64 + 1.5) * block_s)
-            .collect(),
-        design: std::array::from_fn(|j| {
-            m_design_hold.iter().map(|b| b[j] / scale_hold[j]).collect()
-        }),
-        fitted: std::array::from_fn(|j| fitted_hold.iter().map(|b| b[j] / scale_hold[j]).collect()),
-    };
+    let stage = transient_stage(base, &cfg, (fit, holdout), block, split, o, progress)?;
+    cfg.observer.transient = stage.transient.clone();
+    let TransientStage {
+        transient,
+        transient_note,
+        fit_stats,
+        holdout_fit,
+        block_trace,
+    } = stage;
 
     // 4. Whitening poles of the corrected one-step errors.
     let q = parity_errors(&cfg, fit)?;
@@ -929,85 +1097,12 @@ pub fn commission(
     cfg.observer.lambda = Some(lambda);
     progress(&format!("whitening poles {lambda:?}"));
 
-    // 5. Candidates: calibrated on the fit part, validated on the held-out part.
-    let mut tried: Vec<(Candidate, Setup, ThresholdSource)> = Vec::new();
-    for (label, st, drifts, kappa) in candidate_settings(&cfg.detection) {
-        let c = try_candidate(&cfg, label, (st, drifts, kappa), (fit, holdout), source, o)?;
-        progress(&format!(
-            "candidate {}: {} false alarm(s) held out, peaks {:?} of threshold{}",
-            c.0.label,
-            c.0.false_alarms,
-            c.0.peak.map(|p| (p * 1000.0).round() / 1000.0),
-            if c.0.holds { ": holds" } else { "" }
-        ));
-        tried.push(c);
-    }
-
-    // 6. Predicted MDFs of the candidates that hold.
-    progress("predicting the smallest isolated fault of each candidate that holds");
-    let jobs: Vec<(usize, Fault)> = tried
-        .iter()
-        .enumerate()
-        .filter(|(_, c)| c.0.holds)
-        .flat_map(|(i, _)| Fault::ALL.into_iter().map(move |f| (i, f)))
-        .collect();
-    type Job = ((usize, Fault), Result<PredictedMdf, CommissionError>);
-    let mdfs: Vec<Job> = jobs
-        .par_iter()
-        .map(|&(i, f)| {
-            (
-                (i, f),
-                predicted_mdf(&tried[i].1, &tried[i].2, holdout, f, o),
-            )
-        })
-        .collect();
-    for ((i, f), m) in mdfs {
-        tried[i].0.predicted_mdf[f as usize] = m?;
-    }
-    let chosen = tried
-        .iter()
-        .enumerate()
-        .filter(|(_, c)| c.0.holds)
-        .min_by(|a, b| a.1 .0.score().total_cmp(&b.1 .0.score()))
-        .map(|(i, _)| i);
-    let Some(chosen) = chosen else {
-        return Err(CommissionError::Options(
-            "no candidate detector held on the held-out data (each raised there, or came within the validation margin of a threshold although set above the fit part's own peaks): the held-out part has transients the fit part did not; record longer, or check that the recording is healthy".into(),
-        ));
-    };
+    let (tried, chosen) = candidates(&cfg, (fit, holdout), source, o, progress)?;
     let (cand, setup, th) = &tried[chosen];
     progress(&format!("chosen: {}", cand.label));
 
     // The chosen detector's held-out trace, binned at 0.1 s.
-    let mut ratio_trace = RatioTrace::default();
-    let bin = 0.1;
-    let mut cur: Option<(f64, [f64; 4])> = None;
-    replay(setup, th, holdout, |t, step, thr| {
-        let b = (t / bin).floor() * bin;
-        let v: [f64; 4] = std::array::from_fn(|j| {
-            if step.armed {
-                step.m[j] / thr[j]
-            } else {
-                f64::NAN
-            }
-        });
-        match cur.as_mut() {
-            Some((tb, peak)) if (*tb - b).abs() < 1e-9 => {
-                for j in 0..4 {
-                    peak[j] = peak[j].max(v[j]);
-                }
-            }
-            _ => {
-                if let Some((tb, peak)) = cur.take() {
-                    ratio_trace.t_s.push(tb);
-                    for j in 0..4 {
-                        ratio_trace.ratio[j].push(peak[j]);
-                    }
-                }
-                cur = Some((b, v));
-            }
-        }
-    })?;
+    let ratio_trace = ratio_trace(setup, th, holdout)?;
 
     // The size estimates on healthy held-out data: their spread is the model's error.
     let size_uncertainty = healthy_size_spread(setup, holdout);
@@ -1015,19 +1110,7 @@ pub fn commission(
     let mut config = setup.config.clone();
     config.observer.size_uncertainty = Some(size_uncertainty);
     let calibration = cand.calibration.clone();
-    let envelope = std::array::from_fn(|c| {
-        let mut v: Vec<f64> = fit
-            .iter()
-            .map(|s| if c < 6 { s.y[c] } else { s.u[c - 6] })
-            .collect();
-        v.sort_by(f64::total_cmp);
-        let q = |f: f64| {
-            v.get(((v.len() as f64 * f) as usize).min(v.len().saturating_sub(1)))
-                .copied()
-                .unwrap_or(f64::NAN)
-        };
-        [q(0.01), q(0.99)]
-    });
+    let envelope = operating_envelope(fit);
     let candidates = tried.into_iter().map(|c| c.0).collect();
     Ok(Commissioning {
         source: source.to_string(),

@@ -156,7 +156,7 @@ fn parse_keys(keys: &[String]) -> Result<Vec<&'static str>, IdentifyError> {
 /// The spread of the block means per observer, robustly (from the median absolute
 /// difference of neighbours): the noise level of a block mean, so that every observer
 /// counts alike. 1 where it cannot be told.
-fn block_scale(m: &[[f64; 4]]) -> [f64; 4] {
+pub fn block_noise(m: &[[f64; 4]]) -> [f64; 4] {
     std::array::from_fn(|j| {
         let mut d: Vec<f64> = m.windows(2).map(|w| (w[1][j] - w[0][j]).abs()).collect();
         d.sort_by(f64::total_cmp);
@@ -350,7 +350,7 @@ pub fn identify(
         p
     };
     let m0 = block_means(&with(&vec![1.0; ks.len()]), op, cfg, rec, "nominal")?;
-    let scale = block_scale(&m0);
+    let scale = block_noise(&m0);
     let normalised = |m: &[[f64; 4]]| {
         DVector::from_iterator(
             m.len() * 4,
@@ -455,7 +455,7 @@ pub fn identify_pinned(
         p
     };
     let m0 = block_means(nominal, op, cfg, rec, "nominal")?;
-    let scale = block_scale(&m0);
+    let scale = block_noise(&m0);
     let normalised = |m: &[[f64; 4]]| {
         DVector::from_iterator(
             m.len() * 4,
@@ -581,7 +581,7 @@ mod tests {
                 [x, 3.0 + x, 0.0, 1e-3 * x]
             })
             .collect();
-        let s = block_scale(&m);
+        let s = block_noise(&m);
         assert!((s[0] - 2.0 / 1.349).abs() < 1e-12);
         assert!((s[1] - s[0]).abs() < 1e-12, "a level does not count");
         assert_eq!(s[2], 1.0, "no spread: unit scale");

@@ -391,12 +391,22 @@ fn deploy_replay_csv_and_ingest_configs_parse() {
     let header: Vec<String> = c.ingest.format.header.clone().unwrap();
     let header: Vec<&str> = header.iter().map(String::as_str).collect();
     sensor_csv::LineParser::new(&c.ingest.format, &header).unwrap();
-    for f in ["fleet-rig.toml", "fleet-two-hosts.toml"] {
+    for f in ["fleet-rig.toml", "fleet-two-hosts.toml", "fleet-tls.toml"] {
         let path = format!("{}/../deploy/{f}", env!("CARGO_MANIFEST_DIR"));
         let c = Config::from_toml(&std::fs::read_to_string(&path).unwrap()).unwrap();
         assert!(c.bridge.enabled, "{f}");
         c.setup().unwrap_or_else(|e| panic!("{f}: {e}"));
     }
+    // The secured fleet's router and desk: paths resolve under deploy/, the router admits
+    // the rig of fleet-tls.toml.
+    let dir = concat!(env!("CARGO_MANIFEST_DIR"), "/../deploy");
+    let read = |f: &str| Config::read(Some(&PathBuf::from(format!("{dir}/{f}")))).unwrap();
+    let router = read("fleet-tls-router.toml");
+    router.router.check_admits(&router.fleet).unwrap();
+    let rig = read("fleet-tls.toml");
+    assert!(router.router.rigs.contains(&rig.pipeline.name));
+    assert!(router.fleet.tls.unwrap().cert.ends_with("certs/router.pem"));
+    assert!(read("fleet-tls-desk.toml").fleet.tls.is_some());
 }
 
 #[test]

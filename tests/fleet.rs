@@ -13,51 +13,17 @@
 
 mod common;
 use common::{
-    assert_nothing_left, pid_of, spawn_group, status_json, unique_name, wait_exit, Env, Group,
+    assert_nothing_left, free_port, pid_of, spawn_group, status_json, unique_name, wait_exit, Env,
+    Group, Kid,
 };
 use nix::sys::signal::{kill, Signal};
 use nix::unistd::Pid;
 use serde_json::Value;
 use std::io::{BufRead, BufReader, Read};
 use std::path::{Path, PathBuf};
-use std::process::{Child, Stdio};
+use std::process::Stdio;
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
-
-/// A child that is SIGKILLed and reaped if the test ends early.
-struct Kid(Child);
-
-impl Drop for Kid {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
-
-impl Kid {
-    /// SIGTERM, then waits for the exit.
-    fn stop(&mut self) -> std::process::ExitStatus {
-        let _ = kill(Pid::from_raw(self.0.id() as i32), Signal::SIGTERM);
-        let t0 = Instant::now();
-        loop {
-            if let Some(st) = self.0.try_wait().unwrap() {
-                return st;
-            }
-            if t0.elapsed() > Duration::from_secs(10) {
-                let _ = self.0.kill();
-            }
-            std::thread::sleep(Duration::from_millis(20));
-        }
-    }
-}
-
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
-}
 
 /// `launcher router` on a free loopback port; returns it and its endpoint.
 fn router(env: &Env) -> (Kid, String) {
@@ -206,18 +172,17 @@ fn finish(g: &mut Group) -> String {
     out
 }
 
-/// The alarm log of pipeline `name` in the run dir, as JSON values.
+/// The detection events (raise, clear, estimate) of pipeline `name`'s journal, as its
+/// journal lines.
 fn alarm_log(env: &Env, name: &str) -> Vec<Value> {
-    let path = env.run_dir.path().join(name).join("alarms.jsonl");
-    std::fs::read_to_string(&path)
-        .unwrap_or_default()
-        .lines()
-        .map(|l| serde_json::from_str(l).unwrap())
+    common::journal_of(env, name)
+        .into_iter()
+        .filter(|v| matches!(v["event"].as_str(), Some("raise" | "clear" | "estimate")))
         .collect()
 }
 
-/// The alarm events (raise, clear) the remote tail printed for `name`, and the same
-/// without the bridge's envelope: the local record.
+/// The alarm events (raise, clear, estimate) the remote tail printed for `name`, and
+/// the same without the bridge's envelope: the local journal line.
 fn remote_alarms(lines: &[Value], name: &str) -> (Vec<Value>, Vec<Value>) {
     let with: Vec<Value> = lines
         .iter()
@@ -232,14 +197,7 @@ fn remote_alarms(lines: &[Value], name: &str) -> (Vec<Value>, Vec<Value>) {
         .map(|v| {
             let mut v = v.clone();
             let o = v.as_object_mut().unwrap();
-            for k in [
-                "pipeline",
-                "host",
-                "session",
-                "bridge_seq",
-                "event_seq",
-                "t_pub_mono_ns",
-            ] {
+            for k in ["host", "session", "bridge_seq", "t_pub_mono_ns"] {
                 assert!(o.remove(k).is_some(), "no `{k}` in a remote alarm");
             }
             v
@@ -248,13 +206,17 @@ fn remote_alarms(lines: &[Value], name: &str) -> (Vec<Value>, Vec<Value>) {
     (with, bare)
 }
 
+/// Alarm events in event_seq order (the journal's health lines take numbers between
+/// them).
 fn assert_in_order(with: &[Value], name: &str) {
     let seqs: Vec<u64> = with
         .iter()
         .map(|v| v["event_seq"].as_u64().unwrap())
         .collect();
-    let want: Vec<u64> = (0..seqs.len() as u64).collect();
-    assert_eq!(seqs, want, "{name}: event_seq not 0.. in order");
+    assert!(
+        seqs.windows(2).all(|w| w[0] < w[1]),
+        "{name}: event_seq not in order: {seqs:?}"
+    );
 }
 
 #[test]
@@ -362,7 +324,9 @@ fn a_bridge_killed_mid_run_is_a_gap_the_remote_tail_recovers() {
         .find(|v| v["event"] == "gap")
         .unwrap_or_else(|| panic!("no gap reported: {lines:#?}"));
     assert_eq!(gap["pipeline"], name.as_str());
-    assert_eq!(gap["missed"][0], 0, "{gap}");
+    let first_alarm = alarm_log(&env, &name)[0]["event_seq"].clone();
+    assert!(gap["missed"][0].as_u64() <= first_alarm.as_u64(), "{gap}");
+    assert!(gap["missed"][1].as_u64() >= first_alarm.as_u64(), "{gap}");
     assert!(gap["recovered"].as_u64().unwrap() >= 1, "{gap}");
     assert_eq!(gap["lost"], 0, "{gap}");
     assert!(
@@ -424,7 +388,9 @@ fn a_link_outage_is_a_gap_the_remote_tail_recovers() {
         .iter()
         .find(|v| v["event"] == "gap")
         .unwrap_or_else(|| panic!("no gap reported: {lines:#?}"));
-    assert_eq!(gap["missed"][0], 0, "{gap}");
+    let first_alarm = alarm_log(&env, &name)[0]["event_seq"].clone();
+    assert!(gap["missed"][0].as_u64() <= first_alarm.as_u64(), "{gap}");
+    assert!(gap["missed"][1].as_u64() >= first_alarm.as_u64(), "{gap}");
     assert_eq!(gap["lost"], 0, "{gap}");
     let (with, bare) = remote_alarms(&lines, &name);
     assert_eq!(bare, alarm_log(&env, &name));

@@ -429,7 +429,13 @@ fn the_alarm_log_survives_a_sigkill_of_everything() {
     let pgid = nix::unistd::Pid::from_raw(g.0.id() as i32);
     nix::sys::signal::killpg(pgid, nix::sys::signal::Signal::SIGKILL).unwrap();
     let _ = g.0.wait();
-    let log = std::fs::read_to_string(env.run_dir.path().join(&name).join("alarms.jsonl")).unwrap();
+    let log = std::fs::read_to_string(
+        env.state_dir()
+            .join("tms-fdd")
+            .join(&name)
+            .join("journal.jsonl"),
+    )
+    .unwrap();
     assert!(log.ends_with('\n'), "last line incomplete: {log:?}");
     let logged = events(&log);
     assert_eq!(logged[0]["fault"], 4);

@@ -147,6 +147,22 @@ impl Bus {
         self.latest("alarms", qos::ALARM_HISTORY)
     }
 
+    /// Operators (`launcher ack`, `shelve` ...) -> aggregator. Lossy (safe overflow)
+    /// and without history: a requester sends again until its answer is journaled.
+    pub fn operator(&self) -> Result<Pubsub<OperatorMsg>, BusError> {
+        self.node
+            .service_builder(&self.service_name("operator")?)
+            .publish_subscribe::<OperatorMsg>()
+            .enable_safe_overflow(true)
+            .subscriber_max_buffer_size(qos::OPERATOR_BUFFER)
+            .history_size(0)
+            .max_subscribers(4)
+            .max_publishers(16)
+            .max_nodes(24)
+            .open_or_create()
+            .map_err(err("open topic operator"))
+    }
+
     /// Aggregator and launcher -> launcher, tail, status: health changes.
     pub fn health(&self) -> Result<Pubsub<HealthMsg>, BusError> {
         self.latest("health", qos::HEALTH_HISTORY)

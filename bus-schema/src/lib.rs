@@ -55,6 +55,7 @@ pub mod bus;
 pub mod clock;
 pub mod feed;
 pub mod messages;
+pub mod notify;
 pub mod process;
 
 pub use bus::{Bus, BusError, Event, Pubsub};
@@ -77,6 +78,8 @@ pub mod qos {
     pub const NOTIFY_EVERY: u64 = 64;
     /// Alarm events kept for late subscribers (`launcher tail`).
     pub const ALARM_HISTORY: usize = 64;
+    /// Operator requests the aggregator holds between two wake-ups.
+    pub const OPERATOR_BUFFER: usize = 16;
     /// Heartbeat period of every process [ms]: well inside the health deadline.
     pub const HEARTBEAT_MS: u64 = 100;
     /// Default health deadline: a process or stream silent this long is STALE [ms].

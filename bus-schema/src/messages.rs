@@ -69,7 +69,7 @@ pub struct ResidualMsg {
     pub magnitude_band: f64,
 }
 
-/// Kinds of [`AlarmMsg`].
+/// Kinds of [`AlarmMsg`]: every event the aggregator journals, in journal order.
 pub mod alarm_kind {
     pub const RAISE: u32 = 1;
     pub const CLEAR: u32 = 2;
@@ -77,20 +77,66 @@ pub mod alarm_kind {
     pub const END_OF_STREAM: u32 = 3;
     /// A fault's size, a window after its raise.
     pub const ESTIMATE: u32 = 4;
+    /// A health change the aggregator decided (its `health` field), journaled; the
+    /// same change is on the health service too.
+    pub const HEALTH: u32 = 5;
+    /// Operator actions ([`super::OperatorMsg`]): done or refused (`refusal`).
+    pub const ACK: u32 = 6;
+    pub const SHELVE: u32 = 7;
+    pub const UNSHELVE: u32 = 8;
+    pub const OUT_OF_SERVICE: u32 = 9;
+    pub const IN_SERVICE: u32 = 10;
+    /// A timed shelve ran out.
+    pub const SHELVE_EXPIRED: u32 = 11;
+    /// A one-shot shelve ended: its alarm cleared.
+    pub const ONE_SHOT_CLEARED: u32 = 12;
+    /// A fault raised `count` times within `duration_s`, and when that stopped.
+    pub const CHATTERING: u32 = 13;
+    pub const CHATTERING_ENDED: u32 = 14;
+    /// More than the flood limit announced within `duration_s` (`count`), and its end.
+    pub const FLOOD: u32 = 15;
+    pub const FLOOD_ENDED: u32 = 16;
+
+    /// The event kind an operator action is journaled as.
+    pub fn of_action(action: u32) -> Option<u32> {
+        (1..=5).contains(&action).then_some(ACK + action - 1)
+    }
 }
 
-/// An alarm event as published by the aggregator.
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+/// A string in a fixed-size, NUL-padded field, cut at a character boundary if too long.
+pub fn text_field<const N: usize>(s: &str) -> [u8; N] {
+    let mut out = [0u8; N];
+    let mut end = s.len().min(N);
+    while !s.is_char_boundary(end) {
+        end -= 1;
+    }
+    out[..end].copy_from_slice(&s.as_bytes()[..end]);
+    out
+}
+
+/// The string of a [`text_field`] (up to its first NUL).
+pub fn field_text(b: &[u8]) -> String {
+    let end = b.iter().position(|c| *c == 0).unwrap_or(b.len());
+    String::from_utf8_lossy(&b[..end]).into_owned()
+}
+
+/// An event as journaled and published by the aggregator: detection events (raise,
+/// clear, estimate), its health changes, operator actions and the alarm lifecycle's
+/// own events (see [`alarm_kind`]). The journal line is made from this message
+/// (`tms_records::journal`), so the journal and the bus say the same.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[repr(C)]
-#[type_name("tms.v2.AlarmEvent")]
+#[type_name("tms.v3.AlarmEvent")]
 pub struct AlarmMsg {
-    /// Event counter of this pipeline run, from 0.
+    /// Event number of this pipeline, over all its runs (persisted in its journal).
     pub event_seq: u64,
-    /// Sample index k the event was decided at.
+    /// Sample index k the event was decided at (the last decided one for events that
+    /// are not detection events).
     pub k: u64,
+    /// Its feed time [s].
     pub t_s: f64,
     pub kind: u32,
-    /// Isolated fault 1..4, 0 for none.
+    /// Isolated fault 1..4, 0 for none; the alarm concerned for lifecycle events.
     pub fault: u32,
     /// Detecting observers as a bit mask (bit j: observer j + 1).
     pub observers: u32,
@@ -98,7 +144,9 @@ pub struct AlarmMsg {
     pub live: u32,
     /// Observers whose state changed at k (raised or cleared), as a bit mask.
     pub changed: u32,
-    pub _reserved: u32,
+    /// 1 if announced to the operator; 0 if its alarm is shelved or out of service
+    /// (journaled and published all the same).
+    pub announced: u32,
     pub m: [f64; 4],
     pub threshold: [f64; 4],
     /// Estimated magnitude of each detected fault (NaN: none yet).
@@ -109,6 +157,109 @@ pub struct AlarmMsg {
     /// it finds in the service's history (published before it started) from new ones,
     /// and a reader on the same host can time the delivery.
     pub t_pub_ns: u64,
+    /// UTC when it was journaled [ns since 1970].
+    pub t_wall_ns: u64,
+    /// The run (one `launcher start`): a UUID.
+    pub run: [u8; 16],
+    /// The alarm state of faults 1..4 after this event (`tms_alarms::AlarmState::code`).
+    pub alarm_state: [u32; 4],
+    /// Lifecycle events: the state of `fault`'s alarm before it.
+    pub from_state: u32,
+    /// Operator events: 0 done, else why refused (`tms_alarms::Refusal::code`).
+    pub refusal: u32,
+    /// Operator events: the request's id, which the requester waits for.
+    pub request: u64,
+    /// SHELVE: its duration [s], NaN for one-shot. CHATTERING, FLOOD: the window [s].
+    pub duration_s: f64,
+    /// CHATTERING: raises within the window. FLOOD: alarms within the window.
+    pub count: u32,
+    /// Operator events: who asked (user id, and name in `user`).
+    pub uid: u32,
+    pub user: [u8; 32],
+    pub comment: [u8; 128],
+    /// HEALTH: the change journaled.
+    pub health: HealthMsg,
+}
+
+impl Default for AlarmMsg {
+    fn default() -> Self {
+        Self {
+            event_seq: 0,
+            k: 0,
+            t_s: 0.0,
+            kind: 0,
+            fault: 0,
+            observers: 0,
+            live: 0,
+            changed: 0,
+            announced: 1,
+            m: [0.0; 4],
+            threshold: [0.0; 4],
+            magnitude: [0.0; 4],
+            magnitude_band: [0.0; 4],
+            t_pub_ns: 0,
+            t_wall_ns: 0,
+            run: [0; 16],
+            alarm_state: [0; 4],
+            from_state: 0,
+            refusal: 0,
+            request: 0,
+            duration_s: 0.0,
+            count: 0,
+            uid: 0,
+            user: [0; 32],
+            comment: [0; 128],
+            health: HealthMsg::default(),
+        }
+    }
+}
+
+/// Operator actions of [`OperatorMsg`].
+pub mod operator_action {
+    pub const ACK: u32 = 1;
+    pub const SHELVE: u32 = 2;
+    pub const UNSHELVE: u32 = 3;
+    pub const OUT_OF_SERVICE: u32 = 4;
+    pub const IN_SERVICE: u32 = 5;
+}
+
+/// An operator's request to the aggregator, which owns alarm state (`launcher ack`,
+/// `shelve`, `unshelve`, `out-of-service`, `in-service`). The requester sends it again
+/// until the journaled answer (an [`AlarmMsg`] with its `request`) comes back; the
+/// aggregator acts on each `request` once.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("tms.v1.Operator")]
+pub struct OperatorMsg {
+    /// Unique per request (the requester's pid and time).
+    pub request: u64,
+    pub action: u32,
+    /// Fault 1..4.
+    pub fault: u32,
+    /// SHELVE: for this long [s]; NaN: one-shot (until the alarm clears).
+    pub duration_s: f64,
+    /// UTC when the operator asked [ns since 1970].
+    pub t_wall_ns: u64,
+    pub uid: u32,
+    pub _reserved: u32,
+    pub user: [u8; 32],
+    pub comment: [u8; 128],
+}
+
+impl Default for OperatorMsg {
+    fn default() -> Self {
+        Self {
+            request: 0,
+            action: 0,
+            fault: 0,
+            duration_s: f64::NAN,
+            t_wall_ns: 0,
+            uid: 0,
+            _reserved: 0,
+            user: [0; 32],
+            comment: [0; 128],
+        }
+    }
 }
 
 /// Credit returned by the aggregator to the source: flow control without spinning.

@@ -207,11 +207,16 @@ impl Shutdown {
 }
 
 /// A process's status topic; publishes at most every `qos::HEARTBEAT_MS` unless forced.
+/// Run as a systemd unit, it also speaks for the process to systemd: READY=1 once the
+/// process waits for its peers or runs (its ports exist: what the units' `After=` needs),
+/// WATCHDOG=1 as the loop ticks, STOPPING=1 when it is done.
 pub struct Heartbeat {
     publisher: Pub<ProcessStatus>,
     pub status: ProcessStatus,
     start_ns: u64,
     last_ns: u64,
+    systemd: Option<crate::notify::Systemd>,
+    process: String,
 }
 
 impl Heartbeat {
@@ -230,6 +235,8 @@ impl Heartbeat {
             },
             start_ns: now,
             last_ns: 0,
+            systemd: crate::notify::Systemd::from_env(),
+            process: process.to_string(),
         };
         hb.publish();
         Ok(hb)
@@ -239,12 +246,28 @@ impl Heartbeat {
         if self.status.state != s {
             self.status.state = s;
             self.publish();
+            if let Some(sd) = &mut self.systemd {
+                let line = format!("{}: {}", self.process, state::name(s));
+                match s {
+                    state::WAITING | state::RUNNING => {
+                        sd.ready(&line);
+                        sd.status(&line);
+                    }
+                    state::DONE | state::FAILED => sd.stopping(&line),
+                    _ => sd.status(&line),
+                }
+            }
         }
     }
 
-    /// Publishes if the heartbeat period has passed.
+    /// Publishes if the heartbeat period has passed (and keeps systemd's watchdog fed:
+    /// call it from the loop).
     pub fn tick(&mut self) {
-        if monotonic_ns().saturating_sub(self.last_ns) >= qos::HEARTBEAT_MS * 1_000_000 {
+        let now = monotonic_ns();
+        if let Some(sd) = &mut self.systemd {
+            sd.tick(now);
+        }
+        if now.saturating_sub(self.last_ns) >= qos::HEARTBEAT_MS * 1_000_000 {
             self.publish();
         }
     }

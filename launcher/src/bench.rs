@@ -90,7 +90,9 @@ fn pipeline_spec(setup: &Setup, name: &str, steps: usize, speed: tms_replay::Spe
         speed,
         baseline_s: 4.0,
         t_s: setup.t_s(),
-        alarm_log: None,
+        // Its journal in the run dir, not in the user's state directory.
+        alarm_log: Some(crate::rundir::dir(name).join(tms_alarms::journal::ACTIVE)),
+        run: tms_aggregator::new_run_id(),
         feed: None,
         external: false,
         calibration: None,

@@ -3,7 +3,9 @@
 use anyhow::{bail, Context, Result};
 use std::io::Write;
 use std::path::PathBuf;
-use tms_detection::{AlarmEvent, AlarmRecord, Detector, Diagnosis, ObserverSet, ThresholdSource};
+use tms_detection::{
+    AlarmEvent, AlarmRecord, Detector, DetectorStep, Diagnosis, ObserverSet, ThresholdSource,
+};
 use tms_observer::{MagnitudeEstimator, ObserverBank};
 
 #[derive(clap::Args, Debug)]
@@ -29,6 +31,12 @@ pub struct Args {
     /// TOML configuration.
     #[arg(long)]
     pub config: Option<PathBuf>,
+    /// Also write the run to this MCAP file (LZ4 chunks, indexed): /tms/samples, each
+    /// observer's statistic, threshold and size estimate per sample on /tms/observer/1..4,
+    /// and the events on /tms/alarms; log time = the sample's feed time [ns]. What is
+    /// printed does not change.
+    #[arg(long, value_name = "OUT")]
+    pub mcap: Option<PathBuf>,
 }
 
 /// Gaps reported one by one before they are only counted.
@@ -81,6 +89,15 @@ impl Gaps {
     }
 }
 
+/// One sample decided: its index in the stream, the detector's step (the statistics the
+/// events come from), each observer's latest size estimate and band, and its events.
+struct Decided {
+    seq: u64,
+    step: DetectorStep,
+    estimates: [Option<(f64, f64)>; 4],
+    events: Vec<AlarmEvent>,
+}
+
 /// The bank, the fault-size estimators and the detector over one recording, sample by
 /// sample, as the live workers and the aggregator run them; what was armed and lost.
 struct Offline {
@@ -118,8 +135,8 @@ impl Offline {
         })
     }
 
-    /// One recorded sample: its events, or why its time is refused.
-    fn sample(&mut self, name: &str, m: &tms_plant::Measurement) -> Result<Vec<AlarmEvent>> {
+    /// One recorded sample: what was decided on it, or why its time is refused.
+    fn sample(&mut self, name: &str, m: &tms_plant::Measurement) -> Result<Decided> {
         let (seq, missing) = self
             .seqs
             .place_strict(m.t_s)
@@ -155,7 +172,19 @@ impl Offline {
             self.unarmed_since = m.t_s;
         }
         self.armed_last = armed;
-        Ok(decision.events)
+        Ok(Decided {
+            seq,
+            step: decision.step,
+            estimates: std::array::from_fn(|j| sizes[j].map(|e| (e.magnitude, e.band))),
+            events: decision.events,
+        })
+    }
+
+    /// The thresholds TH_j, once known.
+    fn thresholds(&self) -> Option<[f64; 4]> {
+        self.det
+            .thresholds()
+            .map(|t| std::array::from_fn(|j| t[j].threshold))
     }
 
     /// The summary line, or an error when nothing could be decided: never "healthy"
@@ -243,6 +272,15 @@ pub fn run(args: Args) -> Result<()> {
             format!("from the first {baseline_s} s"),
         ),
     };
+    let mut mcap = match &args.mcap {
+        Some(p) => {
+            let mut meta = crate::mcap_out::metadata("diagnose", &name);
+            meta.insert("sample_time_s".into(), setup.t_s().to_string());
+            meta.insert("thresholds".into(), from.clone());
+            Some(crate::mcap_out::McapOut::create(p, meta)?)
+        }
+        None => None,
+    };
     let mut offline = Offline::new(setup, source)?;
     let mut out = std::io::stdout().lock();
     let mut events = 0usize;
@@ -251,9 +289,17 @@ pub fn run(args: Args) -> Result<()> {
         let m = row
             .map_err(anyhow::Error::msg)
             .with_context(|| format!("rejected after {} good samples", offline.n))?;
-        for e in offline.sample(&name, &m)? {
+        let d = offline.sample(&name, &m)?;
+        if let Some(w) = mcap.as_mut() {
+            w.sample(d.seq, &m)?;
+            w.observers(m.t_s, &d.step, offline.thresholds().as_ref(), &d.estimates)?;
+        }
+        for e in d.events {
             events += 1;
             let rec = AlarmRecord::new(&e, m.t_s);
+            if let Some(w) = mcap.as_mut() {
+                w.alarm(&rec)?;
+            }
             if args.json {
                 writeln!(out, "{}", serde_json::to_string(&rec)?)?;
             } else {
@@ -262,6 +308,18 @@ pub fn run(args: Args) -> Result<()> {
             out.flush()?;
         }
     }
-    eprintln!("{}", offline.summary(&name, &from, events)?);
-    Ok(())
+    let summary = offline.summary(&name, &from, events);
+    if let Ok(s) = &summary {
+        eprintln!("{s}");
+    }
+    if let (Some(w), Some(p)) = (mcap, &args.mcap) {
+        let written = w.finish()?;
+        eprintln!(
+            "{}: {} messages, {} bytes (MCAP, LZ4 chunks, indexed)",
+            p.display(),
+            written.messages,
+            written.bytes
+        );
+    }
+    summary.map(|_| ())
 }

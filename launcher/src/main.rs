@@ -1,5 +1,6 @@
 //! `launcher`: the command line of the TMS fault detection and diagnosis service.
 
+mod alarms;
 mod bench;
 mod calibrate;
 mod commission;
@@ -8,6 +9,10 @@ mod common;
 mod design;
 mod diagnose;
 mod evaluate;
+mod fleet_certs;
+mod fleet_operator;
+mod mcap_out;
+mod operator;
 mod pipeline;
 mod progress;
 mod record;
@@ -50,9 +55,30 @@ enum Command {
     Status(status::StatusArgs),
     /// Stop a running pipeline.
     Stop(stop::StopArgs),
-    /// Record the live sample stream of a running pipeline to a capture file.
+    /// The event journal of a pipeline, across its runs and rotated files: alarms,
+    /// estimates, health changes, operator actions, shelve ends, chattering and floods,
+    /// each with its UTC time, run and event_seq; a table, or --json lines.
+    Alarms(alarms::AlarmsArgs),
+    /// Acknowledge a fault's alarm (unacknowledged -> acknowledged, or
+    /// returned-to-normal -> normal); who and when go in the journal. With --remote, on a
+    /// rig over the fleet: its bridge records it with this desk's certificate identity in
+    /// the pipeline's operator-actions.jsonl and answers.
+    Ack(operator::OperatorArgs),
+    /// Shelve a fault's alarm: journaled but not announced, for --for DURATION (at most
+    /// [alarms] max_shelve_s) or --one-shot until it clears; announced again if still
+    /// active when the shelve ends.
+    Shelve(operator::ShelveArgs),
+    /// End a shelve now.
+    Unshelve(operator::OperatorArgs),
+    /// Take a fault's alarm out of service (maintenance): journaled, never announced,
+    /// until `in-service`.
+    OutOfService(operator::OperatorArgs),
+    /// Put a fault's alarm back in service (announced at once if its fault is present).
+    InService(operator::OperatorArgs),
+    /// Record the live sample stream of a running pipeline to a capture file (--mcap: the
+    /// samples with the alarm and health events, to MCAP).
     Record(record::RecordArgs),
-    /// Convert a capture file to canonical CSV.
+    /// Convert a capture file (or canonical CSV) to canonical CSV, or its samples to MCAP.
     Export(record::ExportArgs),
     /// Run one pipeline process: the stable interface that `launcher start` and the
     /// systemd units (deploy/systemd) run. A process that refuses its configuration or
@@ -63,7 +89,8 @@ enum Command {
     Design(design::Args),
     /// Simulate the reference scenario and write the sensor feed as canonical CSV.
     Simulate(simulate::Args),
-    /// Run the observer bank and detection on a recorded CSV feed; print alarm events.
+    /// Run the observer bank and detection on a recorded CSV feed; print alarm events
+    /// (--mcap: and write the run, with every statistic and threshold, to MCAP).
     Diagnose(diagnose::Args),
     /// Monte-Carlo evaluation: the paper's Table 4, magnitude sweeps, plain baseline.
     Evaluate(evaluate::Args),
@@ -83,8 +110,15 @@ enum Command {
     /// Print the effective configuration (defaults merged with --config) as TOML.
     Config(ConfigArgs),
     /// A minimal Zenoh router (routing only) that bridges and remote readers connect to,
-    /// for a fleet without `zenohd`.
+    /// for a fleet without `zenohd`; with `[fleet.tls]` in --config, TLS with client
+    /// certificates and access control: each rig's bridge publishes only under its own
+    /// key, desks read and send operator actions, nothing else passes.
     Router(tms_bridge::router::Args),
+    /// Make a CA and certificates for a fleet: ca.pem, router.pem, rig-NAME.pem and
+    /// desk-NAME.pem with their keys, named as the router's access control admits them
+    /// (rig:NAME, desk:NAME, router); with an existing ca.pem and ca.key in --out, signs
+    /// the new ones with that CA.
+    FleetCerts(fleet_certs::Args),
 }
 
 #[derive(clap::Args, Debug)]
@@ -94,27 +128,71 @@ struct ConfigArgs {
     config: Option<std::path::PathBuf>,
 }
 
+/// Logs to the journal, with their levels as priorities, when standard error is the
+/// journal (a systemd unit: `JOURNAL_STREAM` names it); to standard error otherwise, as
+/// for the processes `launcher start` runs, whose standard error is their log file.
+fn init_logging() {
+    use tracing_subscriber::layer::SubscriberExt;
+    use tracing_subscriber::util::SubscriberInitExt;
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn"));
+    let journal = stderr_is_journal()
+        .then(tracing_journald::layer)
+        .and_then(Result::ok);
+    match journal {
+        Some(layer) => tracing_subscriber::registry()
+            .with(filter)
+            .with(layer.with_syslog_identifier("tms-fdd".into()))
+            .init(),
+        None => tracing_subscriber::fmt()
+            .with_writer(std::io::stderr)
+            .with_env_filter(filter)
+            .init(),
+    }
+}
+
+/// `JOURNAL_STREAM` is `device:inode` of the journal's stream, and it is our standard
+/// error (not a log file a child inherited the variable into).
+fn stderr_is_journal() -> bool {
+    let Some(stream) = std::env::var_os("JOURNAL_STREAM") else {
+        return false;
+    };
+    let Ok(st) = nix::sys::stat::fstat(std::io::stderr()) else {
+        return false;
+    };
+    stream.to_string_lossy() == format!("{}:{}", st.st_dev, st.st_ino)
+}
+
 fn main() -> std::process::ExitCode {
     // Files this process and its children create (shared memory, alarm log, captures,
     // run dir) are the user's alone: never group- or world-writable.
     nix::sys::stat::umask(nix::sys::stat::Mode::from_bits_truncate(0o077));
-    tracing_subscriber::fmt()
-        .with_writer(std::io::stderr)
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env()
-                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn")),
-        )
-        .init();
+    init_logging();
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Start(a) => start::start(a),
         Command::Tail(a) => tail::tail(a),
         Command::Status(a) => status::status(a),
         Command::Stop(a) => stop::stop(a),
+        Command::Alarms(a) => alarms::run(a),
+        Command::Ack(a) => operator::request(&a, tms_bus_schema::operator_action::ACK, f64::NAN),
+        Command::Shelve(a) => operator::shelve(a),
+        Command::Unshelve(a) => {
+            operator::request(&a, tms_bus_schema::operator_action::UNSHELVE, f64::NAN)
+        }
+        Command::OutOfService(a) => operator::request(
+            &a,
+            tms_bus_schema::operator_action::OUT_OF_SERVICE,
+            f64::NAN,
+        ),
+        Command::InService(a) => {
+            operator::request(&a, tms_bus_schema::operator_action::IN_SERVICE, f64::NAN)
+        }
         Command::Record(a) => record::record(a),
         Command::Export(a) => record::export(a),
         Command::Service(s) => s.run(),
         Command::Router(a) => tms_bridge::router::run(a),
+        Command::FleetCerts(a) => fleet_certs::run(a),
         Command::Design(a) => design::run(a),
         Command::Simulate(a) => simulate::run(a),
         Command::Diagnose(a) => diagnose::run(a),
@@ -209,7 +287,8 @@ mod tests {
     fn every_rendered_service_parses_back_into_the_same_value() {
         round_trip(service::Service::Recorder(record::RecordArgs {
             name: "rec".into(),
-            out: "/tmp/capture.tmscap".into(),
+            out: Some("/tmp/capture.tmscap".into()),
+            mcap: Some("/tmp/run.mcap".into()),
             count: Some(5),
             timeout: Some(1.5),
             handshake: true,
@@ -253,6 +332,7 @@ mod tests {
                 name: "b".into(),
                 config: Some("/etc/tms-fdd/config.toml".into()),
             },
+            operator_log: Some("/run/operator-actions.jsonl".into()),
         }));
     }
 }

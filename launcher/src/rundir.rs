@@ -1,5 +1,6 @@
-//! A pipeline's run directory: its pids, effective config, alarm log and process logs.
-//! `$TMS_FDD_RUN_DIR/<name>` (default `/tmp/tms-fdd/<name>`).
+//! A pipeline's run directory: its pids, effective config and process logs.
+//! `$TMS_FDD_RUN_DIR/<name>` (default `/tmp/tms-fdd/<name>`). The event journal is not
+//! here (a reboot empties /tmp): it is in the state directory (`tms_alarms::state_dir`).
 
 use anyhow::{Context, Result};
 use serde::{Deserialize, Serialize};
@@ -30,7 +31,11 @@ pub struct PipelineFile {
     pub name: String,
     pub launcher_pid: u32,
     pub processes: Vec<ProcessEntry>,
+    /// The event journal's active file.
     pub alarm_log: PathBuf,
+    /// This start's run id.
+    #[serde(default)]
+    pub run: Option<tms_alarms::RunId>,
     pub config: PathBuf,
     pub source: String,
     pub started_unix_s: u64,

@@ -50,7 +50,9 @@ pub struct StartArgs {
     /// other [default: default].
     #[arg(long)]
     pub name: Option<String>,
-    /// Alarm log (JSON lines, append-only) [default: <run dir>/alarms.jsonl].
+    /// The event journal's active file (JSON lines; rotated files beside it) [default:
+    /// journal.jsonl in $XDG_STATE_HOME/tms-fdd/<name> (~/.local/state/tms-fdd/<name>),
+    /// or $STATE_DIRECTORY/<name> under systemd].
     #[arg(long)]
     pub alarm_log: Option<PathBuf>,
     /// Record the sample stream, from its first sample, to this capture file
@@ -169,6 +171,7 @@ impl StartArgs {
             baseline_s: self.baseline.unwrap_or(pc.baseline_s),
             t_s,
             alarm_log: self.alarm_log.clone().or_else(|| pc.alarm_log.clone()),
+            run: tms_aggregator::new_run_id(),
             feed,
             external,
             calibration: calibration.map(|p| std::fs::canonicalize(&p).unwrap_or(p)),
@@ -254,6 +257,11 @@ pub fn start(args: StartArgs) -> Result<()> {
         "pipeline `{}`: {}{pace}; 4 UIO workers; aggregator ({thresholds}). Ctrl-C stops.",
         spec.name, spec.source_text
     );
+    eprintln!(
+        "run {}; journal {}",
+        spec.run,
+        journal_path(&spec)?.display()
+    );
     let summary = rundir::dir(&spec.name).join("summary.json");
     let _ = std::fs::remove_file(&summary);
     let json = args.json;
@@ -301,6 +309,15 @@ pub fn start(args: StartArgs) -> Result<()> {
         }
     }
     Ok(())
+}
+
+/// Where the run's journal goes (as `pipeline::run` resolves it).
+fn journal_path(spec: &Spec) -> Result<PathBuf> {
+    Ok(match &spec.alarm_log {
+        Some(p) => p.clone(),
+        None => tms_alarms::state_dir(|k| std::env::var_os(k), &spec.name)?
+            .join(tms_alarms::journal::ACTIVE),
+    })
 }
 
 /// Starts a launcher of its own in the background (its own session, so a Ctrl-C in this

@@ -63,7 +63,8 @@ pub struct StatusArgs {
 /// Reading pipelines on other hosts over Zenoh, through their bridges.
 #[derive(clap::Args, Debug, Clone)]
 pub struct RemoteArgs {
-    /// Zenoh endpoint to connect to, `tcp/HOST:PORT`: the fleet's router, or a bridge
+    /// Zenoh endpoint to connect to, `tls/HOST:PORT` (with --config) or `tcp/HOST:PORT`
+    /// (plain: for loopback; warned about elsewhere): the fleet's router, or a bridge
     /// that listens (repeatable). Instead of the local pipeline --name.
     #[arg(long, value_name = "ENDPOINT")]
     pub remote: Vec<String>,
@@ -73,22 +74,46 @@ pub struct RemoteArgs {
     /// With --remote: the bridges' `[bridge] key_prefix`.
     #[arg(long, default_value = "tms", requires = "remote")]
     pub key_prefix: String,
+    /// With --remote: this desk's config, whose `[fleet.tls]` (the fleet's CA, the desk's
+    /// certificate and key, as `launcher fleet-certs` makes them) a `tls/` endpoint needs.
+    #[arg(long, requires = "remote", value_name = "FILE")]
+    pub config: Option<std::path::PathBuf>,
 }
 
 impl RemoteArgs {
-    pub fn remote(&self) -> tms_bridge::remote::Remote {
-        tms_bridge::remote::Remote {
-            connect: self.remote.clone(),
-            key_prefix: self.key_prefix.clone(),
-            pipeline: self.pipeline.clone(),
-        }
+    pub fn remote(&self) -> Result<tms_bridge::remote::Remote> {
+        remote_of(
+            &self.remote,
+            &self.key_prefix,
+            &self.pipeline,
+            self.config.as_deref(),
+        )
     }
+}
+
+/// How a desk reaches the fleet: endpoints, keys, and the TLS files of `config`.
+pub fn remote_of(
+    endpoints: &[String],
+    key_prefix: &str,
+    pipeline: &str,
+    config: Option<&std::path::Path>,
+) -> Result<tms_bridge::remote::Remote> {
+    let tls = match config {
+        Some(p) => tms_config::Config::read(Some(p))?.fleet.tls,
+        None => None,
+    };
+    Ok(tms_bridge::remote::Remote {
+        connect: endpoints.to_vec(),
+        key_prefix: key_prefix.to_string(),
+        pipeline: pipeline.to_string(),
+        tls,
+    })
 }
 
 pub fn status(args: StatusArgs) -> Result<()> {
     if !args.remote.remote.is_empty() {
         return tms_bridge::remote::status(tms_bridge::remote::StatusOptions {
-            remote: args.remote.remote(),
+            remote: args.remote.remote()?,
             json: args.json,
         });
     }
@@ -101,6 +126,7 @@ pub fn status(args: StatusArgs) -> Result<()> {
     let deadline_ms = tms_config::Config::read(Some(&file.config))
         .map(|c| c.pipeline.health_deadline_s * 1e3)
         .unwrap_or(tms_bus_schema::qos::HEALTH_DEADLINE_MS as f64);
+    let alarms = alarm_summary(&file);
     let rows: Vec<Value> = file
         .processes
         .iter()
@@ -124,13 +150,34 @@ pub fn status(args: StatusArgs) -> Result<()> {
                 "launcher_level": if launcher_alive { "OK" } else { "ERROR" },
                 "source": file.source,
                 "alarm_log": file.alarm_log,
+                "run": file.run.map(|r| r.to_string()),
+                "alarms": alarms,
                 "processes": rows,
             }))?
         )?;
         return Ok(());
     }
-    print_table(&file, launcher_alive, &rows)?;
+    print_table(&file, launcher_alive, &rows, &alarms)?;
     Ok(())
+}
+
+/// Each fault's alarm state after the journal's newest line (what the aggregator last
+/// journaled), and that line's event_seq and time; null fields without a journal.
+fn alarm_summary(file: &PipelineFile) -> Value {
+    match tms_aggregator::newest_entry(&file.alarm_log) {
+        Ok(Some(e)) => json!({
+            "state": tms_plant::Fault::ALL
+                .iter()
+                .zip(e.alarm_state)
+                .map(|(f, s)| json!({ "fault": f.number(), "name": f.name(), "state": s.name() }))
+                .collect::<Vec<Value>>(),
+            "event_seq": e.event_seq,
+            "time": e.time,
+            "event": e.event,
+        }),
+        Ok(None) => json!({ "state": null }),
+        Err(e) => json!({ "state": null, "error": format!("{e:#}") }),
+    }
 }
 
 /// One process's row: its heartbeat's counters and a health level.
@@ -199,17 +246,42 @@ fn row(entry: &ProcessEntry, st: Option<ProcessStatus>, now: u64, deadline_ms: f
 }
 
 /// The rows for a human.
-fn print_table(file: &PipelineFile, launcher_alive: bool, rows: &[Value]) -> std::io::Result<()> {
+fn print_table(
+    file: &PipelineFile,
+    launcher_alive: bool,
+    rows: &[Value],
+    alarms: &Value,
+) -> std::io::Result<()> {
     // A closed pipe (`| head`) is an error the caller ends quietly on, not a panic.
     let mut out = std::io::stdout().lock();
     writeln!(
         out,
-        "pipeline `{}` (launcher pid {}): {}\nalarm log: {}",
+        "pipeline `{}` (launcher pid {}): {}\nrun {}; journal: {}",
         file.name,
         file.launcher_pid,
         file.source,
+        file.run.map_or("?".to_string(), |r| r.to_string()),
         file.alarm_log.display()
     )?;
+    if let Some(states) = alarms["state"].as_array() {
+        let list: Vec<String> = states
+            .iter()
+            .map(|a| {
+                format!(
+                    "{} {}",
+                    a["name"].as_str().unwrap_or("?"),
+                    a["state"].as_str().unwrap_or("?")
+                )
+            })
+            .collect();
+        writeln!(
+            out,
+            "alarms: {} (after event {} at {})",
+            list.join(", "),
+            alarms["event_seq"],
+            alarms["time"].as_str().unwrap_or("?")
+        )?;
+    }
     if !launcher_alive {
         writeln!(
             out,

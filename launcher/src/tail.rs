@@ -18,10 +18,11 @@ pub struct TailArgs {
     /// Ctrl-C, --timeout or --count (one pipeline's end does not end it).
     #[arg(long)]
     pub follow: bool,
-    /// Exit after N alarm events.
+    /// Exit after N events that are not health events (alarms, operator actions, the
+    /// alarm lifecycle's events).
     #[arg(long)]
     pub count: Option<usize>,
-    /// Alarm events only, no health events.
+    /// No health events.
     #[arg(long)]
     pub alarms_only: bool,
     /// Exit after this many seconds.
@@ -36,7 +37,7 @@ pub struct TailArgs {
 pub fn tail(args: TailArgs) -> Result<()> {
     if !args.remote.remote.is_empty() {
         return tms_bridge::remote::tail(tms_bridge::remote::TailOptions {
-            remote: args.remote.remote(),
+            remote: args.remote.remote()?,
             json: args.json,
             follow: args.follow,
             count: args.count,
@@ -64,7 +65,9 @@ pub fn tail(args: TailArgs) -> Result<()> {
         update_connections(&sub);
         update_connections(&health);
         while let Some(h) = receive::<tms_bus_schema::HealthMsg>(&health)? {
-            if !args.alarms_only {
+            // The aggregator's own health changes are journaled: they come with the
+            // journal's fields on the alarm service.
+            if !args.alarms_only && h.reporter != tms_bus_schema::role::AGGREGATOR {
                 let rec = tms_records::health_record(&h);
                 pipeline::Line::Health(&rec).print(args.json);
             }
@@ -73,7 +76,16 @@ pub fn tail(args: TailArgs) -> Result<()> {
             if m.kind == alarm_kind::END_OF_STREAM {
                 return Ok(());
             }
-            pipeline::Line::Alarm(&tms_records::alarm_record(&m)).print(args.json);
+            let Some(e) = tms_records::journal::entry(&m, &args.name) else {
+                continue;
+            };
+            if e.event == "health" {
+                if !args.alarms_only {
+                    pipeline::Line::Event(&e).print(args.json);
+                }
+                continue;
+            }
+            pipeline::Line::Event(&e).print(args.json);
             printed += 1;
             if args.count.is_some_and(|c| printed >= c) {
                 return Ok(());

@@ -19,12 +19,55 @@ pub fn unique_name(tag: &str) -> String {
     )
 }
 
-/// Alarm events printed as JSON lines (health events left out).
+/// The keys a journal line has besides the event's own (when, which run, which
+/// pipeline, its number, the alarms' states and whether it was announced).
+pub const JOURNAL_KEYS: [&str; 7] = [
+    "time",
+    "t_mono_ns",
+    "run",
+    "pipeline",
+    "event_seq",
+    "alarm_state",
+    "announced",
+];
+
+/// The detection events (raise, clear, estimate) of JSON lines (`start --json`, `tail
+/// --json`, a journal), as `diagnose --json` prints them: the journal's own keys
+/// removed, so live and offline compare on what was detected.
 pub fn events(stdout: &str) -> Vec<Value> {
-    lines(stdout)
+    journal(stdout)
         .into_iter()
-        .filter(|v| v["event"] != "health")
+        .filter(|v| matches!(v["event"].as_str(), Some("raise" | "clear" | "estimate")))
+        .map(|mut v| {
+            let o = v.as_object_mut().unwrap();
+            for k in JOURNAL_KEYS {
+                o.remove(k);
+            }
+            v
+        })
         .collect()
+}
+
+/// Every JSON line as it is (journal lines and the launcher's health lines).
+pub fn journal(stdout: &str) -> Vec<Value> {
+    lines(stdout)
+}
+
+/// The journal of pipeline `name` in the test's state directory, every file in order.
+pub fn journal_of(env: &Env, name: &str) -> Vec<Value> {
+    let dir = env.state_dir().join("tms-fdd").join(name);
+    let Ok(rd) = std::fs::read_dir(&dir) else {
+        return Vec::new();
+    };
+    let names = rd.flatten().map(|e| e.file_name().into_string().unwrap());
+    let mut out = Vec::new();
+    for f in tms_alarms::reading_order("journal.jsonl", names) {
+        let text = std::fs::read_to_string(dir.join(f)).unwrap();
+        // A line being written (no newline yet) is not one yet.
+        let complete = &text[..text.rfind('\n').map_or(0, |i| i + 1)];
+        out.extend(lines(complete));
+    }
+    out
 }
 
 /// Health events printed as JSON lines.
@@ -43,6 +86,45 @@ fn lines(stdout: &str) -> Vec<Value> {
         .collect()
 }
 
+/// A child that is SIGKILLed and reaped if the test ends early.
+pub struct Kid(pub Child);
+
+impl Drop for Kid {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+impl Kid {
+    /// SIGTERM, then waits for the exit (SIGKILL after 10 s).
+    pub fn stop(&mut self) -> std::process::ExitStatus {
+        let _ = nix::sys::signal::kill(
+            nix::unistd::Pid::from_raw(self.0.id() as i32),
+            nix::sys::signal::Signal::SIGTERM,
+        );
+        let t0 = Instant::now();
+        loop {
+            if let Some(st) = self.0.try_wait().unwrap() {
+                return st;
+            }
+            if t0.elapsed() > Duration::from_secs(10) {
+                let _ = self.0.kill();
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+}
+
+/// A loopback TCP port free now (the OS's pick), for a test's own router.
+pub fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
 pub struct Env {
     pub run_dir: tempfile::TempDir,
 }
@@ -54,9 +136,17 @@ impl Env {
         }
     }
 
+    /// XDG_STATE_HOME of the launchers this test runs: the journals go there.
+    pub fn state_dir(&self) -> std::path::PathBuf {
+        self.run_dir.path().join("state")
+    }
+
     pub fn cmd(&self, args: &[&str]) -> Command {
         let mut c = Command::new(env!("CARGO_BIN_EXE_launcher"));
-        c.args(args).env("TMS_FDD_RUN_DIR", self.run_dir.path());
+        c.args(args)
+            .env("TMS_FDD_RUN_DIR", self.run_dir.path())
+            .env("XDG_STATE_HOME", self.state_dir())
+            .env_remove("STATE_DIRECTORY");
         c
     }
 

@@ -34,7 +34,8 @@ pub fn services(spec: &Spec, paths: &RunPaths, summary: Option<&Path>) -> Vec<Se
     if let Some(r) = &spec.record {
         out.push(Service::Recorder(RecordArgs {
             name: name.clone(),
-            out: r.clone(),
+            out: Some(r.clone()),
+            mcap: None,
             count: None,
             timeout: None,
             handshake: true,
@@ -46,7 +47,8 @@ pub fn services(spec: &Spec, paths: &RunPaths, summary: Option<&Path>) -> Vec<Se
             config: config.clone(),
         },
         baseline_s: spec.baseline_s,
-        alarm_log: paths.alarm_log.clone(),
+        alarm_log: Some(paths.alarm_log.clone()),
+        run: Some(spec.run),
         alarm_subscribers: 1,
         calibration: spec.calibration.clone(),
         wait_recorder: spec.record.is_some(),
@@ -92,6 +94,7 @@ pub fn services(spec: &Spec, paths: &RunPaths, summary: Option<&Path>) -> Vec<Se
         // Not in the start handshake: the stream starts without waiting for it.
         out.push(Service::Bridge(tms_bridge::Args {
             pipeline: tms_bus_schema::process::PipelineArgs { name, config },
+            operator_log: Some(paths.dir.join(tms_bridge::operator::ACTIONS_FILE)),
         }));
     }
     out
@@ -112,8 +115,13 @@ pub fn spawn(service: &Service, paths: &RunPaths) -> Result<Child> {
         Service::Ingest(a) if matches!(a.feed.as_deref(), Some("stdin" | "-")) => Stdio::inherit(),
         _ => Stdio::null(),
     };
-    Command::new(&exe)
-        .arg("service")
+    let mut cmd = Command::new(&exe);
+    // Under systemd the launcher is the unit's main process and speaks for the pipeline;
+    // its children must not (tms_bus_schema::notify).
+    for var in tms_bus_schema::notify::ENV {
+        cmd.env_remove(var);
+    }
+    cmd.arg("service")
         .args(service.argv()?)
         .stdin(stdin)
         .stdout(Stdio::null())

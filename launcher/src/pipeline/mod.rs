@@ -16,6 +16,7 @@ use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::process::ExitStatus;
 use std::time::{Duration, Instant};
+use tms_alarms::RunId;
 use tms_bus_schema::bus::{self, receive, update_connections, Lis, Not, Pub, Pubsub, Sub};
 use tms_bus_schema::clock::monotonic_ns;
 use tms_bus_schema::{
@@ -23,24 +24,26 @@ use tms_bus_schema::{
     ProcessStatus, Shutdown,
 };
 use tms_config::RestartPolicy;
-use tms_detection::AlarmRecord;
-use tms_records::{alarm_record, health_record, HealthRecord};
+use tms_records::journal::{entry, Entry};
+use tms_records::{health_record, HealthRecord};
 use tms_replay::Speed;
 
-/// What the pipeline tells its user as it runs: alarm events and health changes.
+/// What the pipeline tells its user as it runs: the events the aggregator journaled
+/// (alarms, its health changes, operator actions, the alarm lifecycle's), and the
+/// launcher's own health notices (exits, restarts).
 #[derive(Debug, Clone, Copy)]
 pub enum Line<'a> {
-    Alarm(&'a AlarmRecord),
+    Event(&'a Entry),
     Health(&'a HealthRecord),
 }
 
 impl Line<'_> {
-    /// On standard output: a JSON line (the keys of `diagnose --json`), or a line for a
-    /// human.
+    /// On standard output: a JSON line (a journal line; a detection event has the keys
+    /// of `diagnose --json` besides the journal's), or a line for a human.
     pub fn print(self, json: bool) {
         let text = match (self, json) {
-            (Line::Alarm(rec), true) => serde_json::to_string(rec).unwrap_or_default(),
-            (Line::Alarm(rec), false) => rec.human(),
+            (Line::Event(e), true) => e.to_line(),
+            (Line::Event(e), false) => e.human(),
             (Line::Health(rec), true) => serde_json::to_string(rec).unwrap_or_default(),
             (Line::Health(rec), false) => rec.human(),
         };
@@ -64,7 +67,11 @@ pub struct Spec {
     pub baseline_s: f64,
     /// The design's sample time [s]: the recording's or the simulated plant's rate.
     pub t_s: f64,
+    /// The journal's active file; None: `journal.jsonl` in the pipeline's state
+    /// directory (`tms_alarms::state_dir`).
     pub alarm_log: Option<PathBuf>,
+    /// This start's run id, given to the aggregator and written in every journal line.
+    pub run: RunId,
     /// A live feed for the ingest process instead of replay.
     pub feed: Option<String>,
     /// No source process: an external program publishes (`SampleFeed`).
@@ -87,7 +94,7 @@ pub struct Spec {
 /// How a run ended.
 #[derive(Debug)]
 pub struct Outcome {
-    pub events: Vec<AlarmRecord>,
+    pub events: Vec<Entry>,
     pub health: Vec<HealthRecord>,
     pub end_of_stream: bool,
     pub interrupted: bool,
@@ -127,11 +134,13 @@ fn prepare(spec: &Spec) -> Result<RunPaths> {
     let config = dir.join("config.toml");
     std::fs::write(&config, &spec.config_toml)
         .with_context(|| format!("cannot write {}", config.display()))?;
+    let alarm_log = match &spec.alarm_log {
+        Some(p) => p.clone(),
+        None => tms_alarms::state_dir(|k| std::env::var_os(k), &spec.name)?
+            .join(tms_alarms::journal::ACTIVE),
+    };
     Ok(RunPaths {
-        alarm_log: spec
-            .alarm_log
-            .clone()
-            .unwrap_or_else(|| dir.join("alarms.jsonl")),
+        alarm_log,
         config,
         dir,
     })
@@ -187,9 +196,10 @@ impl Ports {
                 out.end_of_stream = true;
                 continue;
             }
-            let rec = alarm_record(&m);
-            on_line(Line::Alarm(&rec));
-            out.events.push(rec);
+            if let Some(e) = entry(&m, &self.bus.pipeline) {
+                on_line(Line::Event(&e));
+                out.events.push(e);
+            }
         }
         self.drain_health(out, on_line)?;
         for (i, s) in self.status_subs.iter().enumerate() {
@@ -204,6 +214,10 @@ impl Ports {
     fn drain_health(&self, out: &mut Outcome, on_line: &mut impl FnMut(Line)) -> Result<()> {
         update_connections(&self.health_sub);
         while let Some(h) = receive::<HealthMsg>(&self.health_sub)? {
+            if h.reporter == role::AGGREGATOR {
+                // Journaled: it comes on the alarm service with the journal's fields.
+                continue;
+            }
             let rec = health_record(&h);
             on_line(Line::Health(&rec));
             out.health.push(rec);
@@ -211,13 +225,21 @@ impl Ports {
         Ok(())
     }
 
+    /// The last heartbeat of `p`.
+    fn last(&self, p: Process) -> Option<ProcessStatus> {
+        let i = Process::WITH_BRIDGE.iter().position(|q| *q == p)?;
+        self.last_status[i]
+    }
+
     /// Its last heartbeat said it finished its stream.
     fn finished(&self, p: Process) -> bool {
-        Process::WITH_BRIDGE
-            .iter()
-            .position(|q| *q == p)
-            .and_then(|i| self.last_status[i])
-            .is_some_and(|s| s.state == state::DONE)
+        self.last(p).is_some_and(|s| s.state == state::DONE)
+    }
+
+    /// The start handshake is over: the aggregator runs (or already finished).
+    fn handshake_done(&self) -> bool {
+        self.last(Process::Aggregator)
+            .is_some_and(|s| matches!(s.state, state::RUNNING | state::DONE))
     }
 
     /// A health event about `p`, as its supervisor sees it.
@@ -281,6 +303,7 @@ impl Supervisor<'_> {
                 })
                 .collect(),
             alarm_log: self.paths.alarm_log.clone(),
+            run: Some(self.spec.run),
             config: self.paths.config.clone(),
             source: self.spec.source_text.clone(),
             started_unix_s: self.started_unix_s,
@@ -394,9 +417,18 @@ impl Supervisor<'_> {
         let mut cleanup_at = Instant::now();
         // When everything but the bridge had exited: it gets a moment to forward the end.
         let mut core_done_at: Option<Instant> = None;
+        // Run as a systemd unit (`Type=notify`), the launcher speaks for the pipeline:
+        // READY=1 once the start handshake is over, WATCHDOG=1 from this loop.
+        let mut systemd = tms_bus_schema::notify::Systemd::from_env();
         loop {
             let _ = bus::wait(&self.ports.alarm_events, Duration::from_millis(20));
             self.ports.drain(out, on_line)?;
+            if let Some(sd) = &mut systemd {
+                sd.tick(monotonic_ns());
+                if self.ports.handshake_done() {
+                    sd.ready(&format!("pipeline `{}` running", self.spec.name));
+                }
+            }
             let now = Instant::now();
             if out.end_of_stream {
                 end_at.get_or_insert(now);
@@ -477,6 +509,9 @@ pub fn run(
         Ok(()) => sv.supervise(&mut procs, shutdown, &mut out, &mut on_line),
         Err(e) => Err(e),
     };
+    if let Some(sd) = tms_bus_schema::notify::Systemd::from_env() {
+        sd.stopping(&format!("pipeline `{}` stopping", spec.name));
+    }
     // Health events published just before the end.
     let _ = sv.ports.drain_health(&mut out, &mut on_line);
     children::stop(&mut procs);

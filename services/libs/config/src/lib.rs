@@ -33,6 +33,25 @@ pub struct Config {
     pub pipeline: PipelineConfig,
     pub ingest: IngestConfig,
     pub bridge: BridgeConfig,
+    pub metrics: MetricsConfig,
+    /// Alarm management: the longest shelve, chattering and flood limits.
+    pub alarms: tms_alarms::AlarmPolicy,
+    /// The event journal's rotation.
+    pub journal: tms_alarms::RotationPolicy,
+    pub fleet: FleetConfig,
+    pub router: RouterConfig,
+}
+
+/// The Prometheus endpoint (`[metrics]`), served by the aggregator: the pipeline's
+/// counters, each process's health, each observer's statistic against its threshold,
+/// alarms and the decision latency.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct MetricsConfig {
+    /// Address of `GET /metrics`, e.g. `127.0.0.1:9464`; none (off) by default. Keep it on
+    /// loopback (a scraper on the host, or a tunnel): it has no authentication, and the
+    /// aggregator warns when it is not.
+    pub listen: Option<std::net::SocketAddr>,
 }
 
 /// How a Zenoh session joins the network (`[bridge] mode`).
@@ -55,9 +74,10 @@ pub struct BridgeConfig {
     /// The launcher starts the bridge as one more supervised process.
     pub enabled: bool,
     pub mode: ZenohMode,
-    /// Zenoh endpoints to connect to, `tcp/HOST:PORT` (a router, or the desk's peer).
+    /// Zenoh endpoints to connect to, `tls/HOST:PORT` (with `[fleet] tls`) or
+    /// `tcp/HOST:PORT` (plain: loopback only, or a warning), a router or the desk's peer.
     pub connect: Vec<String>,
-    /// Zenoh endpoints to listen on, `tcp/ADDR:PORT`; none by default.
+    /// Zenoh endpoints to listen on, `tls/ADDR:PORT` or `tcp/ADDR:PORT`; none by default.
     pub listen: Vec<String>,
     /// Multicast and gossip scouting (find peers and routers on the LAN by themselves).
     pub scouting: bool,
@@ -81,19 +101,188 @@ impl Default for BridgeConfig {
     }
 }
 
-/// Checks a Zenoh endpoint of the form `tcp/HOST:PORT` (the one transport built in);
-/// `key` names the config key in the error.
-pub fn check_endpoint(key: &str, e: &str) -> Result<(), ConfigError> {
-    let bad = |why: &str| Err(ConfigError::Bridge(format!("{key} = {e:?}: {why}")));
-    let Some((proto, addr)) = e.split_once('/') else {
-        return bad("expected `tcp/HOST:PORT`");
-    };
-    if proto != "tcp" {
-        return bad("only the `tcp` transport is built in (expected `tcp/HOST:PORT`)");
+/// The fleet link's security, for whichever party this host is (a rig's bridge, the
+/// router, a desk's `--remote` commands): its TLS files. With them every `tls/` endpoint
+/// is TLS with mutual authentication: each side proves itself with a certificate of the
+/// fleet's CA, and the router admits a party by its certificate's common name
+/// (`rig:<pipeline>`, `desk:<name>`, `router`; `launcher fleet-certs` makes them).
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct FleetConfig {
+    pub tls: Option<TlsFiles>,
+}
+
+/// PEM files; relative to the config file, and confined like its other paths.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TlsFiles {
+    /// The fleet's CA certificate: the only one a peer's certificate may be signed by.
+    pub ca: std::path::PathBuf,
+    /// This party's certificate, signed by `ca`.
+    pub cert: std::path::PathBuf,
+    /// Its private key (PKCS#8, readable by its owner only).
+    pub key: std::path::PathBuf,
+}
+
+impl TlsFiles {
+    /// Reads each file and checks it holds what its key says (a PEM certificate or
+    /// private key), so a wrong path is an error naming the key and the file rather than
+    /// a TLS handshake that fails later. The one check of the files that touches the disk.
+    pub fn check_files(&self) -> Result<(), ConfigError> {
+        for (key, path, marker) in [
+            ("fleet.tls.ca", &self.ca, "-----BEGIN CERTIFICATE-----"),
+            ("fleet.tls.cert", &self.cert, "-----BEGIN CERTIFICATE-----"),
+            ("fleet.tls.key", &self.key, "PRIVATE KEY-----"),
+        ] {
+            let text = std::fs::read_to_string(path).map_err(|e| {
+                ConfigError::Fleet(format!("{key} = {:?}: cannot read: {e}", path.display()))
+            })?;
+            if !text.contains(marker) {
+                return Err(ConfigError::Fleet(format!(
+                    "{key} = {:?}: not a PEM {}",
+                    path.display(),
+                    if key == "fleet.tls.key" {
+                        "private key"
+                    } else {
+                        "certificate"
+                    }
+                )));
+            }
+        }
+        Ok(())
     }
+}
+
+/// `launcher router --config`: where the router listens and whom it admits. With
+/// `[fleet] tls` its access control is on and denies by default: the bridge of rig `R`
+/// (certificate `rig:R`) may publish only under `<key_prefix>/R/`, a desk (`desk:D`) may
+/// read every rig and send operator actions as `D` and nothing else.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RouterConfig {
+    /// Endpoints to listen on, `tls/ADDR:PORT` or `tcp/ADDR:PORT` (the `--listen` flag
+    /// replaces them); default `tcp/127.0.0.1:7447`.
+    pub listen: Vec<String>,
+    /// Other routers to connect to (`--connect` replaces them).
+    pub connect: Vec<String>,
+    /// The rigs (their `[pipeline] name`) whose bridges it admits, as `rig:<name>`.
+    pub rigs: Vec<String>,
+    /// The desks it admits, as `desk:<name>`.
+    pub desks: Vec<String>,
+}
+
+/// Common names are `rig:` or `desk:` and a name of letters, digits and `-`: the same
+/// characters as a pipeline name, so a name is one key chunk.
+pub fn check_party_name(key: &str, name: &str) -> Result<(), ConfigError> {
+    if name.is_empty()
+        || name.len() > 64
+        || !name.chars().all(|c| c.is_ascii_alphanumeric() || c == '-')
+    {
+        return Err(ConfigError::Fleet(format!(
+            "{key} = {name:?}: 1 to 64 letters, digits and `-`"
+        )));
+    }
+    Ok(())
+}
+
+impl RouterConfig {
+    /// The checks of every config: endpoints and names valid, names unique; rigs and
+    /// desks need TLS (they are told apart by their certificates).
+    pub fn validate(&self, fleet: &FleetConfig) -> Result<(), ConfigError> {
+        for (list, name) in [(&self.listen, "listen"), (&self.connect, "connect")] {
+            for (i, e) in list.iter().enumerate() {
+                let ep = parse_endpoint(&format!("router.{name}[{i}]"), e)?;
+                if ep.transport == Transport::Tls && fleet.tls.is_none() {
+                    return Err(ConfigError::Fleet(format!(
+                        "router.{name}[{i}] = {e:?}: a tls/ endpoint needs [fleet.tls] (ca, cert, key)"
+                    )));
+                }
+            }
+        }
+        let mut seen = std::collections::BTreeSet::new();
+        for (list, name, cn) in [(&self.rigs, "rigs", "rig"), (&self.desks, "desks", "desk")] {
+            for (i, n) in list.iter().enumerate() {
+                check_party_name(&format!("router.{name}[{i}]"), n)?;
+                if !seen.insert(format!("{cn}:{n}")) {
+                    return Err(ConfigError::Fleet(format!(
+                        "router.{name}[{i}] = {n:?}: listed twice"
+                    )));
+                }
+            }
+        }
+        if fleet.tls.is_none() && !(self.rigs.is_empty() && self.desks.is_empty()) {
+            return Err(ConfigError::Fleet(
+                "router.rigs / router.desks: parties are told apart by their certificates; set [fleet.tls]".into(),
+            ));
+        }
+        Ok(())
+    }
+
+    /// What the router itself adds to [`RouterConfig::validate`]: with TLS, someone to
+    /// admit (a rig's config has `[fleet] tls` and no lists, and is fine).
+    pub fn check_admits(&self, fleet: &FleetConfig) -> Result<(), ConfigError> {
+        self.validate(fleet)?;
+        if fleet.tls.is_some() && self.rigs.is_empty() && self.desks.is_empty() {
+            return Err(ConfigError::Fleet(
+                "router.rigs and router.desks are empty: with [fleet.tls] the router's access control admits only the parties listed there".into(),
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// A Zenoh transport this build has.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Transport {
+    Tcp,
+    Tls,
+}
+
+/// A Zenoh endpoint, `tcp/HOST:PORT` or `tls/HOST:PORT`.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Endpoint {
+    pub transport: Transport,
+    pub host: String,
+    pub port: u16,
+}
+
+impl Endpoint {
+    /// 127.0.0.0/8, ::1 or `localhost`: a plain TCP link that never leaves the host.
+    pub fn is_loopback(&self) -> bool {
+        self.host == "localhost"
+            || self
+                .host
+                .parse::<std::net::IpAddr>()
+                .is_ok_and(|ip| ip.is_loopback())
+    }
+
+    /// Plain TCP to or from another host: readable and forgeable by anyone on the path.
+    pub fn plain_off_loopback(&self) -> bool {
+        self.transport == Transport::Tcp && !self.is_loopback()
+    }
+}
+
+/// Parses a Zenoh endpoint `tcp/HOST:PORT` or `tls/HOST:PORT` (the transports built in);
+/// `key` names the config key in the error.
+pub fn parse_endpoint(key: &str, e: &str) -> Result<Endpoint, ConfigError> {
+    let bad = |why: &str| ConfigError::Bridge(format!("{key} = {e:?}: {why}"));
+    let Some((proto, addr)) = e.split_once('/') else {
+        return Err(bad("expected `tcp/HOST:PORT` or `tls/HOST:PORT`"));
+    };
+    let transport = match proto {
+        "tcp" => Transport::Tcp,
+        "tls" => Transport::Tls,
+        _ => {
+            return Err(bad(
+                "only the `tcp` and `tls` transports are built in (expected `tcp/HOST:PORT` or `tls/HOST:PORT`)",
+            ))
+        }
+    };
     // Zenoh's own suffixes (`?iface=..`, `#...`) are not needed here.
     let Some((host, port)) = addr.rsplit_once(':') else {
-        return bad("expected `tcp/HOST:PORT` (the port is missing)");
+        return Err(bad(&format!(
+            "expected `{proto}/HOST:PORT` (the port is missing)"
+        )));
     };
     let host = host.trim_start_matches('[').trim_end_matches(']');
     if host.is_empty()
@@ -101,19 +290,34 @@ pub fn check_endpoint(key: &str, e: &str) -> Result<(), ConfigError> {
             .chars()
             .all(|c| c.is_ascii_alphanumeric() || matches!(c, '.' | '-' | ':'))
     {
-        return bad("the host must be a name or an IP address");
+        return Err(bad("the host must be a name or an IP address"));
     }
-    if port.parse::<u16>().is_err() {
-        return bad("the port must be a number 0..65535");
-    }
-    Ok(())
+    let Ok(port) = port.parse::<u16>() else {
+        return Err(bad("the port must be a number 0..65535"));
+    };
+    Ok(Endpoint {
+        transport,
+        host: host.to_string(),
+        port,
+    })
+}
+
+/// Checks a Zenoh endpoint ([`parse_endpoint`]); `key` names the config key in the error.
+pub fn check_endpoint(key: &str, e: &str) -> Result<(), ConfigError> {
+    parse_endpoint(key, e).map(|_| ())
 }
 
 impl BridgeConfig {
-    pub fn validate(&self) -> Result<(), ConfigError> {
+    /// `fleet`: a `tls/` endpoint needs its certificates.
+    pub fn validate(&self, fleet: &FleetConfig) -> Result<(), ConfigError> {
         for (list, name) in [(&self.connect, "connect"), (&self.listen, "listen")] {
             for (i, e) in list.iter().enumerate() {
-                check_endpoint(&format!("bridge.{name}[{i}]"), e)?;
+                let ep = parse_endpoint(&format!("bridge.{name}[{i}]"), e)?;
+                if ep.transport == Transport::Tls && fleet.tls.is_none() {
+                    return Err(ConfigError::Fleet(format!(
+                        "bridge.{name}[{i}] = {e:?}: a tls/ endpoint needs [fleet.tls] (ca, cert, key)"
+                    )));
+                }
             }
         }
         let p = &self.key_prefix;
@@ -281,6 +485,11 @@ pub enum ConfigError {
     Scenario(String),
     #[error("{0}")]
     Bridge(String),
+    /// `[alarms]` or `[journal]`: the message names the key.
+    #[error("{0}")]
+    Alarms(String),
+    #[error("{0}")]
+    Fleet(String),
     #[error("pipeline: {0}")]
     Pipeline(String),
     #[error("{0}")]
@@ -584,6 +793,15 @@ impl Config {
                 *p = check(key, p)?;
             }
         }
+        if let Some(t) = self.fleet.tls.as_mut() {
+            for (key, p) in [
+                ("fleet.tls.ca", &mut t.ca),
+                ("fleet.tls.cert", &mut t.cert),
+                ("fleet.tls.key", &mut t.key),
+            ] {
+                *p = check(key, p)?;
+            }
+        }
         if let Some(f) = self.ingest.feed.as_mut() {
             if let Some(p) = f.strip_prefix("file:") {
                 *f = format!(
@@ -618,7 +836,12 @@ impl Config {
     /// The checks that need no design: every section's values.
     pub fn check(&self) -> Result<(), ConfigError> {
         self.detection.at_rate(self.plant.t_s)?;
-        self.bridge.validate()?;
+        self.bridge.validate(&self.fleet)?;
+        self.router.validate(&self.fleet)?;
+        self.alarms
+            .validate()
+            .and_then(|()| self.journal.validate())
+            .map_err(|e| ConfigError::Alarms(e.to_string()))?;
         if !(self.pipeline.baseline_s.is_finite() && self.pipeline.baseline_s > 0.0) {
             return Err(ConfigError::Pipeline(format!(
                 "baseline_s = {} must be a duration > 0 [s]",

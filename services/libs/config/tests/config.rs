@@ -132,11 +132,8 @@ fn allowed_dirs_open_a_directory_and_the_effective_config_keeps_it() {
 #[test]
 fn bridge_endpoints_prefix_and_history_are_checked_naming_the_key() {
     let check = |toml: &str| {
-        Config::from_toml(toml)
-            .unwrap()
-            .bridge
-            .validate()
-            .map_err(|e| e.to_string())
+        let c = Config::from_toml(toml).unwrap();
+        c.bridge.validate(&c.fleet).map_err(|e| e.to_string())
     };
     assert!(check(
         "[bridge]\nconnect = [\"tcp/router.example:7447\"]\nlisten = [\"tcp/[::]:7447\"]\n"
@@ -155,6 +152,12 @@ fn bridge_endpoints_prefix_and_history_are_checked_naming_the_key() {
         ),
         ("[bridge]\nkey_prefix = \"tms/*\"\n", "bridge.key_prefix"),
         ("[bridge]\nhistory = 0\n", "bridge.history"),
+        // TLS without its certificates.
+        (
+            "[bridge]\nconnect = [\"tls/router.example:7447\"]\n",
+            "bridge.connect[0]",
+        ),
+        ("[bridge]\nconnect = [\"quic/a:1\"]\n", "bridge.connect[0]"),
     ] {
         let err = check(toml).unwrap_err();
         assert!(err.contains(key), "{toml}: {err}");
@@ -163,6 +166,129 @@ fn bridge_endpoints_prefix_and_history_are_checked_naming_the_key() {
         .unwrap_err()
         .to_string();
     assert!(err.contains("conect"), "{err}");
+}
+
+/// `[fleet.tls]`: its paths resolve against the config file's directory and are confined
+/// like the others; a missing key is named; the files are checked for what they hold.
+#[test]
+fn fleet_tls_paths_are_relative_to_the_file_confined_and_checked() {
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::create_dir(dir.path().join("certs")).unwrap();
+    let cfg = dir.path().join("rig.toml");
+    std::fs::write(
+        &cfg,
+        "[bridge]\nconnect = [\"tls/router.example:7447\"]\n[fleet.tls]\nca = \"certs/ca.pem\"\ncert = \"certs/rig-1.pem\"\nkey = \"certs/rig-1.key\"\n",
+    )
+    .unwrap();
+    let c = Config::read(Some(&cfg)).unwrap();
+    let tls = c.fleet.tls.clone().unwrap();
+    let base = std::fs::canonicalize(dir.path()).unwrap();
+    assert_eq!(tls.ca, base.join("certs/ca.pem"));
+    assert_eq!(tls.key, base.join("certs/rig-1.key"));
+    // Missing files: the key and the file are named.
+    let err = tls.check_files().unwrap_err().to_string();
+    assert!(
+        err.contains("fleet.tls.ca") && err.contains("ca.pem"),
+        "{err}"
+    );
+    std::fs::write(
+        &tls.ca,
+        "-----BEGIN CERTIFICATE-----\nAA==\n-----END CERTIFICATE-----\n",
+    )
+    .unwrap();
+    std::fs::write(
+        &tls.cert,
+        "-----BEGIN CERTIFICATE-----\nAA==\n-----END CERTIFICATE-----\n",
+    )
+    .unwrap();
+    std::fs::write(
+        &tls.key,
+        "-----BEGIN CERTIFICATE-----\nAA==\n-----END CERTIFICATE-----\n",
+    )
+    .unwrap();
+    let err = tls.check_files().unwrap_err().to_string();
+    assert!(
+        err.contains("fleet.tls.key") && err.contains("private key"),
+        "{err}"
+    );
+    std::fs::write(
+        &tls.key,
+        "-----BEGIN PRIVATE KEY-----\nAA==\n-----END PRIVATE KEY-----\n",
+    )
+    .unwrap();
+    tls.check_files().unwrap();
+
+    // Outside the allowed directories.
+    std::fs::write(
+        &cfg,
+        "[fleet.tls]\nca = \"/etc/ssl/ca.pem\"\ncert = \"c.pem\"\nkey = \"k.pem\"\n",
+    )
+    .unwrap();
+    let err = Config::read(Some(&cfg)).unwrap_err().to_string();
+    assert!(err.contains("fleet.tls.ca"), "{err}");
+    // A missing key of the table.
+    let err = Config::from_toml("[fleet.tls]\nca = \"a\"\ncert = \"b\"\n")
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("key"), "{err}");
+}
+
+#[test]
+fn router_lists_are_checked_naming_the_key() {
+    let tls = "[fleet.tls]\nca = \"a\"\ncert = \"b\"\nkey = \"c\"\n";
+    let check = |toml: &str| {
+        let c = Config::from_toml(toml).unwrap();
+        c.router.check_admits(&c.fleet).map_err(|e| e.to_string())
+    };
+    check(&format!(
+        "{tls}[router]\nlisten = [\"tls/0.0.0.0:7447\"]\nrigs = [\"rig-1\"]\ndesks = [\"alice\"]\n"
+    ))
+    .unwrap();
+    // Plain TCP without TLS and without lists: the router of old.
+    check("[router]\nlisten = [\"tcp/127.0.0.1:7447\"]\n").unwrap();
+    for (toml, key) in [
+        (
+            format!("{tls}[router]\nrigs = [\"rig/1\"]\n"),
+            "router.rigs[0]",
+        ),
+        (
+            format!("{tls}[router]\nrigs = [\"a\"]\ndesks = [\"b\", \"\"]\n"),
+            "router.desks[1]",
+        ),
+        (
+            format!("{tls}[router]\ndesks = [\"b\", \"b\"]\n"),
+            "router.desks[1]",
+        ),
+        ("[router]\nrigs = [\"rig-1\"]\n".into(), "[fleet.tls]"),
+        (
+            "[router]\nlisten = [\"tls/0.0.0.0:7447\"]\n".into(),
+            "router.listen[0]",
+        ),
+        (tls.to_string(), "router.rigs and router.desks are empty"),
+    ] {
+        let err = check(&toml).unwrap_err();
+        assert!(err.contains(key), "{toml}: {err}");
+    }
+    // A rig's config: TLS and no lists is fine for everything but a router.
+    let c = Config::from_toml(tls).unwrap();
+    c.check().unwrap();
+}
+
+#[test]
+fn endpoints_know_loopback_and_plain_tcp() {
+    let ep = |e: &str| tms_config::parse_endpoint("k", e).unwrap();
+    assert!(ep("tcp/127.0.0.1:7447").is_loopback());
+    assert!(ep("tcp/[::1]:7447").is_loopback());
+    assert!(ep("tcp/localhost:1").is_loopback());
+    assert!(!ep("tcp/127.0.0.1:7447").plain_off_loopback());
+    assert!(ep("tcp/10.0.0.5:7447").plain_off_loopback());
+    assert!(ep("tcp/[::]:7447").plain_off_loopback());
+    assert!(!ep("tls/10.0.0.5:7447").plain_off_loopback());
+    assert_eq!(
+        ep("tls/router.example:7447").transport,
+        tms_config::Transport::Tls
+    );
+    assert_eq!(ep("tls/router.example:7447").port, 7447);
 }
 
 /// deploy/paper.toml is the paper's setting, Euler plant and design, key by key.

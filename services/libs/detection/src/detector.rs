@@ -446,26 +446,7 @@ impl Detector {
     /// that comes back with [`Detector::restart_observer`].
     #[inline]
     pub fn step_live(&mut self, seq: u64, r: &[f64; 4], live: ObserverSet) -> DetectorStep {
-        let missing = seq.saturating_sub(self.k);
-        let gap = if missing == 0 {
-            Gap::None
-        } else if self.cfg.bridges(missing) {
-            // The observers stepped through it: the windows go on.
-            Gap::Bridged { missing }
-        } else {
-            for ma in &mut self.ma {
-                ma.reset();
-            }
-            for c in &mut self.cusum {
-                c.reset();
-            }
-            // The bank restarted at x0: its start transient decays over one window, then
-            // the windows restart empty and refill before anyone votes again.
-            let m = self.cfg.window_samples as u64;
-            self.observer_refill_at = [Some(seq + m); 4];
-            self.rearm_at = seq + 2 * m;
-            Gap::Restarted { missing }
-        };
+        let gap = self.gap_before(seq);
         let k = seq.max(self.k);
         self.k = k + 1;
         let mut m = [0.0; 4];
@@ -490,33 +471,10 @@ impl Detector {
             event: None,
             gap,
         };
-        if let ThresholdSource::Baseline { samples } = self.source {
-            if self.thresholds.is_none() {
-                let end = self.baseline_from + samples as u64;
-                let in_baseline = k < end;
-                if in_baseline {
-                    // The CUSUM is calibrated on r itself, the others on the moving mean.
-                    let raw = self.cfg.statistic == Statistic::Cusum;
-                    for j in (0..4).filter(|&j| live.contains(j)) {
-                        self.baseline[j].push(if raw { r[j] } else { m[j] });
-                    }
-                }
-                // The baseline ends at sample K, or earlier if a gap jumped over K.
-                if (!in_baseline || k + 1 == end) && self.baseline.iter().all(|b| !b.is_empty()) {
-                    let cfg = &self.cfg;
-                    let b = &mut self.baseline;
-                    let both: [(Rule, Threshold); 4] =
-                        std::array::from_fn(|j| Rule::from_baseline(cfg, &mut b[j]));
-                    self.rules = Some(both.map(|(r, _)| r));
-                    self.thresholds = Some(both.map(|(_, t)| t));
-                    self.baseline = std::array::from_fn(|_| Vec::new());
-                }
-                if in_baseline {
-                    return out;
-                }
-            }
+        if self.in_baseline(k, r, &m, live) {
+            return out;
         }
-        let (Some(th), Some(rules)) = (self.thresholds.as_ref(), self.rules.as_ref()) else {
+        let (Some(_), Some(rules)) = (self.thresholds.as_ref(), self.rules.as_ref()) else {
             return out;
         };
         for j in 0..4 {
@@ -526,6 +484,72 @@ impl Detector {
             return out;
         }
         out.armed = true;
+        self.vote(&mut out, &m, r, live);
+        out
+    }
+
+    /// What the samples missing before `seq` do: a short gap is bridged (the observers
+    /// stepped through it), a long one restarts the windows and re-arms after two.
+    fn gap_before(&mut self, seq: u64) -> Gap {
+        let missing = seq.saturating_sub(self.k);
+        if missing == 0 {
+            return Gap::None;
+        }
+        if self.cfg.bridges(missing) {
+            return Gap::Bridged { missing };
+        }
+        for ma in &mut self.ma {
+            ma.reset();
+        }
+        for c in &mut self.cusum {
+            c.reset();
+        }
+        // The bank restarted at x0: its start transient decays over one window, then
+        // the windows restart empty and refill before anyone votes again.
+        let w = self.cfg.window_samples as u64;
+        self.observer_refill_at = [Some(seq + w); 4];
+        self.rearm_at = seq + 2 * w;
+        Gap::Restarted { missing }
+    }
+
+    /// A baseline source before its thresholds are known: takes sample `k` in, sets the
+    /// thresholds at its end; true while `k` is still in the baseline.
+    fn in_baseline(&mut self, k: u64, r: &[f64; 4], m: &[f64; 4], live: ObserverSet) -> bool {
+        let ThresholdSource::Baseline { samples } = self.source else {
+            return false;
+        };
+        if self.thresholds.is_some() {
+            return false;
+        }
+        let end = self.baseline_from + samples as u64;
+        let in_baseline = k < end;
+        if in_baseline {
+            // The CUSUM is calibrated on r itself, the others on the moving mean.
+            let raw = self.cfg.statistic == Statistic::Cusum;
+            for j in (0..4).filter(|&j| live.contains(j)) {
+                self.baseline[j].push(if raw { r[j] } else { m[j] });
+            }
+        }
+        // The baseline ends at sample K, or earlier if a gap jumped over K.
+        if (!in_baseline || k + 1 == end) && self.baseline.iter().all(|b| !b.is_empty()) {
+            let cfg = &self.cfg;
+            let b = &mut self.baseline;
+            let both: [(Rule, Threshold); 4] =
+                std::array::from_fn(|j| Rule::from_baseline(cfg, &mut b[j]));
+            self.rules = Some(both.map(|(r, _)| r));
+            self.thresholds = Some(both.map(|(_, t)| t));
+            self.baseline = std::array::from_fn(|_| Vec::new());
+        }
+        in_baseline
+    }
+
+    /// The armed vote at `out.k`: each live observer's rule and persistence, and the event
+    /// if the set of detecting observers changed.
+    fn vote(&mut self, out: &mut DetectorStep, m: &[f64; 4], r: &[f64; 4], live: ObserverSet) {
+        let (Some(th), Some(rules)) = (self.thresholds.as_ref(), self.rules.as_ref()) else {
+            return;
+        };
+        let k = out.k;
         let before = self.active;
         let mut voting = ObserverSet::EMPTY;
         for j in 0..4 {
@@ -565,6 +589,5 @@ impl Detector {
                 magnitude_band: [None; 4],
             });
         }
-        out
     }
 }

@@ -475,6 +475,28 @@ pub fn raises_on(
     Ok(replay(setup, source, samples, |_, _, _| {})?.raises)
 }
 
+/// Each observer's statistic over its threshold at every sample of a stream (time,
+/// ratios; NaN while not armed), as `diagnose` runs it: what the report's and the
+/// tests' traces are read from.
+pub fn ratios_on(
+    setup: &Setup,
+    source: &ThresholdSource,
+    samples: &[Measurement],
+) -> Result<Vec<(f64, [f64; 4])>, CommissionError> {
+    let mut out = Vec::with_capacity(samples.len());
+    replay(setup, source, samples, |t, step, th| {
+        let r = std::array::from_fn(|j| {
+            if step.armed {
+                step.m[j] / th[j]
+            } else {
+                f64::NAN
+            }
+        });
+        out.push((t, r));
+    })?;
+    Ok(out)
+}
+
 /// The healthy held-out pass, stopped at every onset (one each `onset_every_s` once the
 /// detector is armed and quiet): the sample index there and the runner's state, to
 /// branch a faulty run from.
@@ -1032,26 +1054,8 @@ pub fn commission(
         t1 - split
     ));
 
-    // 1. The parameters the recording pins, on the base config's discretisation (RK4 by
-    // default: the map of a continuous plant) with the fixed schedule (one design per
-    // candidate, not one per block: the fit evaluates hundreds).
     let block = tms_observer::identify::block_samples(t_s);
-    let mut cfg = base.clone();
-    cfg.observer.schedule = Schedule::Fixed;
-    cfg.observer.transient = None;
-    cfg.observer.lambda = None;
-    let keys: Vec<String> = IDENTIFIABLE.iter().map(|k| k.to_string()).collect();
-    let rec = gridded(fit, t_s);
-    let identification = identify_pinned(
-        &cfg.plant,
-        &cfg.operating_point,
-        &cfg.observer,
-        &rec,
-        &keys,
-        o.max_relative_sigma,
-        |m| progress(&format!("identification: {m}")),
-    )?;
-    cfg.plant = identification.fit.params.clone();
+    let (mut cfg, identification) = identify_stage(base, fit, o, progress)?;
 
     // 2. The schedule whose one-step errors are closest to noise at the fitted parameters
     // (it moves only the observers whose directions depend on the operating point).
@@ -1068,15 +1072,7 @@ pub fn commission(
             .join(", ")
     ));
 
-    // The simulator's plant is [plant] scaled by the mismatch: rescaled so that the
-    // commissioned config simulates the same rig (what tests compare against).
-    for p in &identification.fit.parameters {
-        *cfg.scenario
-            .mismatch
-            .scale
-            .entry(p.key.to_string())
-            .or_insert(1.0) *= p.nominal / p.value;
-    }
+    rescale_mismatch(&mut cfg, &identification);
 
     let stage = transient_stage(base, &cfg, (fit, holdout), block, split, o, progress)?;
     cfg.observer.transient = stage.transient.clone();
@@ -1134,6 +1130,47 @@ pub fn commission(
         block_trace,
         envelope,
     })
+}
+
+/// Step 1: the parameters the recording pins, on the base config's discretisation (RK4
+/// by default: the map of a continuous plant) with the fixed schedule (one design per
+/// candidate, not one per block: the fit evaluates hundreds). The config it returns has
+/// the fitted [plant] and no transient model or poles yet.
+fn identify_stage(
+    base: &Config,
+    fit: &[Measurement],
+    o: &CommissionOptions,
+    progress: &(dyn Fn(&str) + Sync),
+) -> Result<(Config, PinnedIdentification), CommissionError> {
+    let mut cfg = base.clone();
+    cfg.observer.schedule = Schedule::Fixed;
+    cfg.observer.transient = None;
+    cfg.observer.lambda = None;
+    let keys: Vec<String> = IDENTIFIABLE.iter().map(|k| k.to_string()).collect();
+    let rec = gridded(fit, base.plant.t_s);
+    let identification = identify_pinned(
+        &cfg.plant,
+        &cfg.operating_point,
+        &cfg.observer,
+        &rec,
+        &keys,
+        o.max_relative_sigma,
+        |m| progress(&format!("identification: {m}")),
+    )?;
+    cfg.plant = identification.fit.params.clone();
+    Ok((cfg, identification))
+}
+
+/// The simulator's plant is [plant] scaled by the mismatch: rescaled so that the
+/// commissioned config simulates the same rig (what tests compare against).
+fn rescale_mismatch(cfg: &mut Config, identification: &PinnedIdentification) {
+    for p in &identification.fit.parameters {
+        *cfg.scenario
+            .mismatch
+            .scale
+            .entry(p.key.to_string())
+            .or_insert(1.0) *= p.nominal / p.value;
+    }
 }
 
 /// The channels of [`Commissioning::envelope`], with their units.

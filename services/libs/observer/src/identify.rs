@@ -424,6 +424,38 @@ fn relative_sigmas(fit: &Fit) -> Vec<f64> {
         .collect()
 }
 
+/// The candidate known worst, if any is known worse than `max_relative_sigma` (or not
+/// at all: NaN).
+fn least_pinned(rel: &[f64], max_relative_sigma: f64) -> Option<usize> {
+    rel.iter()
+        .enumerate()
+        .filter(|(_, r)| r.is_nan() || **r > max_relative_sigma)
+        .max_by(|a, b| a.1.total_cmp(b.1))
+        .map(|(i, _)| i)
+}
+
+/// The fitted values of `keys` (scales `s` of their nominal values) with their sigmas
+/// from the relative ones of [`relative_sigmas`] (pseudo-inverse: the pinned fit's).
+fn pinned_parameters(
+    nominal: &PlantParams,
+    keys: &[&'static str],
+    s: &[f64],
+    rel: &[f64],
+) -> Vec<FittedParameter> {
+    keys.iter()
+        .enumerate()
+        .map(|(i, k)| {
+            let v = nominal.identifiable(k).unwrap_or(f64::NAN);
+            FittedParameter {
+                key: k,
+                nominal: v,
+                value: v * s[i],
+                sigma: (v * s[i]).abs() * rel[i],
+            }
+        })
+        .collect()
+}
+
 /// Fits every one of `candidates` that the healthy recording `rec` pins to
 /// `max_relative_sigma`: all together by Gauss-Newton as [`identify`], then the least
 /// pinned one above the limit is refused (reset to its nominal value) and the others
@@ -498,30 +530,11 @@ pub fn identify_pinned(
         let fit = gauss_newton_from(s.clone(), e.clone(), residual)?;
         iterations += fit.iterations;
         let rel = relative_sigmas(&fit);
-        let worst = rel
-            .iter()
-            .enumerate()
-            .filter(|(_, r)| r.is_nan() || **r > max_relative_sigma)
-            .max_by(|a, b| a.1.total_cmp(b.1))
-            .map(|(i, _)| i);
-        match worst {
+        match least_pinned(&rel, max_relative_sigma) {
             None => {
-                let parameters = ks
-                    .iter()
-                    .enumerate()
-                    .map(|(i, k)| {
-                        let v = nominal.identifiable(k).unwrap_or(f64::NAN);
-                        FittedParameter {
-                            key: k,
-                            nominal: v,
-                            value: v * fit.s[i],
-                            sigma: (v * fit.s[i]).abs() * rel[i],
-                        }
-                    })
-                    .collect();
                 return Ok(PinnedIdentification {
                     fit: Identification {
-                        parameters,
+                        parameters: pinned_parameters(nominal, &ks, &fit.s, &rel),
                         params: with(&ks, &fit.s),
                         iterations,
                         blocks: fit.e.len() / 4,

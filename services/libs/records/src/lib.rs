@@ -2,7 +2,13 @@
 //!
 //! The aggregator publishes [`AlarmMsg`] and [`HealthMsg`]; the launcher, `tail` and the
 //! bridge turn them back into the records `diagnose` prints. One conversion each way, in a
-//! library, so no reader depends on the aggregator process.
+//! library, so no reader depends on the aggregator process. [`operator`]: the operator
+//! actions a desk sends over the fleet link, and what the rig records of them.
+
+pub mod operator;
+
+pub mod channels;
+pub mod journal;
 
 use serde::{Deserialize, Serialize};
 use tms_bus_schema::{alarm_kind, health_reason, level, role, AlarmMsg, HealthMsg};
@@ -136,11 +142,11 @@ pub fn alarm_msg(e: &AlarmEvent, t_s: f64, event_seq: u64, t_pub_ns: u64) -> Ala
         observers: e.observers.bits() as u32,
         live: e.live.bits() as u32,
         changed: e.changed.bits() as u32,
-        _reserved: 0,
         magnitude: e.magnitude.map(|v| v.unwrap_or(f64::NAN)),
         magnitude_band: e.magnitude_band.map(|v| v.unwrap_or(f64::NAN)),
         m: e.m,
         threshold: e.threshold,
         t_pub_ns,
+        ..AlarmMsg::default()
     }
 }

@@ -10,9 +10,15 @@ pub struct Args {
     /// Thresholds from the first S seconds of the stream (the paper's protocol) [s].
     #[arg(long, default_value_t = 4.0)]
     pub baseline_s: f64,
-    /// Append-only JSON-lines alarm log.
+    /// The event journal's active file (JSON lines; rotated files beside it)
+    /// [default: journal.jsonl in the state directory: $STATE_DIRECTORY/<name> under
+    /// systemd, else $XDG_STATE_HOME/tms-fdd/<name>, else ~/.local/state/tms-fdd/<name>].
     #[arg(long)]
-    pub alarm_log: PathBuf,
+    pub alarm_log: Option<PathBuf>,
+    /// This run's id (`launcher start` makes one per start); a fresh aggregator without
+    /// one makes its own, a resumed one keeps its predecessor's.
+    #[arg(long)]
+    pub run: Option<tms_alarms::RunId>,
     /// Wait for this many alarm subscribers before starting the stream (the launcher
     /// that prints the events counts as one).
     #[arg(long, default_value_t = 0)]
@@ -69,7 +75,8 @@ mod tests {
                 config: Some("/run/config.toml".into()),
             },
             baseline_s: 3.0,
-            alarm_log: "/var/lib/tms-fdd/alarms.jsonl".into(),
+            alarm_log: Some("/var/lib/tms-fdd/alarms.jsonl".into()),
+            run: Some("0190f2a4-1b2c-7d3e-8f40-123456789abc".parse().unwrap()),
             alarm_subscribers: 1,
             calibration: Some("/etc/tms-fdd/calibration.toml".into()),
             wait_recorder: true,
@@ -81,6 +88,8 @@ mod tests {
         assert_eq!(round_trip(&args), args);
         let plain = Args {
             calibration: None,
+            alarm_log: None,
+            run: None,
             wait_recorder: false,
             summary: None,
             state: None,

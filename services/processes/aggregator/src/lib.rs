@@ -2,33 +2,69 @@
 //!
 //! It aligns the streams by sequence number ([`align`]) and feeds the library's
 //! `Detector::decide`, the same call `launcher diagnose` makes, so the live pipeline and
-//! the offline diagnosis give the same events for the same data. Each event is appended to
-//! the JSON-lines alarm log (flushed and synced before it is published) and published on
-//! the alarm service. [`watch`] tells the health of the source and the workers; credit
-//! flow control keeps the source within the buffers. The loop here only moves messages
-//! between the bus and these parts.
+//! the offline diagnosis give the same events for the same data. The aggregator owns
+//! each fault's alarm (`tms_alarms::AlarmBoard`: acknowledged, shelved, out of service,
+//! chattering, flood) and takes operators' requests from the operator service. Every
+//! event (detection, its health changes, operator actions, the lifecycle's own) is
+//! appended to the event journal ([`journal`], synced before it is published) and
+//! published on the alarm service. [`watch`] tells the health of the source and the
+//! workers; credit flow control keeps the source within the buffers. The loop here only
+//! moves messages between the bus and these parts.
 
 use anyhow::{Context, Result};
 use serde::Serialize;
+use std::collections::VecDeque;
 use std::time::Duration;
+use tms_alarms::{Action, AlarmBoard, AlarmState, Notice, RunId, ShelveEnd};
 use tms_bus_schema::bus::{self, receive, update_connections};
 use tms_bus_schema::clock::monotonic_ns;
 use tms_bus_schema::iceoryx2::prelude::PortFactory;
+use tms_bus_schema::process::Process;
 use tms_bus_schema::{
-    alarm_kind, flags, health_reason, level, qos, role, state, AlarmMsg, Bus, Credit, HealthMsg,
-    Heartbeat, ProcessStatus, ResidualMsg, Shutdown,
+    alarm_kind, flags, health_reason, level, operator_action, qos, role, state, AlarmMsg, Bus,
+    Credit, HealthMsg, Heartbeat, OperatorMsg, ProcessStatus, ResidualMsg, Shutdown,
 };
 use tms_config::{Config, Setup};
-use tms_detection::{AlarmRecord, Detector, Gap, ObserverSet, ThresholdSource};
-use tms_records::{alarm_msg, process_name};
+use tms_detection::{Detector, EventKind, Gap, ObserverSet, ThresholdSource};
+use tms_records::{alarm_msg, journal::entry, process_name};
 
 pub mod align;
 mod args;
+pub mod journal;
+pub mod metrics;
 pub mod persist;
 pub mod watch;
 use align::{Aligner, Next, Resume};
 pub use args::Args;
-pub use persist::{AggregatorState, AlarmJournal, StateFile};
+pub use journal::{journal_files, newest_entry, JournalWriter};
+pub use persist::{AggregatorState, StateFile};
+
+/// UTC now [ns since 1970].
+pub fn wall_ns() -> i128 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_nanos() as i128)
+}
+
+/// A new run id: now, and 10 bytes of the kernel's randomness (the time and pid if it
+/// cannot be read).
+pub fn new_run_id() -> RunId {
+    use std::io::Read;
+    let now = wall_ns();
+    let mut random = [0u8; 10];
+    let read = std::fs::File::open("/dev/urandom").and_then(|mut f| f.read_exact(&mut random));
+    if read.is_err() {
+        let fallback = (now as u64) ^ (u64::from(std::process::id()) << 32);
+        random[..8].copy_from_slice(&fallback.to_le_bytes());
+    }
+    RunId::v7((now / 1_000_000) as u64, random)
+}
+
+/// Seconds of CLOCK_MONOTONIC: the alarm lifecycle's clock (shelves, chattering and
+/// flood windows count real time, whatever the feed's pace).
+fn monotonic_s() -> f64 {
+    monotonic_ns() as f64 * 1e-9
+}
 use watch::{HealthChange, HealthWatch};
 
 /// The source's heartbeat, heard within two heartbeat periods, is fresh and RUNNING.
@@ -68,7 +104,10 @@ pub struct Summary {
     pub bridged_gaps: u64,
     /// Samples decided while the detector could not vote.
     pub not_armed_samples: u64,
+    /// Detection events (raise, clear, estimate) of this run.
     pub events: u64,
+    /// Events journaled in this run (detection, health, operator, lifecycle).
+    pub journaled: u64,
     pub thresholds: Option<[f64; 4]>,
     pub latency_us: LatencyUs,
     pub wall_s: f64,
@@ -84,6 +123,7 @@ struct Ports {
     credit_pub: bus::Pub<Credit>,
     credit_events: bus::Not,
     health_pub: bus::Pub<HealthMsg>,
+    operator: bus::Sub<OperatorMsg>,
     /// The status topics of [`HealthWatch::PROCESSES`], in its order.
     status: Vec<bus::Sub<ProcessStatus>>,
 }
@@ -107,6 +147,7 @@ impl Ports {
             credit_pub: bus::publisher(&bus.credit()?, "credit")?,
             credit_events: bus::notifier(&bus.event("credit")?, "credit")?,
             health_pub: bus::publisher(&bus.health()?, "health")?,
+            operator: bus::subscriber(&bus.operator()?, "operator")?,
             status,
         })
     }
@@ -141,9 +182,9 @@ impl Ports {
         Ok(())
     }
 
-    /// A health message about `c`'s process, published and the launcher woken.
-    fn health(&self, c: &HealthChange, seq: u64, live: ObserverSet) {
-        let msg = HealthMsg {
+    /// The health message about `c`'s process.
+    fn health_msg(c: &HealthChange, seq: u64, live: ObserverSet) -> HealthMsg {
+        HealthMsg {
             t_mono_ns: monotonic_ns(),
             silent_ns: c.silent_ns,
             seq,
@@ -155,9 +196,13 @@ impl Ports {
             reporter: role::AGGREGATOR,
             live: live.bits() as u32,
             ..HealthMsg::default()
-        };
+        }
+    }
+
+    /// A health message on the health service, the launcher woken.
+    fn send_health(&self, c: HealthMsg) {
         update_connections(&self.health_pub);
-        let _ = bus::send(&self.health_pub, msg);
+        let _ = bus::send(&self.health_pub, c);
         bus::notify(&self.alarm_events);
         if c.level != level::OK {
             tracing::warn!(
@@ -169,6 +214,64 @@ impl Ports {
             );
         }
     }
+}
+
+/// The event of a lifecycle notice, at sample `k` (feed time `t_s`): a shelve that
+/// ended by itself, chattering, a flood, or their ends.
+pub fn notice_msg(n: Notice, board: &AlarmBoard, k: u64, t_s: f64) -> AlarmMsg {
+    let policy = board.policy();
+    let mut m = AlarmMsg {
+        k,
+        t_s,
+        ..AlarmMsg::default()
+    };
+    match n {
+        Notice::Unshelved { change, why } => {
+            m.kind = match why {
+                ShelveEnd::Expired => alarm_kind::SHELVE_EXPIRED,
+                ShelveEnd::Cleared => alarm_kind::ONE_SHOT_CLEARED,
+            };
+            m.fault = change.fault as u32;
+            m.from_state = change.from.code();
+        }
+        Notice::Chattering {
+            fault,
+            raises,
+            started,
+        } => {
+            m.kind = match started {
+                true => alarm_kind::CHATTERING,
+                false => alarm_kind::CHATTERING_ENDED,
+            };
+            m.fault = fault as u32;
+            m.count = raises as u32;
+            m.duration_s = policy.chatter_window_s;
+            m.announced = u32::from(board.announcing(fault));
+        }
+        Notice::Flood { alarms, started } => {
+            m.kind = match started {
+                true => alarm_kind::FLOOD,
+                false => alarm_kind::FLOOD_ENDED,
+            };
+            m.count = alarms as u32;
+            m.duration_s = policy.flood_window_s;
+        }
+    }
+    m.alarm_state = board.states().map(AlarmState::code);
+    m
+}
+
+/// An operator's request as the lifecycle's action; None for an action this build does
+/// not know.
+fn action_of(r: &OperatorMsg) -> Option<Action> {
+    Some(match r.action {
+        operator_action::ACK => Action::Acknowledge,
+        operator_action::SHELVE => Action::Shelve(r.duration_s.is_finite().then_some(r.duration_s)),
+        operator_action::UNSHELVE => Action::Unshelve,
+        operator_action::OUT_OF_SERVICE => Action::OutOfService,
+        operator_action::IN_SERVICE => Action::InService,
+        _ => return None,
+    })
 }
 
 /// The calibration's thresholds, checked against the setup as every command checks it
@@ -250,11 +353,21 @@ struct Aggregation {
     detector: Detector,
     aligner: Aligner,
     watch: HealthWatch,
-    journal: AlarmJournal,
+    journal: JournalWriter,
+    board: AlarmBoard,
+    run: RunId,
+    pipeline: String,
+    /// Operator requests already acted on (a requester repeats its request until the
+    /// answer arrives).
+    handled: VecDeque<u64>,
+    /// The last sample decided and its feed time [s]: where non-detection events are.
+    last_k: u64,
+    last_t_s: f64,
     state_file: StateFile,
     hb: Heartbeat,
     deadline_ns: u64,
-    event_seq: u64,
+    detections: u64,
+    journaled: u64,
     processed: u64,
     credited: u64,
     had_thresholds: bool,
@@ -267,15 +380,122 @@ struct Aggregation {
     not_armed_samples: u64,
     /// What the streams held at the last drain (reused: no allocation per wake).
     received: Vec<ResidualMsg>,
+    /// The Prometheus endpoint, where `[metrics] listen` is set.
+    metrics: Option<metrics::Metrics>,
 }
 
 impl Aggregation {
     fn state(&self) -> AggregatorState {
         AggregatorState {
             next_seq: self.aligner.next_seq(),
-            event_seq: self.event_seq,
+            event_seq: self.journal.next_seq(),
             thresholds: self.detector.thresholds().map(|t| t.map(|x| x.threshold)),
+            run: Some(self.run),
+            board: self.board.clone(),
         }
+    }
+
+    /// Stamps an event (event_seq, wall and monotonic time, run, alarm states),
+    /// journals it (synced), then publishes it.
+    fn publish(&mut self, mut msg: AlarmMsg) -> Result<()> {
+        let wall = wall_ns();
+        msg.event_seq = self.journal.next_seq();
+        msg.t_wall_ns = wall.max(0) as u64;
+        msg.run = self.run.0;
+        msg.alarm_state = self.board.states().map(AlarmState::code);
+        msg.t_pub_ns = monotonic_ns();
+        let line = entry(&msg, &self.pipeline)
+            .with_context(|| format!("event kind {} has no journal name", msg.kind))?
+            .to_line();
+        self.journal.append(&line, msg.event_seq, wall)?;
+        self.journaled += 1;
+        if let Some(m) = &self.metrics {
+            m.event(msg.kind);
+            m.alarms(&self.board.states(), self.board.flood());
+        }
+        self.ports.alarm(msg)?;
+        self.state_file.save(&self.state())
+    }
+
+    /// A health change: journaled and on the alarm service, then on the health service.
+    fn health(&mut self, c: &HealthChange, seq: u64, live: ObserverSet) -> Result<()> {
+        let h = Ports::health_msg(c, seq, live);
+        self.publish(AlarmMsg {
+            kind: alarm_kind::HEALTH,
+            k: seq,
+            t_s: self.last_t_s,
+            health: h,
+            ..AlarmMsg::default()
+        })?;
+        self.ports.send_health(h);
+        Ok(())
+    }
+
+    /// What the alarm lifecycle reports beside the detector: journaled and published.
+    fn notice(&mut self, n: Notice) -> Result<()> {
+        let m = notice_msg(n, &self.board, self.last_k, self.last_t_s);
+        match n {
+            Notice::Chattering { started: true, .. } | Notice::Flood { started: true, .. } => {
+                tracing::warn!("alarm lifecycle: {n:?}")
+            }
+            _ => tracing::info!("alarm lifecycle: {n:?}"),
+        }
+        self.publish(m)
+    }
+
+    /// Operators' requests: each acted on once, its outcome journaled and published
+    /// (the requester waits for it).
+    fn operator_requests(&mut self) -> Result<()> {
+        while let Some(r) = receive::<OperatorMsg>(&self.ports.operator)? {
+            if self.handled.contains(&r.request) {
+                continue;
+            }
+            self.handled.push_back(r.request);
+            if self.handled.len() > 64 {
+                self.handled.pop_front();
+            }
+            let (Some(action), Some(kind)) = (action_of(&r), alarm_kind::of_action(r.action))
+            else {
+                tracing::warn!(
+                    "operator request {}: unknown action {}",
+                    r.request,
+                    r.action
+                );
+                continue;
+            };
+            let fault = r.fault as usize;
+            let from = self.board.alarm(fault).map_or(0, |a| a.state.code());
+            let (refusal, notices) = match self.board.act(fault, action, monotonic_s()) {
+                Ok((_, notices)) => (0, notices),
+                Err(why) => (why.code(), Vec::new()),
+            };
+            self.publish(AlarmMsg {
+                kind,
+                k: self.last_k,
+                t_s: self.last_t_s,
+                fault: r.fault,
+                from_state: from,
+                refusal,
+                request: r.request,
+                duration_s: r.duration_s,
+                uid: r.uid,
+                user: r.user,
+                comment: r.comment,
+                ..AlarmMsg::default()
+            })?;
+            for n in notices {
+                self.notice(n)?;
+            }
+        }
+        Ok(())
+    }
+
+    /// Time passing: timed shelves end, chattering and floods end.
+    fn tick_alarms(&mut self) -> Result<()> {
+        for n in self.board.tick(monotonic_s()) {
+            self.notice(n)?;
+        }
+        Ok(())
     }
 
     /// Takes in every residual waiting; true if any was queued.
@@ -314,20 +534,42 @@ impl Aggregation {
                 .detector
                 .decide(s.seq, &s.r, s.present, || (s.magnitude, s.band));
             self.processed += 1;
+            self.last_k = s.seq;
+            self.last_t_s = s.t_s;
             self.note_gap(s.seq, s.t_s, decision.step.gap);
             self.armed = decision.step.armed;
             self.not_armed_samples += u64::from(!self.armed);
             if let Some(change) = self.watch.armed(self.armed) {
-                self.ports.health(&change, s.seq, s.present);
+                self.health(&change, s.seq, s.present)?;
             }
             let latency_ns = monotonic_ns().saturating_sub(s.t_pub_ns);
             let _ = self.latency_us.record(latency_ns.max(1000) / 1000);
+            if let Some(m) = &self.metrics {
+                let th = self.detector.thresholds().map(|t| t.map(|x| x.threshold));
+                m.decision(&decision.step.m, th, self.armed, latency_ns as f64 * 1e-9);
+            }
             for e in &decision.events {
-                self.journal.append(&AlarmRecord::new(e, s.t_s))?;
-                self.ports
-                    .alarm(alarm_msg(e, s.t_s, self.event_seq, monotonic_ns()))?;
-                self.event_seq += 1;
-                self.state_file.save(&self.state())?;
+                // Announced unless every alarm it changes (an estimate: it sizes) is
+                // shelved or out of service; decided before the change, so the clear
+                // of a one-shot-shelved alarm is not announced either.
+                let about = match e.kind {
+                    EventKind::Estimate => e.observers,
+                    _ => e.changed,
+                };
+                let announced =
+                    about.is_empty() || about.numbers().any(|f| self.board.announcing(f));
+                let mut active = [false; 4];
+                for f in e.observers.numbers() {
+                    active[f - 1] = true;
+                }
+                let notices = self.board.observe(active, monotonic_s());
+                let mut msg = alarm_msg(e, s.t_s, 0, 0);
+                msg.announced = u32::from(announced);
+                self.publish(msg)?;
+                self.detections += 1;
+                for n in notices {
+                    self.notice(n)?;
+                }
             }
             if !self.had_thresholds && self.detector.thresholds().is_some() {
                 self.had_thresholds = true;
@@ -383,7 +625,7 @@ impl Aggregation {
                         reason: health_reason::RECOVERED,
                         silent_ns: 0,
                     };
-                    self.ports.health(&me, seq, ObserverSet::EMPTY);
+                    self.health(&me, seq, ObserverSet::EMPTY)?;
                 }
                 Resume::Done => {}
             }
@@ -394,7 +636,8 @@ impl Aggregation {
             for &(j, silent_ns) in &dropped {
                 let change = self.watch.observer_silent(j, silent_ns);
                 let seq = self.aligner.next_seq().saturating_sub(1);
-                self.ports.health(&change, seq, self.aligner.live_set());
+                let live = self.aligner.live_set();
+                self.health(&change, seq, live)?;
                 bus.cleanup_dead_nodes();
             }
             let st = &mut self.hb.status;
@@ -408,6 +651,9 @@ impl Aggregation {
             st.not_armed = u32::from(!self.armed);
             st.last_seq = self.aligner.next_seq().saturating_sub(1);
             st.lag = self.aligner.lag();
+            if let Some(m) = &mut self.metrics {
+                m.status(Process::Aggregator, st);
+            }
             if self.finished || (!got && dropped.is_empty()) {
                 return Ok(());
             }
@@ -420,6 +666,9 @@ impl Aggregation {
             update_connections(sub);
             while let Some(st) = receive(sub)? {
                 self.watch.heartbeat(i, st.state, st.pid, now_ns);
+                if let Some(m) = &mut self.metrics {
+                    m.status(HealthWatch::PROCESSES[i], &st);
+                }
             }
         }
         let warming = self.detector.warming();
@@ -429,7 +678,15 @@ impl Aggregation {
             .tick(now_ns, warming, self.aligner.quiet_ns(now_ns));
         let seq = self.aligner.next_seq().saturating_sub(1);
         for c in &changes {
-            self.ports.health(c, seq, voting);
+            self.health(c, seq, voting)?;
+            if let Some(m) = &mut self.metrics {
+                let p = HealthWatch::PROCESSES
+                    .into_iter()
+                    .find(|p| p.role_index() == (c.role, c.index));
+                if let Some(p) = p {
+                    m.health(p, c.level);
+                }
+            }
             if c.lost_liveness() {
                 bus.cleanup_dead_nodes();
             }
@@ -445,7 +702,8 @@ impl Aggregation {
         self.state_file.save(&self.state())?;
         if self.finished {
             self.ports.alarm(AlarmMsg {
-                event_seq: self.event_seq,
+                event_seq: self.journal.next_seq(),
+                run: self.run.0,
                 k: self.processed,
                 kind: alarm_kind::END_OF_STREAM,
                 t_pub_ns: monotonic_ns(),
@@ -474,7 +732,8 @@ impl Aggregation {
             gaps: self.aligner.gaps(),
             bridged_gaps: self.bridged,
             not_armed_samples: self.not_armed_samples,
-            events: self.event_seq,
+            events: self.detections,
+            journaled: self.journaled,
             thresholds: self.detector.thresholds().map(|t| t.map(|x| x.threshold)),
             latency_us: LatencyUs {
                 samples: h.len(),
@@ -498,7 +757,21 @@ pub fn run(args: Args) -> Result<()> {
     let (state_file, saved) = StateFile::open(args.state.as_deref(), resume)?;
     let source = threshold_source(calibrated, setup.samples(args.baseline_s), &saved);
     let detector = Detector::new(&setup.detection, source)?;
-    let journal = AlarmJournal::open(&args.alarm_log)?;
+    let active = match &args.alarm_log {
+        Some(p) => p.clone(),
+        None => tms_alarms::state_dir(|k| std::env::var_os(k), &args.pipeline.name)?
+            .join(tms_alarms::journal::ACTIVE),
+    };
+    let journal = JournalWriter::open(&active, setup.config.journal.clone())?;
+    let run = match (args.run, resume, saved.run) {
+        (Some(r), _, _) => r,
+        (None, true, Some(r)) => r,
+        _ => new_run_id(),
+    };
+    let board = match resume {
+        true => AlarmBoard::resumed(saved.board.clone(), setup.config.alarms.clone()),
+        false => AlarmBoard::new(setup.config.alarms.clone()),
+    };
     let ports = Ports::open(&bus)?;
     let mut hb = Heartbeat::new(&bus, "aggregator", role::AGGREGATOR, 0)?;
     let early = match resume {
@@ -523,10 +796,17 @@ pub fn run(args: Args) -> Result<()> {
         aligner,
         watch: HealthWatch::new(deadline_ns),
         journal,
+        board,
+        run,
+        pipeline: args.pipeline.name.clone(),
+        handled: VecDeque::new(),
+        last_k: saved.next_seq.saturating_sub(1),
+        last_t_s: 0.0,
         state_file,
         hb,
         deadline_ns,
-        event_seq: saved.event_seq,
+        detections: 0,
+        journaled: 0,
         processed: 0,
         credited: saved.next_seq,
         latency_us: hdrhistogram::Histogram::new_with_bounds(1, 600_000_000, 3)
@@ -536,6 +816,10 @@ pub fn run(args: Args) -> Result<()> {
         armed: false,
         not_armed_samples: 0,
         received: Vec::with_capacity(qos::STREAM_BUFFER),
+        metrics: match setup.config.metrics.listen {
+            Some(addr) => Some(metrics::Metrics::serve(addr, &args.pipeline.name)?),
+            None => None,
+        },
     };
     let wake_ms = qos::POLL_MS.min(setup.config.pipeline.health_deadline_ns() / 5_000_000);
     let wake = Duration::from_millis(wake_ms.max(5));
@@ -545,6 +829,9 @@ pub fn run(args: Args) -> Result<()> {
         agg.ports.update();
         let processed_before = agg.processed;
         agg.step(&bus)?;
+        update_connections(&agg.ports.operator);
+        agg.operator_requests()?;
+        agg.tick_alarms()?;
         let now = monotonic_ns();
         agg.check_health(&bus, now)?;
         if now.saturating_sub(cleanup_ns) > 1_000_000_000 {
@@ -561,4 +848,48 @@ pub fn run(args: Args) -> Result<()> {
         agg.hb.tick();
     }
     agg.finish(&args, start_ns)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use tms_alarms::AlarmPolicy;
+
+    /// Chattering and a flood, as the board reports them, become journal lines that
+    /// say so.
+    #[test]
+    fn chattering_and_flood_are_journal_events() {
+        let mut board = AlarmBoard::new(AlarmPolicy::default());
+        let mut notices = Vec::new();
+        for i in 0..12 {
+            let t = i as f64 * 5.0;
+            let mut on = [false; 4];
+            on[i % 2] = true;
+            notices.extend(board.observe(on, t));
+            notices.extend(board.observe([false; 4], t + 1.0));
+        }
+        let events: Vec<String> = notices
+            .iter()
+            .map(|n| {
+                let m = notice_msg(*n, &board, 10, 0.02);
+                tms_records::journal::entry(&m, "p").unwrap().human()
+            })
+            .collect();
+        assert!(
+            events
+                .iter()
+                .any(|e| e.contains("CHATTERING pump-clog: 3 raises within 60 s")),
+            "{events:#?}"
+        );
+        assert!(
+            events
+                .iter()
+                .any(|e| e.contains("FLOOD 11 alarms within 600 s")),
+            "{events:#?}"
+        );
+        let m = notice_msg(notices[0], &board, 10, 0.02);
+        let e = tms_records::journal::entry(&m, "p").unwrap();
+        assert_eq!(e.event, "chattering");
+        assert_eq!((e.k, e.t), (10, 0.02));
+    }
 }

@@ -1,12 +1,11 @@
 //! What outlives one aggregator process: the state a restarted aggregator resumes from
-//! (written then renamed, so a crash leaves the old state or the new, never half of one),
-//! and the alarm log (each event written and synced before it is published).
+//! (written then renamed, so a crash leaves the old state or the new, never half of one).
+//! The journal of events is [`crate::journal`].
 
 use anyhow::{Context, Result};
 use serde::{Deserialize, Serialize};
-use std::io::Write;
 use std::path::{Path, PathBuf};
-use tms_detection::AlarmRecord;
+use tms_alarms::{AlarmBoard, RunId};
 
 /// What a restarted aggregator needs from its predecessor, kept beside the alarm log.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
@@ -17,6 +16,12 @@ pub struct AggregatorState {
     pub event_seq: u64,
     /// The baseline thresholds, once known.
     pub thresholds: Option<[f64; 4]>,
+    /// The run it belongs to (a resumed aggregator without `--run` keeps it).
+    #[serde(default)]
+    pub run: Option<RunId>,
+    /// Each fault's alarm: acknowledgements and shelves survive a restart.
+    #[serde(default)]
+    pub board: AlarmBoard,
 }
 
 impl AggregatorState {
@@ -86,34 +91,6 @@ impl StateFile {
     }
 }
 
-/// The append-only JSON-lines alarm log.
-#[derive(Debug)]
-pub struct AlarmJournal {
-    file: std::fs::File,
-}
-
-impl AlarmJournal {
-    pub fn open(path: &Path) -> Result<Self> {
-        if let Some(dir) = path.parent() {
-            std::fs::create_dir_all(dir).ok();
-        }
-        let file = std::fs::OpenOptions::new()
-            .create(true)
-            .append(true)
-            .open(path)
-            .with_context(|| format!("cannot open alarm log {}", path.display()))?;
-        Ok(Self { file })
-    }
-
-    /// One event, on disk before it is published.
-    pub fn append(&mut self, rec: &AlarmRecord) -> Result<()> {
-        let line = serde_json::to_string(rec)?;
-        writeln!(self.file, "{line}").context("writing the alarm log")?;
-        self.file.flush().context("flushing the alarm log")?;
-        self.file.sync_data().context("syncing the alarm log")
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -126,6 +103,8 @@ mod tests {
             next_seq: 42,
             event_seq: 3,
             thresholds: Some([1.0, 2.0, 3.0, 4.0]),
+            run: Some(RunId::v7(1, [2; 10])),
+            board: AlarmBoard::default(),
         };
         st.save(&p).unwrap();
         assert!(!p.with_extension("tmp").exists(), "renamed into place");

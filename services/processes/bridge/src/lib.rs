@@ -13,14 +13,22 @@
 //! - [`remote`]: the reader on another host (`launcher tail --remote`, `launcher status
 //!   --remote`): sees a gap in `event_seq` (a link outage, a restarted bridge) and
 //!   fetches what it missed from `.../alarms/recent`.
-//! - [`router`]: a minimal Zenoh router (`launcher router`) for a fleet without `zenohd`.
+//! - [`router`]: a minimal Zenoh router (`launcher router`) for a fleet without `zenohd`,
+//!   with the fleet's access control ([`acl`]) when it runs TLS.
+//! - [`link`]: the one place the Zenoh configuration is made, TLS included.
+//! - [`operator`]: operator actions over the fleet, the desk's side (`launcher ack
+//!   --remote`) and the rig's (the bridge records them in `operator-actions.jsonl`).
+//! - [`certs`]: a test CA and certificates for a fleet (`launcher fleet-certs`).
 
+pub mod acl;
+pub mod certs;
+pub mod link;
+pub mod operator;
 pub mod remote;
 pub mod router;
 pub mod service;
 
 use anyhow::{anyhow, bail, Result};
-use tms_config::ZenohMode;
 
 pub use service::{run, Args};
 pub use zenoh;
@@ -31,14 +39,25 @@ pub const DEFAULT_PORT: u16 = 7447;
 /// The keys of one pipeline under a prefix.
 #[derive(Debug, Clone)]
 pub struct Keys {
+    /// `<prefix>/<pipeline>`.
+    pub base: String,
     pub alarms: String,
     pub health: String,
     pub bridge: String,
     pub recent: String,
     pub status: String,
+    /// Operator actions to the rig: `.../operator/<desk>`; this is the wildcard over desks.
+    pub operator: String,
+    /// The rig's receipts of operator actions.
+    pub actions: String,
 }
 
 impl Keys {
+    /// Where desk `desk` puts its operator actions for this pipeline.
+    pub fn operator_of(&self, desk: &str) -> String {
+        format!("{}/operator/{desk}", self.base)
+    }
+
     /// `pipeline` may be `*` (every pipeline) on the reading side.
     pub fn new(prefix: &str, pipeline: &str) -> Self {
         let base = format!("{prefix}/{pipeline}");
@@ -48,57 +67,11 @@ impl Keys {
             bridge: format!("{base}/bridge"),
             recent: format!("{base}/alarms/recent"),
             status: format!("{base}/status"),
+            operator: format!("{base}/operator/*"),
+            actions: format!("{base}/actions"),
+            base,
         }
     }
-}
-
-/// A Zenoh session's configuration: explicit endpoints only (scouting off unless asked
-/// for), reconnection retried in the background from 250 ms up to every 2 s. `what`
-/// names the config section or flag in errors.
-pub fn session_config(
-    mode: ZenohMode,
-    connect: &[String],
-    listen: &[String],
-    scouting: bool,
-    what: &str,
-) -> Result<zenoh::Config> {
-    for (i, e) in connect.iter().enumerate() {
-        tms_config::check_endpoint(&format!("{what}connect[{i}]"), e)?;
-    }
-    for (i, e) in listen.iter().enumerate() {
-        tms_config::check_endpoint(&format!("{what}listen[{i}]"), e)?;
-    }
-    if mode == ZenohMode::Client && !listen.is_empty() {
-        bail!("{what}listen: a Zenoh client never listens (use mode = \"peer\")");
-    }
-    let mut c = zenoh::Config::default();
-    let mut set = |key: &str, value: String| {
-        c.insert_json5(key, &value)
-            .map_err(|e| anyhow!("zenoh configuration {key} = {value}: {e}"))
-    };
-    set(
-        "mode",
-        match mode {
-            ZenohMode::Peer => "\"peer\"",
-            ZenohMode::Client => "\"client\"",
-        }
-        .into(),
-    )?;
-    set("connect/endpoints", serde_json::to_string(connect)?)
-        .map_err(|e| anyhow!("{what}connect: {e:#}"))?;
-    // Set even when empty: a peer otherwise listens on every interface, random port.
-    set("listen/endpoints", serde_json::to_string(listen)?)
-        .map_err(|e| anyhow!("{what}listen: {e:#}"))?;
-    set("scouting/multicast/enabled", scouting.to_string())?;
-    set("scouting/gossip/enabled", scouting.to_string())?;
-    set(
-        "connect/retry",
-        r#"{"period_init_ms": 250, "period_max_ms": 2000, "period_increase_factor": 2}"#.into(),
-    )?;
-    // A client waits for nothing at open and keeps retrying, like a peer.
-    set("connect/timeout_ms", "-1".into())?;
-    set("connect/exit_on_failure", "false".into())?;
-    Ok(c)
 }
 
 /// Opens a session; the error says which endpoints.
@@ -126,6 +99,21 @@ pub fn wait_connected(session: &zenoh::Session, limit: std::time::Duration) -> b
         std::thread::sleep(std::time::Duration::from_millis(20));
     }
     connected(session)
+}
+
+/// 16 hex digits from the process's randomly seeded hasher, the pid and the time: a
+/// bridge session (a restarted bridge is a new one), a desk's request.
+pub fn random_id() -> String {
+    use std::hash::{BuildHasher, Hasher};
+    let mut h = std::collections::hash_map::RandomState::new().build_hasher();
+    h.write_u32(std::process::id());
+    h.write_u64(tms_bus_schema::clock::monotonic_ns());
+    h.write_u128(
+        std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map_or(0, |d| d.as_nanos()),
+    );
+    format!("{:016x}", h.finish())
 }
 
 /// This host's name (`/proc/sys/kernel/hostname`).
@@ -192,28 +180,5 @@ mod tests {
         assert!(!glob_match("a", "ab"));
         assert!(check_glob("fleet-*").is_ok());
         assert!(check_glob("a/b").is_err());
-    }
-
-    #[test]
-    fn a_bad_endpoint_names_the_key() {
-        let e = session_config(
-            ZenohMode::Peer,
-            &["udp/1.2.3.4:5".into()],
-            &[],
-            false,
-            "bridge.",
-        )
-        .unwrap_err();
-        assert!(e.to_string().contains("bridge.connect[0]"), "{e}");
-        let e = session_config(ZenohMode::Peer, &[], &["tcp/x".into()], false, "--").unwrap_err();
-        assert!(e.to_string().contains("--listen[0]"), "{e}");
-        session_config(
-            ZenohMode::Peer,
-            &["tcp/127.0.0.1:7447".into()],
-            &["tcp/[::1]:0".into()],
-            false,
-            "",
-        )
-        .unwrap();
     }
 }

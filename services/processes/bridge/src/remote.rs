@@ -6,14 +6,13 @@
 //! the pipeline's `.../alarms/recent` queryable and prints them in order, each once.
 
 use crate::{glob_match, Keys};
-use anyhow::{anyhow, Result};
+use anyhow::{anyhow, Context, Result};
 use serde_json::{json, Value};
 use std::collections::BTreeMap;
 use std::io::Write;
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
 use tms_bus_schema::Shutdown;
-use tms_config::ZenohMode;
 use tms_detection::AlarmRecord;
 use tms_records::HealthRecord;
 use zenoh::query::ConsolidationMode;
@@ -28,19 +27,36 @@ pub struct Remote {
     pub key_prefix: String,
     /// Pipelines to show: a glob over their names.
     pub pipeline: String,
+    /// The desk's certificates (`[fleet.tls]` of `--config`): needed for `tls/`.
+    pub tls: Option<tms_config::TlsFiles>,
 }
 
 /// Replies to wait for at most.
 const QUERY_TIMEOUT: Duration = Duration::from_secs(2);
 
 impl Remote {
-    fn open(&self) -> Result<zenoh::Session> {
+    pub(crate) fn open(&self) -> Result<zenoh::Session> {
         for (i, e) in self.connect.iter().enumerate() {
             tms_config::check_endpoint(&format!("--remote[{i}]"), e)?;
         }
         crate::check_glob(&self.pipeline)?;
-        let c = crate::session_config(ZenohMode::Client, &self.connect, &[], false, "--remote ")?;
-        let s = crate::open(c)?;
+        let c = crate::link::zenoh_config(&crate::link::Link {
+            role: crate::link::Role::Client,
+            connect: &self.connect,
+            listen: &[],
+            scouting: false,
+            tls: self.tls.as_ref(),
+            acl: None,
+            connect_key: "--remote",
+            listen_key: "--remote",
+        })?;
+        let s = crate::open(c).with_context(|| {
+            format!(
+                "not connected to {} within {:.0} s: the router is down or unreachable, or it refused this desk (tls/: the fleet's CA and a certificate it signed, in [fleet.tls] of --config)",
+                self.connect.join(", "),
+                crate::link::CLIENT_CONNECT_MS as f64 / 1e3
+            )
+        })?;
         if !crate::wait_connected(&s, Duration::from_secs(3)) {
             eprintln!(
                 "warning: not connected to {} yet (retrying in the background)",
@@ -189,13 +205,32 @@ impl Tail<'_> {
     }
 
     fn print_alarm(&mut self, v: &Value) -> Result<()> {
+        // The aggregator's journaled health changes come in order with the alarms; they
+        // are health lines, not counted towards --count.
+        if v["event"] == "health" {
+            if !self.o.alarms_only {
+                if self.o.json {
+                    out(&v.to_string())?;
+                } else if let Ok(e) = tms_records::journal::Entry::from_value(v.clone()) {
+                    out(&format!(
+                        "[{}] {}",
+                        v["pipeline"].as_str().unwrap_or("?"),
+                        e.human()
+                    ))?;
+                }
+            }
+            return Ok(());
+        }
         if self.o.json {
             out(&v.to_string())?;
         } else {
             let p = v["pipeline"].as_str().unwrap_or("?");
-            match serde_json::from_value::<AlarmRecord>(v.clone()) {
-                Ok(r) => out(&format!("[{p}] {}", r.human()))?,
-                Err(_) => out(&format!("[{p}] {v}"))?,
+            match tms_records::journal::Entry::from_value(v.clone()) {
+                Ok(e) => out(&format!("[{p}] {}", e.human()))?,
+                Err(_) => match serde_json::from_value::<AlarmRecord>(v.clone()) {
+                    Ok(r) => out(&format!("[{p}] {}", r.human()))?,
+                    Err(_) => out(&format!("[{p}] {v}"))?,
+                },
             }
         }
         self.printed += 1;

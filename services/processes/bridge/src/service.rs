@@ -6,6 +6,7 @@
 //! `recent` store for queries, not out live, so a remote reader that missed it while the
 //! bridge was down sees the gap in `event_seq` and fetches it, in order, once.
 
+use crate::operator::ActionRecorder;
 use crate::Keys;
 use anyhow::{anyhow, Context, Result};
 use serde_json::{json, Value};
@@ -15,11 +16,12 @@ use std::time::Duration;
 use tms_bus_schema::bus::{self, receive, update_connections};
 use tms_bus_schema::clock::monotonic_ns;
 use tms_bus_schema::{
-    alarm_kind, level, qos, role, state, AlarmMsg, Bus, HealthMsg, Heartbeat, Process,
-    ProcessStatus, Shutdown,
+    alarm_kind, level, operator_action, qos, role, state, text_field, AlarmMsg, Bus, HealthMsg,
+    Heartbeat, OperatorMsg, Process, ProcessStatus, Shutdown,
 };
 use tms_config::Config;
-use tms_records::{alarm_record, health_record};
+use tms_records::health_record;
+use tms_records::journal::entry;
 use zenoh::qos::CongestionControl;
 use zenoh::Wait;
 
@@ -28,13 +30,38 @@ pub struct Args {
     #[command(flatten)]
     #[serde(flatten)]
     pub pipeline: tms_bus_schema::process::PipelineArgs,
+    /// Append the operator actions desks send over the fleet (ack, shelve, unshelve) to
+    /// this JSON-lines file, synced before the desk gets its receipt: the hand-off to
+    /// the rig's alarm journal. Without it the bridge refuses them.
+    #[arg(long, value_name = "FILE")]
+    pub operator_log: Option<std::path::PathBuf>,
 }
 
 impl Args {
-    /// What the bridge would refuse before it runs: its configuration.
+    /// What the bridge would refuse before it runs: its configuration, its Zenoh
+    /// settings and certificate files.
     pub fn check(&self) -> Result<()> {
-        Config::load(self.pipeline.config.as_deref())?;
+        let setup = Config::load(self.pipeline.config.as_deref())?;
+        zenoh_config(&setup.config)?;
         Ok(())
+    }
+}
+
+/// The bridge's Zenoh configuration, from `[bridge]` and `[fleet]`.
+fn zenoh_config(c: &Config) -> Result<zenoh::Config> {
+    crate::link::zenoh_config(&link(c))
+}
+
+fn link(c: &Config) -> crate::link::Link<'_> {
+    crate::link::Link {
+        role: c.bridge.mode.into(),
+        connect: &c.bridge.connect,
+        listen: &c.bridge.listen,
+        scouting: c.bridge.scouting,
+        tls: c.fleet.tls.as_ref(),
+        acl: None,
+        connect_key: "bridge.connect",
+        listen_key: "bridge.listen",
     }
 }
 
@@ -48,6 +75,7 @@ mod args_tests {
                 name: "fleet-a".into(),
                 config: Some("/etc/tms-fdd/config.toml".into()),
             },
+            operator_log: Some("/var/lib/tms-fdd/operator-actions.jsonl".into()),
         };
         let argv = tms_bus_schema::to_argv(&args).unwrap();
         assert_eq!(tms_bus_schema::from_argv::<Args>(&argv).unwrap(), args);
@@ -157,21 +185,6 @@ impl Shared {
     }
 }
 
-/// A session id: 16 hex digits from the process's randomly seeded hasher, the pid and
-/// the time, so a restarted bridge is a new session.
-fn session_id() -> String {
-    use std::hash::{BuildHasher, Hasher};
-    let mut h = std::collections::hash_map::RandomState::new().build_hasher();
-    h.write_u32(std::process::id());
-    h.write_u64(monotonic_ns());
-    h.write_u128(
-        std::time::SystemTime::now()
-            .duration_since(std::time::UNIX_EPOCH)
-            .map_or(0, |d| d.as_nanos()),
-    );
-    format!("{:016x}", h.finish())
-}
-
 fn unix_ms() -> u64 {
     std::time::SystemTime::now()
         .duration_since(std::time::UNIX_EPOCH)
@@ -190,11 +203,16 @@ fn envelope(mut v: Value, sh: &Shared, bridge_seq: Option<u64>) -> Value {
     v
 }
 
-fn alarm_value(m: &AlarmMsg) -> Result<Value> {
-    let mut v = if m.kind == alarm_kind::END_OF_STREAM {
-        json!({ "event": "end_of_stream", "k": m.k })
-    } else {
-        serde_json::to_value(alarm_record(m))?
+/// An event of the alarm service as JSON: its journal line (every event the
+/// aggregator journals, the alarm lifecycle's and its health changes too), or the end
+/// of the stream.
+fn alarm_value(m: &AlarmMsg, pipeline: &str) -> Result<Value> {
+    let mut v = match entry(m, pipeline) {
+        Some(e) => e.to_value(),
+        None if m.kind == alarm_kind::END_OF_STREAM => {
+            json!({ "event": "end_of_stream", "k": m.k })
+        }
+        None => json!({ "event": "unknown", "kind": m.kind, "k": m.k }),
     };
     if let Some(o) = v.as_object_mut() {
         o.insert("event_seq".into(), json!(m.event_seq));
@@ -203,13 +221,23 @@ fn alarm_value(m: &AlarmMsg) -> Result<Value> {
     Ok(v)
 }
 
-/// The bridge's Zenoh side: its publishers and the queryables answering from `Shared`.
+/// Operator actions received and not yet recorded, at most.
+const OPERATOR_QUEUE: usize = 64;
+
+/// An operator action as received: its key and payload.
+type Received = (String, Vec<u8>);
+
+/// The bridge's Zenoh side: its publishers, the queryables answering from `Shared`, and
+/// the operator actions desks send (queued for the main loop, which records them).
 struct Outbound<'a> {
     alarms: zenoh::pubsub::Publisher<'a>,
     health: zenoh::pubsub::Publisher<'a>,
     announce: zenoh::pubsub::Publisher<'a>,
+    receipts: zenoh::pubsub::Publisher<'a>,
     _recent: zenoh::query::Queryable<()>,
     _status: zenoh::query::Queryable<()>,
+    _operator: zenoh::pubsub::Subscriber<()>,
+    operator: std::sync::mpsc::Receiver<Received>,
 }
 
 fn zerr(what: &str) -> impl Fn(zenoh::Error) -> anyhow::Error + '_ {
@@ -258,12 +286,33 @@ impl<'a> Outbound<'a> {
                 .map_err(zerr(what))
         };
         let recent = |s: &Shared| Value::Array(s.recent.iter().cloned().collect()).to_string();
+        let receipts = publisher(
+            &keys.actions,
+            CongestionControl::Block,
+            "declare the operator-action receipts",
+        )?;
+        // Bounded: a desk that floods actions faster than they are synced loses the
+        // excess (it gets no receipt and resends), the bridge's memory does not grow.
+        let (tx, operator) = std::sync::mpsc::sync_channel::<Received>(OPERATOR_QUEUE);
+        let sub = session
+            .declare_subscriber(keys.operator.clone())
+            .callback(move |s| {
+                let item = (s.key_expr().to_string(), s.payload().to_bytes().to_vec());
+                if let Err(std::sync::mpsc::TrySendError::Full((key, _))) = tx.try_send(item) {
+                    tracing::warn!("operator action on {key} dropped: {OPERATOR_QUEUE} are waiting to be recorded");
+                }
+            })
+            .wait()
+            .map_err(zerr("subscribe to operator actions"))?;
         Ok(Self {
             alarms,
             health,
             announce,
+            receipts,
             _recent: answer(&keys.recent, recent, "recent-alarms")?,
             _status: answer(&keys.status, |s| s.status().to_string(), "status")?,
+            _operator: sub,
+            operator,
         })
     }
 }
@@ -276,6 +325,8 @@ struct Inbound {
     wake: bus::Lis,
     status: Vec<bus::Sub<ProcessStatus>>,
     hb: Heartbeat,
+    /// The pipeline's name, in each event's journal line.
+    pipeline: String,
     start_ns: u64,
     alarm_seq: u64,
     health_seq: u64,
@@ -298,6 +349,7 @@ impl Inbound {
             wake: bus::listener(&bus.event("alarms")?, "alarms")?,
             status,
             hb: Heartbeat::new(bus, "bridge", role::BRIDGE, 0)?,
+            pipeline: bus.pipeline.clone(),
             start_ns,
             alarm_seq: 0,
             health_seq: 0,
@@ -313,7 +365,7 @@ impl Inbound {
             self.hb.status.samples_in += 1;
             let live = m.t_pub_ns >= self.start_ns;
             let eos = m.kind == alarm_kind::END_OF_STREAM;
-            let v = alarm_value(&m)?;
+            let v = alarm_value(&m, &self.pipeline)?;
             let msg = {
                 let mut s = shared.lock().unwrap_or_else(|e| e.into_inner());
                 let msg = envelope(v, &s, live.then_some(self.alarm_seq));
@@ -349,7 +401,9 @@ impl Inbound {
         update_connections(&self.health);
         while let Some(h) = receive::<HealthMsg>(&self.health)? {
             let rec = serde_json::to_value(health_record(&h))?;
-            let live = h.t_mono_ns >= self.start_ns;
+            // The aggregator's own health changes are journaled: they go out with the
+            // alarms (reliable, in event_seq order); kept here for status queries only.
+            let live = h.t_mono_ns >= self.start_ns && h.reporter != role::AGGREGATOR;
             let msg = {
                 let mut s = shared.lock().unwrap_or_else(|e| e.into_inner());
                 let msg = envelope(rec, &s, live.then_some(self.health_seq));
@@ -391,6 +445,54 @@ impl Inbound {
     }
 }
 
+/// Records the operator actions received since the last call, answers each, and hands
+/// each newly recorded one to the aggregator's operator service as a request from
+/// `desk:<name>` (it acts on it and journals it, as for `launcher ack` on the rig).
+fn record_actions(
+    out: &Outbound,
+    recorder: &mut ActionRecorder,
+    to_aggregator: &bus::Pub<OperatorMsg>,
+) {
+    while let Ok((key, payload)) = out.operator.try_recv() {
+        let receipt = recorder.handle(&key, &payload);
+        let text = serde_json::to_string(&receipt).unwrap_or_default();
+        if let Err(e) = out.receipts.put(text).wait() {
+            tracing::warn!("zenoh: operator-action receipt: {e}");
+        }
+    }
+    for a in recorder.take_recorded() {
+        update_connections(to_aggregator);
+        if let Err(e) = bus::send(to_aggregator, operator_msg(&a)) {
+            tracing::warn!("operator action {} not handed to the aggregator: {e}", a.id);
+        }
+    }
+}
+
+/// A desk's action as the aggregator's request: its id hashed to the request number,
+/// the desk's certificate name as the user.
+fn operator_msg(a: &tms_records::operator::OperatorAction) -> OperatorMsg {
+    use std::hash::{Hash, Hasher};
+    use tms_records::operator::ActionKind;
+    let mut h = std::collections::hash_map::DefaultHasher::new();
+    (&a.desk, &a.id).hash(&mut h);
+    let action = match a.action {
+        ActionKind::Ack => operator_action::ACK,
+        ActionKind::Shelve => operator_action::SHELVE,
+        ActionKind::Unshelve => operator_action::UNSHELVE,
+    };
+    OperatorMsg {
+        request: h.finish(),
+        action,
+        fault: a.fault,
+        duration_s: a.shelve_s.unwrap_or(f64::NAN),
+        t_wall_ns: a.sent_unix_ms.saturating_mul(1_000_000),
+        user: text_field(&crate::acl::desk_cn(&a.desk)),
+        // Cut at the field's size, on a character boundary.
+        comment: text_field(a.comment.as_deref().unwrap_or_default()),
+        ..OperatorMsg::default()
+    }
+}
+
 /// The bridge's announcement on `.../bridge`: alive, how far it forwarded.
 fn announce(shared: &Mutex<Shared>, out: &Outbound, seq: u64) {
     let msg = {
@@ -420,10 +522,11 @@ pub fn run(args: Args) -> Result<()> {
     let keys = Keys::new(&bc.key_prefix, &args.pipeline.name);
     let bus = Bus::open(&args.pipeline.name, "bridge")?;
     let mut inbound = Inbound::open(&bus, start_ns)?;
+    let to_aggregator = bus::publisher(&bus.operator()?, "operator")?;
     let shared = Arc::new(Mutex::new(Shared {
         pipeline: args.pipeline.name.clone(),
         host: crate::hostname(),
-        session: session_id(),
+        session: crate::random_id(),
         started_unix_ms: unix_ms(),
         deadline_ns: setup.config.pipeline.health_deadline_ns(),
         history: bc.history,
@@ -438,7 +541,8 @@ pub fn run(args: Args) -> Result<()> {
         alarms_out: 0,
         health_out: 0,
     }));
-    let zconf = crate::session_config(bc.mode, &bc.connect, &bc.listen, bc.scouting, "bridge.")?;
+    let zconf = zenoh_config(&setup.config)?;
+    let tls = link(&setup.config).uses_tls();
     let session = crate::open(zconf).with_context(|| {
         format!(
             "bridge of pipeline `{}` (connect {:?}, listen {:?})",
@@ -447,10 +551,18 @@ pub fn run(args: Args) -> Result<()> {
     })?;
     let out = Outbound::declare(&session, &keys, &shared)?;
     let id = shared.lock().map(|s| s.session.clone()).unwrap_or_default();
+    let mut recorder =
+        ActionRecorder::new(&args.pipeline.name, &id, tls, args.operator_log.clone());
     tracing::info!(
-        "bridge of `{}` on zenoh {} (session {id})",
+        "bridge of `{}` on zenoh {} (session {id}, {}); operator actions on {} {}",
         args.pipeline.name,
-        session.zid()
+        session.zid(),
+        if tls { "TLS" } else { "plain TCP" },
+        keys.operator,
+        match &args.operator_log {
+            Some(p) => format!("recorded in {}", p.display()),
+            None => "refused (no --operator-log)".into(),
+        }
     );
     inbound.hb.set_state(state::RUNNING);
     let (mut announce_seq, mut announce_ns, mut cleanup_ns) = (0u64, 0u64, start_ns);
@@ -458,6 +570,7 @@ pub fn run(args: Args) -> Result<()> {
         let stopping = shutdown.requested();
         inbound.forward_alarms(&shared, &out)?;
         inbound.forward_health(&shared, &out)?;
+        record_actions(&out, &mut recorder, &to_aggregator);
         let now = monotonic_ns();
         inbound.record_heartbeats(&shared, now)?;
         if now.saturating_sub(announce_ns) >= ANNOUNCE_MS * 1_000_000 || stopping {

@@ -81,7 +81,14 @@ fn send_lines(tx: &SyncSender<Batch>, lines: Vec<String>) -> bool {
     lines.is_empty() || tx.send(Some(lines)).is_ok()
 }
 
-fn read_lines<R: BufRead>(mut r: R, tx: &SyncSender<Batch>, follow: bool) {
+/// Lines of a stream in batches: a batch goes out at 256 lines or as soon as no whole
+/// line is left in the buffer (the next read would wait for the writer), so a feed that
+/// pauses is not held back by a batch waiting to fill.
+fn read_lines<R: std::io::Read>(
+    mut r: std::io::BufReader<R>,
+    tx: &SyncSender<Batch>,
+    follow: bool,
+) {
     let mut batch = Vec::with_capacity(256);
     let mut line = String::new();
     loop {
@@ -100,7 +107,8 @@ fn read_lines<R: BufRead>(mut r: R, tx: &SyncSender<Batch>, follow: bool) {
             }
             Ok(_) => {
                 batch.push(line.trim_end_matches(['\n', '\r']).to_string());
-                if batch.len() >= 256 && !send_lines(tx, std::mem::take(&mut batch)) {
+                let more = r.buffer().contains(&b'\n');
+                if (!more || batch.len() >= 256) && !send_lines(tx, std::mem::take(&mut batch)) {
                     return;
                 }
             }
@@ -132,7 +140,13 @@ fn open_feed(feed: &Feed, allow_remote: bool) -> Result<(Option<Receiver<Batch>>
     let (tx, rx) = sync_channel::<Batch>(1024);
     match feed.clone() {
         Feed::Stdin => {
-            std::thread::spawn(move || read_lines(std::io::stdin().lock(), &tx, false));
+            std::thread::spawn(move || {
+                read_lines(
+                    std::io::BufReader::with_capacity(1 << 16, std::io::stdin()),
+                    &tx,
+                    false,
+                )
+            });
         }
         Feed::File { path, follow } => {
             let f = std::fs::File::open(&path)

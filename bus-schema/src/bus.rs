@@ -168,6 +168,16 @@ impl Bus {
         self.latest("health", qos::HEALTH_HISTORY)
     }
 
+    /// Source -> view: a decimated copy of the samples ([`crate::tap`]), lossy.
+    pub fn sample_tap(&self) -> Result<Pubsub<SensorSample>, BusError> {
+        self.latest("tap/samples", qos::TAP_BUFFER)
+    }
+
+    /// Aggregator -> view: a decimated copy of its decisions ([`crate::tap`]), lossy.
+    pub fn observer_tap(&self) -> Result<Pubsub<ObserverFrame>, BusError> {
+        self.latest("tap/observers", qos::TAP_BUFFER)
+    }
+
     /// Aggregator -> source.
     pub fn credit(&self) -> Result<Pubsub<Credit>, BusError> {
         self.latest("credit", 1)

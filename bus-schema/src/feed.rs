@@ -18,6 +18,7 @@
 
 use crate::bus::{self, receive, update_connections, BusError, Lis, Not, Pub, Sub};
 use crate::clock::monotonic_ns;
+use crate::tap::{self, Tap};
 use crate::{flags, qos, role, state, Bus, Credit, Heartbeat, SensorSample, Shutdown, ALL_VALID};
 use std::time::{Duration, Instant};
 
@@ -28,6 +29,8 @@ pub struct SampleFeed {
     notifier: Not,
     credit: Sub<Credit>,
     credit_events: Lis,
+    /// A decimated copy for a live view (lossy, never blocks).
+    tap: Tap<SensorSample>,
     processed: u64,
     sent: u64,
     last_seq: Option<u64>,
@@ -63,6 +66,7 @@ impl SampleFeed {
         let notifier = bus::notifier(&bus.event("samples")?, "samples")?;
         let credit = bus::subscriber(&bus.credit()?, "credit")?;
         let credit_events = bus::listener(&bus.event("credit")?, "credit")?;
+        let tap = tap::samples(&bus)?;
         let mut hb = Heartbeat::new(&bus, "source", source_role, 0)?;
         hb.set_state(state::WAITING);
         let t0 = Instant::now();
@@ -91,6 +95,7 @@ impl SampleFeed {
             notifier,
             credit,
             credit_events,
+            tap,
             processed: got.unwrap_or(0),
             sent: 0,
             last_seq: None,
@@ -183,18 +188,18 @@ impl SampleFeed {
             self.drain_credit()?;
             self.hb.tick();
         }
-        let delivered = bus::send(
-            &self.publisher,
-            SensorSample {
-                seq,
-                t_s,
-                t_pub_ns: monotonic_ns(),
-                y,
-                u,
-                valid: ALL_VALID,
-                flags: 0,
-            },
-        )?;
+        let now_ns = monotonic_ns();
+        let sample = SensorSample {
+            seq,
+            t_s,
+            t_pub_ns: now_ns,
+            y,
+            u,
+            valid: ALL_VALID,
+            flags: 0,
+        };
+        let delivered = bus::send(&self.publisher, sample)?;
+        self.tap.offer(now_ns, || sample)?;
         if delivered < 4 {
             // A worker missing (dead, or not attached): it will see a gap.
             self.hb.status.lost += 1;

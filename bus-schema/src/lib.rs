@@ -57,6 +57,7 @@ pub mod feed;
 pub mod messages;
 pub mod notify;
 pub mod process;
+pub mod tap;
 
 pub use bus::{Bus, BusError, Event, Pubsub};
 pub use iceoryx2;
@@ -93,6 +94,12 @@ pub mod qos {
     pub const POLL_MS: u64 = 50;
     /// Taps on the sample stream besides the four workers (recorder, monitors).
     pub const SAMPLE_TAPS: usize = 4;
+    /// The view taps (`tap/samples`, `tap/observers`) carry at most one message per this
+    /// long of CLOCK_MONOTONIC [ns] (50 Hz), whatever the feed's rate or pace: a live
+    /// view's worth, and a cost that does not grow with the pipeline's speed.
+    pub const TAP_PERIOD_NS: u64 = 20_000_000;
+    /// Messages a view tap keeps for a reader between two of its wake-ups.
+    pub const TAP_BUFFER: usize = 64;
 }
 
 /// Checks a pipeline name: 1 to 32 of `[A-Za-z0-9-]`. It becomes part of file names,

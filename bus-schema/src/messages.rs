@@ -69,6 +69,34 @@ pub struct ResidualMsg {
     pub magnitude_band: f64,
 }
 
+/// One decided sample's detector state on the view tap (`tap/observers`), for a live
+/// view: what the aggregator decided, at most every `qos::TAP_PERIOD_NS`. Not on the
+/// lossless path (a "latest" topic with safe overflow): a slow reader loses frames and
+/// never holds the aggregator.
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[repr(C)]
+#[type_name("tms.v1.ObserverFrame")]
+pub struct ObserverFrame {
+    /// The sample decided.
+    pub k: u64,
+    pub t_s: f64,
+    /// Each observer's statistic (NaN: it did not vote).
+    pub m: [f64; 4],
+    /// TH_j; NaN before the thresholds are known.
+    pub threshold: [f64; 4],
+    /// The latest fault-size estimates and their bands' half-widths (NaN: none).
+    pub magnitude: [f64; 4],
+    pub magnitude_band: [f64; 4],
+    /// Bit j: observer j + 1 above its threshold, as the persistence rule saw it.
+    pub above: u32,
+    /// 1 if the detector could vote on this sample.
+    pub armed: u32,
+    /// Observers that voted, as a bit mask.
+    pub live: u32,
+    /// The alarm state of faults 1..4 (`tms_alarms::AlarmState::code`).
+    pub alarm_state: [u32; 4],
+}
+
 /// Kinds of [`AlarmMsg`]: every event the aggregator journals, in journal order.
 pub mod alarm_kind {
     pub const RAISE: u32 = 1;
@@ -369,6 +397,8 @@ pub mod role {
     pub const LAUNCHER: u32 = 6;
     /// The Zenoh bridge (services/processes/bridge): alarms and health to other hosts.
     pub const BRIDGE: u32 = 7;
+    /// The live view (services/processes/view): the Foxglove WebSocket server.
+    pub const VIEW: u32 = 8;
 
     pub fn name(role: u32) -> &'static str {
         match role {
@@ -379,6 +409,7 @@ pub mod role {
             AGGREGATOR => "aggregator",
             LAUNCHER => "launcher",
             BRIDGE => "bridge",
+            VIEW => "view",
             _ => "unknown",
         }
     }

@@ -33,12 +33,14 @@ pub enum Process {
     Recorder,
     /// The Zenoh bridge, where `[bridge] enabled`.
     Bridge,
+    /// The live view (Foxglove WebSocket), where `[view] listen` is set.
+    View,
 }
 
 impl Process {
-    /// [`Process::PIPELINE`] and the bridge: every process with a heartbeat that
-    /// `status` and the bridge report.
-    pub const WITH_BRIDGE: [Process; 7] = [
+    /// [`Process::PIPELINE`], the bridge and the view: every process with a heartbeat
+    /// that `status` and the bridge report.
+    pub const MONITORED: [Process; 8] = [
         Process::Source,
         Process::Worker(1),
         Process::Worker(2),
@@ -46,10 +48,11 @@ impl Process {
         Process::Worker(4),
         Process::Aggregator,
         Process::Bridge,
+        Process::View,
     ];
 
     /// The six processes every pipeline runs (the source, the workers, the aggregator).
-    pub const PIPELINE: &[Process] = Process::WITH_BRIDGE.split_at(6).0;
+    pub const PIPELINE: &[Process] = Process::MONITORED.split_at(6).0;
 
     /// The worker of observer `j` (1..=4).
     pub fn worker(j: u32) -> Option<Process> {
@@ -67,6 +70,7 @@ impl Process {
             Process::Aggregator => "aggregator",
             Process::Recorder => "recorder",
             Process::Bridge => "bridge",
+            Process::View => "view",
         }
     }
 
@@ -78,7 +82,14 @@ impl Process {
             Process::Aggregator => (role::AGGREGATOR, 0),
             Process::Recorder => (role::RECORDER, 0),
             Process::Bridge => (role::BRIDGE, 0),
+            Process::View => (role::VIEW, 0),
         }
+    }
+
+    /// The bridge and the view: outside the start handshake, and their failure never
+    /// stops the pipeline.
+    pub fn optional(self) -> bool {
+        matches!(self, Process::Bridge | Process::View)
     }
 
     /// A restarted source or aggregator takes over where the stream is (`--resume`).
@@ -103,7 +114,7 @@ impl std::str::FromStr for Process {
     fn from_str(s: &str) -> Result<Self, UnknownProcess> {
         [Process::Recorder]
             .into_iter()
-            .chain(Process::WITH_BRIDGE)
+            .chain(Process::MONITORED)
             .find(|p| p.name() == s)
             .ok_or_else(|| UnknownProcess(s.to_string()))
     }
@@ -292,7 +303,7 @@ mod tests {
 
     #[test]
     fn every_process_parses_from_its_name_and_workers_carry_their_observer() {
-        for p in Process::WITH_BRIDGE.into_iter().chain([Process::Recorder]) {
+        for p in Process::MONITORED.into_iter().chain([Process::Recorder]) {
             assert_eq!(p.name().parse::<Process>(), Ok(p));
         }
         assert_eq!(Process::worker(3), Some(Process::Worker(3)));

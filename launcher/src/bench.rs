@@ -102,6 +102,7 @@ fn pipeline_spec(setup: &Setup, name: &str, steps: usize, speed: tms_replay::Spe
         restart_window_s: 60.0,
         source_text: format!("bench: {steps} samples at {speed}"),
         bridge: false,
+        view: None,
     }
 }
 

@@ -20,8 +20,9 @@ use tms_records::channels::{
 pub struct McapOut {
     path: PathBuf,
     writer: mcap::Writer<BufWriter<File>>,
-    /// Channel ids in [`Channel::ALL`] order.
-    ids: [u16; 7],
+    /// Channel ids in [`Channel::LIVE`] order; None where not registered (a run's file
+    /// has no alarm states).
+    ids: [Option<u16>; 8],
 }
 
 /// What was written, for the closing line.
@@ -36,6 +37,7 @@ fn id_index(c: Channel) -> usize {
         Channel::Observer(j) => 1 + j.min(3),
         Channel::Alarms => 5,
         Channel::Health => 6,
+        Channel::AlarmStates => 7,
     }
 }
 
@@ -50,15 +52,17 @@ impl McapOut {
             .profile("")
             .create(BufWriter::new(file))
             .with_context(|| format!("{name}: cannot start the MCAP file"))?;
-        let mut ids = [0u16; 7];
+        let mut ids = [None; 8];
         for c in Channel::ALL {
             let d = c.def();
             let schema = writer
                 .add_schema(d.schema_name, SCHEMA_ENCODING, d.schema.as_bytes())
                 .with_context(|| format!("{name}: schema {}", d.schema_name))?;
-            ids[id_index(c)] = writer
-                .add_channel(schema, &d.topic, MESSAGE_ENCODING, &BTreeMap::new())
-                .with_context(|| format!("{name}: channel {}", d.topic))?;
+            ids[id_index(c)] = Some(
+                writer
+                    .add_channel(schema, &d.topic, MESSAGE_ENCODING, &BTreeMap::new())
+                    .with_context(|| format!("{name}: channel {}", d.topic))?,
+            );
         }
         writer
             .write_metadata(&mcap::records::Metadata {
@@ -76,10 +80,12 @@ impl McapOut {
     fn put(&mut self, c: Channel, k: u64, t_s: f64, data: &[u8]) -> Result<()> {
         let name = self.path.display();
         let t = log_time_ns(t_s).with_context(|| format!("{name}: sample {k}"))?;
+        let channel_id = self.ids[id_index(c)]
+            .with_context(|| format!("{name}: no channel {}", c.def().topic))?;
         self.writer
             .write_to_known_channel(
                 &mcap::records::MessageHeader {
-                    channel_id: self.ids[id_index(c)],
+                    channel_id,
                     sequence: k as u32,
                     log_time: t,
                     publish_time: t,

@@ -21,6 +21,8 @@ pub enum Service {
     Recorder(RecordArgs),
     /// Alarms and health to other hosts over Zenoh.
     Bridge(tms_bridge::Args),
+    /// The live view: the taps over the Foxglove WebSocket protocol.
+    View(tms_view::Args),
 }
 
 impl Service {
@@ -32,6 +34,7 @@ impl Service {
             Service::Aggregator(_) => Process::Aggregator,
             Service::Recorder(_) => Process::Recorder,
             Service::Bridge(_) => Process::Bridge,
+            Service::View(_) => Process::View,
         }
     }
 
@@ -44,6 +47,7 @@ impl Service {
             Service::Aggregator(a) => ("aggregator", tms_bus_schema::to_argv(a)),
             Service::Recorder(a) => ("recorder", tms_bus_schema::to_argv(a)),
             Service::Bridge(a) => ("bridge", tms_bus_schema::to_argv(a)),
+            Service::View(a) => ("view", tms_bus_schema::to_argv(a)),
         };
         let mut argv = vec![name.to_string()];
         argv.extend(args?);
@@ -58,7 +62,7 @@ impl Service {
             Service::Source(a) => a.resume = true,
             Service::Ingest(a) => a.resume = true,
             Service::Aggregator(a) => a.resume = true,
-            Service::Worker(_) | Service::Recorder(_) | Service::Bridge(_) => {}
+            Service::Worker(_) | Service::Recorder(_) | Service::Bridge(_) | Service::View(_) => {}
         }
         s
     }
@@ -73,6 +77,7 @@ impl Service {
             Service::Aggregator(a) => a.check(),
             Service::Recorder(_) => Ok(()),
             Service::Bridge(a) => a.check(),
+            Service::View(a) => a.check(),
         }
     }
 
@@ -88,6 +93,7 @@ impl Service {
             Service::Aggregator(a) => tms_aggregator::run(a),
             Service::Recorder(a) => crate::record::record(a),
             Service::Bridge(a) => tms_bridge::run(a),
+            Service::View(a) => tms_view::run(a),
         }
     }
 }

@@ -59,6 +59,12 @@ pub struct StartArgs {
     /// (`launcher export F --csv` converts it; `--input F` replays it).
     #[arg(long)]
     pub record: Option<PathBuf>,
+    /// Serve a live view (Foxglove WebSocket protocol, for Foxglove or Lichtblick: open
+    /// the layout deploy/foxglove-layout.json) on ADDR [default: 127.0.0.1:8765, or
+    /// [view] listen]: a supervised process outside the lossless path, which never slows
+    /// the pipeline.
+    #[arg(long, value_name = "ADDR", num_args = 0..=1, default_missing_value = DEFAULT_VIEW)]
+    pub view: Option<std::net::SocketAddr>,
     /// Print events as JSON lines (the keys of `diagnose --json`).
     #[arg(long)]
     pub json: bool,
@@ -66,6 +72,9 @@ pub struct StartArgs {
     #[arg(long)]
     pub detach: bool,
 }
+
+/// Where `--view` serves without an address: loopback, Foxglove's usual port.
+const DEFAULT_VIEW: &str = "127.0.0.1:8765";
 
 #[derive(clap::ValueEnum, Debug, Clone, Copy, PartialEq, Eq)]
 pub enum SourceChoice {
@@ -125,6 +134,10 @@ impl StartArgs {
             }
             None => setup,
         };
+        let mut config = setup.config.clone();
+        if let Some(addr) = self.view {
+            config.view.listen = Some(addr);
+        }
         let pc = &setup.config.pipeline;
         let t_s = setup.t_s();
         let calibration = self.calibration.clone().or_else(|| pc.calibration.clone());
@@ -152,7 +165,7 @@ impl StartArgs {
         }
         Ok(Spec {
             name,
-            config_toml: setup.config.to_toml(),
+            config_toml: config.to_toml(),
             input: input.map(|p| std::fs::canonicalize(&p).unwrap_or(p)),
             scenario: ScenarioArgs {
                 fault: Some(FaultChoice(fault)),
@@ -189,6 +202,7 @@ impl StartArgs {
             }),
             source_text,
             bridge: setup.config.bridge.enabled,
+            view: config.view.listen,
         })
     }
 
@@ -262,6 +276,11 @@ pub fn start(args: StartArgs) -> Result<()> {
         spec.run,
         journal_path(&spec)?.display()
     );
+    if let Some(addr) = spec.view {
+        eprintln!(
+            "live view on ws://{addr} (Foxglove or Lichtblick: open a Foxglove WebSocket connection; layout deploy/foxglove-layout.json)"
+        );
+    }
     let summary = rundir::dir(&spec.name).join("summary.json");
     let _ = std::fs::remove_file(&summary);
     let json = args.json;

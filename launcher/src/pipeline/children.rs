@@ -26,7 +26,7 @@ impl RunPaths {
 }
 
 /// The processes of `spec`, in the order they start: the recorder and the aggregator
-/// first (they wait for the others), the workers, the source, the bridge.
+/// first (they wait for the others), the workers, the source, the bridge, the view.
 pub fn services(spec: &Spec, paths: &RunPaths, summary: Option<&Path>) -> Vec<Service> {
     let name = spec.name.clone();
     let config = Some(paths.config.clone());
@@ -93,8 +93,17 @@ pub fn services(spec: &Spec, paths: &RunPaths, summary: Option<&Path>) -> Vec<Se
     if spec.bridge {
         // Not in the start handshake: the stream starts without waiting for it.
         out.push(Service::Bridge(tms_bridge::Args {
-            pipeline: tms_bus_schema::process::PipelineArgs { name, config },
+            pipeline: tms_bus_schema::process::PipelineArgs {
+                name: name.clone(),
+                config: config.clone(),
+            },
             operator_log: Some(paths.dir.join(tms_bridge::operator::ACTIONS_FILE)),
+        }));
+    }
+    if spec.view.is_some() {
+        // Nor the view: it reads the taps, whenever it is up.
+        out.push(Service::View(tms_view::Args {
+            pipeline: tms_bus_schema::process::PipelineArgs { name, config },
         }));
     }
     out

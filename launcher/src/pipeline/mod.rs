@@ -89,6 +89,9 @@ pub struct Spec {
     /// Run the Zenoh bridge (`[bridge] enabled`): supervised like the others, but outside
     /// the start handshake, and its failure never stops the pipeline.
     pub bridge: bool,
+    /// Serve the live view on this address (`[view] listen`, `--view`): supervised like
+    /// the bridge, outside the start handshake and the lossless path.
+    pub view: Option<std::net::SocketAddr>,
 }
 
 /// How a run ended.
@@ -155,7 +158,7 @@ struct Ports {
     alarm_wake: Not,
     health_sub: Sub<HealthMsg>,
     health_pub: Pub<HealthMsg>,
-    /// The heartbeats of [`Process::WITH_BRIDGE`], in that order.
+    /// The heartbeats of [`Process::MONITORED`], in that order.
     status_subs: Vec<Sub<ProcessStatus>>,
     last_status: Vec<Option<ProcessStatus>>,
     _topics: (Pubsub<AlarmMsg>, Pubsub<HealthMsg>),
@@ -167,7 +170,7 @@ impl Ports {
         let bus = Bus::open(name, "launcher")?;
         let alarms = bus.alarms()?;
         let health = bus.health()?;
-        let status_subs = Process::WITH_BRIDGE
+        let status_subs = Process::MONITORED
             .iter()
             .map(|p| {
                 bus.status(p.name())
@@ -227,7 +230,7 @@ impl Ports {
 
     /// The last heartbeat of `p`.
     fn last(&self, p: Process) -> Option<ProcessStatus> {
-        let i = Process::WITH_BRIDGE.iter().position(|q| *q == p)?;
+        let i = Process::MONITORED.iter().position(|q| *q == p)?;
         self.last_status[i]
     }
 
@@ -265,7 +268,7 @@ impl Ports {
     }
 
     fn statuses(&self) -> Vec<(String, ProcessStatus)> {
-        Process::WITH_BRIDGE
+        Process::MONITORED
             .iter()
             .zip(&self.last_status)
             .filter_map(|(p, s)| s.map(|s| (p.name().to_string(), s)))
@@ -378,10 +381,11 @@ impl Supervisor<'_> {
             self.ports
                 .publish_health(p, level::ERROR, health_reason::RESTART_LIMIT, Some(st));
         }
-        if p.process() == Process::Bridge {
-            // Only the view from other hosts is lost: alarms go on locally.
+        if p.process().optional() {
+            // Only a view is lost (other hosts', or the live one): alarms go on locally.
             eprintln!(
-                "health: the bridge (pid {}) exited with {st} and is not restarted; the pipeline and its local alarms go on. Its log {}:\n{}",
+                "health: the {} (pid {}) exited with {st} and is not restarted; the pipeline and its local alarms go on. Its log {}:\n{}",
+                p.process(),
                 p.child.id(),
                 p.log.display(),
                 children::tail_of(&p.log)
@@ -415,7 +419,8 @@ impl Supervisor<'_> {
     ) -> Result<Option<String>> {
         let mut end_at: Option<Instant> = None;
         let mut cleanup_at = Instant::now();
-        // When everything but the bridge had exited: it gets a moment to forward the end.
+        // When everything but the bridge and the view had exited: they get a moment to
+        // forward the end.
         let mut core_done_at: Option<Instant> = None;
         // Run as a systemd unit (`Type=notify`), the launcher speaks for the pipeline:
         // READY=1 once the start handshake is over, WATCHDOG=1 from this loop.
@@ -454,7 +459,7 @@ impl Supervisor<'_> {
             }
             if procs
                 .iter()
-                .filter(|p| p.process() != Process::Bridge)
+                .filter(|p| !p.process().optional())
                 .all(Proc::over)
             {
                 core_done_at.get_or_insert(now);

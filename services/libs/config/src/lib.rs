@@ -34,6 +34,7 @@ pub struct Config {
     pub ingest: IngestConfig,
     pub bridge: BridgeConfig,
     pub metrics: MetricsConfig,
+    pub view: ViewConfig,
     /// Alarm management: the longest shelve, chattering and flood limits.
     pub alarms: tms_alarms::AlarmPolicy,
     /// The event journal's rotation.
@@ -51,6 +52,18 @@ pub struct MetricsConfig {
     /// Address of `GET /metrics`, e.g. `127.0.0.1:9464`; none (off) by default. Keep it on
     /// loopback (a scraper on the host, or a tunnel): it has no authentication, and the
     /// aggregator warns when it is not.
+    pub listen: Option<std::net::SocketAddr>,
+}
+
+/// The live view (`[view]`, or `launcher start --view`): a process that serves the
+/// Foxglove WebSocket protocol from the pipeline's view taps (samples, each observer's
+/// statistic against its threshold, alarms, health), outside the lossless path.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ViewConfig {
+    /// Address of the WebSocket server, e.g. `127.0.0.1:8765`; none (off) by default.
+    /// Keep it on loopback (or a tunnel): the protocol has no authentication, and the
+    /// view warns when it is not.
     pub listen: Option<std::net::SocketAddr>,
 }
 

@@ -23,6 +23,8 @@ pub const SAMPLES_TOPIC: &str = "/tms/samples";
 pub const ALARMS_TOPIC: &str = "/tms/alarms";
 /// Health events, as `launcher start` and `tail` print them (a live source only).
 pub const HEALTH_TOPIC: &str = "/tms/health";
+/// The four alarms' states (ISA-18.2) and the journal's last event (the live view only).
+pub const ALARM_STATES_TOPIC: &str = "/tms/alarm_states";
 
 /// The topic of observer `j` (0-based): `/tms/observer/1` .. `/tms/observer/4`.
 pub fn observer_topic(j: usize) -> String {
@@ -45,9 +47,23 @@ pub enum Channel {
     Observer(usize),
     Alarms,
     Health,
+    /// The live view's alarm list (not in an MCAP file of a run).
+    AlarmStates,
 }
 
 impl Channel {
+    /// What a live view publishes: every channel of a run, and the alarms' states.
+    pub const LIVE: [Channel; 8] = [
+        Channel::Samples,
+        Channel::Observer(0),
+        Channel::Observer(1),
+        Channel::Observer(2),
+        Channel::Observer(3),
+        Channel::Alarms,
+        Channel::Health,
+        Channel::AlarmStates,
+    ];
+
     /// Every channel, in the order a writer registers them.
     pub const ALL: [Channel; 7] = [
         Channel::Samples,
@@ -65,6 +81,11 @@ impl Channel {
             Channel::Observer(j) => (observer_topic(j), "tms.Observer", observer_schema()),
             Channel::Alarms => (ALARMS_TOPIC.to_string(), "tms.Alarm", alarm_schema()),
             Channel::Health => (HEALTH_TOPIC.to_string(), "tms.Health", health_schema()),
+            Channel::AlarmStates => (
+                ALARM_STATES_TOPIC.to_string(),
+                "tms.AlarmStates",
+                alarm_states_schema(),
+            ),
         };
         ChannelDef {
             topic,
@@ -163,21 +184,89 @@ impl ObserverMessage {
         thresholds: Option<&[f64; 4]>,
         estimate: Option<(f64, f64)>,
     ) -> Self {
+        Self::of(
+            t_s,
+            step.k,
+            step.m[j],
+            thresholds.map_or(f64::NAN, |th| th[j]),
+            step.armed,
+            step.above[j],
+            estimate.unwrap_or((f64::NAN, f64::NAN)),
+        )
+    }
+
+    /// From plain values, as the live view's tap carries them: NaN is "unknown" for the
+    /// threshold and the estimate.
+    pub fn of(
+        t_s: f64,
+        k: u64,
+        statistic: f64,
+        threshold: f64,
+        armed: bool,
+        above: bool,
+        (estimate, band): (f64, f64),
+    ) -> Self {
         let finite = |v: f64| v.is_finite().then_some(v);
-        let threshold = thresholds.and_then(|th| finite(th[j]));
+        let threshold = finite(threshold);
         let ratio = threshold
-            .filter(|_| step.armed)
-            .and_then(|th| finite(step.m[j] / th));
+            .filter(|_| armed)
+            .and_then(|th| finite(statistic / th));
         Self {
             t_s,
-            k: step.k,
-            statistic: step.m[j],
+            k,
+            statistic,
             threshold,
             ratio,
-            armed: step.armed,
-            above: step.above[j],
-            estimate: estimate.and_then(|e| finite(e.0)),
-            estimate_band: estimate.and_then(|e| finite(e.1)),
+            armed,
+            above,
+            estimate: finite(estimate),
+            estimate_band: finite(estimate).and(finite(band)),
+        }
+    }
+}
+
+/// A `/tms/alarm_states` message: each fault's alarm state after the last decided sample
+/// or journaled event, and that event's line when it is one.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct AlarmStatesMessage {
+    pub t_s: f64,
+    pub k: u64,
+    pub pump_clog: String,
+    pub pump_degradation: String,
+    pub fan_degradation: String,
+    pub coolant_leak: String,
+    /// How many alarms are active and announced (unacknowledged or acknowledged) now.
+    pub active: u32,
+    /// The journal's line for the event that changed them (`launcher tail`'s), or null
+    /// for a periodic update.
+    pub event: Option<String>,
+}
+
+impl AlarmStatesMessage {
+    /// From the state codes of faults 1..4 (`tms_alarms::AlarmState::code`); an unknown
+    /// code reads "unknown".
+    pub fn new(t_s: f64, k: u64, codes: [u32; 4], event: Option<String>) -> Self {
+        let states = codes.map(tms_alarms::AlarmState::from_code);
+        let name = |i: usize| states[i].map_or("unknown", |s| s.name()).to_string();
+        let active = states
+            .iter()
+            .flatten()
+            .filter(|s| {
+                matches!(
+                    s,
+                    tms_alarms::AlarmState::Unacknowledged | tms_alarms::AlarmState::Acknowledged
+                )
+            })
+            .count() as u32;
+        Self {
+            t_s,
+            k,
+            pump_clog: name(0),
+            pump_degradation: name(1),
+            fan_degradation: name(2),
+            coolant_leak: name(3),
+            active,
+            event,
         }
     }
 }
@@ -307,6 +396,39 @@ fn alarm_schema() -> Value {
             "magnitude_band",
             "isolation",
             "live",
+        ],
+    )
+}
+
+fn alarm_states_schema() -> Value {
+    let names: Vec<&str> = tms_alarms::AlarmState::ALL
+        .iter()
+        .map(|s| s.name())
+        .chain(["unknown"])
+        .collect();
+    let state = |d: &str| json!({ "type": "string", "enum": names, "description": d });
+    object(
+        "tms.AlarmStates",
+        "The four alarms' ISA-18.2 states, and the journal line of the event that changed them.",
+        json!({
+            "t_s": number("feed time of the last sample decided [s]"),
+            "k": { "type": "integer", "description": "last sample decided" },
+            "pump_clog": state("alarm of fault 1"),
+            "pump_degradation": state("alarm of fault 2"),
+            "fan_degradation": state("alarm of fault 3"),
+            "coolant_leak": state("alarm of fault 4"),
+            "active": { "type": "integer", "description": "alarms active now" },
+            "event": { "type": ["string", "null"], "description": "the journal line, or null" },
+        }),
+        &[
+            "t_s",
+            "k",
+            "pump_clog",
+            "pump_degradation",
+            "fan_degradation",
+            "coolant_leak",
+            "active",
+            "event",
         ],
     )
 }
@@ -449,11 +571,12 @@ mod tests {
 
     #[test]
     fn topics_are_distinct_and_schemas_are_json_objects() {
-        let defs: Vec<_> = Channel::ALL.iter().map(|c| c.def()).collect();
+        let defs: Vec<_> = Channel::LIVE.iter().map(|c| c.def()).collect();
         let mut topics: Vec<_> = defs.iter().map(|d| d.topic.as_str()).collect();
         topics.sort_unstable();
         topics.dedup();
-        assert_eq!(topics.len(), 7);
+        assert_eq!(topics.len(), 8);
+        assert!(Channel::ALL.iter().all(|c| Channel::LIVE.contains(c)));
         assert!(topics.contains(&"/tms/observer/4"));
         for d in &defs {
             let s: Value = serde_json::from_str(&d.schema).unwrap();
@@ -485,6 +608,14 @@ mod tests {
             magnitude_band: [None, None, None, Some(0.07)],
         };
         check(Channel::Alarms, &AlarmRecord::new(&e, 0.006));
+        let states = AlarmStatesMessage::new(0.5, 250, [1, 2, 3, 99], Some("RAISE".into()));
+        assert_eq!(states.pump_clog, "normal");
+        assert_eq!(states.coolant_leak, "unknown");
+        check(Channel::AlarmStates, &states);
+        check(
+            Channel::AlarmStates,
+            &AlarmStatesMessage::new(0.5, 250, [1; 4], None),
+        );
         check(
             Channel::Health,
             &HealthRecord {

@@ -20,9 +20,10 @@ use tms_bus_schema::bus::{self, receive, update_connections};
 use tms_bus_schema::clock::monotonic_ns;
 use tms_bus_schema::iceoryx2::prelude::PortFactory;
 use tms_bus_schema::process::Process;
+use tms_bus_schema::tap::{self, Tap};
 use tms_bus_schema::{
     alarm_kind, flags, health_reason, level, operator_action, qos, role, state, AlarmMsg, Bus,
-    Credit, HealthMsg, Heartbeat, OperatorMsg, ProcessStatus, ResidualMsg, Shutdown,
+    Credit, HealthMsg, Heartbeat, ObserverFrame, OperatorMsg, ProcessStatus, ResidualMsg, Shutdown,
 };
 use tms_config::{Config, Setup};
 use tms_detection::{Detector, EventKind, Gap, ObserverSet, ThresholdSource};
@@ -126,6 +127,8 @@ struct Ports {
     operator: bus::Sub<OperatorMsg>,
     /// The status topics of [`HealthWatch::PROCESSES`], in its order.
     status: Vec<bus::Sub<ProcessStatus>>,
+    /// Decisions for a live view, decimated and lossy ([`tms_bus_schema::tap`]).
+    tap: Tap<ObserverFrame>,
 }
 
 impl Ports {
@@ -149,6 +152,7 @@ impl Ports {
             health_pub: bus::publisher(&bus.health()?, "health")?,
             operator: bus::subscriber(&bus.operator()?, "operator")?,
             status,
+            tap: tap::observers(bus)?,
         })
     }
 
@@ -542,12 +546,29 @@ impl Aggregation {
             if let Some(change) = self.watch.armed(self.armed) {
                 self.health(&change, s.seq, s.present)?;
             }
-            let latency_ns = monotonic_ns().saturating_sub(s.t_pub_ns);
+            let now_ns = monotonic_ns();
+            let latency_ns = now_ns.saturating_sub(s.t_pub_ns);
             let _ = self.latency_us.record(latency_ns.max(1000) / 1000);
+            let th = self.detector.thresholds().map(|t| t.map(|x| x.threshold));
             if let Some(m) = &self.metrics {
-                let th = self.detector.thresholds().map(|t| t.map(|x| x.threshold));
                 m.decision(&decision.step.m, th, self.armed, latency_ns as f64 * 1e-9);
             }
+            let board = &self.board;
+            self.ports.tap.offer(now_ns, || ObserverFrame {
+                k: s.seq,
+                t_s: s.t_s,
+                m: decision.step.m,
+                threshold: th.unwrap_or([f64::NAN; 4]),
+                magnitude: s.magnitude,
+                magnitude_band: s.band,
+                above: (0..4)
+                    .filter(|j| decision.step.above[*j])
+                    .map(|j| 1 << j)
+                    .sum(),
+                armed: u32::from(decision.step.armed),
+                live: s.present.bits() as u32,
+                alarm_state: board.states().map(AlarmState::code),
+            })?;
             for e in &decision.events {
                 // Announced unless every alarm it changes (an estimate: it sizes) is
                 // shelved or out of service; decided before the change, so the clear

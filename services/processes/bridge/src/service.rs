@@ -83,7 +83,7 @@ mod args_tests {
 }
 
 /// The processes whose heartbeats and health the status query reports.
-const PROCESSES: [Process; 7] = Process::WITH_BRIDGE;
+const PROCESSES: [Process; 8] = Process::MONITORED;
 
 /// How often the bridge announces itself on `.../bridge` [ms].
 const ANNOUNCE_MS: u64 = 1000;

@@ -1,0 +1,298 @@
+//! The live view (`launcher start --view`): a Foxglove WebSocket client (subprotocol
+//! `foxglove.sdk.v1`) gets every channel's advertisement and messages from a running
+//! pipeline, and a client that never reads costs the pipeline nothing.
+
+mod common;
+
+use common::{free_port, spawn_group, unique_name, wait_exit, Env};
+use serde_json::{json, Value};
+use std::collections::BTreeMap;
+use std::net::TcpStream;
+use std::time::{Duration, Instant};
+use tungstenite::client::IntoClientRequest;
+use tungstenite::{Message, WebSocket};
+
+const TOPICS: [&str; 8] = [
+    "/tms/samples",
+    "/tms/observer/1",
+    "/tms/observer/2",
+    "/tms/observer/3",
+    "/tms/observer/4",
+    "/tms/alarms",
+    "/tms/health",
+    "/tms/alarm_states",
+];
+
+/// A client of the view at `port`, connected as soon as the view listens (within 20 s).
+fn connect(port: u16) -> WebSocket<TcpStream> {
+    let t0 = Instant::now();
+    loop {
+        if let Ok(stream) = TcpStream::connect(("127.0.0.1", port)) {
+            let mut req = format!("ws://127.0.0.1:{port}/")
+                .into_client_request()
+                .unwrap();
+            req.headers_mut()
+                .insert("Sec-WebSocket-Protocol", "foxglove.sdk.v1".parse().unwrap());
+            match tungstenite::client(req, stream) {
+                Ok((ws, resp)) => {
+                    assert_eq!(
+                        resp.headers()["sec-websocket-protocol"],
+                        "foxglove.sdk.v1",
+                        "the server speaks the Foxglove SDK protocol"
+                    );
+                    return ws;
+                }
+                Err(e) => panic!("WebSocket handshake with the view: {e}"),
+            }
+        }
+        assert!(
+            t0.elapsed() < Duration::from_secs(20),
+            "the view did not listen on {port}"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+/// Reads advertisements until every channel of [`TOPICS`] is known; returns them by id.
+fn advertised(ws: &mut WebSocket<TcpStream>) -> BTreeMap<u64, Value> {
+    let mut channels = BTreeMap::new();
+    let t0 = Instant::now();
+    while channels.len() < TOPICS.len() {
+        assert!(t0.elapsed() < Duration::from_secs(10), "{channels:?}");
+        if let Message::Text(t) = ws.read().expect("read") {
+            let v: Value = serde_json::from_str(&t).unwrap();
+            if v["op"] == "advertise" {
+                for c in v["channels"].as_array().unwrap() {
+                    channels.insert(c["id"].as_u64().unwrap(), c.clone());
+                }
+            }
+        }
+    }
+    channels
+}
+
+/// Subscribes to every channel: subscription id = channel id.
+fn subscribe_all(ws: &mut WebSocket<TcpStream>, channels: &BTreeMap<u64, Value>) {
+    let subs: Vec<Value> = channels
+        .keys()
+        .map(|id| json!({ "id": id, "channelId": id }))
+        .collect();
+    let msg = json!({ "op": "subscribe", "subscriptions": subs }).to_string();
+    ws.send(Message::text(msg)).unwrap();
+}
+
+/// A binary message-data frame: (subscription id, log time [ns], JSON payload).
+fn message_data(b: &[u8]) -> Option<(u64, u64, Value)> {
+    if b.len() < 13 || b[0] != 1 {
+        return None;
+    }
+    let sub = u32::from_le_bytes(b[1..5].try_into().unwrap()) as u64;
+    let t = u64::from_le_bytes(b[5..13].try_into().unwrap());
+    Some((
+        sub,
+        t,
+        serde_json::from_slice(&b[13..]).expect("JSON payload"),
+    ))
+}
+
+#[test]
+fn a_foxglove_client_gets_every_channel_and_each_observers_statistic_and_threshold() {
+    let env = Env::new();
+    let name = unique_name("view");
+    let port = free_port();
+    let addr = format!("127.0.0.1:{port}");
+    // 8 s of the reference scenario in real time, a coolant leak from 4 s.
+    let mut g = spawn_group(
+        &env,
+        &name,
+        &[
+            "start",
+            "--name",
+            &name,
+            "--fault",
+            "4",
+            "--seed",
+            "7",
+            "--duration",
+            "8",
+            "--view",
+            &addr,
+        ],
+    );
+    let mut ws = connect(port);
+    let channels = advertised(&mut ws);
+    let topic_of: BTreeMap<u64, String> = channels
+        .iter()
+        .map(|(id, c)| (*id, c["topic"].as_str().unwrap().to_string()))
+        .collect();
+    let mut topics: Vec<&str> = topic_of.values().map(String::as_str).collect();
+    topics.sort_unstable();
+    let mut want = TOPICS.to_vec();
+    want.sort_unstable();
+    assert_eq!(topics, want);
+    for c in channels.values() {
+        // A schema Foxglove plots without setup: JSON messages, a JSON Schema each.
+        assert_eq!(c["encoding"], "json", "{c}");
+        assert_eq!(c["schemaEncoding"], "jsonschema", "{c}");
+        let schema: Value = serde_json::from_str(c["schema"].as_str().unwrap()).unwrap();
+        assert_eq!(schema["type"], "object", "{c}");
+    }
+    subscribe_all(&mut ws, &channels);
+    ws.get_ref()
+        .set_read_timeout(Some(Duration::from_millis(200)))
+        .unwrap();
+
+    let mut got: BTreeMap<String, Vec<(u64, Value)>> = BTreeMap::new();
+    let t0 = Instant::now();
+    while t0.elapsed() < Duration::from_secs(30) {
+        let all = TOPICS.iter().all(|t| got.contains_key(*t));
+        let leak_seen = got
+            .get("/tms/observer/4")
+            .is_some_and(|m| m.iter().any(|(_, v)| v["ratio"].as_f64() > Some(1.0)));
+        let raised = got
+            .get("/tms/alarm_states")
+            .is_some_and(|m| m.iter().any(|(_, v)| v["coolant_leak"] == "unacknowledged"));
+        if all && leak_seen && raised {
+            break;
+        }
+        match ws.read() {
+            Ok(Message::Binary(b)) => {
+                if let Some((sub, t, v)) = message_data(&b) {
+                    got.entry(topic_of[&sub].clone()).or_default().push((t, v));
+                }
+            }
+            Ok(_) => {}
+            Err(tungstenite::Error::Io(e))
+                if matches!(
+                    e.kind(),
+                    std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut
+                ) => {}
+            Err(e) => panic!("view connection: {e}"),
+        }
+    }
+    let counts: BTreeMap<&String, usize> = got.iter().map(|(t, m)| (t, m.len())).collect();
+    for t in TOPICS {
+        assert!(got.contains_key(t), "nothing on {t}: {counts:?}");
+    }
+    // Each observer's statistic against its threshold, decoded; the leak's over it.
+    for j in 1..=4 {
+        let msgs = &got[&format!("/tms/observer/{j}")];
+        let armed: Vec<&Value> = msgs
+            .iter()
+            .map(|(_, v)| v)
+            .filter(|v| v["armed"] == true)
+            .collect();
+        assert!(!armed.is_empty(), "observer {j} never armed: {counts:?}");
+        for v in &armed {
+            let (m, th) = (v["statistic"].as_f64(), v["threshold"].as_f64());
+            assert!(m.is_some_and(|m| m >= 0.0), "{v}");
+            assert!(th.is_some_and(|th| th > 0.0 && th.is_finite()), "{v}");
+        }
+        // The log time is the feed time.
+        let (t, v) = &msgs[msgs.len() - 1];
+        assert_eq!(*t, (v["t_s"].as_f64().unwrap() * 1e9).round() as u64);
+    }
+    let over = |j: usize| {
+        got[&format!("/tms/observer/{j}")]
+            .iter()
+            .filter(|(_, v)| v["ratio"].as_f64() > Some(1.0))
+            .count()
+    };
+    assert!(over(4) > 0, "the leak's observer over its threshold");
+    assert!(
+        got["/tms/alarms"]
+            .iter()
+            .any(|(_, v)| v["event"] == "raise" && v["fault"] == 4),
+        "{:?}",
+        got["/tms/alarms"]
+    );
+    assert!(got["/tms/alarm_states"]
+        .iter()
+        .any(|(_, v)| v["coolant_leak"] == "unacknowledged"));
+    let st = wait_exit(&mut g, Duration::from_secs(40));
+    assert!(st.success(), "launcher: {st}");
+    drop(ws);
+    drop(g);
+    assert!(tms_bus_schema::pipeline_files(&name).is_empty());
+}
+
+/// One pipeline run at `--speed max`, 1200 s of feed (a few seconds of wall time):
+/// (samples decided, lost, samples per second of the
+/// aggregator's wall time).
+fn max_speed_run(env: &Env, view: Option<u16>) -> (u64, u64, f64) {
+    let name = unique_name("viewmax");
+    let addr = view.map(|p| format!("127.0.0.1:{p}"));
+    let mut args = vec![
+        "start",
+        "--name",
+        &name,
+        "--speed",
+        "max",
+        "--duration",
+        "1200",
+        "--fault",
+        "none",
+    ];
+    if let Some(a) = &addr {
+        args.extend(["--view", a]);
+    }
+    let mut g = spawn_group(env, &name, &args);
+    // A client that subscribes to everything, then never reads again.
+    let stalled = view.map(|port| {
+        let mut ws = connect(port);
+        let channels = advertised(&mut ws);
+        subscribe_all(&mut ws, &channels);
+        ws
+    });
+    let st = wait_exit(&mut g, Duration::from_secs(120));
+    let err = {
+        use std::io::Read;
+        let mut s = String::new();
+        let _ = g.0.stderr.take().map(|mut e| e.read_to_string(&mut s));
+        s
+    };
+    assert!(st.success(), "launcher: {st}: {err}");
+    if let Some(mut ws) = stalled {
+        // Now it reads: what the view had sent it while the stream ran, in the kernel's
+        // buffers (the rest was dropped at the view, never waited for).
+        ws.get_ref()
+            .set_read_timeout(Some(Duration::from_millis(500)))
+            .unwrap();
+        let mut data = 0;
+        while let Ok(m) = ws.read() {
+            data += usize::from(matches!(&m, Message::Binary(b) if message_data(b).is_some()));
+        }
+        assert!(data > 0, "the stalled client was sent nothing");
+    }
+    let summary = env.run_dir.path().join(&name).join("summary.json");
+    let v: Value = serde_json::from_str(&std::fs::read_to_string(&summary).unwrap()).unwrap();
+    let samples = v["samples"].as_u64().unwrap();
+    let wall_s = v["wall_s"].as_f64().unwrap();
+    (
+        samples,
+        v["lost"].as_u64().unwrap(),
+        samples as f64 / wall_s,
+    )
+}
+
+#[test]
+fn a_client_that_never_reads_does_not_cost_the_pipeline_a_sample() {
+    let env = Env::new();
+    // Alternating, three of each: the best throughput of each (a noisy machine slows
+    // runs, it does not speed them up).
+    let (mut base, mut viewed) = (Vec::new(), Vec::new());
+    for _ in 0..3 {
+        base.push(max_speed_run(&env, None));
+        viewed.push(max_speed_run(&env, Some(free_port())));
+    }
+    for (samples, lost, _) in base.iter().chain(&viewed) {
+        assert_eq!((*samples, *lost), (600_000, 0));
+    }
+    let best = |runs: &[(u64, u64, f64)]| runs.iter().map(|r| r.2).fold(0.0, f64::max);
+    let (b, v) = (best(&base), best(&viewed));
+    eprintln!("throughput at --speed max: {b:.0} samples/s without a view, {v:.0} with a view and a client that never reads");
+    assert!(
+        v >= 0.9 * b,
+        "with a stalled view client {v:.0} samples/s, without {b:.0}"
+    );
+}

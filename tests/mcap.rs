@@ -368,7 +368,20 @@ fn record_mcap_of_a_running_pipeline_lies_over_diagnose_mcap_of_the_same_feed() 
     assert!(l.messages["/tms/alarms"]
         .iter()
         .any(|(_, e)| e["event"] == "raise" && e["fault"] == 4));
-    // The live file has the health events; it has no statistics (no tap for them).
+    // The live file has the health events, and the statistics from the view tap (at most
+    // 50 frames a second of wall time: 8 s in real time), equal to the offline run's at
+    // the same samples.
     assert!(l.counts["/tms/health"] >= 1, "{:?}", l.counts);
-    assert_eq!(l.counts["/tms/observer/1"], 0);
+    for topic in OBSERVERS {
+        let (live, off) = (&l.messages[topic], &o.messages[topic]);
+        assert!(
+            (100..=8 * 50 + 10).contains(&live.len()),
+            "{topic}: {} frames",
+            live.len()
+        );
+        for (t, v) in live {
+            let k = v["k"].as_u64().unwrap() as usize;
+            assert_eq!((t, v), (&off[k].0, &off[k].1), "{topic} at k = {k}");
+        }
+    }
 }

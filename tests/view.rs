@@ -296,3 +296,69 @@ fn a_client_that_never_reads_does_not_cost_the_pipeline_a_sample() {
         "with a stalled view client {v:.0} samples/s, without {b:.0}"
     );
 }
+
+/// The leaves of a Foxglove layout's mosaic tree: the panels it shows.
+fn panels(node: &Value, out: &mut Vec<String>) {
+    match node {
+        Value::String(id) => out.push(id.clone()),
+        Value::Object(o) => {
+            panels(&o["first"], out);
+            panels(&o["second"], out);
+        }
+        other => panic!("not a mosaic node: {other}"),
+    }
+}
+
+/// deploy/foxglove-layout.json opens what a user needs (each observer's statistic and
+/// threshold, the alarm list and states, the raw channels), and every message path in it
+/// names a field of its channel's schema, so no panel stays empty for a typo.
+#[test]
+fn the_deploy_layout_plots_fields_the_view_publishes() {
+    let path = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../deploy/foxglove-layout.json"
+    );
+    let layout: Value = serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap();
+    let configs = layout["configById"].as_object().unwrap();
+    let mut shown = Vec::new();
+    panels(&layout["layout"], &mut shown);
+    for p in &shown {
+        assert!(configs.contains_key(p), "panel {p} has no config");
+    }
+    assert_eq!(shown.len(), configs.len(), "every config is shown once");
+    let fields: BTreeMap<String, Value> = tms_records::channels::Channel::LIVE
+        .iter()
+        .map(|c| {
+            let d = c.def();
+            let schema: Value = serde_json::from_str(&d.schema).unwrap();
+            (d.topic, schema["properties"].clone())
+        })
+        .collect();
+    let mut plotted = Vec::new();
+    for (id, c) in configs {
+        let topic_paths = c["paths"]
+            .as_array()
+            .into_iter()
+            .flatten()
+            .map(|p| p["value"].as_str().unwrap().to_string());
+        for p in topic_paths {
+            let (topic, field) = p.rsplit_once('.').unwrap();
+            assert!(
+                fields[topic].get(field).is_some(),
+                "{id}: {p}: no field {field} in {topic}"
+            );
+            plotted.push(p);
+        }
+        if let Some(t) = c["topicPath"].as_str() {
+            assert!(fields.contains_key(t), "{id}: no topic {t}");
+        }
+    }
+    for j in 1..=4 {
+        for f in ["statistic", "threshold"] {
+            let p = format!("/tms/observer/{j}.{f}");
+            assert!(plotted.contains(&p), "{p} not plotted");
+        }
+    }
+    assert!(plotted.contains(&"/tms/alarm_states.coolant_leak".to_string()));
+    assert!(plotted.contains(&"/tms/samples.T_h_out_K".to_string()));
+}

@@ -64,7 +64,7 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> Tap<T> {
         if !self.decimator.due(now_ns) {
             return Ok(false);
         }
-        if self.sent % 64 == 0 {
+        if self.sent.is_multiple_of(64) {
             // A view that started after us: seen within about a second.
             update_connections(&self.publisher);
         }

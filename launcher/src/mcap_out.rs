@@ -121,6 +121,15 @@ impl McapOut {
         Ok(())
     }
 
+    /// A frame of the aggregator's view tap (`record --mcap`): the four observers'
+    /// messages at its sample.
+    pub fn observer_frame(&mut self, f: &tms_bus_schema::ObserverFrame) -> Result<()> {
+        for (j, m) in tms_records::channels::observer_messages(f).iter().enumerate() {
+            self.put(Channel::Observer(j), f.k, f.t_s, &to_json(m))?;
+        }
+        Ok(())
+    }
+
     /// One event on `/tms/alarms`, the record `diagnose --json` prints.
     pub fn alarm(&mut self, r: &AlarmRecord) -> Result<()> {
         self.put(Channel::Alarms, r.k, r.t, &to_json(r))

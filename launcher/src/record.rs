@@ -18,11 +18,12 @@ pub struct RecordArgs {
     /// Capture file to write (this, --mcap, or both).
     #[arg(long, required_unless_present = "mcap")]
     pub out: Option<PathBuf>,
-    /// Write an MCAP file (LZ4 chunks, indexed) of the samples (/tms/samples) and of the
-    /// aggregator's alarm and health events (/tms/alarms, /tms/health) as they come; log
-    /// time = the sample's feed time [ns] (a health event: that of the latest sample
-    /// recorded). The observers' statistics are not on this bus tap: for those, `launcher
-    /// diagnose --mcap` of the capture.
+    /// Write an MCAP file (LZ4 chunks, indexed) of the samples (/tms/samples, every one),
+    /// each observer's statistic, threshold and estimate (/tms/observer/1..4, from the
+    /// aggregator's view tap: at most 50 per second of wall time) and the alarm and
+    /// health events (/tms/alarms, /tms/health) as they come; log time = the sample's
+    /// feed time [ns] (a health event: that of the latest sample recorded). For every
+    /// sample's statistics, `launcher diagnose --mcap` of the capture.
     #[arg(long, value_name = "OUT")]
     pub mcap: Option<PathBuf>,
     /// Stop after N samples.
@@ -52,6 +53,7 @@ pub fn record(args: RecordArgs) -> Result<()> {
         Some(_) => Some((
             bus::subscriber(&bus.alarms()?, "alarms")?,
             bus::subscriber(&bus.health()?, "health")?,
+            bus::subscriber(&bus.observer_tap()?, "tap/observers")?,
         )),
         None => None,
     };
@@ -240,17 +242,25 @@ impl Outputs {
     }
 }
 
-type EventSubs = (bus::Sub<AlarmMsg>, bus::Sub<HealthMsg>);
+type EventSubs = (
+    bus::Sub<AlarmMsg>,
+    bus::Sub<HealthMsg>,
+    bus::Sub<tms_bus_schema::ObserverFrame>,
+);
 
-/// The alarm and health events received so far, into the MCAP file: how many alarm events,
-/// and whether the aggregator's end of stream came.
+/// The alarm and health events and the observers' frames received so far, into the MCAP
+/// file: how many alarm events, and whether the aggregator's end of stream came.
 fn drain_events(
     m: &mut crate::mcap_out::McapOut,
-    (alarms, health): &EventSubs,
+    (alarms, health, observers): &EventSubs,
     t_last: f64,
 ) -> Result<(u64, bool)> {
     update_connections(alarms);
     update_connections(health);
+    update_connections(observers);
+    while let Some(f) = receive(observers)? {
+        m.observer_frame(&f)?;
+    }
     while let Some(h) = receive::<HealthMsg>(health)? {
         m.health(&tms_records::health_record(&h), t_last)?;
     }

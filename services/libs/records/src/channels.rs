@@ -225,6 +225,22 @@ impl ObserverMessage {
     }
 }
 
+/// The four `/tms/observer/N` messages of a frame of the aggregator's view tap
+/// (`tms_bus_schema::tap`): what a live view and `record --mcap` write for it.
+pub fn observer_messages(f: &tms_bus_schema::ObserverFrame) -> [ObserverMessage; 4] {
+    std::array::from_fn(|j| {
+        ObserverMessage::of(
+            f.t_s,
+            f.k,
+            f.m[j],
+            f.threshold[j],
+            f.armed != 0,
+            f.above & (1 << j) != 0,
+            (f.magnitude[j], f.magnitude_band[j]),
+        )
+    })
+}
+
 /// A `/tms/alarm_states` message: each fault's alarm state after the last decided sample
 /// or journaled event, and that event's line when it is one.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

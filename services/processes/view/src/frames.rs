@@ -3,7 +3,9 @@
 
 use tms_bus_schema::{alarm_kind, flags, AlarmMsg, HealthMsg, ObserverFrame, SensorSample};
 use tms_plant::{Measurement, Vector2, Vector6};
-use tms_records::channels::{to_json, AlarmStatesMessage, Channel, ObserverMessage, SampleMessage};
+use tms_records::channels::{
+    observer_messages, to_json, AlarmStatesMessage, Channel, SampleMessage,
+};
 use tms_records::journal::entry;
 
 /// One message for one channel; its log time is `t_s`, the feed time it is about.
@@ -61,19 +63,13 @@ impl Frames {
     pub fn observers(&mut self, f: &ObserverFrame, now_ns: u64) -> Vec<Out> {
         self.t_s = f.t_s;
         self.k = f.k;
-        let mut out: Vec<Out> = (0..4)
-            .map(|j| Out {
+        let mut out: Vec<Out> = observer_messages(f)
+            .iter()
+            .enumerate()
+            .map(|(j, m)| Out {
                 channel: Channel::Observer(j),
                 t_s: f.t_s,
-                json: to_json(&ObserverMessage::of(
-                    f.t_s,
-                    f.k,
-                    f.m[j],
-                    f.threshold[j],
-                    f.armed != 0,
-                    f.above & (1 << j) != 0,
-                    (f.magnitude[j], f.magnitude_band[j]),
-                )),
+                json: to_json(m),
             })
             .collect();
         let due = self

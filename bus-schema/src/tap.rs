@@ -26,14 +26,20 @@ impl Decimator {
         }
     }
 
-    /// True if a frame is due at `now_ns` (the first call always is); the next is due a
-    /// period after this one. A clock that jumps back does not stop the frames for longer
-    /// than a period.
+    /// True if a frame is due at `now_ns` (the first call always is). Frames keep to a
+    /// grid of one period (so a 500 Hz caller gives 50 frames a second at 20 ms, not one
+    /// per period plus the wait for the next call); after a pause, or a clock that jumps
+    /// back, the grid restarts at the call.
     pub fn due(&mut self, now_ns: u64) -> bool {
+        let p = self.period_ns;
         match self.next_ns {
-            Some(next) if now_ns < next && next - now_ns <= self.period_ns => false,
+            Some(next) if now_ns < next && next - now_ns <= p => false,
+            Some(next) if now_ns >= next && now_ns - next < p => {
+                self.next_ns = Some(next.saturating_add(p));
+                true
+            }
             _ => {
-                self.next_ns = Some(now_ns.saturating_add(self.period_ns));
+                self.next_ns = Some(now_ns.saturating_add(p));
                 true
             }
         }
@@ -103,6 +109,9 @@ mod tests {
         // Calls rarer than the period: each one a frame.
         let mut d = Decimator::new(20);
         assert!((0..5).all(|i| d.due(i * 50)));
+        // A caller every 3 ns: frames on the 20 ns grid, not every 21 ns.
+        let mut d = Decimator::new(20);
+        assert_eq!((0..1000).filter(|i| d.due(i * 3)).count(), 150);
     }
 
     #[test]

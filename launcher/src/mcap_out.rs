@@ -124,7 +124,10 @@ impl McapOut {
     /// A frame of the aggregator's view tap (`record --mcap`): the four observers'
     /// messages at its sample.
     pub fn observer_frame(&mut self, f: &tms_bus_schema::ObserverFrame) -> Result<()> {
-        for (j, m) in tms_records::channels::observer_messages(f).iter().enumerate() {
+        for (j, m) in tms_records::channels::observer_messages(f)
+            .iter()
+            .enumerate()
+        {
             self.put(Channel::Observer(j), f.k, f.t_s, &to_json(m))?;
         }
         Ok(())

@@ -208,6 +208,12 @@ impl Shutdown {
         Ok(Self(flag))
     }
 
+    /// A flag no signal sets: a caller's own stop (`request`), e.g. to end a supervisor
+    /// running in a thread.
+    pub fn new_flag() -> Self {
+        Self(Arc::new(AtomicBool::new(false)))
+    }
+
     pub fn requested(&self) -> bool {
         self.0.load(Ordering::Relaxed)
     }

@@ -25,9 +25,22 @@ pub struct Args {
     /// Repetitions of the throughput run and of the offline campaign; medians are reported.
     #[arg(long, default_value_t = 3)]
     pub repeat: usize,
+    /// Latency runs: each a run of the bus's floor (a bare iceoryx2 path of the pipeline's
+    /// shape, `launcher bench-floor`) then of the pipeline, --latency-samples each; the
+    /// medians over the runs and the pipeline's ratio to the floor are reported.
+    #[arg(long, default_value_t = 1)]
+    pub latency_runs: usize,
     /// Lines of the canonical-CSV file fed through the ingest process (file: feed).
     #[arg(long, default_value_t = 1_000_000)]
     pub ingest_lines: usize,
+    /// Only this: N pipelines side by side at 500 Hz in real time (--latency-samples
+    /// each), with their lost samples, latency percentiles and CPU per pipeline.
+    #[arg(long, value_name = "N")]
+    pub pipelines: Option<usize>,
+    /// Only this: a pipeline with no data (ingest waiting on a UDP port nobody sends to)
+    /// for S seconds, and the CPU of all its processes, the launcher's supervision included.
+    #[arg(long, value_name = "S")]
+    pub idle: Option<f64>,
     /// Only the offline figures (no pipeline).
     #[arg(long)]
     pub offline_only: bool,
@@ -203,6 +216,14 @@ pub fn run(args: Args) -> Result<()> {
         return commission(&args);
     }
     let setup = crate::common::load_setup(args.config.as_deref())?;
+    if let Some(n) = args.pipelines {
+        let shutdown = Shutdown::install()?;
+        return print_or_json(&scale(&setup, &args, n, &shutdown)?, args.json);
+    }
+    if let Some(s) = args.idle {
+        let shutdown = Shutdown::install()?;
+        return print_or_json(&idle(&setup, s, &shutdown)?, args.json);
+    }
     let mut report = json!({ "offline": offline(&setup, args.repeat) });
     if !args.offline_only {
         let shutdown = Shutdown::install()?;
@@ -218,6 +239,130 @@ pub fn run(args: Args) -> Result<()> {
     }
     print_report(&report, &args);
     Ok(())
+}
+
+/// A report of one measurement: JSON, or its `text` lines.
+fn print_or_json(report: &Value, json: bool) -> Result<()> {
+    if json {
+        println!("{}", serde_json::to_string_pretty(report)?);
+    } else {
+        for l in report["text"].as_array().into_iter().flatten() {
+            println!("{}", l.as_str().unwrap_or_default());
+        }
+    }
+    Ok(())
+}
+
+/// `n` pipelines side by side at 500 Hz in real time, each supervised by a thread of
+/// this launcher.
+fn scale(setup: &Setup, args: &Args, n: usize, shutdown: &Shutdown) -> Result<Value> {
+    let pid = std::process::id();
+    let results: Vec<Result<(pipeline::Outcome, Value)>> = std::thread::scope(|sc| {
+        let handles: Vec<_> = (0..n)
+            .map(|i| {
+                let spec = pipeline_spec(
+                    setup,
+                    &format!("bench-{pid}-p{i}"),
+                    args.latency_samples,
+                    tms_replay::Speed::Realtime,
+                );
+                sc.spawn(move || run_with_summary(&spec, shutdown, "scale run"))
+            })
+            .collect();
+        handles
+            .into_iter()
+            .map(|h| {
+                h.join()
+                    .unwrap_or_else(|_| Err(anyhow::anyhow!("a supervisor thread panicked")))
+            })
+            .collect()
+    });
+    let mut per = Vec::new();
+    for (i, r) in results.into_iter().enumerate() {
+        let (out, s) = r.with_context(|| format!("pipeline {i} of {n}"))?;
+        let procs = process_figures(&out);
+        let decided = s["samples"].as_u64().unwrap_or(0);
+        let lost = s["lost"].as_u64().unwrap_or(0)
+            + out.statuses.iter().map(|(_, st)| st.lost).sum::<u64>()
+            + (args.latency_samples as u64).saturating_sub(decided);
+        per.push(json!({
+            "lost": lost,
+            "latency_us": s["latency_us"],
+            "cpu_pct": procs.iter().filter_map(|p| p["cpu_pct"].as_f64()).sum::<f64>(),
+        }));
+    }
+    let col = |f: &dyn Fn(&Value) -> f64| per.iter().map(f).collect::<Vec<f64>>();
+    let p50 = col(&|p| p["latency_us"]["p50"].as_f64().unwrap_or(f64::NAN));
+    let p99 = col(&|p| p["latency_us"]["p99"].as_f64().unwrap_or(f64::NAN));
+    let cpu = col(&|p| p["cpu_pct"].as_f64().unwrap_or(f64::NAN));
+    let lost: u64 = per.iter().map(|p| p["lost"].as_u64().unwrap_or(0)).sum();
+    let worst_p99 = p99.iter().copied().fold(0.0, f64::max);
+    let text = format!(
+        "{n} pipelines at 500 Hz side by side, {} samples each: {lost} lost in all; latency p50 median {:.0} us (of the pipelines' p50s), p99 median {:.0} us, worst p99 {:.0} us; CPU per pipeline median {:.2} % of a core (its six processes), {:.1} % in all",
+        args.latency_samples,
+        median(p50),
+        median(p99.clone()),
+        worst_p99,
+        median(cpu.clone()),
+        cpu.iter().sum::<f64>()
+    );
+    Ok(json!({
+        "pipelines": n,
+        "samples_each": args.latency_samples,
+        "lost": lost,
+        "worst_p99_us": worst_p99,
+        "per_pipeline": per,
+        "text": [text],
+    }))
+}
+
+/// A pipeline with nothing to do for `seconds`: an ingest listening on a UDP port that
+/// nobody sends to. The CPU of each process, and of this launcher (its supervision).
+fn idle(setup: &Setup, seconds: f64, shutdown: &Shutdown) -> Result<Value> {
+    let name = format!("bench-idle-{}", std::process::id());
+    let port = std::net::UdpSocket::bind("127.0.0.1:0")?
+        .local_addr()?
+        .port();
+    let mut spec = pipeline_spec(setup, &name, 0, tms_replay::Speed::Realtime);
+    spec.feed = Some(format!("udp://127.0.0.1:{port}"));
+    let stop = Shutdown::new_flag();
+    let (cpu0, _) = tms_bus_schema::clock::process_usage();
+    let t0 = Instant::now();
+    let out = std::thread::scope(|sc| {
+        let h = sc.spawn(|| pipeline::run(&spec, &stop, |_| {}, None));
+        while t0.elapsed().as_secs_f64() < seconds && !shutdown.requested() {
+            std::thread::sleep(std::time::Duration::from_millis(100));
+        }
+        stop.request();
+        h.join()
+            .unwrap_or_else(|_| Err(anyhow::anyhow!("the supervisor thread panicked")))
+    })?;
+    let (cpu1, _) = tms_bus_schema::clock::process_usage();
+    let wall = t0.elapsed().as_secs_f64();
+    let launcher_pct = 100.0 * (cpu1 - cpu0) as f64 * 1e-9 / wall;
+    let procs = process_figures(&out);
+    let total = launcher_pct
+        + procs
+            .iter()
+            .filter_map(|p| p["cpu_pct"].as_f64())
+            .sum::<f64>();
+    let mut text = vec![format!(
+        "idle pipeline (ingest on udp://127.0.0.1:{port}, no data) for {wall:.0} s: {total:.2} % of a core for all its processes, the launcher's supervision {launcher_pct:.2} % of it"
+    )];
+    for p in &procs {
+        text.push(format!(
+            "  {:<11} cpu {:>5.2} % of a core",
+            p["name"].as_str().unwrap_or(""),
+            p["cpu_pct"].as_f64().unwrap_or(f64::NAN)
+        ));
+    }
+    Ok(json!({
+        "idle_s": wall,
+        "cpu_pct_total": total,
+        "launcher_cpu_pct": launcher_pct,
+        "processes": procs,
+        "text": text,
+    }))
 }
 
 /// One bench pipeline to its end, with the aggregator's summary.
@@ -274,23 +419,9 @@ fn throughput(
     Ok(())
 }
 
-/// Latency, CPU and memory at 500 Hz in real time.
-fn latency(
-    setup: &Setup,
-    args: &Args,
-    name: &str,
-    shutdown: &Shutdown,
-    obj: &mut serde_json::Map<String, Value>,
-) -> Result<()> {
-    let spec = pipeline_spec(
-        setup,
-        name,
-        args.latency_samples,
-        tms_replay::Speed::Realtime,
-    );
-    let (out, s) = run_with_summary(&spec, shutdown, "latency run")?;
-    let procs: Vec<Value> = out
-        .statuses
+/// CPU [% of a core] and peak RSS of each process of a finished run.
+fn process_figures(out: &pipeline::Outcome) -> Vec<Value> {
+    out.statuses
         .iter()
         .map(|(n, st)| {
             json!({
@@ -301,10 +432,71 @@ fn latency(
                 "lost": st.lost,
             })
         })
-        .collect();
+        .collect()
+}
+
+/// Latency, CPU and memory at 500 Hz in real time, beside the bus's floor measured in the
+/// same run: --latency-runs pairs (floor, then pipeline), medians reported.
+fn latency(
+    setup: &Setup,
+    args: &Args,
+    name: &str,
+    shutdown: &Shutdown,
+    obj: &mut serde_json::Map<String, Value>,
+) -> Result<()> {
+    let rate_hz = 1.0 / setup.t_s();
+    let mut runs = Vec::new();
+    let mut procs = Vec::new();
+    for _ in 0..args.latency_runs.max(1) {
+        let floor = crate::floor::measure(args.latency_samples as u64, rate_hz)
+            .context("the bus's floor")?;
+        let spec = pipeline_spec(
+            setup,
+            name,
+            args.latency_samples,
+            tms_replay::Speed::Realtime,
+        );
+        let (out, s) = run_with_summary(&spec, shutdown, "latency run")?;
+        procs = process_figures(&out);
+        let cpu_total: f64 = procs.iter().filter_map(|p| p["cpu_pct"].as_f64()).sum();
+        let ratio = |q: &str| {
+            s["latency_us"][q].as_f64().unwrap_or(f64::NAN)
+                / floor["latency_us"][q].as_f64().unwrap_or(f64::NAN)
+        };
+        runs.push(json!({
+            "pipeline_us": s["latency_us"],
+            "floor_us": floor["latency_us"],
+            "p50_over_floor": ratio("p50"),
+            "p99_over_floor": ratio("p99"),
+            "lost": s["lost"],
+            "pipeline_cpu_pct": cpu_total,
+            "floor_cpu_pct": floor["cpu_pct_total"],
+        }));
+    }
+    let med = |f: &dyn Fn(&Value) -> f64| median(runs.iter().map(f).collect());
     obj.insert("latency_samples".into(), json!(args.latency_samples));
-    obj.insert("latency_us".into(), s["latency_us"].clone());
-    obj.insert("latency_run_lost".into(), s["lost"].clone());
+    obj.insert("latency_runs".into(), json!(runs));
+    obj.insert(
+        "latency_median".into(),
+        json!({
+            "p50_us": med(&|r| r["pipeline_us"]["p50"].as_f64().unwrap_or(f64::NAN)),
+            "p99_us": med(&|r| r["pipeline_us"]["p99"].as_f64().unwrap_or(f64::NAN)),
+            "p999_us": med(&|r| r["pipeline_us"]["p999"].as_f64().unwrap_or(f64::NAN)),
+            "floor_p50_us": med(&|r| r["floor_us"]["p50"].as_f64().unwrap_or(f64::NAN)),
+            "floor_p99_us": med(&|r| r["floor_us"]["p99"].as_f64().unwrap_or(f64::NAN)),
+            "p50_over_floor": med(&|r| r["p50_over_floor"].as_f64().unwrap_or(f64::NAN)),
+            "pipeline_cpu_pct": med(&|r| r["pipeline_cpu_pct"].as_f64().unwrap_or(f64::NAN)),
+        }),
+    );
+    // The last run's: what `processes` always was.
+    obj.insert(
+        "latency_us".into(),
+        runs[runs.len() - 1]["pipeline_us"].clone(),
+    );
+    obj.insert(
+        "latency_run_lost".into(),
+        runs[runs.len() - 1]["lost"].clone(),
+    );
     obj.insert("processes".into(), json!(procs));
     Ok(())
 }
@@ -387,10 +579,29 @@ fn print_report(report: &Value, args: &Args) {
         report["in_process_samples_per_s"].as_f64().unwrap_or(0.0),
         report["pipeline_over_in_process"].as_f64().unwrap_or(0.0)
     );
-    let l = &report["latency_us"];
+    for (i, r) in report["latency_runs"]
+        .as_array()
+        .into_iter()
+        .flatten()
+        .enumerate()
+    {
+        let (l, f) = (&r["pipeline_us"], &r["floor_us"]);
+        println!(
+            "latency run {}: pipeline at 500 Hz over {} samples (sample publish -> aggregator decision): p50 {} us, p99 {} us, p99.9 {} us, max {} us; the bus's floor (same shape, no computation) p50 {} us, p99 {} us; ratio p50 {:.2}, p99 {:.2}; CPU pipeline {:.2} %, floor {:.2} % of a core",
+            i + 1,
+            l["samples"], l["p50"], l["p99"], l["p999"], l["max"], f["p50"], f["p99"],
+            r["p50_over_floor"].as_f64().unwrap_or(f64::NAN),
+            r["p99_over_floor"].as_f64().unwrap_or(f64::NAN),
+            r["pipeline_cpu_pct"].as_f64().unwrap_or(f64::NAN),
+            r["floor_cpu_pct"].as_f64().unwrap_or(f64::NAN),
+        );
+    }
+    let m = &report["latency_median"];
     println!(
-        "pipeline latency at 500 Hz over {} samples (sample publish -> aggregator decision): p50 {} us, p99 {} us, p99.9 {} us, max {} us",
-        l["samples"], l["p50"], l["p99"], l["p999"], l["max"]
+        "latency, median of {} run(s): p50 {} us, p99 {} us, p99.9 {} us; floor p50 {} us; p50 over floor {:.2}; pipeline CPU {:.2} % of a core",
+        args.latency_runs.max(1), m["p50_us"], m["p99_us"], m["p999_us"], m["floor_p50_us"],
+        m["p50_over_floor"].as_f64().unwrap_or(f64::NAN),
+        m["pipeline_cpu_pct"].as_f64().unwrap_or(f64::NAN),
     );
     let i = &report["ingest"];
     println!(

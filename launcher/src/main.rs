@@ -11,6 +11,7 @@ mod diagnose;
 mod evaluate;
 mod fleet_certs;
 mod fleet_operator;
+mod floor;
 mod mcap_out;
 mod operator;
 mod pipeline;
@@ -107,6 +108,9 @@ enum Command {
     Report(report::Args),
     /// Time the offline core on this machine (campaign wall time, ns per bank step).
     Bench(bench::Args),
+    /// One process of the bus's floor that `bench` measures beside the pipeline.
+    #[command(hide = true)]
+    BenchFloor(floor::NodeArgs),
     /// Print the effective configuration (defaults merged with --config) as TOML.
     Config(ConfigArgs),
     /// A minimal Zenoh router (routing only) that bridges and remote readers connect to,
@@ -201,6 +205,7 @@ fn main() -> std::process::ExitCode {
         Command::Commission(a) => commission::run(a),
         Command::Report(a) => report::run(a),
         Command::Bench(a) => bench::run(a),
+        Command::BenchFloor(a) => floor::node(a),
         Command::Config(a) => common::load_setup(a.config.as_deref()).map(|s| {
             print!("{}", s.config.to_toml());
         }),
@@ -263,7 +268,7 @@ mod tests {
             );
             units += 1;
         }
-        assert_eq!(units, 4);
+        assert_eq!(units, 5);
     }
 
     fn round_trip(s: service::Service) {
@@ -333,6 +338,12 @@ mod tests {
                 config: Some("/etc/tms-fdd/config.toml".into()),
             },
             operator_log: Some("/run/operator-actions.jsonl".into()),
+        }));
+        round_trip(service::Service::View(tms_view::Args {
+            pipeline: tms_bus_schema::process::PipelineArgs {
+                name: "v".into(),
+                config: Some("/etc/tms-fdd/config.toml".into()),
+            },
         }));
     }
 }

@@ -844,27 +844,40 @@ pub fn run(args: Args) -> Result<()> {
     };
     let wake_ms = qos::POLL_MS.min(setup.config.pipeline.health_deadline_ns() / 5_000_000);
     let wake = Duration::from_millis(wake_ms.max(5));
+    // What does not need every sample (new ports, operators, health, the state file) runs
+    // at most once per wake period: at 500 Hz the wake per sample only decides.
+    let mut housekeeping = tms_bus_schema::tap::Decimator::new(wake.as_nanos() as u64);
     let mut cleanup_ns = start_ns;
+    let mut decided_since = 0;
     while !agg.finished && !shutdown.requested() {
         bus::wait(&agg.ports.wake, wake)?;
-        agg.ports.update();
+        let now = monotonic_ns();
+        let due = housekeeping.due(now);
+        if due {
+            agg.ports.update();
+        }
         let processed_before = agg.processed;
         agg.step(&bus)?;
+        decided_since += agg.processed - processed_before;
+        if !due {
+            continue;
+        }
         update_connections(&agg.ports.operator);
         agg.operator_requests()?;
         agg.tick_alarms()?;
-        let now = monotonic_ns();
         agg.check_health(&bus, now)?;
         if now.saturating_sub(cleanup_ns) > 1_000_000_000 {
             // Dead nodes (a SIGKILLed process) would hold their ports for ever.
             cleanup_ns = now;
             bus.cleanup_dead_nodes();
         }
-        if agg.processed == processed_before {
-            // Idle wake: repeat the credit, so a source that missed it cannot stall.
+        if decided_since == 0 {
+            // Nothing decided for a period: repeat the credit, so a source that missed it
+            // cannot stall.
             agg.credited = agg.aligner.next_seq();
             agg.ports.credit(agg.credited)?;
         }
+        decided_since = 0;
         agg.state_file.save_periodic(&agg.state(), now)?;
         agg.hb.tick();
     }

@@ -34,10 +34,14 @@ use tms_detection::{
     Statistic, ThresholdSource,
 };
 use tms_observer::{
-    identify_pinned, IdentifyError, MagnitudeEstimator, ObserverBank, PinnedIdentification,
-    Schedule, TransientModel,
+    identify_lags, identify_pinned, IdentifyError, LagIdentification, MagnitudeEstimator,
+    ObserverBank, PinnedIdentification, Schedule, TransientModel,
 };
 use tms_plant::{Fault, Integrator, Measurement, Vector2, Vector4, Vector6, IDENTIFIABLE};
+
+/// The time constant a compensated sensor is left with by default [s]: measured on the
+/// rig (see [`CommissionOptions::sensor_lag_filter_s`]).
+pub const DEFAULT_LAG_FILTER_S: f64 = 0.1;
 
 /// Settings of a commissioning.
 #[derive(Debug, Clone, PartialEq)]
@@ -64,6 +68,13 @@ pub struct CommissionOptions {
     pub points_per_decade: usize,
     /// Fraction of the onsets that must isolate for a magnitude to count (0.95).
     pub rate: f64,
+    /// The sensor lags: fitted on the thermocouples and compensated before the observers,
+    /// leaving each compensated channel this time constant [s] (the lead's noise gain is
+    /// about lag / this); None: no lag fitted, the measurements go in as they come.
+    pub sensor_lag_filter_s: Option<f64>,
+    /// The sensors' lags known beforehand (a datasheet's, per channel [s]): compensated
+    /// with `sensor_lag_filter_s` as they are, not fitted.
+    pub sensor_lag_given: Option<[f64; 6]>,
 }
 
 impl Default for CommissionOptions {
@@ -78,6 +89,8 @@ impl Default for CommissionOptions {
             detect_within_s: 10.0,
             points_per_decade: 10,
             rate: 0.95,
+            sensor_lag_filter_s: Some(DEFAULT_LAG_FILTER_S),
+            sensor_lag_given: None,
         }
     }
 }
@@ -187,6 +200,8 @@ pub struct Commissioning {
     pub holdout_span_s: [f64; 2],
     pub designs: Vec<DesignChoice>,
     pub identification: PinnedIdentification,
+    /// The sensor lags fitted and refused (None: not asked for).
+    pub sensor_lags: Option<LagIdentification>,
     pub transient: Option<TransientModel>,
     /// Why the transient model was kept or dropped.
     pub transient_note: String,
@@ -688,6 +703,13 @@ impl CommissionOptions {
                 o.validation_margin
             )));
         }
+        if let Some(f) = o.sensor_lag_filter_s {
+            if !(f.is_finite() && (0.0..10.0).contains(&f)) {
+                return Err(CommissionError::Options(format!(
+                    "sensor-lag filter {f} s must be in [0, 10) s"
+                )));
+            }
+        }
         Ok(())
     }
 }
@@ -1056,6 +1078,7 @@ pub fn commission(
 
     let block = tms_observer::identify::block_samples(t_s);
     let (mut cfg, identification) = identify_stage(base, fit, o, progress)?;
+    let sensor_lags = lag_stage(&mut cfg, fit, o, progress)?;
 
     // 2. The schedule whose one-step errors are closest to noise at the fitted parameters
     // (it moves only the observers whose directions depend on the operating point).
@@ -1116,6 +1139,7 @@ pub fn commission(
         holdout_span_s: [split, t1],
         designs,
         identification,
+        sensor_lags,
         transient,
         transient_note,
         fit: fit_stats,
@@ -1159,6 +1183,52 @@ fn identify_stage(
     )?;
     cfg.plant = identification.fit.params.clone();
     Ok((cfg, identification))
+}
+
+/// Step 1b: the thermocouples' lags at the fitted parameters (fixed schedule, no
+/// transient model), and the compensation of those pinned in `cfg` for every later step.
+fn lag_stage(
+    cfg: &mut Config,
+    fit: &[Measurement],
+    o: &CommissionOptions,
+    progress: &(dyn Fn(&str) + Sync),
+) -> Result<Option<LagIdentification>, CommissionError> {
+    let Some(filter_s) = o.sensor_lag_filter_s else {
+        return Ok(None);
+    };
+    if let Some(lag_s) = o.sensor_lag_given {
+        let lag = tms_observer::SensorLag { lag_s, filter_s };
+        lag.validate().map_err(CommissionError::Options)?;
+        progress(&format!("sensor lags given: {lag_s:?} s, not fitted"));
+        cfg.observer.sensor_lag = lag.any().then_some(lag);
+        return Ok(None);
+    }
+    let rec = gridded(fit, cfg.plant.t_s);
+    let lags = identify_lags(
+        &cfg.plant,
+        &cfg.operating_point,
+        &cfg.observer,
+        &rec,
+        filter_s,
+        tms_observer::identify::LAG_MAX_RELATIVE_SIGMA,
+        |m| progress(&format!("identification: {m}")),
+    )?;
+    progress(&format!(
+        "sensor lags: {}{}; block-mean RMS over noise {:.2} without compensation, {:.2} with",
+        lags.fitted
+            .iter()
+            .map(|p| format!("{} {:.3} +- {:.3} s", p.key, p.value, p.sigma))
+            .collect::<Vec<_>>()
+            .join(", "),
+        lags.refused
+            .iter()
+            .map(|r| format!(", {} refused", r.key))
+            .collect::<String>(),
+        lags.rms_before,
+        lags.rms_after
+    ));
+    cfg.observer.sensor_lag = lags.lag.any().then(|| lags.lag.clone());
+    Ok(Some(lags))
 }
 
 /// The simulator's plant is [plant] scaled by the mismatch: rescaled so that the

@@ -2,6 +2,7 @@
 //! every block with `Schedule::Measured`).
 
 use crate::design::{BankDesign, ObserverForm, RowVector6, Schedule, UioDesign};
+use crate::lead::LeadCompensator;
 use crate::transient::RateFeatures;
 use tms_plant::{Discretisation, Linearisation, Matrix6, TmsPlant, Vector2, Vector4, Vector6};
 
@@ -106,6 +107,9 @@ pub struct ObserverBank {
     /// Matrix path: the transient correction filtered by each pole, as the parity path's
     /// r carries it.
     correction: [f64; 4],
+    /// The sensor-lag compensation every measurement passes first, when the design has
+    /// one.
+    lead: Option<LeadCompensator>,
 }
 
 impl ObserverBank {
@@ -152,6 +156,10 @@ impl ObserverBank {
                 .as_ref()
                 .map(|t| RateFeatures::new(&t.scales_s, plant.p.t_s)),
             correction: [0.0; 4],
+            lead: design
+                .sensor_lag
+                .as_ref()
+                .map(|l| LeadCompensator::new(l, plant.p.t_s)),
             design,
         }
     }
@@ -245,6 +253,9 @@ impl ObserverBank {
         if let Some(r) = self.rates.as_mut() {
             r.reset();
         }
+        if let Some(l) = self.lead.as_mut() {
+            l.reset();
+        }
     }
 
     /// Across `missing` samples that never came, before `y_next` is stepped: bridged
@@ -290,6 +301,7 @@ impl ObserverBank {
     /// Matrix path: xhat = x0 + z + H (y - C x0). Parity path (C = I, T = W^T W): the
     /// innovation lies along W^T, so xhat = y - r W^T with r the residual `step` returns.
     pub fn estimates(&self, y: &Vector6) -> [Vector6; 4] {
+        let y = &self.lead.as_ref().map_or(*y, |l| l.peek(y));
         let d = &self.design;
         let mut out = [d.lin.x0; 4];
         for (j, o) in d.observers.iter().enumerate() {
@@ -309,10 +321,15 @@ impl ObserverBank {
         out
     }
 
-    /// Consumes the measurement y_k and command u_k, returns the residuals r_{j,k}.
+    /// Consumes the measurement y_k and command u_k, returns the residuals r_{j,k}. With
+    /// a sensor-lag compensation the observers see the compensated measurement.
     #[inline]
     pub fn step(&mut self, y: &Vector6, u: &Vector2) -> BankOutput {
         self.last = Some((*y, *u));
+        let y = &match self.lead.as_mut() {
+            Some(l) => l.step(y),
+            None => *y,
+        };
         match self.evaluation {
             Evaluation::Parity => self.step_parity(y, u),
             Evaluation::Matrix => self.step_matrix(y, u),

@@ -71,6 +71,11 @@ pub struct ObserverConfig {
     /// what the estimates read on healthy held-out data. None: the band is noise only.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub size_uncertainty: Option<[f64; 4]>,
+    /// The sensors' first-order lags, fitted on healthy data by `launcher commission`,
+    /// and the lead filter that compensates them before the observers
+    /// ([`crate::lead`]); none: the measurements go in as they come.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub sensor_lag: Option<crate::SensorLag>,
 }
 
 /// Where the residual directions W_j are designed.
@@ -98,6 +103,7 @@ impl Default for ObserverConfig {
             schedule_every_s: 0.05,
             transient: None,
             size_uncertainty: None,
+            sensor_lag: None,
         }
     }
 }
@@ -397,6 +403,8 @@ pub struct BankDesign {
     pub transient: Option<crate::TransientModel>,
     /// What the model's error adds to each fault-size band (`[observer] size_uncertainty`).
     pub size_uncertainty: Option<[f64; 4]>,
+    /// The sensor-lag compensation applied to every measurement (`[observer.sensor_lag]`).
+    pub sensor_lag: Option<crate::SensorLag>,
 }
 
 impl BankDesign {
@@ -469,6 +477,10 @@ impl BankDesign {
             t.validate()
                 .map_err(|e| ObserverError::Config(format!("transient: {e}")))?;
         }
+        if let Some(l) = &cfg.sensor_lag {
+            l.validate()
+                .map_err(|e| ObserverError::Config(format!("sensor_lag: {e}")))?;
+        }
         if let Some((j, v)) = cfg
             .size_uncertainty
             .iter()
@@ -498,6 +510,8 @@ impl BankDesign {
             rank_rel_tol: cfg.rank_rel_tol,
             transient: cfg.transient.clone(),
             size_uncertainty: cfg.size_uncertainty,
+            // No channel lagging: nothing to compensate (the same bank as without).
+            sensor_lag: cfg.sensor_lag.clone().filter(crate::SensorLag::any),
         })
     }
 }

@@ -187,13 +187,18 @@ fn gauss_newton(
     e0: DVector<f64>,
     residual: impl Fn(&[f64]) -> Result<DVector<f64>, IdentifyError> + Sync,
 ) -> Result<Fit, IdentifyError> {
-    gauss_newton_from(vec![1.0; n], e0, residual)
+    gauss_newton_from(vec![1.0; n], e0, SCALE_BOUNDS, residual)
 }
 
-/// [`gauss_newton`] from the scale factors `s0` (residual `e0` there).
+/// The range a scale factor is kept in.
+const SCALE_BOUNDS: [f64; 2] = [0.2, 5.0];
+
+/// [`gauss_newton`] from the point `s0` (residual `e0` there), each coordinate kept in
+/// `bounds`.
 fn gauss_newton_from(
     s0: Vec<f64>,
     e0: DVector<f64>,
+    bounds: [f64; 2],
     residual: impl Fn(&[f64]) -> Result<DVector<f64>, IdentifyError> + Sync,
 ) -> Result<Fit, IdentifyError> {
     let n = s0.len();
@@ -260,7 +265,7 @@ fn gauss_newton_from(
                 .s
                 .iter()
                 .zip(step.iter())
-                .map(|(a, b)| (a + t * b).clamp(0.2, 5.0))
+                .map(|(a, b)| (a + t * b).clamp(bounds[0], bounds[1]))
                 .collect();
             if let Ok(ec) = residual(&cand) {
                 if ec.norm_squared() < fit.e.norm_squared() {
@@ -527,7 +532,7 @@ pub fn identify_pinned(
                 &describe(&keys, &p),
             )?))
         };
-        let fit = gauss_newton_from(s.clone(), e.clone(), residual)?;
+        let fit = gauss_newton_from(s.clone(), e.clone(), SCALE_BOUNDS, residual)?;
         iterations += fit.iterations;
         let rel = relative_sigmas(&fit);
         match least_pinned(&rel, max_relative_sigma) {
@@ -562,6 +567,204 @@ pub fn identify_pinned(
                 s.remove(i);
                 let p = with(&ks, &s);
                 e = normalised(&block_means(&p, op, cfg, rec, &describe(&ks, &p))?);
+            }
+        }
+    }
+}
+
+/// The channels whose sensor lag is fitted: the three thermocouples (T_fc, T_h_out,
+/// T_c_out). The speeds and the current are read electrically.
+pub const LAG_CHANNELS: [usize; 3] = [0, 1, 2];
+
+/// The key of channel i's sensor lag in reports (`[observer.sensor_lag] lag_s[i]`).
+pub const LAG_KEYS: [&str; 6] = [
+    "sensor_lag_s.T_fc",
+    "sensor_lag_s.T_h_out",
+    "sensor_lag_s.T_c_out",
+    "sensor_lag_s.w_pump",
+    "sensor_lag_s.I_pump",
+    "sensor_lag_s.w_fan",
+];
+
+/// A fitted sensor lag whose standard deviation exceeds this fraction of its value (or
+/// that is not above zero) is refused: the channel stays uncompensated.
+pub const LAG_MAX_RELATIVE_SIGMA: f64 = 0.1;
+
+/// What a heat or command step would show of a sensor lag that a recording left unpinned.
+pub const LAG_NEEDS: &str =
+    "transients of its temperature (heat steps, pump and fan command steps) in the recording";
+
+/// The sensor lags a healthy recording pins.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LagIdentification {
+    /// Each pinned lag [s] with its standard deviation (key [`LAG_KEYS`], nominal 0).
+    pub fitted: Vec<FittedParameter>,
+    /// Each channel of [`LAG_CHANNELS`] whose lag the recording does not pin (or shows
+    /// none of): not compensated.
+    pub refused: Vec<RefusedParameter>,
+    /// The compensation of the fitted lags with the filter it was fitted with (refused
+    /// channels at 0).
+    pub lag: crate::SensorLag,
+    pub iterations: usize,
+    /// RMS of the normalised block means without compensation and with the fitted one.
+    pub rms_before: f64,
+    pub rms_after: f64,
+}
+
+/// Fits the first-order lag of each thermocouple ([`LAG_CHANNELS`]) on the healthy
+/// recording `rec` at plant parameters `params` (the identified ones): the lead
+/// compensation of [`crate::lead`] with filter `filter_s` is applied to the measurements
+/// and the lags moved by Gauss-Newton until the block means of the one-step errors are
+/// closest to zero, as [`identify`] does for the plant parameters. A lag shows only in
+/// transients: the block means are linear in the lag left after compensation, which to
+/// first order is T - tau - tau_f for a compensation of time constant T on a sensor of
+/// lag tau, so the fit finds T = tau + tau_f and reports tau = T - tau_f. The least
+/// pinned lag above `max_relative_sigma` (or not above zero) is refused (its channel left
+/// uncompensated) and the others refitted, until every one left is pinned.
+pub fn identify_lags(
+    params: &PlantParams,
+    op: &OperatingPoint,
+    cfg: &ObserverConfig,
+    rec: &[(Vector6, Vector2)],
+    filter_s: f64,
+    max_relative_sigma: f64,
+    mut progress: impl FnMut(&str),
+) -> Result<LagIdentification, IdentifyError> {
+    let need = 4 * block_samples(params.t_s);
+    if rec.len() < need {
+        return Err(IdentifyError::TooShort {
+            have: rec.len(),
+            need,
+        });
+    }
+    if !(filter_s.is_finite() && filter_s >= 0.0 && filter_s < crate::lead::MAX_LAG_S) {
+        return Err(IdentifyError::Plant {
+            at: format!("filter_s = {filter_s}"),
+            why: "the compensation's filter must be finite and >= 0 [s]".into(),
+        });
+    }
+    // The compensation of total time constants `s` on channels `chs`.
+    let lag_of = |chs: &[usize], s: &[f64]| -> crate::SensorLag {
+        let mut lag_s = [0.0; 6];
+        for (c, v) in chs.iter().zip(s) {
+            lag_s[*c] = *v;
+        }
+        crate::SensorLag { lag_s, filter_s }
+    };
+    let with = |l: &crate::SensorLag| -> ObserverConfig {
+        let mut c = cfg.clone();
+        c.transient = None;
+        c.sensor_lag = Some(l.clone());
+        c
+    };
+    let none = lag_of(&[], &[]);
+    let m0 = block_means(params, op, &with(&none), rec, "no lag")?;
+    let scale = block_noise(&m0);
+    let normalised = |m: &[[f64; 4]]| {
+        DVector::from_iterator(
+            m.len() * 4,
+            m.iter().flat_map(|b| (0..4).map(move |j| b[j] / scale[j])),
+        )
+    };
+    let rms = |e: &DVector<f64>| (e.norm_squared() / e.len().max(1) as f64).sqrt();
+    let e_none = normalised(&m0);
+    let rms_before = rms(&e_none);
+    let mut chs: Vec<usize> = LAG_CHANNELS.to_vec();
+    // Start every channel at a lag of 0.1 s.
+    let mut s: Vec<f64> = vec![filter_s + 0.1; chs.len()];
+    let mut refused = Vec::new();
+    let mut iterations = 0;
+    let describe_lag = |l: &crate::SensorLag| format!("sensor lags {:?} s", l.lag_s);
+    loop {
+        if chs.is_empty() {
+            return Ok(LagIdentification {
+                fitted: Vec::new(),
+                refused,
+                lag: none,
+                iterations,
+                rms_before,
+                rms_after: rms_before,
+            });
+        }
+        progress(&format!(
+            "fitting the sensor lags of {}",
+            chs.iter()
+                .map(|c| tms_plant::CHANNELS[*c])
+                .collect::<Vec<_>>()
+                .join(", ")
+        ));
+        let here = chs.clone();
+        let residual = |s: &[f64]| -> Result<DVector<f64>, IdentifyError> {
+            let l = lag_of(&here, s);
+            Ok(normalised(&block_means(
+                params,
+                op,
+                &with(&l),
+                rec,
+                &describe_lag(&l),
+            )?))
+        };
+        let e = residual(&s)?;
+        let fit = gauss_newton_from(s.clone(), e, [0.0, crate::lead::MAX_LAG_S], residual)?;
+        iterations += fit.iterations;
+        // Absolute standard deviations of the total time constants (= of the lags).
+        let sig: Vec<f64> = relative_sigmas(&fit)
+            .iter()
+            .zip(&fit.s)
+            .map(|(r, v)| r * v.abs().max(1e-12))
+            .collect();
+        let rel: Vec<f64> = (0..chs.len())
+            .map(|i| {
+                let tau = fit.s[i] - filter_s;
+                if tau > 0.0 {
+                    sig[i] / tau
+                } else {
+                    f64::INFINITY
+                }
+            })
+            .collect();
+        match least_pinned(&rel, max_relative_sigma) {
+            None => {
+                let fitted = chs
+                    .iter()
+                    .enumerate()
+                    .map(|(i, c)| FittedParameter {
+                        key: LAG_KEYS[*c],
+                        nominal: 0.0,
+                        value: fit.s[i] - filter_s,
+                        sigma: sig[i],
+                    })
+                    .collect();
+                let mut lag_s = [0.0; 6];
+                for (i, c) in chs.iter().enumerate() {
+                    lag_s[*c] = fit.s[i] - filter_s;
+                }
+                return Ok(LagIdentification {
+                    fitted,
+                    refused,
+                    lag: crate::SensorLag { lag_s, filter_s },
+                    iterations,
+                    rms_before,
+                    rms_after: rms(&fit.e),
+                });
+            }
+            Some(i) => {
+                let c = chs[i];
+                refused.push(RefusedParameter {
+                    key: LAG_KEYS[c],
+                    value: fit.s[i] - filter_s,
+                    sigma: sig[i],
+                    needs: LAG_NEEDS,
+                });
+                progress(&format!(
+                    "the {} sensor's lag is not pinned by this recording ({:.3} +- {:.3} s): not compensated",
+                    tms_plant::CHANNELS[c],
+                    fit.s[i] - filter_s,
+                    sig[i]
+                ));
+                chs.remove(i);
+                s = fit.s.clone();
+                s.remove(i);
             }
         }
     }

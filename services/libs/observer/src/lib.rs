@@ -10,6 +10,7 @@
 pub mod bank;
 pub mod design;
 pub mod identify;
+pub mod lead;
 pub mod magnitude;
 pub mod transient;
 
@@ -18,8 +19,9 @@ pub use design::{
     BankDesign, ObserverConfig, ObserverError, ObserverForm, RowVector6, Schedule, UioDesign,
 };
 pub use identify::{
-    identify, identify_pinned, FittedParameter, Identification, IdentifyError,
-    PinnedIdentification, RefusedParameter,
+    identify, identify_lags, identify_pinned, FittedParameter, Identification, IdentifyError,
+    LagIdentification, PinnedIdentification, RefusedParameter,
 };
+pub use lead::{LeadCompensator, SensorLag};
 pub use magnitude::{MagnitudeEstimate, MagnitudeEstimator, ESTIMATE_EVERY};
 pub use transient::{RateFeatures, TransientModel};

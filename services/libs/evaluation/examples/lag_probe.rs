@@ -17,6 +17,9 @@ fn main() {
     cfg.plant.t_s = 1.0 / rate;
     cfg.scenario = rig_flights(5);
     cfg.scenario.rate_hz = Some(rate);
+    if let Ok(w) = std::env::var("WINDOW_S") {
+        cfg.detection.window_s = w.parse().unwrap();
+    }
     let setup = cfg.setup().unwrap();
     let rec: Vec<_> =
         Simulation::new(&setup.plant, &setup.design.lin, &cfg.scenario, None, 7).collect();
@@ -46,9 +49,54 @@ fn main() {
     flight.scenario.duration_s = 120.0;
     flight.scenario.heat_profile.truncate(8);
     flight.scenario.command_steps.truncate(6);
+    if std::env::var("FORCE_FIXED").is_ok() {
+        flight.observer.schedule = tms_observer::Schedule::Fixed;
+    }
+    if std::env::var("NO_TRANSIENT").is_ok() {
+        flight.observer.transient = None;
+    }
+    if std::env::var("NO_DROP").is_ok() {
+        flight.scenario.sensors.drop_every_s = 0.0;
+    }
     let setup = flight.setup().unwrap();
     let source = c.calibration.threshold_source(&setup.detection).unwrap();
     let onset = 30.0;
+    if let Ok(seed) = std::env::var("TRACE_SEED") {
+        let seed: u64 = seed.parse().unwrap();
+        let from: f64 = std::env::var("TRACE_FROM").map_or(69.9, |v| v.parse().unwrap());
+        let healthy: Vec<_> =
+            Simulation::with_faults(&setup.plant, &setup.design.lin, &flight.scenario, &[], seed)
+                .collect();
+        let r = ratios_on(&setup, &source, &healthy).unwrap();
+        let every: usize = std::env::var("TRACE_EVERY").map_or(1, |v| v.parse().unwrap());
+        for (t, v) in r
+            .iter()
+            .filter(|(t, _)| *t >= from && *t <= from + 1.2)
+            .step_by(every)
+        {
+            println!("{t:.3} {:.3} {:.3} {:.3} {:.3}", v[0], v[1], v[2], v[3]);
+        }
+        let mut bank = tms_observer::ObserverBank::new(&setup.plant, setup.design.clone());
+        for m in &healthy {
+            let w = bank.directions()[3];
+            let r = bank.step(&m.y, &m.u).r[3];
+            let k = (m.t_s / setup.t_s()).round() as usize;
+            if m.t_s >= from && m.t_s <= from + 0.6 && k % 5 == 0 {
+                println!(
+                    "t {:.3} y {:.3?} u {:.3?} r4 {r:.4} W4 {:.4?}",
+                    m.t_s,
+                    m.y.as_slice(),
+                    m.u.as_slice(),
+                    w.as_slice()
+                );
+            }
+        }
+        println!(
+            "transient model: {:?}",
+            c.transient.as_ref().map(|t| &t.coefficients[3])
+        );
+        return;
+    }
     for run in 0..flights {
         let seed = 100 + run;
         let healthy: Vec<_> =

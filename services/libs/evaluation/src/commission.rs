@@ -89,7 +89,7 @@ impl Default for CommissionOptions {
             detect_within_s: 10.0,
             points_per_decade: 10,
             rate: 0.95,
-            sensor_lag_filter_s: Some(DEFAULT_LAG_FILTER_S),
+            sensor_lag_filter_s: None,
             sensor_lag_given: None,
         }
     }

@@ -80,6 +80,10 @@ impl Predictor {
     }
 }
 
+/// `Schedule::Measured` keeps the directions where either HEX temperature difference of
+/// the block's mean measured state is below this [K] (a temperature cross is near).
+pub const HEX_CROSS_MARGIN_K: f64 = 1.0;
+
 /// Four unknown-input observers run side by side on one measurement stream.
 #[derive(Debug, Clone)]
 pub struct ObserverBank {
@@ -180,6 +184,17 @@ impl ObserverBank {
         let (y, u) = (sy / n, su / n);
         let d = &self.design;
         let p = &self.predictor;
+        // Near a temperature cross in the HEX the LMTD's slope is singular (and floored
+        // past it): a design there is degenerate, and observer 4's direction jumped from
+        // T_h_out to T_c_out at one (a 200 Hz rig flight at low pump and fan speed, a
+        // false alarm of 38x its threshold). Every observer keeps its direction there.
+        if p.plant
+            .hex_differences(&y, p.d0[1])
+            .iter()
+            .any(|dt| *dt < HEX_CROSS_MARGIN_K)
+        {
+            return;
+        }
         let j = p
             .plant
             .jacobians_by(p.disc, &y, &u, &p.d0, &Vector4::zeros());

@@ -18,7 +18,7 @@
 use crate::{BankDesign, ObserverBank, ObserverConfig, ObserverError};
 use nalgebra::{DMatrix, DVector};
 use tms_plant::{
-    excitation_for, OperatingPoint, PlantParams, TmsPlant, Vector2, Vector6, IDENTIFIABLE,
+    excitation_for, OperatingPoint, PlantParams, TmsPlant, Vector2, Vector4, Vector6, IDENTIFIABLE,
 };
 
 /// The length of a block mean [s] (250 samples at 500 Hz).
@@ -572,9 +572,24 @@ pub fn identify_pinned(
     }
 }
 
-/// The channels whose sensor lag is fitted: the three thermocouples (T_fc, T_h_out,
-/// T_c_out). The speeds and the current are read electrically.
-pub const LAG_CHANNELS: [usize; 3] = [0, 1, 2];
+/// The channels whose sensor lag is fitted: the HEX thermocouples (T_h_out, T_c_out).
+/// T_fc's is refused: its own equation carries the unknown stack heat, so the model
+/// cannot say what T_fc should read, and the HEX hardly sees its fast part.
+pub const LAG_CHANNELS: [usize; 2] = [1, 2];
+
+/// The channel whose lag is not fitted, and why.
+pub const LAG_UNFITTED: [(usize, &str); 1] = [(
+    0,
+    "a model of T_fc's own response, which the unknown stack heat drives (its lag is not fitted)",
+)];
+
+/// Block length of the lag fit's comparison [s].
+pub const LAG_BLOCK_S: f64 = 0.1;
+
+/// Blocks on each side whose mean is taken off each block mean (+-1 s): an offset of the
+/// simulated HEX temperatures (the unknown conditioning heat, a steady model error) is
+/// not a lag.
+pub const LAG_DETREND_BLOCKS: usize = 10;
 
 /// The key of channel i's sensor lag in reports (`[observer.sensor_lag] lag_s[i]`).
 pub const LAG_KEYS: [&str; 6] = [
@@ -590,37 +605,114 @@ pub const LAG_KEYS: [&str; 6] = [
 /// that is not above zero) is refused: the channel stays uncompensated.
 pub const LAG_MAX_RELATIVE_SIGMA: f64 = 0.1;
 
-/// What a heat or command step would show of a sensor lag that a recording left unpinned.
-pub const LAG_NEEDS: &str =
-    "transients of its temperature (heat steps, pump and fan command steps) in the recording";
+/// What would pin a HEX thermocouple's lag that a recording left unpinned.
+pub const LAG_NEEDS: &str = "fast HEX transients: pump and fan command steps";
 
 /// The sensor lags a healthy recording pins.
 #[derive(Debug, Clone, PartialEq)]
 pub struct LagIdentification {
     /// Each pinned lag [s] with its standard deviation (key [`LAG_KEYS`], nominal 0).
     pub fitted: Vec<FittedParameter>,
-    /// Each channel of [`LAG_CHANNELS`] whose lag the recording does not pin (or shows
-    /// none of): not compensated.
+    /// Each thermocouple whose lag the recording does not pin (or shows none of), or
+    /// that is not fitted ([`LAG_UNFITTED`]): not compensated.
     pub refused: Vec<RefusedParameter>,
-    /// The compensation of the fitted lags with the filter it was fitted with (refused
-    /// channels at 0).
+    /// The fitted lags (refused channels at 0) with the compensation's filter.
     pub lag: crate::SensorLag,
     pub iterations: usize,
-    /// RMS of the normalised block means without compensation and with the fitted one.
+    /// Blocks compared.
+    pub blocks: usize,
+    /// RMS of the detrended block means of measured minus modelled reading, over their
+    /// noise, with no lag in the model and with the fitted ones (about 1: noise only).
     pub rms_before: f64,
     pub rms_after: f64,
 }
 
-/// Fits the first-order lag of each thermocouple ([`LAG_CHANNELS`]) on the healthy
-/// recording `rec` at plant parameters `params` (the identified ones): the lead
-/// compensation of [`crate::lead`] with filter `filter_s` is applied to the measurements
-/// and the lags moved by Gauss-Newton until the block means of the one-step errors are
-/// closest to zero, as [`identify`] does for the plant parameters. A lag shows only in
-/// transients: the block means are linear in the lag left after compensation, which to
-/// first order is T - tau - tau_f for a compensation of time constant T on a sensor of
-/// lag tau, so the fit finds T = tau + tau_f and reports tau = T - tau_f. The least
-/// pinned lag above `max_relative_sigma` (or not above zero) is refused (its channel left
-/// uncompensated) and the others refitted, until every one left is pinned.
+/// The HEX temperatures (T_h_out, T_c_out) as the model has them, simulated from the
+/// start of the recording with the stack temperature, the speeds, the current and the
+/// commands as measured (none of those lags) and the design's disturbances: what the
+/// thermocouples would read without lag (up to an offset the detrending removes).
+fn simulated_hex(
+    plant: &TmsPlant,
+    disc: tms_plant::Discretisation,
+    d0: &Vector2,
+    rec: &[(Vector6, Vector2)],
+) -> Vec<[f64; 2]> {
+    let mut out = Vec::with_capacity(rec.len());
+    let Some((y0, _)) = rec.first() else {
+        return out;
+    };
+    let mut hex = [y0[1], y0[2]];
+    out.push(hex);
+    for w in rec.windows(2) {
+        let (y, u) = &w[0];
+        let mut z = *y;
+        z[1] = hex[0];
+        z[2] = hex[1];
+        let x = plant.step_by(disc, &z, u, d0, &Vector4::zeros());
+        hex = [x[1], x[2]];
+        if !hex.iter().all(|v| v.is_finite()) {
+            // The model left its domain: start again from the measurement.
+            hex = [w[1].0[1], w[1].0[2]];
+        }
+        out.push(hex);
+    }
+    out
+}
+
+/// Detrended block means of measured minus modelled reading of each lag channel, the
+/// model's HEX temperatures `sim` read through lags `tau` [s] (per LAG_CHANNELS), each
+/// divided by `scale` (or raw when None).
+fn lag_comparison(
+    rec: &[(Vector6, Vector2)],
+    sim: &[[f64; 2]],
+    tau: &[f64; 2],
+    t_s: f64,
+    scale: Option<&[f64; 2]>,
+) -> Vec<[f64; 2]> {
+    let n_b = tms_plant::samples_in(LAG_BLOCK_S, t_s).max(1);
+    let a = tau.map(|t| if t > 0.0 { (-t_s / t).exp() } else { 0.0 });
+    let mut read = sim.first().copied().unwrap_or([0.0; 2]);
+    let mut means: Vec<[f64; 2]> = Vec::with_capacity(rec.len() / n_b + 1);
+    let mut sum = [0.0; 2];
+    for (k, ((y, _), x)) in rec.iter().zip(sim).enumerate() {
+        for i in 0..2 {
+            read[i] = a[i] * read[i] + (1.0 - a[i]) * x[i];
+            sum[i] += y[LAG_CHANNELS[i]] - read[i];
+        }
+        if (k + 1) % n_b == 0 {
+            means.push(sum.map(|v| v / n_b as f64));
+            sum = [0.0; 2];
+        }
+    }
+    let d = LAG_DETREND_BLOCKS;
+    let n = means.len();
+    // The first blocks hold the simulation's and the lags' start: left out.
+    (d.max(20)..n.saturating_sub(d))
+        .map(|b| {
+            std::array::from_fn(|i| {
+                let around = (b - d..=b + d)
+                    .filter(|&c| c != b)
+                    .map(|c| means[c][i])
+                    .sum::<f64>()
+                    / (2 * d) as f64;
+                (means[b][i] - around) / scale.map_or(1.0, |s| s[i])
+            })
+        })
+        .collect()
+}
+
+/// Fits the first-order lag of each HEX thermocouple ([`LAG_CHANNELS`]) on the healthy
+/// recording `rec` at plant parameters `params` (the identified ones), for a
+/// compensation with filter `filter_s`: output error, no differentiation. The model's
+/// HEX temperatures are simulated from the measured stack temperature, speeds and
+/// commands ([`simulated_hex`]), read through candidate lags, and the lags moved by
+/// Gauss-Newton until the detrended block means ([`LAG_BLOCK_S`], the +-1 s mean taken
+/// off) of measured minus modelled reading are closest to noise (each channel over its
+/// noise level, measured once with no lag). The measurement noise enters only the
+/// comparison, not the model, so the fit is not pulled by it. A lag shows in the first
+/// second of every HEX transient (command steps, heat steps); the least pinned lag above
+/// `max_relative_sigma` (or not above zero) is refused, its channel left uncompensated,
+/// and the other refitted. T_fc's lag is not fitted ([`LAG_UNFITTED`]).
 pub fn identify_lags(
     params: &PlantParams,
     op: &OperatingPoint,
@@ -630,141 +722,161 @@ pub fn identify_lags(
     max_relative_sigma: f64,
     mut progress: impl FnMut(&str),
 ) -> Result<LagIdentification, IdentifyError> {
-    let need = 4 * block_samples(params.t_s);
+    let n_b = tms_plant::samples_in(LAG_BLOCK_S, params.t_s).max(1);
+    let need = (2 * LAG_DETREND_BLOCKS + 30) * n_b;
     if rec.len() < need {
         return Err(IdentifyError::TooShort {
             have: rec.len(),
             need,
         });
     }
-    if !(filter_s.is_finite() && filter_s >= 0.0 && filter_s < crate::lead::MAX_LAG_S) {
+    if !(filter_s.is_finite() && (0.0..crate::lead::MAX_LAG_S).contains(&filter_s)) {
         return Err(IdentifyError::Plant {
             at: format!("filter_s = {filter_s}"),
             why: "the compensation's filter must be finite and >= 0 [s]".into(),
         });
     }
-    // The compensation of total time constants `s` on channels `chs`.
-    let lag_of = |chs: &[usize], s: &[f64]| -> crate::SensorLag {
-        let mut lag_s = [0.0; 6];
-        for (c, v) in chs.iter().zip(s) {
-            lag_s[*c] = *v;
+    let plant = TmsPlant::new(params.clone()).map_err(|e| IdentifyError::Plant {
+        at: "the identified parameters".into(),
+        why: e.to_string(),
+    })?;
+    let disc = cfg
+        .discretisation(params.t_s)
+        .map_err(|source| IdentifyError::Design {
+            at: "the identified parameters".into(),
+            source,
+        })?;
+    let d0 = Vector2::from(op.d0_w);
+    progress("fitting the HEX thermocouple lags (model's HEX temperatures read through lags)");
+    let sim = simulated_hex(&plant, disc, &d0, rec);
+    let t_s = params.t_s;
+    let raw0 = lag_comparison(rec, &sim, &[0.0; 2], t_s, None);
+    let scale: [f64; 2] = std::array::from_fn(|i| {
+        let mut a: Vec<f64> = raw0.iter().map(|b| b[i].abs()).collect();
+        a.sort_by(f64::total_cmp);
+        let s = a.get(a.len() / 2).copied().unwrap_or(0.0) / 0.6745;
+        if s > 0.0 && s.is_finite() {
+            s
+        } else {
+            1.0
         }
-        crate::SensorLag { lag_s, filter_s }
-    };
-    let with = |l: &crate::SensorLag| -> ObserverConfig {
-        let mut c = cfg.clone();
-        c.transient = None;
-        c.sensor_lag = Some(l.clone());
-        c
-    };
-    let none = lag_of(&[], &[]);
-    let m0 = block_means(params, op, &with(&none), rec, "no lag")?;
-    let scale = block_noise(&m0);
-    let normalised = |m: &[[f64; 4]]| {
+    });
+    let flat = |m: &[[f64; 2]], chs: &[usize]| {
         DVector::from_iterator(
-            m.len() * 4,
-            m.iter().flat_map(|b| (0..4).map(move |j| b[j] / scale[j])),
+            m.len() * chs.len(),
+            m.iter().flat_map(|b| chs.iter().map(move |&i| b[i])),
         )
     };
     let rms = |e: &DVector<f64>| (e.norm_squared() / e.len().max(1) as f64).sqrt();
-    let e_none = normalised(&m0);
-    let rms_before = rms(&e_none);
-    let mut chs: Vec<usize> = LAG_CHANNELS.to_vec();
-    // Start every channel at a lag of 0.1 s.
-    let mut s: Vec<f64> = vec![filter_s + 0.1; chs.len()];
-    let mut refused = Vec::new();
+    let all = [0usize, 1];
+    let rms_before = rms(&flat(
+        &lag_comparison(rec, &sim, &[0.0; 2], t_s, Some(&scale)),
+        &all,
+    ));
+    let blocks = raw0.len();
+    let mut refused: Vec<RefusedParameter> = LAG_UNFITTED
+        .iter()
+        .map(|&(c, needs)| RefusedParameter {
+            key: LAG_KEYS[c],
+            value: 0.0,
+            sigma: f64::INFINITY,
+            needs,
+        })
+        .collect();
+    // Indices into LAG_CHANNELS still fitted, their lags; refused ones stay at 0.
+    let mut chs: Vec<usize> = all.to_vec();
+    let mut tau = [0.2; 2];
     let mut iterations = 0;
-    let describe_lag = |l: &crate::SensorLag| format!("sensor lags {:?} s", l.lag_s);
     loop {
         if chs.is_empty() {
             return Ok(LagIdentification {
                 fitted: Vec::new(),
                 refused,
-                lag: none,
+                lag: crate::SensorLag {
+                    lag_s: [0.0; 6],
+                    filter_s,
+                },
                 iterations,
+                blocks,
                 rms_before,
                 rms_after: rms_before,
             });
         }
-        progress(&format!(
-            "fitting the sensor lags of {}",
-            chs.iter()
-                .map(|c| tms_plant::CHANNELS[*c])
-                .collect::<Vec<_>>()
-                .join(", ")
-        ));
         let here = chs.clone();
-        let residual = |s: &[f64]| -> Result<DVector<f64>, IdentifyError> {
-            let l = lag_of(&here, s);
-            Ok(normalised(&block_means(
-                params,
-                op,
-                &with(&l),
-                rec,
-                &describe_lag(&l),
-            )?))
+        let with = |s: &[f64]| -> [f64; 2] {
+            let mut t = [0.0; 2];
+            for (&i, v) in here.iter().zip(s) {
+                t[i] = v.max(0.0);
+            }
+            t
         };
-        let e = residual(&s)?;
-        let fit = gauss_newton_from(s.clone(), e, [0.0, crate::lead::MAX_LAG_S], residual)?;
+        let residual = |s: &[f64]| -> Result<DVector<f64>, IdentifyError> {
+            Ok(flat(
+                &lag_comparison(rec, &sim, &with(s), t_s, Some(&scale)),
+                &all,
+            ))
+        };
+        let s0: Vec<f64> = chs.iter().map(|&i| tau[i]).collect();
+        let e0 = residual(&s0)?;
+        let fit = gauss_newton_from(s0, e0, [0.0, crate::lead::MAX_LAG_S], residual)?;
         iterations += fit.iterations;
-        // Absolute standard deviations of the total time constants (= of the lags).
         let sig: Vec<f64> = relative_sigmas(&fit)
             .iter()
             .zip(&fit.s)
             .map(|(r, v)| r * v.abs().max(1e-12))
             .collect();
-        let rel: Vec<f64> = (0..chs.len())
-            .map(|i| {
-                let tau = fit.s[i] - filter_s;
-                if tau > 0.0 {
-                    sig[i] / tau
-                } else {
-                    f64::INFINITY
-                }
-            })
+        let rel: Vec<f64> = fit
+            .s
+            .iter()
+            .zip(&sig)
+            .map(|(t, s)| if *t > 0.0 { s / t } else { f64::INFINITY })
             .collect();
         match least_pinned(&rel, max_relative_sigma) {
             None => {
+                let mut lag_s = [0.0; 6];
                 let fitted = chs
                     .iter()
                     .enumerate()
-                    .map(|(i, c)| FittedParameter {
-                        key: LAG_KEYS[*c],
-                        nominal: 0.0,
-                        value: fit.s[i] - filter_s,
-                        sigma: sig[i],
+                    .map(|(a, &i)| {
+                        let c = LAG_CHANNELS[i];
+                        lag_s[c] = fit.s[a];
+                        FittedParameter {
+                            key: LAG_KEYS[c],
+                            nominal: 0.0,
+                            value: fit.s[a],
+                            sigma: sig[a],
+                        }
                     })
                     .collect();
-                let mut lag_s = [0.0; 6];
-                for (i, c) in chs.iter().enumerate() {
-                    lag_s[*c] = fit.s[i] - filter_s;
-                }
                 return Ok(LagIdentification {
                     fitted,
                     refused,
                     lag: crate::SensorLag { lag_s, filter_s },
                     iterations,
+                    blocks,
                     rms_before,
                     rms_after: rms(&fit.e),
                 });
             }
-            Some(i) => {
-                let c = chs[i];
+            Some(a) => {
+                let c = LAG_CHANNELS[chs[a]];
                 refused.push(RefusedParameter {
                     key: LAG_KEYS[c],
-                    value: fit.s[i] - filter_s,
-                    sigma: sig[i],
+                    value: fit.s[a],
+                    sigma: sig[a],
                     needs: LAG_NEEDS,
                 });
                 progress(&format!(
                     "the {} sensor's lag is not pinned by this recording ({:.3} +- {:.3} s): not compensated",
                     tms_plant::CHANNELS[c],
-                    fit.s[i] - filter_s,
-                    sig[i]
+                    fit.s[a],
+                    sig[a]
                 ));
-                chs.remove(i);
-                s = fit.s.clone();
-                s.remove(i);
+                for (b, &i) in chs.iter().enumerate() {
+                    tau[i] = fit.s[b];
+                }
+                tau[chs[a]] = 0.0;
+                chs.remove(a);
             }
         }
     }

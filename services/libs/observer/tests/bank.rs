@@ -459,3 +459,39 @@ fn a_transient_model_subtracts_its_value_from_the_one_step_errors() {
         }
     }
 }
+
+/// `Schedule::Measured` re-designs the directions at the measured point, but not near a
+/// temperature cross in the HEX, where the LMTD's slope is singular: there every
+/// observer keeps the direction it had (observer 4's jumped from T_h_out to T_c_out on a
+/// rig flight at low pump and fan speed, a false alarm).
+#[test]
+fn a_measured_schedule_keeps_its_directions_near_a_hex_temperature_cross() {
+    let (plant, lin) = setup(PlantParams::default());
+    let cfg = ObserverConfig {
+        schedule: tms_observer::Schedule::Measured,
+        ..ObserverConfig::paper()
+    };
+    let d = BankDesign::new(&lin, plant.p.t_s, &cfg).unwrap();
+    let u = lin.u0;
+    let run = |y: tms_plant::Vector6| {
+        let mut bank = ObserverBank::new(&plant, d.clone());
+        for _ in 0..3 * d.schedule_every {
+            bank.step(&y, &u);
+        }
+        bank.directions()
+    };
+    // Off the design point (pump 10 % slower): re-designed, observer 4's direction moves.
+    let mut slow = lin.x0;
+    slow[3] *= 0.9;
+    let moved = run(slow);
+    assert!((moved[3] - d.observers[3].w).amax() > 1e-4);
+    // Air leaving the HEX warmer than the coolant entering it: kept.
+    let [dt1, _] = plant.hex_differences(&lin.x0, lin.d0[1]);
+    let mut cross = slow;
+    cross[2] += dt1 + 0.5;
+    assert!(plant.hex_differences(&cross, lin.d0[1])[0] < 0.0);
+    let kept = run(cross);
+    for j in 0..4 {
+        assert_eq!(kept[j], d.observers[j].w, "observer {}", j + 1);
+    }
+}

@@ -127,3 +127,116 @@ fn pinned_identification_fits_what_it_can_and_refuses_the_rest() {
         "a refused parameter keeps its value"
     );
 }
+
+/// 60 s of flights (heat steps, pump and fan command steps) on the design plant at 200
+/// Hz, read through thermocouples of lags `lag_s` with white noise `sigma` (nothing else
+/// off).
+fn lagged_recording(lag_s: [f64; 6], sigma: f64) -> (PlantParams, Vec<(Vector6, Vector2)>) {
+    let params = PlantParams {
+        t_s: 0.005,
+        sigma_y: [sigma, sigma, sigma, 0.0, 0.1, 0.1],
+        ..PlantParams::default()
+    };
+    let plant = TmsPlant::new(params.clone()).unwrap();
+    let cfg = ObserverConfig::default();
+    let lin = plant
+        .linearise_by(
+            &OperatingPoint::default(),
+            cfg.discretisation(params.t_s).unwrap(),
+        )
+        .unwrap();
+    let mut scenario = ScenarioConfig {
+        duration_s: 60.0,
+        rate_hz: Some(200.0),
+        command_steps: vec![
+            [10.0, 0.82, 0.75],
+            [15.0, 0.82, 0.72],
+            [25.0, 0.8, 0.72],
+            [30.0, 0.8, 0.75],
+            [40.0, 0.78, 0.78],
+            [50.0, 0.8, 0.75],
+        ],
+        ..ScenarioConfig::flight()
+    };
+    scenario.sensors.lag_s = lag_s;
+    let rec = Simulation::new(&plant, &lin, &scenario, None, 7)
+        .map(|m| (m.y, m.u))
+        .collect();
+    (params, rec)
+}
+
+/// Known HEX thermocouple lags are recovered within their bands from a minute of
+/// simulated flights; a thermocouple that does not lag is refused (left uncompensated)
+/// rather than given a lag; T_fc's is never fitted.
+#[test]
+fn sensor_lags_are_recovered_within_their_band_and_a_lagless_channel_is_refused() {
+    for truth in [
+        [0.8, 0.5, 0.3, 0.0, 0.0, 0.0],
+        [0.0, 0.5, 0.0, 0.0, 0.0, 0.0],
+    ] {
+        let (params, rec) = lagged_recording(truth, 0.02);
+        let id = tms_observer::identify_lags(
+            &params,
+            &OperatingPoint::default(),
+            &ObserverConfig::default(),
+            &rec,
+            0.1,
+            tms_observer::identify::LAG_MAX_RELATIVE_SIGMA,
+            |_| {},
+        )
+        .unwrap();
+        for (c, key) in [(1, "sensor_lag_s.T_h_out"), (2, "sensor_lag_s.T_c_out")] {
+            let fitted = id.fitted.iter().find(|p| p.key == key);
+            if truth[c] == 0.0 {
+                assert!(fitted.is_none(), "{key} does not lag: {id:?}");
+                assert!(id.refused.iter().any(|r| r.key == key));
+                assert_eq!(id.lag.lag_s[c], 0.0);
+                continue;
+            }
+            let p = fitted.unwrap_or_else(|| panic!("{key} not pinned: {id:?}"));
+            assert!(
+                (p.value - truth[c]).abs() < 3.0 * p.sigma + 0.02 * truth[c]
+                    && p.sigma < 0.1 * truth[c],
+                "{key}: {} +- {}, truth {}",
+                p.value,
+                p.sigma,
+                truth[c]
+            );
+            assert_eq!(id.lag.lag_s[c], p.value);
+        }
+        assert!(id.refused.iter().any(|r| r.key == "sensor_lag_s.T_fc"));
+        assert_eq!(id.lag.lag_s[0], 0.0);
+        assert_eq!(id.lag.filter_s, 0.1);
+        assert!(id.rms_after < id.rms_before, "{id:?}");
+    }
+}
+
+/// With the rig's sensor noise (0.1 K) a minute pins T_c_out's lag, not T_h_out's:
+/// whatever is returned is within its band, whatever is not is refused as unpinned.
+#[test]
+fn at_rig_noise_what_a_minute_does_not_pin_is_refused() {
+    let truth = [0.8, 0.5, 0.3, 0.0, 0.0, 0.0];
+    let (params, rec) = lagged_recording(truth, 0.1);
+    let id = tms_observer::identify_lags(
+        &params,
+        &OperatingPoint::default(),
+        &ObserverConfig::default(),
+        &rec,
+        0.1,
+        tms_observer::identify::LAG_MAX_RELATIVE_SIGMA,
+        |_| {},
+    )
+    .unwrap();
+    let c_out = id
+        .fitted
+        .iter()
+        .find(|p| p.key == "sensor_lag_s.T_c_out")
+        .expect("T_c_out pinned");
+    assert!((c_out.value - 0.3).abs() < 3.0 * c_out.sigma, "{c_out:?}");
+    for r in &id.refused {
+        assert!(r.sigma > 0.1 * r.value.abs(), "{r:?} refused though pinned");
+    }
+    for p in &id.fitted {
+        assert!(p.sigma <= 0.1 * p.value, "{p:?}");
+    }
+}

@@ -194,6 +194,17 @@ impl TmsPlant {
         }
     }
 
+    /// The two HEX temperature differences [dT1, dT2] = [T_h,in - T_c,out, T_h,out -
+    /// T_c,in] at state `x` with conditioning heat `q_cond_w` [K], before the LMTD's floor:
+    /// where either is near zero (a temperature cross) the LMTD's slope is singular.
+    pub fn hex_differences(&self, x: &Vector6, q_cond_w: f64) -> [f64; 2] {
+        let h = self.hex_terms(x, q_cond_w);
+        [
+            h.t_h_in - x[idx::T_C_OUT],
+            x[idx::T_H_OUT] - self.p.t_c_in_k,
+        ]
+    }
+
     /// dx/dt = f(x, u, d, faults) (MODEL.md 2). `f` = [alpha_clog, delta_pump, delta_fan, l_leak].
     pub fn derivative(&self, x: &Vector6, u: &Vector2, d: &Vector2, f: &Vector4) -> Vector6 {
         let p = &self.p;

@@ -124,6 +124,32 @@ fn rig_toml(config: &Config, c: &Commissioning) -> String {
         c.candidates.len(),
         chosen.peak.map(|p| format!("{p:.2}")).join(", ")
     ));
+    if let Some(l) = &c.sensor_lags {
+        for p in &l.fitted {
+            head.push_str(&format!(
+                "# [observer.sensor_lag] {}: fitted {:.4} +- {:.4} s.\n",
+                p.key, p.value, p.sigma
+            ));
+        }
+        for r in &l.refused {
+            head.push_str(&format!(
+                "# [observer.sensor_lag] {} NOT fitted{}: 0 (uncompensated); it needs {}.\n",
+                r.key,
+                if r.sigma.is_finite() {
+                    format!(" ({:.3} +- {:.3} s only)", r.value, r.sigma)
+                } else {
+                    String::new()
+                },
+                r.needs
+            ));
+        }
+    }
+    if !c.lag_compensation_note.is_empty() {
+        head.push_str(&format!(
+            "# [observer.sensor_lag] compensate: {}.\n",
+            c.lag_compensation_note
+        ));
+    }
     let mut out = String::new();
     let mut section = String::new();
     for line in config.to_toml().lines() {
@@ -147,6 +173,12 @@ fn rig_toml(config: &Config, c: &Commissioning) -> String {
                 Some("what healthy held-out data reads as a fault size (99.7 %)".into())
             }
             ("detection", "statistic") => Some(format!("chosen: {}", chosen.label)),
+            ("observer.sensor_lag", "lag_s") => {
+                Some("thermocouple lags fitted on the fit part (0: refused)".into())
+            }
+            ("observer.sensor_lag", "compensate") => {
+                Some("chosen by the predicted MDF on the held-out part".into())
+            }
             ("observer.transient", "coefficients") => {
                 Some("what the model misses in transients, fitted on the fit part".into())
             }
@@ -186,6 +218,34 @@ pub fn summary(c: &Commissioning) -> String {
             r.key,
             100.0 * r.sigma / r.value.abs().max(1e-300),
             r.needs
+        ));
+    }
+    if let Some(l) = &c.sensor_lags {
+        for p in &l.fitted {
+            s.push_str(&format!(
+                "| {} | (none) | {:.4} s | {:.4} s ({:.1} %) |\n",
+                p.key,
+                p.value,
+                p.sigma,
+                100.0 * p.sigma / p.value.abs().max(1e-300)
+            ));
+        }
+        for r in &l.refused {
+            let known = if r.sigma.is_finite() {
+                format!("({:.3} +- {:.3} s)", r.value, r.sigma)
+            } else {
+                "(not fitted)".into()
+            };
+            s.push_str(&format!(
+                "| {} | refused | {known} | needs {} |\n",
+                r.key, r.needs
+            ));
+        }
+    }
+    if !c.lag_compensation_note.is_empty() {
+        s.push_str(&format!(
+            "\nsensor-lag compensation: {}\n",
+            c.lag_compensation_note
         ));
     }
     s.push_str(&format!("\ntransient model: {}\n", c.transient_note));

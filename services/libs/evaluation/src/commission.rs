@@ -89,7 +89,7 @@ impl Default for CommissionOptions {
             detect_within_s: 10.0,
             points_per_decade: 10,
             rate: 0.95,
-            sensor_lag_filter_s: None,
+            sensor_lag_filter_s: Some(DEFAULT_LAG_FILTER_S),
             sensor_lag_given: None,
         }
     }
@@ -202,6 +202,9 @@ pub struct Commissioning {
     pub identification: PinnedIdentification,
     /// The sensor lags fitted and refused (None: not asked for).
     pub sensor_lags: Option<LagIdentification>,
+    /// Whether the fitted lags are compensated, and the measurement that decided it
+    /// (empty: nothing was compensated or compared).
+    pub lag_compensation_note: String,
     pub transient: Option<TransientModel>,
     /// Why the transient model was kept or dropped.
     pub transient_note: String,
@@ -388,6 +391,11 @@ struct Runner<'a> {
     grid: sensor_csv::Sequencer,
     sig: [f64; 4],
     prev: Option<(Vector6, Vector2)>,
+    /// The fault's one-step effect as the sensors deliver it: each channel through the
+    /// first-order lag its reading still has ([`tms_observer::SensorLag::effective_s`]):
+    /// exp(-t_s / lag) per channel, and the filtered effect.
+    lag_a: [f64; 6],
+    dq: Vector6,
 }
 
 impl<'a> Runner<'a> {
@@ -399,6 +407,21 @@ impl<'a> Runner<'a> {
             grid: sensor_csv::Sequencer::new(setup.t_s()),
             sig: [0.0; 4],
             prev: None,
+            lag_a: setup
+                .config
+                .observer
+                .sensor_lag
+                .as_ref()
+                .map_or([0.0; 6], |l| {
+                    l.effective_s().map(|tau| {
+                        if tau > 0.0 {
+                            (-setup.t_s() / tau).exp()
+                        } else {
+                            0.0
+                        }
+                    })
+                }),
+            dq: Vector6::zeros(),
         })
     }
 
@@ -416,6 +439,7 @@ impl<'a> Runner<'a> {
         {
             self.sig = [0.0; 4];
             self.prev = None;
+            self.dq = Vector6::zeros();
         }
         // The directions this step's residuals use (re-designed with a measured schedule).
         let w = self.bank.directions();
@@ -425,6 +449,10 @@ impl<'a> Runner<'a> {
             let d = lin.discretisation;
             let dq = setup.plant.step_by(d, &yp, &up, &lin.d0, f)
                 - setup.plant.step_by(d, &yp, &up, &lin.d0, &Vector4::zeros());
+            for c in 0..6 {
+                self.dq[c] = self.lag_a[c] * self.dq[c] + (1.0 - self.lag_a[c]) * dq[c];
+            }
+            let dq = self.dq;
             let lambdas = setup.design.lambdas();
             for j in 0..4 {
                 self.sig[j] = lambdas[j] * self.sig[j] + w[j].dot(&dq.transpose());
@@ -1076,29 +1104,84 @@ pub fn commission(
         t1 - split
     ));
 
-    let block = tms_observer::identify::block_samples(t_s);
     let (mut cfg, identification) = identify_stage(base, fit, o, progress)?;
     let sensor_lags = lag_stage(&mut cfg, fit, o, progress)?;
 
-    // 2. The schedule whose one-step errors are closest to noise at the fitted parameters
-    // (it moves only the observers whose directions depend on the operating point).
-    let (designs, best) = choose_schedule(&cfg, fit, block)?;
-    cfg.observer.schedule = best.schedule;
-    progress(&format!(
-        "design: {} map, schedule {} (block-mean RMS over noise: {})",
-        integrator_name(best.integrator),
-        schedule_name(best.schedule),
-        designs
-            .iter()
-            .map(|d| format!("{} {:.2}", schedule_name(d.schedule), d.rms))
-            .collect::<Vec<_>>()
-            .join(", ")
-    ));
-
-    rescale_mismatch(&mut cfg, &identification);
-
-    let stage = transient_stage(base, &cfg, (fit, holdout), block, split, o, progress)?;
-    cfg.observer.transient = stage.transient.clone();
+    let stage = match cfg.observer.sensor_lag.clone().filter(|l| l.any()) {
+        None => detector_stage(
+            base,
+            cfg,
+            &identification,
+            (fit, holdout),
+            (split, source),
+            o,
+            progress,
+        )?,
+        Some(lag) => {
+            // Compensated or not, by measurement: the lead takes the lag out of the
+            // faults' signatures but amplifies the sensors' white noise by about
+            // lag / filter, and the thresholds are calibrated on what comes out.
+            progress(&format!(
+                "detector with the sensor-lag compensation (lags {:?} s, filter {} s)",
+                lag.lag_s, lag.filter_s
+            ));
+            let with = detector_stage(
+                base,
+                cfg.clone(),
+                &identification,
+                (fit, holdout),
+                (split, source),
+                o,
+                progress,
+            );
+            progress("detector without it");
+            // The lags stay recorded (a fault's signature still goes through them in the
+            // predicted MDF), not compensated.
+            let mut plain = cfg;
+            plain.observer.sensor_lag = Some(tms_observer::SensorLag {
+                compensate: false,
+                ..lag
+            });
+            let without = detector_stage(
+                base,
+                plain,
+                &identification,
+                (fit, holdout),
+                (split, source),
+                o,
+                progress,
+            );
+            let score = |d: &Result<DetectorStage, CommissionError>| match d {
+                Ok(d) => Some(d.tried[d.chosen].0.score()),
+                Err(_) => None,
+            };
+            let (sw, so) = (score(&with), score(&without));
+            let take_with = match (sw, so) {
+                (Some(a), Some(b)) => a < b,
+                (Some(_), None) => true,
+                _ => false,
+            };
+            let fmt = |v: Option<f64>| v.map_or("nothing held".into(), |v| format!("{v:.3}"));
+            let note = format!(
+                "score (mean log10 of predicted MDF / Table 2, lower is better) {} with the compensation, {} without: {}",
+                fmt(sw),
+                fmt(so),
+                if take_with { "compensated" } else { "not compensated" }
+            );
+            progress(&format!("sensor-lag compensation: {note}"));
+            let mut d = if take_with { with? } else { without? };
+            d.lag_note = note;
+            d
+        }
+    };
+    let DetectorStage {
+        designs,
+        stage,
+        lambda,
+        tried,
+        chosen,
+        lag_note,
+    } = stage;
     let TransientStage {
         transient,
         transient_note,
@@ -1106,17 +1189,6 @@ pub fn commission(
         holdout_fit,
         block_trace,
     } = stage;
-
-    // 4. Whitening poles of the corrected one-step errors.
-    let q = parity_errors(&cfg, fit)?;
-    let skip = tms_detection::samples_in(cfg.detection.window_s, t_s);
-    let lambda: [f64; 4] = std::array::from_fn(|j| {
-        (fit_whitening_pole(q[j].get(skip..).unwrap_or(&[])) * 1e6).round() / 1e6
-    });
-    cfg.observer.lambda = Some(lambda);
-    progress(&format!("whitening poles {lambda:?}"));
-
-    let (tried, chosen) = candidates(&cfg, (fit, holdout), source, o, progress)?;
     let (cand, setup, th) = &tried[chosen];
     progress(&format!("chosen: {}", cand.label));
 
@@ -1140,6 +1212,7 @@ pub fn commission(
         designs,
         identification,
         sensor_lags,
+        lag_compensation_note: lag_note,
         transient,
         transient_note,
         fit: fit_stats,
@@ -1153,6 +1226,68 @@ pub fn commission(
         ratio_trace,
         block_trace,
         envelope,
+    })
+}
+
+/// Steps 2 to 6 on the identified config `cfg`: what [`commission`] runs once, or twice
+/// (with and without the sensor-lag compensation) to choose by measurement.
+struct DetectorStage {
+    designs: Vec<DesignChoice>,
+    stage: TransientStage,
+    lambda: [f64; 4],
+    tried: Vec<Tried>,
+    chosen: usize,
+    lag_note: String,
+}
+
+fn detector_stage(
+    base: &Config,
+    mut cfg: Config,
+    identification: &PinnedIdentification,
+    (fit, holdout): (&[Measurement], &[Measurement]),
+    (split, source): (f64, &str),
+    o: &CommissionOptions,
+    progress: &(dyn Fn(&str) + Sync),
+) -> Result<DetectorStage, CommissionError> {
+    let t_s = base.plant.t_s;
+    let block = tms_observer::identify::block_samples(t_s);
+    // 2. The schedule whose one-step errors are closest to noise at the fitted parameters
+    // (it moves only the observers whose directions depend on the operating point).
+    let (designs, best) = choose_schedule(&cfg, fit, block)?;
+    cfg.observer.schedule = best.schedule;
+    progress(&format!(
+        "design: {} map, schedule {} (block-mean RMS over noise: {})",
+        integrator_name(best.integrator),
+        schedule_name(best.schedule),
+        designs
+            .iter()
+            .map(|d| format!("{} {:.2}", schedule_name(d.schedule), d.rms))
+            .collect::<Vec<_>>()
+            .join(", ")
+    ));
+
+    rescale_mismatch(&mut cfg, identification);
+
+    let stage = transient_stage(base, &cfg, (fit, holdout), block, split, o, progress)?;
+    cfg.observer.transient = stage.transient.clone();
+
+    // 4. Whitening poles of the corrected one-step errors.
+    let q = parity_errors(&cfg, fit)?;
+    let skip = tms_detection::samples_in(cfg.detection.window_s, t_s);
+    let lambda: [f64; 4] = std::array::from_fn(|j| {
+        (fit_whitening_pole(q[j].get(skip..).unwrap_or(&[])) * 1e6).round() / 1e6
+    });
+    cfg.observer.lambda = Some(lambda);
+    progress(&format!("whitening poles {lambda:?}"));
+
+    let (tried, chosen) = candidates(&cfg, (fit, holdout), source, o, progress)?;
+    Ok(DetectorStage {
+        designs,
+        stage,
+        lambda,
+        tried,
+        chosen,
+        lag_note: String::new(),
     })
 }
 
@@ -1197,7 +1332,11 @@ fn lag_stage(
         return Ok(None);
     };
     if let Some(lag_s) = o.sensor_lag_given {
-        let lag = tms_observer::SensorLag { lag_s, filter_s };
+        let lag = tms_observer::SensorLag {
+            lag_s,
+            filter_s,
+            compensate: true,
+        };
         lag.validate().map_err(CommissionError::Options)?;
         progress(&format!("sensor lags given: {lag_s:?} s, not fitted"));
         cfg.observer.sensor_lag = lag.any().then_some(lag);

@@ -795,6 +795,7 @@ pub fn identify_lags(
                 lag: crate::SensorLag {
                     lag_s: [0.0; 6],
                     filter_s,
+                    compensate: true,
                 },
                 iterations,
                 blocks,
@@ -851,7 +852,11 @@ pub fn identify_lags(
                 return Ok(LagIdentification {
                     fitted,
                     refused,
-                    lag: crate::SensorLag { lag_s, filter_s },
+                    lag: crate::SensorLag {
+                        lag_s,
+                        filter_s,
+                        compensate: true,
+                    },
                     iterations,
                     blocks,
                     rms_before,

@@ -34,6 +34,15 @@ pub struct SensorLag {
     /// The time constant tau_f the compensated channels are left with [s] (0: the exact
     /// inverse, with the largest noise gain).
     pub filter_s: f64,
+    /// Whether the bank compensates the lags (false: they are recorded, e.g. as
+    /// commissioning measured them, and what a fault's signature goes through, but the
+    /// measurements go in as they come).
+    #[serde(default = "yes")]
+    pub compensate: bool,
+}
+
+fn yes() -> bool {
+    true
 }
 
 /// The longest sensor lag a config may give [s].
@@ -60,7 +69,19 @@ impl SensorLag {
 
     /// Whether any channel is compensated.
     pub fn any(&self) -> bool {
-        self.lag_s.iter().any(|t| *t > 0.0)
+        self.compensate && self.lag_s.iter().any(|t| *t > 0.0)
+    }
+
+    /// The first-order lag each channel's reading still has before the observers [s]:
+    /// the filter's on a compensated channel, the sensor's otherwise.
+    pub fn effective_s(&self) -> [f64; 6] {
+        std::array::from_fn(|i| {
+            if self.compensate && self.lag_s[i] > 0.0 {
+                self.filter_s
+            } else {
+                self.lag_s[i]
+            }
+        })
     }
 
     /// The compensation's gain at the Nyquist frequency per channel (1: none): how much
@@ -150,6 +171,7 @@ mod tests {
         SensorLag {
             lag_s: [tau, 0.0, 0.0, 0.0, 0.0, 0.0],
             filter_s,
+            compensate: true,
         }
     }
 

@@ -81,7 +81,7 @@ fn main() {
             let w = bank.directions()[3];
             let r = bank.step(&m.y, &m.u).r[3];
             let k = (m.t_s / setup.t_s()).round() as usize;
-            if m.t_s >= from && m.t_s <= from + 0.6 && k % 5 == 0 {
+            if m.t_s >= from && m.t_s <= from + 0.6 && k.is_multiple_of(5) {
                 println!(
                     "t {:.3} y {:.3?} u {:.3?} r4 {r:.4} W4 {:.4?}",
                     m.t_s,

@@ -22,6 +22,8 @@ struct Outcome {
     isolated_tenth: [usize; 4],
     /// What commissioning predicted: the median onset's smallest isolated size.
     predicted: [Option<f64>; 4],
+    /// The thermocouple lags it fitted or refused, and whether it compensates them.
+    lags: String,
 }
 
 /// Commissions on `commission_flights` healthy flights at `rate_hz` (seed 7), then flies
@@ -106,6 +108,20 @@ fn commission_and_fly(rate_hz: f64, commission_flights: usize, flights: usize) -
         isolated_1s: [0; 4],
         isolated_tenth: [0; 4],
         predicted: c.chosen().predicted_mdf.map(|m| m.median),
+        lags: format!(
+            "fitted {:?}; refused {:?}; {}",
+            c.sensor_lags
+                .iter()
+                .flat_map(|l| &l.fitted)
+                .map(|p| (p.key, p.value, p.sigma))
+                .collect::<Vec<_>>(),
+            c.sensor_lags
+                .iter()
+                .flat_map(|l| &l.refused)
+                .map(|r| (r.key, r.value, r.sigma))
+                .collect::<Vec<_>>(),
+            c.lag_compensation_note
+        ),
     };
     let onset_s = 30.0;
     for run in 0..flights as u64 {
@@ -163,6 +179,7 @@ fn commissioned_at_100_200_and_1000_hz_it_raises_nothing_on_20_flights() {
             "{rate} Hz: {} false alarm(s) in 20 healthy flights; isolated (of 20, F1..F4): Table 2 within 1 s {:?}, a tenth of Table 2 within 10 s {:?}; predicted median MDF {:?}",
             o.false_alarms, o.isolated_1s, o.isolated_tenth, o.predicted
         );
+        eprintln!("  sensor lags: {}", o.lags);
         if !o.false_alarm_at.is_empty() {
             eprintln!(
                 "  false alarms (seed, t [s], observers): {:?}",

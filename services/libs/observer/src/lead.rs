@@ -6,7 +6,9 @@
 //! through that lag: a leak's step in dT_h_out/dt reaches observer 4 as a ramp of time
 //! constant 0.5 s on the rig, which costs about half a second of detection. The lead
 //!
-//!     v = (tau s + 1) / (tau_f s + 1) y
+//! ```text
+//! v = (tau s + 1) / (tau_f s + 1) y
+//! ```
 //!
 //! replaces the sensor's lag tau by the filter's tau_f (< tau); its high-frequency gain,
 //! about tau / tau_f, amplifies the white part of the sensor noise, which is why tau_f is
@@ -16,7 +18,9 @@
 //! Discretised so that it inverts the sampled lag exactly: a lag sampled at t_s is
 //! z_k = a z_{k-1} + (1 - a) x_k with a = exp(-t_s / tau), and the compensator
 //!
-//!     v_k = b v_{k-1} + (1 - b) / (1 - a) (y_k - a y_{k-1}),  b = exp(-t_s / tau_f)
+//! ```text
+//! v_k = b v_{k-1} + (1 - b) / (1 - a) (y_k - a y_{k-1}),  b = exp(-t_s / tau_f)
+//! ```
 //!
 //! turns it into v_k = b v_{k-1} + (1 - b) x_k, the same lag with tau_f (tau_f = 0: b = 0,
 //! the exact inverse). Unit gain at DC; a channel with tau = 0 passes unchanged.

@@ -243,7 +243,10 @@ pub fn measure(samples: u64, rate_hz: f64) -> Result<Value> {
     for (role, (mut child, out)) in nodes {
         let st = child.wait()?;
         if !st.success() {
-            failed.get_or_insert(format!("the floor's {role} (pid {}) exited with {st}", child.id()));
+            failed.get_or_insert(format!(
+                "the floor's {role} (pid {}) exited with {st}",
+                child.id()
+            ));
             continue;
         }
         let v: Value = serde_json::from_str(&std::fs::read_to_string(&out)?)?;

@@ -497,7 +497,7 @@ fn deploy_systemd_units_verify() {
             name
         });
     }
-    assert_eq!(units.len(), 5, "{units:?}");
+    assert_eq!(units.len(), 6, "{units:?}");
     let out = Command::new("systemd-analyze")
         .args(["verify", "--man=no"])
         .args(units.iter().map(|u| format!("./{u}")))

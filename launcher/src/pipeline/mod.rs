@@ -426,7 +426,12 @@ impl Supervisor<'_> {
         // READY=1 once the start handshake is over, WATCHDOG=1 from this loop.
         let mut systemd = tms_bus_schema::notify::Systemd::from_env();
         loop {
-            let _ = bus::wait(&self.ports.alarm_events, Duration::from_millis(20));
+            // Events wake it at once; a child's exit is seen within a poll period (its
+            // restart waits 100 ms or more anyway).
+            let _ = bus::wait(
+                &self.ports.alarm_events,
+                Duration::from_millis(tms_bus_schema::qos::POLL_MS),
+            );
             self.ports.drain(out, on_line)?;
             if let Some(sd) = &mut systemd {
                 sd.tick(monotonic_ns());
@@ -449,7 +454,9 @@ impl Supervisor<'_> {
             if changed {
                 let _ = self.write_pipeline_file(procs);
             }
-            if cleanup_at.elapsed() > Duration::from_secs(1) {
+            // A child that dies is cleaned up when its exit is seen (`step`); this is for
+            // the others (an external source).
+            if cleanup_at.elapsed() > Duration::from_secs(10) {
                 cleanup_at = now;
                 self.ports.bus.cleanup_dead_nodes();
             }

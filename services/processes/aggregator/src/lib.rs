@@ -866,8 +866,9 @@ pub fn run(args: Args) -> Result<()> {
         agg.operator_requests()?;
         agg.tick_alarms()?;
         agg.check_health(&bus, now)?;
-        if now.saturating_sub(cleanup_ns) > 1_000_000_000 {
-            // Dead nodes (a SIGKILLed process) would hold their ports for ever.
+        if now.saturating_sub(cleanup_ns) > 10_000_000_000 {
+            // Dead nodes (a SIGKILLed process) would hold their ports for ever; a process
+            // that loses liveness is cleaned up at once (`check_health`), this is the rest.
             cleanup_ns = now;
             bus.cleanup_dead_nodes();
         }

@@ -82,8 +82,17 @@ mod args_tests {
     }
 }
 
-/// The processes whose heartbeats and health the status query reports.
-const PROCESSES: [Process; 8] = Process::MONITORED;
+/// The processes whose heartbeats and health the status query reports: the pipeline's six
+/// and the bridge (a live view is local: not reported over the fleet).
+const PROCESSES: [Process; 7] = [
+    Process::Source,
+    Process::Worker(1),
+    Process::Worker(2),
+    Process::Worker(3),
+    Process::Worker(4),
+    Process::Aggregator,
+    Process::Bridge,
+];
 
 /// How often the bridge announces itself on `.../bridge` [ms].
 const ANNOUNCE_MS: u64 = 1000;

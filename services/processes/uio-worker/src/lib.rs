@@ -200,7 +200,9 @@ pub fn run(args: Args) -> Result<()> {
             bus::notify(&out_events);
             bus::wait(&sample_events, Duration::from_millis(10))?;
         } else {
-            bus::wait(&sample_events, Duration::from_millis(qos::POLL_MS))?;
+            // Samples wake it; idle, it wakes for its heartbeat only (a signal ends the
+            // wait at once).
+            bus::wait(&sample_events, Duration::from_millis(qos::HEARTBEAT_MS))?;
         }
         let now = monotonic_ns();
         if now.saturating_sub(connections_ns) >= qos::HEARTBEAT_MS * 1_000_000 {

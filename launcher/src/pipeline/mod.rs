@@ -426,11 +426,11 @@ impl Supervisor<'_> {
         // READY=1 once the start handshake is over, WATCHDOG=1 from this loop.
         let mut systemd = tms_bus_schema::notify::Systemd::from_env();
         loop {
-            // Events wake it at once; a child's exit is seen within a poll period (its
-            // restart waits 100 ms or more anyway).
+            // Events wake it at once; a child's exit is seen within a heartbeat period
+            // (its restart waits 100 ms or more anyway).
             let _ = bus::wait(
                 &self.ports.alarm_events,
-                Duration::from_millis(tms_bus_schema::qos::POLL_MS),
+                Duration::from_millis(tms_bus_schema::qos::HEARTBEAT_MS),
             );
             self.ports.drain(out, on_line)?;
             if let Some(sd) = &mut systemd {

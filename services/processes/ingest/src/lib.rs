@@ -394,7 +394,8 @@ pub fn run(args: Args) -> Result<()> {
             }
             let batch = match lines
                 .as_ref()
-                .map(|l| l.recv_timeout(Duration::from_millis(qos::POLL_MS)))
+                // Idle, it wakes for its heartbeat only.
+                .map(|l| l.recv_timeout(Duration::from_millis(qos::HEARTBEAT_MS)))
             {
                 Some(Ok(Some(b))) => b,
                 Some(Ok(None)) | Some(Err(RecvTimeoutError::Disconnected)) | None => break,

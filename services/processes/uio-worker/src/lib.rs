@@ -191,14 +191,18 @@ pub fn run(args: Args) -> Result<()> {
     };
     let mut end_seq: Option<u64> = None;
     let mut connections_ns = monotonic_ns();
+    // The aggregator's first credit: it heard all four workers (its start handshake).
+    let mut heard = false;
     while end_seq.is_none() && !shutdown.requested() {
-        if !observer.started() {
-            // Part 2: announce readiness until the first sample proves the source started
-            // (it starts only once the aggregator has heard all four workers).
+        if !observer.started() && !heard {
+            // Part 2: announce readiness until the aggregator has heard us (it credits
+            // the source once it heard all four) or the first sample comes.
             update_connections(&out);
             bus::send(&out, ready)?;
             bus::notify(&out_events);
             bus::wait(&sample_events, Duration::from_millis(10))?;
+            update_connections(&credit.0);
+            heard = receive(&credit.0)?.is_some();
         } else {
             // Samples wake it; idle, it wakes for its heartbeat only (a signal ends the
             // wait at once).

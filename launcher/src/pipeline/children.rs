@@ -148,6 +148,10 @@ pub struct Proc {
     pub budget: RestartBudget,
     /// A restart waiting for its backoff to pass.
     pub restart_at: Option<Instant>,
+    /// A clean exit (status 0) seen before its DONE heartbeat or the end of the stream:
+    /// when it was seen (the process may have ended its stream, and the status saying so
+    /// not be read yet).
+    pub clean_exit_at: Option<Instant>,
 }
 
 impl Proc {
@@ -177,6 +181,7 @@ pub fn spawn_all(
                 exit: None,
                 budget: budget.clone(),
                 restart_at: None,
+                clean_exit_at: None,
             }),
             Err(e) => {
                 stop(&mut procs);

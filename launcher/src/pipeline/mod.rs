@@ -342,10 +342,12 @@ impl Supervisor<'_> {
             }
             return self.restart(p, now);
         }
-        if p.exit.is_some() {
+        if p.exit.is_some() && p.clean_exit_at.is_none() {
             return Step::Same;
         }
-        p.exit = p.child.try_wait().ok().flatten();
+        if p.exit.is_none() {
+            p.exit = p.child.try_wait().ok().flatten();
+        }
         let Some(st) = p.exit else {
             return Step::Same;
         };
@@ -355,8 +357,18 @@ impl Supervisor<'_> {
             || out.end_of_stream
             || p.process() == Process::Recorder;
         if stopping || (st.success() && finished) {
+            p.clean_exit_at = None;
             return Step::Same;
         }
+        // A clean exit whose DONE status (or the end of the stream) is not read yet: the
+        // next rounds read them; after a second it is an early exit.
+        if st.success() {
+            let seen = *p.clean_exit_at.get_or_insert(now);
+            if now.duration_since(seen) < Duration::from_secs(1) {
+                return Step::Same;
+            }
+        }
+        p.clean_exit_at = None;
         // The dead process's ports would hold the others up: clean at once.
         self.ports.bus.cleanup_dead_nodes();
         self.ports

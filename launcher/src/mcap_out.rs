@@ -31,14 +31,9 @@ pub struct Written {
     pub bytes: u64,
 }
 
+/// Its place in [`Channel::LIVE`] (where its id is kept).
 fn id_index(c: Channel) -> usize {
-    match c {
-        Channel::Samples => 0,
-        Channel::Observer(j) => 1 + j.min(3),
-        Channel::Alarms => 5,
-        Channel::Health => 6,
-        Channel::AlarmStates => 7,
-    }
+    Channel::LIVE.iter().position(|l| *l == c).unwrap_or(0)
 }
 
 impl McapOut {
@@ -53,7 +48,7 @@ impl McapOut {
             .create(BufWriter::new(file))
             .with_context(|| format!("{name}: cannot start the MCAP file"))?;
         let mut ids = [None; 8];
-        for c in Channel::ALL {
+        for &c in Channel::ALL {
             let d = c.def();
             let schema = writer
                 .add_schema(d.schema_name, SCHEMA_ENCODING, d.schema.as_bytes())

@@ -64,16 +64,9 @@ impl Channel {
         Channel::AlarmStates,
     ];
 
-    /// Every channel, in the order a writer registers them.
-    pub const ALL: [Channel; 7] = [
-        Channel::Samples,
-        Channel::Observer(0),
-        Channel::Observer(1),
-        Channel::Observer(2),
-        Channel::Observer(3),
-        Channel::Alarms,
-        Channel::Health,
-    ];
+    /// Every channel of a run's MCAP file, in the order a writer registers them: the live
+    /// channels but the alarm states.
+    pub const ALL: &'static [Channel] = Channel::LIVE.split_at(7).0;
 
     pub fn def(self) -> ChannelDef {
         let (topic, schema_name, schema) = match self {

@@ -173,6 +173,9 @@ fn rig_toml(config: &Config, c: &Commissioning) -> String {
                 Some("what healthy held-out data reads as a fault size (99.7 %)".into())
             }
             ("detection", "statistic") => Some(format!("chosen: {}", chosen.label)),
+            ("detection", "window_s") | ("detection", "kappa") | ("detection", "one_sided") => {
+                Some("with the statistic, by the held-out predicted faults".into())
+            }
             ("observer.sensor_lag", "lag_s") => {
                 Some("thermocouple lags fitted on the fit part (0: refused)".into())
             }
@@ -258,7 +261,7 @@ pub fn summary(c: &Commissioning) -> String {
             k.false_alarms,
             k.peak.map(|p| format!("{p:.2}")).join(", "),
             if k.holds { "yes" } else { "no" },
-            if k.holds {
+            if k.mdf_predicted {
                 k.predicted_mdf
                     .map(|m| {
                         let f = |v: Option<f64>| v.map_or("-".into(), |v| format!("{v:.2e}"));

@@ -56,6 +56,10 @@ pub struct DetectionSettings {
     /// windows go on); a longer gap restarts them and the detector re-arms after two
     /// windows (the observers settle, then the windows refill).
     pub max_bridged_gap_s: f64,
+    /// Test only the sign a fault moves the residual (signed mean and CUSUM): each W_j
+    /// is signed so that its own fault, which is never negative, raises r_j, so an
+    /// excursion below the centre is model error, never that fault. False: two-sided.
+    pub one_sided: bool,
 }
 
 impl Default for DetectionSettings {
@@ -72,6 +76,7 @@ impl Default for DetectionSettings {
             cusum_drifts: vec![0.025, 0.25],
             cusum_arl0_s: 2e7,
             max_bridged_gap_s: 0.05,
+            one_sided: false,
         }
     }
 }
@@ -122,6 +127,7 @@ impl DetectionSettings {
             cusum_arl0_samples: (arl0 / t_s).max(1.0),
             // A gap of n missing samples lasts n t_s.
             max_gap_samples: (self.max_bridged_gap_s / t_s + 1e-9).floor() as usize,
+            one_sided: self.one_sided,
         };
         cfg.validate()?;
         Ok(cfg)
@@ -156,6 +162,9 @@ pub struct DetectionConfig {
     /// Missing samples the observers step through and the windows go on across; a
     /// longer gap restarts them.
     pub max_gap_samples: usize,
+    /// Only excursions above the centre count (signed mean and CUSUM; see
+    /// [`DetectionSettings::one_sided`]).
+    pub one_sided: bool,
 }
 
 impl Default for DetectionConfig {
@@ -174,6 +183,7 @@ impl Default for DetectionConfig {
             cusum_drifts: d.cusum_drifts,
             cusum_arl0_samples: 1e10,
             max_gap_samples: 25,
+            one_sided: d.one_sided,
         }
     }
 }
@@ -199,6 +209,9 @@ impl DetectionConfig {
         }
         if self.clear_after_samples == Some(0) {
             return bad("clear_after_samples must be >= 1");
+        }
+        if self.one_sided && self.statistic == Statistic::Paper {
+            return bad("one_sided needs statistic = \"signed-mean\" or \"cusum\" (the paper's statistic is a mean of |r|)");
         }
         for (name, v) in [
             ("kappa", self.kappa),

@@ -231,15 +231,21 @@ pub(crate) fn validate(cfg: &DetectionConfig) -> Result<(), DetectionError> {
 pub enum Rule {
     /// m > threshold (m = moving mean of |r|).
     Paper { threshold: f64 },
-    /// |m - center| > threshold (m = moving mean of r).
-    SignedMean { center: f64, threshold: f64 },
-    /// CUSUMs on z = (r - center) / scale.
+    /// |m - center| > threshold (m = moving mean of r); one-sided: m - center >
+    /// threshold.
+    SignedMean {
+        center: f64,
+        threshold: f64,
+        one_sided: bool,
+    },
+    /// CUSUMs on z = (r - center) / scale; one-sided: only the upper sums g+ decide.
     Cusum {
         center: f64,
         scale: f64,
         n: usize,
         drift: [f64; MAX_DRIFTS],
         h: [f64; MAX_DRIFTS],
+        one_sided: bool,
     },
 }
 
@@ -270,6 +276,7 @@ impl Rule {
             n: cfg.cusum_drifts.len(),
             drift,
             h,
+            one_sided: cfg.one_sided,
         }
     }
 
@@ -282,6 +289,7 @@ impl Rule {
             Statistic::SignedMean => Rule::SignedMean {
                 center: s.mean_median,
                 threshold: s.mean_threshold,
+                one_sided: cfg.one_sided,
             },
             Statistic::Cusum => {
                 Rule::cusum(cfg, s.r_median, s.r_sigma * s.r_lrv_ratio.max(1.0).sqrt())
@@ -311,6 +319,7 @@ impl Rule {
                 let rule = Rule::SignedMean {
                     center,
                     threshold: cfg.kappa * cfg.c_mad * mad,
+                    one_sided: cfg.one_sided,
                 };
                 (rule, rule.reported(mad, samples))
             }
@@ -332,7 +341,9 @@ impl Rule {
                 threshold,
                 samples,
             },
-            Rule::SignedMean { center, threshold } => Threshold {
+            Rule::SignedMean {
+                center, threshold, ..
+            } => Threshold {
                 median: center,
                 mad,
                 threshold,
@@ -353,8 +364,12 @@ impl Rule {
     pub fn decide(&self, m: f64, r: f64, state: &mut CusumState) -> (f64, bool) {
         match *self {
             Rule::Paper { threshold } => (m, m > threshold),
-            Rule::SignedMean { center, threshold } => {
-                let d = (m - center).abs();
+            Rule::SignedMean {
+                center,
+                threshold,
+                one_sided,
+            } => {
+                let d = signed_excursion(m - center, one_sided);
                 (d, d > threshold)
             }
             Rule::Cusum {
@@ -363,6 +378,7 @@ impl Rule {
                 n,
                 drift,
                 h,
+                one_sided,
             } => {
                 let z = (r - center) / scale;
                 let mut score = 0.0f64;
@@ -371,7 +387,7 @@ impl Rule {
                     let g = &mut state.g[i];
                     g[0] = (g[0] + z - drift[i]).clamp(0.0, cap);
                     g[1] = (g[1] - z - drift[i]).clamp(0.0, cap);
-                    score = score.max(g[0].max(g[1]) / h[i]);
+                    score = score.max(cusum_sum(g, one_sided) / h[i]);
                 }
                 (score, score > 1.0)
             }
@@ -383,11 +399,36 @@ impl Rule {
     pub fn score(&self, m: f64, state: &CusumState) -> f64 {
         match *self {
             Rule::Paper { .. } => m,
-            Rule::SignedMean { center, .. } => (m - center).abs(),
-            Rule::Cusum { n, h, .. } => (0..n)
-                .map(|i| state.g[i][0].max(state.g[i][1]) / h[i])
+            Rule::SignedMean {
+                center, one_sided, ..
+            } => signed_excursion(m - center, one_sided),
+            Rule::Cusum {
+                n, h, one_sided, ..
+            } => (0..n)
+                .map(|i| cusum_sum(&state.g[i], one_sided) / h[i])
                 .fold(0.0, f64::max),
         }
+    }
+}
+
+/// The signed mean's excursion from its centre: |d|, or d itself one-sided (an
+/// excursion below is then negative and never above a threshold).
+#[inline]
+fn signed_excursion(d: f64, one_sided: bool) -> f64 {
+    if one_sided {
+        d
+    } else {
+        d.abs()
+    }
+}
+
+/// The CUSUM sum that decides: the larger of g+ and g-, or g+ alone one-sided.
+#[inline]
+fn cusum_sum(g: &[f64; 2], one_sided: bool) -> f64 {
+    if one_sided {
+        g[0]
+    } else {
+        g[0].max(g[1])
     }
 }
 
@@ -480,6 +521,38 @@ mod tests {
                 (x >> 11) as f64 / (1u64 << 53) as f64 - 0.5
             })
             .collect()
+    }
+
+    /// One-sided, an excursion below the centre never raises (no fault of the observer
+    /// makes one); two-sided, it does; above the centre both raise alike.
+    #[test]
+    fn one_sided_rules_ignore_excursions_below_the_centre() {
+        for one_sided in [false, true] {
+            let mean = Rule::SignedMean {
+                center: 0.5,
+                threshold: 1.0,
+                one_sided,
+            };
+            let mut st = CusumState::default();
+            assert_eq!(mean.decide(-1.0, 0.0, &mut st).1, !one_sided);
+            assert!(mean.decide(2.0, 0.0, &mut st).1);
+            let cfg = DetectionConfig {
+                statistic: Statistic::Cusum,
+                one_sided,
+                ..DetectionConfig::default()
+            };
+            let cusum = Rule::cusum(&cfg, 0.0, 1.0);
+            let mut st = CusumState::default();
+            let below = (0..10_000).any(|_| cusum.decide(0.0, -3.0, &mut st).1);
+            assert_eq!(below, !one_sided, "one-sided {one_sided}");
+            let mut st = CusumState::default();
+            assert!((0..10_000).any(|_| cusum.decide(0.0, 3.0, &mut st).1));
+        }
+        let paper = DetectionConfig {
+            one_sided: true,
+            ..DetectionConfig::default()
+        };
+        assert!(paper.validate().is_err(), "the paper's |r| has no side");
     }
 
     #[test]

@@ -32,6 +32,17 @@ fn main() {
             }
             l
         }),
+        scales_s: std::env::var("SCALES").map_or_else(
+            |_| CommissionOptions::default().scales_s,
+            |v| {
+                v.split(';')
+                    .map(|p| {
+                        let mut it = p.split(',').map(|x| x.trim().parse::<f64>().unwrap());
+                        [it.next().unwrap(), it.next().unwrap()]
+                    })
+                    .collect()
+            },
+        ),
         ..CommissionOptions::default()
     };
     let t0 = std::time::Instant::now();

@@ -20,10 +20,12 @@
 //! part, so that no transient seen there comes near it), then, on the rest (the held-out
 //! part, never fitted on), validates each candidate: its false alarms, each observer's
 //! peak statistic against its threshold, and the smallest fault of each kind it
-//! isolates when the model's predicted fault signature is added to the held-out healthy
-//! data. A candidate that raises, or comes within `validation_margin` of a threshold,
-//! is not taken. Of those that hold, the one with the smallest predicted faults is
-//! chosen.
+//! isolates when the fault is added to the held-out healthy data as the identified model
+//! says the plant would carry it (its effect on the state propagated from the onset,
+//! read through the sensors' lags). A candidate that raises, or comes within
+//! `validation_margin` of a threshold, is not taken. Of those that hold, the one that
+//! isolates the Table 2 faults within `fast_within_s` at the most onsets (worst fault
+//! first) is chosen, and of equals the one with the smallest predicted faults.
 
 use crate::calibrate::{calibrate, residuals};
 use nalgebra::{DMatrix, DVector};
@@ -75,6 +77,20 @@ pub struct CommissionOptions {
     /// The sensors' lags known beforehand (a datasheet's, per channel [s]): compensated
     /// with `sensor_lag_filter_s` as they are, not fitted.
     pub sensor_lag_given: Option<[f64; 6]>,
+    /// The kappa of the most sensitive signed-mean candidate. The default kappa (15) is
+    /// for thresholds from a short per-run baseline, whose MAD scatters several-fold;
+    /// commissioning floors every linear threshold at `margin` times the fit part's own
+    /// peak, a measured bound, so a lower kappa only says how far below that the noise
+    /// alone may put it.
+    pub low_kappa: f64,
+    /// A Table 2 fault should be isolated within this time [s] (the 1 s): a
+    /// candidate that does so at more of the held-out onsets is preferred to a more
+    /// sensitive one (see [`Candidate::rank`]).
+    pub fast_within_s: f64,
+    /// Moving-average windows tried besides the base config's, as fractions of it: a
+    /// shorter window follows a slowly arriving fault (a leak read through lagging
+    /// thermocouples) sooner, at the price of more noise; the held-out data decides.
+    pub window_fractions: Vec<f64>,
 }
 
 impl Default for CommissionOptions {
@@ -91,6 +107,9 @@ impl Default for CommissionOptions {
             rate: 0.95,
             sensor_lag_filter_s: Some(DEFAULT_LAG_FILTER_S),
             sensor_lag_given: None,
+            low_kappa: 6.0,
+            fast_within_s: 1.0,
+            window_fractions: vec![0.5],
         }
     }
 }
@@ -141,6 +160,10 @@ pub struct Candidate {
     pub statistic: Statistic,
     pub cusum_drifts: Vec<f64>,
     pub kappa: f64,
+    /// The moving-average window [s].
+    pub window_s: f64,
+    /// Only excursions in the fault's direction count.
+    pub one_sided: bool,
     /// Raises on the held-out healthy data (each a false alarm).
     pub false_alarms: usize,
     /// Each observer's peak statistic over its threshold on the held-out data (armed
@@ -151,8 +174,10 @@ pub struct Candidate {
     /// Factor each observer's calibrated threshold was widened by (1: as calibrated).
     pub widened: [f64; 4],
     /// The smallest magnitude of each fault isolated from the held-out onsets, when the
-    /// candidate holds.
+    /// candidate holds (its median and 95 % only when `mdf_predicted`).
     pub predicted_mdf: [PredictedMdf; 4],
+    /// The MDFs were predicted: the candidate holds and ranked best on fast isolation.
+    pub mdf_predicted: bool,
     #[doc(hidden)]
     pub calibration: Calibration,
 }
@@ -170,6 +195,19 @@ impl Candidate {
             })
             .sum::<f64>()
             / 4.0
+    }
+
+    /// What commissioning minimises: the held-out onsets at which the Table 2 size is
+    /// not predicted isolated within [`CommissionOptions::fast_within_s`], for the worst
+    /// fault (every Table 2 fault must be fast), then summed over the faults, then
+    /// [`Candidate::score`].
+    pub fn rank(&self) -> (usize, usize, f64) {
+        let missed = self.predicted_mdf.map(|m| m.onsets - m.fast_onsets);
+        (
+            missed.iter().copied().max().unwrap_or(0),
+            missed.iter().sum(),
+            self.score(),
+        )
     }
 }
 
@@ -379,87 +417,107 @@ struct Pass {
 }
 
 /// The bank and detector of a setup over a stream, sample by sample, as `diagnose` runs
-/// them (gaps bridged or restarting), with an optional fault signature added: each
-/// observer's residual gets the one-step effect W_j (g(y, u, d0, f) - g(y, u, d0, 0)) of
-/// fault vector f, filtered by its pole. Clone it to branch a faulty run off a healthy
-/// one at any sample.
+/// them (gaps bridged or restarting), with an optional fault added to the measurements
+/// as the identified model says the plant would carry it (see [`Runner::step`]). Clone it
+/// to branch a faulty run off a healthy one at any sample.
 #[derive(Clone)]
 struct Runner<'a> {
     setup: &'a Setup,
     bank: ObserverBank,
     det: Detector,
     grid: sensor_csv::Sequencer,
-    sig: [f64; 4],
-    prev: Option<(Vector6, Vector2)>,
-    /// The fault's one-step effect as the sensors deliver it: each channel through the
-    /// first-order lag its reading still has ([`tms_observer::SensorLag::effective_s`]):
-    /// exp(-t_s / lag) per channel, and the filtered effect.
+    /// What the fault has done to the plant's state since its onset: the identified
+    /// model run with and without it along the measured trajectory.
+    fault_dx: Vector6,
+    /// The same as the sensors read it: each channel through its sensor's first-order
+    /// lag, exp(-t_s / lag) per channel ([`SignatureLags`]).
+    fault_dy: Vector6,
     lag_a: [f64; 6],
-    dq: Vector6,
 }
 
+/// The first-order lag of each sensor [s] that a predicted fault's signature is read
+/// through: the fitted lags and the best estimates of those refused (a lag known to 15 %
+/// is still a better model of the sensor than none), whether or not the bank compensates
+/// them (the compensation acts on the measurements, signature included).
+pub type SignatureLags = [f64; 6];
+
 impl<'a> Runner<'a> {
-    fn new(setup: &'a Setup, source: &ThresholdSource) -> Result<Self, CommissionError> {
+    fn new(
+        setup: &'a Setup,
+        source: &ThresholdSource,
+        lags: &SignatureLags,
+    ) -> Result<Self, CommissionError> {
         Ok(Self {
             setup,
             bank: ObserverBank::new(&setup.plant, setup.design.clone()),
             det: Detector::new(&setup.detection, source.clone())?,
             grid: sensor_csv::Sequencer::new(setup.t_s()),
-            sig: [0.0; 4],
-            prev: None,
-            lag_a: setup
-                .config
-                .observer
-                .sensor_lag
-                .as_ref()
-                .map_or([0.0; 6], |l| {
-                    l.effective_s().map(|tau| {
-                        if tau > 0.0 {
-                            (-setup.t_s() / tau).exp()
-                        } else {
-                            0.0
-                        }
-                    })
-                }),
-            dq: Vector6::zeros(),
+            fault_dx: Vector6::zeros(),
+            fault_dy: Vector6::zeros(),
+            lag_a: lags.map(|tau| {
+                if tau > 0.0 {
+                    (-setup.t_s() / tau).exp()
+                } else {
+                    0.0
+                }
+            }),
         })
+    }
+
+    /// One sample period of the fault's effect on the state and on the sensors'
+    /// readings, from the healthy measured state of `s` (see [`Runner::step`]).
+    fn propagate(&mut self, s: &Measurement, f: &Vector4) {
+        let setup = self.setup;
+        let lin = &setup.design.lin;
+        let d = lin.discretisation;
+        let x = s.y + self.fault_dx;
+        let healthy = setup
+            .plant
+            .step_by(d, &s.y, &s.u, &lin.d0, &Vector4::zeros())
+            - s.y;
+        let faulty = setup.plant.step_by(d, &x, &s.u, &lin.d0, f) - x;
+        self.fault_dx += faulty - healthy;
+        for c in 0..6 {
+            self.fault_dy[c] =
+                self.lag_a[c] * self.fault_dy[c] + (1.0 - self.lag_a[c]) * self.fault_dx[c];
+        }
     }
 
     /// One sample, with fault vector `f` present (None: healthy): the detector's step
     /// and its thresholds, or None for a sample off the grid (repeated, backwards).
+    ///
+    /// A fault present moves the plant away from the healthy recording: its effect dx on
+    /// the state is propagated with the identified nonlinear model along the measured
+    /// trajectory y, dx' = dx + [g(y + dx, u, d0, f) - (y + dx)] - [g(y, u, d0, 0) - y],
+    /// from dx = 0 at the onset, so that the signature grows as the faulty state drifts
+    /// (a leak's grows as T_h_out falls) rather than staying the one-step effect at the
+    /// healthy state; the sensors read dx through their lags, and the bank gets the
+    /// healthy measurement plus that (its own lead compensation, schedule and transient
+    /// model see the fault as they would a real one). The disturbances are unknown:
+    /// the design's d0 stands in (Q_pemfc cancels from the difference; Q_cond moves
+    /// T_h_in by under 1 K). A closed-loop controller's reaction to the fault is not
+    /// modelled (the commands are the recording's).
     fn step(&mut self, s: &Measurement, f: Option<&Vector4>) -> Option<(DetectorStep, [f64; 4])> {
         let sensor_csv::Placement::Next { seq, missing } = self.grid.place(s.t_s) else {
             return None;
         };
         let setup = self.setup;
-        if missing > 0
-            && !self
-                .bank
-                .across_gap(missing, &s.y, setup.detection.max_gap_samples)
-        {
-            self.sig = [0.0; 4];
-            self.prev = None;
-            self.dq = Vector6::zeros();
-        }
-        // The directions this step's residuals use (re-designed with a measured schedule).
-        let w = self.bank.directions();
-        let mut r = self.bank.step(&s.y, &s.u).r;
-        if let (Some(f), Some((yp, up))) = (f, self.prev) {
-            let lin = &setup.design.lin;
-            let d = lin.discretisation;
-            let dq = setup.plant.step_by(d, &yp, &up, &lin.d0, f)
-                - setup.plant.step_by(d, &yp, &up, &lin.d0, &Vector4::zeros());
-            for c in 0..6 {
-                self.dq[c] = self.lag_a[c] * self.dq[c] + (1.0 - self.lag_a[c]) * dq[c];
-            }
-            let dq = self.dq;
-            let lambdas = setup.design.lambdas();
-            for j in 0..4 {
-                self.sig[j] = lambdas[j] * self.sig[j] + w[j].dot(&dq.transpose());
-                r[j] += self.sig[j];
+        if let Some(f) = f {
+            // The plant went on through lost samples (read at this sample's y).
+            for _ in 0..missing.min(setup.detection.max_gap_samples as u64 + 1) {
+                self.propagate(s, f);
             }
         }
-        self.prev = Some((s.y, s.u));
+        let y = s.y + self.fault_dy;
+        if missing > 0 {
+            // Bridged or restarting, as diagnose does; the fault acts on regardless.
+            self.bank
+                .across_gap(missing, &y, setup.detection.max_gap_samples);
+        }
+        let r = self.bank.step(&y, &s.u).r;
+        if let Some(f) = f {
+            self.propagate(s, f);
+        }
         let step = self.det.step_seq(seq, &r);
         let th: [f64; 4] = self
             .det
@@ -476,7 +534,8 @@ fn replay(
     samples: &[Measurement],
     mut each: impl FnMut(f64, &DetectorStep, &[f64; 4]),
 ) -> Result<Pass, CommissionError> {
-    let mut run = Runner::new(setup, source)?;
+    // Healthy: no signature to read through the sensors' lags.
+    let mut run = Runner::new(setup, source, &[0.0; 6])?;
     let mut pass = Pass {
         raises: Vec::new(),
         peak: [0.0; 4],
@@ -547,9 +606,10 @@ fn onsets<'a>(
     setup: &'a Setup,
     source: &ThresholdSource,
     holdout: &[Measurement],
+    lags: &SignatureLags,
     o: &CommissionOptions,
 ) -> Result<Vec<(usize, Runner<'a>)>, CommissionError> {
-    let mut run = Runner::new(setup, source)?;
+    let mut run = Runner::new(setup, source, lags)?;
     let mut out = Vec::new();
     let Some(last) = holdout.last() else {
         return Ok(out);
@@ -577,10 +637,10 @@ fn isolated_from(
     holdout: &[Measurement],
     f: &Vector4,
     own: tms_detection::ObserverSet,
-    o: &CommissionOptions,
+    within_s: f64,
 ) -> bool {
     let mut run = start.clone();
-    let until = holdout[i].t_s + o.detect_within_s;
+    let until = holdout[i].t_s + within_s;
     for s in holdout[i..].iter().take_while(|s| s.t_s <= until) {
         if let Some((step, _)) = run.step(s, Some(f)) {
             if let Some(e) = step.event.filter(|e| e.kind == EventKind::Raise) {
@@ -601,30 +661,46 @@ pub struct PredictedMdf {
     /// controller has the pump nearly stopped: its drag is then too small to see).
     pub blind_onsets: usize,
     pub onsets: usize,
+    /// Onsets at which the Table 2 size is isolated within
+    /// [`CommissionOptions::fast_within_s`] (the 1 s).
+    pub fast_onsets: usize,
 }
 
 /// For each held-out onset, the smallest grid magnitude 10^(i / P) (up to Table 2) of
 /// `fault` that is isolated from there (bisection on the grid: at one onset isolation
 /// is taken as monotone in the size); then their median and `o.rate` quantile.
 fn predicted_mdf(
-    setup: &Setup,
-    source: &ThresholdSource,
+    starts: &[(usize, Runner)],
     holdout: &[Measurement],
     fault: Fault,
     o: &CommissionOptions,
-) -> Result<PredictedMdf, CommissionError> {
-    let starts = onsets(setup, source, holdout, o)?;
+    bisect: bool,
+) -> PredictedMdf {
     let p = o.points_per_decade.max(1) as f64;
     let mag = |i: i64| 10f64.powf(i as f64 / p);
     let own = tms_detection::ObserverSet::EMPTY.with(fault as usize);
     let hi0 = (fault.reference_magnitude().log10() * p + 1e-9).floor() as i64;
     let lo0 = (-4.0 * p) as i64;
     let mut per_onset: Vec<f64> = Vec::with_capacity(starts.len());
-    for (i, start) in &starts {
+    let mut fast_onsets = 0;
+    for (i, start) in starts {
+        let mut table2 = Vector4::zeros();
+        table2[fault as usize] = fault.reference_magnitude();
+        fast_onsets += usize::from(isolated_from(
+            start,
+            *i,
+            holdout,
+            &table2,
+            own,
+            o.fast_within_s,
+        ));
+        if !bisect {
+            continue;
+        }
         let iso = |k: i64| {
             let mut f = Vector4::zeros();
             f[fault as usize] = mag(k);
-            isolated_from(start, *i, holdout, &f, own, o)
+            isolated_from(start, *i, holdout, &f, own, o.detect_within_s)
         };
         if !iso(hi0) {
             per_onset.push(f64::INFINITY);
@@ -654,44 +730,94 @@ fn predicted_mdf(
         let k = ((q * n as f64).ceil() as usize).clamp(1, n) - 1;
         Some(per_onset[k]).filter(|v| v.is_finite())
     };
-    Ok(PredictedMdf {
+    PredictedMdf {
         median: quantile(0.5),
         at_rate: quantile(o.rate),
         blind_onsets: per_onset.iter().filter(|v| v.is_infinite()).count(),
-        onsets: per_onset.len(),
-    })
+        onsets: starts.len(),
+        fast_onsets,
+    }
 }
 
-/// The candidates tried, most sensitive first: (label, statistic, drifts, kappa).
-fn candidate_settings(
-    base: &tms_detection::DetectionSettings,
-) -> Vec<(String, Statistic, Vec<f64>, f64)> {
-    vec![
-        (
-            format!("cusum, drifts {:?}", base.cusum_drifts),
+/// One detector setting commissioning tries.
+#[derive(Debug, Clone, PartialEq)]
+struct CandidateSetting {
+    label: String,
+    statistic: Statistic,
+    drifts: Vec<f64>,
+    kappa: f64,
+    window_s: f64,
+    one_sided: bool,
+}
+
+/// The candidates tried: the two CUSUMs, the signed mean at the low kappa (two-sided and
+/// one-sided, at the base window and each of `o.window_fractions` of it) and at the base
+/// kappa, the paper's.
+fn candidate_settings(base: &Config, o: &CommissionOptions) -> Vec<CandidateSetting> {
+    let d = &base.detection;
+    let w = d.window_s;
+    let set = |label: String, statistic, drifts: Vec<f64>, kappa, window_s| CandidateSetting {
+        label,
+        statistic,
+        drifts,
+        kappa,
+        window_s,
+        one_sided: false,
+    };
+    let mut v = vec![
+        set(
+            format!("cusum, drifts {:?}", d.cusum_drifts),
             Statistic::Cusum,
-            base.cusum_drifts.clone(),
-            base.kappa,
+            d.cusum_drifts.clone(),
+            d.kappa,
+            w,
         ),
-        (
+        set(
             "cusum, drifts [0.1, 0.5]".into(),
             Statistic::Cusum,
             vec![0.1, 0.5],
-            base.kappa,
+            d.kappa,
+            w,
         ),
-        (
-            format!("signed mean, kappa {}", base.kappa),
-            Statistic::SignedMean,
-            base.cusum_drifts.clone(),
-            base.kappa,
-        ),
-        (
-            format!("paper, kappa {}", base.kappa),
-            Statistic::Paper,
-            base.cusum_drifts.clone(),
-            base.kappa,
-        ),
-    ]
+    ];
+    if o.low_kappa < d.kappa {
+        for one_sided in [false, true] {
+            for window_s in std::iter::once(w).chain(o.window_fractions.iter().map(|f| f * w)) {
+                let mut label = format!("signed mean, kappa {}", o.low_kappa);
+                if window_s != w {
+                    label += &format!(", window {window_s} s");
+                }
+                if one_sided {
+                    label += ", one-sided";
+                }
+                v.push(CandidateSetting {
+                    one_sided,
+                    ..set(
+                        label,
+                        Statistic::SignedMean,
+                        d.cusum_drifts.clone(),
+                        o.low_kappa,
+                        window_s,
+                    )
+                });
+            }
+        }
+    }
+    v.push(set(
+        format!("signed mean, kappa {}", d.kappa),
+        Statistic::SignedMean,
+        d.cusum_drifts.clone(),
+        d.kappa,
+        w,
+    ));
+    v.push(set(
+        format!("paper, kappa {}", d.kappa),
+        Statistic::Paper,
+        d.cusum_drifts.clone(),
+        d.kappa,
+        w,
+    ));
+    v
 }
 
 /// The calibration with each observer's threshold of `statistic` multiplied by `by`.
@@ -729,6 +855,27 @@ impl CommissionOptions {
             return Err(CommissionError::Options(format!(
                 "validation margin {} must be >= 1",
                 o.validation_margin
+            )));
+        }
+        if !(o.fast_within_s.is_finite() && o.fast_within_s > 0.0) {
+            return Err(CommissionError::Options(format!(
+                "fast isolation time {} s must be > 0",
+                o.fast_within_s
+            )));
+        }
+        if let Some(f) = o
+            .window_fractions
+            .iter()
+            .find(|f| !(f.is_finite() && **f > 0.0 && **f <= 1.0))
+        {
+            return Err(CommissionError::Options(format!(
+                "window fraction {f} must be in (0, 1]"
+            )));
+        }
+        if !(o.low_kappa.is_finite() && o.low_kappa > 0.0) {
+            return Err(CommissionError::Options(format!(
+                "low kappa {} must be > 0",
+                o.low_kappa
             )));
         }
         if let Some(f) = o.sensor_lag_filter_s {
@@ -942,14 +1089,15 @@ type Tried = (Candidate, Setup, ThresholdSource);
 fn candidates(
     cfg: &Config,
     (fit, holdout): (&[Measurement], &[Measurement]),
+    lags: &SignatureLags,
     source: &str,
     o: &CommissionOptions,
     progress: &(dyn Fn(&str) + Sync),
 ) -> Result<(Vec<Tried>, usize), CommissionError> {
     // 5. Candidates: calibrated on the fit part, validated on the held-out part.
     let mut tried: Vec<Tried> = Vec::new();
-    for (label, st, drifts, kappa) in candidate_settings(&cfg.detection) {
-        let c = try_candidate(cfg, label, (st, drifts, kappa), (fit, holdout), source, o)?;
+    for setting in candidate_settings(cfg, o) {
+        let c = try_candidate(cfg, setting, (fit, holdout), source, o)?;
         progress(&format!(
             "candidate {}: {} false alarm(s) held out, peaks {:?} of threshold{}",
             c.0.label,
@@ -960,32 +1108,48 @@ fn candidates(
         tried.push(c);
     }
 
-    // 6. Predicted MDFs of the candidates that hold.
-    progress("predicting the smallest isolated fault of each candidate that holds");
-    let jobs: Vec<(usize, Fault)> = tried
+    // 6. Predicted fast isolation of every candidate that holds, then the predicted
+    // MDFs of those that rank best on it (the score only breaks their tie).
+    progress("predicting how fast each candidate that holds isolates the Table 2 faults");
+    predict(&mut tried, holdout, lags, o, false, |c| c.holds)?;
+    let best = tried
         .iter()
-        .enumerate()
-        .filter(|(_, c)| c.0.holds)
-        .flat_map(|(i, _)| Fault::ALL.into_iter().map(move |f| (i, f)))
-        .collect();
-    type Job = ((usize, Fault), Result<PredictedMdf, CommissionError>);
-    let mdfs: Vec<Job> = jobs
-        .par_iter()
-        .map(|&(i, f)| {
-            (
-                (i, f),
-                predicted_mdf(&tried[i].1, &tried[i].2, holdout, f, o),
-            )
+        .filter(|c| c.0.holds)
+        .map(|c| {
+            let r = c.0.rank();
+            (r.0, r.1)
         })
-        .collect();
-    for ((i, f), m) in mdfs {
-        tried[i].0.predicted_mdf[f as usize] = m?;
+        .min();
+    progress("predicting the smallest isolated fault of the candidates that rank best");
+    predict(&mut tried, holdout, lags, o, true, |c| {
+        c.holds && Some((c.rank().0, c.rank().1)) == best
+    })?;
+    for (c, _, _) in tried.iter().filter(|c| c.0.holds) {
+        progress(&format!(
+            "candidate {}: predicted median MDF {}; Table 2 isolated within {} s at {} of {} onsets",
+            c.label,
+            if c.mdf_predicted {
+                c.predicted_mdf
+                    .map(|m| m.median.map_or("none".into(), |v| format!("{v:.3}")))
+                    .join("/")
+            } else {
+                "not predicted (ranked lower on fast isolation)".into()
+            },
+            o.fast_within_s,
+            c.predicted_mdf.map(|m| m.fast_onsets.to_string()).join("/"),
+            c.predicted_mdf[0].onsets
+        ));
     }
     let chosen = tried
         .iter()
         .enumerate()
         .filter(|(_, c)| c.0.holds)
-        .min_by(|a, b| a.1 .0.score().total_cmp(&b.1 .0.score()))
+        .min_by(|a, b| {
+            let (ra, rb) = (a.1 .0.rank(), b.1 .0.rank());
+            ra.0.cmp(&rb.0)
+                .then(ra.1.cmp(&rb.1))
+                .then(ra.2.total_cmp(&rb.2))
+        })
         .map(|(i, _)| i);
     let Some(chosen) = chosen else {
         return Err(CommissionError::Options(
@@ -995,19 +1159,57 @@ fn candidates(
     Ok((tried, chosen))
 }
 
+/// The predictions of the candidates that `which` selects, fault by fault in parallel:
+/// fast isolation only, or (`bisect`) the MDFs too.
+fn predict(
+    tried: &mut [Tried],
+    holdout: &[Measurement],
+    lags: &SignatureLags,
+    o: &CommissionOptions,
+    bisect: bool,
+    which: impl Fn(&Candidate) -> bool,
+) -> Result<(), CommissionError> {
+    let jobs: Vec<usize> = (0..tried.len()).filter(|&i| which(&tried[i].0)).collect();
+    type Job = (usize, Result<[PredictedMdf; 4], CommissionError>);
+    let shared: &[Tried] = tried;
+    let mdfs: Vec<Job> = jobs
+        .par_iter()
+        .map(|&i| {
+            let (_, setup, source) = &shared[i];
+            let m = onsets(setup, source, holdout, lags, o)
+                .map(|starts| Fault::ALL.map(|f| predicted_mdf(&starts, holdout, f, o, bisect)));
+            (i, m)
+        })
+        .collect();
+    for (i, m) in mdfs {
+        tried[i].0.predicted_mdf = m?;
+        tried[i].0.mdf_predicted = bisect;
+    }
+    Ok(())
+}
+
 /// One candidate: calibrated on the fit part, validated on the held-out part.
 fn try_candidate(
     cfg: &Config,
-    label: String,
-    (statistic, drifts, kappa): (Statistic, Vec<f64>, f64),
+    setting: CandidateSetting,
     (fit, holdout): (&[Measurement], &[Measurement]),
     source: &str,
     o: &CommissionOptions,
 ) -> Result<(Candidate, Setup, ThresholdSource), CommissionError> {
+    let CandidateSetting {
+        label,
+        statistic,
+        drifts,
+        kappa,
+        window_s,
+        one_sided,
+    } = setting;
     let mut c = cfg.clone();
     c.detection.statistic = statistic;
     c.detection.cusum_drifts = drifts.clone();
     c.detection.kappa = kappa;
+    c.detection.window_s = window_s;
+    c.detection.one_sided = one_sided;
     let setup = c.setup()?;
     let mut cal = calibrate(&setup, fit.iter().copied(), source)?;
     // The fit part's own worst moments (its transients) set a floor under each linear
@@ -1055,11 +1257,14 @@ fn try_candidate(
             statistic,
             cusum_drifts: drifts,
             kappa,
+            window_s,
+            one_sided,
             false_alarms: pass.raises.len(),
             peak: pass.peak,
             holds,
             widened: by,
             predicted_mdf: [PredictedMdf::default(); 4],
+            mdf_predicted: false,
             calibration: cal,
         },
         setup,
@@ -1077,12 +1282,65 @@ pub fn commission(
     progress: &(dyn Fn(&str) + Sync),
 ) -> Result<Commissioning, CommissionError> {
     o.validate()?;
-    let t_s = base.plant.t_s;
-    let span = |s: &[Measurement]| match (s.first(), s.last()) {
+    let parts = split_recording(base, samples, o)?;
+    let (fit, holdout) = (parts.fit, parts.holdout);
+    progress(&format!(
+        "{source}: {} samples at {:.1} Hz; fitting on {:.0} s, holding out {:.0} s",
+        samples.len(),
+        1.0 / base.plant.t_s,
+        parts.split - parts.span[0],
+        parts.span[1] - parts.split
+    ));
+
+    let (mut cfg, identification) = identify_stage(base, fit, o, progress)?;
+    let sensor_lags = lag_stage(&mut cfg, fit, o, progress)?;
+    let signature_lags = signature_lags(&cfg, sensor_lags.as_ref());
+    let run = |cfg: Config| {
+        detector_stage(
+            base,
+            cfg,
+            (&identification, &signature_lags),
+            (fit, holdout),
+            (parts.split, source),
+            o,
+            progress,
+        )
+    };
+    let stage = match cfg.observer.sensor_lag.clone().filter(|l| l.any()) {
+        None => run(cfg)?,
+        Some(lag) => with_or_without_lag_compensation(cfg, lag, &run, o, progress)?,
+    };
+    progress(&format!("chosen: {}", stage.tried[stage.chosen].0.label));
+    assemble(
+        stage,
+        &parts,
+        (samples.len(), source),
+        identification,
+        sensor_lags,
+    )
+}
+
+/// A recording cut into the fit part and the held-out part (by time).
+struct Parts<'s> {
+    fit: &'s [Measurement],
+    holdout: &'s [Measurement],
+    /// First and last sample time, and where the held-out part starts [s].
+    span: [f64; 2],
+    split: f64,
+}
+
+/// The fit and held-out parts of `samples`, or why the recording is too short for a
+/// held-out part that fits the onsets of the predicted MDF.
+fn split_recording<'s>(
+    base: &Config,
+    samples: &'s [Measurement],
+    o: &CommissionOptions,
+) -> Result<Parts<'s>, CommissionError> {
+    let span = match (samples.first(), samples.last()) {
         (Some(a), Some(b)) => [a.t_s, b.t_s],
         _ => [0.0, 0.0],
     };
-    let [t0, t1] = span(samples);
+    let [t0, t1] = span;
     let holdout_need_s =
         3.0 * (base.detection.window_s + 2.0) + o.detect_within_s + o.onset_every_s;
     let need_s = holdout_need_s / o.holdout_fraction;
@@ -1096,84 +1354,75 @@ pub fn commission(
     let split = t0 + (1.0 - o.holdout_fraction) * (t1 - t0);
     let cut = samples.partition_point(|s| s.t_s < split);
     let (fit, holdout) = samples.split_at(cut);
+    Ok(Parts {
+        fit,
+        holdout,
+        span,
+        split,
+    })
+}
+
+/// The detector stage run with the fitted lags compensated and without (they stay
+/// recorded: a fault's predicted signature still goes through them), and the one kept
+/// by [`Candidate::rank`]: the lead takes the lag out of the faults' signatures but
+/// amplifies the sensors' white noise by about lag / filter, and the thresholds are
+/// calibrated on what comes out, so only the held-out prediction can tell.
+fn with_or_without_lag_compensation(
+    cfg: Config,
+    lag: tms_observer::SensorLag,
+    run: &dyn Fn(Config) -> Result<DetectorStage, CommissionError>,
+    o: &CommissionOptions,
+    progress: &(dyn Fn(&str) + Sync),
+) -> Result<DetectorStage, CommissionError> {
     progress(&format!(
-        "{source}: {} samples at {:.1} Hz; fitting on {:.0} s, holding out {:.0} s",
-        samples.len(),
-        1.0 / t_s,
-        split - t0,
-        t1 - split
+        "detector with the sensor-lag compensation (lags {:?} s, filter {} s)",
+        lag.lag_s, lag.filter_s
     ));
-
-    let (mut cfg, identification) = identify_stage(base, fit, o, progress)?;
-    let sensor_lags = lag_stage(&mut cfg, fit, o, progress)?;
-
-    let stage = match cfg.observer.sensor_lag.clone().filter(|l| l.any()) {
-        None => detector_stage(
-            base,
-            cfg,
-            &identification,
-            (fit, holdout),
-            (split, source),
-            o,
-            progress,
-        )?,
-        Some(lag) => {
-            // Compensated or not, by measurement: the lead takes the lag out of the
-            // faults' signatures but amplifies the sensors' white noise by about
-            // lag / filter, and the thresholds are calibrated on what comes out.
-            progress(&format!(
-                "detector with the sensor-lag compensation (lags {:?} s, filter {} s)",
-                lag.lag_s, lag.filter_s
-            ));
-            let with = detector_stage(
-                base,
-                cfg.clone(),
-                &identification,
-                (fit, holdout),
-                (split, source),
-                o,
-                progress,
-            );
-            progress("detector without it");
-            // The lags stay recorded (a fault's signature still goes through them in the
-            // predicted MDF), not compensated.
-            let mut plain = cfg;
-            plain.observer.sensor_lag = Some(tms_observer::SensorLag {
-                compensate: false,
-                ..lag
-            });
-            let without = detector_stage(
-                base,
-                plain,
-                &identification,
-                (fit, holdout),
-                (split, source),
-                o,
-                progress,
-            );
-            let score = |d: &Result<DetectorStage, CommissionError>| match d {
-                Ok(d) => Some(d.tried[d.chosen].0.score()),
-                Err(_) => None,
-            };
-            let (sw, so) = (score(&with), score(&without));
-            let take_with = match (sw, so) {
-                (Some(a), Some(b)) => a < b,
-                (Some(_), None) => true,
-                _ => false,
-            };
-            let fmt = |v: Option<f64>| v.map_or("nothing held".into(), |v| format!("{v:.3}"));
-            let note = format!(
-                "score (mean log10 of predicted MDF / Table 2, lower is better) {} with the compensation, {} without: {}",
-                fmt(sw),
-                fmt(so),
-                if take_with { "compensated" } else { "not compensated" }
-            );
-            progress(&format!("sensor-lag compensation: {note}"));
-            let mut d = if take_with { with? } else { without? };
-            d.lag_note = note;
-            d
-        }
+    let with = run(cfg.clone());
+    progress("detector without it");
+    let mut plain = cfg;
+    plain.observer.sensor_lag = Some(tms_observer::SensorLag {
+        compensate: false,
+        ..lag
+    });
+    let without = run(plain);
+    let rank = |d: &Result<DetectorStage, CommissionError>| match d {
+        Ok(d) => Some(d.tried[d.chosen].0.rank()),
+        Err(_) => None,
     };
+    let (sw, so) = (rank(&with), rank(&without));
+    let take_with = match (sw, so) {
+        (Some(a), Some(b)) => a < b,
+        (Some(_), None) => true,
+        _ => false,
+    };
+    let fmt = |v: Option<(usize, usize, f64)>| {
+        v.map_or("nothing held".into(), |(w, n, s)| {
+            format!("{w} for the worst fault, {n} in all, score {s:.3}")
+        })
+    };
+    let note = format!(
+        "held-out onsets at which a Table 2 fault is not predicted isolated within {} s, then score (mean log10 of predicted MDF / Table 2, lower is better): {} with the compensation, {} without: {}",
+        o.fast_within_s,
+        fmt(sw),
+        fmt(so),
+        if take_with { "compensated" } else { "not compensated" }
+    );
+    progress(&format!("sensor-lag compensation: {note}"));
+    let mut d = if take_with { with? } else { without? };
+    d.lag_note = note;
+    Ok(d)
+}
+
+/// The [`Commissioning`] of the chosen detector: its held-out trace, the size band the
+/// model error adds, the complete config.
+fn assemble(
+    stage: DetectorStage,
+    parts: &Parts,
+    (samples, source): (usize, &str),
+    identification: PinnedIdentification,
+    sensor_lags: Option<LagIdentification>,
+) -> Result<Commissioning, CommissionError> {
     let DetectorStage {
         designs,
         stage,
@@ -1190,25 +1439,21 @@ pub fn commission(
         block_trace,
     } = stage;
     let (cand, setup, th) = &tried[chosen];
-    progress(&format!("chosen: {}", cand.label));
-
     // The chosen detector's held-out trace, binned at 0.1 s.
-    let ratio_trace = ratio_trace(setup, th, holdout)?;
-
+    let ratio_trace = ratio_trace(setup, th, parts.holdout)?;
     // The size estimates on healthy held-out data: their spread is the model's error.
-    let size_uncertainty = healthy_size_spread(setup, holdout);
-
+    let size_uncertainty = healthy_size_spread(setup, parts.holdout);
     let mut config = setup.config.clone();
     config.observer.size_uncertainty = Some(size_uncertainty);
     let calibration = cand.calibration.clone();
-    let envelope = operating_envelope(fit);
+    let t_s = setup.config.plant.t_s;
     let candidates = tried.into_iter().map(|c| c.0).collect();
     Ok(Commissioning {
         source: source.to_string(),
         t_s,
-        samples: samples.len(),
-        fit_span_s: [t0, split],
-        holdout_span_s: [split, t1],
+        samples,
+        fit_span_s: [parts.span[0], parts.split],
+        holdout_span_s: [parts.split, parts.span[1]],
         designs,
         identification,
         sensor_lags,
@@ -1225,7 +1470,7 @@ pub fn commission(
         calibration,
         ratio_trace,
         block_trace,
-        envelope,
+        envelope: operating_envelope(parts.fit),
     })
 }
 
@@ -1243,7 +1488,7 @@ struct DetectorStage {
 fn detector_stage(
     base: &Config,
     mut cfg: Config,
-    identification: &PinnedIdentification,
+    (identification, lags): (&PinnedIdentification, &SignatureLags),
     (fit, holdout): (&[Measurement], &[Measurement]),
     (split, source): (f64, &str),
     o: &CommissionOptions,
@@ -1280,7 +1525,7 @@ fn detector_stage(
     cfg.observer.lambda = Some(lambda);
     progress(&format!("whitening poles {lambda:?}"));
 
-    let (tried, chosen) = candidates(&cfg, (fit, holdout), source, o, progress)?;
+    let (tried, chosen) = candidates(&cfg, (fit, holdout), lags, source, o, progress)?;
     Ok(DetectorStage {
         designs,
         stage,
@@ -1318,6 +1563,27 @@ fn identify_stage(
     )?;
     cfg.plant = identification.fit.params.clone();
     Ok((cfg, identification))
+}
+
+/// The sensor lags a predicted fault's signature is read through ([`SignatureLags`]):
+/// those compensated or recorded in `cfg`, and the estimates of the refused ones.
+fn signature_lags(cfg: &Config, lags: Option<&LagIdentification>) -> SignatureLags {
+    let mut out = cfg
+        .observer
+        .sensor_lag
+        .as_ref()
+        .map_or([0.0; 6], |l| l.lag_s);
+    for r in lags.iter().flat_map(|l| &l.refused) {
+        if let Some(c) = tms_observer::identify::LAG_KEYS
+            .iter()
+            .position(|k| *k == r.key)
+        {
+            if out[c] == 0.0 && r.value.is_finite() && r.sigma.is_finite() && r.value > 0.0 {
+                out[c] = r.value;
+            }
+        }
+    }
+    out
 }
 
 /// Step 1b: the thermocouples' lags at the fitted parameters (fixed schedule, no
@@ -1488,4 +1754,81 @@ pub fn rig_flights(flights: usize) -> tms_plant::ScenarioConfig {
         }
     }
     s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use tms_plant::{FaultInjection, Simulation};
+
+    /// The predicted signature is the fault's effect on the plant, not its one-step
+    /// effect at the healthy state: on a noise-free plant that is the model, the
+    /// propagated effect follows the difference of a faulty and a healthy run as the
+    /// leak pulls T_h_out down over seconds.
+    #[test]
+    fn a_predicted_leak_signature_follows_the_simulated_leak() {
+        let mut cfg = Config::default();
+        cfg.plant.sigma_y = [0.0; 6];
+        let setup = cfg.setup().unwrap();
+        let k = 2000;
+        let inj = FaultInjection::step(Fault::CoolantLeak, 0.5, k);
+        let healthy: Vec<_> =
+            Simulation::with_faults(&setup.plant, &setup.design.lin, &cfg.scenario, &[], 1)
+                .collect();
+        let faulty: Vec<_> =
+            Simulation::with_faults(&setup.plant, &setup.design.lin, &cfg.scenario, &[inj], 1)
+                .collect();
+        let source = ThresholdSource::Baseline { samples: 1000 };
+        let mut run = Runner::new(&setup, &source, &[0.0; 6]).unwrap();
+        let mut f = Vector4::zeros();
+        f[Fault::CoolantLeak as usize] = 0.5;
+        let after = (3.0 / setup.t_s()) as usize;
+        for (i, s) in healthy.iter().enumerate().take(k + after + 1) {
+            run.step(s, (i >= k).then_some(&f));
+        }
+        let truth = faulty[k + after + 1].y - healthy[k + after + 1].y;
+        let predicted = run.fault_dy;
+        // Several kelvin on T_h_out after 3 s, followed to a few percent.
+        assert!(truth[1] < -2.0, "the leak moved T_h_out by {}", truth[1]);
+        assert!(
+            (predicted[1] / truth[1] - 1.0).abs() < 0.05,
+            "T_h_out: predicted {} vs simulated {}",
+            predicted[1],
+            truth[1]
+        );
+        assert!(
+            (predicted[0] - truth[0]).abs() < 0.05 * truth[0].abs().max(0.1),
+            "T_fc: predicted {} vs simulated {}",
+            predicted[0],
+            truth[0]
+        );
+    }
+
+    /// A sensor lag delays the signature as the sensor delays the temperature.
+    #[test]
+    fn a_predicted_signature_is_read_through_the_sensor_lag() {
+        let mut cfg = Config::default();
+        cfg.plant.sigma_y = [0.0; 6];
+        let setup = cfg.setup().unwrap();
+        let healthy: Vec<_> =
+            Simulation::with_faults(&setup.plant, &setup.design.lin, &cfg.scenario, &[], 1)
+                .collect();
+        let source = ThresholdSource::Baseline { samples: 1000 };
+        let mut f = Vector4::zeros();
+        f[Fault::CoolantLeak as usize] = 0.5;
+        let after = (0.5 / setup.t_s()) as usize;
+        let at = |lags: &SignatureLags| {
+            let mut run = Runner::new(&setup, &source, lags).unwrap();
+            for (i, s) in healthy.iter().enumerate().take(2000 + after) {
+                run.step(s, (i >= 2000).then_some(&f));
+            }
+            (run.fault_dx[1], run.fault_dy[1])
+        };
+        let (dx, dy) = at(&[0.0; 6]);
+        assert_eq!(dx, dy, "no lag: read as it is");
+        let (dx_lag, dy_lag) = at(&[0.0, 0.5, 0.0, 0.0, 0.0, 0.0]);
+        assert_eq!(dx, dx_lag, "the lag is the sensor's, not the plant's");
+        // A ramp-like fall read through a 0.5 s lag at 0.5 s: well under half of it.
+        assert!(dy_lag.abs() < 0.5 * dx.abs() && dy_lag.abs() > 0.1 * dx.abs());
+    }
 }

@@ -2,7 +2,7 @@
 //! `ScenarioConfig::rig()` on (parameters off by several percent, lagging, coloured,
 //! quantised sensors, jitter, lost samples), a healthy recording of several flights,
 //! then healthy and faulty flights of other seeds through the commissioned detector.
-//! The default run is a short 200 Hz version (6 minutes, 3 flights); `cargo test -p
+//! The default run is a short 200 Hz version (10 minutes, 3 flights); `cargo test -p
 //! tms-evaluation --release --test commission -- --ignored --nocapture` runs 100, 200 and
 //! 1000 Hz with 10 minutes and 20 flights and prints what each fault did.
 
@@ -20,15 +20,28 @@ struct Outcome {
     /// Per fault at a tenth of Table 2: runs isolated by its own observer (first raise)
     /// within 10 s of the onset.
     isolated_tenth: [usize; 4],
-    /// What commissioning predicted: the median onset's smallest isolated size.
+    /// What commissioning predicted: the median onset's smallest isolated size, and the
+    /// one isolated at 95 % of the held-out onsets.
     predicted: [Option<f64>; 4],
+    predicted_at_rate: [Option<f64>; 4],
+    /// Per Table 2 fault: the first raise's delay in each run (own observer alone), s.
+    delays: [Vec<f64>; 4],
+    /// Per scanned leak size: runs isolated by observer 4 (first raise) within 10 s.
+    leak_scan: Vec<(f64, usize)>,
     /// The thermocouple lags it fitted or refused, and whether it compensates them.
     lags: String,
+    /// The detector commissioning chose.
+    chosen: String,
 }
 
 /// Commissions on `commission_flights` healthy flights at `rate_hz` (seed 7), then flies
 /// `flights` healthy flights and as many with each Table 2 fault at 30 s (seeds 100..).
-fn commission_and_fly(rate_hz: f64, commission_flights: usize, flights: usize) -> Outcome {
+fn commission_and_fly(
+    rate_hz: f64,
+    commission_flights: usize,
+    flights: usize,
+    leak_sizes: &[f64],
+) -> Outcome {
     let mut cfg = Config::default();
     cfg.plant.t_s = 1.0 / rate_hz;
     cfg.scenario = rig_flights(commission_flights);
@@ -108,6 +121,10 @@ fn commission_and_fly(rate_hz: f64, commission_flights: usize, flights: usize) -
         isolated_1s: [0; 4],
         isolated_tenth: [0; 4],
         predicted: c.chosen().predicted_mdf.map(|m| m.median),
+        predicted_at_rate: c.chosen().predicted_mdf.map(|m| m.at_rate),
+        delays: std::array::from_fn(|_| Vec::new()),
+        leak_scan: leak_sizes.iter().map(|s| (*s, 0)).collect(),
+        chosen: c.chosen().label.clone(),
         lags: format!(
             "fitted {:?}; refused {:?}; {}",
             c.sensor_lags
@@ -136,6 +153,9 @@ fn commission_and_fly(rate_hz: f64, commission_flights: usize, flights: usize) -
             let raises = raises_on(&setup, &source, &sim(&[inj], 100 + run)).unwrap();
             let own = tms_detection::ObserverSet::EMPTY.with(f as usize);
             if let Some((t, set)) = raises.first() {
+                if *set == own && *t >= onset_s {
+                    out.delays[f as usize].push(t - onset_s);
+                }
                 if *set == own && *t >= onset_s && *t <= onset_s + 1.0 {
                     out.isolated_1s[f as usize] += 1;
                 }
@@ -148,14 +168,32 @@ fn commission_and_fly(rate_hz: f64, commission_flights: usize, flights: usize) -
                 }
             }
         }
+        let k = (onset_s * rate_hz) as usize;
+        let own = tms_detection::ObserverSet::EMPTY.with(Fault::CoolantLeak as usize);
+        for (size, n) in out.leak_scan.iter_mut() {
+            let inj = FaultInjection::step(Fault::CoolantLeak, *size, k);
+            let raises = raises_on(&setup, &source, &sim(&[inj], 100 + run)).unwrap();
+            if let Some((t, set)) = raises.first() {
+                if *set == own && *t >= onset_s && *t <= onset_s + 10.0 {
+                    *n += 1;
+                }
+            }
+        }
     }
     out
 }
 
 #[test]
 fn commissioned_on_a_200_hz_rig_it_raises_nothing_healthy_and_isolates_the_pump_faults() {
-    let o = commission_and_fly(200.0, 3, 3);
-    assert_eq!(o.false_alarms, 0, "healthy flights must not alarm");
+    // Ten minutes, as `launcher commission` asks: with six (three flights) the kappa-6
+    // detector chosen raised observer 4 once in three healthy flights (seed 102, 78.9 s, a
+    // low-flow stretch the shorter recording's fit part did not cover).
+    let o = commission_and_fly(200.0, 5, 3, &[]);
+    assert_eq!(
+        o.false_alarms, 0,
+        "healthy flights must not alarm: (seed, t, observers) {:?}; chosen {}",
+        o.false_alarm_at, o.chosen
+    );
     assert_eq!(o.isolated_1s[0], 3, "a 0.4 clog isolated within 1 s");
     assert_eq!(
         o.isolated_1s[1], 3,
@@ -167,6 +205,12 @@ fn commissioned_on_a_200_hz_rig_it_raises_nothing_healthy_and_isolates_the_pump_
 #[ignore = "long: 10 minutes of 100, 200 and 1000 Hz rig data, 20 flights each (cargo test -- --ignored)"]
 fn commissioned_at_100_200_and_1000_hz_it_raises_nothing_on_20_flights() {
     let mut healthy = Vec::new();
+    // COMMISSION_LEAK_SIZES=0.05,0.1,0.2,0.3 scans the leak sizes (none: "").
+    let leak_sizes: Vec<f64> = std::env::var("COMMISSION_LEAK_SIZES")
+        .unwrap_or_else(|_| "0.1,0.2,0.3".into())
+        .split(',')
+        .filter_map(|r| r.trim().parse().ok())
+        .collect();
     // COMMISSION_RATES=200 runs one rate.
     let rates: Vec<f64> = std::env::var("COMMISSION_RATES")
         .unwrap_or_else(|_| "100,200,1000".into())
@@ -174,12 +218,26 @@ fn commissioned_at_100_200_and_1000_hz_it_raises_nothing_on_20_flights() {
         .filter_map(|r| r.trim().parse().ok())
         .collect();
     for &rate in &rates {
-        let o = commission_and_fly(rate, 5, 20);
+        let o = commission_and_fly(rate, 5, 20, &leak_sizes);
+        let spread = |v: &[f64]| {
+            let mut v = v.to_vec();
+            v.sort_by(f64::total_cmp);
+            match (v.first(), v.get(v.len() / 2), v.last()) {
+                (Some(a), Some(m), Some(b)) => format!("{a:.2}/{m:.2}/{b:.2}"),
+                _ => "none".into(),
+            }
+        };
         eprintln!(
-            "{rate} Hz: {} false alarm(s) in 20 healthy flights; isolated (of 20, F1..F4): Table 2 within 1 s {:?}, a tenth of Table 2 within 10 s {:?}; predicted median MDF {:?}",
-            o.false_alarms, o.isolated_1s, o.isolated_tenth, o.predicted
+            "{rate} Hz: {} false alarm(s) in 20 healthy flights; isolated (of 20, F1..F4): Table 2 within 1 s {:?}, a tenth of Table 2 within 10 s {:?}; Table 2 delay min/median/max [s] {:?}; predicted MDF median {:?}, at 95 % of onsets {:?}; leak sizes isolated within 10 s (size, of 20) {:?}",
+            o.false_alarms,
+            o.isolated_1s,
+            o.isolated_tenth,
+            o.delays.iter().map(|d| spread(d)).collect::<Vec<_>>(),
+            o.predicted,
+            o.predicted_at_rate,
+            o.leak_scan
         );
-        eprintln!("  sensor lags: {}", o.lags);
+        eprintln!("  chosen: {}; sensor lags: {}", o.chosen, o.lags);
         if !o.false_alarm_at.is_empty() {
             eprintln!(
                 "  false alarms (seed, t [s], observers): {:?}",

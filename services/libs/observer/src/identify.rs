@@ -722,6 +722,91 @@ pub fn identify_lags(
     max_relative_sigma: f64,
     mut progress: impl FnMut(&str),
 ) -> Result<LagIdentification, IdentifyError> {
+    let (plant, disc, d0) = lag_fit_model(params, op, cfg, rec, filter_s)?;
+    progress("fitting the HEX thermocouple lags (model's HEX temperatures read through lags)");
+    let sim = simulated_hex(&plant, disc, &d0, rec);
+    let t_s = params.t_s;
+    let raw0 = lag_comparison(rec, &sim, &[0.0; 2], t_s, None);
+    let cmp = LagComparison {
+        rec,
+        sim: &sim,
+        t_s,
+        scale: block_noise_levels(&raw0),
+    };
+    let rms_before = rms(&cmp.residual(&[0.0; 2]));
+    let mut refused: Vec<RefusedParameter> = LAG_UNFITTED
+        .iter()
+        .map(|&(c, needs)| RefusedParameter {
+            key: LAG_KEYS[c],
+            value: 0.0,
+            sigma: f64::INFINITY,
+            needs,
+        })
+        .collect();
+    // Indices into LAG_CHANNELS still fitted, their lags; refused ones stay at 0.
+    let mut chs: Vec<usize> = vec![0, 1];
+    let mut tau = [0.2; 2];
+    let mut iterations = 0;
+    let done =
+        |fitted: Vec<FittedParameter>, lag_s, refused, iterations, rms_after| LagIdentification {
+            fitted,
+            refused,
+            lag: crate::SensorLag {
+                lag_s,
+                filter_s,
+                compensate: true,
+            },
+            iterations,
+            blocks: raw0.len(),
+            rms_before,
+            rms_after,
+        };
+    loop {
+        if chs.is_empty() {
+            return Ok(done(Vec::new(), [0.0; 6], refused, iterations, rms_before));
+        }
+        let (fit, sig) = cmp.fit(&chs, &tau)?;
+        iterations += fit.iterations;
+        let rel: Vec<f64> = fit
+            .s
+            .iter()
+            .zip(&sig)
+            .map(|(t, s)| if *t > 0.0 { s / t } else { f64::INFINITY })
+            .collect();
+        let Some(a) = least_pinned(&rel, max_relative_sigma) else {
+            let (fitted, lag_s) = fitted_lags(&chs, &fit.s, &sig);
+            return Ok(done(fitted, lag_s, refused, iterations, rms(&fit.e)));
+        };
+        let c = LAG_CHANNELS[chs[a]];
+        refused.push(RefusedParameter {
+            key: LAG_KEYS[c],
+            value: fit.s[a],
+            sigma: sig[a],
+            needs: LAG_NEEDS,
+        });
+        progress(&format!(
+            "the {} sensor's lag is not pinned by this recording ({:.3} +- {:.3} s): not compensated",
+            tms_plant::CHANNELS[c],
+            fit.s[a],
+            sig[a]
+        ));
+        for (b, &i) in chs.iter().enumerate() {
+            tau[i] = fit.s[b];
+        }
+        tau[chs[a]] = 0.0;
+        chs.remove(a);
+    }
+}
+
+/// The checks of [`identify_lags`] and the model it simulates: the plant at the
+/// identified parameters, its discretisation and the design's disturbances.
+fn lag_fit_model(
+    params: &PlantParams,
+    op: &OperatingPoint,
+    cfg: &ObserverConfig,
+    rec: &[(Vector6, Vector2)],
+    filter_s: f64,
+) -> Result<(TmsPlant, tms_plant::Discretisation, Vector2), IdentifyError> {
     let n_b = tms_plant::samples_in(LAG_BLOCK_S, params.t_s).max(1);
     let need = (2 * LAG_DETREND_BLOCKS + 30) * n_b;
     if rec.len() < need {
@@ -746,12 +831,13 @@ pub fn identify_lags(
             at: "the identified parameters".into(),
             source,
         })?;
-    let d0 = Vector2::from(op.d0_w);
-    progress("fitting the HEX thermocouple lags (model's HEX temperatures read through lags)");
-    let sim = simulated_hex(&plant, disc, &d0, rec);
-    let t_s = params.t_s;
-    let raw0 = lag_comparison(rec, &sim, &[0.0; 2], t_s, None);
-    let scale: [f64; 2] = std::array::from_fn(|i| {
+    Ok((plant, disc, Vector2::from(op.d0_w)))
+}
+
+/// Each lag channel's noise level in the block comparison with no lag: the robust
+/// spread (MAD / 0.6745) of its detrended block means (1 where it is zero).
+fn block_noise_levels(raw0: &[[f64; 2]]) -> [f64; 2] {
+    std::array::from_fn(|i| {
         let mut a: Vec<f64> = raw0.iter().map(|b| b[i].abs()).collect();
         a.sort_by(f64::total_cmp);
         let s = a.get(a.len() / 2).copied().unwrap_or(0.0) / 0.6745;
@@ -760,131 +846,71 @@ pub fn identify_lags(
         } else {
             1.0
         }
-    });
-    let flat = |m: &[[f64; 2]], chs: &[usize]| {
-        DVector::from_iterator(
-            m.len() * chs.len(),
-            m.iter().flat_map(|b| chs.iter().map(move |&i| b[i])),
-        )
-    };
-    let rms = |e: &DVector<f64>| (e.norm_squared() / e.len().max(1) as f64).sqrt();
-    let all = [0usize, 1];
-    let rms_before = rms(&flat(
-        &lag_comparison(rec, &sim, &[0.0; 2], t_s, Some(&scale)),
-        &all,
-    ));
-    let blocks = raw0.len();
-    let mut refused: Vec<RefusedParameter> = LAG_UNFITTED
-        .iter()
-        .map(|&(c, needs)| RefusedParameter {
-            key: LAG_KEYS[c],
-            value: 0.0,
-            sigma: f64::INFINITY,
-            needs,
-        })
-        .collect();
-    // Indices into LAG_CHANNELS still fitted, their lags; refused ones stay at 0.
-    let mut chs: Vec<usize> = all.to_vec();
-    let mut tau = [0.2; 2];
-    let mut iterations = 0;
-    loop {
-        if chs.is_empty() {
-            return Ok(LagIdentification {
-                fitted: Vec::new(),
-                refused,
-                lag: crate::SensorLag {
-                    lag_s: [0.0; 6],
-                    filter_s,
-                    compensate: true,
-                },
-                iterations,
-                blocks,
-                rms_before,
-                rms_after: rms_before,
-            });
-        }
-        let here = chs.clone();
+    })
+}
+
+fn rms(e: &DVector<f64>) -> f64 {
+    (e.norm_squared() / e.len().max(1) as f64).sqrt()
+}
+
+/// The output-error comparison a lag fit minimises: measured minus modelled HEX
+/// readings ([`lag_comparison`]), each channel over its noise level.
+struct LagComparison<'a> {
+    rec: &'a [(Vector6, Vector2)],
+    sim: &'a [[f64; 2]],
+    t_s: f64,
+    scale: [f64; 2],
+}
+
+impl LagComparison<'_> {
+    /// The scaled comparison of both channels, flattened, at lags `tau`.
+    fn residual(&self, tau: &[f64; 2]) -> DVector<f64> {
+        let m = lag_comparison(self.rec, self.sim, tau, self.t_s, Some(&self.scale));
+        DVector::from_iterator(m.len() * 2, m.iter().flat_map(|b| b.iter().copied()))
+    }
+
+    /// Gauss-Newton on the lags of channels `chs` (the others at 0) from `tau`, and each
+    /// fitted lag's standard deviation.
+    fn fit(&self, chs: &[usize], tau: &[f64; 2]) -> Result<(Fit, Vec<f64>), IdentifyError> {
         let with = |s: &[f64]| -> [f64; 2] {
             let mut t = [0.0; 2];
-            for (&i, v) in here.iter().zip(s) {
+            for (&i, v) in chs.iter().zip(s) {
                 t[i] = v.max(0.0);
             }
             t
         };
-        let residual = |s: &[f64]| -> Result<DVector<f64>, IdentifyError> {
-            Ok(flat(
-                &lag_comparison(rec, &sim, &with(s), t_s, Some(&scale)),
-                &all,
-            ))
-        };
+        let residual =
+            |s: &[f64]| -> Result<DVector<f64>, IdentifyError> { Ok(self.residual(&with(s))) };
         let s0: Vec<f64> = chs.iter().map(|&i| tau[i]).collect();
         let e0 = residual(&s0)?;
         let fit = gauss_newton_from(s0, e0, [0.0, crate::lead::MAX_LAG_S], residual)?;
-        iterations += fit.iterations;
         let sig: Vec<f64> = relative_sigmas(&fit)
             .iter()
             .zip(&fit.s)
             .map(|(r, v)| r * v.abs().max(1e-12))
             .collect();
-        let rel: Vec<f64> = fit
-            .s
-            .iter()
-            .zip(&sig)
-            .map(|(t, s)| if *t > 0.0 { s / t } else { f64::INFINITY })
-            .collect();
-        match least_pinned(&rel, max_relative_sigma) {
-            None => {
-                let mut lag_s = [0.0; 6];
-                let fitted = chs
-                    .iter()
-                    .enumerate()
-                    .map(|(a, &i)| {
-                        let c = LAG_CHANNELS[i];
-                        lag_s[c] = fit.s[a];
-                        FittedParameter {
-                            key: LAG_KEYS[c],
-                            nominal: 0.0,
-                            value: fit.s[a],
-                            sigma: sig[a],
-                        }
-                    })
-                    .collect();
-                return Ok(LagIdentification {
-                    fitted,
-                    refused,
-                    lag: crate::SensorLag {
-                        lag_s,
-                        filter_s,
-                        compensate: true,
-                    },
-                    iterations,
-                    blocks,
-                    rms_before,
-                    rms_after: rms(&fit.e),
-                });
-            }
-            Some(a) => {
-                let c = LAG_CHANNELS[chs[a]];
-                refused.push(RefusedParameter {
-                    key: LAG_KEYS[c],
-                    value: fit.s[a],
-                    sigma: sig[a],
-                    needs: LAG_NEEDS,
-                });
-                progress(&format!(
-                    "the {} sensor's lag is not pinned by this recording ({:.3} +- {:.3} s): not compensated",
-                    tms_plant::CHANNELS[c],
-                    fit.s[a],
-                    sig[a]
-                ));
-                for (b, &i) in chs.iter().enumerate() {
-                    tau[i] = fit.s[b];
-                }
-                tau[chs[a]] = 0.0;
-                chs.remove(a);
-            }
-        }
+        Ok((fit, sig))
     }
+}
+
+/// The pinned lags of channels `chs` as fitted parameters, and as a per-channel array.
+fn fitted_lags(chs: &[usize], s: &[f64], sig: &[f64]) -> (Vec<FittedParameter>, [f64; 6]) {
+    let mut lag_s = [0.0; 6];
+    let fitted = chs
+        .iter()
+        .enumerate()
+        .map(|(a, &i)| {
+            let c = LAG_CHANNELS[i];
+            lag_s[c] = s[a];
+            FittedParameter {
+                key: LAG_KEYS[c],
+                nominal: 0.0,
+                value: s[a],
+                sigma: sig[a],
+            }
+        })
+        .collect();
+    (fitted, lag_s)
 }
 
 #[cfg(test)]

@@ -275,9 +275,10 @@ fn a_bridge_killed_mid_run_is_a_gap_the_remote_tail_recovers() {
     let cfg = fleet_config(&env, &ep);
     let name = unique_name("fleet-kill");
     let (mut tail, rx) = remote_tail(&env, &ep, &name);
-    // The fault at 8 s of feed (4 s of wall time at speed 2): its alarm comes while the
+    // The fault at 14 s of feed (7 s of wall time at speed 2; the pipeline is armed at 4 s
+    // of feed and seen running some time later under load): its alarm comes while the
     // bridge is stopped, and the bridge is killed with it undelivered.
-    let mut g = start(&env, &name, &cfg, "3", "18", "8");
+    let mut g = start(&env, &name, &cfg, "3", "24", "14");
     let pids = wait_running_with_bridge(&env, &name);
     let bridge = pid_of(&env, &name, "bridge");
     std::thread::sleep(Duration::from_millis(1500));

@@ -128,29 +128,45 @@ fn the_metrics_endpoint_counts_what_status_counts() {
         );
         std::thread::sleep(Duration::from_millis(100));
     }
-    std::thread::sleep(Duration::from_millis(500));
-    let status = common::status_json(&env, &name).expect("status");
-    let text = scrape(port).expect("the aggregator serves /metrics");
-    for p in [
+    // The aggregator reads the heartbeats when it wakes: once the pipeline idles, once a
+    // second (`qos::IDLE_HEARTBEAT_MS`). Compared until the two agree, or 10 s.
+    let processes = [
         "source",
         "worker-1",
         "worker-2",
         "worker-3",
         "worker-4",
         "aggregator",
-    ] {
-        let st = process(&status, p);
-        for (series, field) in [
-            ("tms_samples_in_total", "samples_in"),
-            ("tms_samples_out_total", "samples_out"),
-            ("tms_samples_lost_total", "lost"),
-        ] {
-            assert_eq!(
-                value(&text, series, &[("process", p)]),
-                st[field].as_u64().map(|v| v as f64),
-                "{series} of {p} against status: {text}"
-            );
+    ];
+    let series = [
+        ("tms_samples_in_total", "samples_in"),
+        ("tms_samples_out_total", "samples_out"),
+        ("tms_samples_lost_total", "lost"),
+    ];
+    let t0 = Instant::now();
+    let (status, text) = loop {
+        let status = common::status_json(&env, &name).expect("status");
+        let text = scrape(port).expect("the aggregator serves /metrics");
+        let differ = processes.iter().find_map(|p| {
+            let st = process(&status, p);
+            series.iter().find_map(|(series, field)| {
+                let (m, s) = (
+                    value(&text, series, &[("process", p)]),
+                    st[field].as_u64().map(|v| v as f64),
+                );
+                (m != s).then(|| format!("{series} of {p}: {m:?} against status {s:?}"))
+            })
+        });
+        match differ {
+            None => break (status, text),
+            Some(d) if t0.elapsed() > Duration::from_secs(10) => {
+                panic!("{d}, 10 s after the stream: {text}")
+            }
+            Some(_) => std::thread::sleep(Duration::from_millis(200)),
         }
+    };
+    for p in processes {
+        let _ = process(&status, p);
         assert_eq!(
             value(&text, "tms_process_up", &[("process", p)]),
             Some(1.0),

@@ -264,7 +264,13 @@ pub fn receive<T: Debug + ZeroCopySend + Copy + 'static>(
 /// Sleeps until a notification arrives or `timeout` passes; consumes every pending
 /// notification (otherwise the next wait would return at once). Returns how many came.
 pub fn wait(l: &Lis, timeout: Duration) -> Result<u64, BusError> {
-    match l.timed_wait(|_| {}, timeout) {
+    // Under a microsecond is a look, not a sleep: the socket beneath takes the timeout in
+    // whole microseconds, and zero means for ever.
+    let got = match timeout < Duration::from_micros(1) {
+        true => l.try_wait(|_| {}),
+        false => l.timed_wait(|_| {}, timeout),
+    };
+    match got {
         Ok(n) => Ok(n),
         // A signal woke the wait (SIGCONT after a stop, or the shutdown signals, which
         // the caller's own flag handles): nothing arrived, carry on.
@@ -285,3 +291,56 @@ pub fn update_connections<P: iceoryx2::port::update_connections::UpdateConnectio
 
 pub use iceoryx2::port::update_connections::UpdateConnections;
 pub use iceoryx2::prelude::PortFactory as ServicePortFactory;
+
+/// The sending end of the aggregator's operator service (`launcher ack`, the bridge): each
+/// request is followed by a wake-up on the event the aggregator sleeps on (`residuals`),
+/// so an idle aggregator answers at once rather than at its next heartbeat.
+pub struct OperatorSender {
+    publisher: Pub<OperatorMsg>,
+    wake: Not,
+}
+
+impl OperatorSender {
+    pub fn open(bus: &Bus) -> Result<Self, BusError> {
+        Ok(Self {
+            publisher: publisher(&bus.operator()?, "operator")?,
+            wake: notifier(&bus.event("residuals")?, "residuals")?,
+        })
+    }
+
+    /// Sends one request (lossy: send again until it is answered); the number of
+    /// aggregators it reached.
+    pub fn send(&self, msg: OperatorMsg) -> Result<usize, BusError> {
+        update_connections(&self.publisher);
+        let n = send(&self.publisher, msg)?;
+        notify(&self.wake);
+        Ok(n)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A timeout under a microsecond is the socket's "for ever": `wait` must not sleep on
+    /// it (a pacing loop that computed 500 ns left would hang until someone notified).
+    #[test]
+    fn a_sub_microsecond_or_zero_wait_returns_at_once() {
+        let name = format!("buswait{}", std::process::id());
+        let (tx, rx) = std::sync::mpsc::channel();
+        let n = name.clone();
+        std::thread::spawn(move || {
+            let bus = Bus::open(&n, "waiter").unwrap();
+            let l = listener(&bus.event("nobody").unwrap(), "nobody").unwrap();
+            for t in [Duration::ZERO, Duration::from_nanos(500)] {
+                tx.send(wait(&l, t).unwrap()).unwrap();
+            }
+        });
+        for _ in 0..2 {
+            // Generous: the failure is a wait for ever, not a slow one.
+            assert_eq!(rx.recv_timeout(Duration::from_secs(20)), Ok(0));
+        }
+        std::thread::sleep(Duration::from_millis(50));
+        crate::remove_files(&name);
+    }
+}

@@ -143,20 +143,22 @@ impl SampleFeed {
         }
     }
 
-    /// Sleeps until CLOCK_MONOTONIC reaches `due_ns` (pacing a replay), taking credit
-    /// as it comes and keeping the heartbeat.
+    /// Sleeps until CLOCK_MONOTONIC reaches `due_ns` (pacing a replay), keeping the
+    /// heartbeat; credit is taken after it. The sleep is a high-resolution timer
+    /// ([`crate::clock::sleep_until_ns`]), not a timed wait on the credit event: that
+    /// wait's timeout is in scheduler ticks (4 ms at HZ = 250), which turned a 500 Hz
+    /// replay into bursts of two samples every 4 ms.
     pub fn sleep_until(&mut self, due_ns: u64) -> Result<(), BusError> {
         loop {
             let now = monotonic_ns();
             if now >= due_ns {
+                self.drain_credit()?;
                 return Ok(());
             }
             if self.interrupted() {
                 return Err(BusError::Interrupted);
             }
-            let left = Duration::from_nanos(due_ns - now).min(Duration::from_millis(qos::POLL_MS));
-            bus::wait(&self.credit_events, left)?;
-            self.drain_credit()?;
+            crate::clock::sleep_until_ns(due_ns.min(now + qos::POLL_MS * 1_000_000));
             self.hb.tick();
         }
     }

@@ -57,6 +57,7 @@ pub mod feed;
 pub mod messages;
 pub mod notify;
 pub mod process;
+pub mod progress;
 pub mod tap;
 
 pub use bus::{Bus, BusError, Event, Pubsub};
@@ -81,8 +82,15 @@ pub mod qos {
     pub const ALARM_HISTORY: usize = 64;
     /// Operator requests the aggregator holds between two wake-ups.
     pub const OPERATOR_BUFFER: usize = 16;
-    /// Heartbeat period of every process [ms]: well inside the health deadline.
+    /// Heartbeat period of every process while data moves through it [ms]: well inside
+    /// the health deadline.
     pub const HEARTBEAT_MS: u64 = 100;
+    /// Heartbeat period of an idle process [ms] (nothing moved since its last heartbeat):
+    /// it sleeps this long, and says so in its heartbeat, so its watchers give it
+    /// 2.5 periods (`ProcessStatus::stale_after_ns`). A hung idle process is STALE
+    /// after 2.5 s; a dead one is seen at once by its parent (the launcher) and by
+    /// systemd.
+    pub const IDLE_HEARTBEAT_MS: u64 = 1000;
     /// Default health deadline: a process or stream silent this long is STALE [ms].
     pub const HEALTH_DEADLINE_MS: u64 = 250;
     /// Health events kept for late subscribers (`launcher tail`, `status`).

@@ -440,7 +440,7 @@ pub mod state {
 /// A process's heartbeat with its counters (published a few times a second).
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
 #[repr(C)]
-#[type_name("tms.v3.ProcessStatus")]
+#[type_name("tms.v4.ProcessStatus")]
 pub struct ProcessStatus {
     pub pid: u32,
     pub role: u32,
@@ -472,8 +472,25 @@ pub struct ProcessStatus {
     /// Aggregator: 1 while the detector cannot vote (thresholds not yet known, windows
     /// refilling after a long gap or a restart), 0 once it can.
     pub not_armed: u32,
+    /// The longest this process lets pass before its next heartbeat [ms]:
+    /// `qos::HEARTBEAT_MS` while data moves through it, `qos::IDLE_HEARTBEAT_MS` while
+    /// idle (0 from a process that does not say: take `qos::HEARTBEAT_MS`).
+    pub heartbeat_period_ms: u32,
     /// Input lines rejected, by reason: see [`REJECT_REASONS`].
     pub rejected: [u64; 6],
+}
+
+impl ProcessStatus {
+    /// How long after this heartbeat the process counts as STALE if nothing newer comes
+    /// [ns]: the health deadline, or two and a half of the periods it announced (an idle
+    /// process beats slower), whichever is longer.
+    pub fn stale_after_ns(&self, deadline_ns: u64) -> u64 {
+        let period_ms = match self.heartbeat_period_ms {
+            0 => crate::qos::HEARTBEAT_MS,
+            p => u64::from(p),
+        };
+        deadline_ns.max(period_ms * 2_500_000)
+    }
 }
 
 /// The reasons of `ProcessStatus::rejected`, in order.

@@ -223,7 +223,66 @@ impl Shutdown {
     }
 }
 
-/// A process's status topic; publishes at most every `qos::HEARTBEAT_MS` unless forced.
+/// When a heartbeat is due and the period it announces (pure, on an injected clock):
+/// every `qos::HEARTBEAT_MS` while the process's counters move, every `idle_ms` once they
+/// stood still since the last heartbeat. A heartbeat never comes later than the period
+/// the one before it announced, so a watcher that allows 2.5 announced periods
+/// (`ProcessStatus::stale_after_ns`) never takes a live process for a hung one.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct HeartbeatPace {
+    idle_ms: u64,
+    last_ns: Option<u64>,
+    announced_ms: u64,
+    /// The counters at the last heartbeat: a change is activity.
+    activity: [u64; 4],
+}
+
+impl HeartbeatPace {
+    pub fn new(idle_ms: u64) -> Self {
+        Self {
+            idle_ms: idle_ms.max(qos::HEARTBEAT_MS),
+            last_ns: None,
+            announced_ms: qos::HEARTBEAT_MS,
+            activity: [0; 4],
+        }
+    }
+
+    /// Whether a heartbeat is due at `now_ns` with these counters; if so, the period it
+    /// announces [ms], and it counts as sent.
+    pub fn due(&mut self, now_ns: u64, activity: [u64; 4]) -> Option<u32> {
+        let last = self.last_ns?;
+        let wait_ms = match activity != self.activity {
+            true => qos::HEARTBEAT_MS.min(self.announced_ms),
+            false => self.announced_ms,
+        };
+        (now_ns.saturating_sub(last) >= wait_ms * 1_000_000).then(|| self.sent(now_ns, activity))
+    }
+
+    /// A heartbeat sent at `now_ns` whatever the pace (the first, a state change): the
+    /// period it announces [ms]. Idle (nothing moved since the last one) it announces
+    /// the idle period.
+    pub fn sent(&mut self, now_ns: u64, activity: [u64; 4]) -> u32 {
+        let idle = self.last_ns.is_some() && activity == self.activity;
+        self.announced_ms = if idle {
+            self.idle_ms
+        } else {
+            qos::HEARTBEAT_MS
+        };
+        self.last_ns = Some(now_ns);
+        self.activity = activity;
+        self.announced_ms as u32
+    }
+
+    /// How long from `now_ns` until the next heartbeat is due if nothing moves [ns]: how
+    /// long an idle loop may sleep.
+    pub fn due_in_ns(&self, now_ns: u64) -> u64 {
+        self.last_ns.map_or(0, |l| {
+            (l + self.announced_ms * 1_000_000).saturating_sub(now_ns)
+        })
+    }
+}
+
+/// A process's status topic, published at the pace of [`HeartbeatPace`] unless forced.
 /// Run as a systemd unit, it also speaks for the process to systemd: READY=1 once the
 /// process waits for its peers or runs (its ports exist: what the units' `After=` needs),
 /// WATCHDOG=1 as the loop ticks, STOPPING=1 when it is done.
@@ -231,7 +290,7 @@ pub struct Heartbeat {
     publisher: Pub<ProcessStatus>,
     pub status: ProcessStatus,
     start_ns: u64,
-    last_ns: u64,
+    pace: HeartbeatPace,
     systemd: Option<crate::notify::Systemd>,
     process: String,
 }
@@ -241,6 +300,14 @@ impl Heartbeat {
         let topic = bus.status(process)?;
         let publisher = publisher(&topic, &format!("status/{process}"))?;
         let now = monotonic_ns();
+        let systemd = crate::notify::Systemd::from_env();
+        // Idle, it still keeps systemd's watchdog fed.
+        let idle_ms = systemd
+            .as_ref()
+            .and_then(|s| s.watchdog())
+            .map_or(qos::IDLE_HEARTBEAT_MS, |w| {
+                qos::IDLE_HEARTBEAT_MS.min(w.period_ns() / 1_000_000)
+            });
         let mut hb = Self {
             publisher,
             status: ProcessStatus {
@@ -251,8 +318,8 @@ impl Heartbeat {
                 ..ProcessStatus::default()
             },
             start_ns: now,
-            last_ns: 0,
-            systemd: crate::notify::Systemd::from_env(),
+            pace: HeartbeatPace::new(idle_ms),
+            systemd,
             process: process.to_string(),
         };
         hb.publish();
@@ -277,26 +344,43 @@ impl Heartbeat {
         }
     }
 
-    /// Publishes if the heartbeat period has passed (and keeps systemd's watchdog fed:
-    /// call it from the loop).
+    /// The counters whose change is activity.
+    fn activity(&self) -> [u64; 4] {
+        let s = &self.status;
+        [s.samples_in, s.samples_out, s.lost, s.last_seq]
+    }
+
+    /// Publishes if a heartbeat is due (and keeps systemd's watchdog fed): call it from
+    /// the loop, however often.
     pub fn tick(&mut self) {
         let now = monotonic_ns();
         if let Some(sd) = &mut self.systemd {
             sd.tick(now);
         }
-        if now.saturating_sub(self.last_ns) >= qos::HEARTBEAT_MS * 1_000_000 {
-            self.publish();
+        if let Some(period_ms) = self.pace.due(now, self.activity()) {
+            self.send(now, period_ms);
         }
     }
 
+    /// How long an idle loop may sleep before its next [`Heartbeat::tick`].
+    pub fn due_in(&self) -> std::time::Duration {
+        std::time::Duration::from_nanos(self.pace.due_in_ns(monotonic_ns()).max(1_000_000))
+    }
+
+    /// Publishes now.
     pub fn publish(&mut self) {
         let now = monotonic_ns();
+        let period_ms = self.pace.sent(now, self.activity());
+        self.send(now, period_ms);
+    }
+
+    fn send(&mut self, now: u64, period_ms: u32) {
         let (cpu, rss) = process_usage();
         self.status.heartbeat_ns = now;
+        self.status.heartbeat_period_ms = period_ms;
         self.status.uptime_ns = now - self.start_ns;
         self.status.cpu_ns = cpu;
         self.status.max_rss_kib = rss;
-        self.last_ns = now;
         // Deliver the history to readers that joined since (`launcher status`).
         crate::bus::update_connections(&self.publisher);
         let _ = send(&self.publisher, self.status);
@@ -306,6 +390,53 @@ impl Heartbeat {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    const MS: u64 = 1_000_000;
+
+    #[test]
+    fn an_idle_process_beats_at_the_idle_period_and_never_later_than_it_announced() {
+        let mut p = HeartbeatPace::new(1000);
+        // The first heartbeat announces the busy period.
+        assert_eq!(p.sent(0, [0; 4]), 100);
+        assert_eq!(p.due_in_ns(0), 100 * MS);
+        // Data moves: every 100 ms, announcing 100 ms.
+        assert_eq!(p.due(50 * MS, [5, 5, 0, 5]), None);
+        assert_eq!(p.due(100 * MS, [10, 10, 0, 10]), Some(100));
+        // Nothing moved since: the heartbeat due at 200 ms announces the idle period.
+        assert_eq!(p.due(150 * MS, [10, 10, 0, 10]), None);
+        assert_eq!(p.due(200 * MS, [10, 10, 0, 10]), Some(1000));
+        assert_eq!(p.due_in_ns(200 * MS), 1000 * MS);
+        // Idle: nothing due before 1 s has passed, then the idle period again.
+        assert_eq!(p.due(700 * MS, [10, 10, 0, 10]), None);
+        assert_eq!(p.due(1200 * MS, [10, 10, 0, 10]), Some(1000));
+        // Data again: a heartbeat as soon as 100 ms passed since the last, back to the
+        // busy period.
+        assert_eq!(p.due(1250 * MS, [11, 11, 0, 11]), None);
+        assert_eq!(p.due(1300 * MS, [12, 12, 0, 12]), Some(100));
+        assert_eq!(p.due_in_ns(1300 * MS), 100 * MS);
+    }
+
+    #[test]
+    fn a_forced_heartbeat_announces_idle_only_when_nothing_moved() {
+        let mut p = HeartbeatPace::new(1000);
+        p.sent(0, [0; 4]);
+        assert_eq!(p.sent(10 * MS, [0; 4]), 1000, "a state change while idle");
+        assert_eq!(p.sent(20 * MS, [1, 0, 0, 0]), 100, "after data");
+        // An idle period shorter than the busy one is the busy one.
+        assert_eq!(HeartbeatPace::new(10).sent(0, [0; 4]), 100);
+    }
+
+    #[test]
+    fn the_stale_time_follows_the_announced_period() {
+        let st = |p| ProcessStatus {
+            heartbeat_period_ms: p,
+            ..ProcessStatus::default()
+        };
+        assert_eq!(st(100).stale_after_ns(250 * MS), 250 * MS);
+        assert_eq!(st(0).stale_after_ns(250 * MS), 250 * MS);
+        assert_eq!(st(1000).stale_after_ns(250 * MS), 2500 * MS);
+        assert_eq!(st(1000).stale_after_ns(4000 * MS), 4000 * MS);
+    }
 
     #[test]
     fn every_process_parses_from_its_name_and_workers_carry_their_observer() {

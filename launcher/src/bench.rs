@@ -6,7 +6,7 @@ use anyhow::{Context, Result};
 use serde_json::{json, Value};
 use std::hint::black_box;
 use std::path::PathBuf;
-use std::time::Instant;
+use std::time::{Duration, Instant};
 use tms_bus_schema::Shutdown;
 use tms_config::Setup;
 use tms_detection::{Detector, MovingAverage, ThresholdSource};
@@ -44,6 +44,9 @@ pub struct Args {
     /// Only the offline figures (no pipeline).
     #[arg(long)]
     pub offline_only: bool,
+    /// Only the latency runs (--latency-runs pairs of the bus's floor and the pipeline).
+    #[arg(long)]
+    pub latency_only: bool,
     /// Time `launcher commission` instead: on 10 minutes of simulated healthy rig flights
     /// (five of `deploy/rig-flights.toml`) at 100, 200 and 1000 Hz, with what it fitted
     /// and chose.
@@ -224,6 +227,19 @@ pub fn run(args: Args) -> Result<()> {
         let shutdown = Shutdown::install()?;
         return print_or_json(&idle(&setup, s, &shutdown)?, args.json);
     }
+    if args.latency_only {
+        let shutdown = Shutdown::install()?;
+        let name = format!("bench-{}", std::process::id());
+        let mut report = json!({});
+        let obj = report.as_object_mut().context("report")?;
+        latency(&setup, &args, &name, &shutdown, obj)?;
+        if args.json {
+            println!("{}", serde_json::to_string_pretty(&report)?);
+        } else {
+            print_latency(&report, &args);
+        }
+        return Ok(());
+    }
     let mut report = json!({ "offline": offline(&setup, args.repeat) });
     if !args.offline_only {
         let shutdown = Shutdown::install()?;
@@ -326,38 +342,56 @@ fn idle(setup: &Setup, seconds: f64, shutdown: &Shutdown) -> Result<Value> {
     let mut spec = pipeline_spec(setup, &name, 0, tms_replay::Speed::Realtime);
     spec.feed = Some(format!("udp://127.0.0.1:{port}"));
     let stop = Shutdown::new_flag();
-    let (cpu0, _) = tms_bus_schema::clock::process_usage();
+    // The start (processes loading, the bus opening) is not what idling costs: the CPU is
+    // read from /proc after a warm-up, and again just before the stop.
+    let warmup_s = (seconds / 4.0).min(5.0);
+    let me = std::process::id();
     let t0 = Instant::now();
-    let out = std::thread::scope(|sc| {
+    let (out, window) = std::thread::scope(|sc| {
         let h = sc.spawn(|| pipeline::run(&spec, &stop, |_| {}, None));
-        while t0.elapsed().as_secs_f64() < seconds && !shutdown.requested() {
-            std::thread::sleep(std::time::Duration::from_millis(100));
-        }
+        // This thread is the launcher's too: it sleeps in long steps (Ctrl-C is seen
+        // within one).
+        let wait_until = |s: f64| {
+            while t0.elapsed().as_secs_f64() < s && !shutdown.requested() {
+                let left = s - t0.elapsed().as_secs_f64();
+                std::thread::sleep(std::time::Duration::from_secs_f64(left.clamp(0.0, 1.0)));
+            }
+        };
+        wait_until(warmup_s);
+        let (a, ta) = (crate::cputree::tree(me), Instant::now());
+        wait_until(seconds);
+        let (b, tb) = (crate::cputree::tree(me), Instant::now());
         stop.request();
-        h.join()
-            .unwrap_or_else(|_| Err(anyhow::anyhow!("the supervisor thread panicked")))
-    })?;
-    let (cpu1, _) = tms_bus_schema::clock::process_usage();
-    let wall = t0.elapsed().as_secs_f64();
-    let launcher_pct = 100.0 * (cpu1 - cpu0) as f64 * 1e-9 / wall;
-    let procs = process_figures(&out);
-    let total = launcher_pct
-        + procs
-            .iter()
-            .filter_map(|p| p["cpu_pct"].as_f64())
-            .sum::<f64>();
+        let out = h
+            .join()
+            .unwrap_or_else(|_| Err(anyhow::anyhow!("the supervisor thread panicked")));
+        (
+            out,
+            (crate::cputree::since(&a, &b), (tb - ta).as_secs_f64()),
+        )
+    });
+    let out = out?;
+    let (used, window_s) = window;
+    let pct = |pid: u32| 100.0 * used.get(&pid).copied().unwrap_or(0) as f64 * 1e-9 / window_s;
+    let launcher_pct = pct(me);
+    let mut procs = Vec::new();
+    for (n, st) in &out.statuses {
+        procs.push(json!({ "name": n, "pid": st.pid, "cpu_pct": pct(st.pid) }));
+    }
+    let total = used.values().sum::<u64>() as f64 * 1e-9 / window_s * 100.0;
     let mut text = vec![format!(
-        "idle pipeline (ingest on udp://127.0.0.1:{port}, no data) for {wall:.0} s: {total:.2} % of a core for all its processes, the launcher's supervision {launcher_pct:.2} % of it"
+        "idle pipeline (ingest on udp://127.0.0.1:{port}, no data), {window_s:.0} s after a {warmup_s:.0} s warm-up: {total:.2} % of a core for all its processes, the launcher's supervision {launcher_pct:.2} % of it"
     )];
     for p in &procs {
         text.push(format!(
-            "  {:<11} cpu {:>5.2} % of a core",
+            "  {:<11} cpu {:>5.3} % of a core",
             p["name"].as_str().unwrap_or(""),
             p["cpu_pct"].as_f64().unwrap_or(f64::NAN)
         ));
     }
     Ok(json!({
-        "idle_s": wall,
+        "idle_s": window_s,
+        "warmup_s": warmup_s,
         "cpu_pct_total": total,
         "launcher_cpu_pct": launcher_pct,
         "processes": procs,
@@ -447,17 +481,30 @@ fn latency(
     let rate_hz = 1.0 / setup.t_s();
     let mut runs = Vec::new();
     let mut procs = Vec::new();
+    // CPU while the samples flow, read from /proc after the start (the processes' own
+    // counters include their start, which over a short run outweighs the rest).
+    let warmup = Duration::from_secs(3);
+    let steady = |w: &Option<crate::cputree::Window>| w.as_ref().map(|w| w.total_pct());
     for _ in 0..args.latency_runs.max(1) {
+        let sampler = crate::cputree::Sampler::start(warmup);
         let floor = crate::floor::measure(args.latency_samples as u64, rate_hz)
             .context("the bus's floor")?;
+        let floor_steady = sampler.finish();
         let spec = pipeline_spec(
             setup,
             name,
             args.latency_samples,
             tms_replay::Speed::Realtime,
         );
+        let sampler = crate::cputree::Sampler::start(warmup);
         let (out, s) = run_with_summary(&spec, shutdown, "latency run")?;
+        let pipeline_steady = sampler.finish();
         procs = process_figures(&out);
+        if let Some(w) = &pipeline_steady {
+            for (p, (_, st)) in procs.iter_mut().zip(&out.statuses) {
+                p["cpu_pct_steady"] = json!(w.pct(st.pid));
+            }
+        }
         let cpu_total: f64 = procs.iter().filter_map(|p| p["cpu_pct"].as_f64()).sum();
         let ratio = |q: &str| {
             s["latency_us"][q].as_f64().unwrap_or(f64::NAN)
@@ -471,6 +518,8 @@ fn latency(
             "lost": s["lost"],
             "pipeline_cpu_pct": cpu_total,
             "floor_cpu_pct": floor["cpu_pct_total"],
+            "pipeline_cpu_pct_steady": steady(&pipeline_steady),
+            "floor_cpu_pct_steady": steady(&floor_steady),
         }));
     }
     let med = |f: &dyn Fn(&Value) -> f64| median(runs.iter().map(f).collect());
@@ -485,7 +534,10 @@ fn latency(
             "floor_p50_us": med(&|r| r["floor_us"]["p50"].as_f64().unwrap_or(f64::NAN)),
             "floor_p99_us": med(&|r| r["floor_us"]["p99"].as_f64().unwrap_or(f64::NAN)),
             "p50_over_floor": med(&|r| r["p50_over_floor"].as_f64().unwrap_or(f64::NAN)),
+            "p99_over_floor": med(&|r| r["p99_over_floor"].as_f64().unwrap_or(f64::NAN)),
             "pipeline_cpu_pct": med(&|r| r["pipeline_cpu_pct"].as_f64().unwrap_or(f64::NAN)),
+            "pipeline_cpu_pct_steady": med(&|r| r["pipeline_cpu_pct_steady"].as_f64().unwrap_or(f64::NAN)),
+            "floor_cpu_pct_steady": med(&|r| r["floor_cpu_pct_steady"].as_f64().unwrap_or(f64::NAN)),
         }),
     );
     // The last run's: what `processes` always was.
@@ -579,30 +631,7 @@ fn print_report(report: &Value, args: &Args) {
         report["in_process_samples_per_s"].as_f64().unwrap_or(0.0),
         report["pipeline_over_in_process"].as_f64().unwrap_or(0.0)
     );
-    for (i, r) in report["latency_runs"]
-        .as_array()
-        .into_iter()
-        .flatten()
-        .enumerate()
-    {
-        let (l, f) = (&r["pipeline_us"], &r["floor_us"]);
-        println!(
-            "latency run {}: pipeline at 500 Hz over {} samples (sample publish -> aggregator decision): p50 {} us, p99 {} us, p99.9 {} us, max {} us; the bus's floor (same shape, no computation) p50 {} us, p99 {} us; ratio p50 {:.2}, p99 {:.2}; CPU pipeline {:.2} %, floor {:.2} % of a core",
-            i + 1,
-            l["samples"], l["p50"], l["p99"], l["p999"], l["max"], f["p50"], f["p99"],
-            r["p50_over_floor"].as_f64().unwrap_or(f64::NAN),
-            r["p99_over_floor"].as_f64().unwrap_or(f64::NAN),
-            r["pipeline_cpu_pct"].as_f64().unwrap_or(f64::NAN),
-            r["floor_cpu_pct"].as_f64().unwrap_or(f64::NAN),
-        );
-    }
-    let m = &report["latency_median"];
-    println!(
-        "latency, median of {} run(s): p50 {} us, p99 {} us, p99.9 {} us; floor p50 {} us; p50 over floor {:.2}; pipeline CPU {:.2} % of a core",
-        args.latency_runs.max(1), m["p50_us"], m["p99_us"], m["p999_us"], m["floor_p50_us"],
-        m["p50_over_floor"].as_f64().unwrap_or(f64::NAN),
-        m["pipeline_cpu_pct"].as_f64().unwrap_or(f64::NAN),
-    );
+    print_latency(report, args);
     let i = &report["ingest"];
     println!(
         "ingest of a {}-line canonical CSV (file: feed, through the pipeline): {:.0} lines/s end to end, {} published, {} rejected; parsing alone {:.0} lines/s",
@@ -612,11 +641,44 @@ fn print_report(report: &Value, args: &Args) {
         i["rejected"],
         i["parse_only_lines_per_s"].as_f64().unwrap_or(0.0)
     );
+}
+
+/// The latency runs and their medians, as text.
+fn print_latency(report: &Value, args: &Args) {
+    for (i, r) in report["latency_runs"]
+        .as_array()
+        .into_iter()
+        .flatten()
+        .enumerate()
+    {
+        let (l, f) = (&r["pipeline_us"], &r["floor_us"]);
+        println!(
+            "latency run {}: pipeline at 500 Hz over {} samples (sample publish -> aggregator decision): p50 {} us, p99 {} us, p99.9 {} us, max {} us; the bus's floor (same shape, no computation) p50 {} us, p99 {} us; ratio p50 {:.2}, p99 {:.2}; CPU pipeline {:.2} %, floor {:.2} % of a core ({:.2} % and {:.2} % while the samples flow)",
+            i + 1,
+            l["samples"], l["p50"], l["p99"], l["p999"], l["max"], f["p50"], f["p99"],
+            r["p50_over_floor"].as_f64().unwrap_or(f64::NAN),
+            r["p99_over_floor"].as_f64().unwrap_or(f64::NAN),
+            r["pipeline_cpu_pct"].as_f64().unwrap_or(f64::NAN),
+            r["floor_cpu_pct"].as_f64().unwrap_or(f64::NAN),
+            r["pipeline_cpu_pct_steady"].as_f64().unwrap_or(f64::NAN),
+            r["floor_cpu_pct_steady"].as_f64().unwrap_or(f64::NAN),
+        );
+    }
+    let m = &report["latency_median"];
+    println!(
+        "latency, median of {} run(s): p50 {} us, p99 {} us, p99.9 {} us; floor p50 {} us; p50 over floor {:.2}; pipeline CPU {:.2} % of a core ({:.2} % while the samples flow; the floor {:.2} %)",
+        args.latency_runs.max(1), m["p50_us"], m["p99_us"], m["p999_us"], m["floor_p50_us"],
+        m["p50_over_floor"].as_f64().unwrap_or(f64::NAN),
+        m["pipeline_cpu_pct"].as_f64().unwrap_or(f64::NAN),
+        m["pipeline_cpu_pct_steady"].as_f64().unwrap_or(f64::NAN),
+        m["floor_cpu_pct_steady"].as_f64().unwrap_or(f64::NAN),
+    );
     for p in report["processes"].as_array().into_iter().flatten() {
         println!(
-            "  {:<11} cpu {:>5.2} % of a core, peak RSS {:>5.1} MiB",
+            "  {:<11} cpu {:>5.2} % of a core ({:.2} % while the samples flow), peak RSS {:>5.1} MiB",
             p["name"].as_str().unwrap_or(""),
             p["cpu_pct"].as_f64().unwrap_or(f64::NAN),
+            p["cpu_pct_steady"].as_f64().unwrap_or(f64::NAN),
             p["rss_mib"].as_f64().unwrap_or(f64::NAN)
         );
     }

@@ -75,7 +75,8 @@ fn source(bus: &Bus, a: &NodeArgs) -> Result<Value> {
     let samples = bus.samples()?;
     let publisher = bus::publisher(&samples, "samples")?;
     let wake = bus::notifier(&bus.event("samples")?, "samples")?;
-    // Sleeps on a listener nobody notifies: the pipeline's replay paces with the same wait.
+    // Attaching is polled on a listener nobody notifies; the pacing is the replay's
+    // (`clock::sleep_until_ns`).
     let pace = bus::listener(&bus.event("floor-pace")?, "floor-pace")?;
     let residuals: Vec<_> = (1..=4)
         .map(|j| bus.residuals(j))
@@ -98,12 +99,8 @@ fn source(bus: &Bus, a: &NodeArgs) -> Result<Value> {
     let start = monotonic_ns();
     for k in 0..a.samples {
         let due = start + k * period_ns;
-        loop {
-            let now = monotonic_ns();
-            if now >= due {
-                break;
-            }
-            bus::wait(&pace, Duration::from_nanos(due - now))?;
+        while monotonic_ns() < due {
+            tms_bus_schema::clock::sleep_until_ns(due);
         }
         bus::send(
             &publisher,
@@ -133,6 +130,7 @@ fn relay(bus: &Bus, j: u32) -> Result<Value> {
     let events = bus::listener(&bus.event("samples")?, "samples")?;
     let out = bus::publisher(&bus.residuals(j)?, "residuals")?;
     let out_events = bus::notifier(&bus.event("residuals")?, "residuals")?;
+    let progress = tms_bus_schema::progress::Progress::open(&bus.pipeline)?;
     let mut connections_ns = 0;
     loop {
         bus::wait(&events, Duration::from_millis(qos::POLL_MS))?;
@@ -142,7 +140,7 @@ fn relay(bus: &Bus, j: u32) -> Result<Value> {
             update_connections(&sub);
             update_connections(&out);
         }
-        let mut sent = false;
+        let mut sent = None;
         while let Some(s) = receive(&sub)? {
             bus::send(
                 &out,
@@ -154,13 +152,14 @@ fn relay(bus: &Bus, j: u32) -> Result<Value> {
                     ..ResidualMsg::default()
                 },
             )?;
-            sent = true;
+            sent = Some(s.seq);
             if s.flags & flags::END_OF_STREAM != 0 {
                 bus::notify(&out_events);
                 return Ok(json!({}));
             }
         }
-        if sent {
+        // The worker's rule: the relay that completes the sample wakes the sink.
+        if sent.is_some_and(|seq| progress.published(j, seq)) {
             bus::notify(&out_events);
         }
     }

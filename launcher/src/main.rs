@@ -6,6 +6,7 @@ mod calibrate;
 mod commission;
 mod commission_report;
 mod common;
+mod cputree;
 mod design;
 mod diagnose;
 mod evaluate;

@@ -107,14 +107,13 @@ pub fn request(op: &OperatorArgs, action: u32, duration_s: f64) -> Result<()> {
     let bus = Bus::open(&op.name, &format!("operator-{}", std::process::id()))?;
     let answers = bus::subscriber(&bus.alarms()?, "alarms")?;
     let events = bus::listener(&bus.event("alarms")?, "alarms")?;
-    let publisher = bus::publisher(&bus.operator()?, "operator")?;
+    let to_aggregator = bus::OperatorSender::open(&bus)?;
     let t0 = Instant::now();
     let mut sent_at: Option<Instant> = None;
     loop {
         if sent_at.is_none_or(|t| t.elapsed() > Duration::from_millis(250)) {
             // Again until answered: the aggregator acts on a request once.
-            update_connections(&publisher);
-            bus::send(&publisher, msg)?;
+            to_aggregator.send(msg)?;
             sent_at = Some(Instant::now());
         }
         update_connections(&answers);

@@ -204,7 +204,12 @@ fn row(entry: &ProcessEntry, st: Option<ProcessStatus>, now: u64, deadline_ms: f
     let level = match state_name.as_str() {
         "done" => "OK",
         "exited" | "failed" => "ERROR",
-        _ if age_ms.is_nan() || age_ms > deadline_ms => "STALE",
+        // An idle process beats slower and says so: its own period counts.
+        _ if age_ms.is_nan()
+            || age_ms > s.stale_after_ns((deadline_ms * 1e6) as u64) as f64 / 1e6 =>
+        {
+            "STALE"
+        }
         _ if entry.restarts > 0 || s.not_armed != 0 => "WARN",
         _ => "OK",
     };

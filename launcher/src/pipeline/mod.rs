@@ -5,6 +5,7 @@
 //! bus ports ([`Ports`]) that carry the events to print and the health it reports.
 
 mod children;
+mod exits;
 mod restarts;
 
 use crate::rundir::{self, PipelineFile, ProcessEntry};
@@ -364,7 +365,7 @@ impl Supervisor<'_> {
         // next rounds read them; after a second it is an early exit.
         if st.success() {
             let seen = *p.clean_exit_at.get_or_insert(now);
-            if now.duration_since(seen) < Duration::from_secs(1) {
+            if now.duration_since(seen) < CLEAN_EXIT_GRACE {
                 return Step::Same;
             }
         }
@@ -437,13 +438,11 @@ impl Supervisor<'_> {
         // Run as a systemd unit (`Type=notify`), the launcher speaks for the pipeline:
         // READY=1 once the start handshake is over, WATCHDOG=1 from this loop.
         let mut systemd = tms_bus_schema::notify::Systemd::from_env();
+        let mut sleep = Duration::ZERO;
         loop {
-            // Events wake it at once; a child's exit is seen within a heartbeat period
-            // (its restart waits 100 ms or more anyway).
-            let _ = bus::wait(
-                &self.ports.alarm_events,
-                Duration::from_millis(tms_bus_schema::qos::HEARTBEAT_MS),
-            );
+            // Events and child exits (`exits::ChildExits`) wake it at once; otherwise it
+            // sleeps until a timer of its own is due.
+            let _ = bus::wait(&self.ports.alarm_events, sleep);
             self.ports.drain(out, on_line)?;
             if let Some(sd) = &mut systemd {
                 sd.tick(monotonic_ns());
@@ -466,6 +465,18 @@ impl Supervisor<'_> {
             if changed {
                 let _ = self.write_pipeline_file(procs);
             }
+            let watchdog = systemd
+                .as_ref()
+                .and_then(|s| s.watchdog())
+                .map(|w| now + Duration::from_nanos(w.period_ns()));
+            sleep = exits::sleep_for(
+                now,
+                procs
+                    .iter()
+                    .flat_map(|p| [p.restart_at, p.clean_exit_at.map(|t| t + CLEAN_EXIT_GRACE)])
+                    .chain([watchdog])
+                    .flatten(),
+            );
             // A child that dies is cleaned up when its exit is seen (`step`); this is for
             // the others (an external source).
             if cleanup_at.elapsed() > Duration::from_secs(10) {
@@ -494,6 +505,10 @@ impl Supervisor<'_> {
     }
 }
 
+/// A clean exit seen before the process's DONE status or the end of the stream is an early
+/// exit if neither is read within this time.
+const CLEAN_EXIT_GRACE: Duration = Duration::from_secs(1);
+
 /// Runs the pipeline to its end (replay done and drained), or until SIGINT/SIGTERM.
 /// `on_line` sees every alarm and health event as it comes; the aggregator writes its
 /// summary to `summary_path`.
@@ -512,6 +527,9 @@ pub fn run(
     }
     let ports = Ports::open(&spec.name)?;
     let budget = RestartBudget::new(spec.restart, spec.restart_limit, spec.restart_window_s);
+    // Before the children: an exit at their start wakes the supervisor too.
+    let exits =
+        exits::ChildExits::watch(&spec.name).context("cannot watch the children's exits")?;
     let mut procs = children::spawn_all(services, &paths, &budget)?;
     let mut sv = Supervisor {
         spec,
@@ -540,6 +558,7 @@ pub fn run(
     let _ = sv.ports.drain_health(&mut out, &mut on_line);
     children::stop(&mut procs);
     out.statuses = sv.ports.statuses();
+    drop(exits);
     drop(sv);
     tms_bus_schema::remove_files(&spec.name);
     rundir::remove(&spec.name);

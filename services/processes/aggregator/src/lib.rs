@@ -681,12 +681,35 @@ impl Aggregation {
         }
     }
 
+    /// How long to sleep when nothing wakes it: the wake period while data flows and for
+    /// a deadline after it stopped (so a quiet feed is reported in time), then until the
+    /// first heartbeat deadline of a watched process or its own heartbeat, at most an idle
+    /// heartbeat period. Samples, operator requests and signals wake it at once.
+    fn sleep(&self, decided_ns: u64, wake: Duration) -> Duration {
+        let now = monotonic_ns();
+        let wake_ns = wake.as_nanos() as u64;
+        if now.saturating_sub(decided_ns) <= self.deadline_ns + wake_ns {
+            return wake;
+        }
+        let watch = self
+            .watch
+            .next_deadline_ns()
+            .map_or(u64::MAX, |t| t.saturating_sub(now));
+        let own = self.hb.due_in().as_nanos() as u64;
+        Duration::from_nanos(
+            watch
+                .min(own)
+                .min(qos::IDLE_HEARTBEAT_MS * 1_000_000)
+                .max(wake_ns),
+        )
+    }
+
     /// Heartbeats in, health changes out.
     fn check_health(&mut self, bus: &Bus, now_ns: u64) -> Result<()> {
         for (i, sub) in self.ports.status.iter().enumerate() {
             update_connections(sub);
             while let Some(st) = receive(sub)? {
-                self.watch.heartbeat(i, st.state, st.pid, now_ns);
+                self.watch.status(i, &st, now_ns);
                 if let Some(m) = &mut self.metrics {
                     m.status(HealthWatch::PROCESSES[i], &st);
                 }
@@ -849,8 +872,9 @@ pub fn run(args: Args) -> Result<()> {
     let mut housekeeping = tms_bus_schema::tap::Decimator::new(wake.as_nanos() as u64);
     let mut cleanup_ns = start_ns;
     let mut decided_since = 0;
+    let mut decided_ns = start_ns;
     while !agg.finished && !shutdown.requested() {
-        bus::wait(&agg.ports.wake, wake)?;
+        bus::wait(&agg.ports.wake, agg.sleep(decided_ns, wake))?;
         let now = monotonic_ns();
         let due = housekeeping.due(now);
         if due {
@@ -859,6 +883,9 @@ pub fn run(args: Args) -> Result<()> {
         let processed_before = agg.processed;
         agg.step(&bus)?;
         decided_since += agg.processed - processed_before;
+        if agg.processed != processed_before {
+            decided_ns = now;
+        }
         if !due {
             continue;
         }

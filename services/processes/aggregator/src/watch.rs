@@ -7,7 +7,7 @@
 //! Each change is returned once, for the loop to publish.
 
 use tms_bus_schema::process::Process;
-use tms_bus_schema::{health_reason, level, role, state};
+use tms_bus_schema::{health_reason, level, role, state, ProcessStatus};
 use tms_detection::ObserverSet;
 
 /// A health change to publish, about one watched process.
@@ -36,8 +36,11 @@ impl HealthChange {
 struct Watched {
     role: u32,
     index: u32,
-    /// When its last heartbeat arrived (0: never heard).
+    /// When its last heartbeat was sent (0: never heard).
     heard_ns: u64,
+    /// Silent this long after `heard_ns`, it is STALE: the deadline, or longer for a
+    /// process that announced a slower (idle) heartbeat.
+    stale_after_ns: u64,
     state: u32,
     pid: u32,
     /// A heartbeat from another pid than the last: it was restarted.
@@ -49,11 +52,12 @@ struct Watched {
 }
 
 impl Watched {
-    fn new(role: u32, index: u32) -> Self {
+    fn new(role: u32, index: u32, deadline_ns: u64) -> Self {
         Self {
             role,
             index,
             heard_ns: 0,
+            stale_after_ns: deadline_ns,
             state: state::STARTING,
             pid: 0,
             new_process: false,
@@ -109,7 +113,7 @@ impl HealthWatch {
         Self {
             procs: Self::PROCESSES.map(|p| {
                 let (role, index) = p.role_index();
-                Watched::new(role, index)
+                Watched::new(role, index, deadline_ns)
             }),
             was_warming: ObserverSet::EMPTY,
             was_armed: None,
@@ -141,13 +145,38 @@ impl HealthWatch {
         })
     }
 
-    /// A heartbeat of process `i` (0 the source, 1..4 the workers) arrived at `now_ns`.
+    /// A heartbeat of process `i` (0 the source, 1..4 the workers) sent at `now_ns`, at
+    /// the busy pace.
     pub fn heartbeat(&mut self, i: usize, state: u32, pid: u32, now_ns: u64) {
         let w = &mut self.procs[i];
         w.heard_ns = now_ns;
+        w.stale_after_ns = self.deadline_ns;
         w.state = state;
         w.new_process |= w.pid != 0 && pid != w.pid;
         w.pid = pid;
+    }
+
+    /// The status `st` of process `i`, read at `now_ns`: heard when it was sent, and
+    /// given as long as the period it announced asks.
+    pub fn status(&mut self, i: usize, st: &ProcessStatus, now_ns: u64) {
+        let sent_ns = match st.heartbeat_ns {
+            0 => now_ns,
+            t => t.min(now_ns),
+        };
+        self.heartbeat(i, st.state, st.pid, sent_ns);
+        self.procs[i].stale_after_ns = st.stale_after_ns(self.deadline_ns);
+    }
+
+    /// When the first heartbeat deadline passes if no heartbeat comes [ns] (None: none
+    /// is watched): how long an idle aggregator may sleep.
+    pub fn next_deadline_ns(&self) -> Option<u64> {
+        self.procs
+            .iter()
+            .filter(|w| {
+                w.heard_ns > 0 && !w.hb_stale && !matches!(w.state, state::DONE | state::FAILED)
+            })
+            .map(|w| w.heard_ns + w.stale_after_ns + 1)
+            .min()
     }
 
     /// Observer `j`'s residuals arrive again.
@@ -188,7 +217,7 @@ impl HealthWatch {
             }
             let ended = matches!(w.state, state::DONE | state::FAILED);
             let silent = now_ns.saturating_sub(w.heard_ns);
-            w.hb_stale = w.heard_ns > 0 && !ended && silent > self.deadline_ns;
+            w.hb_stale = w.heard_ns > 0 && !ended && silent > w.stale_after_ns;
             if i == 0 {
                 // Nothing at all arrives although the source says it runs.
                 w.data_silent =
@@ -249,6 +278,45 @@ mod tests {
         w.heartbeat(3, state::RUNNING, 103, 800 * MS);
         let c = w.tick(800 * MS, ObserverSet::EMPTY, None);
         assert_eq!(reasons(&c), [(3, level::OK, health_reason::RECOVERED)]);
+    }
+
+    #[test]
+    fn an_idle_heartbeat_is_given_its_announced_period_and_the_next_deadline_says_when() {
+        let mut w = HealthWatch::new(250 * MS);
+        let idle = |pid, sent_ms: u64| ProcessStatus {
+            pid,
+            state: state::RUNNING,
+            heartbeat_ns: sent_ms * MS,
+            heartbeat_period_ms: 1000,
+            ..ProcessStatus::default()
+        };
+        for i in 0..5 {
+            // Read 300 ms after it was sent: heard when sent.
+            w.status(i, &idle(100 + i as u32, 100), 400 * MS);
+        }
+        assert_eq!(w.next_deadline_ns(), Some(2600 * MS + 1));
+        assert!(w.tick(2000 * MS, ObserverSet::EMPTY, None).is_empty());
+        for i in [0, 1, 2, 4] {
+            w.status(i, &idle(100 + i as u32, 1100), 1200 * MS);
+        }
+        assert_eq!(w.next_deadline_ns(), Some(2600 * MS + 1), "worker 3's");
+        let c = w.tick(2700 * MS, ObserverSet::EMPTY, None);
+        assert_eq!(
+            reasons(&c),
+            [(3, level::STALE, health_reason::NO_HEARTBEAT)]
+        );
+        assert_eq!(
+            w.next_deadline_ns(),
+            Some(3600 * MS + 1),
+            "the stale one is out"
+        );
+        // Busy again: the deadline is the configured one.
+        let busy = ProcessStatus {
+            heartbeat_period_ms: 100,
+            ..idle(100, 2800)
+        };
+        w.status(0, &busy, 2800 * MS);
+        assert_eq!(w.next_deadline_ns(), Some(3050 * MS + 1));
     }
 
     #[test]

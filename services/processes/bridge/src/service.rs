@@ -158,7 +158,9 @@ impl Shared {
                 let age_ns = hb.map(|_| now.saturating_sub(p.heard_ns));
                 let hb_level = match (hb, age_ns) {
                     (Some(s), _) if s.state == state::DONE => Some(level::OK),
-                    (Some(_), Some(a)) if a > self.deadline_ns => Some(level::STALE),
+                    (Some(s), Some(a)) if a > s.stale_after_ns(self.deadline_ns) => {
+                        Some(level::STALE)
+                    }
                     (Some(_), _) => Some(level::OK),
                     _ => None,
                 };
@@ -460,7 +462,7 @@ impl Inbound {
 fn record_actions(
     out: &Outbound,
     recorder: &mut ActionRecorder,
-    to_aggregator: &bus::Pub<OperatorMsg>,
+    to_aggregator: &bus::OperatorSender,
 ) {
     while let Ok((key, payload)) = out.operator.try_recv() {
         let receipt = recorder.handle(&key, &payload);
@@ -470,8 +472,7 @@ fn record_actions(
         }
     }
     for a in recorder.take_recorded() {
-        update_connections(to_aggregator);
-        if let Err(e) = bus::send(to_aggregator, operator_msg(&a)) {
+        if let Err(e) = to_aggregator.send(operator_msg(&a)) {
             tracing::warn!("operator action {} not handed to the aggregator: {e}", a.id);
         }
     }
@@ -531,7 +532,7 @@ pub fn run(args: Args) -> Result<()> {
     let keys = Keys::new(&bc.key_prefix, &args.pipeline.name);
     let bus = Bus::open(&args.pipeline.name, "bridge")?;
     let mut inbound = Inbound::open(&bus, start_ns)?;
-    let to_aggregator = bus::publisher(&bus.operator()?, "operator")?;
+    let to_aggregator = bus::OperatorSender::open(&bus)?;
     let shared = Arc::new(Mutex::new(Shared {
         pipeline: args.pipeline.name.clone(),
         host: crate::hostname(),

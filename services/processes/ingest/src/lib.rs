@@ -16,7 +16,7 @@ use std::path::PathBuf;
 use std::sync::mpsc::{sync_channel, Receiver, RecvTimeoutError, SyncSender};
 use std::time::{Duration, Instant};
 use tms_bus_schema::feed::SampleFeed;
-use tms_bus_schema::{qos, role, BusError, Heartbeat, Permanent, Shutdown};
+use tms_bus_schema::{role, BusError, Heartbeat, Permanent, Shutdown};
 use tms_config::{Config, TimestampSource};
 
 mod args;
@@ -394,8 +394,9 @@ pub fn run(args: Args) -> Result<()> {
             }
             let batch = match lines
                 .as_ref()
-                // Idle, it wakes for its heartbeat only.
-                .map(|l| l.recv_timeout(Duration::from_millis(qos::HEARTBEAT_MS)))
+                // Idle, it wakes for its heartbeat only (at the idle pace once nothing
+                // moved).
+                .map(|l| l.recv_timeout(ctx.out.hb.due_in()))
             {
                 Some(Ok(Some(b))) => b,
                 Some(Ok(None)) | Some(Err(RecvTimeoutError::Disconnected)) | None => break,

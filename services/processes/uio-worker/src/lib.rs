@@ -179,6 +179,7 @@ pub fn run(args: Args) -> Result<()> {
         bus::listener(&bus.event("credit")?, "credit")?,
     );
     let mut hb = Heartbeat::new(&bus, &process, role::WORKER, j)?;
+    let progress = tms_bus_schema::progress::Progress::open(&args.pipeline.name)?;
     if !wait_for_source(&args, &samples, &sample_events, &mut hb, &shutdown)? {
         return Ok(());
     }
@@ -204,9 +205,9 @@ pub fn run(args: Args) -> Result<()> {
             update_connections(&credit.0);
             heard = receive(&credit.0)?.is_some();
         } else {
-            // Samples wake it; idle, it wakes for its heartbeat only (a signal ends the
-            // wait at once).
-            bus::wait(&sample_events, Duration::from_millis(qos::HEARTBEAT_MS))?;
+            // Samples wake it; idle, it wakes for its heartbeat only, at the idle pace
+            // once nothing moved (a signal ends the wait at once).
+            bus::wait(&sample_events, hb.due_in())?;
         }
         let now = monotonic_ns();
         if now.saturating_sub(connections_ns) >= qos::HEARTBEAT_MS * 1_000_000 {
@@ -219,6 +220,7 @@ pub fn run(args: Args) -> Result<()> {
         }
         let mut since_notify: u64 = 0;
         let mut sent_any = false;
+        let mut last_residual = None;
         while let Some(s) = receive(&sub)? {
             let was_started = observer.started();
             match observer.observe(&s) {
@@ -241,6 +243,7 @@ pub fn run(args: Args) -> Result<()> {
                     hb.status.lost += u64::from(bus::send(&out, msg)? == 0);
                     hb.status.samples_out += 1;
                     hb.status.last_seq = msg.seq;
+                    last_residual = Some(msg.seq);
                 }
             }
             sent_any = true;
@@ -250,7 +253,14 @@ pub fn run(args: Args) -> Result<()> {
                 since_notify = 0;
             }
         }
-        if sent_any {
+        // The aggregator is woken by the worker that completes the sample's four
+        // residuals (`progress`), and by every end of stream.
+        let completes = end_seq.is_some()
+            || match last_residual {
+                Some(seq) => progress.published(j, seq),
+                None => true,
+            };
+        if sent_any && completes {
             bus::notify(&out_events);
         }
         hb.tick();

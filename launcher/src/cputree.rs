@@ -141,10 +141,18 @@ mod tests {
             .spawn()
             .unwrap();
         let me = std::process::id();
+        // Read once the child sleeps: its exec, under load, can cost more than the loop.
+        let stat = format!("/proc/{}/stat", child.id());
+        let t0 = std::time::Instant::now();
+        while !std::fs::read_to_string(&stat).is_ok_and(|s| s.contains("(sleep) S"))
+            && t0.elapsed() < std::time::Duration::from_secs(5)
+        {
+            std::thread::sleep(std::time::Duration::from_millis(5));
+        }
         let a = tree(me);
-        // Burn a little CPU, so that the difference must be positive.
+        // Burn some CPU, so that the difference must be positive.
         let mut x = 0u64;
-        for i in 0..5_000_000u64 {
+        for i in 0..50_000_000u64 {
             x = x.wrapping_mul(31).wrapping_add(i);
         }
         std::hint::black_box(x);

@@ -107,7 +107,8 @@ enum Command {
     /// Figures and report: the paper's Figs 3-7, Table 4 for both observer forms and the
     /// magnitude sweeps, as PNG, SVG, report.md and a self-contained report.html.
     Report(report::Args),
-    /// Time the offline core on this machine (campaign wall time, ns per bank step).
+    /// Measure on this machine: the offline core, the pipeline's throughput, its latency
+    /// and CPU beside the bus's floor, an idle pipeline, N pipelines side by side, commissioning.
     Bench(bench::Args),
     /// One process of the bus's floor that `bench` measures beside the pipeline.
     #[command(hide = true)]

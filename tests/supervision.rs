@@ -9,8 +9,8 @@
 
 mod common;
 use common::{
-    assert_nothing_left, events, health, pid_of, spawn_group, unique_name, wait_exit, wait_running,
-    Env,
+    assert_nothing_left, events, health, pid_of, spawn_group, status_json, unique_name, wait_exit,
+    wait_running, Env,
 };
 use nix::sys::signal::{kill, Signal};
 use nix::unistd::Pid;
@@ -21,12 +21,15 @@ use tms_bus_schema::clock::monotonic_ns;
 
 /// The deadline of the default config [ms].
 const DEADLINE_MS: f64 = 250.0;
-/// Stream: 2x real time, 6,000 samples (12 s of feed, 6 s of wall time); the failure at
-/// about 5 s of feed (after the 4 s baseline), the fault at 10 s.
+/// Stream: 2x real time, 7,000 samples (14 s of feed, 7 s of wall time); the failure once
+/// the source has published 4.5 s of feed (after the 4 s baseline), the fault at 11 s.
+/// A hung or restarted worker's observer votes again two windows (2 s) after it rejoins,
+/// so the fault comes after the recovery, whatever the start-up took.
 const SPEED: &str = "2";
-const DURATION_S: &str = "12";
-const INJECT_S: &str = "10";
-const INJECT_K: u64 = 5000;
+const DURATION_S: &str = "14";
+const HARM_AT_SEQ: u64 = 2250;
+const INJECT_S: &str = "11";
+const INJECT_K: u64 = 5500;
 
 enum Harm {
     Kill,
@@ -43,6 +46,28 @@ struct Drill {
 
 fn t_mono(h: &Value) -> f64 {
     h["t_mono_s"].as_f64().unwrap()
+}
+
+/// Waits until the source has published sample `seq`.
+fn wait_source_at(env: &Env, name: &str, seq: u64) {
+    let t0 = std::time::Instant::now();
+    loop {
+        let at = status_json(env, name).and_then(|v| {
+            v["processes"]
+                .as_array()?
+                .iter()
+                .find(|p| p["name"] == "source")?["last_seq"]
+                .as_u64()
+        });
+        if at.is_some_and(|k| k >= seq) {
+            return;
+        }
+        assert!(
+            t0.elapsed() < Duration::from_secs(20),
+            "{name}: the source did not reach sample {seq} ({at:?})"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
 }
 
 fn run(d: Drill) {
@@ -68,8 +93,8 @@ fn run(d: Drill) {
         ],
     );
     let pids = wait_running(&env, &name);
-    // Past the baseline (4 s of feed = 2 s of wall time at speed 2).
-    std::thread::sleep(Duration::from_millis(2500));
+    // Past the baseline, by the feed's own clock (not the wall's: start-up varies).
+    wait_source_at(&env, &name, HARM_AT_SEQ);
     let victim = pid_of(&env, &name, d.victim);
     let pid = Pid::from_raw(victim as i32);
     let harmed_s = monotonic_ns() as f64 * 1e-9;

@@ -275,13 +275,13 @@ fn a_bridge_killed_mid_run_is_a_gap_the_remote_tail_recovers() {
     let cfg = fleet_config(&env, &ep);
     let name = unique_name("fleet-kill");
     let (mut tail, rx) = remote_tail(&env, &ep, &name);
-    // The fault at 14 s of feed (7 s of wall time at speed 2; the pipeline is armed at 4 s
-    // of feed and seen running some time later under load): its alarm comes while the
-    // bridge is stopped, and the bridge is killed with it undelivered.
+    // The fault at 14 s of feed, the bridge stopped at 5 s (by the feed's clock: start-up
+    // under load varies): its alarm comes while the bridge is stopped, and the bridge is
+    // killed with it undelivered.
     let mut g = start(&env, &name, &cfg, "3", "24", "14");
     let pids = wait_running_with_bridge(&env, &name);
     let bridge = pid_of(&env, &name, "bridge");
-    std::thread::sleep(Duration::from_millis(1500));
+    common::wait_source_at(&env, &name, 2500);
     assert!(
         alarm_log(&env, &name).is_empty(),
         "an alarm before the fault"
@@ -364,11 +364,12 @@ fn a_link_outage_is_a_gap_the_remote_tail_recovers() {
     let cfg = fleet_config(&env, &ep);
     let name = unique_name("fleet-link");
     let (mut tail, rx) = remote_tail(&env, &ep, &name);
-    // The alarm at about 4 s of wall time, the end at 7 s: the bridge's reconnection
-    // (retried every 2 s at most) comes well before the end.
-    let mut g = start(&env, &name, &cfg, "1", "28", "8");
+    // The fault at 14 s of feed, the router stopped at 5 s (by the feed's clock: start-up
+    // under load varies), the end at 28 s: the bridge's reconnection (retried every 2 s at
+    // most) comes well before the end.
+    let mut g = start(&env, &name, &cfg, "1", "28", "14");
     let pids = wait_running_with_bridge(&env, &name);
-    std::thread::sleep(Duration::from_millis(1000));
+    common::wait_source_at(&env, &name, 2500);
     assert!(
         alarm_log(&env, &name).is_empty(),
         "an alarm before the fault"

@@ -9,8 +9,8 @@
 
 mod common;
 use common::{
-    assert_nothing_left, events, health, pid_of, spawn_group, status_json, unique_name, wait_exit,
-    wait_running, Env,
+    assert_nothing_left, events, health, pid_of, spawn_group, unique_name, wait_exit, wait_running,
+    wait_source_at, Env,
 };
 use nix::sys::signal::{kill, Signal};
 use nix::unistd::Pid;
@@ -46,28 +46,6 @@ struct Drill {
 
 fn t_mono(h: &Value) -> f64 {
     h["t_mono_s"].as_f64().unwrap()
-}
-
-/// Waits until the source has published sample `seq`.
-fn wait_source_at(env: &Env, name: &str, seq: u64) {
-    let t0 = std::time::Instant::now();
-    loop {
-        let at = status_json(env, name).and_then(|v| {
-            v["processes"]
-                .as_array()?
-                .iter()
-                .find(|p| p["name"] == "source")?["last_seq"]
-                .as_u64()
-        });
-        if at.is_some_and(|k| k >= seq) {
-            return;
-        }
-        assert!(
-            t0.elapsed() < Duration::from_secs(20),
-            "{name}: the source did not reach sample {seq} ({at:?})"
-        );
-        std::thread::sleep(Duration::from_millis(20));
-    }
 }
 
 fn run(d: Drill) {

@@ -200,6 +200,28 @@ pub fn status_json(env: &Env, name: &str) -> Option<Value> {
         .flatten()
 }
 
+/// Waits until the source has published sample `seq`.
+pub fn wait_source_at(env: &Env, name: &str, seq: u64) {
+    let t0 = Instant::now();
+    loop {
+        let at = status_json(env, name).and_then(|v| {
+            v["processes"]
+                .as_array()?
+                .iter()
+                .find(|p| p["name"] == "source")?["last_seq"]
+                .as_u64()
+        });
+        if at.is_some_and(|k| k >= seq) {
+            return;
+        }
+        assert!(
+            t0.elapsed() < Duration::from_secs(20),
+            "{name}: the source did not reach sample {seq} ({at:?})"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
 /// The pid `launcher status` gives for one process of a running pipeline.
 pub fn pid_of(env: &Env, name: &str, process: &str) -> u32 {
     let v = status_json(env, name).expect("status");

@@ -1019,7 +1019,13 @@ fn a_recording_at_another_rate_is_designed_at_its_rate_and_a_live_feed_at_anothe
     // refused, with the key to set.
     let name = format!("rate-ingest-{}", std::process::id());
     let file_feed = format!("file:{}", p(&feed));
-    let live = launcher(&["start", "--name", &name, "--feed", &file_feed]);
+    let state = tempfile::tempdir().unwrap();
+    let live = Command::new(env!("CARGO_BIN_EXE_launcher"))
+        .args(["start", "--name", &name, "--feed", &file_feed])
+        .env("XDG_STATE_HOME", state.path())
+        .env_remove("STATE_DIRECTORY")
+        .output()
+        .unwrap();
     assert!(!live.status.success(), "the ingest accepted a 200 Hz feed");
     let live_err = String::from_utf8_lossy(&live.stderr);
     assert!(

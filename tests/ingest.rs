@@ -28,7 +28,11 @@ impl Env {
 
     fn cmd(&self, args: &[&str]) -> Command {
         let mut c = Command::new(env!("CARGO_BIN_EXE_launcher"));
-        c.args(args).env("TMS_FDD_RUN_DIR", self.run_dir.path());
+        // The journals go under the test's own directory, not the user's ~/.local/state.
+        c.args(args)
+            .env("TMS_FDD_RUN_DIR", self.run_dir.path())
+            .env("XDG_STATE_HOME", self.dir.path().join("state"))
+            .env_remove("STATE_DIRECTORY");
         c
     }
 

@@ -31,6 +31,10 @@ pub struct Progress {
 
 const WORKERS: usize = 4;
 const BYTES: usize = WORKERS * std::mem::size_of::<AtomicU64>();
+const MAP_LEN: std::num::NonZeroUsize = match std::num::NonZeroUsize::new(BYTES) {
+    Some(n) => n,
+    None => panic!("the table has four counters"),
+};
 
 impl Progress {
     /// Opens the table of pipeline `pipeline`, creating it (zeroed) if no worker did yet.
@@ -60,7 +64,7 @@ impl Progress {
         let ptr = unsafe {
             mmap(
                 None,
-                std::num::NonZeroUsize::new(BYTES).expect("non-zero"),
+                MAP_LEN,
                 ProtFlags::PROT_READ | ProtFlags::PROT_WRITE,
                 MapFlags::MAP_SHARED,
                 &fd,

@@ -381,6 +381,127 @@ fn a_jittered_200_hz_recording_with_drops_gives_the_same_events_live_and_offline
     assert_eq!(live, offline, "live and offline events differ");
 }
 
+/// A replay in frames (a DAQ that sends blocks: the pipeline wakes once per frame) gives
+/// exactly the events of `diagnose`; a frame out of range is refused on the command line
+/// and in the config, naming it.
+#[test]
+fn a_replay_in_frames_gives_exactly_the_events_of_diagnose() {
+    let env = Env::new();
+    let dir = tempfile::tempdir().unwrap();
+    let csv = dir.path().join("f2.csv");
+    let csv_s = csv.to_str().unwrap();
+    env.ok(&["simulate", "--fault", "2", "--seed", "8", "--out", csv_s]);
+    let offline = events(&env.ok(&["diagnose", csv_s, "--json"]));
+    assert!(!offline.is_empty());
+    let name = unique_name("framed");
+    // 20x real time in 10 ms frames: 100 samples a frame.
+    let out = env.ok(&[
+        "start",
+        "--speed",
+        "20",
+        "--frame-s",
+        "0.01",
+        "--json",
+        "--name",
+        &name,
+        "--input",
+        csv_s,
+    ]);
+    assert_nothing_left(&name, &[]);
+    assert_eq!(
+        events(&out),
+        offline,
+        "framed live and offline events differ"
+    );
+
+    let bad = env.output(&["start", "--frame-s", "0.5", "--input", csv_s]);
+    let err = String::from_utf8_lossy(&bad.stderr);
+    assert!(
+        !bad.status.success() && err.contains("frame `0.5`"),
+        "{err}"
+    );
+    let cfg = dir.path().join("framed.toml");
+    std::fs::write(&cfg, "[pipeline]\nframe_s = -1.0\n").unwrap();
+    let name = unique_name("framed-bad");
+    let bad = env.output(&[
+        "start",
+        "--config",
+        cfg.to_str().unwrap(),
+        "--name",
+        &name,
+        "--input",
+        csv_s,
+    ]);
+    let err = String::from_utf8_lossy(&bad.stderr);
+    assert!(
+        !bad.status.success() && err.contains("frame_s = -1 must be 0"),
+        "{err}"
+    );
+    assert_nothing_left(&name, &[]);
+}
+
+/// `[pipeline] rt_priority`: the source, the four workers and the aggregator run under
+/// SCHED_FIFO at it; a process not allowed to says so in its log and runs under the
+/// default scheduler. Which of the two depends on the test's privileges; each is checked.
+#[test]
+fn rt_priority_puts_the_decision_path_under_sched_fifo_or_says_why_not() {
+    let env = Env::new();
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = dir.path().join("rt.toml");
+    std::fs::write(&cfg, "[pipeline]\nrt_priority = 7\n").unwrap();
+    let name = unique_name("rt");
+    let mut g = spawn_group(
+        &env,
+        &name,
+        &[
+            "start",
+            "--config",
+            cfg.to_str().unwrap(),
+            "--name",
+            &name,
+            "--fault",
+            "0",
+        ],
+    );
+    let pids = wait_running(&env, &name);
+    // Allowed: root, or an RLIMIT_RTPRIO of at least 7 (CAP_SYS_NICE alone is not probed:
+    // the branch below then fails, saying so).
+    let (rtprio, _) =
+        nix::sys::resource::getrlimit(nix::sys::resource::Resource::RLIMIT_RTPRIO).unwrap();
+    let allowed = nix::unistd::geteuid().is_root() || rtprio >= 7;
+    let logs = env.run_dir.path().join(&name).join("logs");
+    for pid in &pids {
+        // SAFETY: plain queries of another process's scheduling.
+        let policy = unsafe { nix::libc::sched_getscheduler(*pid as i32) };
+        let mut param = nix::libc::sched_param { sched_priority: 0 };
+        assert_eq!(
+            unsafe { nix::libc::sched_getparam(*pid as i32, &mut param) },
+            0
+        );
+        if allowed {
+            assert_eq!(
+                (policy, param.sched_priority),
+                (nix::libc::SCHED_FIFO, 7),
+                "pid {pid}"
+            );
+        } else {
+            assert_eq!(policy, nix::libc::SCHED_OTHER, "pid {pid}");
+        }
+    }
+    if !allowed {
+        for log in ["source", "worker-1", "worker-4", "aggregator"] {
+            let text = std::fs::read_to_string(logs.join(format!("{log}.log"))).unwrap();
+            assert!(
+                text.contains(&format!("{log}: cannot run under SCHED_FIFO at priority 7")),
+                "{log}: {text}"
+            );
+        }
+    }
+    env.ok(&["stop", "--name", &name]);
+    assert!(wait_exit(&mut g, Duration::from_secs(20)).success());
+    assert_nothing_left(&name, &pids);
+}
+
 /// The files of a running pipeline (shared memory, iceoryx2 runtime files, run dir with
 /// the alarm log) are neither group- nor world-writable.
 #[test]

@@ -54,6 +54,10 @@ impl Bus {
         let mut config = Config::default();
         config.global.prefix = FileName::new(crate::file_prefix(pipeline).as_bytes())
             .map_err(err("pipeline file prefix"))?;
+        // How long an open waits for a service another process is creating. iceoryx2's 1 s
+        // default failed under load: 40 pipelines starting side by side on 2 cores left a
+        // creator descheduled for longer, and the source's open gave up ("DoesNotExist").
+        config.global.creation_timeout = std::time::Duration::from_secs(qos::CREATION_TIMEOUT_S);
         let name = NodeName::new(node_name).map_err(err("node name"))?;
         let node = NodeBuilder::new()
             .name(&name)

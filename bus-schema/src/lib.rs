@@ -78,6 +78,8 @@ pub mod qos {
     /// A publisher notifies its subscribers at least every this many messages
     /// (a quarter of the window or less, against the relay deadlock of the notes).
     pub const NOTIFY_EVERY: u64 = 64;
+    /// How long opening a service waits for another process that is creating it [s].
+    pub const CREATION_TIMEOUT_S: u64 = 10;
     /// Alarm events kept for late subscribers (`launcher tail`).
     pub const ALARM_HISTORY: usize = 64;
     /// Operator requests the aggregator holds between two wake-ups.

@@ -41,6 +41,17 @@ pub struct Args {
     /// for S seconds, and the CPU of all its processes, the launcher's supervision included.
     #[arg(long, value_name = "S")]
     pub idle: Option<f64>,
+    /// The real-time runs (latency, --pipelines) publish in frames of this many seconds,
+    /// as a DAQ that sends blocks (the replay's --frame-s; the floor's source alike): one
+    /// wake-up per frame, and a sample waits up to a frame before its publish, which the
+    /// latency (publish -> decision) does not include. 0: each sample at its own time.
+    #[arg(long, default_value_t = tms_replay::Frame::EACH_SAMPLE, value_parser = tms_replay::parse_frame_s)]
+    pub frame_s: tms_replay::Frame,
+    /// The real-time runs' processes (the pipelines' source, workers and aggregator, the
+    /// floor's six) under SCHED_FIFO at this priority, as `[pipeline] rt_priority`;
+    /// default: the config's (0: the default scheduler).
+    #[arg(long, value_parser = clap::value_parser!(u8).range(0..=99))]
+    pub rt_priority: Option<u8>,
     /// Only the offline figures (no pipeline).
     #[arg(long)]
     pub offline_only: bool,
@@ -104,6 +115,8 @@ fn pipeline_spec(setup: &Setup, name: &str, steps: usize, speed: tms_replay::Spe
             ..Default::default()
         },
         speed,
+        frame_s: tms_replay::Frame::EACH_SAMPLE,
+        not_before_ns: None,
         baseline_s: 4.0,
         t_s: setup.t_s(),
         // Its journal in the run dir, not in the user's state directory.
@@ -218,7 +231,10 @@ pub fn run(args: Args) -> Result<()> {
     if args.commission {
         return commission(&args);
     }
-    let setup = crate::common::load_setup(args.config.as_deref())?;
+    let mut setup = crate::common::load_setup(args.config.as_deref())?;
+    if let Some(p) = args.rt_priority {
+        setup.config.pipeline.rt_priority = p;
+    }
     if let Some(n) = args.pipelines {
         let shutdown = Shutdown::install()?;
         return print_or_json(&scale(&setup, &args, n, &shutdown)?, args.json);
@@ -269,19 +285,41 @@ fn print_or_json(report: &Value, json: bool) -> Result<()> {
     Ok(())
 }
 
+/// How long `bench --pipelines N` holds the streams back for the start-ups: this plus
+/// the next per pipeline [s]. A pipeline up after it says so in its source's log
+/// (`up ... after the common start`).
+const START_HOLD_S: f64 = 2.0;
+const START_HOLD_PER_PIPELINE_S: f64 = 0.25;
+const START_SPREAD_S: f64 = 2.0;
+
 /// `n` pipelines side by side at 500 Hz in real time, each supervised by a thread of
 /// this launcher.
 fn scale(setup: &Setup, args: &Args, n: usize, shutdown: &Shutdown) -> Result<Value> {
     let pid = std::process::id();
+    // The streams start once every pipeline is up (a host's rigs do not all start at
+    // once): the start-ups, which compute each bank's design, are not measured. Their
+    // phases are spread over a period (a frame, or a sample), as independent rigs'
+    // clocks are: started in phase, every pipeline woke at the same instant, and the last
+    // of 20 waited for the 19 others (p99 17 ms against 6 ms spread).
+    let hold_s = START_HOLD_S + START_HOLD_PER_PIPELINE_S * n as f64;
+    let not_before_ns = tms_bus_schema::clock::monotonic_ns() + (hold_s * 1e9) as u64;
+    let period_ns = if args.frame_s.is_framed() {
+        args.frame_s.0
+    } else {
+        setup.t_s()
+    } * 1e9;
+    let phase_ns = |i: usize| ((START_SPREAD_S * 1e9 + period_ns) * i as f64 / n as f64) as u64;
     let results: Vec<Result<(pipeline::Outcome, Value)>> = std::thread::scope(|sc| {
         let handles: Vec<_> = (0..n)
             .map(|i| {
-                let spec = pipeline_spec(
+                let mut spec = pipeline_spec(
                     setup,
                     &format!("bench-{pid}-p{i}"),
                     args.latency_samples,
                     tms_replay::Speed::Realtime,
                 );
+                spec.frame_s = args.frame_s;
+                spec.not_before_ns = Some(not_before_ns + phase_ns(i));
                 sc.spawn(move || run_with_summary(&spec, shutdown, "scale run"))
             })
             .collect();
@@ -314,7 +352,8 @@ fn scale(setup: &Setup, args: &Args, n: usize, shutdown: &Shutdown) -> Result<Va
     let lost: u64 = per.iter().map(|p| p["lost"].as_u64().unwrap_or(0)).sum();
     let worst_p99 = p99.iter().copied().fold(0.0, f64::max);
     let text = format!(
-        "{n} pipelines at 500 Hz side by side, {} samples each: {lost} lost in all; latency p50 median {:.0} us (of the pipelines' p50s), p99 median {:.0} us, worst p99 {:.0} us; CPU per pipeline median {:.2} % of a core (its six processes), {:.1} % in all",
+        "{n} pipelines at 500 Hz{} side by side, {} samples each: {lost} lost in all; latency p50 median {:.0} us (of the pipelines' p50s), p99 median {:.0} us, worst p99 {:.0} us; CPU per pipeline median {:.2} % of a core (its six processes), {:.1} % in all",
+        framing(args.frame_s, u64::from(setup.config.pipeline.rt_priority)),
         args.latency_samples,
         median(p50),
         median(p99.clone()),
@@ -324,6 +363,8 @@ fn scale(setup: &Setup, args: &Args, n: usize, shutdown: &Shutdown) -> Result<Va
     );
     Ok(json!({
         "pipelines": n,
+        "frame_s": args.frame_s.0,
+        "rt_priority": setup.config.pipeline.rt_priority,
         "samples_each": args.latency_samples,
         "lost": lost,
         "worst_p99_us": worst_p99,
@@ -487,15 +528,21 @@ fn latency(
     let steady = |w: &Option<crate::cputree::Window>| w.as_ref().map(|w| w.total_pct());
     for _ in 0..args.latency_runs.max(1) {
         let sampler = crate::cputree::Sampler::start(warmup);
-        let floor = crate::floor::measure(args.latency_samples as u64, rate_hz)
-            .context("the bus's floor")?;
+        let floor = crate::floor::measure(&crate::floor::FloorRun {
+            samples: args.latency_samples as u64,
+            rate_hz,
+            frame: args.frame_s,
+            rt_priority: setup.config.pipeline.rt_priority,
+        })
+        .context("the bus's floor")?;
         let floor_steady = sampler.finish();
-        let spec = pipeline_spec(
+        let mut spec = pipeline_spec(
             setup,
             name,
             args.latency_samples,
             tms_replay::Speed::Realtime,
         );
+        spec.frame_s = args.frame_s;
         let sampler = crate::cputree::Sampler::start(warmup);
         let (out, s) = run_with_summary(&spec, shutdown, "latency run")?;
         let pipeline_steady = sampler.finish();
@@ -524,6 +571,11 @@ fn latency(
     }
     let med = |f: &dyn Fn(&Value) -> f64| median(runs.iter().map(f).collect());
     obj.insert("latency_samples".into(), json!(args.latency_samples));
+    obj.insert("frame_s".into(), json!(args.frame_s.0));
+    obj.insert(
+        "rt_priority".into(),
+        json!(setup.config.pipeline.rt_priority),
+    );
     obj.insert("latency_runs".into(), json!(runs));
     obj.insert(
         "latency_median".into(),
@@ -643,6 +695,22 @@ fn print_report(report: &Value, args: &Args) {
     );
 }
 
+/// How the real-time runs publish, as text: "" sample by sample, else the frame and the
+/// wait it adds before a sample's publish.
+fn framing(frame: tms_replay::Frame, rt_priority: u64) -> String {
+    let mut s = String::new();
+    if frame.is_framed() {
+        s += &format!(
+            " in frames of {frame} s (a sample waits up to {} ms before its publish)",
+            frame.0 * 1e3
+        );
+    }
+    if rt_priority > 0 {
+        s += &format!(" under SCHED_FIFO {rt_priority}");
+    }
+    s
+}
+
 /// The latency runs and their medians, as text.
 fn print_latency(report: &Value, args: &Args) {
     for (i, r) in report["latency_runs"]
@@ -653,8 +721,9 @@ fn print_latency(report: &Value, args: &Args) {
     {
         let (l, f) = (&r["pipeline_us"], &r["floor_us"]);
         println!(
-            "latency run {}: pipeline at 500 Hz over {} samples (sample publish -> aggregator decision): p50 {} us, p99 {} us, p99.9 {} us, max {} us; the bus's floor (same shape, no computation) p50 {} us, p99 {} us; ratio p50 {:.2}, p99 {:.2}; CPU pipeline {:.2} %, floor {:.2} % of a core ({:.2} % and {:.2} % while the samples flow)",
+            "latency run {}: pipeline at 500 Hz{} over {} samples (sample publish -> aggregator decision): p50 {} us, p99 {} us, p99.9 {} us, max {} us; the bus's floor (same shape, no computation) p50 {} us, p99 {} us; ratio p50 {:.2}, p99 {:.2}; CPU pipeline {:.2} %, floor {:.2} % of a core ({:.2} % and {:.2} % while the samples flow)",
             i + 1,
+            framing(args.frame_s, report["rt_priority"].as_u64().unwrap_or(0)),
             l["samples"], l["p50"], l["p99"], l["p999"], l["max"], f["p50"], f["p99"],
             r["p50_over_floor"].as_f64().unwrap_or(f64::NAN),
             r["p99_over_floor"].as_f64().unwrap_or(f64::NAN),

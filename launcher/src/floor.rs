@@ -36,6 +36,13 @@ pub struct NodeArgs {
     pub samples: u64,
     #[arg(long)]
     pub rate_hz: f64,
+    /// Publish in frames of this many seconds, one wake-up per frame (the replay's
+    /// `--frame-s`).
+    #[arg(long, default_value_t = tms_replay::Frame::EACH_SAMPLE, value_parser = tms_replay::parse_frame_s)]
+    pub frame_s: tms_replay::Frame,
+    /// SCHED_FIFO at this priority, as the pipeline's `[pipeline] rt_priority` (0: off).
+    #[arg(long, default_value_t = 0)]
+    pub rt_priority: u8,
     /// Where the node writes what it measured (JSON).
     #[arg(long)]
     pub out: PathBuf,
@@ -57,6 +64,7 @@ fn write(out: &Path, extra: Value, t0_ns: u64) -> Result<()> {
 
 pub fn node(a: NodeArgs) -> Result<()> {
     let t0 = monotonic_ns();
+    crate::sched::run_fifo(a.rt_priority, "the floor's node");
     let bus = Bus::open(
         &a.name,
         &format!("floor-{:?}-{}", a.role, a.observer).to_lowercase(),
@@ -97,8 +105,14 @@ fn source(bus: &Bus, a: &NodeArgs) -> Result<Value> {
     update_connections(&publisher);
     let period_ns = (1e9 / a.rate_hz) as u64;
     let start = monotonic_ns();
+    let mut unnotified = false;
     for k in 0..a.samples {
-        let due = start + k * period_ns;
+        let due = a.frame_s.release_ns(start, start + k * period_ns);
+        if monotonic_ns() < due && unnotified {
+            // The replay's rule: the frame before is complete, one wake-up for it.
+            bus::notify(&wake);
+            unnotified = false;
+        }
         while monotonic_ns() < due {
             tms_bus_schema::clock::sleep_until_ns(due);
         }
@@ -110,7 +124,11 @@ fn source(bus: &Bus, a: &NodeArgs) -> Result<Value> {
                 ..SensorSample::default()
             },
         )?;
-        bus::notify(&wake);
+        if a.frame_s.is_framed() {
+            unnotified = true;
+        } else {
+            bus::notify(&wake);
+        }
     }
     bus::send(
         &publisher,
@@ -207,9 +225,23 @@ fn sink(bus: &Bus) -> Result<Value> {
     }))
 }
 
-/// Runs the floor: six processes, `samples` at `rate_hz`; the sink's latencies and every
-/// node's CPU [% of a core].
-pub fn measure(samples: u64, rate_hz: f64) -> Result<Value> {
+/// How the floor runs: as the pipeline beside it.
+pub struct FloorRun {
+    pub samples: u64,
+    pub rate_hz: f64,
+    pub frame: tms_replay::Frame,
+    pub rt_priority: u8,
+}
+
+/// Runs the floor: six processes, `samples` at `rate_hz` in frames of `frame`; the sink's
+/// latencies and every node's CPU [% of a core].
+pub fn measure(run: &FloorRun) -> Result<Value> {
+    let FloorRun {
+        samples,
+        rate_hz,
+        frame,
+        rt_priority,
+    } = *run;
     let name = format!("floor-{}", std::process::id());
     let dir = crate::rundir::dir(&name);
     std::fs::create_dir_all(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
@@ -224,6 +256,8 @@ pub fn measure(samples: u64, rate_hz: f64) -> Result<Value> {
                 "--samples",
                 &samples.to_string(),
             ])
+            .args(["--frame-s", &frame.to_string()])
+            .args(["--rt-priority", &rt_priority.to_string()])
             .args(["--rate-hz", &rate_hz.to_string(), "--out"])
             .arg(&out)
             .stdin(Stdio::null())

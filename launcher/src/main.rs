@@ -20,6 +20,7 @@ mod progress;
 mod record;
 mod report;
 mod rundir;
+mod sched;
 mod service;
 mod simulate;
 mod start;
@@ -316,6 +317,8 @@ mod tests {
                 also_fault: vec!["4:0.5@8".parse().unwrap()],
             },
             speed: tms_replay::Speed::Max,
+            frame_s: tms_replay::Frame(0.004),
+            not_before_ns: None,
             resume: false,
         }));
         round_trip(service::Service::Ingest(tms_ingest::Args {

@@ -81,11 +81,30 @@ impl Service {
         }
     }
 
+    /// The configuration of a process on the decision path (source, worker, aggregator:
+    /// the ones `[pipeline] rt_priority` applies to); None for the others.
+    fn decision_path_config(&self) -> Option<Option<&std::path::Path>> {
+        match self {
+            Service::Source(a) => Some(a.pipeline.config.as_deref()),
+            Service::Ingest(a) => Some(a.pipeline.config.as_deref()),
+            Service::Worker(a) => Some(a.pipeline.config.as_deref()),
+            Service::Aggregator(a) => Some(a.pipeline.config.as_deref()),
+            Service::Recorder(_) | Service::Bridge(_) | Service::View(_) => None,
+        }
+    }
+
     /// Checks, then runs the process. A failed check is [`Permanent`]: the process exits
     /// with `EXIT_PERMANENT` and is not restarted.
     pub fn run(self) -> Result<()> {
         self.check()
             .map_err(|e| anyhow::Error::new(Permanent(format!("{e:#}"))))?;
+        if let Some(config) = self.decision_path_config() {
+            let priority = tms_config::Config::load(config)?
+                .config
+                .pipeline
+                .rt_priority;
+            crate::sched::run_fifo(priority, self.process().name());
+        }
         match self {
             Service::Source(a) => tms_replay::run(a),
             Service::Ingest(a) => tms_ingest::run(a),

@@ -24,6 +24,11 @@ pub struct StartArgs {
     /// Replay pacing: realtime, max, or a factor of real time such as 10 [default: realtime].
     #[arg(long)]
     pub speed: Option<String>,
+    /// Replay in frames of this many seconds, as a DAQ that sends blocks: the pipeline
+    /// wakes once per frame instead of once per sample, a sample waits up to a frame; 0:
+    /// each sample at its own time [default: [pipeline] frame_s = 0].
+    #[arg(long, value_parser = tms_replay::parse_frame_s)]
+    pub frame_s: Option<tms_replay::Frame>,
     /// Replay this canonical CSV instead of simulating the plant.
     #[arg(long, conflicts_with_all = ["fault", "magnitude", "inject_at", "duration", "seed"])]
     pub input: Option<PathBuf>,
@@ -34,7 +39,7 @@ pub struct StartArgs {
     pub source: Option<SourceChoice>,
     /// A live feed for the ingest process: stdin, file:PATH, udp://HOST:PORT,
     /// tcp://HOST:PORT; columns and units from the config's [ingest] section.
-    #[arg(long, conflicts_with_all = ["input", "fault", "magnitude", "inject_at", "duration", "seed", "speed"])]
+    #[arg(long, conflicts_with_all = ["input", "fault", "magnitude", "inject_at", "duration", "seed", "speed", "frame_s"])]
     pub feed: Option<String>,
     /// Thresholds from a calibration file (`launcher calibrate`) instead of the first
     /// --baseline seconds of the stream.
@@ -181,6 +186,12 @@ impl StartArgs {
                 },
             },
             speed,
+            frame_s: match self.frame_s {
+                Some(f) => f,
+                None => tms_replay::Frame::new(pc.frame_s)
+                    .map_err(|e| anyhow::anyhow!("[pipeline] frame_s: {e}"))?,
+            },
+            not_before_ns: None,
             baseline_s: self.baseline.unwrap_or(pc.baseline_s),
             t_s,
             alarm_log: self.alarm_log.clone().or_else(|| pc.alarm_log.clone()),

@@ -86,6 +86,8 @@ pub fn services(spec: &Spec, paths: &RunPaths, summary: Option<&Path>) -> Vec<Se
                 input: spec.input.clone(),
                 scenario: spec.scenario.clone(),
                 speed: spec.speed,
+                frame_s: spec.frame_s,
+                not_before_ns: spec.not_before_ns,
                 resume: false,
             }),
         });

@@ -65,6 +65,10 @@ pub struct Spec {
     /// typed arguments).
     pub scenario: tms_replay::ScenarioArgs,
     pub speed: Speed,
+    /// A paced replay's frame (`tms_replay::Args::frame_s`).
+    pub frame_s: tms_replay::Frame,
+    /// The replay publishes nothing before CLOCK_MONOTONIC reaches this [ns].
+    pub not_before_ns: Option<u64>,
     pub baseline_s: f64,
     /// The design's sample time [s]: the recording's or the simulated plant's rate.
     pub t_s: f64,

@@ -397,6 +397,10 @@ pub enum SourceKind {
     Ingest,
 }
 
+/// The longest replay frame, `[pipeline] frame_s` [s]: longer would hold samples back for
+/// a good part of the detector's own delay.
+pub const MAX_FRAME_S: f64 = 0.1;
+
 /// `launcher start` settings; each is overridden by the command-line flag of the same name.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -408,6 +412,10 @@ pub struct PipelineConfig {
     pub input: Option<std::path::PathBuf>,
     /// "realtime", "max" or a factor of real time such as "10".
     pub speed: String,
+    /// A paced replay publishes in frames of this many seconds, as a DAQ that sends
+    /// blocks: the pipeline wakes once per frame, a sample waits up to a frame [s];
+    /// 0: each sample at its own time.
+    pub frame_s: f64,
     /// Fault the simulated plant develops: "none", "1".."4" or a fault name.
     pub fault: String,
     /// Fault magnitude; default: the fault's Table 2 value (0.5 for the leak).
@@ -436,6 +444,13 @@ pub struct PipelineConfig {
     /// A process or stream silent this long is reported STALE, and the aggregator
     /// decides without the silent observer (isolation "degraded") [s].
     pub health_deadline_s: f64,
+    /// The processes on the decision path (source, UIO workers, aggregator) run under
+    /// SCHED_FIFO at this priority, 1..=99 (0: the default scheduler). Under load the
+    /// default scheduler leaves a woken process waiting behind others for milliseconds;
+    /// the kernel's RT throttling keeps 5 % of each core for the rest. Needs root,
+    /// CAP_SYS_NICE or an RLIMIT_RTPRIO of at least this; without, a process says so in
+    /// its log and runs under the default scheduler.
+    pub rt_priority: u8,
     /// Directories, besides the config file's own, that the paths of this file
     /// (`input`, `alarm_log`, `calibration`, `[ingest] feed = "file:..."`) may point
     /// into; relative to the config file. A path outside them is an error, so a config
@@ -466,6 +481,7 @@ impl Default for PipelineConfig {
             source: SourceKind::Plant,
             input: None,
             speed: "realtime".into(),
+            frame_s: 0.0,
             fault: "coolant-leak".into(),
             magnitude: None,
             inject_at_s: None,
@@ -478,6 +494,7 @@ impl Default for PipelineConfig {
             restart_limit: 5,
             restart_window_s: 60.0,
             health_deadline_s: 0.25,
+            rt_priority: 0,
             allowed_dirs: Vec::new(),
         }
     }
@@ -865,6 +882,20 @@ impl Config {
             return Err(ConfigError::Pipeline(format!(
                 "health_deadline_s = {} must be a duration > 0 [s]",
                 self.pipeline.health_deadline_s
+            )));
+        }
+        if !(self.pipeline.frame_s.is_finite()
+            && (0.0..=MAX_FRAME_S).contains(&self.pipeline.frame_s))
+        {
+            return Err(ConfigError::Pipeline(format!(
+                "frame_s = {} must be 0 (each sample at its time) to {MAX_FRAME_S} [s]",
+                self.pipeline.frame_s
+            )));
+        }
+        if self.pipeline.rt_priority > 99 {
+            return Err(ConfigError::Pipeline(format!(
+                "rt_priority = {} must be 0 (the default scheduler) to 99",
+                self.pipeline.rt_priority
             )));
         }
         self.scenario

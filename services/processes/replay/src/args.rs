@@ -22,6 +22,16 @@ pub struct Args {
     /// realtime, max, or a factor of real time.
     #[arg(long, default_value = "realtime")]
     pub speed: Speed,
+    /// Publish a paced replay in frames of this many seconds, as a DAQ that sends blocks:
+    /// each sample at the end of the frame it falls in, the workers woken once per frame.
+    /// A sample then waits up to one frame; the pipeline wakes once per frame instead of
+    /// once per sample. 0: each sample at its own time.
+    #[arg(long, default_value_t = Frame::EACH_SAMPLE, value_parser = parse_frame_s)]
+    pub frame_s: Frame,
+    /// Publish nothing before CLOCK_MONOTONIC reaches this [ns] (`bench --pipelines` starts
+    /// every stream together, once all its pipelines are up).
+    #[arg(long)]
+    pub not_before_ns: Option<u64>,
     /// Take over a running pipeline (this source was restarted): skip what the
     /// aggregator has already decided and go on from there. The feed is deterministic
     /// (same seed, same recording), so the stream continues as if nothing happened.
@@ -169,6 +179,61 @@ impl Speed {
     }
 }
 
+/// The frame of a paced replay (`--frame-s`), in seconds; 0 publishes each sample at its
+/// own time.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Frame(pub f64);
+
+impl Frame {
+    pub const EACH_SAMPLE: Frame = Frame(0.0);
+    /// The longest frame accepted [s].
+    pub const MAX_S: f64 = tms_config::MAX_FRAME_S;
+
+    /// When a sample due at `due_ns` is released: the end of its frame, frames counted
+    /// from `start_ns` (the due time itself when frames are off).
+    pub fn release_ns(self, start_ns: u64, due_ns: u64) -> u64 {
+        let frame_ns = (self.0 * 1e9).round() as u64;
+        if frame_ns == 0 || due_ns <= start_ns {
+            return due_ns;
+        }
+        start_ns + (due_ns - start_ns).div_ceil(frame_ns) * frame_ns
+    }
+
+    /// A frame of `s` seconds: 0, or up to [`Frame::MAX_S`].
+    pub fn new(s: f64) -> Result<Frame, String> {
+        if s.is_finite() && (0.0..=Frame::MAX_S).contains(&s) {
+            Ok(Frame(s))
+        } else {
+            Err(frame_error(&s.to_string()))
+        }
+    }
+
+    pub fn is_framed(self) -> bool {
+        self.0 > 0.0
+    }
+}
+
+impl std::fmt::Display for Frame {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{}", self.0)
+    }
+}
+
+/// A frame length [s] (`--frame-s`): 0, or up to [`Frame::MAX_S`].
+pub fn parse_frame_s(s: &str) -> Result<Frame, String> {
+    s.parse::<f64>()
+        .ok()
+        .and_then(|x| Frame::new(x).ok())
+        .ok_or_else(|| frame_error(s))
+}
+
+fn frame_error(s: &str) -> String {
+    format!(
+        "frame `{s}`: use 0 (each sample at its time) or a time in seconds up to {}",
+        Frame::MAX_S
+    )
+}
+
 /// A fault as typed on the command line; None is fault-free.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct FaultChoice(pub Option<Fault>);
@@ -285,7 +350,7 @@ impl std::fmt::Display for AlsoFault {
     }
 }
 
-tms_bus_schema::serialize_as_text!(Speed, FaultChoice, Shape, AlsoFault);
+tms_bus_schema::serialize_as_text!(Speed, Frame, FaultChoice, Shape, AlsoFault);
 
 #[cfg(test)]
 mod tests {
@@ -296,6 +361,28 @@ mod tests {
 
     fn parse(argv: &[&str]) -> Result<Args, clap::Error> {
         tms_bus_schema::from_argv(&argv.iter().map(|a| a.to_string()).collect::<Vec<_>>())
+    }
+
+    #[test]
+    fn a_framed_sample_is_released_at_the_end_of_its_frame() {
+        let f = parse_frame_s("0.01").unwrap();
+        let start = 1_000_000_000;
+        // 500 Hz: samples at 0, 2, ..., 10 ms; frame ends at 0, 10, 20 ms.
+        assert_eq!(f.release_ns(start, start), start);
+        assert_eq!(f.release_ns(start, start + 2_000_000), start + 10_000_000);
+        assert_eq!(f.release_ns(start, start + 10_000_000), start + 10_000_000);
+        assert_eq!(f.release_ns(start, start + 10_000_001), start + 20_000_000);
+        assert_eq!(Frame::EACH_SAMPLE.release_ns(start, start + 3), start + 3);
+        assert!(!Frame::EACH_SAMPLE.is_framed() && f.is_framed());
+    }
+
+    #[test]
+    fn a_frame_outside_0_to_its_maximum_is_refused_naming_the_value() {
+        for bad in ["-0.01", "0.5", "NaN", "inf", "ten"] {
+            let e = parse_frame_s(bad).unwrap_err();
+            assert!(e.contains(&format!("frame `{bad}`")), "{e}");
+        }
+        assert_eq!(parse_frame_s("0").unwrap(), Frame::EACH_SAMPLE);
     }
 
     #[test]
@@ -319,6 +406,8 @@ mod tests {
                 ],
             },
             speed: "2.5".parse().unwrap(),
+            frame_s: parse_frame_s("0.01").unwrap(),
+            not_before_ns: Some(123_456_789_000),
             resume: true,
         };
         assert_eq!(round_trip(&args), args);

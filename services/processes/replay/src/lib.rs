@@ -68,11 +68,25 @@ pub fn run(args: Args) -> Result<()> {
         Err(e) => return Err(e.into()),
     };
     let pace = args.speed.factor();
-    out.notify_each = pace.is_some();
+    // Paced sample by sample, each wakes the workers; framed or unpaced, a wake-up
+    // carries what was published since the last (`SampleFeed::flush`).
+    out.notify_each = pace.is_some() && !args.frame_s.is_framed();
     let resume_from = if args.resume { out.resume_seq() } else { 0 };
     out.start_at(resume_from);
     if resume_from > 0 {
         tracing::info!("resuming at seq {resume_from}");
+    }
+    if let Some(t) = args.not_before_ns {
+        let early_s = (t as f64 - monotonic_ns() as f64) * 1e-9;
+        if early_s < 0.0 {
+            tracing::warn!("up {:.2} s after the common start of the streams", -early_s);
+        } else {
+            tracing::info!("up {early_s:.2} s before the common start of the streams");
+        }
+        match out.sleep_until(t) {
+            Err(BusError::Interrupted) => return Ok(()),
+            r => r?,
+        }
     }
     let start_ns = monotonic_ns();
     let mut first_t: Option<f64> = None;
@@ -104,7 +118,13 @@ pub fn run(args: Args) -> Result<()> {
             }
             if let Some(f) = pace {
                 let t0 = *first_t.get_or_insert(m.t_s);
-                out.sleep_until(start_ns + ((m.t_s - t0).max(0.0) / f * 1e9) as u64)?;
+                let due_ns = start_ns + ((m.t_s - t0).max(0.0) / f * 1e9) as u64;
+                let release_ns = args.frame_s.release_ns(start_ns, due_ns);
+                if release_ns > monotonic_ns() {
+                    // The frame before is complete: one wake-up for all of it.
+                    out.flush();
+                    out.sleep_until(release_ns)?;
+                }
             }
             if seq > next_seq {
                 out.hb.status.gaps += 1;

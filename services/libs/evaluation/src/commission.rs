@@ -1094,10 +1094,16 @@ fn candidates(
     o: &CommissionOptions,
     progress: &(dyn Fn(&str) + Sync),
 ) -> Result<(Vec<Tried>, usize), CommissionError> {
-    // 5. Candidates: calibrated on the fit part, validated on the held-out part.
+    // 5. Candidates: calibrated on the fit part, validated on the held-out part; each on
+    // its own, so side by side (in their order: the result does not depend on the cores).
+    let settings = candidate_settings(cfg, o);
+    let results: Vec<Result<Tried, CommissionError>> = settings
+        .into_par_iter()
+        .map(|setting| try_candidate(cfg, setting, (fit, holdout), source, o))
+        .collect();
     let mut tried: Vec<Tried> = Vec::new();
-    for setting in candidate_settings(cfg, o) {
-        let c = try_candidate(cfg, setting, (fit, holdout), source, o)?;
+    for c in results {
+        let c = c?;
         progress(&format!(
             "candidate {}: {} false alarm(s) held out, peaks {:?} of threshold{}",
             c.0.label,

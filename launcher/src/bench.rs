@@ -453,6 +453,9 @@ fn run_with_summary(
         .summary
         .take()
         .context("no summary from the aggregator")?;
+    // A run that went through leaves nothing: its figures are read. A failed one keeps
+    // its run dir (the processes' logs) for the error's reader.
+    let _ = std::fs::remove_dir_all(crate::rundir::dir(&spec.name));
     Ok((out, summary))
 }
 

@@ -91,6 +91,20 @@ pub enum SourceChoice {
 }
 
 impl StartArgs {
+    /// The replay's pacing: --speed and --frame-s, else the config's.
+    fn pacing(&self, pc: &tms_config::PipelineConfig) -> Result<(Speed, tms_replay::Frame)> {
+        let speed: Speed = match &self.speed {
+            Some(s) => s.parse().map_err(anyhow::Error::msg)?,
+            None => pc.speed.parse().map_err(anyhow::Error::msg)?,
+        };
+        let frame = match self.frame_s {
+            Some(f) => f,
+            None => tms_replay::Frame::new(pc.frame_s)
+                .map_err(|e| anyhow::anyhow!("[pipeline] frame_s: {e}"))?,
+        };
+        Ok((speed, frame))
+    }
+
     pub fn spec(&self) -> Result<Spec> {
         let setup = load_setup(self.config.as_deref())?;
         let pc = &setup.config.pipeline;
@@ -113,10 +127,7 @@ impl StartArgs {
         };
         let name = self.name.clone().unwrap_or_else(|| pc.name.clone());
         tms_bus_schema::validate_pipeline_name(&name).map_err(anyhow::Error::msg)?;
-        let speed: Speed = match &self.speed {
-            Some(s) => s.parse().map_err(anyhow::Error::msg)?,
-            None => pc.speed.parse().map_err(anyhow::Error::msg)?,
-        };
+        let (speed, frame_s) = self.pacing(pc)?;
         // The source: a CSV named on the command line, a fault asked for on it (the
         // plant), or whatever the config says.
         let input = match (&self.input, self.scenario.fault) {
@@ -186,11 +197,7 @@ impl StartArgs {
                 },
             },
             speed,
-            frame_s: match self.frame_s {
-                Some(f) => f,
-                None => tms_replay::Frame::new(pc.frame_s)
-                    .map_err(|e| anyhow::anyhow!("[pipeline] frame_s: {e}"))?,
-            },
+            frame_s,
             not_before_ns: None,
             baseline_s: self.baseline.unwrap_or(pc.baseline_s),
             t_s,

@@ -440,15 +440,38 @@ fn a_replay_in_frames_gives_exactly_the_events_of_diagnose() {
     assert_nothing_left(&name, &[]);
 }
 
+/// The CPUs a process may run on, from /proc/PID/status (`0-1`, `0,2-3`).
+fn cpus_allowed(pid: &str) -> String {
+    std::fs::read_to_string(format!("/proc/{pid}/status"))
+        .unwrap()
+        .lines()
+        .find_map(|l| l.strip_prefix("Cpus_allowed_list:"))
+        .unwrap()
+        .trim()
+        .to_string()
+}
+
 /// `[pipeline] rt_priority`: the source, the four workers and the aggregator run under
 /// SCHED_FIFO at it; a process not allowed to says so in its log and runs under the
 /// default scheduler. Which of the two depends on the test's privileges; each is checked.
+/// `[pipeline] cpus`: the same processes run on that CPU only.
 #[test]
-fn rt_priority_puts_the_decision_path_under_sched_fifo_or_says_why_not() {
+fn rt_priority_and_cpus_put_the_decision_path_under_sched_fifo_on_one_cpu_or_say_why_not() {
     let env = Env::new();
     let dir = tempfile::tempdir().unwrap();
     let cfg = dir.path().join("rt.toml");
-    std::fs::write(&cfg, "[pipeline]\nrt_priority = 7\n").unwrap();
+    // The last CPU this test may run on: a CPU the host has.
+    let mine = cpus_allowed("self");
+    let cpu: u16 = mine
+        .rsplit([',', '-'])
+        .next()
+        .and_then(|c| c.parse().ok())
+        .unwrap();
+    std::fs::write(
+        &cfg,
+        format!("[pipeline]\nrt_priority = 7\ncpus = [{cpu}]\n"),
+    )
+    .unwrap();
     let name = unique_name("rt");
     let mut g = spawn_group(
         &env,
@@ -478,6 +501,7 @@ fn rt_priority_puts_the_decision_path_under_sched_fifo_or_says_why_not() {
             unsafe { nix::libc::sched_getparam(*pid as i32, &mut param) },
             0
         );
+        assert_eq!(cpus_allowed(&pid.to_string()), cpu.to_string(), "pid {pid}");
         if allowed {
             assert_eq!(
                 (policy, param.sched_priority),

@@ -52,6 +52,11 @@ pub struct Args {
     /// default: the config's (0: the default scheduler).
     #[arg(long, value_parser = clap::value_parser!(u8).range(0..=99))]
     pub rt_priority: Option<u8>,
+    /// The real-time runs' processes (as --rt-priority) on these CPUs only, as
+    /// `[pipeline] cpus`, e.g. `--cpus 0`: one pipeline's wake-ups stay on one core.
+    /// Default: the config's (none: anywhere).
+    #[arg(long, value_delimiter = ',', value_parser = clap::value_parser!(u16).range(0..i64::from(tms_config::MAX_CPUS)))]
+    pub cpus: Option<Vec<u16>>,
     /// Only the offline figures (no pipeline).
     #[arg(long)]
     pub offline_only: bool,
@@ -199,7 +204,8 @@ fn commission(args: &Args) -> Result<()> {
                 &rec,
                 "bench",
                 &tms_evaluation::CommissionOptions::default(),
-                &|_| {},
+                // Its stages on stderr with the time each began: where the time goes.
+                &|m| eprintln!("  {rate} Hz [{:6.1} s] {m}", t0.elapsed().as_secs_f64()),
             )?;
             times.push(t0.elapsed().as_secs_f64());
             last = Some(c);
@@ -234,6 +240,9 @@ pub fn run(args: Args) -> Result<()> {
     let mut setup = crate::common::load_setup(args.config.as_deref())?;
     if let Some(p) = args.rt_priority {
         setup.config.pipeline.rt_priority = p;
+    }
+    if let Some(c) = &args.cpus {
+        setup.config.pipeline.cpus = c.clone();
     }
     if let Some(n) = args.pipelines {
         let shutdown = Shutdown::install()?;
@@ -312,8 +321,15 @@ fn scale(setup: &Setup, args: &Args, n: usize, shutdown: &Shutdown) -> Result<Va
     let results: Vec<Result<(pipeline::Outcome, Value)>> = std::thread::scope(|sc| {
         let handles: Vec<_> = (0..n)
             .map(|i| {
+                let cpus = &setup.config.pipeline.cpus;
+                let mut own = setup.clone();
+                own.config.pipeline.cpus = cpus
+                    .get(i % cpus.len().max(1))
+                    .copied()
+                    .into_iter()
+                    .collect();
                 let mut spec = pipeline_spec(
-                    setup,
+                    &own,
                     &format!("bench-{pid}-p{i}"),
                     args.latency_samples,
                     tms_replay::Speed::Realtime,
@@ -353,7 +369,7 @@ fn scale(setup: &Setup, args: &Args, n: usize, shutdown: &Shutdown) -> Result<Va
     let worst_p99 = p99.iter().copied().fold(0.0, f64::max);
     let text = format!(
         "{n} pipelines at 500 Hz{} side by side, {} samples each: {lost} lost in all; latency p50 median {:.0} us (of the pipelines' p50s), p99 median {:.0} us, worst p99 {:.0} us; CPU per pipeline median {:.2} % of a core (its six processes), {:.1} % in all",
-        framing(args.frame_s, u64::from(setup.config.pipeline.rt_priority)),
+        framing(args.frame_s, u64::from(setup.config.pipeline.rt_priority), &on(&setup.config.pipeline.cpus)),
         args.latency_samples,
         median(p50),
         median(p99.clone()),
@@ -365,6 +381,7 @@ fn scale(setup: &Setup, args: &Args, n: usize, shutdown: &Shutdown) -> Result<Va
         "pipelines": n,
         "frame_s": args.frame_s.0,
         "rt_priority": setup.config.pipeline.rt_priority,
+        "cpus": setup.config.pipeline.cpus,
         "samples_each": args.latency_samples,
         "lost": lost,
         "worst_p99_us": worst_p99,
@@ -536,6 +553,7 @@ fn latency(
             rate_hz,
             frame: args.frame_s,
             rt_priority: setup.config.pipeline.rt_priority,
+            cpus: setup.config.pipeline.cpus.clone(),
         })
         .context("the bus's floor")?;
         let floor_steady = sampler.finish();
@@ -579,6 +597,7 @@ fn latency(
         "rt_priority".into(),
         json!(setup.config.pipeline.rt_priority),
     );
+    obj.insert("cpus".into(), json!(setup.config.pipeline.cpus));
     obj.insert("latency_runs".into(), json!(runs));
     obj.insert(
         "latency_median".into(),
@@ -700,7 +719,7 @@ fn print_report(report: &Value, args: &Args) {
 
 /// How the real-time runs publish, as text: "" sample by sample, else the frame and the
 /// wait it adds before a sample's publish.
-fn framing(frame: tms_replay::Frame, rt_priority: u64) -> String {
+fn framing(frame: tms_replay::Frame, rt_priority: u64, cpus: &str) -> String {
     let mut s = String::new();
     if frame.is_framed() {
         s += &format!(
@@ -711,7 +730,25 @@ fn framing(frame: tms_replay::Frame, rt_priority: u64) -> String {
     if rt_priority > 0 {
         s += &format!(" under SCHED_FIFO {rt_priority}");
     }
-    s
+    s + cpus
+}
+
+/// `[pipeline] cpus` of a latency run, as text ("" for anywhere).
+fn on(cpus: &[u16]) -> String {
+    match cpus {
+        [] => String::new(),
+        [c] => format!(" on CPU {c}"),
+        _ => format!(" on CPUs {cpus:?}"),
+    }
+}
+
+/// A JSON array of CPU numbers, as `[pipeline] cpus`.
+fn cpus_of(v: &Value) -> Vec<u16> {
+    v.as_array()
+        .into_iter()
+        .flatten()
+        .filter_map(|c| c.as_u64().and_then(|c| u16::try_from(c).ok()))
+        .collect()
 }
 
 /// The latency runs and their medians, as text.
@@ -726,7 +763,7 @@ fn print_latency(report: &Value, args: &Args) {
         println!(
             "latency run {}: pipeline at 500 Hz{} over {} samples (sample publish -> aggregator decision): p50 {} us, p99 {} us, p99.9 {} us, max {} us; the bus's floor (same shape, no computation) p50 {} us, p99 {} us; ratio p50 {:.2}, p99 {:.2}; CPU pipeline {:.2} %, floor {:.2} % of a core ({:.2} % and {:.2} % while the samples flow)",
             i + 1,
-            framing(args.frame_s, report["rt_priority"].as_u64().unwrap_or(0)),
+            framing(args.frame_s, report["rt_priority"].as_u64().unwrap_or(0), &on(&cpus_of(&report["cpus"]))),
             l["samples"], l["p50"], l["p99"], l["p999"], l["max"], f["p50"], f["p99"],
             r["p50_over_floor"].as_f64().unwrap_or(f64::NAN),
             r["p99_over_floor"].as_f64().unwrap_or(f64::NAN),

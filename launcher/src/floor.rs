@@ -43,6 +43,9 @@ pub struct NodeArgs {
     /// SCHED_FIFO at this priority, as the pipeline's `[pipeline] rt_priority` (0: off).
     #[arg(long, default_value_t = 0)]
     pub rt_priority: u8,
+    /// On these CPUs only, as the pipeline's `[pipeline] cpus` (none: anywhere).
+    #[arg(long, value_delimiter = ',')]
+    pub cpus: Vec<u16>,
     /// Where the node writes what it measured (JSON).
     #[arg(long)]
     pub out: PathBuf,
@@ -64,6 +67,7 @@ fn write(out: &Path, extra: Value, t0_ns: u64) -> Result<()> {
 
 pub fn node(a: NodeArgs) -> Result<()> {
     let t0 = monotonic_ns();
+    crate::sched::pin(&a.cpus, "the floor's node");
     crate::sched::run_fifo(a.rt_priority, "the floor's node");
     let bus = Bus::open(
         &a.name,
@@ -231,6 +235,7 @@ pub struct FloorRun {
     pub rate_hz: f64,
     pub frame: tms_replay::Frame,
     pub rt_priority: u8,
+    pub cpus: Vec<u16>,
 }
 
 /// Runs the floor: six processes, `samples` at `rate_hz` in frames of `frame`; the sink's
@@ -241,7 +246,9 @@ pub fn measure(run: &FloorRun) -> Result<Value> {
         rate_hz,
         frame,
         rt_priority,
+        ref cpus,
     } = *run;
+    let cpus: Vec<String> = cpus.iter().map(u16::to_string).collect();
     let name = format!("floor-{}", std::process::id());
     let dir = crate::rundir::dir(&name);
     std::fs::create_dir_all(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
@@ -258,6 +265,11 @@ pub fn measure(run: &FloorRun) -> Result<Value> {
             ])
             .args(["--frame-s", &frame.to_string()])
             .args(["--rt-priority", &rt_priority.to_string()])
+            .args(if cpus.is_empty() {
+                vec![]
+            } else {
+                vec!["--cpus".to_string(), cpus.join(",")]
+            })
             .args(["--rate-hz", &rate_hz.to_string(), "--out"])
             .arg(&out)
             .stdin(Stdio::null())

@@ -1,4 +1,5 @@
-//! Real-time scheduling of the processes on the decision path (`[pipeline] rt_priority`).
+//! Real-time scheduling of the processes on the decision path (`[pipeline] rt_priority`)
+//! and the CPUs they run on (`[pipeline] cpus`).
 //!
 //! Under load the default scheduler leaves a woken worker waiting behind other processes
 //! for milliseconds: `bench --pipelines 16 --frame-s 0.01` on 2 cores gave p99 15.8 ms
@@ -42,9 +43,84 @@ pub fn run_fifo(priority: u8, who: &str) -> Fifo {
     Fifo::Refused(why)
 }
 
+/// What the CPU request came to.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Pinned {
+    /// `cpus = []`: wherever the kernel puts it.
+    Anywhere,
+    /// Runs on these CPUs only.
+    On(Vec<u16>),
+    /// Refused (a CPU the host does not have, or outside the process's cpuset): anywhere.
+    Refused(String),
+}
+
+/// Keeps the calling process (its main thread, and the threads it starts later) on
+/// `cpus`; an empty list leaves it alone. A pipeline on one core wakes its processes on
+/// that core: `bench --latency-only` on this 2-core VM gave p99 310 us pinned against
+/// 585 us anywhere, at 10.7 % of a core against 14.5 % (deploy/README.md). A refusal is
+/// said on stderr and the process goes on where the kernel puts it.
+pub fn pin(cpus: &[u16], who: &str) -> Pinned {
+    if cpus.is_empty() {
+        return Pinned::Anywhere;
+    }
+    // SAFETY: cpu_set_t is plain data; CPU_ZERO/CPU_SET write inside it and check the
+    // index against its size (the config refuses numbers >= MAX_CPUS = CPU_SETSIZE).
+    let mut set: libc::cpu_set_t = unsafe { std::mem::zeroed() };
+    for &c in cpus {
+        unsafe { libc::CPU_SET(usize::from(c), &mut set) };
+    }
+    // SAFETY: sched_setaffinity reads `set`, of the size given; pid 0 is the calling thread.
+    if unsafe { libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set) } == 0 {
+        tracing::info!("{who}: on CPUs {cpus:?}");
+        return Pinned::On(cpus.to_vec());
+    }
+    let why = format!(
+        "{who}: cannot run on CPUs {cpus:?} ({}); it runs where the kernel puts it",
+        std::io::Error::last_os_error()
+    );
+    tracing::warn!("{why}");
+    Pinned::Refused(why)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The CPUs the calling thread may run on.
+    fn affinity() -> std::io::Result<Vec<u16>> {
+        // SAFETY: as in `pin`; sched_getaffinity writes `set`, of the size given.
+        let mut set: libc::cpu_set_t = unsafe { std::mem::zeroed() };
+        if unsafe { libc::sched_getaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &mut set) }
+            != 0
+        {
+            return Err(std::io::Error::last_os_error());
+        }
+        Ok((0..tms_config::MAX_CPUS)
+            .filter(|&c| unsafe { libc::CPU_ISSET(usize::from(c), &set) })
+            .collect())
+    }
+
+    #[test]
+    fn no_cpus_leave_the_affinity_alone_and_a_cpu_is_kept_or_refused() {
+        std::thread::spawn(|| {
+            let before = affinity().unwrap();
+            assert_eq!(pin(&[], "test"), Pinned::Anywhere);
+            assert_eq!(affinity().unwrap(), before);
+            let first = before[0];
+            assert_eq!(pin(&[first], "test"), Pinned::On(vec![first]));
+            assert_eq!(affinity().unwrap(), vec![first]);
+            // A CPU this host does not have: refused, and the affinity is unchanged.
+            match pin(&[1023], "test") {
+                Pinned::Refused(why) => {
+                    assert!(why.contains("cannot run on CPUs [1023]"), "{why}")
+                }
+                other => panic!("{other:?}"),
+            }
+            assert_eq!(affinity().unwrap(), vec![first]);
+        })
+        .join()
+        .unwrap();
+    }
 
     #[test]
     fn priority_0_leaves_the_scheduler_alone() {

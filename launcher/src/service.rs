@@ -82,7 +82,7 @@ impl Service {
     }
 
     /// The configuration of a process on the decision path (source, worker, aggregator:
-    /// the ones `[pipeline] rt_priority` applies to); None for the others.
+    /// the ones `[pipeline] rt_priority` and `cpus` apply to); None for the others.
     fn decision_path_config(&self) -> Option<Option<&std::path::Path>> {
         match self {
             Service::Source(a) => Some(a.pipeline.config.as_deref()),
@@ -99,11 +99,9 @@ impl Service {
         self.check()
             .map_err(|e| anyhow::Error::new(Permanent(format!("{e:#}"))))?;
         if let Some(config) = self.decision_path_config() {
-            let priority = tms_config::Config::load(config)?
-                .config
-                .pipeline
-                .rt_priority;
-            crate::sched::run_fifo(priority, self.process().name());
+            let pipeline = tms_config::Config::load(config)?.config.pipeline;
+            crate::sched::pin(&pipeline.cpus, self.process().name());
+            crate::sched::run_fifo(pipeline.rt_priority, self.process().name());
         }
         match self {
             Service::Source(a) => tms_replay::run(a),

@@ -397,6 +397,9 @@ pub enum SourceKind {
     Ingest,
 }
 
+/// CPU numbers of `[pipeline] cpus` are below this (glibc's CPU_SETSIZE).
+pub const MAX_CPUS: u16 = 1024;
+
 /// The longest replay frame, `[pipeline] frame_s` [s]: longer would hold samples back for
 /// a good part of the detector's own delay.
 pub const MAX_FRAME_S: f64 = 0.1;
@@ -451,6 +454,12 @@ pub struct PipelineConfig {
     /// CAP_SYS_NICE or an RLIMIT_RTPRIO of at least this; without, a process says so in
     /// its log and runs under the default scheduler.
     pub rt_priority: u8,
+    /// The processes on the decision path (source, UIO workers, aggregator) run on these
+    /// CPUs only (sched_setaffinity); empty: wherever the kernel puts them. One CPU for a
+    /// pipeline keeps its wake-ups on that core: on a VM a wake-up on another core is an
+    /// inter-processor interrupt, and at 500 Hz each sample wakes five processes. A CPU
+    /// that the host does not have is said in each process's log, which then runs anywhere.
+    pub cpus: Vec<u16>,
     /// Directories, besides the config file's own, that the paths of this file
     /// (`input`, `alarm_log`, `calibration`, `[ingest] feed = "file:..."`) may point
     /// into; relative to the config file. A path outside them is an error, so a config
@@ -495,6 +504,7 @@ impl Default for PipelineConfig {
             restart_window_s: 60.0,
             health_deadline_s: 0.25,
             rt_priority: 0,
+            cpus: Vec::new(),
             allowed_dirs: Vec::new(),
         }
     }
@@ -896,6 +906,13 @@ impl Config {
             return Err(ConfigError::Pipeline(format!(
                 "rt_priority = {} must be 0 (the default scheduler) to 99",
                 self.pipeline.rt_priority
+            )));
+        }
+        if let Some(c) = self.pipeline.cpus.iter().find(|c| **c >= MAX_CPUS) {
+            return Err(ConfigError::Pipeline(format!(
+                "cpus = {:?}: CPU {c} is not a CPU number (0 to {})",
+                self.pipeline.cpus,
+                MAX_CPUS - 1
             )));
         }
         self.scenario

@@ -312,3 +312,20 @@ fn an_rk4_step_far_below_the_sample_time_is_refused_at_once() {
         assert!(err.contains("rk4_step_s"), "{text}: {err}");
     }
 }
+
+#[test]
+fn cpus_are_cpu_numbers_and_a_bad_one_is_named() {
+    let c = Config::from_toml("[pipeline]\ncpus = [0, 3]\n").unwrap();
+    assert_eq!(c.pipeline.cpus, vec![0, 3]);
+    assert!(c.setup().is_ok());
+    let err = Config::from_toml("[pipeline]\ncpus = [1, 4096]\n")
+        .unwrap()
+        .setup()
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("CPU 4096 is not a CPU number"), "{err}");
+    let err = Config::from_toml("[pipeline]\ncpus = [-1]\n")
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("cpus") || err.contains("line 2"), "{err}");
+}

@@ -558,8 +558,12 @@ pub fn run(
     if let Some(sd) = tms_bus_schema::notify::Systemd::from_env() {
         sd.stopping(&format!("pipeline `{}` stopping", spec.name));
     }
-    // Health events published just before the end.
-    let _ = sv.ports.drain_health(&mut out, &mut on_line);
+    // What was published just before the end: the supervision loop stops once it sees
+    // every process over, and an alarm (the end of the stream among them) published
+    // between its last drain and the aggregator's exit would be lost. Seen under
+    // overload: `bench --pipelines 16` under SCHED_FIFO, a pipeline whose 10,000 samples
+    // were all decided reported "ended before its stream did".
+    let _ = sv.ports.drain(&mut out, &mut on_line);
     children::stop(&mut procs);
     out.statuses = sv.ports.statuses();
     drop(exits);

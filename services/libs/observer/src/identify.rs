@@ -180,7 +180,7 @@ struct Fit {
 }
 
 /// Minimises |residual(s)|^2 over the scale factors s from all-ones (residual `e0`
-/// there): central-difference Jacobians, the step halved until the cost falls, factors
+/// there): forward-difference Jacobians, the step halved until the cost falls, factors
 /// kept in [0.2, 5].
 fn gauss_newton(
     n: usize,
@@ -212,19 +212,22 @@ fn gauss_newton_from(
         fit.iterations += 1;
         let h = 1e-4;
         let mut jac = DMatrix::<f64>::zeros(fit.e.len(), n);
-        // The 2n evaluations of the central differences are independent: spread over the
-        // cores (scoped threads, no pool; the result does not depend on their number).
-        let points: Vec<Vec<f64>> = (0..2 * n)
-            .map(|m| {
+        // Forward differences: n evaluations (the residual at s is known), half of what
+        // central ones cost; their O(h) error is 1e-4 of a scale factor's effect, far
+        // below what moves the step or the sigmas. They are independent: spread over
+        // the cores (scoped threads, no pool; the result does not depend on their number).
+        let points: Vec<Vec<f64>> = (0..n)
+            .map(|i| {
                 let mut s = fit.s.clone();
-                s[m / 2] += if m % 2 == 0 { h } else { -h };
+                // Stepped inward at the upper bound, so the point stays in range.
+                s[i] += if s[i] + h > bounds[1] { -h } else { h };
                 s
             })
             .collect();
         let threads = std::thread::available_parallelism()
             .map_or(1, |t| t.get())
-            .min(2 * n);
-        let chunk = (2 * n).div_ceil(threads.max(1));
+            .min(n);
+        let chunk = n.div_ceil(threads.max(1));
         let evals: Vec<Result<DVector<f64>, IdentifyError>> = std::thread::scope(|sc| {
             let handles: Vec<_> = points
                 .chunks(chunk)
@@ -235,15 +238,12 @@ fn gauss_newton_from(
                 .flat_map(|h| h.join().unwrap_or_default())
                 .collect()
         });
-        if evals.len() != 2 * n {
+        if evals.len() != n {
             return Err(IdentifyError::NotIdentifiable);
         }
-        let mut evals = evals.into_iter();
-        for i in 0..n {
-            let (Some(ep), Some(em)) = (evals.next(), evals.next()) else {
-                return Err(IdentifyError::NotIdentifiable);
-            };
-            jac.set_column(i, &((ep? - em?) / (2.0 * h)));
+        for (i, (ep, p)) in evals.into_iter().zip(&points).enumerate() {
+            let step = p[i] - fit.s[i];
+            jac.set_column(i, &((ep? - &fit.e) / step));
         }
         fit.jtj = jac.transpose() * &jac;
         let g = jac.transpose() * &fit.e;

@@ -321,15 +321,8 @@ fn scale(setup: &Setup, args: &Args, n: usize, shutdown: &Shutdown) -> Result<Va
     let results: Vec<Result<(pipeline::Outcome, Value)>> = std::thread::scope(|sc| {
         let handles: Vec<_> = (0..n)
             .map(|i| {
-                let cpus = &setup.config.pipeline.cpus;
-                let mut own = setup.clone();
-                own.config.pipeline.cpus = cpus
-                    .get(i % cpus.len().max(1))
-                    .copied()
-                    .into_iter()
-                    .collect();
                 let mut spec = pipeline_spec(
-                    &own,
+                    setup,
                     &format!("bench-{pid}-p{i}"),
                     args.latency_samples,
                     tms_replay::Speed::Realtime,

@@ -362,7 +362,7 @@ fn scale(setup: &Setup, args: &Args, n: usize, shutdown: &Shutdown) -> Result<Va
     let worst_p99 = p99.iter().copied().fold(0.0, f64::max);
     let text = format!(
         "{n} pipelines at 500 Hz{} side by side, {} samples each: {lost} lost in all; latency p50 median {:.0} us (of the pipelines' p50s), p99 median {:.0} us, worst p99 {:.0} us; CPU per pipeline median {:.2} % of a core (its six processes), {:.1} % in all",
-        framing(args.frame_s, u64::from(setup.config.pipeline.rt_priority), &on(&setup.config.pipeline.cpus)),
+        framing(args.frame_s, u64::from(setup.config.pipeline.rt_priority), &setup.config.pipeline.cpus),
         args.latency_samples,
         median(p50),
         median(p99.clone()),
@@ -711,8 +711,8 @@ fn print_report(report: &Value, args: &Args) {
 }
 
 /// How the real-time runs publish, as text: "" sample by sample, else the frame and the
-/// wait it adds before a sample's publish.
-fn framing(frame: tms_replay::Frame, rt_priority: u64, cpus: &str) -> String {
+/// wait it adds before a sample's publish; then the scheduler and the CPUs, if set.
+fn framing(frame: tms_replay::Frame, rt_priority: u64, cpus: &[u16]) -> String {
     let mut s = String::new();
     if frame.is_framed() {
         s += &format!(
@@ -723,15 +723,10 @@ fn framing(frame: tms_replay::Frame, rt_priority: u64, cpus: &str) -> String {
     if rt_priority > 0 {
         s += &format!(" under SCHED_FIFO {rt_priority}");
     }
-    s + cpus
-}
-
-/// `[pipeline] cpus` of a latency run, as text ("" for anywhere).
-fn on(cpus: &[u16]) -> String {
     match cpus {
-        [] => String::new(),
-        [c] => format!(" on CPU {c}"),
-        _ => format!(" on CPUs {cpus:?}"),
+        [] => s,
+        [c] => s + &format!(" on CPU {c}"),
+        _ => s + &format!(" on CPUs {cpus:?}"),
     }
 }
 
@@ -756,7 +751,7 @@ fn print_latency(report: &Value, args: &Args) {
         println!(
             "latency run {}: pipeline at 500 Hz{} over {} samples (sample publish -> aggregator decision): p50 {} us, p99 {} us, p99.9 {} us, max {} us; the bus's floor (same shape, no computation) p50 {} us, p99 {} us; ratio p50 {:.2}, p99 {:.2}; CPU pipeline {:.2} %, floor {:.2} % of a core ({:.2} % and {:.2} % while the samples flow)",
             i + 1,
-            framing(args.frame_s, report["rt_priority"].as_u64().unwrap_or(0), &on(&cpus_of(&report["cpus"]))),
+            framing(args.frame_s, report["rt_priority"].as_u64().unwrap_or(0), &cpus_of(&report["cpus"])),
             l["samples"], l["p50"], l["p99"], l["p999"], l["max"], f["p50"], f["p99"],
             r["p50_over_floor"].as_f64().unwrap_or(f64::NAN),
             r["p99_over_floor"].as_f64().unwrap_or(f64::NAN),

@@ -248,7 +248,13 @@ pub fn measure(run: &FloorRun) -> Result<Value> {
         rt_priority,
         ref cpus,
     } = *run;
-    let cpus: Vec<String> = cpus.iter().map(u16::to_string).collect();
+    // `--cpus 0,1`, or nothing for anywhere (an empty list is no value to clap).
+    let cpu_args: Vec<String> = if cpus.is_empty() {
+        Vec::new()
+    } else {
+        let list: Vec<String> = cpus.iter().map(u16::to_string).collect();
+        vec!["--cpus".into(), list.join(",")]
+    };
     let name = format!("floor-{}", std::process::id());
     let dir = crate::rundir::dir(&name);
     std::fs::create_dir_all(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
@@ -265,11 +271,7 @@ pub fn measure(run: &FloorRun) -> Result<Value> {
             ])
             .args(["--frame-s", &frame.to_string()])
             .args(["--rt-priority", &rt_priority.to_string()])
-            .args(if cpus.is_empty() {
-                vec![]
-            } else {
-                vec!["--cpus".to_string(), cpus.join(",")]
-            })
+            .args(&cpu_args)
             .args(["--rate-hz", &rate_hz.to_string(), "--out"])
             .arg(&out)
             .stdin(Stdio::null())

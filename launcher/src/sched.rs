@@ -56,8 +56,9 @@ pub enum Pinned {
 
 /// Keeps the calling process (its main thread, and the threads it starts later) on
 /// `cpus`; an empty list leaves it alone. A pipeline on one core wakes its processes on
-/// that core: `bench --latency-only` on this 2-core VM gave p99 310 us pinned against
-/// 585 us anywhere, at 10.7 % of a core against 14.5 % (deploy/README.md). A refusal is
+/// that core: `bench --latency-only --latency-runs 5` on this 2-core VM gave p99 386 us
+/// pinned against 6.5 ms anywhere, at 10.4 % of a core against 16.5 % (deploy/README.md,
+/// "One core per pipeline"). A refusal is
 /// said on stderr and the process goes on where the kernel puts it.
 pub fn pin(cpus: &[u16], who: &str) -> Pinned {
     if cpus.is_empty() {
@@ -101,14 +102,15 @@ mod tests {
     }
 
     #[test]
-    fn no_cpus_leave_the_affinity_alone_and_a_cpu_is_kept_or_refused() {
-        std::thread::spawn(|| {
-            let before = affinity().unwrap();
+    fn no_cpus_leave_the_affinity_alone_and_a_cpu_is_kept_or_refused() -> std::io::Result<()> {
+        // In a thread of its own: the affinity is per thread.
+        std::thread::spawn(|| -> std::io::Result<()> {
+            let before = affinity()?;
             assert_eq!(pin(&[], "test"), Pinned::Anywhere);
-            assert_eq!(affinity().unwrap(), before);
+            assert_eq!(affinity()?, before);
             let first = before[0];
             assert_eq!(pin(&[first], "test"), Pinned::On(vec![first]));
-            assert_eq!(affinity().unwrap(), vec![first]);
+            assert_eq!(affinity()?, vec![first]);
             // A CPU this host does not have: refused, and the affinity is unchanged.
             match pin(&[1023], "test") {
                 Pinned::Refused(why) => {
@@ -116,10 +118,11 @@ mod tests {
                 }
                 other => panic!("{other:?}"),
             }
-            assert_eq!(affinity().unwrap(), vec![first]);
+            assert_eq!(affinity()?, vec![first]);
+            Ok(())
         })
         .join()
-        .unwrap();
+        .map_err(|_| std::io::Error::other("the test thread panicked"))?
     }
 
     #[test]

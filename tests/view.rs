@@ -4,7 +4,7 @@
 
 mod common;
 
-use common::{free_port, spawn_group, unique_name, wait_exit, Env};
+use common::{free_port, spawn_group, unique_name, wait_exit, Env, Group};
 use serde_json::{json, Value};
 use std::collections::BTreeMap;
 use std::net::TcpStream;
@@ -216,85 +216,114 @@ fn a_foxglove_client_gets_every_channel_and_each_observers_statistic_and_thresho
     assert!(tms_bus_schema::pipeline_files(&name).is_empty());
 }
 
-/// One pipeline run at `--speed max`, 1200 s of feed (a few seconds of wall time):
-/// (samples decided, lost, samples per second of the
-/// aggregator's wall time).
-fn max_speed_run(env: &Env, view: Option<u16>) -> (u64, u64, f64) {
-    let name = unique_name("viewmax");
-    let addr = view.map(|p| format!("127.0.0.1:{p}"));
-    let mut args = vec![
-        "start",
-        "--name",
-        &name,
-        "--speed",
-        "max",
-        "--duration",
-        "1200",
-        "--fault",
-        "none",
-    ];
-    if let Some(a) = &addr {
-        args.extend(["--view", a]);
-    }
-    let mut g = spawn_group(env, &name, &args);
-    // A client that subscribes to everything, then never reads again.
-    let stalled = view.map(|port| {
-        let mut ws = connect(port);
-        let channels = advertised(&mut ws);
-        subscribe_all(&mut ws, &channels);
-        ws
-    });
-    let st = wait_exit(&mut g, Duration::from_secs(120));
-    let err = {
-        use std::io::Read;
-        let mut s = String::new();
-        let _ = g.0.stderr.take().map(|mut e| e.read_to_string(&mut s));
-        s
-    };
-    assert!(st.success(), "launcher: {st}: {err}");
-    if let Some(mut ws) = stalled {
-        // Now it reads: what the view had sent it while the stream ran, in the kernel's
-        // buffers (the rest was dropped at the view, never waited for).
-        ws.get_ref()
-            .set_read_timeout(Some(Duration::from_millis(500)))
-            .unwrap();
-        let mut data = 0;
-        while let Ok(m) = ws.read() {
-            data += usize::from(matches!(&m, Message::Binary(b) if message_data(b).is_some()));
-        }
-        assert!(data > 0, "the stalled client was sent nothing");
-    }
-    let summary = env.run_dir.path().join(&name).join("summary.json");
-    let v: Value = serde_json::from_str(&std::fs::read_to_string(&summary).unwrap()).unwrap();
-    let samples = v["samples"].as_u64().unwrap();
-    let wall_s = v["wall_s"].as_f64().unwrap();
-    (
-        samples,
-        v["lost"].as_u64().unwrap(),
-        samples as f64 / wall_s,
-    )
-}
-
+/// At `--speed max` (1200 s of feed in a few seconds), a client that subscribes to every
+/// channel and never reads holds back neither the pipeline (every sample decided, none
+/// lost) nor the view: a second client, connected after it, is served to the end of the
+/// run. What a view costs in throughput is CPU shared on the machine, not waiting (the
+/// view reads the bus only through safe-overflow services), so no speed is asserted here.
 #[test]
-fn a_client_that_never_reads_does_not_cost_the_pipeline_a_sample() {
+fn a_client_that_never_reads_holds_back_neither_the_pipeline_nor_the_other_clients() {
     let env = Env::new();
-    // Alternating, three of each: the best throughput of each (a noisy machine slows
-    // runs, it does not speed them up).
-    let (mut base, mut viewed) = (Vec::new(), Vec::new());
-    for _ in 0..3 {
-        base.push(max_speed_run(&env, None));
-        viewed.push(max_speed_run(&env, Some(free_port())));
-    }
-    for (samples, lost, _) in base.iter().chain(&viewed) {
-        assert_eq!((*samples, *lost), (600_000, 0));
-    }
-    let best = |runs: &[(u64, u64, f64)]| runs.iter().map(|r| r.2).fold(0.0, f64::max);
-    let (b, v) = (best(&base), best(&viewed));
-    eprintln!("throughput at --speed max: {b:.0} samples/s without a view, {v:.0} with a view and a client that never reads");
-    assert!(
-        v >= 0.9 * b,
-        "with a stalled view client {v:.0} samples/s, without {b:.0}"
+    let name = unique_name("viewmax");
+    let port = free_port();
+    let addr = format!("127.0.0.1:{port}");
+    let feed_s = 1200.0;
+    let mut g = spawn_group(
+        &env,
+        &name,
+        &[
+            "start",
+            "--name",
+            &name,
+            "--speed",
+            "max",
+            "--duration",
+            "1200",
+            "--fault",
+            "none",
+            "--view",
+            &addr,
+        ],
     );
+    let mut stalled = connect(port);
+    let stalled_channels = advertised(&mut stalled);
+    subscribe_all(&mut stalled, &stalled_channels);
+    let mut live = connect(port);
+    let channels = advertised(&mut live);
+    subscribe_all(&mut live, &channels);
+    live.get_ref()
+        .set_read_timeout(Some(Duration::from_millis(200)))
+        .unwrap();
+    let read_all = |ws: &mut WebSocket<TcpStream>, until_exit: Option<&mut Group>| {
+        // (data messages, the latest log time of a sample [s])
+        let (mut data, mut last_t_s) = (0usize, 0.0f64);
+        let mut exited = None;
+        let t0 = Instant::now();
+        let mut g = until_exit;
+        loop {
+            if let Some(g) = g.as_deref_mut() {
+                if exited.is_none() {
+                    exited = g.0.try_wait().unwrap();
+                }
+            }
+            match ws.read() {
+                Ok(Message::Binary(b)) => {
+                    if let Some((sub, t_ns, _)) = message_data(&b) {
+                        data += 1;
+                        if channels[&sub]["topic"] == "/tms/samples" {
+                            last_t_s = last_t_s.max(t_ns as f64 * 1e-9);
+                        }
+                    }
+                }
+                Ok(_) => {}
+                // Nothing for 200 ms: done once the launcher is (or if there is none).
+                Err(tungstenite::Error::Io(e))
+                    if matches!(
+                        e.kind(),
+                        std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut
+                    ) =>
+                {
+                    if g.is_none() || exited.is_some() {
+                        break;
+                    }
+                }
+                // The view closed the connection as the pipeline stopped.
+                Err(_) => break,
+            }
+            assert!(
+                t0.elapsed() < Duration::from_secs(120),
+                "the run never ended"
+            );
+        }
+        (data, last_t_s, exited)
+    };
+    let (live_data, live_last_t_s, _) = read_all(&mut live, Some(&mut g));
+    let st = wait_exit(&mut g, Duration::from_secs(60));
+    assert!(st.success(), "launcher: {st}");
+    stalled
+        .get_ref()
+        .set_read_timeout(Some(Duration::from_millis(200)))
+        .unwrap();
+    let (stalled_data, _, _) = read_all(&mut stalled, None);
+    eprintln!(
+        "data messages: {live_data} to the reading client (its last sample at {live_last_t_s:.1} s \
+         of {feed_s} s), {stalled_data} to the one that read only at the end"
+    );
+    let v: Value = serde_json::from_str(
+        &std::fs::read_to_string(env.run_dir.path().join(&name).join("summary.json")).unwrap(),
+    )
+    .unwrap();
+    assert_eq!(
+        (v["samples"].as_u64(), v["lost"].as_u64()),
+        (Some(600_000), Some(0))
+    );
+    assert!(
+        live_last_t_s > 0.5 * feed_s,
+        "the reading client was served only to {live_last_t_s} s of {feed_s} s"
+    );
+    assert!(stalled_data > 0, "the stalled client was sent nothing");
+    drop(g);
+    assert!(tms_bus_schema::pipeline_files(&name).is_empty());
 }
 
 /// The leaves of a Foxglove layout's mosaic tree: the panels it shows.

@@ -192,7 +192,7 @@ impl Frame {
     /// When a sample due at `due_ns` is released: the end of its frame, frames counted
     /// from `start_ns` (the due time itself when frames are off).
     pub fn release_ns(self, start_ns: u64, due_ns: u64) -> u64 {
-        let frame_ns = (self.0 * 1e9).round() as u64;
+        let frame_ns = self.ns();
         if frame_ns == 0 || due_ns <= start_ns {
             return due_ns;
         }
@@ -210,6 +210,11 @@ impl Frame {
 
     pub fn is_framed(self) -> bool {
         self.0 > 0.0
+    }
+
+    /// The frame's length [ns].
+    pub fn ns(self) -> u64 {
+        (self.0 * 1e9).round() as u64
     }
 }
 

@@ -15,7 +15,9 @@ use tms_config::Config;
 use tms_plant::{Measurement, Simulation};
 
 mod args;
+mod hold;
 pub use args::*;
+pub use hold::FrameHold;
 
 /// The feed: simulated or read, one measurement at a time.
 type Feed = Box<dyn Iterator<Item = Result<Measurement>>>;
@@ -42,6 +44,38 @@ fn feed(args: &Args, config: &Config) -> Result<Feed> {
         )
         .map(Ok),
     ))
+}
+
+/// Publishes sample `seq`, counting the samples a recording skipped before it.
+fn publish(
+    out: &mut SampleFeed,
+    next_seq: &mut u64,
+    seq: u64,
+    m: &Measurement,
+) -> Result<(), BusError> {
+    if seq > *next_seq {
+        out.hb.status.gaps += 1;
+        out.hb.status.lost += seq - *next_seq;
+    }
+    *next_seq = seq + 1;
+    out.publish(seq, m.t_s, m.y.into(), m.u.into())
+}
+
+/// A frame at its release, in one go and one wake-up; then sleeps `prepare_after_ns`
+/// more (a frame: the next one's release), so that the next frame is computed once the
+/// pipeline has had this one to itself, not beside its work on it.
+fn release(
+    out: &mut SampleFeed,
+    next_seq: &mut u64,
+    (release_ns, frame): hold::Released<(u64, Measurement)>,
+    prepare_after_ns: u64,
+) -> Result<(), BusError> {
+    out.sleep_until(release_ns)?;
+    for (seq, m) in &frame {
+        publish(out, next_seq, *seq, m)?;
+    }
+    out.flush();
+    out.sleep_until(release_ns + prepare_after_ns)
 }
 
 pub fn run(args: Args) -> Result<()> {
@@ -93,6 +127,8 @@ pub fn run(args: Args) -> Result<()> {
     let mut next_seq: u64 = 0;
     let mut sequencer = sensor_csv::Sequencer::new(config.plant.t_s);
     let mut failure = None;
+    let framed = pace.is_some() && args.frame_s.is_framed();
+    let mut hold = FrameHold::default();
     let result = (|| -> Result<(), BusError> {
         while !shutdown.requested() {
             let m = match feed.next() {
@@ -120,18 +156,21 @@ pub fn run(args: Args) -> Result<()> {
                 let t0 = *first_t.get_or_insert(m.t_s);
                 let due_ns = start_ns + ((m.t_s - t0).max(0.0) / f * 1e9) as u64;
                 let release_ns = args.frame_s.release_ns(start_ns, due_ns);
+                if framed {
+                    if let Some(done) = hold.push(release_ns, (seq, m)) {
+                        release(&mut out, &mut next_seq, done, args.frame_s.ns())?;
+                    }
+                    continue;
+                }
                 if release_ns > monotonic_ns() {
-                    // The frame before is complete: one wake-up for all of it.
-                    out.flush();
                     out.sleep_until(release_ns)?;
                 }
             }
-            if seq > next_seq {
-                out.hb.status.gaps += 1;
-                out.hb.status.lost += seq - next_seq;
-            }
-            next_seq = seq + 1;
-            out.publish(seq, m.t_s, m.y.into(), m.u.into())?;
+            publish(&mut out, &mut next_seq, seq, &m)?;
+        }
+        // What was read before the end (or a bad line) is published, not lost.
+        if let Some(done) = hold.take() {
+            release(&mut out, &mut next_seq, done, 0)?;
         }
         out.flush();
         // End of stream: stay until the aggregator has decided everything in flight.

@@ -154,12 +154,13 @@ impl Offline {
                 self.sizers.iter_mut().for_each(MagnitudeEstimator::reset);
             }
         }
-        let r = self.bank.step(&m.y, &m.u);
+        let known = self.bank.nominal_prediction();
         let sizes: Vec<_> = self
             .sizers
             .iter_mut()
-            .map(|e| e.push_seq(seq, &m.y, &m.u))
+            .map(|e| e.push_seq_with(seq, &m.y, &m.u, known.as_ref()))
             .collect();
+        let r = self.bank.step(&m.y, &m.u);
         let decision = self.det.decide(seq, &r.r, ObserverSet::ALL, || {
             (
                 std::array::from_fn(|j| sizes[j].map_or(f64::NAN, |e| e.magnitude)),

@@ -24,6 +24,14 @@ pub enum Evaluation {
     Parity,
 }
 
+/// g(y, u, d0, 0) from the measurement and command it was predicted from
+/// ([`ObserverBank::nominal_prediction`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct NominalPrediction {
+    pub from: (Vector6, Vector2),
+    pub next: Vector6,
+}
+
 /// The one-step prediction of the state from the measurements, shared by both paths:
 /// g(y, u, d0, 0) for the output-injection form, its linearisation for the linear form.
 #[derive(Debug, Clone)]
@@ -253,6 +261,24 @@ impl ObserverBank {
 
     pub fn evaluation(&self) -> Evaluation {
         self.evaluation
+    }
+
+    /// The nominal one-step prediction g(y, u, d0, 0) of the next sample from the last
+    /// (y, u) stepped, which the magnitude estimator needs too: given to it, the model
+    /// runs once per sample instead of once per estimator. None where the bank predicts
+    /// something else (the linear form, a sensor-lag compensation, the matrix path) or
+    /// nothing yet.
+    pub fn nominal_prediction(&self) -> Option<NominalPrediction> {
+        let plain = self.evaluation == Evaluation::Parity
+            && self.lead.is_none()
+            && self.predictor.form == ObserverForm::OutputInjection;
+        match self.last {
+            Some((y, u)) if plain && self.started => Some(NominalPrediction {
+                from: (y, u),
+                next: self.prediction,
+            }),
+            _ => None,
+        }
     }
 
     /// Back to the start state: every observer at x0, as after construction.

@@ -14,7 +14,7 @@ pub mod lead;
 pub mod magnitude;
 pub mod transient;
 
-pub use bank::{BankOutput, Evaluation, ObserverBank, PlainObserver};
+pub use bank::{BankOutput, Evaluation, NominalPrediction, ObserverBank, PlainObserver};
 pub use design::{
     BankDesign, ObserverConfig, ObserverError, ObserverForm, RowVector6, Schedule, UioDesign,
 };

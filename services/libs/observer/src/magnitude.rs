@@ -17,6 +17,7 @@
 
 use tms_plant::{Fault, TmsPlant, Vector2, Vector4, Vector6};
 
+use crate::bank::NominalPrediction;
 use crate::design::RowVector6;
 
 /// An estimate of one fault's size.
@@ -133,10 +134,21 @@ impl MagnitudeEstimator {
 
     /// Adds measurement k.
     pub fn push(&mut self, y: &Vector6, u: &Vector2) {
+        self.push_with(y, u, None);
+    }
+
+    /// Adds measurement k, with the bank's prediction of it when it has one
+    /// ([`ObserverBank::nominal_prediction`](crate::ObserverBank::nominal_prediction)):
+    /// used only if made from this estimator's previous pair, so the result is the same
+    /// to the bit either way.
+    pub fn push_with(&mut self, y: &Vector6, u: &Vector2, known: Option<&NominalPrediction>) {
         if let Some((yp, up)) = self.prev {
-            let pred = self
-                .plant
-                .step_by(self.disc, &yp, &up, &self.d0, &Vector4::zeros());
+            let pred = match known {
+                Some(p) if p.from == (yp, up) => p.next,
+                _ => self
+                    .plant
+                    .step_by(self.disc, &yp, &up, &self.d0, &Vector4::zeros()),
+            };
             let q = (self.w * (y - pred))[0];
             if self.ring.len() < self.window {
                 self.ring.push((q, yp, up));
@@ -151,7 +163,18 @@ impl MagnitudeEstimator {
     /// Adds measurement `seq` and returns the latest estimate, recomputed every
     /// [`ESTIMATE_EVERY`] samples once the window is full (about 5 us each time).
     pub fn push_seq(&mut self, seq: u64, y: &Vector6, u: &Vector2) -> Option<MagnitudeEstimate> {
-        self.push(y, u);
+        self.push_seq_with(seq, y, u, None)
+    }
+
+    /// [`push_seq`](Self::push_seq) with the bank's prediction ([`push_with`](Self::push_with)).
+    pub fn push_seq_with(
+        &mut self,
+        seq: u64,
+        y: &Vector6,
+        u: &Vector2,
+        known: Option<&NominalPrediction>,
+    ) -> Option<MagnitudeEstimate> {
+        self.push_with(y, u, known);
         if seq.is_multiple_of(ESTIMATE_EVERY) {
             self.latest = self.estimate();
         }

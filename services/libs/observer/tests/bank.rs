@@ -495,3 +495,65 @@ fn a_measured_schedule_keeps_its_directions_near_a_hex_temperature_cross() {
         assert_eq!(kept[j], d.observers[j].w, "observer {}", j + 1);
     }
 }
+
+/// The bank's nominal prediction, handed to the magnitude estimators, gives them the same
+/// estimates to the bit as their own (across a bridged gap and a restart too), and the
+/// bank offers one only where it predicts with the nominal map.
+#[test]
+fn the_banks_prediction_gives_the_estimators_exactly_their_own_result() {
+    let (plant, d) = design(ObserverForm::OutputInjection);
+    let cfg = ScenarioConfig::paper();
+    let inj = Some(FaultInjection {
+        fault: Fault::CoolantLeak,
+        magnitude: 0.5,
+        k_inj: 2000,
+        shape: tms_plant::FaultShape::Step,
+    });
+    let mut bank = ObserverBank::new(&plant, d.clone());
+    assert_eq!(bank.nominal_prediction(), None, "nothing stepped yet");
+    let window = 500;
+    let mut own: Vec<_> = (0..4)
+        .map(|j| tms_observer::MagnitudeEstimator::for_observer(&plant, &d, j, window))
+        .collect();
+    let mut given = own.clone();
+    let (mut used, mut estimates) = (0, 0);
+    for m in Simulation::new(&plant, &d.lin, &cfg, inj, 5) {
+        let seq = m.k as u64;
+        // A bridged gap of 3 at 3000, a restart (the bank's and the estimators') at 6000.
+        if seq == 3000 || seq == 6000 {
+            if seq == 3000 {
+                assert!(bank.across_gap(3, &m.y, 10));
+            } else {
+                bank.reset();
+            }
+            for e in own.iter_mut().chain(given.iter_mut()) {
+                if seq == 3000 {
+                    e.skip()
+                } else {
+                    e.reset()
+                }
+            }
+        }
+        let known = bank.nominal_prediction();
+        used += usize::from(known.is_some());
+        for (a, b) in own.iter_mut().zip(given.iter_mut()) {
+            let x = a.push_seq(seq, &m.y, &m.u);
+            let y = b.push_seq_with(seq, &m.y, &m.u, known.as_ref());
+            assert_eq!(x, y, "sample {seq}");
+            estimates += usize::from(x.is_some());
+        }
+        bank.step(&m.y, &m.u);
+    }
+    assert!(used > 9000 && estimates > 0, "{used} {estimates}");
+    // Stepped once, the nominal bank offers its prediction; the others never do.
+    let (x0, u0) = (d.lin.x0, d.lin.u0);
+    let mut nominal = ObserverBank::new(&plant, d.clone());
+    let mut linear = ObserverBank::new(&plant, design(ObserverForm::Linear).1);
+    let mut matrix = ObserverBank::with_evaluation(&plant, d, Evaluation::Matrix);
+    for b in [&mut nominal, &mut linear, &mut matrix] {
+        b.step(&x0, &u0);
+    }
+    assert!(nominal.nominal_prediction().is_some());
+    assert_eq!(linear.nominal_prediction(), None);
+    assert_eq!(matrix.nominal_prediction(), None);
+}

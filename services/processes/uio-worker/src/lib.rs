@@ -92,8 +92,9 @@ impl StreamObserver {
             }
         }
         self.expected = Some(s.seq + 1);
+        let known = self.bank.nominal_prediction();
+        let size = self.sizer.push_seq_with(s.seq, &y, &u, known.as_ref());
         let o = self.bank.step(&y, &u);
-        let size = self.sizer.push_seq(s.seq, &y, &u);
         let msg = ResidualMsg {
             magnitude: size.map_or(f64::NAN, |e| e.magnitude),
             magnitude_band: size.map_or(f64::NAN, |e| e.band),

@@ -482,11 +482,17 @@ fn record_export_and_replay_a_capture() {
     assert!(String::from_utf8_lossy(&out.stderr).contains("bad.cap"));
 }
 
-/// A program of the user's own publishes the samples through `SampleFeed`.
+/// A program of the user's own publishes the samples through `SampleFeed`. It publishes
+/// unpaced, beside the other tests' pipelines on two cores: a worker starved for the
+/// default 250 ms health deadline would rightly be decided without ("degraded"), so the
+/// deadline here is long enough that the events are exactly `diagnose`'s (CI saw observer
+/// 1 left out of one decision at the default).
 #[test]
 fn an_external_program_publishes_through_sample_feed() {
     let env = Env::new();
     let cal = env.calibration();
+    let slow_host = env.path("slow-host.toml");
+    std::fs::write(&slow_host, "[pipeline]\nhealth_deadline_s = 10.0\n").unwrap();
     let csv = env.simulate(
         "f4x.csv",
         &[
@@ -510,6 +516,8 @@ fn an_external_program_publishes_through_sample_feed() {
                 "external",
                 "--calibration",
                 s(&cal),
+                "--config",
+                s(&slow_host),
                 "--json",
                 "--name",
                 &name,

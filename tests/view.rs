@@ -254,17 +254,15 @@ fn a_client_that_never_reads_holds_back_neither_the_pipeline_nor_the_other_clien
     live.get_ref()
         .set_read_timeout(Some(Duration::from_millis(200)))
         .unwrap();
-    let read_all = |ws: &mut WebSocket<TcpStream>, until_exit: Option<&mut Group>| {
-        // (data messages, the latest log time of a sample [s])
+    // (data messages, the latest log time of a sample [s]), read until nothing came for
+    // 200 ms once the launcher `until_exit` has exited (at once if there is none).
+    let read_all = |ws: &mut WebSocket<TcpStream>, mut until_exit: Option<&mut Group>| {
         let (mut data, mut last_t_s) = (0usize, 0.0f64);
-        let mut exited = None;
+        let mut exited = until_exit.is_none();
         let t0 = Instant::now();
-        let mut g = until_exit;
         loop {
-            if let Some(g) = g.as_deref_mut() {
-                if exited.is_none() {
-                    exited = g.0.try_wait().unwrap();
-                }
+            if let (false, Some(g)) = (exited, until_exit.as_deref_mut()) {
+                exited = g.0.try_wait().unwrap().is_some();
             }
             match ws.read() {
                 Ok(Message::Binary(b)) => {
@@ -276,14 +274,13 @@ fn a_client_that_never_reads_holds_back_neither_the_pipeline_nor_the_other_clien
                     }
                 }
                 Ok(_) => {}
-                // Nothing for 200 ms: done once the launcher is (or if there is none).
                 Err(tungstenite::Error::Io(e))
                     if matches!(
                         e.kind(),
                         std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut
                     ) =>
                 {
-                    if g.is_none() || exited.is_some() {
+                    if exited {
                         break;
                     }
                 }
@@ -295,16 +292,16 @@ fn a_client_that_never_reads_holds_back_neither_the_pipeline_nor_the_other_clien
                 "the run never ended"
             );
         }
-        (data, last_t_s, exited)
+        (data, last_t_s)
     };
-    let (live_data, live_last_t_s, _) = read_all(&mut live, Some(&mut g));
+    let (live_data, live_last_t_s) = read_all(&mut live, Some(&mut g));
     let st = wait_exit(&mut g, Duration::from_secs(60));
     assert!(st.success(), "launcher: {st}");
     stalled
         .get_ref()
         .set_read_timeout(Some(Duration::from_millis(200)))
         .unwrap();
-    let (stalled_data, _, _) = read_all(&mut stalled, None);
+    let (stalled_data, _) = read_all(&mut stalled, None);
     eprintln!(
         "data messages: {live_data} to the reading client (its last sample at {live_last_t_s:.1} s \
          of {feed_s} s), {stalled_data} to the one that read only at the end"

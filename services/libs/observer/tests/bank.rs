@@ -16,6 +16,16 @@ fn setup(params: PlantParams) -> (TmsPlant, Linearisation) {
     (plant, lin)
 }
 
+/// A step fault of `magnitude` from sample 2000.
+fn step_at_2000(fault: Fault, magnitude: f64) -> Option<FaultInjection> {
+    Some(FaultInjection {
+        fault,
+        magnitude,
+        k_inj: 2000,
+        shape: tms_plant::FaultShape::Step,
+    })
+}
+
 fn design(form: ObserverForm) -> (TmsPlant, BankDesign) {
     let (plant, lin) = setup(PlantParams::default());
     let cfg = ObserverConfig {
@@ -165,12 +175,7 @@ fn parity_path_equals_matrix_form_on_noisy_data() {
     for form in [ObserverForm::OutputInjection, ObserverForm::Linear] {
         let (plant, d) = design(form);
         let cfg = ScenarioConfig::paper();
-        let inj = Some(FaultInjection {
-            fault: Fault::CoolantLeak,
-            magnitude: 0.5,
-            k_inj: 2000,
-            shape: tms_plant::FaultShape::Step,
-        });
+        let inj = step_at_2000(Fault::CoolantLeak, 0.5);
         let mut fast = ObserverBank::new(&plant, d.clone());
         assert_eq!(fast.evaluation(), Evaluation::Parity);
         let mut slow = ObserverBank::with_evaluation(&plant, d.clone(), Evaluation::Matrix);
@@ -197,12 +202,7 @@ fn estimates_agree_on_both_paths_and_give_the_residual() {
     for form in [ObserverForm::OutputInjection, ObserverForm::Linear] {
         let (plant, d) = design(form);
         let cfg = ScenarioConfig::paper();
-        let inj = Some(FaultInjection {
-            fault: Fault::PumpClog,
-            magnitude: 0.4,
-            k_inj: 2000,
-            shape: tms_plant::FaultShape::Step,
-        });
+        let inj = step_at_2000(Fault::PumpClog, 0.4);
         let mut fast = ObserverBank::new(&plant, d.clone());
         let mut slow = ObserverBank::with_evaluation(&plant, d.clone(), Evaluation::Matrix);
         let mut sim = Simulation::new(&plant, &d.lin, &cfg, inj, 11);
@@ -346,12 +346,7 @@ fn general_c_keeps_decoupling_with_the_linear_form() {
 fn a_single_observer_is_bit_identical_to_its_place_in_the_bank() {
     let (plant, d) = design(ObserverForm::OutputInjection);
     let cfg = ScenarioConfig::paper();
-    let inj = Some(FaultInjection {
-        fault: Fault::FanDegradation,
-        magnitude: 0.2,
-        k_inj: 2000,
-        shape: tms_plant::FaultShape::Step,
-    });
+    let inj = step_at_2000(Fault::FanDegradation, 0.2);
     let mut bank = ObserverBank::new(&plant, d.clone());
     let mut singles: Vec<_> = (0..4)
         .map(|j| ObserverBank::single(&plant, d.clone(), j))
@@ -503,12 +498,7 @@ fn a_measured_schedule_keeps_its_directions_near_a_hex_temperature_cross() {
 fn the_banks_prediction_gives_the_estimators_exactly_their_own_result() {
     let (plant, d) = design(ObserverForm::OutputInjection);
     let cfg = ScenarioConfig::paper();
-    let inj = Some(FaultInjection {
-        fault: Fault::CoolantLeak,
-        magnitude: 0.5,
-        k_inj: 2000,
-        shape: tms_plant::FaultShape::Step,
-    });
+    let inj = step_at_2000(Fault::CoolantLeak, 0.5);
     let mut bank = ObserverBank::new(&plant, d.clone());
     assert_eq!(bank.nominal_prediction(), None, "nothing stepped yet");
     let window = 500;
@@ -521,13 +511,14 @@ fn the_banks_prediction_gives_the_estimators_exactly_their_own_result() {
         let seq = m.k as u64;
         // A bridged gap of 3 at 3000, a restart (the bank's and the estimators') at 6000.
         if seq == 3000 || seq == 6000 {
-            if seq == 3000 {
+            let bridged = seq == 3000;
+            if bridged {
                 assert!(bank.across_gap(3, &m.y, 10));
             } else {
                 bank.reset();
             }
             for e in own.iter_mut().chain(given.iter_mut()) {
-                if seq == 3000 {
+                if bridged {
                     e.skip()
                 } else {
                     e.reset()

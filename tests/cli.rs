@@ -391,6 +391,24 @@ fn deploy_replay_csv_and_ingest_configs_parse() {
     let header: Vec<String> = c.ingest.format.header.clone().unwrap();
     let header: Vec<&str> = header.iter().map(String::as_str).collect();
     sensor_csv::LineParser::new(&c.ingest.format, &header).unwrap();
+    // The units that run it (as /etc/tms-fdd/config.toml) let their user ask for its
+    // real-time priority.
+    for unit in [
+        "tms-fdd-ingest.service",
+        "tms-fdd-uio-worker@.service",
+        "tms-fdd-aggregator.service",
+    ] {
+        let path = format!("{}/../deploy/systemd/{unit}", env!("CARGO_MANIFEST_DIR"));
+        let text = std::fs::read_to_string(&path).unwrap();
+        let limit: u8 = text
+            .lines()
+            .find_map(|l| l.strip_prefix("LimitRTPRIO="))
+            .unwrap_or_else(|| panic!("{unit}: no LimitRTPRIO"))
+            .parse()
+            .unwrap();
+        assert!(c.pipeline.rt_priority <= limit, "{unit}: LimitRTPRIO={limit}");
+        assert!(!text.contains("CPUSchedulingPolicy"), "{unit}: FIFO from the start");
+    }
     for f in ["fleet-rig.toml", "fleet-two-hosts.toml", "fleet-tls.toml"] {
         let path = format!("{}/../deploy/{f}", env!("CARGO_MANIFEST_DIR"));
         let c = Config::from_toml(&std::fs::read_to_string(&path).unwrap()).unwrap();

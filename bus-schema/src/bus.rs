@@ -54,6 +54,10 @@ impl Bus {
         let mut config = Config::default();
         config.global.prefix = FileName::new(crate::file_prefix(pipeline).as_bytes())
             .map_err(err("pipeline file prefix"))?;
+        let dir = crate::runtime_dir(pipeline);
+        let dir = iceoryx2::prelude::Path::new(dir.to_string_lossy().as_bytes())
+            .map_err(err("pipeline runtime directory"))?;
+        config.global.set_root_path(&dir);
         // How long an open waits for a service another process is creating. iceoryx2's 1 s
         // default failed under load: 40 pipelines starting side by side on 2 cores left a
         // creator descheduled for longer, and the source's open gave up ("DoesNotExist").
@@ -325,6 +329,43 @@ impl OperatorSender {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A pipeline's runtime files are in a directory of its own (the longest name's event
+    /// sockets included: their paths fit a socket address), and `remove_files` leaves
+    /// nothing, a neighbour's file in that directory excepted.
+    #[test]
+    fn a_pipeline_keeps_its_runtime_files_in_its_own_directory() {
+        let name = format!("{:0<32}", format!("own-dir-{}-", std::process::id()));
+        let dir = crate::runtime_dir(&name);
+        {
+            let bus = Bus::open(&name, "n").unwrap();
+            let _l = listener(&bus.event("ev").unwrap(), "ev").unwrap();
+            let _n = notifier(&bus.event("ev").unwrap(), "ev").unwrap();
+            let files = crate::pipeline_files(&name);
+            assert!(files.contains(&dir), "{files:?}");
+            let sockets: Vec<_> = files
+                .iter()
+                .filter(|p| p.extension().is_some_and(|e| e == "event"))
+                .collect();
+            assert!(!sockets.is_empty(), "{files:?}");
+            assert!(sockets.iter().all(|p| p.starts_with(&dir)), "{sockets:?}");
+            assert!(files
+                .iter()
+                .all(|p| p.starts_with(&dir) || p.starts_with("/dev/shm")));
+        }
+        // A file of another pipeline whose name hashed alike stays, and so does the
+        // directory; once it is gone, so is the directory.
+        std::fs::create_dir_all(&dir).unwrap();
+        let other = dir.join("tms_other_x");
+        std::fs::write(&other, b"").unwrap();
+        crate::remove_files(&name);
+        assert!(other.exists());
+        assert_eq!(crate::pipeline_files(&name), vec![dir.clone()]);
+        std::fs::remove_file(&other).unwrap();
+        crate::remove_files(&name);
+        assert!(crate::pipeline_files(&name).is_empty());
+        assert!(!dir.exists());
+    }
 
     /// A timeout under a microsecond is the socket's "for ever": `wait` must not sleep on
     /// it (a pacing loop that computed 500 ns left would hang until someone notified).

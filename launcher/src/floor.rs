@@ -67,8 +67,8 @@ fn write(out: &Path, extra: Value, t0_ns: u64) -> Result<()> {
 
 pub fn node(a: NodeArgs) -> Result<()> {
     let t0 = monotonic_ns();
-    crate::sched::pin(&a.cpus, "the floor's node");
-    crate::sched::run_fifo(a.rt_priority, "the floor's node");
+    tms_bus_schema::sched::pin(&a.cpus, "the floor's node");
+    tms_bus_schema::sched::run_fifo(a.rt_priority, "the floor's node");
     let bus = Bus::open(
         &a.name,
         &format!("floor-{:?}-{}", a.role, a.observer).to_lowercase(),

@@ -20,7 +20,6 @@ mod progress;
 mod record;
 mod report;
 mod rundir;
-mod sched;
 mod service;
 mod simulate;
 mod start;

@@ -100,8 +100,9 @@ impl Service {
             .map_err(|e| anyhow::Error::new(Permanent(format!("{e:#}"))))?;
         if let Some(config) = self.decision_path_config() {
             let pipeline = tms_config::Config::load(config)?.config.pipeline;
-            crate::sched::pin(&pipeline.cpus, self.process().name());
-            crate::sched::run_fifo(pipeline.rt_priority, self.process().name());
+            // `rt_priority` is each process's own: only its streaming loop runs under
+            // SCHED_FIFO (`tms_bus_schema::sched::RealTime`).
+            tms_bus_schema::sched::pin(&pipeline.cpus, self.process().name());
         }
         match self {
             Service::Source(a) => tms_replay::run(a),

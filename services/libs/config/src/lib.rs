@@ -447,10 +447,11 @@ pub struct PipelineConfig {
     /// A process or stream silent this long is reported STALE, and the aggregator
     /// decides without the silent observer (isolation "degraded") [s].
     pub health_deadline_s: f64,
-    /// The processes on the decision path (source, UIO workers, aggregator) run under
-    /// SCHED_FIFO at this priority, 1..=99 (0: the default scheduler). Under load the
-    /// default scheduler leaves a woken process waiting behind others for milliseconds;
-    /// the kernel's RT throttling keeps 5 % of each core for the rest. Needs root,
+    /// The streaming loops of the processes on the decision path (source, UIO workers,
+    /// aggregator) run under SCHED_FIFO at this priority, 1..=99 (0: the default
+    /// scheduler); their set-up and teardown run under the default scheduler. Under load
+    /// the default scheduler leaves a woken process waiting behind others for
+    /// milliseconds; the kernel's RT throttling keeps 5 % of each core for the rest. Needs root,
     /// CAP_SYS_NICE or an RLIMIT_RTPRIO of at least this; without, a process says so in
     /// its log and runs under the default scheduler.
     pub rt_priority: u8,

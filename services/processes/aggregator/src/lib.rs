@@ -20,6 +20,7 @@ use tms_bus_schema::bus::{self, receive, update_connections};
 use tms_bus_schema::clock::monotonic_ns;
 use tms_bus_schema::iceoryx2::prelude::PortFactory;
 use tms_bus_schema::process::Process;
+use tms_bus_schema::sched::RealTime;
 use tms_bus_schema::tap::{self, Tap};
 use tms_bus_schema::{
     alarm_kind, flags, health_reason, level, operator_action, qos, role, state, AlarmMsg, Bus,
@@ -873,6 +874,7 @@ pub fn run(args: Args) -> Result<()> {
     let mut cleanup_ns = start_ns;
     let mut decided_since = 0;
     let mut decided_ns = start_ns;
+    let rt = RealTime::enter(setup.config.pipeline.rt_priority, "aggregator");
     while !agg.finished && !shutdown.requested() {
         bus::wait(&agg.ports.wake, agg.sleep(decided_ns, wake))?;
         let now = monotonic_ns();
@@ -909,6 +911,7 @@ pub fn run(args: Args) -> Result<()> {
         agg.state_file.save_periodic(&agg.state(), now)?;
         agg.hb.tick();
     }
+    drop(rt);
     agg.finish(&args, start_ns)
 }
 

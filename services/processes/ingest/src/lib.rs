@@ -16,6 +16,7 @@ use std::path::PathBuf;
 use std::sync::mpsc::{sync_channel, Receiver, RecvTimeoutError, SyncSender};
 use std::time::{Duration, Instant};
 use tms_bus_schema::feed::SampleFeed;
+use tms_bus_schema::sched::RealTime;
 use tms_bus_schema::{role, BusError, Heartbeat, Permanent, Shutdown};
 use tms_config::{Config, TimestampSource};
 
@@ -324,6 +325,8 @@ pub fn run(args: Args) -> Result<()> {
     let ing = &setup.config.ingest;
     let (feed_text, feed) = feed(args.feed.as_deref(), ing)?;
     let t_s = setup.plant.p.t_s;
+    // Before the feed's reader threads start: they inherit it.
+    let rt = RealTime::enter(setup.config.pipeline.rt_priority, "ingest");
     let (lines, direct) = open_feed(&feed, ing.allow_remote)?;
 
     let mut out = match SampleFeed::connect_as(
@@ -430,6 +433,7 @@ pub fn run(args: Args) -> Result<()> {
         },
     }
     out.flush();
+    drop(rt);
     match out.finish() {
         Ok(()) | Err(BusError::Interrupted) => {}
         Err(e) => return Err(e.into()),

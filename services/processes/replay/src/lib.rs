@@ -10,6 +10,7 @@ use anyhow::Result;
 use std::time::Duration;
 use tms_bus_schema::clock::monotonic_ns;
 use tms_bus_schema::feed::SampleFeed;
+use tms_bus_schema::sched::RealTime;
 use tms_bus_schema::{role, state, BusError, Permanent, Shutdown};
 use tms_config::Config;
 use tms_plant::{Measurement, Simulation};
@@ -130,6 +131,7 @@ pub fn run(args: Args) -> Result<()> {
     let framed = pace.is_some() && args.frame_s.is_framed();
     let mut hold = FrameHold::default();
     let result = (|| -> Result<(), BusError> {
+        let rt = RealTime::enter(config.pipeline.rt_priority, "source");
         while !shutdown.requested() {
             let m = match feed.next() {
                 None => break,
@@ -173,6 +175,7 @@ pub fn run(args: Args) -> Result<()> {
             release(&mut out, &mut next_seq, done, 0)?;
         }
         out.flush();
+        drop(rt);
         // End of stream: stay until the aggregator has decided everything in flight.
         out.finish()
     })();

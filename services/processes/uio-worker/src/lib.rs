@@ -10,6 +10,7 @@ use std::time::Duration;
 use tms_bus_schema::bus::{self, receive, update_connections};
 use tms_bus_schema::clock::monotonic_ns;
 use tms_bus_schema::iceoryx2::prelude::PortFactory;
+use tms_bus_schema::sched::RealTime;
 use tms_bus_schema::{
     flags, qos, role, state, Bus, Credit, Heartbeat, ResidualMsg, SensorSample, Shutdown,
 };
@@ -193,6 +194,7 @@ pub fn run(args: Args) -> Result<()> {
     };
     let mut end_seq: Option<u64> = None;
     let mut connections_ns = monotonic_ns();
+    let rt = RealTime::enter(setup.config.pipeline.rt_priority, &process);
     // The aggregator's first credit: it heard all four workers (its start handshake).
     let mut heard = false;
     while end_seq.is_none() && !shutdown.requested() {
@@ -266,6 +268,7 @@ pub fn run(args: Args) -> Result<()> {
         }
         hb.tick();
     }
+    drop(rt);
     if let Some(end) = end_seq {
         wait_for_credit(&credit, end, &mut hb, &shutdown)?;
         hb.set_state(state::DONE);

@@ -5,6 +5,14 @@
 //! for milliseconds: `bench --pipelines 16 --frame-s 0.01` on 2 cores gave p99 15.8 ms
 //! fair and 3.2 ms with `--rt-priority 10` (deploy/README.md). The kernel's RT throttling keeps
 //! 5 % of each core for everything else, so a loop that never sleeps cannot lock a host.
+//!
+//! Only a process's streaming loop runs under SCHED_FIFO ([`RealTime`]): its set-up (the
+//! bank's design, the bus's files) and its teardown (files removed, ports dropped, the
+//! summary written) run under the default scheduler. At the same FIFO priority nothing
+//! preempts a running process, so a pipeline that started or stopped at that priority
+//! held the CPU from the others' decisions: `bench --pipelines 32 --frame-s 0.02
+//! --rt-priority 10` had every stall over 40 ms in the seconds when the first pipelines
+//! ended, up to 400 ms.
 
 use nix::libc;
 
@@ -54,6 +62,42 @@ pub enum Pinned {
     Refused(String),
 }
 
+/// The calling thread under SCHED_FIFO while this lives, under the default scheduler
+/// again when it is dropped: a process holds one across its streaming loop. Not `Send`:
+/// the policy is the calling thread's (and the threads it starts meanwhile inherit it).
+#[must_use = "the thread leaves SCHED_FIFO when this is dropped"]
+#[derive(Debug)]
+pub struct RealTime {
+    fifo: Fifo,
+    _thread: std::marker::PhantomData<*const ()>,
+}
+
+impl RealTime {
+    /// [`run_fifo`] until the guard is dropped.
+    pub fn enter(priority: u8, who: &str) -> Self {
+        Self {
+            fifo: run_fifo(priority, who),
+            _thread: std::marker::PhantomData,
+        }
+    }
+
+    /// What the request came to.
+    pub fn fifo(&self) -> &Fifo {
+        &self.fifo
+    }
+}
+
+impl Drop for RealTime {
+    fn drop(&mut self) {
+        if matches!(self.fifo, Fifo::On(_)) {
+            let param = libc::sched_param { sched_priority: 0 };
+            // SAFETY: as in `run_fifo`. Leaving FIFO for the default policy needs no
+            // privilege; a failure leaves the thread under FIFO, which is what it had.
+            unsafe { libc::sched_setscheduler(0, libc::SCHED_OTHER, &param) };
+        }
+    }
+}
+
 /// Keeps the calling process (its main thread, and the threads it starts later) on
 /// `cpus`; an empty list leaves it alone. A pipeline on one core wakes its processes on
 /// that core: `bench --latency-only --latency-runs 5` on this 2-core VM gave p99 386 us
@@ -96,7 +140,7 @@ mod tests {
         {
             return Err(std::io::Error::last_os_error());
         }
-        Ok((0..tms_config::MAX_CPUS)
+        Ok((0..libc::CPU_SETSIZE as u16)
             .filter(|&c| unsafe { libc::CPU_ISSET(usize::from(c), &set) })
             .collect())
     }
@@ -131,6 +175,29 @@ mod tests {
         let before = unsafe { libc::sched_getscheduler(0) };
         assert_eq!(run_fifo(0, "test"), Fifo::Off);
         assert_eq!(unsafe { libc::sched_getscheduler(0) }, before);
+    }
+
+    #[test]
+    fn the_streaming_loop_alone_runs_under_fifo() {
+        std::thread::spawn(|| {
+            // SAFETY: plain queries of the calling thread.
+            let policy = || unsafe { libc::sched_getscheduler(0) };
+            assert_eq!(policy(), libc::SCHED_OTHER, "set-up");
+            let rt = RealTime::enter(3, "test");
+            match rt.fifo() {
+                Fifo::On(3) => assert_eq!(policy(), libc::SCHED_FIFO),
+                Fifo::Refused(_) => assert_eq!(policy(), libc::SCHED_OTHER),
+                other => panic!("{other:?}"),
+            }
+            drop(rt);
+            assert_eq!(policy(), libc::SCHED_OTHER, "teardown");
+            let off = RealTime::enter(0, "test");
+            assert_eq!(off.fifo(), &Fifo::Off);
+            drop(off);
+            assert_eq!(policy(), libc::SCHED_OTHER);
+        })
+        .join()
+        .unwrap();
     }
 
     #[test]

@@ -406,8 +406,14 @@ fn deploy_replay_csv_and_ingest_configs_parse() {
             .unwrap_or_else(|| panic!("{unit}: no LimitRTPRIO"))
             .parse()
             .unwrap();
-        assert!(c.pipeline.rt_priority <= limit, "{unit}: LimitRTPRIO={limit}");
-        assert!(!text.contains("CPUSchedulingPolicy"), "{unit}: FIFO from the start");
+        assert!(
+            c.pipeline.rt_priority <= limit,
+            "{unit}: LimitRTPRIO={limit}"
+        );
+        assert!(
+            !text.contains("CPUSchedulingPolicy"),
+            "{unit}: FIFO from the start"
+        );
     }
     for f in ["fleet-rig.toml", "fleet-two-hosts.toml", "fleet-tls.toml"] {
         let path = format!("{}/../deploy/{f}", env!("CARGO_MANIFEST_DIR"));

@@ -2,8 +2,8 @@
 //! detector (held or not) over healthy and leaky flights: each observer's healthy peak
 //! over its threshold, and the leak's first raise and ratio at 1 s.
 //! `cargo run --release -p tms-evaluation --example f4_probe -- 200 4` (rate, flights).
-//! SIZES (leak sizes, comma-separated), NO_TRANSIENT; one of FITPEAK, SIDES, ANALYZE,
-//! DECOMP=T_S or TRACE runs that study instead of the candidates.
+//! SIZES (leak sizes, comma-separated), NO_TRANSIENT; one of FITPEAK, SIDES, ANALYZE (with
+//! LEAK and WINDOWS), DECOMP=T_S or TRACE runs that study instead of the candidates.
 
 mod probe;
 
@@ -178,9 +178,12 @@ fn settled_median(series: &[Vec<f64>], settle_k: usize) -> f64 {
 }
 
 /// Observer 4's raw residual, with and without the transient model: per window, the
-/// healthy flights' largest mean, when a 0.5 leak's mean crosses 1.6 times it, and its
-/// mean 1 s after the onset over it.
+/// healthy flights' largest mean, when a leak's mean crosses 1.6 times it, and its mean
+/// a while after the onset over it. LEAK (default 0.5) and WINDOWS (seconds,
+/// comma-separated) change the study; the while is 1 s, or 10 s for a leak under 0.2.
 fn analyze(p: &Probe) -> Result<(), Error> {
+    let size = std::env::var("LEAK").map_or(Ok(0.5), |v| parse("LEAK", &v))?;
+    let at_s: f64 = if size < 0.2 { 10.0 } else { 1.0 };
     for transient in [true, false] {
         let mut fc = p.flight.clone();
         if let Some(l) = fc.observer.sensor_lag.as_mut() {
@@ -198,10 +201,17 @@ fn analyze(p: &Probe) -> Result<(), Error> {
                 .collect()
         };
         let healthy: Vec<Vec<f64>> = (0..p.flights).map(|i| r4(0.0, 100 + i)).collect();
-        let leak: Vec<Vec<f64>> = (0..p.flights).map(|i| r4(0.5, 100 + i)).collect();
+        let windows: Vec<f64> = match std::env::var("WINDOWS") {
+            Ok(v) => v
+                .split(',')
+                .map(|s| parse("WINDOWS", s))
+                .collect::<Result<_, _>>()?,
+            Err(_) => vec![0.1, 0.25, 0.5, 0.75, 1.0, 2.0],
+        };
+        let leak: Vec<Vec<f64>> = (0..p.flights).map(|i| r4(size, 100 + i)).collect();
         let med = settled_median(&healthy, p.settle_k());
         let k0 = p.onset_k();
-        for w_s in [0.1, 0.25, 0.5, 0.75, 1.0, 2.0] {
+        for &w_s in &windows {
             let w = (w_s * p.rate) as usize;
             let hmax = healthy
                 .iter()
@@ -218,10 +228,11 @@ fn analyze(p: &Probe) -> Result<(), Error> {
                     let cross = (k0..m.len())
                         .find(|&k| m[k] > 1.6 * hmax)
                         .map_or(f64::NAN, |k| (k - k0) as f64 / p.rate);
-                    (cross, m[k0 + p.rate as usize] / hmax)
+                    let at = (k0 + (at_s * p.rate) as usize).min(m.len() - 1);
+                    (cross, m[at] / hmax)
                 })
                 .unzip();
-            println!("compensate false window {w_s} s: healthy max {hmax:.4}; leak 0.5 crosses 1.6x it at {times:.2?} s; at 1 s {at1:.2?} x healthy max");
+            println!("compensate false window {w_s} s: healthy max {hmax:.4}; leak {size} crosses 1.6x it at {times:.2?} s; at {at_s} s {at1:.2?} x healthy max");
         }
     }
     Ok(())

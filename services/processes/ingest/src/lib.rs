@@ -325,7 +325,8 @@ pub fn run(args: Args) -> Result<()> {
     let ing = &setup.config.ingest;
     let (feed_text, feed) = feed(args.feed.as_deref(), ing)?;
     let t_s = setup.plant.p.t_s;
-    // Before the feed's reader threads start: they inherit it.
+    // Before the feed's reader threads start, which inherit it (so the bus's opening
+    // below runs under it too; the design, above, does not).
     let rt = RealTime::enter(setup.config.pipeline.rt_priority, "ingest");
     let (lines, direct) = open_feed(&feed, ing.allow_remote)?;
 

@@ -833,7 +833,6 @@ pub fn run(args: Args) -> Result<()> {
     }
     // Resumed: the last position our predecessor saved; the source holds the max.
     ports.credit(saved.next_seq)?;
-    hb.set_state(state::RUNNING);
     let mut agg = Aggregation {
         had_thresholds: detector.thresholds().is_some(),
         ports,
@@ -875,6 +874,8 @@ pub fn run(args: Args) -> Result<()> {
     let mut decided_since = 0;
     let mut decided_ns = start_ns;
     let rt = RealTime::enter(setup.config.pipeline.rt_priority, "aggregator");
+    // Running once its loop runs as it will (under FIFO when asked).
+    agg.hb.set_state(state::RUNNING);
     while !agg.finished && !shutdown.requested() {
         bus::wait(&agg.ports.wake, agg.sleep(decided_ns, wake))?;
         let now = monotonic_ns();

@@ -5,7 +5,8 @@
 //! `tms_<name>_` and its services are named `tms/<name>/v2/...`, so two pipelines on one
 //! host never see each other.
 
-/// Where iceoryx2 keeps its runtime files besides `/dev/shm` (its default root path).
+/// iceoryx2's default root path: each pipeline's runtime files are in a directory of its
+/// own under it ([`runtime_dir`]), its shared memory in `/dev/shm`.
 pub const ICEORYX_ROOT: &str = "/tmp/iceoryx2";
 
 /// The directory of a pipeline's iceoryx2 runtime files (its event sockets, service and

@@ -27,8 +27,9 @@ pub enum Fifo {
     Refused(String),
 }
 
-/// Puts the calling process (its main thread, and the threads it starts later) under
-/// SCHED_FIFO at `priority`; 0 leaves it alone. A refusal is said on stderr (the
+/// Puts the calling thread (and the threads it starts later) under SCHED_FIFO at
+/// `priority`; 0 leaves it alone. A process's streaming loop takes it through
+/// [`RealTime`]. A refusal is said on stderr (the
 /// process's log), and the process goes on: detection is the same, only its tail latency
 /// under load is the default scheduler's.
 pub fn run_fifo(priority: u8, who: &str) -> Fifo {

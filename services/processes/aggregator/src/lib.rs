@@ -12,6 +12,7 @@
 //! moves messages between the bus and these parts.
 
 use anyhow::{Context, Result};
+use chores::{Chores, Housekeeping};
 use serde::Serialize;
 use std::collections::VecDeque;
 use std::time::Duration;
@@ -32,6 +33,7 @@ use tms_records::{alarm_msg, journal::entry, process_name};
 
 pub mod align;
 mod args;
+pub mod chores;
 pub mod journal;
 pub mod metrics;
 pub mod persist;
@@ -682,6 +684,24 @@ impl Aggregation {
         }
     }
 
+    /// What the loop does once per wake period, after deciding.
+    fn housekeep(&mut self, bus: &Bus, now_ns: u64, chores: Chores) -> Result<()> {
+        update_connections(&self.ports.operator);
+        self.operator_requests()?;
+        self.tick_alarms()?;
+        self.check_health(bus, now_ns)?;
+        if chores.cleanup {
+            bus.cleanup_dead_nodes();
+        }
+        if chores.repeat_credit {
+            self.credited = self.aligner.next_seq();
+            self.ports.credit(self.credited)?;
+        }
+        self.state_file.save_periodic(&self.state(), now_ns)?;
+        self.hb.tick();
+        Ok(())
+    }
+
     /// How long to sleep when nothing wakes it: the wake period while data flows and for
     /// a deadline after it stopped (so a quiet feed is reported in time), then until the
     /// first heartbeat deadline of a watched process or its own heartbeat, at most an idle
@@ -867,17 +887,12 @@ pub fn run(args: Args) -> Result<()> {
     };
     let wake_ms = qos::POLL_MS.min(setup.config.pipeline.health_deadline_ns() / 5_000_000);
     let wake = Duration::from_millis(wake_ms.max(5));
-    // What does not need every sample (new ports, operators, health, the state file) runs
-    // at most once per wake period: at 500 Hz the wake per sample only decides.
-    let mut housekeeping = tms_bus_schema::tap::Decimator::new(wake.as_nanos() as u64);
-    let mut cleanup_ns = start_ns;
-    let mut decided_since = 0;
-    let mut decided_ns = start_ns;
+    let mut housekeeping = Housekeeping::new(wake.as_nanos() as u64, start_ns);
     let rt = RealTime::enter(setup.config.pipeline.rt_priority, "aggregator");
     // Running once its loop runs as it will (under FIFO when asked).
     agg.hb.set_state(state::RUNNING);
     while !agg.finished && !shutdown.requested() {
-        bus::wait(&agg.ports.wake, agg.sleep(decided_ns, wake))?;
+        bus::wait(&agg.ports.wake, agg.sleep(housekeeping.decided_ns(), wake))?;
         let now = monotonic_ns();
         let due = housekeeping.due(now);
         if due {
@@ -885,32 +900,10 @@ pub fn run(args: Args) -> Result<()> {
         }
         let processed_before = agg.processed;
         agg.step(&bus)?;
-        decided_since += agg.processed - processed_before;
-        if agg.processed != processed_before {
-            decided_ns = now;
+        housekeeping.decided(agg.processed - processed_before, now);
+        if due {
+            agg.housekeep(&bus, now, housekeeping.chores(now))?;
         }
-        if !due {
-            continue;
-        }
-        update_connections(&agg.ports.operator);
-        agg.operator_requests()?;
-        agg.tick_alarms()?;
-        agg.check_health(&bus, now)?;
-        if now.saturating_sub(cleanup_ns) > 10_000_000_000 {
-            // Dead nodes (a SIGKILLed process) would hold their ports for ever; a process
-            // that loses liveness is cleaned up at once (`check_health`), this is the rest.
-            cleanup_ns = now;
-            bus.cleanup_dead_nodes();
-        }
-        if decided_since == 0 {
-            // Nothing decided for a period: repeat the credit, so a source that missed it
-            // cannot stall.
-            agg.credited = agg.aligner.next_seq();
-            agg.ports.credit(agg.credited)?;
-        }
-        decided_since = 0;
-        agg.state_file.save_periodic(&agg.state(), now)?;
-        agg.hb.tick();
     }
     drop(rt);
     agg.finish(&args, start_ns)

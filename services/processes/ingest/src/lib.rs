@@ -319,6 +319,79 @@ impl Ingestor {
     }
 }
 
+/// A plain file, read here line by line into one buffer: no thread, no copies. A line that
+/// is not UTF-8 is counted rejected and skipped.
+fn read_file(reader: &mut Direct, ing: &mut Ingestor, ctx: &mut Ctx) -> Result<()> {
+    let mut line = String::new();
+    loop {
+        line.clear();
+        match reader.read_line(&mut line) {
+            Ok(0) => return Ok(()),
+            Ok(_) => {
+                if !ing.line(line.trim_end_matches(['\n', '\r']), ctx)? {
+                    return Ok(());
+                }
+            }
+            Err(_) => {
+                ctx.out.hb.status.samples_in += 1;
+                ctx.out.hb.status.rejected[0] += 1;
+                let mut skip = Vec::new();
+                let _ = reader.read_until(b'\n', &mut skip);
+            }
+        }
+        if ing.published.is_multiple_of(1024) {
+            ctx.out.hb.tick();
+        }
+    }
+}
+
+/// The batches of lines a reader thread sends, until the feed ends, a shutdown, or (with
+/// `end_after_idle_s`) a silence after data. Idle, it wakes for its heartbeat only (at
+/// the idle pace once nothing moved).
+fn read_batches(
+    lines: Option<&Receiver<Batch>>,
+    end_after_idle_s: Option<f64>,
+    ing: &mut Ingestor,
+    ctx: &mut Ctx,
+    shutdown: &Shutdown,
+) -> Result<()> {
+    let mut last_data = Instant::now();
+    let mut last_reported = [0u64; 6];
+    while !shutdown.requested() {
+        let batch = match lines.map(|l| l.recv_timeout(ctx.out.hb.due_in())) {
+            Some(Ok(Some(b))) => b,
+            Some(Ok(None)) | Some(Err(RecvTimeoutError::Disconnected)) | None => break,
+            Some(Err(RecvTimeoutError::Timeout)) => {
+                ctx.out.hb.tick();
+                if end_after_idle_s
+                    .is_some_and(|s| ing.published > 0 && last_data.elapsed().as_secs_f64() > s)
+                {
+                    break;
+                }
+                continue;
+            }
+        };
+        last_data = Instant::now();
+        let mut go_on = true;
+        for line in batch {
+            if !ing.line(&line, ctx)? {
+                go_on = false;
+                break;
+            }
+        }
+        ctx.out.flush();
+        if ctx.out.hb.status.rejected != last_reported {
+            last_reported = ctx.out.hb.status.rejected;
+            report(&ctx.out.hb, "");
+        }
+        ctx.out.hb.tick();
+        if !go_on {
+            break;
+        }
+    }
+    Ok(())
+}
+
 pub fn run(args: Args) -> Result<()> {
     let shutdown = Shutdown::install()?;
     let setup = Config::load(args.pipeline.config.as_deref())?;
@@ -360,78 +433,20 @@ pub fn run(args: Args) -> Result<()> {
         published: 0,
         seq_offset,
     };
-    let mut last_data = Instant::now();
-    let mut last_reported = [0u64; 6];
     let mut ctx = Ctx {
         out: &mut out,
         format: &ing.format,
         feed: &feed_text,
     };
     match direct {
-        // A plain file is read here, line by line into one buffer: no thread, no copies.
-        Some(mut reader) => {
-            let mut line = String::new();
-            loop {
-                line.clear();
-                match reader.read_line(&mut line) {
-                    Ok(0) => break,
-                    Ok(_) => {
-                        if !ing_state.line(line.trim_end_matches(['\n', '\r']), &mut ctx)? {
-                            break;
-                        }
-                    }
-                    Err(_) => {
-                        ctx.out.hb.status.samples_in += 1;
-                        ctx.out.hb.status.rejected[0] += 1;
-                        let mut skip = Vec::new();
-                        let _ = reader.read_until(b'\n', &mut skip);
-                    }
-                }
-                if ing_state.published.is_multiple_of(1024) {
-                    ctx.out.hb.tick();
-                }
-            }
-        }
-        None => loop {
-            if shutdown.requested() {
-                break;
-            }
-            let batch = match lines
-                .as_ref()
-                // Idle, it wakes for its heartbeat only (at the idle pace once nothing
-                // moved).
-                .map(|l| l.recv_timeout(ctx.out.hb.due_in()))
-            {
-                Some(Ok(Some(b))) => b,
-                Some(Ok(None)) | Some(Err(RecvTimeoutError::Disconnected)) | None => break,
-                Some(Err(RecvTimeoutError::Timeout)) => {
-                    ctx.out.hb.tick();
-                    if ing.end_after_idle_s.is_some_and(|s| {
-                        ing_state.published > 0 && last_data.elapsed().as_secs_f64() > s
-                    }) {
-                        break;
-                    }
-                    continue;
-                }
-            };
-            last_data = Instant::now();
-            let mut go_on = true;
-            for line in batch {
-                if !ing_state.line(&line, &mut ctx)? {
-                    go_on = false;
-                    break;
-                }
-            }
-            ctx.out.flush();
-            if ctx.out.hb.status.rejected != last_reported {
-                last_reported = ctx.out.hb.status.rejected;
-                report(&ctx.out.hb, "");
-            }
-            ctx.out.hb.tick();
-            if !go_on {
-                break;
-            }
-        },
+        Some(mut reader) => read_file(&mut reader, &mut ing_state, &mut ctx)?,
+        None => read_batches(
+            lines.as_ref(),
+            ing.end_after_idle_s,
+            &mut ing_state,
+            &mut ctx,
+            &shutdown,
+        )?,
     }
     out.flush();
     drop(rt);

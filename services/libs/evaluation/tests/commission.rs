@@ -1,10 +1,12 @@
 //! Commissioning on a simulated rig (issue 15): every imperfection of
 //! `ScenarioConfig::rig()` on (parameters off by several percent, lagging, coloured,
 //! quantised sensors, jitter, lost samples), a healthy recording of several flights,
-//! then healthy and faulty flights of other seeds through the commissioned detector.
-//! The default run is a short 200 Hz version (10 minutes, 3 flights); `cargo test -p
-//! tms-evaluation --release --test commission -- --ignored --nocapture` runs 100, 200 and
-//! 1000 Hz with 10 minutes and 20 flights and prints what each fault did.
+//! then healthy and faulty flights of other seeds through the commissioned detector; and
+//! the same on another rig whose every imperfection is set otherwise ([`OTHER_RIG`]).
+//! The default run is a short version of each (10 minutes; 3 flights at 200 Hz, 2 of the
+//! other rig at 500 Hz); `cargo test -p tms-evaluation --release --test commission --
+//! --ignored --nocapture` runs 100, 200 and 1000 Hz, and the other rig at 250 and 500 Hz,
+//! with 10 minutes and 20 flights each and prints what each fault did.
 
 use tms_config::Config;
 use tms_evaluation::commission::{raises_on, rig_flights};
@@ -34,9 +36,67 @@ struct Outcome {
     chosen: String,
 }
 
-/// Commissions on `commission_flights` healthy flights at `rate_hz` (seed 7), then flies
-/// `flights` healthy flights and as many with each Table 2 fault at 30 s (seeds 100..).
+/// A simulated rig: what it changes of [`rig_flights`] (the reference rig, `deploy/rig.toml`).
+struct Rig {
+    name: &'static str,
+    /// Applied to the scenario of the recording and of every flight.
+    alter: fn(&mut tms_plant::ScenarioConfig),
+    /// How close the fitted UA must come to the rig's (relative).
+    ua_within: f64,
+    /// Whether the recording's fan steps must pin the fan's time constant.
+    tau_fan_pinned: bool,
+}
+
+/// The rig of `deploy/rig-flights.toml`.
+const REFERENCE_RIG: Rig = Rig {
+    name: "reference rig",
+    alter: |_| {},
+    ua_within: 0.01,
+    tau_fan_pinned: true,
+};
+
+/// Another rig, none of whose settings commissioning was developed on: the thermocouple
+/// lags in another order and longer, coarser ADCs, more and slower coloured noise, more
+/// jitter, random bursts of lost samples instead of one every 10 s, a more wandering
+/// heat load, and its parameters off in other directions (UA +5 %, pump drag -4 %, fan
+/// time constant -7 %, pump inertia +6 %, HEX coolant mass -3 %, motor resistance +5 %).
+/// UA comes out about 1.3 % high (its reported sigma 0.1 %): the stronger wander of the
+/// conditioning heat, which the design decouples only at the operating point (with the
+/// reference rig's wander, 0.9 % on this rig). Its fan time constant is refused: the
+/// coarser, noisier fan speed does not pin it to 2 %.
+const OTHER_RIG: Rig = Rig {
+    name: "other rig",
+    ua_within: 0.02,
+    tau_fan_pinned: false,
+    alter: |s| {
+        s.sensors.lag_s = [0.5, 0.8, 0.2, 0.0, 0.0, 0.0];
+        s.sensors.quantum = [0.02, 0.02, 0.02, 2.0, 0.02, 2.0];
+        s.sensors.colored_sigma = [0.08, 0.08, 0.08, 0.0, 0.03, 0.5];
+        s.sensors.colored_tau_s = 1.0;
+        s.sensors.jitter_s = 0.0005;
+        s.sensors.drop_every_s = 0.0;
+        s.sensors.drop_probability = 2e-4;
+        s.sensors.drop_burst = 3;
+        s.heat_walk_w_per_sqrt_s = [800.0, 80.0];
+        s.mismatch.scale = [
+            ("ua_w_per_k", 1.05),
+            ("k_l", 0.96),
+            ("tau_fan_s", 0.93),
+            ("j_pump", 1.06),
+            ("m_h_hex_kg", 0.97),
+            ("r_m", 1.05),
+        ]
+        .iter()
+        .map(|(k, v)| (k.to_string(), *v))
+        .collect();
+    },
+};
+
+/// Commissions on `commission_flights` healthy flights of `rig` at `rate_hz` (seed 7),
+/// then flies `flights` healthy flights and as many with each Table 2 fault at 30 s
+/// (seeds 100..).
 fn commission_and_fly(
+    rig: &Rig,
     rate_hz: f64,
     commission_flights: usize,
     flights: usize,
@@ -45,18 +105,18 @@ fn commission_and_fly(
     let mut cfg = Config::default();
     cfg.plant.t_s = 1.0 / rate_hz;
     cfg.scenario = rig_flights(commission_flights);
+    (rig.alter)(&mut cfg.scenario);
     cfg.scenario.rate_hz = Some(rate_hz);
+    let scale_of = |key: &str| cfg.scenario.mismatch.scale.get(key).copied().unwrap_or(1.0);
+    let (k_l_scale, ua_scale, tau_fan_scale) = (
+        scale_of("k_l"),
+        scale_of("ua_w_per_k"),
+        scale_of("tau_fan_s"),
+    );
     let setup = cfg.setup().unwrap();
     let rec: Vec<_> =
         Simulation::new(&setup.plant, &setup.design.lin, &cfg.scenario, None, 7).collect();
-    let c = commission(
-        &cfg,
-        &rec,
-        "rig test",
-        &CommissionOptions::default(),
-        &|_| {},
-    )
-    .unwrap();
+    let c = commission(&cfg, &rec, rig.name, &CommissionOptions::default(), &|_| {}).unwrap();
 
     // What the rig's plant is: the fit must find the parameters the simulator scaled.
     let truth = |key: &str, scale: f64| {
@@ -70,24 +130,47 @@ fn commission_and_fly(
             .iter()
             .find(|p| p.key == key)
     };
+    eprintln!(
+        "{}, {rate_hz} Hz: fitted {:?}; refused {:?}",
+        rig.name,
+        c.identification
+            .fit
+            .parameters
+            .iter()
+            .map(|p| format!(
+                "{} {:.4} +- {:.4} (x{:.4})",
+                p.key,
+                p.value,
+                p.sigma,
+                p.value / p.nominal
+            ))
+            .collect::<Vec<_>>(),
+        c.identification
+            .refused
+            .iter()
+            .map(|r| r.key)
+            .collect::<Vec<_>>()
+    );
     let k_l = fitted("k_l").expect("k_l is pinned by any flight");
     assert!(
-        (k_l.value / truth("k_l", 1.05) - 1.0).abs() < 0.01,
+        (k_l.value / truth("k_l", k_l_scale) - 1.0).abs() < 0.01,
         "k_l {}",
         k_l.value
     );
     let ua = fitted("ua_w_per_k").expect("UA is pinned by any flight");
     assert!(
-        (ua.value / truth("ua_w_per_k", 0.94) - 1.0).abs() < 0.01,
+        (ua.value / truth("ua_w_per_k", ua_scale) - 1.0).abs() < rig.ua_within,
         "UA {}",
         ua.value
     );
-    let tau = fitted("tau_fan_s").expect("the fan steps pin its time constant");
-    assert!(
-        (tau.value / truth("tau_fan_s", 1.08) - 1.0).abs() < 0.03,
-        "tau_fan {}",
-        tau.value
-    );
+    match fitted("tau_fan_s") {
+        Some(tau) => assert!(
+            (tau.value / truth("tau_fan_s", tau_fan_scale) - 1.0).abs() < 0.03,
+            "tau_fan {}",
+            tau.value
+        ),
+        None => assert!(!rig.tau_fan_pinned, "the fan steps pin its time constant"),
+    }
     for r in &c.identification.refused {
         assert!(
             r.sigma > 0.02 * r.value.abs(),
@@ -188,7 +271,7 @@ fn commissioned_on_a_200_hz_rig_it_raises_nothing_healthy_and_isolates_the_pump_
     // Ten minutes, as `launcher commission` asks: with six (three flights) the kappa-6
     // detector chosen raised observer 4 once in three healthy flights (seed 102, 78.9 s, a
     // low-flow stretch the shorter recording's fit part did not cover).
-    let o = commission_and_fly(200.0, 5, 3, &[]);
+    let o = commission_and_fly(&REFERENCE_RIG, 200.0, 5, 3, &[]);
     assert_eq!(
         o.false_alarms, 0,
         "healthy flights must not alarm: (seed, t, observers) {:?}; chosen {}",
@@ -204,6 +287,33 @@ fn commissioned_on_a_200_hz_rig_it_raises_nothing_healthy_and_isolates_the_pump_
 #[test]
 #[ignore = "long: 10 minutes of 100, 200 and 1000 Hz rig data, 20 flights each (cargo test -- --ignored)"]
 fn commissioned_at_100_200_and_1000_hz_it_raises_nothing_on_20_flights() {
+    campaign(&REFERENCE_RIG, "100,200,1000");
+}
+
+#[test]
+#[ignore = "long: 10 minutes of 250 and 500 Hz data of another rig, 20 flights each (cargo test -- --ignored)"]
+fn commissioned_on_another_rig_at_250_and_500_hz_it_raises_nothing_on_20_flights() {
+    campaign(&OTHER_RIG, "250,500");
+}
+
+#[test]
+fn commissioned_on_another_rig_at_500_hz_it_raises_nothing_healthy_and_isolates_the_pump_faults() {
+    let o = commission_and_fly(&OTHER_RIG, 500.0, 5, 2, &[]);
+    assert_eq!(
+        o.false_alarms, 0,
+        "healthy flights must not alarm: (seed, t, observers) {:?}; chosen {}",
+        o.false_alarm_at, o.chosen
+    );
+    assert_eq!(o.isolated_1s[0], 2, "a 0.4 clog isolated within 1 s");
+    assert_eq!(
+        o.isolated_1s[1], 2,
+        "a 0.2 pump degradation isolated within 1 s"
+    );
+}
+
+/// 20 healthy and faulty flights of `rig` at each of `default_rates` (or
+/// COMMISSION_RATES), printed; no healthy flight may raise.
+fn campaign(rig: &Rig, default_rates: &str) {
     let mut healthy = Vec::new();
     // COMMISSION_LEAK_SIZES=0.05,0.1,0.2,0.3 scans the leak sizes (none: "").
     let leak_sizes: Vec<f64> = std::env::var("COMMISSION_LEAK_SIZES")
@@ -213,12 +323,12 @@ fn commissioned_at_100_200_and_1000_hz_it_raises_nothing_on_20_flights() {
         .collect();
     // COMMISSION_RATES=200 runs one rate.
     let rates: Vec<f64> = std::env::var("COMMISSION_RATES")
-        .unwrap_or_else(|_| "100,200,1000".into())
+        .unwrap_or_else(|_| default_rates.into())
         .split(',')
         .filter_map(|r| r.trim().parse().ok())
         .collect();
     for &rate in &rates {
-        let o = commission_and_fly(rate, 5, 20, &leak_sizes);
+        let o = commission_and_fly(rig, rate, 5, 20, &leak_sizes);
         let spread = |v: &[f64]| {
             let mut v = v.to_vec();
             v.sort_by(f64::total_cmp);
@@ -228,7 +338,8 @@ fn commissioned_at_100_200_and_1000_hz_it_raises_nothing_on_20_flights() {
             }
         };
         eprintln!(
-            "{rate} Hz: {} false alarm(s) in 20 healthy flights; isolated (of 20, F1..F4): Table 2 within 1 s {:?}, a tenth of Table 2 within 10 s {:?}; Table 2 delay min/median/max [s] {:?}; predicted MDF median {:?}, at 95 % of onsets {:?}; leak sizes isolated within 10 s (size, of 20) {:?}",
+            "{}, {rate} Hz: {} false alarm(s) in 20 healthy flights; isolated (of 20, F1..F4): Table 2 within 1 s {:?}, a tenth of Table 2 within 10 s {:?}; Table 2 delay min/median/max [s] {:?}; predicted MDF median {:?}, at 95 % of onsets {:?}; leak sizes isolated within 10 s (size, of 20) {:?}",
+            rig.name,
             o.false_alarms,
             o.isolated_1s,
             o.isolated_tenth,

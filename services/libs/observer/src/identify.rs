@@ -61,7 +61,9 @@ pub struct FittedParameter {
     pub key: &'static str,
     pub nominal: f64,
     pub value: f64,
-    /// One standard deviation, from the fit's normal matrix and residual spread.
+    /// One standard deviation: from the fit's normal matrix and residual spread, widened
+    /// for block errors correlated over [`CORRELATION_SPAN_S`] (plant parameters; the
+    /// sensor lags' is the white-error figure).
     pub sigma: f64,
 }
 
@@ -170,11 +172,12 @@ pub fn block_noise(m: &[[f64; 4]]) -> [f64; 4] {
     })
 }
 
-/// Where a damped Gauss-Newton ended: the scale factors, their residual, the normal
-/// matrix at the last step, and the iterations taken.
+/// Where a damped Gauss-Newton ended: the scale factors, their residual, the Jacobian
+/// and normal matrix at the last step, and the iterations taken.
 struct Fit {
     s: Vec<f64>,
     e: DVector<f64>,
+    jac: DMatrix<f64>,
     jtj: DMatrix<f64>,
     iterations: usize,
 }
@@ -204,6 +207,7 @@ fn gauss_newton_from(
     let n = s0.len();
     let mut fit = Fit {
         s: s0,
+        jac: DMatrix::<f64>::zeros(0, n),
         e: e0,
         jtj: DMatrix::<f64>::zeros(n, n),
         iterations: 0,
@@ -247,6 +251,7 @@ fn gauss_newton_from(
         }
         fit.jtj = jac.transpose() * &jac;
         let g = jac.transpose() * &fit.e;
+        fit.jac = jac;
         // Levenberg damping, tiny: a direction the data hardly pins takes a bounded
         // step instead of failing the factorisation (its sigma then refuses it).
         let mut damped = fit.jtj.clone();
@@ -294,24 +299,21 @@ fn fitted_parameters(
     nominal: &PlantParams,
     fit: &Fit,
 ) -> Result<Vec<FittedParameter>, IdentifyError> {
-    let dof = (fit.e.len() as f64 - ks.len() as f64).max(1.0);
-    let sigma2 = fit.e.norm_squared() / dof;
-    let cov = fit
-        .jtj
-        .clone()
-        .try_inverse()
-        .ok_or(IdentifyError::NotIdentifiable)?
-        * sigma2;
+    if fit.jtj.clone().try_inverse().is_none() {
+        return Err(IdentifyError::NotIdentifiable);
+    }
+    let rel = relative_sigmas(fit, Some(PLANT_FIT_ROWS));
     let parameters: Vec<FittedParameter> = ks
         .iter()
         .enumerate()
         .map(|(i, k)| {
             let nominal_v = nominal.identifiable(k).unwrap_or(f64::NAN);
+            let value = nominal_v * fit.s[i];
             FittedParameter {
                 key: k,
                 nominal: nominal_v,
-                value: nominal_v * fit.s[i],
-                sigma: nominal_v.abs() * cov[(i, i)].max(0.0).sqrt(),
+                value,
+                sigma: value.abs() * rel[i],
             }
         })
         .collect();
@@ -405,28 +407,95 @@ pub struct PinnedIdentification {
     pub refused: Vec<RefusedParameter>,
 }
 
+/// How the rows of a fit's residual are correlated: `rows_per_block` rows (one per
+/// observer) per block mean, blocks correlated up to `lags` blocks apart.
+#[derive(Debug, Clone, Copy)]
+struct Correlation {
+    rows_per_block: usize,
+    lags: usize,
+}
+
+/// The span over which a healthy recording's block-mean errors stay correlated [s]: the
+/// model error a wandering heat load leaves (the design decouples the disturbances only
+/// at its operating point) moves over seconds, as does the coloured sensor noise.
+pub const CORRELATION_SPAN_S: f64 = 10.0;
+
+/// The plant fit's residual: four observers per block, blocks correlated over
+/// [`CORRELATION_SPAN_S`].
+const PLANT_FIT_ROWS: Correlation = Correlation {
+    rows_per_block: 4,
+    lags: (CORRELATION_SPAN_S / BLOCK_S) as usize,
+};
+
 /// Relative standard deviations of the scale factors from a fit's normal matrix
-/// (pseudo-inverse: a direction the data does not see gets an infinite sigma).
-fn relative_sigmas(fit: &Fit) -> Vec<f64> {
+/// (pseudo-inverse: a direction the data does not see gets an infinite sigma). With
+/// `correlated`, the larger of the white-error figure and the sandwich one with a
+/// Newey-West long-run covariance of the blocks' scores: block means whose errors are
+/// correlated (a slow model error, coloured noise) pin a parameter less than as many
+/// independent ones would, and a white-error sigma then claims a precision the fit does
+/// not have (seen: UA 13 of its sigmas off on a rig with a strongly wandering heat load).
+fn relative_sigmas(fit: &Fit, correlated: Option<Correlation>) -> Vec<f64> {
     let n = fit.s.len();
     let dof = (fit.e.len() as f64 - n as f64).max(1.0);
     let sigma2 = fit.e.norm_squared() / dof;
     let eig = fit.jtj.clone().symmetric_eigen();
     let top = eig.eigenvalues.amax();
+    let mut pinv = DMatrix::<f64>::zeros(n, n);
+    let mut unpinned = vec![false; n];
+    for (m, &l) in eig.eigenvalues.iter().enumerate() {
+        let v = eig.eigenvectors.column(m);
+        if l > 1e-12 * top && l > 0.0 {
+            pinv += v * v.transpose() / l;
+        } else {
+            for (i, u) in unpinned.iter_mut().enumerate() {
+                *u |= v[i].abs() > 1e-6;
+            }
+        }
+    }
+    let sandwich = correlated
+        .and_then(|c| long_run_score_covariance(fit, c))
+        .map(|s| &pinv * s * &pinv);
     (0..n)
         .map(|i| {
-            let mut var = 0.0;
-            for (m, &l) in eig.eigenvalues.iter().enumerate() {
-                let v = eig.eigenvectors[(i, m)];
-                if l > 1e-12 * top && l > 0.0 {
-                    var += v * v / l;
-                } else if v.abs() > 1e-6 {
-                    return f64::INFINITY;
-                }
+            if unpinned[i] {
+                return f64::INFINITY;
             }
-            (var * sigma2).sqrt() / fit.s[i].abs().max(1e-12)
+            let white = pinv[(i, i)] * sigma2;
+            let var = sandwich.as_ref().map_or(white, |h| h[(i, i)].max(white));
+            var.max(0.0).sqrt() / fit.s[i].abs().max(1e-12)
         })
         .collect()
+}
+
+/// The Newey-West (Bartlett-weighted) long-run covariance of the fit's score J^T e,
+/// summed block by block; None when the Jacobian does not match the residual.
+fn long_run_score_covariance(fit: &Fit, c: Correlation) -> Option<DMatrix<f64>> {
+    let (rows, n) = (fit.e.len(), fit.s.len());
+    if fit.jac.nrows() != rows || fit.jac.ncols() != n || c.rows_per_block == 0 {
+        return None;
+    }
+    let scores: Vec<DVector<f64>> = (0..rows / c.rows_per_block)
+        .map(|b| {
+            let r = b * c.rows_per_block..(b + 1) * c.rows_per_block;
+            let mut g = DVector::<f64>::zeros(n);
+            for i in r {
+                g += fit.jac.row(i).transpose() * fit.e[i];
+            }
+            g
+        })
+        .collect();
+    let mut s = DMatrix::<f64>::zeros(n, n);
+    for g in &scores {
+        s += g * g.transpose();
+    }
+    for l in 1..=c.lags.min(scores.len().saturating_sub(1)) {
+        let w = 1.0 - l as f64 / (c.lags + 1) as f64;
+        for (a, b) in scores.iter().zip(&scores[l..]) {
+            let cross = a * b.transpose();
+            s += (&cross + cross.transpose()) * w;
+        }
+    }
+    Some(s * (rows as f64 / (rows as f64 - n as f64).max(1.0)))
 }
 
 /// The candidate known worst, if any is known worse than `max_relative_sigma` (or not
@@ -534,7 +603,7 @@ pub fn identify_pinned(
         };
         let fit = gauss_newton_from(s.clone(), e.clone(), SCALE_BOUNDS, residual)?;
         iterations += fit.iterations;
-        let rel = relative_sigmas(&fit);
+        let rel = relative_sigmas(&fit, Some(PLANT_FIT_ROWS));
         match least_pinned(&rel, max_relative_sigma) {
             None => {
                 return Ok(PinnedIdentification {
@@ -884,7 +953,7 @@ impl LagComparison<'_> {
         let s0: Vec<f64> = chs.iter().map(|&i| tau[i]).collect();
         let e0 = residual(&s0)?;
         let fit = gauss_newton_from(s0, e0, [0.0, crate::lead::MAX_LAG_S], residual)?;
-        let sig: Vec<f64> = relative_sigmas(&fit)
+        let sig: Vec<f64> = relative_sigmas(&fit, None)
             .iter()
             .zip(&fit.s)
             .map(|(r, v)| r * v.abs().max(1e-12))
@@ -916,6 +985,70 @@ fn fitted_lags(chs: &[usize], s: &[f64], sig: &[f64]) -> (Vec<FittedParameter>, 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A one-parameter fit of an offset (every row's Jacobian 1) to errors `e`, two rows
+    /// per block.
+    fn offset_fit(e: Vec<f64>) -> Fit {
+        let rows = e.len();
+        let jac = DMatrix::<f64>::from_element(rows, 1, 1.0);
+        Fit {
+            s: vec![1.0],
+            e: DVector::from_vec(e),
+            jtj: jac.transpose() * &jac,
+            jac,
+            iterations: 1,
+        }
+    }
+
+    /// Gaussian-ish errors from a fixed xorshift (sum of four uniforms), AR(1) with `rho`
+    /// from block to block (both rows of a block alike).
+    fn errors(blocks: usize, rho: f64) -> Vec<f64> {
+        let mut x: u64 = 0x9e37_79b9_7f4a_7c15;
+        let mut uniform = || {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            (x >> 11) as f64 / (1u64 << 53) as f64 - 0.5
+        };
+        let mut a = 0.0;
+        let mut e = Vec::with_capacity(2 * blocks);
+        for _ in 0..blocks {
+            let w: f64 = (0..4).map(|_| uniform()).sum();
+            a = rho * a + w;
+            e.push(a + 0.1 * uniform());
+            e.push(a + 0.1 * uniform());
+        }
+        e
+    }
+
+    #[test]
+    fn correlated_block_errors_widen_a_parameter_sigma_and_white_ones_do_not() {
+        let c = Correlation {
+            rows_per_block: 2,
+            lags: 20,
+        };
+        let white = offset_fit(errors(4000, 0.0));
+        let [plain, sandwich] = [None, Some(c)].map(|c| relative_sigmas(&white, c)[0]);
+        // The two rows of a block share their error: the sandwich sees that, the
+        // white figure treats them as independent (about sqrt(2) apart).
+        assert!(
+            sandwich > 1.2 * plain && sandwich < 1.7 * plain,
+            "{sandwich} {plain}"
+        );
+        // AR(1) 0.8 from block to block: the mean's variance is (1 + rho) / (1 - rho) = 9
+        // times the independent one's (a 20-block Bartlett window recovers most of it).
+        let slow = offset_fit(errors(4000, 0.8));
+        let [plain, sandwich] = [None, Some(c)].map(|c| relative_sigmas(&slow, c)[0]);
+        let ratio = sandwich / plain;
+        assert!(ratio > 3.0 && ratio < 4.6, "{ratio}");
+        // Never below the white figure.
+        let c1 = Correlation {
+            rows_per_block: 1,
+            lags: 0,
+        };
+        let [plain, sandwich] = [None, Some(c1)].map(|c| relative_sigmas(&white, c)[0]);
+        assert!(sandwich >= plain);
+    }
 
     #[test]
     fn keys_are_identifiable_and_named_once() {

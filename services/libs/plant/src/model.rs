@@ -205,6 +205,21 @@ impl TmsPlant {
         ]
     }
 
+    /// The conditioning heat Q_cond [W] that the healthy model's steady state at `x`
+    /// implies: the heat the coolant carries out of the stack, mdot_h c_p (T_fc -
+    /// T_h,out), less what the HEX gives the air, mdot_air c_p,air (T_c,out - T_c,in)
+    /// (MODEL.md 2 with every derivative zero). Neither UA nor the HEX masses enter, so
+    /// the mean over a healthy recording estimates the rig's mean Q_cond before anything
+    /// is fitted: the design point the observers' decoupling of it is exact at.
+    /// Commissioning does not move its design point to it yet (branch `exp-design-heat`
+    /// and the evaluation README, "On another rig", say what that did).
+    pub fn conditioning_heat_w(&self, x: &Vector6) -> f64 {
+        let p = &self.p;
+        let h = self.hex_terms(x, 0.0);
+        h.mdot_h * p.cp_coolant * (x[idx::T_FC] - x[idx::T_H_OUT])
+            - h.mdot_air * p.cp_air * (x[idx::T_C_OUT] - p.t_c_in_k)
+    }
+
     /// dx/dt = f(x, u, d, faults) (MODEL.md 2). `f` = [alpha_clog, delta_pump, delta_fan, l_leak].
     pub fn derivative(&self, x: &Vector6, u: &Vector2, d: &Vector2, f: &Vector4) -> Vector6 {
         let p = &self.p;

@@ -106,8 +106,17 @@ pub struct Simulation {
     integral: [f64; 2],
 }
 
+/// The heat at the start: d0 moved by the profile's first point (a design point d0 moved
+/// off a rig's heat, with the profile shifted back, simulates the same rig).
+fn start_heat(lin: &Linearisation, cfg: &ScenarioConfig) -> Vector2 {
+    match cfg.heat_profile.first() {
+        Some(p) => lin.d0 + Vector2::new(p[1], p[2]),
+        None => lin.d0,
+    }
+}
+
 /// The simulated plant (its t_s the output's) and its initial state: x0, or a
-/// mismatched plant's own equilibrium.
+/// mismatched plant's own equilibrium, at the heat of the first sample.
 fn true_plant(
     plant: &TmsPlant,
     lin: &Linearisation,
@@ -125,8 +134,9 @@ fn true_plant(
     let Ok(tp) = TmsPlant::new(p) else {
         return (plant.clone(), lin.x0);
     };
-    let x = if mismatched {
-        tp.equilibrium(&lin.u0, &lin.d0).unwrap_or(lin.x0)
+    let d_start = start_heat(lin, cfg);
+    let x = if mismatched || d_start != lin.d0 {
+        tp.equilibrium(&lin.u0, &d_start).unwrap_or(lin.x0)
     } else {
         lin.x0
     };
@@ -175,7 +185,18 @@ impl Simulation {
             .controller
             .as_ref()
             .and_then(|c| c.t_ref_k)
-            .unwrap_or(lin.x0[0]);
+            .unwrap_or_else(|| {
+                // The design's equilibrium T_fc at the starting heat (x0's, unless the
+                // design point was moved off the start).
+                let d_start = start_heat(lin, cfg);
+                if d_start == lin.d0 {
+                    lin.x0[0]
+                } else {
+                    plant
+                        .equilibrium(&lin.u0, &d_start)
+                        .map_or(lin.x0[0], |x| x[0])
+                }
+            });
         Self {
             plant: true_plant,
             cfg: cfg.clone(),

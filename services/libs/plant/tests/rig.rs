@@ -610,3 +610,52 @@ fn error_messages_read_as_the_config_key() {
         "{e}"
     );
 }
+
+#[test]
+fn the_steady_energy_balance_gives_the_conditioning_heat_of_an_equilibrium() {
+    let (plant, lin) = setup(PlantParams::default());
+    for d in [[100e3, 10e3], [70e3, 7e3], [150e3, 13e3]] {
+        let x = plant
+            .equilibrium(&lin.u0, &Vector2::from(d))
+            .expect("an equilibrium");
+        let q = plant.conditioning_heat_w(&x);
+        assert!((q / d[1] - 1.0).abs() < 1e-6, "{q} for {d:?}");
+    }
+}
+
+/// A design point d0 moved (as commissioning moves it to a recording's heat) with the
+/// profile shifted back by as much simulates the same rig: the same start, the same
+/// disturbances, the same measurements.
+#[test]
+fn a_shifted_design_point_with_its_profile_shifted_back_simulates_the_same_rig() {
+    let (plant, lin) = setup(PlantParams::default());
+    let mut cfg = ScenarioConfig::rig();
+    cfg.duration_s = 20.0;
+    let a: Vec<Measurement> = Simulation::new(&plant, &lin, &cfg, None, 3).collect();
+    let shift = -2.5e3;
+    let op = OperatingPoint {
+        d0_w: [100e3, 10e3 + shift],
+        ..OperatingPoint::default()
+    };
+    let moved = plant.linearise(&op).unwrap();
+    let mut shifted = cfg.clone();
+    for p in &mut shifted.heat_profile {
+        p[2] -= shift;
+    }
+    let b: Vec<Measurement> = Simulation::new(&plant, &moved, &shifted, None, 3).collect();
+    assert_eq!(a.len(), b.len());
+    let worst = a
+        .iter()
+        .zip(&b)
+        .map(|(a, b)| (a.y - b.y).amax())
+        .fold(0.0, f64::max);
+    assert!(worst < 1e-6, "largest difference {worst}");
+    // Unshifted, the rig is another one.
+    let c: Vec<Measurement> = Simulation::new(&plant, &moved, &cfg, None, 3).collect();
+    let apart = a
+        .iter()
+        .zip(&c)
+        .map(|(a, c)| (a.y - c.y).amax())
+        .fold(0.0, f64::max);
+    assert!(apart > 0.1, "{apart}");
+}

@@ -60,10 +60,10 @@ const REFERENCE_RIG: Rig = Rig {
 /// jitter, random bursts of lost samples instead of one every 10 s, a more wandering
 /// heat load, and its parameters off in other directions (UA +5 %, pump drag -4 %, fan
 /// time constant -7 %, pump inertia +6 %, HEX coolant mass -3 %, motor resistance +5 %).
-/// UA comes out about 1.3 % high (its reported sigma 0.1 %): the stronger wander of the
-/// conditioning heat, which the design decouples only at the operating point (with the
-/// reference rig's wander, 0.9 % on this rig). Its fan time constant is refused: the
-/// coarser, noisier fan speed does not pin it to 2 %.
+/// UA comes out about 1.3 % high: the conditioning heat, 7 kW for most of a flight,
+/// is decoupled exactly only at the design point's 10 kW (the evaluation README, "On
+/// another rig"). Its fan time constant is refused: the coarser, noisier fan speed does
+/// not pin it to 2 %.
 const OTHER_RIG: Rig = Rig {
     name: "other rig",
     ua_within: 0.02,

@@ -416,8 +416,9 @@ struct Correlation {
 }
 
 /// The span over which a healthy recording's block-mean errors stay correlated [s]: the
-/// model error a wandering heat load leaves (the design decouples the disturbances only
-/// at its operating point) moves over seconds, as does the coloured sensor noise.
+/// model error a heat load away from the design point leaves (the design decouples the
+/// disturbances exactly only there) moves with the heat, over seconds and more, and the
+/// coloured sensor noise over seconds.
 pub const CORRELATION_SPAN_S: f64 = 10.0;
 
 /// The plant fit's residual: four observers per block, blocks correlated over
@@ -433,7 +434,8 @@ const PLANT_FIT_ROWS: Correlation = Correlation {
 /// Newey-West long-run covariance of the blocks' scores: block means whose errors are
 /// correlated (a slow model error, coloured noise) pin a parameter less than as many
 /// independent ones would, and a white-error sigma then claims a precision the fit does
-/// not have (seen: UA 13 of its sigmas off on a rig with a strongly wandering heat load).
+/// not have (seen: UA 13 of its white sigmas off on a rig running 2.4 kW of conditioning
+/// heat below the design point).
 fn relative_sigmas(fit: &Fit, correlated: Option<Correlation>) -> Vec<f64> {
     let n = fit.s.len();
     let dof = (fit.e.len() as f64 - n as f64).max(1.0);

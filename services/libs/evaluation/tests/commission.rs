@@ -271,15 +271,20 @@ fn commissioned_on_a_200_hz_rig_it_raises_nothing_healthy_and_isolates_the_pump_
     // Ten minutes, as `launcher commission` asks: with six (three flights) the kappa-6
     // detector chosen raised observer 4 once in three healthy flights (seed 102, 78.9 s, a
     // low-flow stretch the shorter recording's fit part did not cover).
-    let o = commission_and_fly(&REFERENCE_RIG, 200.0, 5, 3, &[]);
+    quiet_and_fast_on_the_pump_faults(&commission_and_fly(&REFERENCE_RIG, 200.0, 5, 3, &[]), 3);
+}
+
+/// No healthy flight raised, and the Table 2 pump clog and pump degradation were isolated
+/// within 1 s in each of the `flights` runs.
+fn quiet_and_fast_on_the_pump_faults(o: &Outcome, flights: usize) {
     assert_eq!(
         o.false_alarms, 0,
         "healthy flights must not alarm: (seed, t, observers) {:?}; chosen {}",
         o.false_alarm_at, o.chosen
     );
-    assert_eq!(o.isolated_1s[0], 3, "a 0.4 clog isolated within 1 s");
+    assert_eq!(o.isolated_1s[0], flights, "a 0.4 clog isolated within 1 s");
     assert_eq!(
-        o.isolated_1s[1], 3,
+        o.isolated_1s[1], flights,
         "a 0.2 pump degradation isolated within 1 s"
     );
 }
@@ -298,17 +303,7 @@ fn commissioned_on_another_rig_at_250_and_500_hz_it_raises_nothing_on_20_flights
 
 #[test]
 fn commissioned_on_another_rig_at_500_hz_it_raises_nothing_healthy_and_isolates_the_pump_faults() {
-    let o = commission_and_fly(&OTHER_RIG, 500.0, 5, 2, &[]);
-    assert_eq!(
-        o.false_alarms, 0,
-        "healthy flights must not alarm: (seed, t, observers) {:?}; chosen {}",
-        o.false_alarm_at, o.chosen
-    );
-    assert_eq!(o.isolated_1s[0], 2, "a 0.4 clog isolated within 1 s");
-    assert_eq!(
-        o.isolated_1s[1], 2,
-        "a 0.2 pump degradation isolated within 1 s"
-    );
+    quiet_and_fast_on_the_pump_faults(&commission_and_fly(&OTHER_RIG, 500.0, 5, 2, &[]), 2);
 }
 
 /// 20 healthy and faulty flights of `rig` at each of `default_rates` (or

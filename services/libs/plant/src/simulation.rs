@@ -121,6 +121,7 @@ fn true_plant(
     plant: &TmsPlant,
     lin: &Linearisation,
     cfg: &ScenarioConfig,
+    d_start: &Vector2,
     t_s: f64,
 ) -> (TmsPlant, Vector6) {
     let scaled = if cfg.mismatch.is_none() {
@@ -134,9 +135,8 @@ fn true_plant(
     let Ok(tp) = TmsPlant::new(p) else {
         return (plant.clone(), lin.x0);
     };
-    let d_start = start_heat(lin, cfg);
-    let x = if mismatched || d_start != lin.d0 {
-        tp.equilibrium(&lin.u0, &d_start).unwrap_or(lin.x0)
+    let x = if mismatched || *d_start != lin.d0 {
+        tp.equilibrium(&lin.u0, d_start).unwrap_or(lin.x0)
     } else {
         lin.x0
     };
@@ -176,7 +176,8 @@ impl Simulation {
         seed: u64,
     ) -> Self {
         let t_s = cfg.output_t_s(plant.p.t_s);
-        let (true_plant, x) = true_plant(plant, lin, cfg, t_s);
+        let d_start = start_heat(lin, cfg);
+        let (true_plant, x) = true_plant(plant, lin, cfg, &d_start, t_s);
         let stepper = Stepper::new(cfg, t_s);
         let rng = Xoshiro256PlusPlus::seed_from_u64(seed);
         let [walk_rng, colored, jitter, drops] = streams(&rng);
@@ -188,7 +189,6 @@ impl Simulation {
             .unwrap_or_else(|| {
                 // The design's equilibrium T_fc at the starting heat (x0's, unless the
                 // design point was moved off the start).
-                let d_start = start_heat(lin, cfg);
                 if d_start == lin.d0 {
                     lin.x0[0]
                 } else {

@@ -62,8 +62,8 @@ pub struct FittedParameter {
     pub nominal: f64,
     pub value: f64,
     /// One standard deviation: from the fit's normal matrix and residual spread, widened
-    /// for block errors correlated over [`CORRELATION_SPAN_S`] (plant parameters; the
-    /// sensor lags' is the white-error figure).
+    /// for block errors correlated over [`CORRELATION_SPAN_S`] (plant parameters and
+    /// sensor lags alike).
     pub sigma: f64,
 }
 
@@ -426,6 +426,14 @@ pub const CORRELATION_SPAN_S: f64 = 10.0;
 const PLANT_FIT_ROWS: Correlation = Correlation {
     rows_per_block: 4,
     lags: (CORRELATION_SPAN_S / BLOCK_S) as usize,
+};
+
+/// The lag fit's residual: two thermocouples per block, blocks correlated over
+/// [`CORRELATION_SPAN_S`] (the same model error as the plant fit's, read at the HEX
+/// temperatures; the +-1 s detrending adds short negative correlations of its own).
+const LAG_FIT_ROWS: Correlation = Correlation {
+    rows_per_block: LAG_CHANNELS.len(),
+    lags: (CORRELATION_SPAN_S / LAG_BLOCK_S) as usize,
 };
 
 /// Relative standard deviations of the scale factors from a fit's normal matrix
@@ -955,7 +963,7 @@ impl LagComparison<'_> {
         let s0: Vec<f64> = chs.iter().map(|&i| tau[i]).collect();
         let e0 = residual(&s0)?;
         let fit = gauss_newton_from(s0, e0, [0.0, crate::lead::MAX_LAG_S], residual)?;
-        let sig: Vec<f64> = relative_sigmas(&fit, None)
+        let sig: Vec<f64> = relative_sigmas(&fit, Some(LAG_FIT_ROWS))
             .iter()
             .zip(&fit.s)
             .map(|(r, v)| r * v.abs().max(1e-12))

@@ -354,3 +354,187 @@ fn campaign(rig: &Rig, default_rates: &str) {
     }
     assert!(healthy.iter().all(|n| *n == 0), "false alarms: {healthy:?}");
 }
+
+/// What one rig setting leaves of a tenth-size leak against observer 4's healthy floor.
+struct Floor {
+    /// The window [s] and, at it, the leak's window mean (median over the flights, 1 s
+    /// after the window has filled) and the largest healthy |window mean - median|.
+    windows: Vec<(f64, f64, f64)>,
+}
+
+/// Observer 4's residual over a stream, as `diagnose` runs the bank (gaps bridged or
+/// restarting): (time, r4).
+fn observer_4_residual(
+    setup: &tms_config::Setup,
+    samples: &[tms_plant::Measurement],
+) -> Vec<(f64, f64)> {
+    let mut bank = tms_observer::ObserverBank::new(&setup.plant, setup.design.clone());
+    let mut grid = sensor_csv::Sequencer::new(setup.t_s());
+    let mut out = Vec::with_capacity(samples.len());
+    for s in samples {
+        let sensor_csv::Placement::Next { missing, .. } = grid.place(s.t_s) else {
+            continue;
+        };
+        if missing > 0 {
+            bank.across_gap(missing, &s.y, setup.detection.max_gap_samples);
+        }
+        out.push((s.t_s, bank.step(&s.y, &s.u).r[Fault::CoolantLeak as usize]));
+    }
+    out
+}
+
+/// Commissions on 10 minutes of the reference rig at 200 Hz with `alter` applied, then
+/// reads observer 4's residual (before any detector) on the recording and on six healthy
+/// flights, and on the same flights with a leak of a tenth of Table 2 (0.05) at 30 s.
+fn leak_floor(alter: fn(&mut Config)) -> Floor {
+    let rate_hz = 200.0;
+    let mut cfg = Config::default();
+    cfg.plant.t_s = 1.0 / rate_hz;
+    cfg.scenario = rig_flights(5);
+    cfg.scenario.rate_hz = Some(rate_hz);
+    alter(&mut cfg);
+    let setup = cfg.setup().unwrap();
+    let rec: Vec<_> =
+        Simulation::new(&setup.plant, &setup.design.lin, &cfg.scenario, None, 7).collect();
+    let c = commission(&cfg, &rec, "floor", &CommissionOptions::default(), &|_| {}).unwrap();
+    let mut flight = c.config.clone();
+    flight.scenario.duration_s = 120.0;
+    flight.scenario.heat_profile.truncate(8);
+    flight.scenario.command_steps.truncate(6);
+    let setup = flight.setup().unwrap();
+    let sim = |faults: &[FaultInjection], seed| -> Vec<_> {
+        Simulation::with_faults(
+            &setup.plant,
+            &setup.design.lin,
+            &flight.scenario,
+            faults,
+            seed,
+        )
+        .collect()
+    };
+    // The first 10 s hold the bank's start.
+    let settled = |r: &[(f64, f64)]| -> Vec<(f64, f64)> {
+        r.iter().filter(|x| x.0 > 10.0).copied().collect()
+    };
+    let recording = settled(&observer_4_residual(&setup, &rec));
+    let mut r: Vec<f64> = recording.iter().map(|x| x.1).collect();
+    let median = tms_detection::median(&mut r);
+    let onset_s = 30.0;
+    let k = (onset_s * rate_hz) as usize;
+    let flights: Vec<_> = (100..106u64)
+        .map(|seed| {
+            let healthy = settled(&observer_4_residual(&setup, &sim(&[], seed)));
+            let inj = FaultInjection::step(Fault::CoolantLeak, 0.05, k);
+            let leak = settled(&observer_4_residual(&setup, &sim(&[inj], seed)));
+            (healthy, leak)
+        })
+        .collect();
+    let windows = [0.5, 1.0, 2.0, 4.0, 8.0]
+        .iter()
+        .map(|&w_s| {
+            let w = (w_s * rate_hz) as usize;
+            let means = |r: &[(f64, f64)]| -> Vec<(f64, f64)> {
+                r.windows(w)
+                    .map(|win| {
+                        (
+                            win[w - 1].0,
+                            win.iter().map(|x| x.1).sum::<f64>() / w as f64 - median,
+                        )
+                    })
+                    .collect()
+            };
+            let peak = |r: &[(f64, f64)]| means(r).iter().map(|x| x.1.abs()).fold(0.0, f64::max);
+            let mut floor = peak(&recording);
+            let mut signal = Vec::new();
+            for (healthy, leak) in &flights {
+                floor = floor.max(peak(healthy));
+                let at = |r: &[(f64, f64)]| {
+                    means(r)
+                        .iter()
+                        .find(|x| x.0 >= onset_s + w_s + 1.0)
+                        .map_or(f64::NAN, |x| x.1)
+                };
+                signal.push(at(leak) - at(healthy));
+            }
+            signal.sort_by(f64::total_cmp);
+            (w_s, signal[signal.len() / 2], floor)
+        })
+        .collect();
+    Floor { windows }
+}
+
+/// Why a tenth-size leak is not isolated on the rig (the evaluation README, "How small a
+/// leak"): observer 4's residual carries a 0.05 leak at about the size of its healthy
+/// floor even averaged over 8 s, because of the coloured sensor noise and of the
+/// plant-side wander (heat walk, conditioning heat, parameters off) each; with white
+/// noise only the same leak stands several times above it. Prints each setting.
+#[test]
+#[ignore = "long: six commissionings at 200 Hz (cargo test -- --ignored)"]
+fn a_tenth_size_leak_is_at_observer_4s_floor_on_the_rig_and_clear_of_it_with_white_noise() {
+    let settings: [(&str, fn(&mut Config)); 6] = [
+        ("the rig as it is", |_| {}),
+        ("no conditioning-heat step or wander", |c| {
+            for h in c.scenario.heat_profile.iter_mut() {
+                h[2] = 0.0;
+            }
+            c.scenario.heat_walk_w_per_sqrt_s[1] = 0.0;
+        }),
+        ("no sensor lag, coloured noise or quantisation", |c| {
+            let s = &mut c.scenario.sensors;
+            s.lag_s = [0.0; 6];
+            s.colored_sigma = [0.0; 6];
+            s.quantum = [0.0; 6];
+        }),
+        (
+            "no plant-side wander (heat walk, conditioning heat, parameters as designed)",
+            |c| {
+                for h in c.scenario.heat_profile.iter_mut() {
+                    h[2] = 0.0;
+                }
+                c.scenario.heat_walk_w_per_sqrt_s = [0.0; 2];
+                c.scenario.mismatch.scale.clear();
+            },
+        ),
+        ("neither plant-side wander nor coloured noise", |c| {
+            for h in c.scenario.heat_profile.iter_mut() {
+                h[2] = 0.0;
+            }
+            c.scenario.heat_walk_w_per_sqrt_s = [0.0; 2];
+            c.scenario.mismatch.scale.clear();
+            c.scenario.sensors.colored_sigma = [0.0; 6];
+        }),
+        (
+            "white noise only (no plant-side wander, sensor lag, colour or quantisation)",
+            |c| {
+                for h in c.scenario.heat_profile.iter_mut() {
+                    h[2] = 0.0;
+                }
+                c.scenario.heat_walk_w_per_sqrt_s = [0.0; 2];
+                c.scenario.mismatch.scale.clear();
+                let s = &mut c.scenario.sensors;
+                s.lag_s = [0.0; 6];
+                s.colored_sigma = [0.0; 6];
+                s.quantum = [0.0; 6];
+            },
+        ),
+    ];
+    let mut ratio_8s = Vec::new();
+    for (name, alter) in settings {
+        let f = leak_floor(alter);
+        eprintln!(
+            "{name}: window [s], 0.05 leak's window mean, healthy floor, ratio: {}",
+            f.windows
+                .iter()
+                .map(|(w, s, fl)| format!("{w} {s:.2e} {fl:.2e} {:.2}", s / fl))
+                .collect::<Vec<_>>()
+                .join("; ")
+        );
+        let (_, s, fl) = f.windows[f.windows.len() - 1];
+        ratio_8s.push(s / fl);
+    }
+    assert!(
+        ratio_8s[0] < 1.0,
+        "the rig's tenth-size leak over 8 s: {ratio_8s:?}"
+    );
+    assert!(ratio_8s[5] > 3.0, "with white noise only: {ratio_8s:?}");
+}

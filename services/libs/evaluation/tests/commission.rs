@@ -355,6 +355,9 @@ fn campaign(rig: &Rig, default_rates: &str) {
     assert!(healthy.iter().all(|n| *n == 0), "false alarms: {healthy:?}");
 }
 
+/// A change to the reference rig's config (the floor measurement's settings).
+type RigSetting = fn(&mut Config);
+
 /// What one rig setting leaves of a tenth-size leak against observer 4's healthy floor.
 struct Floor {
     /// The window [s] and, at it, the leak's window mean (median over the flights, 1 s
@@ -386,7 +389,7 @@ fn observer_4_residual(
 /// Commissions on 10 minutes of the reference rig at 200 Hz with `alter` applied, then
 /// reads observer 4's residual (before any detector) on the recording and on six healthy
 /// flights, and on the same flights with a leak of a tenth of Table 2 (0.05) at 30 s.
-fn leak_floor(alter: fn(&mut Config)) -> Floor {
+fn leak_floor(alter: RigSetting) -> Floor {
     let rate_hz = 200.0;
     let mut cfg = Config::default();
     cfg.plant.t_s = 1.0 / rate_hz;
@@ -471,7 +474,7 @@ fn leak_floor(alter: fn(&mut Config)) -> Floor {
 #[test]
 #[ignore = "long: six commissionings at 200 Hz (cargo test -- --ignored)"]
 fn a_tenth_size_leak_is_at_observer_4s_floor_on_the_rig_and_clear_of_it_with_white_noise() {
-    let settings: [(&str, fn(&mut Config)); 6] = [
+    let settings: [(&str, RigSetting); 6] = [
         ("the rig as it is", |_| {}),
         ("no conditioning-heat step or wander", |c| {
             for h in c.scenario.heat_profile.iter_mut() {

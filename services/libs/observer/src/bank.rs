@@ -281,13 +281,20 @@ impl ObserverBank {
         }
     }
 
-    /// Back to the start state: every observer at x0, as after construction.
+    /// Back to the start state: every observer at x0, as after construction, but for
+    /// the residual directions of a measured schedule: those belong to the operating
+    /// point, not to the observers' state, and the last ones designed on the measured
+    /// point are kept (the next block re-designs them). Put back to the take-off
+    /// point's, they stayed there through a stretch near a temperature cross in the HEX,
+    /// where no direction is re-designed: observer 4's one-step errors 20 times their
+    /// noise for seconds after a restarting gap on a 500 Hz rig at low flow, and
+    /// commissioning at 50 Hz, where a burst of three lost samples already restarts,
+    /// found no detector that held.
     pub fn reset(&mut self) {
         self.z = [Vector6::zeros(); 4];
         self.r = [0.0; 4];
         self.prediction = self.design.lin.x0;
         self.started = false;
-        self.w = std::array::from_fn(|j| self.design.observers[j].w);
         self.block = (Vector6::zeros(), Vector2::zeros(), 0);
         self.last = None;
         self.correction = [0.0; 4];

@@ -491,6 +491,53 @@ fn a_measured_schedule_keeps_its_directions_near_a_hex_temperature_cross() {
     }
 }
 
+/// A restart (a gap too long to bridge) keeps a measured schedule's directions: they
+/// belong to the operating point. Put back to the design point's, they stayed there
+/// through a stretch near a HEX temperature cross, where nothing re-designs them
+/// (observer 4's one-step errors 20 times their noise for seconds on a low-flow rig).
+#[test]
+fn a_restart_keeps_the_directions_a_measured_schedule_designed() {
+    let (plant, lin) = setup(PlantParams::default());
+    let cfg = ObserverConfig {
+        schedule: tms_observer::Schedule::Measured,
+        ..ObserverConfig::paper()
+    };
+    let d = BankDesign::new(&lin, plant.p.t_s, &cfg).unwrap();
+    let u = lin.u0;
+    let mut slow = lin.x0;
+    slow[3] *= 0.9;
+    let mut bank = ObserverBank::new(&plant, d.clone());
+    for _ in 0..3 * d.schedule_every {
+        bank.step(&slow, &u);
+    }
+    let designed = bank.directions();
+    assert!(
+        (designed[3] - d.observers[3].w).amax() > 1e-4,
+        "re-designed off the point"
+    );
+    // Restarted, then stepped in a cross, where no direction is re-designed.
+    assert!(!bank.across_gap(1000, &slow, 10));
+    assert_eq!(bank.directions(), designed);
+    let [dt1, _] = plant.hex_differences(&lin.x0, lin.d0[1]);
+    let mut cross = slow;
+    cross[2] += dt1 + 0.5;
+    for _ in 0..3 * d.schedule_every {
+        bank.step(&cross, &u);
+    }
+    assert_eq!(bank.directions(), designed);
+    // Everything else restarts as after construction: from the same state, the same
+    // residuals as a new bank whose directions are those.
+    let mut fresh = ObserverBank::new(&plant, d.clone());
+    for _ in 0..3 * d.schedule_every {
+        fresh.step(&slow, &u);
+    }
+    fresh.reset();
+    bank.reset();
+    for _ in 0..2 * d.schedule_every {
+        assert_eq!(bank.step(&slow, &u), fresh.step(&slow, &u));
+    }
+}
+
 /// The bank's nominal prediction, handed to the magnitude estimators, gives them the same
 /// estimates to the bit as their own (across a bridged gap and a restart too), and the
 /// bank offers one only where it predicts with the nominal map.

@@ -866,9 +866,13 @@ impl Config {
         let t_s = plant.p.t_s;
         let lin = plant.linearise_by(&self.operating_point, self.observer.discretisation(t_s)?)?;
         let design = BankDesign::new(&lin, t_s, &self.observer)?;
+        let mut detection = self.detection.at_rate(t_s)?;
+        if tms_observer::ObserverBank::restarts_settled(&design) {
+            detection.restart_settle_samples = Some(0);
+        }
         Ok(Setup {
             config: self.clone(),
-            detection: self.detection.at_rate(t_s)?,
+            detection,
             plant,
             design,
         })

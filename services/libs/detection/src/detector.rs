@@ -431,8 +431,9 @@ impl Detector {
     /// Consumes the residuals of sample `seq` (a sequence number on the nominal sample
     /// grid). A jump over missing samples is a gap. Up to `max_gap_samples` it is
     /// bridged: the observers stepped through it (`ObserverBank::bridge`) and the
-    /// windows go on. A longer one restarts: the moving averages restart empty and
-    /// nobody votes until a whole window has refilled (`window_samples`); alarms already
+    /// windows go on. A longer one restarts: the moving averages restart empty once the
+    /// observers have settled and nobody votes until a whole window has refilled
+    /// (`restart_settle` then `window_samples`); alarms already
     /// raised hold their state through it, and the observers must restart too
     /// (`ObserverBank::reset`). Either way [`DetectorStep::gap`] says which.
     #[inline]
@@ -489,7 +490,9 @@ impl Detector {
     }
 
     /// What the samples missing before `seq` do: a short gap is bridged (the observers
-    /// stepped through it), a long one restarts the windows and re-arms after two.
+    /// stepped through it), a long one restarts the windows and re-arms once the
+    /// observers have settled ([`DetectionConfig::restart_settle`]) and a window has
+    /// refilled.
     fn gap_before(&mut self, seq: u64) -> Gap {
         let missing = seq.saturating_sub(self.k);
         if missing == 0 {
@@ -504,11 +507,15 @@ impl Detector {
         for c in &mut self.cusum {
             c.reset();
         }
-        // The bank restarted at x0: its start transient decays over one window, then
-        // the windows restart empty and refill before anyone votes again.
-        let w = self.cfg.window_samples as u64;
-        self.observer_refill_at = [Some(seq + w); 4];
-        self.rearm_at = seq + 2 * w;
+        // The bank restarted: its start transient decays (a window for observers that
+        // start at x0, none for a parity bank that starts from its first measurement),
+        // then the windows restart empty and refill before anyone votes again.
+        let (settle, w) = (
+            self.cfg.restart_settle() as u64,
+            self.cfg.window_samples as u64,
+        );
+        self.observer_refill_at = [Some(seq + settle); 4];
+        self.rearm_at = seq + settle + w;
         Gap::Restarted { missing }
     }
 

@@ -128,6 +128,7 @@ impl DetectionSettings {
             // A gap of n missing samples lasts n t_s.
             max_gap_samples: (self.max_bridged_gap_s / t_s + 1e-9).floor() as usize,
             one_sided: self.one_sided,
+            restart_settle_samples: None,
         };
         cfg.validate()?;
         Ok(cfg)
@@ -165,6 +166,11 @@ pub struct DetectionConfig {
     /// Only excursions above the centre count (signed mean and CUSUM; see
     /// [`DetectionSettings::one_sided`]).
     pub one_sided: bool,
+    /// Samples after a restarting gap before the windows restart empty: the observers'
+    /// start transient. None: a window (observers that start at x0 and settle, the
+    /// matrix form); 0 for a parity bank, which restarts from its first measurement
+    /// with no start transient (`Setup` sets it from the design).
+    pub restart_settle_samples: Option<usize>,
 }
 
 impl Default for DetectionConfig {
@@ -184,6 +190,7 @@ impl Default for DetectionConfig {
             cusum_arl0_samples: 1e10,
             max_gap_samples: 25,
             one_sided: d.one_sided,
+            restart_settle_samples: None,
         }
     }
 }
@@ -191,6 +198,17 @@ impl Default for DetectionConfig {
 impl DetectionConfig {
     pub fn clear_samples(&self) -> usize {
         self.clear_after_samples.unwrap_or(self.persistence_samples)
+    }
+
+    /// Samples after a restarting gap before the windows restart empty (see
+    /// [`DetectionConfig::restart_settle_samples`]); nobody votes until a window after.
+    pub fn restart_settle(&self) -> usize {
+        self.restart_settle_samples.unwrap_or(self.window_samples)
+    }
+
+    /// Samples from a restarting gap to the first vote: the settle, then a window.
+    pub fn restart_rearm_samples(&self) -> usize {
+        self.restart_settle() + self.window_samples
     }
 
     /// A run of `missing` samples is bridged (observers step through it, windows go

@@ -305,6 +305,44 @@ fn a_long_gap_restarts_the_windows_and_suspends_voting_for_two_windows() {
     assert_eq!(e.k, 29);
 }
 
+/// A parity bank restarts from its first measurement (no start transient,
+/// `restart_settle_samples = 0`, as `Setup` sets it): the windows restart at once and the
+/// detector votes again a window after the gap, not two.
+#[test]
+fn after_a_restart_with_nothing_to_settle_voting_resumes_a_window_on() {
+    let c = DetectionConfig {
+        window_samples: 4,
+        persistence_samples: 2,
+        max_gap_samples: 3,
+        restart_settle_samples: Some(0),
+        ..DetectionConfig::default()
+    };
+    assert_eq!(c.restart_rearm_samples(), 4);
+    let mut d = Detector::new(
+        &c,
+        ThresholdSource::Fixed {
+            thresholds: [1.0; 4],
+            arm_at: 0,
+        },
+    )
+    .unwrap();
+    for k in 0..10 {
+        d.step_seq(k, &[0.1; 4]);
+    }
+    for k in 20..24 {
+        let s = d.step_seq(k, &[5.0; 4]);
+        assert!(!s.armed && s.event.is_none(), "k {k}");
+        assert_eq!(s.m, [5.0; 4], "the window restarted empty at the gap");
+        if k == 20 {
+            assert_eq!(s.gap, Gap::Restarted { missing: 10 });
+        }
+    }
+    let s = d.step_seq(24, &[5.0; 4]);
+    assert!(s.armed && s.event.is_none());
+    let e = d.step_seq(25, &[5.0; 4]).event.unwrap();
+    assert_eq!(e.k, 25);
+}
+
 #[test]
 fn a_restarted_observer_holds_its_vote_for_a_window() {
     let c = DetectionConfig {

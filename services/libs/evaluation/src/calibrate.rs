@@ -9,7 +9,8 @@ use tms_plant::{Measurement, ScenarioConfig, Simulation};
 
 /// The residuals r_j of the bank of `setup` over a measurement stream, placed on the
 /// t_s grid by its timestamps as the live pipeline places it: a short gap is bridged, a
-/// long one restarts the bank and the window after it (its transient) is left out.
+/// long one restarts the bank and its start transient (what the detector waits out,
+/// `restart_settle`) is left out.
 /// Repeated or backwards timestamps are skipped.
 pub(crate) fn residuals(
     setup: &Setup,
@@ -24,7 +25,7 @@ pub(crate) fn residuals(
             continue;
         };
         if missing > 0 && !bank.across_gap(missing, &s.y, setup.detection.max_gap_samples) {
-            settling = setup.detection.window_samples;
+            settling = setup.detection.restart_settle();
         }
         let out = bank.step(&s.y, &s.u);
         if settling > 0 {

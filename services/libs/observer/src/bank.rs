@@ -104,6 +104,9 @@ pub struct ObserverBank {
     r: [f64; 4],
     prediction: Vector6,
     started: bool,
+    /// Reset since the last sample: the parity path's first one-step error is 0 (it
+    /// starts from that measurement) instead of W (y - x0).
+    restarted: bool,
     /// Observers this bank runs (a UIO worker runs one); the others output 0.
     members: [bool; 4],
     /// The residual directions in use: the design's, or re-designed on the measured
@@ -159,6 +162,7 @@ impl ObserverBank {
             r: [0.0; 4],
             prediction: design.lin.x0,
             started: false,
+            restarted: false,
             members: [true; 4],
             w: std::array::from_fn(|j| design.observers[j].w),
             block: (Vector6::zeros(), Vector2::zeros(), 0),
@@ -240,6 +244,14 @@ impl ObserverBank {
         }
     }
 
+    /// Whether a bank of this design restarts with no start transient: the parity path
+    /// (it restarts from its first measurement), not the matrix form's observers, which
+    /// start at x0 and settle. What the detector's restart settle time
+    /// (`DetectionConfig::restart_settle_samples`, set by `Setup`) rests on.
+    pub fn restarts_settled(d: &BankDesign) -> bool {
+        Self::parity_applies(d)
+    }
+
     fn parity_applies(d: &BankDesign) -> bool {
         let id = Matrix6::identity();
         d.c == id
@@ -282,7 +294,10 @@ impl ObserverBank {
     }
 
     /// Back to the start state: every observer at x0, as after construction, but for
-    /// the residual directions of a measured schedule: those belong to the operating
+    /// two things. The parity path's first one-step error after a restart is 0 (it
+    /// starts from that measurement, not from W (y - x0): no start transient, so the
+    /// detector re-arms a window after a restart instead of two). And the residual
+    /// directions of a measured schedule: those belong to the operating
     /// point, not to the observers' state, and the last ones designed on the measured
     /// point are kept (the next block re-designs them). Put back to the take-off
     /// point's, they stayed there through a stretch near a temperature cross in the HEX,
@@ -295,6 +310,7 @@ impl ObserverBank {
         self.r = [0.0; 4];
         self.prediction = self.design.lin.x0;
         self.started = false;
+        self.restarted = true;
         self.block = (Vector6::zeros(), Vector2::zeros(), 0);
         self.last = None;
         self.correction = [0.0; 4];
@@ -386,8 +402,14 @@ impl ObserverBank {
 
     #[inline]
     fn step_parity(&mut self, y: &Vector6, u: &Vector2) -> BankOutput {
-        // q_0 = W (y_0 - x0); q_k = W (y_k - g(y_{k-1}, u_{k-1})).
-        let e = y - self.prediction;
+        // q_0 = W (y_0 - x0); q_k = W (y_k - g(y_{k-1}, u_{k-1})). After a restart the
+        // first measurement is the start (q = 0): no start transient to wait out.
+        let e = if self.restarted {
+            Vector6::zeros()
+        } else {
+            y - self.prediction
+        };
+        self.restarted = false;
         let started = self.started;
         let mut out = BankOutput::default();
         for (j, o) in self.design.observers.iter().enumerate() {

@@ -240,17 +240,43 @@ fn estimates_agree_on_both_paths_and_give_the_residual() {
     }
 }
 
+/// A reset restarts the bank as after construction, but that the parity path starts
+/// from its first measurement: its first residual is 0 instead of W (y_0 - x0), and every
+/// later one differs from the first run's by that start decayed, lambda^k W (y_0 - x0).
+/// The matrix form restarts exactly as constructed.
 #[test]
-fn reset_restarts_the_bank_identically() {
+fn reset_restarts_the_bank_from_its_first_measurement() {
     let (plant, d) = design(ObserverForm::OutputInjection);
     let cfg = ScenarioConfig::paper();
     let samples: Vec<_> = Simulation::new(&plant, &d.lin, &cfg, None, 5)
         .take(300)
         .collect();
-    let mut bank = ObserverBank::new(&plant, d);
+    assert!(ObserverBank::restarts_settled(&d));
+    let mut bank = ObserverBank::new(&plant, d.clone());
     let first: Vec<_> = samples.iter().map(|m| bank.step(&m.y, &m.u)).collect();
     bank.reset();
     let second: Vec<_> = samples.iter().map(|m| bank.step(&m.y, &m.u)).collect();
+    assert_eq!(second[0].r, [0.0; 4]);
+    assert!(
+        first[0].r.iter().any(|r| r.abs() > 1e-6),
+        "the paper start is W (y_0 - x0)"
+    );
+    for (k, (a, b)) in first.iter().zip(&second).enumerate() {
+        for j in 0..4 {
+            let start = d.observers[j].lambda.powi(k as i32) * first[0].r[j];
+            assert!(
+                (a.r[j] - start - b.r[j]).abs() <= 1e-9 * (1.0 + a.r[j].abs()),
+                "k {k} observer {}: {} - {start} vs {}",
+                j + 1,
+                a.r[j],
+                b.r[j]
+            );
+        }
+    }
+    let mut matrix = ObserverBank::with_evaluation(&plant, d, Evaluation::Matrix);
+    let first: Vec<_> = samples.iter().map(|m| matrix.step(&m.y, &m.u)).collect();
+    matrix.reset();
+    let second: Vec<_> = samples.iter().map(|m| matrix.step(&m.y, &m.u)).collect();
     assert_eq!(first, second);
 }
 

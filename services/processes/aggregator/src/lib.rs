@@ -608,7 +608,7 @@ impl Aggregation {
     }
 
     /// Reports a feed gap: bridged (the windows went on) or restarting (the detector
-    /// re-arms after two windows).
+    /// re-arms once the observers have settled and a window has refilled).
     fn note_gap(&mut self, seq: u64, t_s: f64, gap: Gap) {
         match gap {
             Gap::None => {}
@@ -622,8 +622,9 @@ impl Aggregation {
             Gap::Restarted { missing } => {
                 // Nobody could vote on them.
                 self.not_armed_samples += missing;
+                let rearm = self.detector.config().restart_rearm_samples();
                 tracing::warn!(
-                    "gap before seq {seq} (t = {t_s:.4} s): {missing} sample(s) missing, longer than [detection] max_bridged_gap_s: windows restart, the detector re-arms after two windows (the observers settle, then the windows refill)"
+                    "gap before seq {seq} (t = {t_s:.4} s): {missing} sample(s) missing, longer than [detection] max_bridged_gap_s: windows restart, the detector re-arms {rearm} samples on (the observers settle, then a window refills)"
                 );
             }
         }

@@ -346,12 +346,18 @@ mod tests {
         offline.bridge(3, &Vector6::from(feed[10].y));
         let r = offline.step(&Vector6::from(feed[10].y), &Vector2::from(feed[10].u));
         assert_eq!(after_gap.r.to_bits(), r.r[0].to_bits());
-        // A gap longer than max_bridged_gap_s: it restarts, as a fresh one would.
+        // A gap longer than max_bridged_gap_s: it restarts from that sample (its first
+        // residual 0, where a fresh observer's is the spec's start W (y - x0)), as the
+        // offline bank restarting across the same gap does.
         let next = 11 + long;
         let (after_long, gap) = residual(worker.observe(&feed[next]));
         assert_eq!(gap, long as u64);
+        assert_eq!(after_long.r, 0.0);
         let mut fresh = StreamObserver::new(&setup, 1);
-        assert_eq!(residual(fresh.observe(&feed[next])).0.r, after_long.r);
+        assert_ne!(residual(fresh.observe(&feed[next])).0.r, 0.0);
+        assert!(!offline.across_gap(long as u64, &Vector6::from(feed[next].y), long - 1));
+        let r = offline.step(&Vector6::from(feed[next].y), &Vector2::from(feed[next].u));
+        assert_eq!(r.r[0], after_long.r);
         let end = SensorSample {
             seq: next as u64 + 1,
             flags: flags::END_OF_STREAM,

@@ -265,12 +265,15 @@ fn a_short_gap_is_bridged_and_the_windows_go_on() {
     assert!(s.event.is_some() && s.armed);
 }
 
-#[test]
-fn a_long_gap_restarts_the_windows_and_suspends_voting_for_two_windows() {
+/// A detector (window 4, persistence 2, gaps of up to 3 bridged, restart settle
+/// `settle`) armed at once on fixed thresholds 1, fed samples 0..10 at 0.1: samples 10..19
+/// are the gap the tests leave.
+fn before_a_long_gap(settle: Option<usize>) -> Detector {
     let c = DetectionConfig {
         window_samples: 4,
         persistence_samples: 2,
         max_gap_samples: 3,
+        restart_settle_samples: settle,
         ..DetectionConfig::default()
     };
     let mut d = Detector::new(
@@ -284,6 +287,12 @@ fn a_long_gap_restarts_the_windows_and_suspends_voting_for_two_windows() {
     for k in 0..10 {
         d.step_seq(k, &[0.1; 4]);
     }
+    d
+}
+
+#[test]
+fn a_long_gap_restarts_the_windows_and_suspends_voting_for_two_windows() {
+    let mut d = before_a_long_gap(None);
     // Samples 10..19 missing; the first after the gap is 20. The bank restarted there:
     // its start transient (here 9.0) decays over one window (20..23), then the windows
     // restart empty at 24 and refill; nobody votes before 28.
@@ -310,25 +319,8 @@ fn a_long_gap_restarts_the_windows_and_suspends_voting_for_two_windows() {
 /// detector votes again a window after the gap, not two.
 #[test]
 fn after_a_restart_with_nothing_to_settle_voting_resumes_a_window_on() {
-    let c = DetectionConfig {
-        window_samples: 4,
-        persistence_samples: 2,
-        max_gap_samples: 3,
-        restart_settle_samples: Some(0),
-        ..DetectionConfig::default()
-    };
-    assert_eq!(c.restart_rearm_samples(), 4);
-    let mut d = Detector::new(
-        &c,
-        ThresholdSource::Fixed {
-            thresholds: [1.0; 4],
-            arm_at: 0,
-        },
-    )
-    .unwrap();
-    for k in 0..10 {
-        d.step_seq(k, &[0.1; 4]);
-    }
+    let mut d = before_a_long_gap(Some(0));
+    assert_eq!(d.config().restart_rearm_samples(), 4);
     for k in 20..24 {
         let s = d.step_seq(k, &[5.0; 4]);
         assert!(!s.armed && s.event.is_none(), "k {k}");

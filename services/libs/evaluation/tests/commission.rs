@@ -94,6 +94,57 @@ const OTHER_RIG: Rig = Rig {
     },
 };
 
+/// The config of `flights` reference-rig flights at `rate_hz` with `alter` applied, and
+/// its healthy recording (seed 7): what commissioning is run on.
+fn rig_recording(
+    rate_hz: f64,
+    flights: usize,
+    alter: impl FnOnce(&mut Config),
+) -> (Config, Vec<tms_plant::Measurement>) {
+    let mut cfg = Config::default();
+    cfg.plant.t_s = 1.0 / rate_hz;
+    cfg.scenario = rig_flights(flights);
+    alter(&mut cfg);
+    cfg.scenario.rate_hz = Some(rate_hz);
+    let setup = cfg.setup().unwrap();
+    let rec = Simulation::new(&setup.plant, &setup.design.lin, &cfg.scenario, None, 7).collect();
+    (cfg, rec)
+}
+
+/// Commissioning's progress lines, printed with COMMISSION_PROGRESS=1.
+fn progress(m: &str) {
+    if std::env::var_os("COMMISSION_PROGRESS").is_some() {
+        eprintln!("  {m}");
+    }
+}
+
+/// A commissioned config cut to one 2-minute flight (its own [scenario] is the same rig:
+/// commissioning rescaled the mismatch to the fitted [plant]).
+fn one_flight(commissioned: &Config) -> Config {
+    let mut flight = commissioned.clone();
+    flight.scenario.duration_s = 120.0;
+    flight.scenario.heat_profile.truncate(8);
+    flight.scenario.command_steps.truncate(6);
+    flight
+}
+
+/// A flight of `flight` (set up as `setup`) with `faults`, seed `seed`.
+fn fly(
+    setup: &tms_config::Setup,
+    flight: &Config,
+    faults: &[FaultInjection],
+    seed: u64,
+) -> Vec<tms_plant::Measurement> {
+    Simulation::with_faults(
+        &setup.plant,
+        &setup.design.lin,
+        &flight.scenario,
+        faults,
+        seed,
+    )
+    .collect()
+}
+
 /// Commissions on `commission_flights` healthy flights of `rig` at `rate_hz` (seed 7),
 /// then flies `flights` healthy flights and as many with each Table 2 fault at 30 s
 /// (seeds 100..).
@@ -104,27 +155,15 @@ fn commission_and_fly(
     flights: usize,
     leak_sizes: &[f64],
 ) -> Outcome {
-    let mut cfg = Config::default();
-    cfg.plant.t_s = 1.0 / rate_hz;
-    cfg.scenario = rig_flights(commission_flights);
-    (rig.alter)(&mut cfg.scenario);
-    cfg.scenario.rate_hz = Some(rate_hz);
+    let (cfg, rec) = rig_recording(rate_hz, commission_flights, |c| {
+        (rig.alter)(&mut c.scenario)
+    });
     let scale_of = |key: &str| cfg.scenario.mismatch.scale.get(key).copied().unwrap_or(1.0);
     let (k_l_scale, ua_scale, tau_fan_scale) = (
         scale_of("k_l"),
         scale_of("ua_w_per_k"),
         scale_of("tau_fan_s"),
     );
-    let setup = cfg.setup().unwrap();
-    let rec: Vec<_> =
-        Simulation::new(&setup.plant, &setup.design.lin, &cfg.scenario, None, 7).collect();
-    // COMMISSION_PROGRESS=1 prints commissioning's progress lines.
-    let verbose = std::env::var_os("COMMISSION_PROGRESS").is_some();
-    let progress = |m: &str| {
-        if verbose {
-            eprintln!("  {m}");
-        }
-    };
     let c = commission(
         &cfg,
         &rec,
@@ -201,22 +240,10 @@ fn commission_and_fly(
 
     // Flights of other seeds through the commissioned detector (its own [scenario] is
     // the same rig: commissioning rescaled the mismatch to the fitted [plant]).
-    let mut flight = c.config.clone();
-    flight.scenario.duration_s = 120.0;
-    flight.scenario.heat_profile.truncate(8);
-    flight.scenario.command_steps.truncate(6);
+    let flight = one_flight(&c.config);
     let setup = flight.setup().unwrap();
     let source = c.calibration.threshold_source(&setup.detection).unwrap();
-    let sim = |faults: &[FaultInjection], seed| -> Vec<_> {
-        Simulation::with_faults(
-            &setup.plant,
-            &setup.design.lin,
-            &flight.scenario,
-            faults,
-            seed,
-        )
-        .collect()
-    };
+    let sim = |faults: &[FaultInjection], seed| fly(&setup, &flight, faults, seed);
     let mut out = Outcome {
         false_alarms: 0,
         false_alarm_at: Vec::new(),
@@ -410,30 +437,18 @@ fn observer_4_residual(
 /// flights, and on the same flights with a leak of a tenth of Table 2 (0.05) at 30 s.
 fn leak_floor(alter: RigSetting) -> Floor {
     let rate_hz = 200.0;
-    let mut cfg = Config::default();
-    cfg.plant.t_s = 1.0 / rate_hz;
-    cfg.scenario = rig_flights(5);
-    cfg.scenario.rate_hz = Some(rate_hz);
-    alter(&mut cfg);
-    let setup = cfg.setup().unwrap();
-    let rec: Vec<_> =
-        Simulation::new(&setup.plant, &setup.design.lin, &cfg.scenario, None, 7).collect();
-    let c = commission(&cfg, &rec, "floor", &CommissionOptions::default(), &|_| {}).unwrap();
-    let mut flight = c.config.clone();
-    flight.scenario.duration_s = 120.0;
-    flight.scenario.heat_profile.truncate(8);
-    flight.scenario.command_steps.truncate(6);
+    let (cfg, rec) = rig_recording(rate_hz, 5, alter);
+    let c = commission(
+        &cfg,
+        &rec,
+        "floor",
+        &CommissionOptions::default(),
+        &progress,
+    )
+    .unwrap();
+    let flight = one_flight(&c.config);
     let setup = flight.setup().unwrap();
-    let sim = |faults: &[FaultInjection], seed| -> Vec<_> {
-        Simulation::with_faults(
-            &setup.plant,
-            &setup.design.lin,
-            &flight.scenario,
-            faults,
-            seed,
-        )
-        .collect()
-    };
+    let sim = |faults: &[FaultInjection], seed| fly(&setup, &flight, faults, seed);
     // The first 10 s hold the bank's start.
     let settled = |r: &[(f64, f64)]| -> Vec<(f64, f64)> {
         r.iter().filter(|x| x.0 > 10.0).copied().collect()

@@ -481,18 +481,24 @@ fn a_transient_model_subtracts_its_value_from_the_one_step_errors() {
     }
 }
 
-/// `Schedule::Measured` re-designs the directions at the measured point, but not near a
-/// temperature cross in the HEX, where the LMTD's slope is singular: there every
-/// observer keeps the direction it had (observer 4's jumped from T_h_out to T_c_out on a
-/// rig flight at low pump and fan speed, a false alarm).
-#[test]
-fn a_measured_schedule_keeps_its_directions_near_a_hex_temperature_cross() {
+/// The paper's design with `Schedule::Measured`.
+fn measured_design() -> (TmsPlant, Linearisation, BankDesign) {
     let (plant, lin) = setup(PlantParams::default());
     let cfg = ObserverConfig {
         schedule: tms_observer::Schedule::Measured,
         ..ObserverConfig::paper()
     };
     let d = BankDesign::new(&lin, plant.p.t_s, &cfg).unwrap();
+    (plant, lin, d)
+}
+
+/// `Schedule::Measured` re-designs the directions at the measured point, but not near a
+/// temperature cross in the HEX, where the LMTD's slope is singular: there every
+/// observer keeps the direction it had (observer 4's jumped from T_h_out to T_c_out on a
+/// rig flight at low pump and fan speed, a false alarm).
+#[test]
+fn a_measured_schedule_keeps_its_directions_near_a_hex_temperature_cross() {
+    let (plant, lin, d) = measured_design();
     let u = lin.u0;
     let run = |y: tms_plant::Vector6| {
         let mut bank = ObserverBank::new(&plant, d.clone());
@@ -523,12 +529,7 @@ fn a_measured_schedule_keeps_its_directions_near_a_hex_temperature_cross() {
 /// (observer 4's one-step errors 20 times their noise for seconds on a low-flow rig).
 #[test]
 fn a_restart_keeps_the_directions_a_measured_schedule_designed() {
-    let (plant, lin) = setup(PlantParams::default());
-    let cfg = ObserverConfig {
-        schedule: tms_observer::Schedule::Measured,
-        ..ObserverConfig::paper()
-    };
-    let d = BankDesign::new(&lin, plant.p.t_s, &cfg).unwrap();
+    let (plant, lin, d) = measured_design();
     let u = lin.u0;
     let mut slow = lin.x0;
     slow[3] *= 0.9;

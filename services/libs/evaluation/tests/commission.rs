@@ -2,11 +2,13 @@
 //! `ScenarioConfig::rig()` on (parameters off by several percent, lagging, coloured,
 //! quantised sensors, jitter, lost samples), a healthy recording of several flights,
 //! then healthy and faulty flights of other seeds through the commissioned detector; and
-//! the same on another rig whose every imperfection is set otherwise ([`OTHER_RIG`]).
-//! The default run is a short version of each (10 minutes; 3 flights at 200 Hz, 2 of the
-//! other rig at 500 Hz); `cargo test -p tms-evaluation --release --test commission --
-//! --ignored --nocapture` runs 100, 200 and 1000 Hz, and the other rig at 250 and 500 Hz,
-//! with 10 minutes and 20 flights each and prints what each fault did.
+//! the same on another rig whose every imperfection is set otherwise ([`OTHER_RIG`]), and
+//! on a third whose plant is off in parameters commissioning cannot fit ([`THIRD_RIG`]).
+//! The default run is a short version of the first two (10 minutes; 3 flights at 200 Hz,
+//! 2 of the other rig at 500 Hz); `cargo test -p tms-evaluation --release --test
+//! commission -- --ignored --nocapture` runs 100, 200 and 1000 Hz, the other rig at 250
+//! and 500 Hz and the third at 400 Hz, with 10 minutes and 20 flights each and prints
+//! what each fault did.
 
 use tms_config::Config;
 use tms_evaluation::commission::{raises_on, rig_flights};
@@ -94,6 +96,50 @@ const OTHER_RIG: Rig = Rig {
     },
 };
 
+/// A third rig, with what commissioning cannot fit off too: the pump's flow coefficient
+/// (+4 %), the fan's air-flow coefficient (-5 %), the stack's heat capacity (+10 %), the
+/// air held in the HEX (+30 %) and the pump's torque constant (+3 %), beside UA -8 %, HEX
+/// coolant mass +8 % and motor inductance +10 %; the lags longest on T_c_out (0.3 / 0.6 /
+/// 0.9 s), coarse ADCs (0.05 K), slow coloured noise (3 s), single lost samples. The
+/// flows are not measured, so UA comes out as what explains the HEX temperatures with
+/// the flows as designed (x0.967 against the rig's 0.92: hence the wide `ua_within`),
+/// and k_l as k_l / k_t (only their ratio sets the pump's speed).
+const THIRD_RIG: Rig = Rig {
+    name: "third rig",
+    ua_within: 0.1,
+    tau_fan_pinned_from_hz: f64::INFINITY,
+    alter: |s| {
+        s.sensors.lag_s = [0.3, 0.6, 0.9, 0.0, 0.0, 0.0];
+        s.sensors.quantum = [0.05, 0.05, 0.05, 1.0, 0.05, 1.0];
+        s.sensors.colored_sigma = [0.05, 0.1, 0.05, 0.0, 0.05, 1.0];
+        s.sensors.colored_tau_s = 3.0;
+        s.sensors.jitter_s = 0.0002;
+        s.sensors.drop_every_s = 0.0;
+        s.sensors.drop_probability = 1e-4;
+        s.sensors.drop_burst = 1;
+        s.heat_walk_w_per_sqrt_s = [500.0, 100.0];
+        s.mismatch.scale = [
+            ("ua_w_per_k", 0.92),
+            ("m_h_hex_kg", 1.08),
+            ("k_q", 1.04),
+            ("c_fan", 0.95),
+            ("c_th_fc_j_per_k", 1.1),
+            ("m_air_hex_kg", 1.3),
+            ("k_t", 1.03),
+            ("l_m", 1.1),
+        ]
+        .iter()
+        .map(|(k, v)| (k.to_string(), *v))
+        .collect();
+    },
+};
+
+#[test]
+#[ignore = "long: 10 minutes of 400 Hz data of a third rig, 20 flights (cargo test -- --ignored)"]
+fn commissioned_on_a_third_rig_at_400_hz_it_raises_nothing_on_20_flights() {
+    campaign(&THIRD_RIG, "400");
+}
+
 /// The config of `flights` reference-rig flights at `rate_hz` with `alter` applied, and
 /// its healthy recording (seed 7): what commissioning is run on.
 fn rig_recording(
@@ -159,8 +205,10 @@ fn commission_and_fly(
         (rig.alter)(&mut c.scenario)
     });
     let scale_of = |key: &str| cfg.scenario.mismatch.scale.get(key).copied().unwrap_or(1.0);
+    // The model fits k_l with k_t as designed: only their ratio is seen (the pump's
+    // steady speed balances k_t I against k_l w^2).
     let (k_l_scale, ua_scale, tau_fan_scale) = (
-        scale_of("k_l"),
+        scale_of("k_l") / scale_of("k_t"),
         scale_of("ua_w_per_k"),
         scale_of("tau_fan_s"),
     );

@@ -296,7 +296,8 @@ mod tests {
     /// and a root near either end: the same root as bisection, in few evaluations.
     #[test]
     fn regula_falsi_finds_bisections_root_in_few_evaluations() {
-        let shapes: [(&str, fn(f64) -> f64); 4] = [
+        type Shape = (&'static str, fn(f64) -> f64);
+        let shapes: [Shape; 4] = [
             ("linear", |t| 3e-3 * t),
             ("falling", |t| -2e-2 * t * (1.0 + 0.3 * t)),
             ("convex", |t| 1e-3 * (t.exp() - 1.0)),

@@ -13,7 +13,7 @@
 use tms_config::Config;
 use tms_evaluation::commission::{raises_on, rig_flights};
 use tms_evaluation::{commission, CommissionOptions};
-use tms_plant::{Fault, FaultInjection, Simulation};
+use tms_plant::{Fault, FaultInjection, PlantMismatch, Simulation};
 
 struct Outcome {
     false_alarms: usize,
@@ -82,17 +82,14 @@ const OTHER_RIG: Rig = Rig {
         s.sensors.drop_probability = 2e-4;
         s.sensors.drop_burst = 3;
         s.heat_walk_w_per_sqrt_s = [800.0, 80.0];
-        s.mismatch.scale = [
+        s.mismatch.scale = PlantMismatch::scales(&[
             ("ua_w_per_k", 1.05),
             ("k_l", 0.96),
             ("tau_fan_s", 0.93),
             ("j_pump", 1.06),
             ("m_h_hex_kg", 0.97),
             ("r_m", 1.05),
-        ]
-        .iter()
-        .map(|(k, v)| (k.to_string(), *v))
-        .collect();
+        ]);
     },
 };
 
@@ -118,7 +115,7 @@ const THIRD_RIG: Rig = Rig {
         s.sensors.drop_probability = 1e-4;
         s.sensors.drop_burst = 1;
         s.heat_walk_w_per_sqrt_s = [500.0, 100.0];
-        s.mismatch.scale = [
+        s.mismatch.scale = PlantMismatch::scales(&[
             ("ua_w_per_k", 0.92),
             ("m_h_hex_kg", 1.08),
             ("k_q", 1.04),
@@ -127,10 +124,7 @@ const THIRD_RIG: Rig = Rig {
             ("m_air_hex_kg", 1.3),
             ("k_t", 1.03),
             ("l_m", 1.1),
-        ]
-        .iter()
-        .map(|(k, v)| (k.to_string(), *v))
-        .collect();
+        ]);
     },
 };
 

@@ -121,6 +121,13 @@ pub struct PlantMismatch {
     pub scale: BTreeMap<String, f64>,
 }
 
+impl PlantMismatch {
+    /// The `scale` map of (`[plant]` key, factor) pairs.
+    pub fn scales(pairs: &[(&str, f64)]) -> BTreeMap<String, f64> {
+        pairs.iter().map(|(k, v)| (k.to_string(), *v)).collect()
+    }
+}
+
 impl Default for PlantMismatch {
     fn default() -> Self {
         Self {
@@ -198,7 +205,7 @@ impl ScenarioConfig {
             heat_walk_w_per_sqrt_s: [500.0, 50.0],
             command_steps: vec![[10.0, 0.82, 0.75], [15.0, 0.82, 0.72]],
             mismatch: PlantMismatch {
-                scale: scale.iter().map(|(k, v)| (k.to_string(), *v)).collect(),
+                scale: PlantMismatch::scales(&scale),
                 ..PlantMismatch::default()
             },
             sensors: SensorConfig::rig(),

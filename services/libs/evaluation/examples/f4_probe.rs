@@ -7,7 +7,7 @@
 
 mod probe;
 
-use probe::{fly, moving_means, onset_figures, parse, peaks, residuals, switch, Error};
+use probe::{env_or, fly, moving_means, onset_figures, parse, peaks, residuals, switch, Error};
 use tms_config::Config;
 use tms_evaluation::commission::{ratios_on, Commissioning};
 use tms_evaluation::{commission, CommissionOptions};
@@ -99,6 +99,8 @@ fn main() -> Result<(), Error> {
         decompose(&p, parse("DECOMP", &at)?)
     } else if switch("TRACE") {
         trace(&p)
+    } else if switch("KERNEL") {
+        kernel(&p)
     } else {
         candidates(&p, &sizes)
     }
@@ -324,6 +326,8 @@ fn candidates(p: &Probe, sizes: &[f64]) -> Result<(), Error> {
         fc.detection.statistic = cand.statistic;
         fc.detection.cusum_drifts = cand.cusum_drifts.clone();
         fc.detection.kappa = cand.kappa;
+        fc.detection.window_s = cand.window_s;
+        fc.detection.one_sided = cand.one_sided;
         let setup = fc.setup()?;
         let source = cand.calibration.threshold_source(&setup.detection)?;
         println!("== {}", cand.label);
@@ -345,6 +349,69 @@ fn candidates(p: &Probe, sizes: &[f64]) -> Result<(), Error> {
             println!("{line}");
         }
         println!("max healthy peaks {peaks_all:.2?}");
+    }
+    Ok(())
+}
+
+/// Observer 4's residual through a box of `w` then a box of `b` (a trapezoid kernel on the
+/// one-step errors): the healthy flights' largest |mean|, when a 0.5 leak crosses 1.6 times
+/// it, and its value at 1 s over it.
+fn kernel(p: &Probe) -> Result<(), Error> {
+    let setup = p.flight.setup()?;
+    let size = env_or("LEAK", 0.5)?;
+    let r4 = |size: f64, seed: u64| -> Vec<f64> {
+        residuals(&setup, &p.leak(&setup, &p.flight, size, seed))
+            .iter()
+            .map(|r| r[3])
+            .collect()
+    };
+    let healthy: Vec<Vec<f64>> = (0..p.flights).map(|i| r4(0.0, 100 + i)).collect();
+    let leak: Vec<Vec<f64>> = (0..p.flights).map(|i| r4(size, 100 + i)).collect();
+    let med = settled_median(&healthy, p.settle_k());
+    let k0 = p.onset_k();
+    let baseline = switch("BASELINE");
+    for w_s in [0.1, 0.25, 0.5, 1.0] {
+        for b_s in [0.0, 0.1, 0.25, 0.5, 2.0, 5.0, 10.0] {
+            let (w, b) = ((w_s * p.rate) as usize, (b_s * p.rate) as usize);
+            let stat = |v: &[f64]| {
+                let m = moving_means(v, med, w);
+                if baseline {
+                    // The window's mean less the mean of the b samples before it.
+                    let base = moving_means(v, med, b.max(1));
+                    (0..m.len())
+                        .map(|k| if k >= w { m[k] - base[k - w] } else { 0.0 })
+                        .collect::<Vec<f64>>()
+                } else {
+                    moving_means(&m, 0.0, b)
+                }
+            };
+            let hmax = healthy
+                .iter()
+                .map(|v| {
+                    stat(v)[p.settle_k()..]
+                        .iter()
+                        .fold(0.0f64, |a, b| a.max(b.abs()))
+                })
+                .fold(0.0f64, f64::max);
+            let (times, at1): (Vec<f64>, Vec<f64>) = leak
+                .iter()
+                .map(|v| {
+                    let m = stat(v);
+                    let cross = (k0..m.len())
+                        .find(|&k| m[k] > 1.6 * hmax)
+                        .map_or(f64::NAN, |k| (k - k0) as f64 / p.rate);
+                    (cross, m[(k0 + p.rate as usize).min(m.len() - 1)] / hmax)
+                })
+                .unzip();
+            let mut t = times.clone();
+            t.sort_by(f64::total_cmp);
+            println!(
+                "w {w_s} b {b_s}: healthy max {hmax:.4}; leak {size} crosses 1.6x at median {:.2} max {:.2} s; at 1 s {:.2} (min) x",
+                t[t.len() / 2],
+                t[t.len() - 1],
+                at1.iter().copied().fold(f64::INFINITY, f64::min)
+            );
+        }
     }
     Ok(())
 }

@@ -72,7 +72,9 @@ pub struct CommissionOptions {
     pub rate: f64,
     /// The sensor lags: fitted on the thermocouples and compensated before the observers,
     /// leaving each compensated channel this time constant [s] (the lead's noise gain is
-    /// about lag / this); None: no lag fitted, the measurements go in as they come.
+    /// about lag / this), unless [`CommissionOptions::equalize_hex_lags`] brings the two
+    /// HEX thermocouples to their common lag instead; None: no lag fitted, the
+    /// measurements go in as they come. Compensated or not is decided on the held-out part.
     pub sensor_lag_filter_s: Option<f64>,
     /// The sensors' lags known beforehand (a datasheet's, per channel [s]): compensated
     /// with `sensor_lag_filter_s` as they are, not fitted.
@@ -91,6 +93,10 @@ pub struct CommissionOptions {
     /// shorter window follows a slowly arriving fault (a leak read through lagging
     /// thermocouples) sooner, at the price of more noise; the held-out data decides.
     pub window_fractions: Vec<f64>,
+    /// Compensate the two HEX thermocouples to their common lag (see
+    /// [`CommissionOptions::sensor_lag_filter_s`] for the others) when both lags are
+    /// known, fitted or estimated; false: each fitted one to `sensor_lag_filter_s`.
+    pub equalize_hex_lags: bool,
 }
 
 impl Default for CommissionOptions {
@@ -110,6 +116,7 @@ impl Default for CommissionOptions {
             low_kappa: 6.0,
             fast_within_s: 1.0,
             window_fractions: vec![0.5],
+            equalize_hex_lags: true,
         }
     }
 }
@@ -1638,8 +1645,54 @@ fn lag_stage(
         lags.rms_before,
         lags.rms_after
     ));
-    cfg.observer.sensor_lag = lags.lag.any().then(|| lags.lag.clone());
+    let lag = match equalized_hex_lags(&lags).filter(|_| o.equalize_hex_lags) {
+        Some(eq) => {
+            progress(&format!(
+                "sensor lags: the HEX thermocouples compensated to their common lag {:.3} s (T_h_out {:.3} s, T_c_out {:.3} s, fitted or estimated)",
+                eq.filter_s, eq.lag_s[1], eq.lag_s[2]
+            ));
+            eq
+        }
+        None => lags.lag.clone(),
+    };
+    cfg.observer.sensor_lag = lag.any().then_some(lag);
     Ok(Some(lags))
+}
+
+/// The two HEX thermocouples (T_h_out, T_c_out) brought to one common lag, the mean of
+/// their lags (each fitted, or estimated where the recording did not pin it): the fast
+/// one lagged, the slow one led. Why: observer 4 weighs T_h_out's one-step error against
+/// the air side's, and with lags that differ a leak's first second reads as the air side
+/// cooling before the coolant does, which the model explains away (on a rig with 0.8 and
+/// 0.2 s the leak's residual stayed at its healthy level for the first second). With one
+/// lag the readings keep the plant's timing between them, and the lead on the slower
+/// sensor amplifies its noise by only slow / common. None: either lag is unknown.
+fn equalized_hex_lags(lags: &LagIdentification) -> Option<tms_observer::SensorLag> {
+    let estimate = |c: usize| -> Option<f64> {
+        let fitted = lags.lag.lag_s[c];
+        if fitted > 0.0 {
+            return Some(fitted);
+        }
+        lags.refused
+            .iter()
+            .find(|r| r.key == tms_observer::identify::LAG_KEYS[c])
+            .filter(|r| {
+                r.value.is_finite()
+                    && r.sigma.is_finite()
+                    && r.value > 0.0
+                    && r.value <= tms_observer::lead::MAX_LAG_S
+            })
+            .map(|r| r.value)
+    };
+    let (h, c) = (estimate(1)?, estimate(2)?);
+    let mut lag_s = [0.0; 6];
+    lag_s[1] = h;
+    lag_s[2] = c;
+    Some(tms_observer::SensorLag {
+        lag_s,
+        filter_s: 0.5 * (h + c),
+        compensate: true,
+    })
 }
 
 /// The simulator's plant is [plant] scaled by the mismatch: rescaled so that the
@@ -1766,6 +1819,42 @@ pub fn rig_flights(flights: usize) -> tms_plant::ScenarioConfig {
 mod tests {
     use super::*;
     use tms_plant::{FaultInjection, Simulation};
+
+    /// The HEX thermocouples go to the mean of their lags, a refused one at its estimate;
+    /// an estimate the data does not move at all (infinite sigma) is no lag to equalise.
+    #[test]
+    fn the_hex_lags_are_equalised_to_their_mean_with_a_refused_ones_estimate() {
+        let keys = tms_observer::identify::LAG_KEYS;
+        let refused = |c: usize, value: f64, sigma: f64| tms_observer::RefusedParameter {
+            key: keys[c],
+            value,
+            sigma,
+            needs: "",
+        };
+        let mut lag_s = [0.0; 6];
+        lag_s[2] = 0.2;
+        let mut lags = LagIdentification {
+            fitted: Vec::new(),
+            refused: vec![refused(0, f64::NAN, f64::INFINITY), refused(1, 0.8, 0.3)],
+            lag: tms_observer::SensorLag {
+                lag_s,
+                filter_s: DEFAULT_LAG_FILTER_S,
+                compensate: true,
+            },
+            iterations: 0,
+            blocks: 0,
+            rms_before: 1.0,
+            rms_after: 1.0,
+        };
+        let eq = equalized_hex_lags(&lags).unwrap();
+        assert_eq!(eq.lag_s, [0.0, 0.8, 0.2, 0.0, 0.0, 0.0]);
+        assert!((eq.filter_s - 0.5).abs() < 1e-12);
+        assert!(eq.compensate);
+        // The compensated channels are left with the common lag.
+        assert_eq!(eq.effective_s()[1], eq.effective_s()[2]);
+        lags.refused[1].sigma = f64::INFINITY;
+        assert_eq!(equalized_hex_lags(&lags), None);
+    }
 
     /// The predicted signature is the fault's effect on the plant, not its one-step
     /// effect at the healthy state: on a noise-free plant that is the model, the

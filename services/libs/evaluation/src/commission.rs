@@ -207,13 +207,15 @@ impl Candidate {
     /// What commissioning minimises: the held-out onsets at which the Table 2 size is
     /// not predicted isolated within [`CommissionOptions::fast_within_s`], for the worst
     /// fault (every Table 2 fault must be fast), then summed over the faults, then
-    /// [`Candidate::score`].
-    pub fn rank(&self) -> (usize, usize, f64) {
+    /// [`Candidate::score`], then the Table 2 faults' summed mean delays
+    /// ([`PredictedMdf::table2_delay_s`]: of two that miss alike, the nearer).
+    pub fn rank(&self) -> (usize, usize, f64, f64) {
         let missed = self.predicted_mdf.map(|m| m.onsets - m.fast_onsets);
         (
             missed.iter().copied().max().unwrap_or(0),
             missed.iter().sum(),
             self.score(),
+            self.predicted_mdf.iter().map(|m| m.table2_delay_s).sum(),
         )
     }
 }
@@ -646,16 +648,28 @@ fn isolated_from(
     own: tms_detection::ObserverSet,
     within_s: f64,
 ) -> bool {
+    isolation_delay(start, i, holdout, f, own, within_s).is_some()
+}
+
+/// [`isolated_from`] with the time from the onset to that first raise [s].
+fn isolation_delay(
+    start: &Runner,
+    i: usize,
+    holdout: &[Measurement],
+    f: &Vector4,
+    own: tms_detection::ObserverSet,
+    within_s: f64,
+) -> Option<f64> {
     let mut run = start.clone();
     let until = holdout[i].t_s + within_s;
     for s in holdout[i..].iter().take_while(|s| s.t_s <= until) {
         if let Some((step, _)) = run.step(s, Some(f)) {
             if let Some(e) = step.event.filter(|e| e.kind == EventKind::Raise) {
-                return e.observers == own;
+                return (e.observers == own).then_some(s.t_s - holdout[i].t_s);
             }
         }
     }
-    false
+    None
 }
 
 /// The predicted smallest isolated fault over the held-out onsets: the median onset's,
@@ -671,6 +685,10 @@ pub struct PredictedMdf {
     /// Onsets at which the Table 2 size is isolated within
     /// [`CommissionOptions::fast_within_s`] (the 1 s).
     pub fast_onsets: usize,
+    /// The Table 2 size's mean delay to isolation over the onsets [s], each counted at
+    /// most twice `fast_within_s` (not isolated by then: that): how near a candidate
+    /// that misses the fast mark comes to it.
+    pub table2_delay_s: f64,
 }
 
 /// For each held-out onset, the smallest grid magnitude 10^(i / P) (up to Table 2) of
@@ -690,17 +708,14 @@ fn predicted_mdf(
     let lo0 = (-4.0 * p) as i64;
     let mut per_onset: Vec<f64> = Vec::with_capacity(starts.len());
     let mut fast_onsets = 0;
+    let cap_s = 2.0 * o.fast_within_s;
+    let mut delay_sum_s = 0.0;
     for (i, start) in starts {
         let mut table2 = Vector4::zeros();
         table2[fault as usize] = fault.reference_magnitude();
-        fast_onsets += usize::from(isolated_from(
-            start,
-            *i,
-            holdout,
-            &table2,
-            own,
-            o.fast_within_s,
-        ));
+        let delay = isolation_delay(start, *i, holdout, &table2, own, cap_s);
+        fast_onsets += usize::from(delay.is_some_and(|d| d <= o.fast_within_s));
+        delay_sum_s += delay.unwrap_or(cap_s);
         if !bisect {
             continue;
         }
@@ -743,6 +758,7 @@ fn predicted_mdf(
         blind_onsets: per_onset.iter().filter(|v| v.is_infinite()).count(),
         onsets: starts.len(),
         fast_onsets,
+        table2_delay_s: delay_sum_s / starts.len().max(1) as f64,
     }
 }
 
@@ -1162,6 +1178,7 @@ fn candidates(
             ra.0.cmp(&rb.0)
                 .then(ra.1.cmp(&rb.1))
                 .then(ra.2.total_cmp(&rb.2))
+                .then(ra.3.total_cmp(&rb.3))
         })
         .map(|(i, _)| i);
     let Some(chosen) = chosen else {
@@ -1409,14 +1426,15 @@ fn with_or_without_lag_compensation(
         (Some(_), None) => true,
         _ => false,
     };
-    let fmt = |v: Option<(usize, usize, f64)>| {
-        v.map_or("nothing held".into(), |(w, n, s)| {
-            format!("{w} for the worst fault, {n} in all, score {s:.3}")
+    let fmt = |v: Option<(usize, usize, f64, f64)>| {
+        v.map_or("nothing held".into(), |(w, n, s, d)| {
+            format!("{w} for the worst fault, {n} in all, score {s:.3}, delays {d:.2} s")
         })
     };
     let note = format!(
-        "held-out onsets at which a Table 2 fault is not predicted isolated within {} s, then score (mean log10 of predicted MDF / Table 2, lower is better): {} with the compensation, {} without: {}",
+        "held-out onsets at which a Table 2 fault is not predicted isolated within {} s, then score (mean log10 of predicted MDF / Table 2, lower is better), then the Table 2 faults' mean delays summed (each at most {} s): {} with the compensation, {} without: {}",
         o.fast_within_s,
+        2.0 * o.fast_within_s,
         fmt(sw),
         fmt(so),
         if take_with { "compensated" } else { "not compensated" }

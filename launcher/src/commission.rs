@@ -131,14 +131,26 @@ fn rig_toml(config: &Config, c: &Commissioning) -> String {
                 p.key, p.value, p.sigma
             ));
         }
+        let used = |key: &str| -> f64 {
+            tms_observer::identify::LAG_KEYS
+                .iter()
+                .position(|k| *k == key)
+                .zip(c.config.observer.sensor_lag.as_ref())
+                .map_or(0.0, |(i, lag)| lag.lag_s[i])
+        };
         for r in &l.refused {
             head.push_str(&format!(
-                "# [observer.sensor_lag] {} NOT fitted{}: 0 (uncompensated); it needs {}.\n",
+                "# [observer.sensor_lag] {} NOT fitted{}: {}; it needs {}.\n",
                 r.key,
                 if r.sigma.is_finite() {
                     format!(" ({:.3} +- {:.3} s only)", r.value, r.sigma)
                 } else {
                     String::new()
+                },
+                if used(r.key) > 0.0 {
+                    "its estimate taken for the common lag of the HEX thermocouples"
+                } else {
+                    "0 (uncompensated)"
                 },
                 r.needs
             ));
@@ -176,9 +188,14 @@ fn rig_toml(config: &Config, c: &Commissioning) -> String {
             ("detection", "window_s") | ("detection", "kappa") | ("detection", "one_sided") => {
                 Some("with the statistic, by the held-out predicted faults".into())
             }
-            ("observer.sensor_lag", "lag_s") => {
-                Some("thermocouple lags fitted on the fit part (0: refused)".into())
-            }
+            ("observer.sensor_lag", "lag_s") => Some(
+                "thermocouple lags fitted on the fit part, or estimated where not pinned (0: none)"
+                    .into(),
+            ),
+            ("observer.sensor_lag", "filter_s") => Some(
+                "the lag a compensated channel is left with (the HEX thermocouples' common one)"
+                    .into(),
+            ),
             ("observer.sensor_lag", "compensate") => {
                 Some("chosen by the predicted MDF on the held-out part".into())
             }

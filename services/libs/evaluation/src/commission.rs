@@ -41,6 +41,10 @@ use tms_observer::{
 };
 use tms_plant::{Fault, Integrator, Measurement, Vector2, Vector4, Vector6, IDENTIFIABLE};
 
+/// A Table 2 fault's predicted delay to isolation counts up to this many times
+/// [`CommissionOptions::fast_within_s`] (a leak read through long lags takes 2-4 s).
+pub const DELAY_CAP: f64 = 4.0;
+
 /// The time constant a compensated sensor is left with by default [s]: measured on the
 /// rig (see [`CommissionOptions::sensor_lag_filter_s`]).
 pub const DEFAULT_LAG_FILTER_S: f64 = 0.1;
@@ -686,7 +690,7 @@ pub struct PredictedMdf {
     /// [`CommissionOptions::fast_within_s`] (the 1 s).
     pub fast_onsets: usize,
     /// The Table 2 size's mean delay to isolation over the onsets [s], each counted at
-    /// most twice `fast_within_s` (not isolated by then: that): how near a candidate
+    /// most [`DELAY_CAP`] times `fast_within_s` (not isolated by then: that): how near a candidate
     /// that misses the fast mark comes to it.
     pub table2_delay_s: f64,
 }
@@ -708,7 +712,7 @@ fn predicted_mdf(
     let lo0 = (-4.0 * p) as i64;
     let mut per_onset: Vec<f64> = Vec::with_capacity(starts.len());
     let mut fast_onsets = 0;
-    let cap_s = 2.0 * o.fast_within_s;
+    let cap_s = DELAY_CAP * o.fast_within_s;
     let mut delay_sum_s = 0.0;
     for (i, start) in starts {
         let mut table2 = Vector4::zeros();
@@ -1434,7 +1438,7 @@ fn with_or_without_lag_compensation(
     let note = format!(
         "held-out onsets at which a Table 2 fault is not predicted isolated within {} s, then score (mean log10 of predicted MDF / Table 2, lower is better), then the Table 2 faults' mean delays summed (each at most {} s): {} with the compensation, {} without: {}",
         o.fast_within_s,
-        2.0 * o.fast_within_s,
+        DELAY_CAP * o.fast_within_s,
         fmt(sw),
         fmt(so),
         if take_with { "compensated" } else { "not compensated" }

@@ -642,20 +642,8 @@ fn onsets<'a>(
 }
 
 /// Whether fault vector `f`, added as the model's signature from the healthy state
-/// `start` at sample `i`, is isolated: the first raise within `detect_within_s` is its
-/// own observer `own` alone.
-fn isolated_from(
-    start: &Runner,
-    i: usize,
-    holdout: &[Measurement],
-    f: &Vector4,
-    own: tms_detection::ObserverSet,
-    within_s: f64,
-) -> bool {
-    isolation_delay(start, i, holdout, f, own, within_s).is_some()
-}
-
-/// [`isolated_from`] with the time from the onset to that first raise [s].
+/// `start` at sample `i`, is isolated: the first raise within `within_s` is its own
+/// observer `own` alone; then the time from the onset to that raise [s].
 fn isolation_delay(
     start: &Runner,
     i: usize,
@@ -726,7 +714,7 @@ fn predicted_mdf(
         let iso = |k: i64| {
             let mut f = Vector4::zeros();
             f[fault as usize] = mag(k);
-            isolated_from(start, *i, holdout, &f, own, o.detect_within_s)
+            isolation_delay(start, *i, holdout, &f, own, o.detect_within_s).is_some()
         };
         if !iso(hi0) {
             per_onset.push(f64::INFINITY);

@@ -10,10 +10,12 @@
 //! and 500 Hz and the third at 400 Hz, with 10 minutes and 20 flights each and prints
 //! what each fault did.
 
+mod rigs;
+
 use tms_config::Config;
 use tms_evaluation::commission::{raises_on, rig_flights};
 use tms_evaluation::{commission, CommissionOptions};
-use tms_plant::{Fault, FaultInjection, PlantMismatch, Simulation};
+use tms_plant::{Fault, FaultInjection, Simulation};
 
 struct Outcome {
     false_alarms: usize,
@@ -72,25 +74,7 @@ const OTHER_RIG: Rig = Rig {
     name: "other rig",
     ua_within: 0.02,
     tau_fan_pinned_from_hz: f64::INFINITY,
-    alter: |s| {
-        s.sensors.lag_s = [0.5, 0.8, 0.2, 0.0, 0.0, 0.0];
-        s.sensors.quantum = [0.02, 0.02, 0.02, 2.0, 0.02, 2.0];
-        s.sensors.colored_sigma = [0.08, 0.08, 0.08, 0.0, 0.03, 0.5];
-        s.sensors.colored_tau_s = 1.0;
-        s.sensors.jitter_s = 0.0005;
-        s.sensors.drop_every_s = 0.0;
-        s.sensors.drop_probability = 2e-4;
-        s.sensors.drop_burst = 3;
-        s.heat_walk_w_per_sqrt_s = [800.0, 80.0];
-        s.mismatch.scale = PlantMismatch::scales(&[
-            ("ua_w_per_k", 1.05),
-            ("k_l", 0.96),
-            ("tau_fan_s", 0.93),
-            ("j_pump", 1.06),
-            ("m_h_hex_kg", 0.97),
-            ("r_m", 1.05),
-        ]);
-    },
+    alter: rigs::other_rig,
 };
 
 /// A third rig, with what commissioning cannot fit off too: the pump's flow coefficient
@@ -105,27 +89,7 @@ const THIRD_RIG: Rig = Rig {
     name: "third rig",
     ua_within: 0.1,
     tau_fan_pinned_from_hz: f64::INFINITY,
-    alter: |s| {
-        s.sensors.lag_s = [0.3, 0.6, 0.9, 0.0, 0.0, 0.0];
-        s.sensors.quantum = [0.05, 0.05, 0.05, 1.0, 0.05, 1.0];
-        s.sensors.colored_sigma = [0.05, 0.1, 0.05, 0.0, 0.05, 1.0];
-        s.sensors.colored_tau_s = 3.0;
-        s.sensors.jitter_s = 0.0002;
-        s.sensors.drop_every_s = 0.0;
-        s.sensors.drop_probability = 1e-4;
-        s.sensors.drop_burst = 1;
-        s.heat_walk_w_per_sqrt_s = [500.0, 100.0];
-        s.mismatch.scale = PlantMismatch::scales(&[
-            ("ua_w_per_k", 0.92),
-            ("m_h_hex_kg", 1.08),
-            ("k_q", 1.04),
-            ("c_fan", 0.95),
-            ("c_th_fc_j_per_k", 1.1),
-            ("m_air_hex_kg", 1.3),
-            ("k_t", 1.03),
-            ("l_m", 1.1),
-        ]);
-    },
+    alter: rigs::third_rig,
 };
 
 #[test]

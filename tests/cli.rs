@@ -179,6 +179,27 @@ fn unknown_config_key_names_the_file_and_the_key() {
 }
 
 #[test]
+fn a_missing_config_or_calibration_file_is_named_and_its_error_said_once() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = dir.path().join("rig.toml");
+    std::fs::write(&cfg, "[pipeline]\ncalibration = \"cal.toml\"\n").unwrap();
+    let feed = simulate(dir.path(), "f.csv", &["--duration", "5"]);
+    let err = fails(&["diagnose", "--config", p(&cfg), p(&feed)]);
+    assert!(
+        err.contains("cannot read calibration file") && err.contains("cal.toml"),
+        "{err}"
+    );
+    assert_eq!(err.matches("(os error 2)").count(), 1, "{err}");
+    let missing = dir.path().join("none.toml");
+    let err = fails(&["design", "--config", p(&missing)]);
+    assert!(
+        err.contains("cannot read config file") && err.contains("none.toml"),
+        "{err}"
+    );
+    assert_eq!(err.matches("(os error 2)").count(), 1, "{err}");
+}
+
+#[test]
 fn a_config_the_design_rejects_is_a_clear_error() {
     let dir = tempfile::tempdir().unwrap();
     let cfg = dir.path().join("nodrag.toml");

@@ -535,11 +535,12 @@ pub enum ConfigError {
     Pipeline(String),
     #[error("{0}")]
     Recording(String),
-    #[error("cannot read config file {path}: {source}")]
-    Io {
-        path: String,
-        source: std::io::Error,
-    },
+    // The io error is in the message and deliberately not a `source`: a chain printer
+    // (`{:#}`) would say it twice.
+    #[error("cannot read config file {path}: {error}")]
+    Io { path: String, error: std::io::Error },
+    #[error("cannot read calibration file {path}: {error}")]
+    CalibrationIo { path: String, error: std::io::Error },
     #[error("invalid config file {path}: {source}")]
     InFile {
         path: String,
@@ -565,9 +566,9 @@ pub fn load_calibration(
     detection: &DetectionConfig,
 ) -> Result<tms_detection::Calibration, ConfigError> {
     let name = path.display().to_string();
-    let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
+    let text = std::fs::read_to_string(path).map_err(|error| ConfigError::CalibrationIo {
         path: name.clone(),
-        source,
+        error,
     })?;
     let cal = tms_detection::Calibration::from_toml(&text)
         .and_then(|c| c.check_against(detection).map(|()| c))
@@ -761,9 +762,9 @@ impl Config {
             return Ok(Config::default());
         };
         let name = path.display().to_string();
-        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
+        let text = std::fs::read_to_string(path).map_err(|error| ConfigError::Io {
             path: name.clone(),
-            source,
+            error,
         })?;
         let base = path
             .parent()

@@ -381,6 +381,43 @@ fn a_jittered_200_hz_recording_with_drops_gives_the_same_events_live_and_offline
     assert_eq!(live, offline, "live and offline events differ");
 }
 
+/// HEX thermocouples that lag differently, compensated to one common lag (the slower led,
+/// the faster lagged, as `launcher commission` does): the workers' compensation and
+/// `diagnose`'s are one code path, so live and offline raise the same events.
+#[test]
+fn thermocouples_compensated_to_a_common_lag_give_the_same_events_live_and_offline() {
+    let env = Env::new();
+    let dir = tempfile::tempdir().unwrap();
+    let rig = dir.path().join("lags.toml");
+    std::fs::write(
+        &rig,
+        "[scenario]\nrate_hz = 200.0\nintegrator = \"continuous\"\n[scenario.sensors]\nlag_s = [0.0, 0.8, 0.2, 0.0, 0.0, 0.0]\n[observer.sensor_lag]\nlag_s = [0.0, 0.8, 0.2, 0.0, 0.0, 0.0]\nfilter_s = 0.5\ncompensate = true\n",
+    )
+    .unwrap();
+    let (cfg, csv) = (rig.to_str().unwrap(), dir.path().join("leak.csv"));
+    let csv_s = csv.to_str().unwrap();
+    env.ok(&[
+        "simulate",
+        "--config",
+        cfg,
+        "--fault",
+        "4",
+        "--seed",
+        "43",
+        "--duration",
+        "12",
+        "--out",
+        csv_s,
+    ]);
+    let offline = events(&env.ok(&["diagnose", "--config", cfg, csv_s, "--json"]));
+    assert!(!offline.is_empty());
+    assert_eq!(offline[0]["event"], "raise");
+    assert_eq!(offline[0]["fault"], 4, "{offline:?}");
+    let name = unique_name("lags");
+    let live = run_max(&env, &name, &["--config", cfg, "--input", csv_s]);
+    assert_eq!(live, offline, "live and offline events differ");
+}
+
 /// A replay in frames (a DAQ that sends blocks: the pipeline wakes once per frame) gives
 /// exactly the events of `diagnose`; a frame out of range is refused on the command line
 /// and in the config, naming it.

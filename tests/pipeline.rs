@@ -337,6 +337,34 @@ fn a_recording_with_a_gap_gives_the_same_events_live_and_offline() {
     assert_eq!(live, offline);
 }
 
+/// Writes `toml` as a config in `dir` and simulates a coolant leak with it (`seed`,
+/// `duration_s`): the config's path and the feed's.
+fn leak_feed(
+    env: &Env,
+    dir: &std::path::Path,
+    toml: &str,
+    seed: &str,
+    duration_s: &str,
+) -> (String, String) {
+    let cfg = dir.join("rig.toml").to_str().unwrap().to_string();
+    std::fs::write(&cfg, toml).unwrap();
+    let csv = dir.join("rig-leak.csv").to_str().unwrap().to_string();
+    env.ok(&[
+        "simulate",
+        "--config",
+        &cfg,
+        "--fault",
+        "4",
+        "--seed",
+        seed,
+        "--duration",
+        duration_s,
+        "--out",
+        &csv,
+    ]);
+    (cfg, csv)
+}
+
 /// A rig-like recording at 200 Hz (continuous plant, 0.2 ms timestamp jitter, a sample
 /// lost every 2 s), replayed live and diagnosed with the default config: both are designed
 /// at the recording's rate, bridge the same gaps and give the same events, the leak's.
@@ -344,27 +372,14 @@ fn a_recording_with_a_gap_gives_the_same_events_live_and_offline() {
 fn a_jittered_200_hz_recording_with_drops_gives_the_same_events_live_and_offline() {
     let env = Env::new();
     let dir = tempfile::tempdir().unwrap();
-    let rig = dir.path().join("rig.toml");
-    std::fs::write(
-        &rig,
+    let (_, csv) = leak_feed(
+        &env,
+        dir.path(),
         "[scenario]\nrate_hz = 200.0\nintegrator = \"continuous\"\n[scenario.sensors]\njitter_s = 0.0002\ndrop_every_s = 2.0\n",
-    )
-    .unwrap();
-    let csv = dir.path().join("rig-leak.csv");
-    let csv_s = csv.to_str().unwrap();
-    env.ok(&[
-        "simulate",
-        "--config",
-        rig.to_str().unwrap(),
-        "--fault",
-        "4",
-        "--seed",
         "41",
-        "--duration",
         "14",
-        "--out",
-        csv_s,
-    ]);
+    );
+    let csv_s = csv.as_str();
     let out = env.output(&["diagnose", csv_s, "--json"]);
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(out.status.success(), "{err}");
@@ -388,27 +403,14 @@ fn a_jittered_200_hz_recording_with_drops_gives_the_same_events_live_and_offline
 fn thermocouples_compensated_to_a_common_lag_give_the_same_events_live_and_offline() {
     let env = Env::new();
     let dir = tempfile::tempdir().unwrap();
-    let rig = dir.path().join("lags.toml");
-    std::fs::write(
-        &rig,
+    let (cfg, csv) = leak_feed(
+        &env,
+        dir.path(),
         "[scenario]\nrate_hz = 200.0\nintegrator = \"continuous\"\n[scenario.sensors]\nlag_s = [0.0, 0.8, 0.2, 0.0, 0.0, 0.0]\n[observer.sensor_lag]\nlag_s = [0.0, 0.8, 0.2, 0.0, 0.0, 0.0]\nfilter_s = 0.5\ncompensate = true\n",
-    )
-    .unwrap();
-    let (cfg, csv) = (rig.to_str().unwrap(), dir.path().join("leak.csv"));
-    let csv_s = csv.to_str().unwrap();
-    env.ok(&[
-        "simulate",
-        "--config",
-        cfg,
-        "--fault",
-        "4",
-        "--seed",
         "43",
-        "--duration",
         "12",
-        "--out",
-        csv_s,
-    ]);
+    );
+    let (cfg, csv_s) = (cfg.as_str(), csv.as_str());
     let offline = events(&env.ok(&["diagnose", "--config", cfg, csv_s, "--json"]));
     assert!(!offline.is_empty());
     assert_eq!(offline[0]["event"], "raise");

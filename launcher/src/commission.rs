@@ -6,7 +6,7 @@ use anyhow::{Context, Result};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 use tms_config::Config;
-use tms_evaluation::commission::{integrator_name, CommissionOptions, Commissioning};
+use tms_evaluation::commission::{CommissionOptions, Commissioning};
 
 #[derive(clap::Args, Debug)]
 pub struct Args {
@@ -124,6 +124,15 @@ fn rig_toml(config: &Config, c: &Commissioning) -> String {
         c.candidates.len(),
         chosen.peak.map(|p| format!("{p:.2}")).join(", ")
     ));
+    head.push_str(&sensor_lag_header(c));
+    let notes = |section: &str, key: &str| key_note(c, section, key);
+    head + &annotated(&config.to_toml(), notes)
+}
+
+/// The header's lines on the thermocouple lags: each fitted, each refused (and whether its
+/// estimate went into the common lag), and the compensation's decision.
+fn sensor_lag_header(c: &Commissioning) -> String {
+    let mut head = String::new();
     if let Some(l) = &c.sensor_lags {
         for p in &l.fitted {
             head.push_str(&format!(
@@ -162,49 +171,58 @@ fn rig_toml(config: &Config, c: &Commissioning) -> String {
             c.lag_compensation_note
         ));
     }
+    head
+}
+
+/// Why a key of the commissioned config has its value, by `[section]` and key.
+fn key_note(c: &Commissioning, section: &str, key: &str) -> Option<String> {
+    match (section, key) {
+        ("plant", k) => c
+            .identification
+            .fit
+            .parameters
+            .iter()
+            .find(|p| p.key == k)
+            .map(|p| format!("fitted: +- {:.2e} (base {})", p.sigma, p.nominal)),
+        ("observer", "integrator") => {
+            Some(format!("closest to noise of {} compared", c.designs.len()))
+        }
+        ("observer", "lambda") => Some("whitening poles fitted on the fit part".into()),
+        ("observer", "size_uncertainty") => {
+            Some("what healthy held-out data reads as a fault size (99.7 %)".into())
+        }
+        ("detection", "statistic") => Some(format!("chosen: {}", c.chosen().label)),
+        ("detection", "window_s") | ("detection", "kappa") | ("detection", "one_sided") => {
+            Some("with the statistic, by the held-out predicted faults".into())
+        }
+        ("observer.sensor_lag", "lag_s") => Some(
+            "thermocouple lags fitted on the fit part, or estimated where not pinned (0: none)"
+                .into(),
+        ),
+        ("observer.sensor_lag", "filter_s") => Some(
+            "the lag a compensated channel is left with (the HEX thermocouples' common one)".into(),
+        ),
+        ("observer.sensor_lag", "compensate") => {
+            Some("chosen by the predicted MDF on the held-out part".into())
+        }
+        ("observer.transient", "coefficients") => {
+            Some("what the model misses in transients, fitted on the fit part".into())
+        }
+        _ => None,
+    }
+}
+
+/// `toml` with `note(section, key)` appended as a comment to each `key = value` line that
+/// has one (not to a line that opens a multi-line array).
+fn annotated(toml: &str, note: impl Fn(&str, &str) -> Option<String>) -> String {
     let mut out = String::new();
     let mut section = String::new();
-    for line in config.to_toml().lines() {
+    for line in toml.lines() {
         if line.starts_with('[') {
             section = line.trim_matches(|ch| ch == '[' || ch == ']').to_string();
         }
         let key = line.split('=').next().unwrap_or("").trim();
-        let note = match (section.as_str(), key) {
-            ("plant", k) => c
-                .identification
-                .fit
-                .parameters
-                .iter()
-                .find(|p| p.key == k)
-                .map(|p| format!("fitted: +- {:.2e} (base {})", p.sigma, p.nominal)),
-            ("observer", "integrator") => {
-                Some(format!("closest to noise of {} compared", c.designs.len()))
-            }
-            ("observer", "lambda") => Some("whitening poles fitted on the fit part".into()),
-            ("observer", "size_uncertainty") => {
-                Some("what healthy held-out data reads as a fault size (99.7 %)".into())
-            }
-            ("detection", "statistic") => Some(format!("chosen: {}", chosen.label)),
-            ("detection", "window_s") | ("detection", "kappa") | ("detection", "one_sided") => {
-                Some("with the statistic, by the held-out predicted faults".into())
-            }
-            ("observer.sensor_lag", "lag_s") => Some(
-                "thermocouple lags fitted on the fit part, or estimated where not pinned (0: none)"
-                    .into(),
-            ),
-            ("observer.sensor_lag", "filter_s") => Some(
-                "the lag a compensated channel is left with (the HEX thermocouples' common one)"
-                    .into(),
-            ),
-            ("observer.sensor_lag", "compensate") => {
-                Some("chosen by the predicted MDF on the held-out part".into())
-            }
-            ("observer.transient", "coefficients") => {
-                Some("what the model misses in transients, fitted on the fit part".into())
-            }
-            _ => None,
-        };
-        match note {
+        match note(&section, key) {
             Some(n) if line.contains('=') && !line.trim_end().ends_with('[') => {
                 out.push_str(&format!("{line}  # {n}\n"))
             }
@@ -214,8 +232,7 @@ fn rig_toml(config: &Config, c: &Commissioning) -> String {
             }
         }
     }
-    let _ = integrator_name;
-    head + &out
+    out
 }
 
 /// What commissioning decided, as the lines a user reads first.
@@ -291,4 +308,23 @@ pub fn summary(c: &Commissioning) -> String {
         ));
     }
     s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn annotated_comments_the_keys_that_have_a_note_in_their_section() {
+        let toml = "[plant]\nua_w_per_k = 2.4\nk_l = 1.0\n\n[observer.transient]\ncoefficients = [\n  1.0,\n]\nscales_s = 2\n";
+        let note = |section: &str, key: &str| match (section, key) {
+            ("plant", "ua_w_per_k") => Some("fitted".to_string()),
+            ("observer.transient", "coefficients" | "scales_s") => Some("fit".to_string()),
+            _ => None,
+        };
+        assert_eq!(
+            annotated(toml, note),
+            "[plant]\nua_w_per_k = 2.4  # fitted\nk_l = 1.0\n\n[observer.transient]\ncoefficients = [\n  1.0,\n]\nscales_s = 2  # fit\n"
+        );
+    }
 }

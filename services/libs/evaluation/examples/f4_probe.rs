@@ -215,21 +215,12 @@ fn analyze(p: &Probe) -> Result<(), Error> {
         let k0 = p.onset_k();
         for &w_s in &windows {
             let w = (w_s * p.rate) as usize;
-            let hmax = healthy
-                .iter()
-                .map(|v| {
-                    moving_means(v, med, w)[p.settle_k()..]
-                        .iter()
-                        .fold(0.0f64, |a, b| a.max(b.abs()))
-                })
-                .fold(0.0f64, f64::max);
+            let hmax = healthy_peak(healthy.iter().map(|v| moving_means(v, med, w)), p);
             let (times, at1): (Vec<f64>, Vec<f64>) = leak
                 .iter()
                 .map(|v| {
                     let m = moving_means(v, med, w);
-                    let cross = (k0..m.len())
-                        .find(|&k| m[k] > 1.6 * hmax)
-                        .map_or(f64::NAN, |k| (k - k0) as f64 / p.rate);
+                    let cross = crossing_s(&m, 1.6 * hmax, p);
                     let at = (k0 + (at_s * p.rate) as usize).min(m.len() - 1);
                     (cross, m[at] / hmax)
                 })
@@ -385,21 +376,12 @@ fn kernel(p: &Probe) -> Result<(), Error> {
                     moving_means(&m, 0.0, b)
                 }
             };
-            let hmax = healthy
-                .iter()
-                .map(|v| {
-                    stat(v)[p.settle_k()..]
-                        .iter()
-                        .fold(0.0f64, |a, b| a.max(b.abs()))
-                })
-                .fold(0.0f64, f64::max);
+            let hmax = healthy_peak(healthy.iter().map(|v| stat(v)), p);
             let (times, at1): (Vec<f64>, Vec<f64>) = leak
                 .iter()
                 .map(|v| {
                     let m = stat(v);
-                    let cross = (k0..m.len())
-                        .find(|&k| m[k] > 1.6 * hmax)
-                        .map_or(f64::NAN, |k| (k - k0) as f64 / p.rate);
+                    let cross = crossing_s(&m, 1.6 * hmax, p);
                     (cross, m[(k0 + p.rate as usize).min(m.len() - 1)] / hmax)
                 })
                 .unzip();
@@ -414,4 +396,23 @@ fn kernel(p: &Probe) -> Result<(), Error> {
         }
     }
     Ok(())
+}
+
+/// The largest |value| of the series past their settling.
+fn healthy_peak(series: impl Iterator<Item = Vec<f64>>, p: &Probe) -> f64 {
+    series
+        .map(|v| {
+            v[p.settle_k().min(v.len())..]
+                .iter()
+                .fold(0.0f64, |a, b| a.max(b.abs()))
+        })
+        .fold(0.0f64, f64::max)
+}
+
+/// The time from the onset at which `m` first exceeds `level` [s] (NaN: never).
+fn crossing_s(m: &[f64], level: f64, p: &Probe) -> f64 {
+    let k0 = p.onset_k();
+    (k0..m.len())
+        .find(|&k| m[k] > level)
+        .map_or(f64::NAN, |k| (k - k0) as f64 / p.rate)
 }

@@ -1596,17 +1596,25 @@ fn signature_lags(cfg: &Config, lags: Option<&LagIdentification>) -> SignatureLa
         .sensor_lag
         .as_ref()
         .map_or([0.0; 6], |l| l.lag_s);
-    for r in lags.iter().flat_map(|l| &l.refused) {
-        if let Some(c) = tms_observer::identify::LAG_KEYS
-            .iter()
-            .position(|k| *k == r.key)
-        {
-            if out[c] == 0.0 && r.value.is_finite() && r.sigma.is_finite() && r.value > 0.0 {
-                out[c] = r.value;
+    if let Some(l) = lags {
+        for (c, v) in out.iter_mut().enumerate() {
+            if *v == 0.0 {
+                *v = refused_lag_estimate(l, c).unwrap_or(0.0);
             }
         }
     }
     out
+}
+
+/// Channel `c`'s lag as the refused fit estimated it [s], when the data moved it at all
+/// (finite value and sigma, positive): not pinned, but a better model of the sensor than
+/// none.
+fn refused_lag_estimate(lags: &LagIdentification, c: usize) -> Option<f64> {
+    lags.refused
+        .iter()
+        .find(|r| r.key == tms_observer::identify::LAG_KEYS[c])
+        .filter(|r| r.value.is_finite() && r.sigma.is_finite() && r.value > 0.0)
+        .map(|r| r.value)
 }
 
 /// Step 1b: the thermocouples' lags at the fitted parameters (fixed schedule, no
@@ -1655,7 +1663,11 @@ fn lag_stage(
         lags.rms_before,
         lags.rms_after
     ));
-    let lag = match equalized_hex_lags(&lags).filter(|_| o.equalize_hex_lags) {
+    let lag = match o
+        .equalize_hex_lags
+        .then(|| equalized_hex_lags(&lags))
+        .flatten()
+    {
         Some(eq) => {
             progress(&format!(
                 "sensor lags: the HEX thermocouples compensated to their common lag {:.3} s (T_h_out {:.3} s, T_c_out {:.3} s, fitted or estimated)",
@@ -1683,16 +1695,7 @@ fn equalized_hex_lags(lags: &LagIdentification) -> Option<tms_observer::SensorLa
         if fitted > 0.0 {
             return Some(fitted);
         }
-        lags.refused
-            .iter()
-            .find(|r| r.key == tms_observer::identify::LAG_KEYS[c])
-            .filter(|r| {
-                r.value.is_finite()
-                    && r.sigma.is_finite()
-                    && r.value > 0.0
-                    && r.value <= tms_observer::lead::MAX_LAG_S
-            })
-            .map(|r| r.value)
+        refused_lag_estimate(lags, c).filter(|v| *v <= tms_observer::lead::MAX_LAG_S)
     };
     let (h, c) = (estimate(1)?, estimate(2)?);
     let mut lag_s = [0.0; 6];

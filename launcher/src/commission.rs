@@ -205,6 +205,10 @@ fn key_note(c: &Commissioning, section: &str, key: &str) -> Option<String> {
         ("observer.sensor_lag", "compensate") => {
             Some("chosen by the predicted MDF on the held-out part".into())
         }
+        ("scenario.controller", "t_ref_k") => Some(
+            "the simulated rig's setpoint, the base config's (the fitted [plant] would move it)"
+                .into(),
+        ),
         ("observer.transient", "coefficients") => {
             Some("what the model misses in transients, fitted on the fit part".into())
         }

@@ -2,7 +2,7 @@
 //! detector (held or not) over healthy and leaky flights: each observer's healthy peak
 //! over its threshold, and the leak's first raise and ratio at 1 s.
 //! `cargo run --release -p tms-evaluation --example f4_probe -- 200 4` (rate, flights).
-//! SIZES (leak sizes, comma-separated), NO_TRANSIENT; one of FITPEAK, SIDES, ANALYZE (with
+//! SIZES (leak sizes, comma-separated), MARGIN (commissioning's), NO_TRANSIENT; one of FITPEAK, SIDES, ANALYZE (with
 //! LEAK and WINDOWS), DECOMP=T_S or TRACE runs that study instead of the candidates.
 
 mod probe;
@@ -64,7 +64,14 @@ fn main() -> Result<(), Error> {
     let rec: Vec<_> =
         Simulation::new(&setup.plant, &setup.design.lin, &cfg.scenario, None, 7).collect();
     let t0 = std::time::Instant::now();
-    let c = commission(&cfg, &rec, "probe", &CommissionOptions::default(), &|m| {
+    let margin = std::env::var("MARGIN").map_or(Ok(CommissionOptions::default().margin), |v| {
+        parse("MARGIN", &v)
+    })?;
+    let options = CommissionOptions {
+        margin,
+        ..CommissionOptions::default()
+    };
+    let c = commission(&cfg, &rec, "probe", &options, &|m| {
         eprintln!("[{:6.1}] {m}", t0.elapsed().as_secs_f64())
     })?;
     for cand in &c.candidates {

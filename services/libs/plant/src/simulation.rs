@@ -143,6 +143,26 @@ fn true_plant(
     (tp, x)
 }
 
+/// The controller's setpoint T_fc [K]: [`crate::PiController::t_ref_k`], or where it is
+/// not set the design's equilibrium T_fc at the starting heat (x0's, unless the design
+/// point was moved off the start). It depends on the design, so a config whose [plant]
+/// changed (commissioning's) keeps the same rig's controller only if it sets it.
+pub fn controller_reference_k(plant: &TmsPlant, lin: &Linearisation, cfg: &ScenarioConfig) -> f64 {
+    let d_start = start_heat(lin, cfg);
+    cfg.controller
+        .as_ref()
+        .and_then(|c| c.t_ref_k)
+        .unwrap_or_else(|| {
+            if d_start == lin.d0 {
+                lin.x0[0]
+            } else {
+                plant
+                    .equilibrium(&lin.u0, &d_start)
+                    .map_or(lin.x0[0], |x| x[0])
+            }
+        })
+}
+
 /// Independent streams from `rng` (2^128 draws apart).
 fn streams<const N: usize>(rng: &Xoshiro256PlusPlus) -> [Xoshiro256PlusPlus; N] {
     let mut r = rng.clone();
@@ -182,21 +202,7 @@ impl Simulation {
         let rng = Xoshiro256PlusPlus::seed_from_u64(seed);
         let [walk_rng, colored, jitter, drops] = streams(&rng);
         let sensor_rngs: SensorStreams = [colored, jitter, drops];
-        let t_ref = cfg
-            .controller
-            .as_ref()
-            .and_then(|c| c.t_ref_k)
-            .unwrap_or_else(|| {
-                // The design's equilibrium T_fc at the starting heat (x0's, unless the
-                // design point was moved off the start).
-                if d_start == lin.d0 {
-                    lin.x0[0]
-                } else {
-                    plant
-                        .equilibrium(&lin.u0, &d_start)
-                        .map_or(lin.x0[0], |x| x[0])
-                }
-            });
+        let t_ref = controller_reference_k(plant, lin, cfg);
         Self {
             plant: true_plant,
             cfg: cfg.clone(),

@@ -4,99 +4,18 @@
 //! one line per rig says what commissioning did and what the detector raised.
 //! `cargo run --release -p tms-evaluation --example random_rigs -- RIGS FLIGHTS FIRST`
 //! (default 8 rigs, 4 flights of each kind, first rig seed 1).
-//!
-//! What is drawn (uniform unless said): the rate from 100, 200, 250, 400, 500, 1000 Hz;
-//! each thermocouple's lag in [0, 1] s; the ADC quanta (0.01 / 0.02 / 0.05 K, 1 / 2
-//! rad/s); coloured noise up to 0.1 K with a correlation time in [0.3, 3] s; timestamp
-//! jitter up to a fifth of a sample; lost samples (probability up to 3e-4, bursts of 1 to
-//! 4); the heat loads' random walk; and each of ten plant parameters off by up to 8 %
-//! (half of them left as designed).
+//! What is drawn: `tests/rigs/mod.rs`, `drawn_rig`. RIGS (comma-separated seeds) runs
+//! only those; START prints a healthy flight's first 3 s, RAISES each fault's raises.
 
 mod probe;
 
 use probe::{fly, two_minute_flight, Error};
 use tms_config::Config;
-use tms_evaluation::commission::{raises_on, rig_flights};
+use tms_evaluation::commission::raises_on;
 use tms_evaluation::{commission, CommissionOptions};
-use tms_plant::{Fault, FaultInjection, PlantMismatch, Simulation};
+use tms_plant::{Fault, FaultInjection, Simulation};
 
 const ONSET_S: f64 = 30.0;
-
-/// SplitMix64: a seeded stream of uniforms, enough to draw a rig.
-struct Draw(u64);
-
-impl Draw {
-    fn next(&mut self) -> f64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^= z >> 31;
-        (z >> 11) as f64 / (1u64 << 53) as f64
-    }
-
-    fn within(&mut self, lo: f64, hi: f64) -> f64 {
-        lo + (hi - lo) * self.next()
-    }
-
-    fn pick<T: Copy>(&mut self, of: &[T]) -> T {
-        of[((self.next() * of.len() as f64) as usize).min(of.len() - 1)]
-    }
-}
-
-/// The rig of seed `seed`: its rate, and the config of five flights on it.
-fn drawn_rig(seed: u64) -> (f64, Config, String) {
-    let mut d = Draw(seed.wrapping_mul(0x2545_F491_4F6C_DD1D));
-    let rate = d.pick(&[100.0, 200.0, 250.0, 400.0, 500.0, 1000.0]);
-    let mut cfg = Config::default();
-    cfg.plant.t_s = 1.0 / rate;
-    cfg.scenario = rig_flights(5);
-    cfg.scenario.rate_hz = Some(rate);
-    let s = &mut cfg.scenario.sensors;
-    for c in 0..3 {
-        s.lag_s[c] = (d.within(0.0, 1.0) * 100.0).round() / 100.0;
-        s.quantum[c] = d.pick(&[0.01, 0.02, 0.05]);
-        s.colored_sigma[c] = (d.within(0.0, 0.1) * 1000.0).round() / 1000.0;
-    }
-    s.quantum[3] = d.pick(&[1.0, 2.0]);
-    s.quantum[5] = d.pick(&[1.0, 2.0]);
-    s.colored_sigma[4] = d.within(0.0, 0.05);
-    s.colored_sigma[5] = d.within(0.0, 1.0);
-    s.colored_tau_s = (d.within(0.3, 3.0) * 10.0).round() / 10.0;
-    s.jitter_s = d.within(0.0, 0.2) / rate;
-    s.drop_every_s = 0.0;
-    s.drop_probability = d.within(0.0, 3e-4);
-    s.drop_burst = d.pick(&[1, 2, 3, 4]);
-    let lags = s.lag_s;
-    cfg.scenario.heat_walk_w_per_sqrt_s = [d.within(200.0, 1000.0), d.within(20.0, 120.0)];
-    let keys = [
-        "ua_w_per_k",
-        "k_l",
-        "tau_fan_s",
-        "j_pump",
-        "m_h_hex_kg",
-        "r_m",
-        "k_q",
-        "c_fan",
-        "m_air_hex_kg",
-        "k_t",
-    ];
-    let mut scales = Vec::new();
-    for k in keys {
-        if d.next() < 0.5 {
-            scales.push((k, (d.within(0.92, 1.08) * 1000.0).round() / 1000.0));
-        }
-    }
-    cfg.scenario.mismatch.scale = PlantMismatch::scales(&scales);
-    let about = format!(
-        "{rate} Hz, lags {:?} s, coloured {:?} K over {} s, mismatch {:?}",
-        &lags[..3],
-        &cfg.scenario.sensors.colored_sigma[..3],
-        cfg.scenario.sensors.colored_tau_s,
-        scales
-    );
-    (rate, cfg, about)
-}
 
 fn main() -> Result<(), Error> {
     let args: Vec<String> = std::env::args().collect();
@@ -113,14 +32,19 @@ fn main() -> Result<(), Error> {
         if only.as_ref().is_some_and(|o| !o.contains(&rig)) {
             continue;
         }
-        let (rate, cfg, about) = drawn_rig(rig);
+        let (rate, cfg, about) = probe::rigs::drawn_rig(rig);
         println!("rig {rig}: {about}");
         let setup = cfg.setup()?;
         let rec: Vec<_> =
             Simulation::new(&setup.plant, &setup.design.lin, &cfg.scenario, None, 7).collect();
         let t0 = std::time::Instant::now();
-        let c = match commission(&cfg, &rec, "drawn rig", &CommissionOptions::default(), &|_| {})
-        {
+        let c = match commission(
+            &cfg,
+            &rec,
+            "drawn rig",
+            &CommissionOptions::default(),
+            &|_| {},
+        ) {
             Ok(c) => c,
             Err(e) => {
                 println!("rig {rig}: commission refused: {e}");
@@ -133,7 +57,12 @@ fn main() -> Result<(), Error> {
         let source = c.calibration.threshold_source(&fsetup.detection)?;
         if probe::switch("START") {
             for m in rec.iter().step_by((0.25 * rate) as usize).take(12) {
-                println!("  recording t {:.2} y {:.2?} u {:.3?}", m.t_s, &m.y.as_slice()[..3], m.u.as_slice());
+                println!(
+                    "  recording t {:.2} y {:.2?} u {:.3?}",
+                    m.t_s,
+                    &m.y.as_slice()[..3],
+                    m.u.as_slice()
+                );
             }
             start_trace(&fsetup, &flight, &source)?;
         }
@@ -162,7 +91,9 @@ fn main() -> Result<(), Error> {
                             at(31.0)
                         );
                     }
-                    let first = raises.first().filter(|(t, set)| *set == own && *t >= ONSET_S);
+                    let first = raises
+                        .first()
+                        .filter(|(t, set)| *set == own && *t >= ONSET_S);
                     if let Some((t, _)) = first {
                         if size == 1.0 {
                             delays[f as usize].push(t - ONSET_S);

@@ -2,7 +2,7 @@
 //! recording, the first window skipped (observer start and partial windows), then the
 //! median/MAD rule over everything else.
 
-use tms_config::{ConfigError, Setup};
+use tms_config::{Config, ConfigError, Setup};
 use tms_detection::{fit_whitening_pole, Calibration, CalibrationError};
 use tms_observer::ObserverBank;
 use tms_plant::{Measurement, ScenarioConfig, Simulation};
@@ -113,13 +113,30 @@ pub fn identify_parameters(
     let id = tms_observer::identify(&c.plant, &c.operating_point, &c.observer, &rec, keys)?;
     let mut cfg = c.clone();
     cfg.plant = id.params.clone();
-    // The simulator's plant is the design's scaled by the mismatch: rescale it so that
-    // the simulated truth stays what it was while the design moves to the fit.
+    keep_the_rig(&mut cfg, setup, &id.parameters);
+    Ok((cfg.setup()?, id))
+}
+
+/// `cfg` (its [plant] moved to a fit of `fitted`) made to simulate the rig that `base`
+/// simulates. The simulator's plant is [plant] scaled by the mismatch, so the mismatch is
+/// rescaled by the fit; and the rig's PI controller keeps its setpoint, which where unset
+/// follows the design's equilibrium: the fit would move it, and a flight would hold the
+/// stack elsewhere than the recording did (on a rig off the design, start with its
+/// actuators driven to saturation, a transient the recording never had).
+pub fn keep_the_rig(cfg: &mut Config, base: &Setup, fitted: &[tms_observer::FittedParameter]) {
     let m = &mut cfg.scenario.mismatch;
-    for p in &id.parameters {
+    for p in fitted {
         *m.scale.entry(p.key.to_string()).or_insert(1.0) *= p.nominal / p.value;
     }
-    Ok((cfg.setup()?, id))
+    if let Some(c) = cfg.scenario.controller.as_mut() {
+        if c.t_ref_k.is_none() {
+            c.t_ref_k = Some(tms_plant::simulation::controller_reference_k(
+                &base.plant,
+                &base.design.lin,
+                &base.config.scenario,
+            ));
+        }
+    }
 }
 
 /// [`identify_parameters`] on a simulated healthy recording (as [`calibrate_simulated`]).

@@ -1534,7 +1534,7 @@ fn detector_stage(
             .join(", ")
     ));
 
-    same_rig(&mut cfg, base, identification)?;
+    crate::calibrate::keep_the_rig(&mut cfg, &base.setup()?, &identification.fit.parameters);
 
     let stage = transient_stage(base, &cfg, (fit, holdout), block, split, o, progress)?;
     cfg.observer.transient = stage.transient.clone();
@@ -1706,37 +1706,6 @@ fn equalized_hex_lags(lags: &LagIdentification) -> Option<tms_observer::SensorLa
         filter_s: 0.5 * (h + c),
         compensate: true,
     })
-}
-
-/// The commissioned config's [scenario] simulating the same rig as `base`'s (what tests
-/// and `launcher simulate --config rig.toml` fly): the simulator's plant is [plant]
-/// scaled by the mismatch, so the mismatch is rescaled by the fit; and the rig's
-/// controller keeps its setpoint, which where unset follows the design's equilibrium
-/// (the fitted [plant] would move it, and a flight would start with its actuators
-/// driven to saturation that the recording never saw).
-fn same_rig(
-    cfg: &mut Config,
-    base: &Config,
-    identification: &PinnedIdentification,
-) -> Result<(), CommissionError> {
-    for p in &identification.fit.parameters {
-        *cfg.scenario
-            .mismatch
-            .scale
-            .entry(p.key.to_string())
-            .or_insert(1.0) *= p.nominal / p.value;
-    }
-    if let Some(c) = cfg.scenario.controller.as_mut() {
-        if c.t_ref_k.is_none() {
-            let b = base.setup()?;
-            c.t_ref_k = Some(tms_plant::simulation::controller_reference_k(
-                &b.plant,
-                &b.design.lin,
-                &base.scenario,
-            ));
-        }
-    }
-    Ok(())
 }
 
 /// The channels of [`Commissioning::envelope`], with their units.

@@ -3,12 +3,13 @@
 //! quantised sensors, jitter, lost samples), a healthy recording of several flights,
 //! then healthy and faulty flights of other seeds through the commissioned detector; and
 //! the same on another rig whose every imperfection is set otherwise ([`OTHER_RIG`]), and
-//! on a third whose plant is off in parameters commissioning cannot fit ([`THIRD_RIG`]).
+//! on a third whose plant is off in parameters commissioning cannot fit ([`THIRD_RIG`]);
+//! and on rigs drawn at random (`rigs::drawn_rig`), none a setting it was developed on.
 //! The default run is a short version of the first two (10 minutes; 3 flights at 200 Hz,
 //! 2 of the other rig at 500 Hz); `cargo test -p tms-evaluation --release --test
 //! commission -- --ignored --nocapture` runs 100, 200 and 1000 Hz, the other rig at 250
 //! and 500 Hz and the third at 400 Hz, with 10 minutes and 20 flights each and prints
-//! what each fault did.
+//! what each fault did, and 8 drawn rigs with 4 flights each.
 
 mod rigs;
 
@@ -38,6 +39,23 @@ struct Outcome {
     lags: String,
     /// The detector commissioning chose.
     chosen: String,
+    /// The pump and fan commands at the onset of each healthy flight (where the faults'
+    /// flights are injected: the rig's controller sets them).
+    u_at_onset: Vec<[f64; 2]>,
+}
+
+impl Outcome {
+    /// The commands at the onset, "pump min-max, fan min-max" over the flights.
+    fn commands_at_onset(&self) -> String {
+        let range = |i: usize| {
+            let v = self.u_at_onset.iter().map(|u| u[i]);
+            let (lo, hi) = v.fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), x| {
+                (a.min(x), b.max(x))
+            });
+            format!("{lo:.2}-{hi:.2}")
+        };
+        format!("pump {}, fan {}", range(0), range(1))
+    }
 }
 
 /// A simulated rig: what it changes of [`rig_flights`] (the reference rig, `deploy/rig.toml`).
@@ -243,9 +261,19 @@ fn commission_and_fly(
         );
     }
     assert!(c.chosen().holds && c.chosen().false_alarms == 0);
+    fly_commissioned(&c, rate_hz, flights, leak_sizes)
+}
 
-    // Flights of other seeds through the commissioned detector (its own [scenario] is
-    // the same rig: commissioning rescaled the mismatch to the fitted [plant]).
+/// `flights` healthy flights of other seeds (100..) through the commissioned detector,
+/// and as many with each Table 2 fault, a tenth of it and each of `leak_sizes` at 30 s
+/// (its own [scenario] is the same rig: commissioning rescaled the mismatch to the fitted
+/// [plant] and kept the controller's setpoint).
+fn fly_commissioned(
+    c: &tms_evaluation::Commissioning,
+    rate_hz: f64,
+    flights: usize,
+    leak_sizes: &[f64],
+) -> Outcome {
     let flight = one_flight(&c.config);
     let setup = flight.setup().unwrap();
     let source = c.calibration.threshold_source(&setup.detection).unwrap();
@@ -260,6 +288,7 @@ fn commission_and_fly(
         delays: std::array::from_fn(|_| Vec::new()),
         leak_scan: leak_sizes.iter().map(|s| (*s, 0)).collect(),
         chosen: c.chosen().label.clone(),
+        u_at_onset: Vec::new(),
         lags: format!(
             "fitted {:?}; refused {:?}; {}",
             c.sensor_lags
@@ -277,7 +306,11 @@ fn commission_and_fly(
     };
     let onset_s = 30.0;
     for run in 0..flights as u64 {
-        let raises = raises_on(&setup, &source, &sim(&[], 100 + run)).unwrap();
+        let healthy = sim(&[], 100 + run);
+        if let Some(m) = healthy.iter().find(|m| m.t_s >= onset_s) {
+            out.u_at_onset.push([m.u[0], m.u[1]]);
+        }
+        let raises = raises_on(&setup, &source, &healthy).unwrap();
         out.false_alarms += usize::from(!raises.is_empty());
         if let Some((t, set)) = raises.first() {
             out.false_alarm_at.push((100 + run, *t, set.bits()));
@@ -358,6 +391,56 @@ fn commissioned_on_another_rig_at_500_hz_it_raises_nothing_healthy_and_isolates_
     quiet_and_fast_on_the_pump_faults(&commission_and_fly(&OTHER_RIG, 500.0, 5, 2, &[]), 2);
 }
 
+#[test]
+#[ignore = "long: 8 rigs drawn at random, 10 minutes each, 4 flights of each kind (cargo test -- --ignored)"]
+fn commissioned_on_8_drawn_rigs_it_raises_nothing_and_isolates_the_pump_and_fan_faults() {
+    // COMMISSION_DRAWN=1,2,9 runs those rigs' seeds.
+    let seeds: Vec<u64> = std::env::var("COMMISSION_DRAWN")
+        .unwrap_or_else(|_| "1,2,3,4,5,6,7,8".into())
+        .split(',')
+        .filter_map(|r| r.trim().parse().ok())
+        .collect();
+    let flights = 4;
+    let mut failed = Vec::new();
+    for seed in seeds {
+        let (rate, cfg, about) = rigs::drawn_rig(seed);
+        let setup = cfg.setup().unwrap();
+        let rec: Vec<_> =
+            Simulation::new(&setup.plant, &setup.design.lin, &cfg.scenario, None, 7).collect();
+        let c = commission(
+            &cfg,
+            &rec,
+            "drawn rig",
+            &CommissionOptions::default(),
+            &progress,
+        )
+        .unwrap_or_else(|e| panic!("drawn rig {seed} ({about}): commission refused: {e}"));
+        let o = fly_commissioned(&c, rate, flights, &[]);
+        eprintln!(
+            "drawn rig {seed} ({about}): {} false alarm(s) in {flights} healthy flights; commands at the onset {}; isolated (of {flights}, F1..F4): Table 2 within 1 s {:?}, within 10 s {:?}, a tenth within 10 s {:?}; predicted MDF median {:?}; chosen {}",
+            o.false_alarms,
+            o.commands_at_onset(),
+            o.isolated_1s,
+            o.delays.iter().map(|d| d.iter().filter(|t| **t <= 10.0).count()).collect::<Vec<_>>(),
+            o.isolated_tenth,
+            o.predicted,
+            o.chosen
+        );
+        // What holds on every rig: silence when healthy, the pump faults within 1 s, the
+        // fan's within 10 s (within 1 s where the fan runs: at a few % of its command
+        // its fault moves it by a few rad/s). The leak is printed, not required.
+        let fan_10s = o.delays[2].iter().filter(|t| **t <= 10.0).count();
+        if o.false_alarms > 0
+            || o.isolated_1s[0] < flights
+            || o.isolated_1s[1] < flights
+            || fan_10s < flights
+        {
+            failed.push((seed, o.false_alarm_at.clone()));
+        }
+    }
+    assert!(failed.is_empty(), "drawn rigs that raised when healthy or missed a pump or fan fault: (seed, false alarms) {failed:?}");
+}
+
 /// 20 healthy and faulty flights of `rig` at each of `default_rates` (or
 /// COMMISSION_RATES), printed; no healthy flight may raise.
 fn campaign(rig: &Rig, default_rates: &str) {
@@ -395,7 +478,12 @@ fn campaign(rig: &Rig, default_rates: &str) {
             o.predicted_at_rate,
             o.leak_scan
         );
-        eprintln!("  chosen: {}; sensor lags: {}", o.chosen, o.lags);
+        eprintln!(
+            "  commands at the onset: {}; chosen: {}; sensor lags: {}",
+            o.commands_at_onset(),
+            o.chosen,
+            o.lags
+        );
         if !o.false_alarm_at.is_empty() {
             eprintln!(
                 "  false alarms (seed, t [s], observers): {:?}",

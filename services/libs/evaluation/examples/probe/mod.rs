@@ -6,7 +6,7 @@
 #![allow(dead_code)]
 
 #[path = "../../tests/rigs/mod.rs"]
-mod rigs;
+pub mod rigs;
 
 use tms_config::{Config, Setup};
 use tms_evaluation::commission::rig_flights;

@@ -157,3 +157,77 @@ pub enum IdentifyFailure {
     #[error("the identified parameters do not give a design: {0}")]
     Config(#[from] ConfigError),
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use tms_plant::{PiController, PlantMismatch};
+
+    /// A rig off the design, with its controller: what a recording of it is made of.
+    fn rig() -> Config {
+        let mut c = Config::default();
+        c.plant.t_s = 1.0 / 100.0;
+        c.scenario.rate_hz = Some(100.0);
+        c.scenario.duration_s = 6.0;
+        c.scenario.controller = Some(PiController::default());
+        c.scenario.mismatch.scale = PlantMismatch::scales(&[("ua_w_per_k", 1.06), ("k_l", 0.95)]);
+        c
+    }
+
+    fn fly(c: &Config) -> Vec<Measurement> {
+        let s = c.setup().unwrap();
+        Simulation::new(&s.plant, &s.design.lin, &c.scenario, None, 3).collect()
+    }
+
+    #[test]
+    fn a_config_moved_to_a_fit_flies_the_same_rig_as_its_base() {
+        let base = rig();
+        let setup = base.setup().unwrap();
+        // A fit that moved UA and k_l to the rig's values.
+        let fitted: Vec<tms_observer::FittedParameter> = [("ua_w_per_k", 1.06), ("k_l", 0.95)]
+            .iter()
+            .map(|&(key, scale)| {
+                let nominal = *base.plant.clone().physical_mut(key).unwrap();
+                tms_observer::FittedParameter {
+                    key,
+                    nominal,
+                    value: nominal * scale,
+                    sigma: 0.0,
+                }
+            })
+            .collect();
+        let mut moved = base.clone();
+        for p in &fitted {
+            *moved.plant.physical_mut(p.key).unwrap() = p.value;
+        }
+        // Without the setpoint kept, the moved design's equilibrium is another T_fc and the
+        // controller holds the rig there: another flight.
+        let mut mismatch_only = moved.clone();
+        for p in &fitted {
+            *mismatch_only
+                .scenario
+                .mismatch
+                .scale
+                .entry(p.key.to_string())
+                .or_insert(1.0) *= p.nominal / p.value;
+        }
+        keep_the_rig(&mut moved, &setup, &fitted);
+        let (a, b, c) = (fly(&base), fly(&moved), fly(&mismatch_only));
+        let last = |v: &[Measurement]| v.last().map(|m| m.u).unwrap();
+        assert_eq!(a.len(), b.len());
+        for (x, y) in a.iter().zip(&b) {
+            assert!(
+                (x.y - y.y).abs().max() < 1e-6,
+                "at {} s: {} vs {}",
+                x.t_s,
+                x.y,
+                y.y
+            );
+            assert!((x.u - y.u).abs().max() < 1e-9);
+        }
+        assert!(
+            (last(&a) - last(&c)).abs().max() > 1e-3,
+            "the setpoint matters to this rig's flight"
+        );
+    }
+}

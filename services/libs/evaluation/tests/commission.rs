@@ -5,8 +5,8 @@
 //! the same on another rig whose every imperfection is set otherwise ([`OTHER_RIG`]), and
 //! on a third whose plant is off in parameters commissioning cannot fit ([`THIRD_RIG`]);
 //! and on rigs drawn at random (`rigs::drawn_rig`), none a setting it was developed on.
-//! The default run is a short version of the first two (10 minutes; 3 flights at 200 Hz,
-//! 2 of the other rig at 500 Hz); `cargo test -p tms-evaluation --release --test
+//! The default run is a short version of the first two and of the drawn rigs (10 minutes;
+//! 3 flights at 200 Hz, 2 of the other rig at 500 Hz, 2 of drawn rig 7); `cargo test -p tms-evaluation --release --test
 //! commission -- --ignored --nocapture` runs 100, 200 and 1000 Hz, the other rig at 250
 //! and 500 Hz and the third at 400 Hz, with 10 minutes and 20 flights each and prints
 //! what each fault did, and 8 drawn rigs with 4 flights each.
@@ -400,9 +400,23 @@ fn commissioned_on_8_drawn_rigs_it_raises_nothing_and_isolates_the_pump_and_fan_
         .split(',')
         .filter_map(|r| r.trim().parse().ok())
         .collect();
-    let flights = 4;
+    on_drawn_rigs(&seeds, 4);
+}
+
+/// The short version: drawn rig 7 (100 Hz, 0.72/0.48/0.08 s lags, UA +5 %, HEX coolant
+/// mass +7 %, pump flow +7 %; it throttles to 6-11 % pump and 5-6 % fan in cruise), 2
+/// flights of each kind.
+#[test]
+fn commissioned_on_a_drawn_rig_it_raises_nothing_and_isolates_the_pump_and_fan_faults() {
+    on_drawn_rigs(&[7], 2);
+}
+
+/// Each drawn rig of `seeds` commissioned on 10 minutes and flown `flights` times of each
+/// kind, printed; none may raise when healthy, miss a Table 2 pump fault within 1 s, or the
+/// fan's within 10 s.
+fn on_drawn_rigs(seeds: &[u64], flights: usize) {
     let mut failed = Vec::new();
-    for seed in seeds {
+    for &seed in seeds {
         let (rate, cfg, about) = rigs::drawn_rig(seed);
         let setup = cfg.setup().unwrap();
         let rec: Vec<_> =

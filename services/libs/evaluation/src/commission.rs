@@ -97,6 +97,11 @@ pub struct CommissionOptions {
     /// shorter window follows a slowly arriving fault (a leak read through lagging
     /// thermocouples) sooner, at the price of more noise; the held-out data decides.
     pub window_fractions: Vec<f64>,
+    /// Also try the one-sided signed mean with every threshold at `margin` times the fit
+    /// part's peak alone (kappa [`FLOOR_ONLY_KAPPA`], below any peak): where the noise
+    /// spread's kappa bound sits far above the peaks a rig reaches (measured: healthy flights
+    /// at 0.2 of observer 4's threshold on a drawn rig), it is what keeps a leak late.
+    pub floor_only: bool,
     /// Compensate the two HEX thermocouples to their common lag (see
     /// [`CommissionOptions::sensor_lag_filter_s`] for the others) when both lags are
     /// known, fitted or estimated; false: each fitted one to `sensor_lag_filter_s`.
@@ -120,6 +125,7 @@ impl Default for CommissionOptions {
             low_kappa: 6.0,
             fast_within_s: 1.0,
             window_fractions: vec![0.5],
+            floor_only: true,
             equalize_hex_lags: true,
         }
     }
@@ -765,9 +771,15 @@ struct CandidateSetting {
     one_sided: bool,
 }
 
+/// The kappa of the floor-only candidates ([`CommissionOptions::floor_only`]): one MAD,
+/// under any statistic's peak over a fit part, so `margin` times that peak sets every
+/// threshold.
+pub const FLOOR_ONLY_KAPPA: f64 = 1.0;
+
 /// The candidates tried: the two CUSUMs, the signed mean at the low kappa (two-sided and
-/// one-sided, at the base window and each of `o.window_fractions` of it) and at the base
-/// kappa, the paper's.
+/// one-sided, at the base window and each of `o.window_fractions` of it), one-sided with
+/// the thresholds at the fit part's peaks alone (the same windows) and at the base kappa,
+/// the paper's.
 fn candidate_settings(base: &Config, o: &CommissionOptions) -> Vec<CandidateSetting> {
     let d = &base.detection;
     let w = d.window_s;
@@ -816,6 +828,25 @@ fn candidate_settings(base: &Config, o: &CommissionOptions) -> Vec<CandidateSett
                     )
                 });
             }
+        }
+    }
+    if o.floor_only {
+        for window_s in std::iter::once(w).chain(o.window_fractions.iter().map(|f| f * w)) {
+            let mut label = "signed mean, thresholds at the fit part's peaks".to_string();
+            if window_s != w {
+                label += &format!(", window {window_s} s");
+            }
+            label += ", one-sided";
+            v.push(CandidateSetting {
+                one_sided: true,
+                ..set(
+                    label,
+                    Statistic::SignedMean,
+                    d.cusum_drifts.clone(),
+                    FLOOR_ONLY_KAPPA,
+                    window_s,
+                )
+            });
         }
     }
     v.push(set(

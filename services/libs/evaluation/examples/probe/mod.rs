@@ -29,6 +29,12 @@ pub fn rig_at(rate_hz: f64) -> Config {
     if switch("THIRD") {
         rigs::third_rig(&mut cfg.scenario);
     }
+    // DRAWN=seed: that drawn rig's settings, at this rate.
+    if let Some(seed) = std::env::var("DRAWN").ok().and_then(|v| v.parse().ok()) {
+        cfg = rigs::drawn_rig(seed).1;
+        cfg.plant.t_s = 1.0 / rate_hz;
+        cfg.scenario.rate_hz = Some(rate_hz);
+    }
     cfg
 }
 

@@ -200,18 +200,13 @@ mod tests {
         for p in &fitted {
             *moved.plant.physical_mut(p.key).unwrap() = p.value;
         }
+        keep_the_rig(&mut moved, &setup, &fitted);
         // Without the setpoint kept, the moved design's equilibrium is another T_fc and the
         // controller holds the rig there: another flight.
         let mut mismatch_only = moved.clone();
-        for p in &fitted {
-            *mismatch_only
-                .scenario
-                .mismatch
-                .scale
-                .entry(p.key.to_string())
-                .or_insert(1.0) *= p.nominal / p.value;
+        if let Some(c) = mismatch_only.scenario.controller.as_mut() {
+            c.t_ref_k = None;
         }
-        keep_the_rig(&mut moved, &setup, &fitted);
         let (a, b, c) = (fly(&base), fly(&moved), fly(&mismatch_only));
         let last = |v: &[Measurement]| v.last().map(|m| m.u).unwrap();
         assert_eq!(a.len(), b.len());

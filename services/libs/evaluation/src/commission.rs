@@ -1352,7 +1352,7 @@ pub fn commission(
         detector_stage(
             base,
             cfg,
-            (&identification, &signature_lags),
+            &signature_lags,
             (fit, holdout),
             (parts.split, source),
             o,
@@ -1542,7 +1542,7 @@ struct DetectorStage {
 fn detector_stage(
     base: &Config,
     mut cfg: Config,
-    (identification, lags): (&PinnedIdentification, &SignatureLags),
+    lags: &SignatureLags,
     (fit, holdout): (&[Measurement], &[Measurement]),
     (split, source): (f64, &str),
     o: &CommissionOptions,
@@ -1564,8 +1564,6 @@ fn detector_stage(
             .collect::<Vec<_>>()
             .join(", ")
     ));
-
-    crate::calibrate::keep_the_rig(&mut cfg, &base.setup()?, &identification.fit.parameters);
 
     let stage = transient_stage(base, &cfg, (fit, holdout), block, split, o, progress)?;
     cfg.observer.transient = stage.transient.clone();
@@ -1593,7 +1591,8 @@ fn detector_stage(
 /// Step 1: the parameters the recording pins, on the base config's discretisation (RK4
 /// by default: the map of a continuous plant) with the fixed schedule (one design per
 /// candidate, not one per block: the fit evaluates hundreds). The config it returns has
-/// the fitted [plant] and no transient model or poles yet.
+/// the fitted [plant], a [scenario] that still simulates the recording's rig
+/// ([`crate::calibrate::keep_the_rig`]) and no transient model or poles yet.
 fn identify_stage(
     base: &Config,
     fit: &[Measurement],
@@ -1616,6 +1615,7 @@ fn identify_stage(
         |m| progress(&format!("identification: {m}")),
     )?;
     cfg.plant = identification.fit.params.clone();
+    crate::calibrate::keep_the_rig(&mut cfg, &base.setup()?, &identification.fit.parameters);
     Ok((cfg, identification))
 }
 

@@ -145,14 +145,30 @@ fn sweep(
                 let inj = FaultInjection::step(f, f.reference_magnitude() * scale, k);
                 let r = ratios_on(setup, source, &fly(setup, flight, &[inj], seed))?;
                 let j = f as usize;
-                let cross = r
+                // Each other observer's largest ratio over the 10 s after the onset.
+                let mut each = [0.0f64; 4];
+                for (_, v) in r
                     .iter()
                     .filter(|(t, _)| *t >= ONSET_S && *t <= ONSET_S + 10.0)
-                    .map(|(_, v)| (0..4).filter(|i| *i != j).map(|i| v[i]).fold(0.0, f64::max))
-                    .fold(0.0, f64::max);
+                {
+                    for i in (0..4).filter(|i| *i != j) {
+                        each[i] = each[i].max(v[i]);
+                    }
+                }
+                let cross = format!("{each:.2?}");
+                // CROSS_TRACE=fault number (1-4): that fault's ratios every 50 ms from the onset.
+                if scale == 1.0 && std::env::var("CROSS_TRACE").ok() == Some(format!("{}", j + 1)) {
+                    for (t, v) in r
+                        .iter()
+                        .filter(|(t, _)| *t >= ONSET_S - 0.1 && *t <= ONSET_S + 3.0)
+                        .step_by((rate / 20.0).max(1.0) as usize)
+                    {
+                        println!("    t {t:.3} ratios {v:.2?}");
+                    }
+                }
                 let o = onset_figures(&r, j, ONSET_S);
                 println!(
-                    "  {f:?} x{scale}: ratio at 1 s {:.2}, first > 1 at {:.2} s, plateau(5-10 s) {:.2}, others max {cross:.2}",
+                    "  {f:?} x{scale}: ratio at 1 s {:.2}, first > 1 at {:.2} s, plateau(5-10 s) {:.2}, others max {cross}",
                     o.at_1s, o.first_s, o.plateau
                 );
             }

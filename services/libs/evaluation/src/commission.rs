@@ -214,14 +214,17 @@ impl Candidate {
             / 4.0
     }
 
-    /// What commissioning minimises: the held-out onsets at which the Table 2 size is
-    /// not predicted isolated within [`CommissionOptions::fast_within_s`], for the worst
-    /// fault (every Table 2 fault must be fast), then summed over the faults, then
-    /// [`Candidate::score`], then the Table 2 faults' summed mean delays
-    /// ([`PredictedMdf::table2_delay_s`]: of two that miss alike, the nearer).
-    pub fn rank(&self) -> (usize, usize, f64, f64) {
+    /// What commissioning minimises: the held-out onsets at which a Table 2 fault is
+    /// predicted read by another observer too (a wrong diagnosis is worse than a slow
+    /// one), then those at which the Table 2 size is not predicted isolated within
+    /// [`CommissionOptions::fast_within_s`], for the worst fault (every Table 2 fault
+    /// must be fast), then summed over the faults, then [`Candidate::score`], then the
+    /// Table 2 faults' summed mean delays ([`PredictedMdf::table2_delay_s`]: of two that
+    /// miss alike, the nearer).
+    pub fn rank(&self) -> (usize, usize, usize, f64, f64) {
         let missed = self.predicted_mdf.map(|m| m.onsets - m.fast_onsets);
         (
+            self.predicted_mdf.iter().map(|m| m.crossed_onsets).sum(),
             missed.iter().copied().max().unwrap_or(0),
             missed.iter().sum(),
             self.score(),
@@ -350,11 +353,13 @@ fn parity_errors(cfg: &Config, samples: &[Measurement]) -> Result<[Vec<f64>; 4],
 
 /// Least-squares fit of the transient model on the fit part: q_j / t_s against the rate
 /// features the bank computes (a zero model gives the raw q and the features), columns
-/// scaled and a tiny ridge so that a feature the data does not move stays at zero.
+/// scaled and a tiny ridge so that a feature the data does not move stays at zero. The
+/// observers in `blind` are fitted blind to the other faults ([`blind_directions`]).
 fn fit_transient(
     cfg: &Config,
     samples: &[Measurement],
     scales_s: &[[f64; 2]],
+    blind: tms_detection::ObserverSet,
 ) -> Result<TransientModel, ConfigError> {
     let zero = TransientModel {
         scales_s: scales_s.to_vec(),
@@ -412,20 +417,99 @@ fn fit_transient(
     for i in 0..nf {
         a[(i, i)] += 1e-6;
     }
+    let lin = &setup.design.lin;
+    let jac = setup
+        .plant
+        .continuous_jacobians(&lin.x0, &lin.u0, &lin.d0, &Vector4::zeros());
+    let directions = blind_directions(&jac.a, &jac.e_f, scales_s.len());
     let mut coefficients: [Vec<f64>; 4] = std::array::from_fn(|_| vec![0.0; nf]);
-    if let Some(ch) = a.cholesky() {
-        for (j, c) in coefficients.iter_mut().enumerate() {
-            let b = DVector::from_fn(nf, |i, _| atb[(i, j)] * d[i]);
-            let x = ch.solve(&b);
-            for i in 0..nf {
-                c[i] = x[i] * d[i];
-            }
+    for (j, c) in coefficients.iter_mut().enumerate() {
+        // Observer j's coefficients x (scaled); a blind one's kept orthogonal to the
+        // directions of the other faults: x = P z, P the projector off them, P a P z = P b.
+        let b = DVector::from_fn(nf, |i, _| atb[(i, j)] * d[i]);
+        let x = if blind.contains(j) {
+            let p = off_directions(&directions[j], &d);
+            // a's ridge keeps P a P + (I - P) eps' solvable; z off P's range comes out 0.
+            let aj = &p * &a * &p + (DMatrix::<f64>::identity(nf, nf) - &p) * 1e-6;
+            let Some(ch) = aj.cholesky() else {
+                continue;
+            };
+            &p * ch.solve(&(&p * b))
+        } else {
+            let Some(ch) = a.clone().cholesky() else {
+                continue;
+            };
+            ch.solve(&b)
+        };
+        for i in 0..nf {
+            c[i] = x[i] * d[i];
         }
     }
     Ok(TransientModel {
         scales_s: scales_s.to_vec(),
         coefficients,
     })
+}
+
+/// Per observer j, the directions in feature space its transient correction must not
+/// respond along when it is fitted blind: for every other fault i, the rates a step of
+/// f_i gives the measured channels at once (E_f's column i, the continuous one) and the
+/// first change of those rates (A_c times it), in every band. Observer j is designed
+/// blind to f_i; a correction in those rates can read f_i's first transient into q_j
+/// (measured: at 50 Hz a Table 2 pump degradation read as 3.9 times observer 4's
+/// threshold, the fault isolated by observer 2 at once and observer 4 raised 0.2 s
+/// later; healthy command steps move those rates together, and the fit's split between
+/// them is not the plant's). Not the default: on the same rig at 200 Hz the plain fit
+/// keeps the others at most 0.9 of their thresholds, and blind it lost observer 4 a
+/// third of its sensitivity (the leak at 1.0-1.8 s against 0.7-1.0 s in 20 flights); the
+/// held-out prediction decides ([`detector_stage`]). Feature layout as
+/// [`TransientModel::coefficients`]; commands' rates are not touched.
+fn blind_directions(
+    a_c: &tms_plant::Matrix6,
+    e_f: &tms_plant::Matrix6x4,
+    scales: usize,
+) -> [Vec<DVector<f64>>; 4] {
+    let nf = 1 + tms_observer::transient::CHANNELS * scales;
+    std::array::from_fn(|j| {
+        let mut out = Vec::new();
+        for i in (0..4).filter(|i| *i != j) {
+            let e = e_f.column(i).into_owned();
+            for v in [e, a_c * e] {
+                if v.amax() == 0.0 {
+                    continue;
+                }
+                for s in 0..scales {
+                    let mut row = DVector::<f64>::zeros(nf);
+                    for c in 0..6 {
+                        row[1 + s * tms_observer::transient::CHANNELS + c] = v[c];
+                    }
+                    out.push(row);
+                }
+            }
+        }
+        out
+    })
+}
+
+/// The projector off `directions` (feature space) in the fit's scaled coordinates x
+/// (coefficient = x d): I - M+ M with M's rows the directions times d, each normalised.
+fn off_directions(directions: &[DVector<f64>], d: &[f64]) -> DMatrix<f64> {
+    let nf = d.len();
+    let rows: Vec<DVector<f64>> = directions
+        .iter()
+        .map(|v| DVector::from_fn(nf, |i, _| v[i] * d[i]))
+        .filter(|v| v.norm() > 0.0)
+        .map(|v| v.normalize())
+        .collect();
+    let mut p = DMatrix::<f64>::identity(nf, nf);
+    if rows.is_empty() {
+        return p;
+    }
+    let m = DMatrix::from_fn(rows.len(), nf, |r, i| rows[r][i]);
+    if let Ok(pinv) = m.clone().pseudo_inverse(1e-9) {
+        p -= pinv * m;
+    }
+    p
 }
 
 /// What happened on one pass of a detector over held-out data.
@@ -647,9 +731,35 @@ fn onsets<'a>(
     Ok(out)
 }
 
+/// How long after its own observer raised a fault is watched for another observer
+/// raising [s]: a fault's first transient (a pump step read through rates another
+/// observer's transient model uses) reaches the others within the slow rate band.
+pub const CROSS_WATCH_S: f64 = 3.0;
+
+/// What a predicted fault did at one onset ([`isolation_delay`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Isolation {
+    /// Its own observer alone raised, this long after the onset [s], and no other in
+    /// the [`CROSS_WATCH_S`] after.
+    Isolated(f64),
+    /// These other observers raised (first or after its own): two faults told.
+    Crossed(tms_detection::ObserverSet),
+    /// Nothing raised in time.
+    Missed,
+}
+
+impl Isolation {
+    fn delay(self) -> Option<f64> {
+        match self {
+            Isolation::Isolated(d) => Some(d),
+            _ => None,
+        }
+    }
+}
+
 /// Whether fault vector `f`, added as the model's signature from the healthy state
 /// `start` at sample `i`, is isolated: the first raise within `within_s` is its own
-/// observer `own` alone; then the time from the onset to that raise [s].
+/// observer `own` alone, and no raise in the [`CROSS_WATCH_S`] after it names another.
 fn isolation_delay(
     start: &Runner,
     i: usize,
@@ -657,17 +767,30 @@ fn isolation_delay(
     f: &Vector4,
     own: tms_detection::ObserverSet,
     within_s: f64,
-) -> Option<f64> {
+) -> Isolation {
     let mut run = start.clone();
-    let until = holdout[i].t_s + within_s;
-    for s in holdout[i..].iter().take_while(|s| s.t_s <= until) {
+    let t0 = holdout[i].t_s;
+    let mut until = t0 + within_s;
+    let mut first: Option<f64> = None;
+    for s in &holdout[i..] {
+        if s.t_s > until {
+            break;
+        }
         if let Some((step, _)) = run.step(s, Some(f)) {
             if let Some(e) = step.event.filter(|e| e.kind == EventKind::Raise) {
-                return (e.observers == own).then_some(s.t_s - holdout[i].t_s);
+                if e.observers != own {
+                    let others =
+                        tms_detection::ObserverSet::from_bits(e.observers.bits() & !own.bits());
+                    return Isolation::Crossed(others);
+                }
+                if first.is_none() {
+                    first = Some(s.t_s - t0);
+                    until = s.t_s + CROSS_WATCH_S;
+                }
             }
         }
     }
-    None
+    first.map_or(Isolation::Missed, Isolation::Isolated)
 }
 
 /// The predicted smallest isolated fault over the held-out onsets: the median onset's,
@@ -687,6 +810,10 @@ pub struct PredictedMdf {
     /// most [`DELAY_CAP`] times `fast_within_s` (not isolated by then: that): how near a candidate
     /// that misses the fast mark comes to it.
     pub table2_delay_s: f64,
+    /// The other observers that raised at some onset of the Table 2 size (a second fault
+    /// told that is not there; that onset counts as not isolated), and at how many onsets.
+    pub crossed: tms_detection::ObserverSet,
+    pub crossed_onsets: usize,
 }
 
 /// For each held-out onset, the smallest grid magnitude 10^(i / P) (up to Table 2) of
@@ -708,10 +835,17 @@ fn predicted_mdf(
     let mut fast_onsets = 0;
     let cap_s = DELAY_CAP * o.fast_within_s;
     let mut delay_sum_s = 0.0;
+    let mut crossed = tms_detection::ObserverSet::EMPTY;
+    let mut crossed_onsets = 0;
     for (i, start) in starts {
         let mut table2 = Vector4::zeros();
         table2[fault as usize] = fault.reference_magnitude();
-        let delay = isolation_delay(start, *i, holdout, &table2, own, cap_s);
+        let outcome = isolation_delay(start, *i, holdout, &table2, own, cap_s);
+        if let Isolation::Crossed(others) = outcome {
+            crossed = tms_detection::ObserverSet::from_bits(crossed.bits() | others.bits());
+            crossed_onsets += 1;
+        }
+        let delay = outcome.delay();
         fast_onsets += usize::from(delay.is_some_and(|d| d <= o.fast_within_s));
         delay_sum_s += delay.unwrap_or(cap_s);
         if !bisect {
@@ -720,7 +854,9 @@ fn predicted_mdf(
         let iso = |k: i64| {
             let mut f = Vector4::zeros();
             f[fault as usize] = mag(k);
-            isolation_delay(start, *i, holdout, &f, own, o.detect_within_s).is_some()
+            isolation_delay(start, *i, holdout, &f, own, o.detect_within_s)
+                .delay()
+                .is_some()
         };
         if !iso(hi0) {
             per_onset.push(f64::INFINITY);
@@ -757,6 +893,8 @@ fn predicted_mdf(
         onsets: starts.len(),
         fast_onsets,
         table2_delay_s: delay_sum_s / starts.len().max(1) as f64,
+        crossed,
+        crossed_onsets,
     }
 }
 
@@ -1040,8 +1178,8 @@ fn transient_stage(
     base: &Config,
     cfg: &Config,
     (fit, holdout): (&[Measurement], &[Measurement]),
-    block: usize,
-    split: f64,
+    (block, split): (usize, f64),
+    blind: tms_detection::ObserverSet,
     o: &CommissionOptions,
     progress: &(dyn Fn(&str) + Sync),
 ) -> Result<TransientStage, CommissionError> {
@@ -1057,8 +1195,19 @@ fn transient_stage(
     let m_id_hold = block_means(&parity_errors(cfg, holdout)?, block);
 
     // 3. The transient model, kept only if it helps on the held-out part.
-    progress("fitting the transient model (rates of the measurements)");
-    let model = fit_transient(cfg, fit, &o.scales_s)?;
+    progress(&if blind.is_empty() {
+        "fitting the transient model (rates of the measurements)".to_string()
+    } else {
+        format!(
+            "fitting the transient model, observer(s) {} blind to the other faults' rates",
+            blind
+                .numbers()
+                .map(|n| n.to_string())
+                .collect::<Vec<_>>()
+                .join(", ")
+        )
+    });
+    let model = fit_transient(cfg, fit, &o.scales_s, blind)?;
     let mut with = cfg.clone();
     with.observer.transient = Some(model.clone());
     let m_tr_fit = block_means(&parity_errors(&with, fit)?, block);
@@ -1078,7 +1227,15 @@ fn transient_stage(
     }
     let keep = !kept.is_empty();
     let transient_note = format!(
-        "held-out block-mean RMS (over noise) per observer {} without, {} with it: kept for observer(s) {}",
+        "{}held-out block-mean RMS (over noise) per observer {} without, {} with it: kept for observer(s) {}",
+        if blind.is_empty() {
+            String::new()
+        } else {
+            format!(
+                "observer(s) {} fitted blind to the other faults' rates (theirs raised at another fault's onset otherwise); ",
+                blind.numbers().map(|n| n.to_string()).collect::<Vec<_>>().join(", ")
+            )
+        },
         before.map(|v| format!("{v:.2}")).join("/"),
         after.map(|v| format!("{v:.2}")).join("/"),
         if keep {
@@ -1169,12 +1326,15 @@ fn candidates(
         .filter(|c| c.0.holds)
         .map(|c| {
             let r = c.0.rank();
-            (r.0, r.1)
+            (r.0, r.1, r.2)
         })
         .min();
     progress("predicting the smallest isolated fault of the candidates that rank best");
     predict(&mut tried, holdout, lags, o, true, |c| {
-        c.holds && Some((c.rank().0, c.rank().1)) == best
+        c.holds && {
+            let r = c.rank();
+            Some((r.0, r.1, r.2)) == best
+        }
     })?;
     for (c, _, _) in tried.iter().filter(|c| c.0.holds) {
         progress(&format!(
@@ -1200,8 +1360,9 @@ fn candidates(
             let (ra, rb) = (a.1 .0.rank(), b.1 .0.rank());
             ra.0.cmp(&rb.0)
                 .then(ra.1.cmp(&rb.1))
-                .then(ra.2.total_cmp(&rb.2))
+                .then(ra.2.cmp(&rb.2))
                 .then(ra.3.total_cmp(&rb.3))
+                .then(ra.4.total_cmp(&rb.4))
         })
         .map(|(i, _)| i);
     let Some(chosen) = chosen else {
@@ -1449,13 +1610,10 @@ fn with_or_without_lag_compensation(
         (Some(_), None) => true,
         _ => false,
     };
-    let fmt = |v: Option<(usize, usize, f64, f64)>| {
-        v.map_or("nothing held".into(), |(w, n, s, d)| {
-            format!("{w} for the worst fault, {n} in all, score {s:.3}, delays {d:.2} s")
-        })
-    };
+    let fmt =
+        |v: Option<(usize, usize, usize, f64, f64)>| v.map_or("nothing held".into(), rank_text);
     let note = format!(
-        "held-out onsets at which a Table 2 fault is not predicted isolated within {} s, then score (mean log10 of predicted MDF / Table 2, lower is better), then the Table 2 faults' mean delays summed (each at most {} s): {} with the compensation, {} without: {}",
+        "held-out onsets at which a Table 2 fault is read by another observer too, then at which it is not predicted isolated within {} s, then score (mean log10 of predicted MDF / Table 2, lower is better), then the Table 2 faults' mean delays summed (each at most {} s): {} with the compensation, {} without: {}",
         o.fast_within_s,
         DELAY_CAP * o.fast_within_s,
         fmt(sw),
@@ -1466,6 +1624,11 @@ fn with_or_without_lag_compensation(
     let mut d = if take_with { with? } else { without? };
     d.lag_note = note;
     Ok(d)
+}
+
+/// A [`Candidate::rank`] in words.
+fn rank_text((x, w, n, s, d): (usize, usize, usize, f64, f64)) -> String {
+    format!("{x} read by another observer, {w} for the worst fault, {n} in all, score {s:.3}, delays {d:.2} s")
 }
 
 /// The [`Commissioning`] of the chosen detector: its held-out trace, the size band the
@@ -1565,27 +1728,74 @@ fn detector_stage(
             .join(", ")
     ));
 
-    let stage = transient_stage(base, &cfg, (fit, holdout), block, split, o, progress)?;
-    cfg.observer.transient = stage.transient.clone();
+    // 3-6, with the transient model of the observers in `blind` fitted blind to the
+    // other faults' rates.
+    let attempt = |blind: tms_detection::ObserverSet| -> Result<DetectorStage, CommissionError> {
+        let mut cfg = cfg.clone();
+        let stage = transient_stage(
+            base,
+            &cfg,
+            (fit, holdout),
+            (block, split),
+            blind,
+            o,
+            progress,
+        )?;
+        cfg.observer.transient = stage.transient.clone();
 
-    // 4. Whitening poles of the corrected one-step errors.
-    let q = parity_errors(&cfg, fit)?;
-    let skip = tms_detection::samples_in(cfg.detection.window_s, t_s);
-    let lambda: [f64; 4] = std::array::from_fn(|j| {
-        (fit_whitening_pole(q[j].get(skip..).unwrap_or(&[])) * 1e6).round() / 1e6
-    });
-    cfg.observer.lambda = Some(lambda);
-    progress(&format!("whitening poles {lambda:?}"));
+        // 4. Whitening poles of the corrected one-step errors.
+        let q = parity_errors(&cfg, fit)?;
+        let skip = tms_detection::samples_in(cfg.detection.window_s, t_s);
+        let lambda: [f64; 4] = std::array::from_fn(|j| {
+            (fit_whitening_pole(q[j].get(skip..).unwrap_or(&[])) * 1e6).round() / 1e6
+        });
+        cfg.observer.lambda = Some(lambda);
+        progress(&format!("whitening poles {lambda:?}"));
 
-    let (tried, chosen) = candidates(&cfg, (fit, holdout), lags, source, o, progress)?;
-    Ok(DetectorStage {
-        designs,
-        stage,
-        lambda,
-        tried,
-        chosen,
-        lag_note: String::new(),
-    })
+        let (tried, chosen) = candidates(&cfg, (fit, holdout), lags, source, o, progress)?;
+        Ok(DetectorStage {
+            designs: designs.clone(),
+            stage,
+            lambda,
+            tried,
+            chosen,
+            lag_note: String::new(),
+        })
+    };
+    let plain = attempt(tms_detection::ObserverSet::EMPTY)?;
+    // Where the chosen detector's observers raised at the onset of another fault (the
+    // held-out prediction), fit theirs blind to the other faults and keep what ranks
+    // better.
+    let crossed = plain.tried[plain.chosen]
+        .0
+        .predicted_mdf
+        .iter()
+        .fold(0u8, |a, m| a | m.crossed.bits());
+    if crossed == 0 || plain.stage.transient.is_none() {
+        return Ok(plain);
+    }
+    let crossed = tms_detection::ObserverSet::from_bits(crossed);
+    progress(&format!(
+        "observer(s) {} raised at the onset of another fault in the prediction: the transient model again, theirs blind to the other faults",
+        crossed.numbers().map(|n| n.to_string()).collect::<Vec<_>>().join(", ")
+    ));
+    let blind = attempt(crossed)?;
+    let (a, b) = (
+        plain.tried[plain.chosen].0.rank(),
+        blind.tried[blind.chosen].0.rank(),
+    );
+    let take_blind = b < a;
+    progress(&format!(
+        "transient model plain: {}; blind: {} (held-out onsets): {}",
+        rank_text(a),
+        rank_text(b),
+        if take_blind {
+            "blind kept"
+        } else {
+            "plain kept"
+        }
+    ));
+    Ok(if take_blind { blind } else { plain })
 }
 
 /// Step 1: the parameters the recording pins, on the base config's discretisation (RK4
@@ -1929,6 +2139,59 @@ mod tests {
             predicted[0],
             truth[0]
         );
+    }
+
+    /// An observer fitted blind has no component along any other fault's rate
+    /// directions (its correction does not move when f_i steps the rates E_f's column and
+    /// A_c's first change of it give), the others are the plain least squares.
+    #[test]
+    fn a_blind_transient_model_is_orthogonal_to_the_other_faults_rates() {
+        let mut cfg = Config {
+            scenario: rig_flights(1),
+            ..Config::default()
+        };
+        cfg.scenario.duration_s = 60.0;
+        let setup = cfg.setup().unwrap();
+        let rec: Vec<_> =
+            Simulation::new(&setup.plant, &setup.design.lin, &cfg.scenario, None, 3).collect();
+        let scales = CommissionOptions::default().scales_s;
+        let plain = fit_transient(&cfg, &rec, &scales, tms_detection::ObserverSet::EMPTY).unwrap();
+        let blind_4 = tms_detection::ObserverSet::EMPTY.with(3);
+        let blind = fit_transient(&cfg, &rec, &scales, blind_4).unwrap();
+        let lin = &setup.design.lin;
+        let jac = setup
+            .plant
+            .continuous_jacobians(&lin.x0, &lin.u0, &lin.d0, &Vector4::zeros());
+        let directions = blind_directions(&jac.a, &jac.e_f, scales.len());
+        let cosine = |c: &[f64], v: &DVector<f64>| {
+            let c = DVector::from_column_slice(c);
+            c.dot(v).abs() / (c.norm() * v.norm())
+        };
+        assert!(!directions[3].is_empty());
+        let largest = |c: &[f64]| {
+            directions[3]
+                .iter()
+                .map(|v| cosine(c, v))
+                .fold(0.0, f64::max)
+        };
+        assert!(
+            largest(&blind.coefficients[3]) < 1e-9,
+            "{}",
+            largest(&blind.coefficients[3])
+        );
+        assert!(
+            largest(&plain.coefficients[3]) > 1e-3,
+            "the plain fit uses those rates: {}",
+            largest(&plain.coefficients[3])
+        );
+        for j in 0..3 {
+            assert_eq!(
+                blind.coefficients[j],
+                plain.coefficients[j],
+                "observer {}",
+                j + 1
+            );
+        }
     }
 
     /// A sensor lag delays the signature as the sensor delays the temperature.

@@ -22,18 +22,22 @@ struct Outcome {
     false_alarms: usize,
     /// The first raise of each healthy flight that raised: (seed, time, observer bits).
     false_alarm_at: Vec<(u64, f64, u8)>,
-    /// Per Table 2 fault: runs isolated by its own observer within 1 s of the onset.
+    /// Per Table 2 fault: runs isolated by its own observer within 1 s of the onset, no
+    /// other observer raising later in the flight ([`isolated_after`]).
     isolated_1s: [usize; 4],
-    /// Per fault at a tenth of Table 2: runs isolated by its own observer (first raise)
-    /// within 10 s of the onset.
+    /// Per Table 2 fault: runs in which another observer raised after the onset (with
+    /// its own or instead of it): a second fault told that is not there.
+    crossed: [usize; 4],
+    /// Per fault at a tenth of Table 2: runs isolated by its own observer within 10 s of
+    /// the onset ([`isolated_after`]).
     isolated_tenth: [usize; 4],
     /// What commissioning predicted: the median onset's smallest isolated size, and the
     /// one isolated at 95 % of the held-out onsets.
     predicted: [Option<f64>; 4],
     predicted_at_rate: [Option<f64>; 4],
-    /// Per Table 2 fault: the first raise's delay in each run (own observer alone), s.
+    /// Per Table 2 fault: the delay to isolation in each run isolated ([`isolated_after`]), s.
     delays: [Vec<f64>; 4],
-    /// Per scanned leak size: runs isolated by observer 4 (first raise) within 10 s.
+    /// Per scanned leak size: runs isolated by observer 4 within 10 s ([`isolated_after`]).
     leak_scan: Vec<(f64, usize)>,
     /// The thermocouple lags it fitted or refused, and whether it compensates them.
     lags: String,
@@ -264,6 +268,19 @@ fn commission_and_fly(
     fly_commissioned(&c, rate_hz, flights, leak_sizes)
 }
 
+/// The delay from the onset to the isolation of a fault whose own observers are `own`
+/// in a flight's raises: the first raise is `own` alone, at or after the onset, and no
+/// later raise of the flight names another observer (a fault read by a second observer
+/// seconds later is told as two faults: not isolated). None: not isolated.
+fn isolated_after(
+    raises: &[(f64, tms_detection::ObserverSet)],
+    own: tms_detection::ObserverSet,
+    onset_s: f64,
+) -> Option<f64> {
+    let (t, set) = raises.first()?;
+    (*set == own && *t >= onset_s && raises.iter().all(|(_, s)| *s == own)).then(|| t - onset_s)
+}
+
 /// `flights` healthy flights of other seeds (100..) through the commissioned detector,
 /// and as many with each Table 2 fault, a tenth of it and each of `leak_sizes` at 30 s
 /// (its own [scenario] is the same rig: commissioning rescaled the mismatch to the fitted
@@ -282,6 +299,7 @@ fn fly_commissioned(
         false_alarms: 0,
         false_alarm_at: Vec::new(),
         isolated_1s: [0; 4],
+        crossed: [0; 4],
         isolated_tenth: [0; 4],
         predicted: c.chosen().predicted_mdf.map(|m| m.median),
         predicted_at_rate: c.chosen().predicted_mdf.map(|m| m.at_rate),
@@ -320,20 +338,17 @@ fn fly_commissioned(
             let inj = FaultInjection::step(f, f.reference_magnitude(), k);
             let raises = raises_on(&setup, &source, &sim(&[inj], 100 + run)).unwrap();
             let own = tms_detection::ObserverSet::EMPTY.with(f as usize);
-            if let Some((t, set)) = raises.first() {
-                if *set == own && *t >= onset_s {
-                    out.delays[f as usize].push(t - onset_s);
-                }
-                if *set == own && *t >= onset_s && *t <= onset_s + 1.0 {
-                    out.isolated_1s[f as usize] += 1;
-                }
+            if raises.iter().any(|(t, set)| *t >= onset_s && *set != own) {
+                out.crossed[f as usize] += 1;
+            }
+            if let Some(d) = isolated_after(&raises, own, onset_s) {
+                out.delays[f as usize].push(d);
+                out.isolated_1s[f as usize] += usize::from(d <= 1.0);
             }
             let inj = FaultInjection::step(f, f.reference_magnitude() / 10.0, k);
             let raises = raises_on(&setup, &source, &sim(&[inj], 100 + run)).unwrap();
-            if let Some((t, set)) = raises.first() {
-                if *set == own && *t >= onset_s && *t <= onset_s + 10.0 {
-                    out.isolated_tenth[f as usize] += 1;
-                }
+            if isolated_after(&raises, own, onset_s).is_some_and(|d| d <= 10.0) {
+                out.isolated_tenth[f as usize] += 1;
             }
         }
         let k = (onset_s * rate_hz) as usize;
@@ -341,10 +356,8 @@ fn fly_commissioned(
         for (size, n) in out.leak_scan.iter_mut() {
             let inj = FaultInjection::step(Fault::CoolantLeak, *size, k);
             let raises = raises_on(&setup, &source, &sim(&[inj], 100 + run)).unwrap();
-            if let Some((t, set)) = raises.first() {
-                if *set == own && *t >= onset_s && *t <= onset_s + 10.0 {
-                    *n += 1;
-                }
+            if isolated_after(&raises, own, onset_s).is_some_and(|d| d <= 10.0) {
+                *n += 1;
             }
         }
     }
@@ -431,11 +444,12 @@ fn on_drawn_rigs(seeds: &[u64], flights: usize) {
         .unwrap_or_else(|e| panic!("drawn rig {seed} ({about}): commission refused: {e}"));
         let o = fly_commissioned(&c, rate, flights, &[]);
         eprintln!(
-            "drawn rig {seed} ({about}): {} false alarm(s) in {flights} healthy flights; commands at the onset {}; isolated (of {flights}, F1..F4): Table 2 within 1 s {:?}, within 10 s {:?}, a tenth within 10 s {:?}; predicted MDF median {:?}; chosen {}",
+            "drawn rig {seed} ({about}): {} false alarm(s) in {flights} healthy flights; commands at the onset {}; isolated (of {flights}, F1..F4): Table 2 within 1 s {:?}, within 10 s {:?}, another observer raised too {:?}, a tenth within 10 s {:?}; predicted MDF median {:?}; chosen {}",
             o.false_alarms,
             o.commands_at_onset(),
             o.isolated_1s,
             o.delays.iter().map(|d| d.iter().filter(|t| **t <= 10.0).count()).collect::<Vec<_>>(),
+            o.crossed,
             o.isolated_tenth,
             o.predicted,
             o.chosen
@@ -482,10 +496,11 @@ fn campaign(rig: &Rig, default_rates: &str) {
             }
         };
         eprintln!(
-            "{}, {rate} Hz: {} false alarm(s) in 20 healthy flights; isolated (of 20, F1..F4): Table 2 within 1 s {:?}, a tenth of Table 2 within 10 s {:?}; Table 2 delay min/median/max [s] {:?}; predicted MDF median {:?}, at 95 % of onsets {:?}; leak sizes isolated within 10 s (size, of 20) {:?}",
+            "{}, {rate} Hz: {} false alarm(s) in 20 healthy flights; isolated (of 20, F1..F4): Table 2 within 1 s {:?} (another observer raised too in {:?}), a tenth of Table 2 within 10 s {:?}; Table 2 delay min/median/max [s] {:?}; predicted MDF median {:?}, at 95 % of onsets {:?}; leak sizes isolated within 10 s (size, of 20) {:?}",
             rig.name,
             o.false_alarms,
             o.isolated_1s,
+            o.crossed,
             o.isolated_tenth,
             o.delays.iter().map(|d| spread(d)).collect::<Vec<_>>(),
             o.predicted,

@@ -2,7 +2,7 @@
 //! compensation, and print what the leak does in the first second and what healthy flights
 //! peak at. `cargo run --release -p tms-evaluation --example lag_probe -- 200 0.1 3`
 //! (rate, lag filter [s] or "none", flights). Switches: WINDOW_S, GIVEN_LAG (six lags,
-//! comma-separated), SCALES (`lo,hi;lo,hi;...`), FORCE_FIXED, NO_TRANSIENT, NO_DROP, and
+//! comma-separated), ONSET (the faults' onset [s]), SCALES (`lo,hi;lo,hi;...`), FORCE_FIXED, NO_TRANSIENT, NO_DROP, and
 //! TRACE_SEED (with TRACE_FROM, TRACE_EVERY) for one healthy flight's trace instead.
 
 mod probe;
@@ -14,6 +14,7 @@ use tms_evaluation::commission::{ratios_on, Commissioning};
 use tms_evaluation::{commission, CommissionOptions};
 use tms_plant::{Fault, FaultInjection, Simulation};
 
+/// The faults' onset [s] unless ONSET gives another.
 const ONSET_S: f64 = 30.0;
 
 fn main() -> Result<(), Error> {
@@ -135,13 +136,14 @@ fn sweep(
     rate: f64,
     flights: u64,
 ) -> Result<(), Error> {
+    let onset_s: f64 = env_or("ONSET", ONSET_S)?;
     for seed in (0..flights).map(|run| 100 + run) {
         let r = ratios_on(setup, source, &fly(setup, flight, &[], seed))?;
         let (peak, at) = peaks(&r);
         println!("seed {seed} healthy peaks {peak:.2?} at {at:.2?}");
         for f in Fault::ALL {
             for scale in [1.0, 0.1] {
-                let k = (ONSET_S * rate) as usize;
+                let k = (onset_s * rate) as usize;
                 let inj = FaultInjection::step(f, f.reference_magnitude() * scale, k);
                 let r = ratios_on(setup, source, &fly(setup, flight, &[inj], seed))?;
                 let j = f as usize;
@@ -149,7 +151,7 @@ fn sweep(
                 let mut each = [0.0f64; 4];
                 for (_, v) in r
                     .iter()
-                    .filter(|(t, _)| *t >= ONSET_S && *t <= ONSET_S + 10.0)
+                    .filter(|(t, _)| *t >= onset_s && *t <= onset_s + 10.0)
                 {
                     for i in (0..4).filter(|i| *i != j) {
                         each[i] = each[i].max(v[i]);
@@ -160,13 +162,13 @@ fn sweep(
                 if scale == 1.0 && std::env::var("CROSS_TRACE").ok() == Some(format!("{}", j + 1)) {
                     for (t, v) in r
                         .iter()
-                        .filter(|(t, _)| *t >= ONSET_S - 0.1 && *t <= ONSET_S + 3.0)
+                        .filter(|(t, _)| *t >= onset_s - 0.1 && *t <= onset_s + 3.0)
                         .step_by((rate / 20.0).max(1.0) as usize)
                     {
                         println!("    t {t:.3} ratios {v:.2?}");
                     }
                 }
-                let o = onset_figures(&r, j, ONSET_S);
+                let o = onset_figures(&r, j, onset_s);
                 println!(
                     "  {f:?} x{scale}: ratio at 1 s {:.2}, first > 1 at {:.2} s, plateau(5-10 s) {:.2}, others max {cross}",
                     o.at_1s, o.first_s, o.plateau

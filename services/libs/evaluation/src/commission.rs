@@ -1338,7 +1338,7 @@ fn candidates(
     })?;
     for (c, _, _) in tried.iter().filter(|c| c.0.holds) {
         progress(&format!(
-            "candidate {}: predicted median MDF {}; Table 2 isolated within {} s at {} of {} onsets",
+            "candidate {}: predicted median MDF {}; Table 2 isolated within {} s at {} of {} onsets; read by another observer at {} ({})",
             c.label,
             if c.mdf_predicted {
                 c.predicted_mdf
@@ -1349,7 +1349,14 @@ fn candidates(
             },
             o.fast_within_s,
             c.predicted_mdf.map(|m| m.fast_onsets.to_string()).join("/"),
-            c.predicted_mdf[0].onsets
+            c.predicted_mdf[0].onsets,
+            c.predicted_mdf.map(|m| m.crossed_onsets.to_string()).join("/"),
+            c.predicted_mdf
+                .map(|m| {
+                    let v: Vec<String> = m.crossed.numbers().map(|n| n.to_string()).collect();
+                    if v.is_empty() { "-".to_string() } else { v.join("+") }
+                })
+                .join("/")
         ));
     }
     let chosen = tried
@@ -1509,10 +1516,10 @@ pub fn commission(
     let (mut cfg, identification) = identify_stage(base, fit, o, progress)?;
     let sensor_lags = lag_stage(&mut cfg, fit, o, progress)?;
     let signature_lags = signature_lags(&cfg, sensor_lags.as_ref());
-    let run = |cfg: Config| {
+    let run = |cfg: Config, blind: tms_detection::ObserverSet| {
         detector_stage(
             base,
-            cfg,
+            (cfg, blind),
             &signature_lags,
             (fit, holdout),
             (parts.split, source),
@@ -1520,10 +1527,12 @@ pub fn commission(
             progress,
         )
     };
+    let plain = |cfg: Config| run(cfg, tms_detection::ObserverSet::EMPTY);
     let stage = match cfg.observer.sensor_lag.clone().filter(|l| l.any()) {
-        None => run(cfg)?,
-        Some(lag) => with_or_without_lag_compensation(cfg, lag, &run, o, progress)?,
+        None => plain(cfg.clone())?,
+        Some(lag) => with_or_without_lag_compensation(cfg.clone(), lag, &plain, o, progress)?,
     };
+    let stage = blind_where_crossed(stage, &cfg, &run, progress)?;
     progress(&format!("chosen: {}", stage.tried[stage.chosen].0.label));
     assemble(
         stage,
@@ -1704,7 +1713,7 @@ struct DetectorStage {
 
 fn detector_stage(
     base: &Config,
-    mut cfg: Config,
+    (mut cfg, blind): (Config, tms_detection::ObserverSet),
     lags: &SignatureLags,
     (fit, holdout): (&[Measurement], &[Measurement]),
     (split, source): (f64, &str),
@@ -1728,46 +1737,50 @@ fn detector_stage(
             .join(", ")
     ));
 
-    // 3-6, with the transient model of the observers in `blind` fitted blind to the
-    // other faults' rates.
-    let attempt = |blind: tms_detection::ObserverSet| -> Result<DetectorStage, CommissionError> {
-        let mut cfg = cfg.clone();
-        let stage = transient_stage(
-            base,
-            &cfg,
-            (fit, holdout),
-            (block, split),
-            blind,
-            o,
-            progress,
-        )?;
-        cfg.observer.transient = stage.transient.clone();
+    // 3. The transient model, the observers in `blind` fitted blind to the other faults.
+    let stage = transient_stage(
+        base,
+        &cfg,
+        (fit, holdout),
+        (block, split),
+        blind,
+        o,
+        progress,
+    )?;
+    cfg.observer.transient = stage.transient.clone();
 
-        // 4. Whitening poles of the corrected one-step errors.
-        let q = parity_errors(&cfg, fit)?;
-        let skip = tms_detection::samples_in(cfg.detection.window_s, t_s);
-        let lambda: [f64; 4] = std::array::from_fn(|j| {
-            (fit_whitening_pole(q[j].get(skip..).unwrap_or(&[])) * 1e6).round() / 1e6
-        });
-        cfg.observer.lambda = Some(lambda);
-        progress(&format!("whitening poles {lambda:?}"));
+    // 4. Whitening poles of the corrected one-step errors.
+    let q = parity_errors(&cfg, fit)?;
+    let skip = tms_detection::samples_in(cfg.detection.window_s, t_s);
+    let lambda: [f64; 4] = std::array::from_fn(|j| {
+        (fit_whitening_pole(q[j].get(skip..).unwrap_or(&[])) * 1e6).round() / 1e6
+    });
+    cfg.observer.lambda = Some(lambda);
+    progress(&format!("whitening poles {lambda:?}"));
 
-        let (tried, chosen) = candidates(&cfg, (fit, holdout), lags, source, o, progress)?;
-        Ok(DetectorStage {
-            designs: designs.clone(),
-            stage,
-            lambda,
-            tried,
-            chosen,
-            lag_note: String::new(),
-        })
-    };
-    let plain = attempt(tms_detection::ObserverSet::EMPTY)?;
-    // Where the chosen detector's observers raised at the onset of another fault (the
-    // held-out prediction), fit theirs blind to the other faults and keep what ranks
-    // better.
-    let crossed = plain.tried[plain.chosen]
-        .0
+    let (tried, chosen) = candidates(&cfg, (fit, holdout), lags, source, o, progress)?;
+    Ok(DetectorStage {
+        designs,
+        stage,
+        lambda,
+        tried,
+        chosen,
+        lag_note: String::new(),
+    })
+}
+
+/// Where the chosen detector's prediction has a Table 2 fault read by another observer
+/// too, the detector stage again (with the chosen sensor-lag setting) with those
+/// observers' transient model fitted blind to the other faults' rates
+/// ([`blind_directions`]), and whichever ranks better.
+fn blind_where_crossed(
+    plain: DetectorStage,
+    cfg: &Config,
+    run: &dyn Fn(Config, tms_detection::ObserverSet) -> Result<DetectorStage, CommissionError>,
+    progress: &(dyn Fn(&str) + Sync),
+) -> Result<DetectorStage, CommissionError> {
+    let (chosen, setup, _) = &plain.tried[plain.chosen];
+    let crossed = chosen
         .predicted_mdf
         .iter()
         .fold(0u8, |a, m| a | m.crossed.bits());
@@ -1779,7 +1792,9 @@ fn detector_stage(
         "observer(s) {} raised at the onset of another fault in the prediction: the transient model again, theirs blind to the other faults",
         crossed.numbers().map(|n| n.to_string()).collect::<Vec<_>>().join(", ")
     ));
-    let blind = attempt(crossed)?;
+    let mut again = cfg.clone();
+    again.observer.sensor_lag = setup.config.observer.sensor_lag.clone();
+    let blind = run(again, crossed)?;
     let (a, b) = (
         plain.tried[plain.chosen].0.rank(),
         blind.tried[blind.chosen].0.rank(),
@@ -1795,7 +1810,14 @@ fn detector_stage(
             "plain kept"
         }
     ));
-    Ok(if take_blind { blind } else { plain })
+    Ok(if take_blind {
+        DetectorStage {
+            lag_note: plain.lag_note,
+            ..blind
+        }
+    } else {
+        plain
+    })
 }
 
 /// Step 1: the parameters the recording pins, on the base config's discretisation (RK4

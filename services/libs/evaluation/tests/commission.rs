@@ -28,6 +28,11 @@ struct Outcome {
     /// Per Table 2 fault: runs in which another observer raised after the onset (with
     /// its own or instead of it): a second fault told that is not there.
     crossed: [usize; 4],
+    /// The same two at the cruise onset ([`CRUISE_ONSET_S`]: the commands off their
+    /// take-off saturation, where the pump and fan faults reach the other observers if
+    /// anywhere).
+    isolated_1s_cruise: [usize; 4],
+    crossed_cruise: [usize; 4],
     /// Per fault at a tenth of Table 2: runs isolated by its own observer within 10 s of
     /// the onset ([`isolated_after`]).
     isolated_tenth: [usize; 4],
@@ -268,6 +273,13 @@ fn commission_and_fly(
     fly_commissioned(&c, rate_hz, flights, leak_sizes)
 }
 
+/// A second onset of the Table 2 faults [s]: in cruise (the heat steps down at 12 s; at
+/// 30 s the stack's 65 s time constant still has the controller saturated on the
+/// reference rig), where the commands have left their take-off saturation. At 30 s alone the
+/// campaign missed that a plain transient model read a pump degradation into observer 4
+/// at 1.2-6.6 times its threshold at 60 and 90 s (100 and 1000 Hz).
+const CRUISE_ONSET_S: f64 = 75.0;
+
 /// The delay from the onset to the isolation of a fault whose own observers are `own`
 /// in a flight's raises: the first raise is `own` alone, at or after the onset, and no
 /// later raise of the flight names another observer (a fault read by a second observer
@@ -300,6 +312,8 @@ fn fly_commissioned(
         false_alarm_at: Vec::new(),
         isolated_1s: [0; 4],
         crossed: [0; 4],
+        isolated_1s_cruise: [0; 4],
+        crossed_cruise: [0; 4],
         isolated_tenth: [0; 4],
         predicted: c.chosen().predicted_mdf.map(|m| m.median),
         predicted_at_rate: c.chosen().predicted_mdf.map(|m| m.at_rate),
@@ -350,6 +364,18 @@ fn fly_commissioned(
             if isolated_after(&raises, own, onset_s).is_some_and(|d| d <= 10.0) {
                 out.isolated_tenth[f as usize] += 1;
             }
+            let k = (CRUISE_ONSET_S * rate_hz) as usize;
+            let inj = FaultInjection::step(f, f.reference_magnitude(), k);
+            let raises = raises_on(&setup, &source, &sim(&[inj], 100 + run)).unwrap();
+            if raises
+                .iter()
+                .any(|(t, set)| *t >= CRUISE_ONSET_S && *set != own)
+            {
+                out.crossed_cruise[f as usize] += 1;
+            }
+            if isolated_after(&raises, own, CRUISE_ONSET_S).is_some_and(|d| d <= 1.0) {
+                out.isolated_1s_cruise[f as usize] += 1;
+            }
         }
         let k = (onset_s * rate_hz) as usize;
         let own = tms_detection::ObserverSet::EMPTY.with(Fault::CoolantLeak as usize);
@@ -384,6 +410,25 @@ fn quiet_and_fast_on_the_pump_faults(o: &Outcome, flights: usize) {
     assert_eq!(
         o.isolated_1s[1], flights,
         "a 0.2 pump degradation isolated within 1 s"
+    );
+}
+
+#[test]
+fn commissioned_at_50_hz_a_pump_or_fan_fault_is_not_read_by_a_second_observer() {
+    // At 50 Hz the plain transient model read a Table 2 pump degradation into observer 4
+    // at 3.9 times its threshold (and the fan's at 1.3 times), 0.2 s after observer 2
+    // raised: two faults told. The prediction sees it, and observer 4's model is fitted
+    // blind to the other faults' rates.
+    let o = commission_and_fly(&REFERENCE_RIG, 50.0, 5, 2, &[]);
+    quiet_and_fast_on_the_pump_faults(&o, 2);
+    assert_eq!(
+        (o.crossed, o.crossed_cruise),
+        ([0; 4], [0; 4]),
+        "a second observer raised during a Table 2 fault (flights per fault, at 30 s and in cruise)"
+    );
+    assert_eq!(
+        o.isolated_1s[2], 2,
+        "a 0.2 fan degradation isolated within 1 s"
     );
 }
 
@@ -444,12 +489,14 @@ fn on_drawn_rigs(seeds: &[u64], flights: usize) {
         .unwrap_or_else(|e| panic!("drawn rig {seed} ({about}): commission refused: {e}"));
         let o = fly_commissioned(&c, rate, flights, &[]);
         eprintln!(
-            "drawn rig {seed} ({about}): {} false alarm(s) in {flights} healthy flights; commands at the onset {}; isolated (of {flights}, F1..F4): Table 2 within 1 s {:?}, within 10 s {:?}, another observer raised too {:?}, a tenth within 10 s {:?}; predicted MDF median {:?}; chosen {}",
+            "drawn rig {seed} ({about}): {} false alarm(s) in {flights} healthy flights; commands at the onset {}; isolated (of {flights}, F1..F4): Table 2 within 1 s {:?}, within 10 s {:?}, another observer raised too {:?}, at {CRUISE_ONSET_S} s within 1 s {:?} (another observer too {:?}), a tenth within 10 s {:?}; predicted MDF median {:?}; chosen {}",
             o.false_alarms,
             o.commands_at_onset(),
             o.isolated_1s,
             o.delays.iter().map(|d| d.iter().filter(|t| **t <= 10.0).count()).collect::<Vec<_>>(),
             o.crossed,
+            o.isolated_1s_cruise,
+            o.crossed_cruise,
             o.isolated_tenth,
             o.predicted,
             o.chosen
@@ -496,11 +543,13 @@ fn campaign(rig: &Rig, default_rates: &str) {
             }
         };
         eprintln!(
-            "{}, {rate} Hz: {} false alarm(s) in 20 healthy flights; isolated (of 20, F1..F4): Table 2 within 1 s {:?} (another observer raised too in {:?}), a tenth of Table 2 within 10 s {:?}; Table 2 delay min/median/max [s] {:?}; predicted MDF median {:?}, at 95 % of onsets {:?}; leak sizes isolated within 10 s (size, of 20) {:?}",
+            "{}, {rate} Hz: {} false alarm(s) in 20 healthy flights; isolated (of 20, F1..F4): Table 2 within 1 s {:?} (another observer raised too in {:?}), at {CRUISE_ONSET_S} s {:?} (another observer too {:?}), a tenth of Table 2 within 10 s {:?}; Table 2 delay min/median/max [s] {:?}; predicted MDF median {:?}, at 95 % of onsets {:?}; leak sizes isolated within 10 s (size, of 20) {:?}",
             rig.name,
             o.false_alarms,
             o.isolated_1s,
             o.crossed,
+            o.isolated_1s_cruise,
+            o.crossed_cruise,
             o.isolated_tenth,
             o.delays.iter().map(|d| spread(d)).collect::<Vec<_>>(),
             o.predicted,

@@ -1769,27 +1769,31 @@ fn detector_stage(
     })
 }
 
-/// Where the chosen detector's prediction has a Table 2 fault read by another observer
-/// too, the detector stage again (with the chosen sensor-lag setting) with those
-/// observers' transient model fitted blind to the other faults' rates
-/// ([`blind_directions`]), and whichever ranks better.
+/// Where a candidate's prediction has a Table 2 fault read by another observer too, the
+/// detector stage again (with the chosen sensor-lag setting) with those observers'
+/// transient model fitted blind to the other faults' rates ([`blind_directions`]), and
+/// whichever ranks better.
 fn blind_where_crossed(
     plain: DetectorStage,
     cfg: &Config,
     run: &dyn Fn(Config, tms_detection::ObserverSet) -> Result<DetectorStage, CommissionError>,
     progress: &(dyn Fn(&str) + Sync),
 ) -> Result<DetectorStage, CommissionError> {
-    let (chosen, setup, _) = &plain.tried[plain.chosen];
-    let crossed = chosen
-        .predicted_mdf
+    // Any candidate that holds: the ranking puts a crossing one below a slower one that
+    // does not, so the chosen may be slow because the faster ones crossed.
+    let crossed = plain
+        .tried
         .iter()
+        .filter(|c| c.0.holds)
+        .flat_map(|c| c.0.predicted_mdf.iter())
         .fold(0u8, |a, m| a | m.crossed.bits());
+    let setup = &plain.tried[plain.chosen].1;
     if crossed == 0 || plain.stage.transient.is_none() {
         return Ok(plain);
     }
     let crossed = tms_detection::ObserverSet::from_bits(crossed);
     progress(&format!(
-        "observer(s) {} raised at the onset of another fault in the prediction: the transient model again, theirs blind to the other faults",
+        "observer(s) {} raised at the onset of another fault in a candidate's prediction: the transient model again, theirs blind to the other faults",
         crossed.numbers().map(|n| n.to_string()).collect::<Vec<_>>().join(", ")
     ));
     let mut again = cfg.clone();

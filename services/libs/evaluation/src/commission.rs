@@ -214,15 +214,17 @@ impl Candidate {
             / 4.0
     }
 
-    /// What commissioning minimises: the held-out onsets at which the Table 2 size is
-    /// not predicted isolated within [`CommissionOptions::fast_within_s`] (an onset at
-    /// which another observer raised too counts as not isolated), for the worst fault
-    /// (every Table 2 fault must be fast), then summed over the faults, then
-    /// [`Candidate::score`], then the Table 2 faults' summed mean delays
-    /// ([`PredictedMdf::table2_delay_s`]: of two that miss alike, the nearer).
-    pub fn rank(&self) -> (usize, usize, f64, f64) {
+    /// What commissioning minimises: the held-out onsets at which a Table 2 fault is
+    /// predicted read by another observer too (a wrong diagnosis is worse than a slow
+    /// one), then those at which the Table 2 size is not predicted isolated within
+    /// [`CommissionOptions::fast_within_s`], for the worst fault (every Table 2 fault
+    /// must be fast), then summed over the faults, then [`Candidate::score`], then the
+    /// Table 2 faults' summed mean delays ([`PredictedMdf::table2_delay_s`]: of two that
+    /// miss alike, the nearer).
+    pub fn rank(&self) -> (usize, usize, usize, f64, f64) {
         let missed = self.predicted_mdf.map(|m| m.onsets - m.fast_onsets);
         (
+            self.predicted_mdf.iter().map(|m| m.crossed_onsets).sum(),
             missed.iter().copied().max().unwrap_or(0),
             missed.iter().sum(),
             self.score(),
@@ -351,11 +353,13 @@ fn parity_errors(cfg: &Config, samples: &[Measurement]) -> Result<[Vec<f64>; 4],
 
 /// Least-squares fit of the transient model on the fit part: q_j / t_s against the rate
 /// features the bank computes (a zero model gives the raw q and the features), columns
-/// scaled and a tiny ridge so that a feature the data does not move stays at zero.
+/// scaled and a tiny ridge so that a feature the data does not move stays at zero. The
+/// observers in `blind` are fitted blind to the other faults ([`blind_directions`]).
 fn fit_transient(
     cfg: &Config,
     samples: &[Measurement],
     scales_s: &[[f64; 2]],
+    blind: tms_detection::ObserverSet,
 ) -> Result<TransientModel, ConfigError> {
     let zero = TransientModel {
         scales_s: scales_s.to_vec(),
@@ -413,20 +417,99 @@ fn fit_transient(
     for i in 0..nf {
         a[(i, i)] += 1e-6;
     }
+    let lin = &setup.design.lin;
+    let jac = setup
+        .plant
+        .continuous_jacobians(&lin.x0, &lin.u0, &lin.d0, &Vector4::zeros());
+    let directions = blind_directions(&jac.a, &jac.e_f, scales_s.len());
     let mut coefficients: [Vec<f64>; 4] = std::array::from_fn(|_| vec![0.0; nf]);
-    if let Some(ch) = a.cholesky() {
-        for (j, c) in coefficients.iter_mut().enumerate() {
-            let b = DVector::from_fn(nf, |i, _| atb[(i, j)] * d[i]);
-            let x = ch.solve(&b);
-            for i in 0..nf {
-                c[i] = x[i] * d[i];
-            }
+    for (j, c) in coefficients.iter_mut().enumerate() {
+        // Observer j's coefficients x (scaled); a blind one's kept orthogonal to the
+        // directions of the other faults: x = P z, P the projector off them, P a P z = P b.
+        let b = DVector::from_fn(nf, |i, _| atb[(i, j)] * d[i]);
+        let x = if blind.contains(j) {
+            let p = off_directions(&directions[j], &d);
+            // a's ridge keeps P a P + (I - P) eps' solvable; z off P's range comes out 0.
+            let aj = &p * &a * &p + (DMatrix::<f64>::identity(nf, nf) - &p) * 1e-6;
+            let Some(ch) = aj.cholesky() else {
+                continue;
+            };
+            &p * ch.solve(&(&p * b))
+        } else {
+            let Some(ch) = a.clone().cholesky() else {
+                continue;
+            };
+            ch.solve(&b)
+        };
+        for i in 0..nf {
+            c[i] = x[i] * d[i];
         }
     }
     Ok(TransientModel {
         scales_s: scales_s.to_vec(),
         coefficients,
     })
+}
+
+/// Per observer j, the directions in feature space its transient correction must not
+/// respond along when it is fitted blind: for every other fault i, the rates a step of
+/// f_i gives the measured channels at once (E_f's column i, the continuous one) and the
+/// first change of those rates (A_c times it), in every band. Observer j is designed
+/// blind to f_i; a correction in those rates can read f_i's first transient into q_j
+/// (measured: at 50 Hz a Table 2 pump degradation read as 3.9 times observer 4's
+/// threshold, the fault isolated by observer 2 at once and observer 4 raised 0.2 s
+/// later; healthy command steps move those rates together, and the fit's split between
+/// them is not the plant's). Not the default: on the same rig at 200 Hz the plain fit
+/// keeps the others at most 0.9 of their thresholds, and blind it lost observer 4 a
+/// third of its sensitivity (the leak at 1.0-1.8 s against 0.7-1.0 s in 20 flights); the
+/// held-out prediction decides ([`detector_stage`]). Feature layout as
+/// [`TransientModel::coefficients`]; commands' rates are not touched.
+fn blind_directions(
+    a_c: &tms_plant::Matrix6,
+    e_f: &tms_plant::Matrix6x4,
+    scales: usize,
+) -> [Vec<DVector<f64>>; 4] {
+    let nf = 1 + tms_observer::transient::CHANNELS * scales;
+    std::array::from_fn(|j| {
+        let mut out = Vec::new();
+        for i in (0..4).filter(|i| *i != j) {
+            let e = e_f.column(i).into_owned();
+            for v in [e, a_c * e] {
+                if v.amax() == 0.0 {
+                    continue;
+                }
+                for s in 0..scales {
+                    let mut row = DVector::<f64>::zeros(nf);
+                    for c in 0..6 {
+                        row[1 + s * tms_observer::transient::CHANNELS + c] = v[c];
+                    }
+                    out.push(row);
+                }
+            }
+        }
+        out
+    })
+}
+
+/// The projector off `directions` (feature space) in the fit's scaled coordinates x
+/// (coefficient = x d): I - M+ M with M's rows the directions times d, each normalised.
+fn off_directions(directions: &[DVector<f64>], d: &[f64]) -> DMatrix<f64> {
+    let nf = d.len();
+    let rows: Vec<DVector<f64>> = directions
+        .iter()
+        .map(|v| DVector::from_fn(nf, |i, _| v[i] * d[i]))
+        .filter(|v| v.norm() > 0.0)
+        .map(|v| v.normalize())
+        .collect();
+    let mut p = DMatrix::<f64>::identity(nf, nf);
+    if rows.is_empty() {
+        return p;
+    }
+    let m = DMatrix::from_fn(rows.len(), nf, |r, i| rows[r][i]);
+    if let Ok(pinv) = m.clone().pseudo_inverse(1e-9) {
+        p -= pinv * m;
+    }
+    p
 }
 
 /// What happened on one pass of a detector over held-out data.
@@ -1095,8 +1178,8 @@ fn transient_stage(
     base: &Config,
     cfg: &Config,
     (fit, holdout): (&[Measurement], &[Measurement]),
-    block: usize,
-    split: f64,
+    (block, split): (usize, f64),
+    blind: tms_detection::ObserverSet,
     o: &CommissionOptions,
     progress: &(dyn Fn(&str) + Sync),
 ) -> Result<TransientStage, CommissionError> {
@@ -1112,8 +1195,19 @@ fn transient_stage(
     let m_id_hold = block_means(&parity_errors(cfg, holdout)?, block);
 
     // 3. The transient model, kept only if it helps on the held-out part.
-    progress("fitting the transient model (rates of the measurements)");
-    let model = fit_transient(cfg, fit, &o.scales_s)?;
+    progress(&if blind.is_empty() {
+        "fitting the transient model (rates of the measurements)".to_string()
+    } else {
+        format!(
+            "fitting the transient model, observer(s) {} blind to the other faults' rates",
+            blind
+                .numbers()
+                .map(|n| n.to_string())
+                .collect::<Vec<_>>()
+                .join(", ")
+        )
+    });
+    let model = fit_transient(cfg, fit, &o.scales_s, blind)?;
     let mut with = cfg.clone();
     with.observer.transient = Some(model.clone());
     let m_tr_fit = block_means(&parity_errors(&with, fit)?, block);
@@ -1133,7 +1227,15 @@ fn transient_stage(
     }
     let keep = !kept.is_empty();
     let transient_note = format!(
-        "held-out block-mean RMS (over noise) per observer {} without, {} with it: kept for observer(s) {}",
+        "{}held-out block-mean RMS (over noise) per observer {} without, {} with it: kept for observer(s) {}",
+        if blind.is_empty() {
+            String::new()
+        } else {
+            format!(
+                "observer(s) {} fitted blind to the other faults' rates (theirs raised at another fault's onset otherwise); ",
+                blind.numbers().map(|n| n.to_string()).collect::<Vec<_>>().join(", ")
+            )
+        },
         before.map(|v| format!("{v:.2}")).join("/"),
         after.map(|v| format!("{v:.2}")).join("/"),
         if keep {
@@ -1224,12 +1326,15 @@ fn candidates(
         .filter(|c| c.0.holds)
         .map(|c| {
             let r = c.0.rank();
-            (r.0, r.1)
+            (r.0, r.1, r.2)
         })
         .min();
     progress("predicting the smallest isolated fault of the candidates that rank best");
     predict(&mut tried, holdout, lags, o, true, |c| {
-        c.holds && Some((c.rank().0, c.rank().1)) == best
+        c.holds && {
+            let r = c.rank();
+            Some((r.0, r.1, r.2)) == best
+        }
     })?;
     for (c, _, _) in tried.iter().filter(|c| c.0.holds) {
         progress(&format!(
@@ -1262,8 +1367,9 @@ fn candidates(
             let (ra, rb) = (a.1 .0.rank(), b.1 .0.rank());
             ra.0.cmp(&rb.0)
                 .then(ra.1.cmp(&rb.1))
-                .then(ra.2.total_cmp(&rb.2))
+                .then(ra.2.cmp(&rb.2))
                 .then(ra.3.total_cmp(&rb.3))
+                .then(ra.4.total_cmp(&rb.4))
         })
         .map(|(i, _)| i);
     let Some(chosen) = chosen else {
@@ -1410,10 +1516,10 @@ pub fn commission(
     let (mut cfg, identification) = identify_stage(base, fit, o, progress)?;
     let sensor_lags = lag_stage(&mut cfg, fit, o, progress)?;
     let signature_lags = signature_lags(&cfg, sensor_lags.as_ref());
-    let run = |cfg: Config| {
+    let run = |cfg: Config, blind: tms_detection::ObserverSet| {
         detector_stage(
             base,
-            cfg,
+            (cfg, blind),
             &signature_lags,
             (fit, holdout),
             (parts.split, source),
@@ -1421,10 +1527,12 @@ pub fn commission(
             progress,
         )
     };
+    let plain = |cfg: Config| run(cfg, tms_detection::ObserverSet::EMPTY);
     let stage = match cfg.observer.sensor_lag.clone().filter(|l| l.any()) {
-        None => run(cfg)?,
-        Some(lag) => with_or_without_lag_compensation(cfg, lag, &run, o, progress)?,
+        None => plain(cfg.clone())?,
+        Some(lag) => with_or_without_lag_compensation(cfg.clone(), lag, &plain, o, progress)?,
     };
+    let stage = blind_where_crossed(stage, &cfg, &run, progress)?;
     progress(&format!("chosen: {}", stage.tried[stage.chosen].0.label));
     assemble(
         stage,
@@ -1511,13 +1619,10 @@ fn with_or_without_lag_compensation(
         (Some(_), None) => true,
         _ => false,
     };
-    let fmt = |v: Option<(usize, usize, f64, f64)>| {
-        v.map_or("nothing held".into(), |(w, n, s, d)| {
-            format!("{w} for the worst fault, {n} in all, score {s:.3}, delays {d:.2} s")
-        })
-    };
+    let fmt =
+        |v: Option<(usize, usize, usize, f64, f64)>| v.map_or("nothing held".into(), rank_text);
     let note = format!(
-        "held-out onsets at which a Table 2 fault is not predicted isolated within {} s, then score (mean log10 of predicted MDF / Table 2, lower is better), then the Table 2 faults' mean delays summed (each at most {} s): {} with the compensation, {} without: {}",
+        "held-out onsets at which a Table 2 fault is read by another observer too, then at which it is not predicted isolated within {} s, then score (mean log10 of predicted MDF / Table 2, lower is better), then the Table 2 faults' mean delays summed (each at most {} s): {} with the compensation, {} without: {}",
         o.fast_within_s,
         DELAY_CAP * o.fast_within_s,
         fmt(sw),
@@ -1528,6 +1633,11 @@ fn with_or_without_lag_compensation(
     let mut d = if take_with { with? } else { without? };
     d.lag_note = note;
     Ok(d)
+}
+
+/// A [`Candidate::rank`] in words.
+fn rank_text((x, w, n, s, d): (usize, usize, usize, f64, f64)) -> String {
+    format!("{x} read by another observer, {w} for the worst fault, {n} in all, score {s:.3}, delays {d:.2} s")
 }
 
 /// The [`Commissioning`] of the chosen detector: its held-out trace, the size band the
@@ -1603,7 +1713,7 @@ struct DetectorStage {
 
 fn detector_stage(
     base: &Config,
-    mut cfg: Config,
+    (mut cfg, blind): (Config, tms_detection::ObserverSet),
     lags: &SignatureLags,
     (fit, holdout): (&[Measurement], &[Measurement]),
     (split, source): (f64, &str),
@@ -1627,7 +1737,16 @@ fn detector_stage(
             .join(", ")
     ));
 
-    let stage = transient_stage(base, &cfg, (fit, holdout), block, split, o, progress)?;
+    // 3. The transient model, the observers in `blind` fitted blind to the other faults.
+    let stage = transient_stage(
+        base,
+        &cfg,
+        (fit, holdout),
+        (block, split),
+        blind,
+        o,
+        progress,
+    )?;
     cfg.observer.transient = stage.transient.clone();
 
     // 4. Whitening poles of the corrected one-step errors.
@@ -1647,6 +1766,57 @@ fn detector_stage(
         tried,
         chosen,
         lag_note: String::new(),
+    })
+}
+
+/// Where the chosen detector's prediction has a Table 2 fault read by another observer
+/// too, the detector stage again (with the chosen sensor-lag setting) with those
+/// observers' transient model fitted blind to the other faults' rates
+/// ([`blind_directions`]), and whichever ranks better.
+fn blind_where_crossed(
+    plain: DetectorStage,
+    cfg: &Config,
+    run: &dyn Fn(Config, tms_detection::ObserverSet) -> Result<DetectorStage, CommissionError>,
+    progress: &(dyn Fn(&str) + Sync),
+) -> Result<DetectorStage, CommissionError> {
+    let (chosen, setup, _) = &plain.tried[plain.chosen];
+    let crossed = chosen
+        .predicted_mdf
+        .iter()
+        .fold(0u8, |a, m| a | m.crossed.bits());
+    if crossed == 0 || plain.stage.transient.is_none() {
+        return Ok(plain);
+    }
+    let crossed = tms_detection::ObserverSet::from_bits(crossed);
+    progress(&format!(
+        "observer(s) {} raised at the onset of another fault in the prediction: the transient model again, theirs blind to the other faults",
+        crossed.numbers().map(|n| n.to_string()).collect::<Vec<_>>().join(", ")
+    ));
+    let mut again = cfg.clone();
+    again.observer.sensor_lag = setup.config.observer.sensor_lag.clone();
+    let blind = run(again, crossed)?;
+    let (a, b) = (
+        plain.tried[plain.chosen].0.rank(),
+        blind.tried[blind.chosen].0.rank(),
+    );
+    let take_blind = b < a;
+    progress(&format!(
+        "transient model plain: {}; blind: {} (held-out onsets): {}",
+        rank_text(a),
+        rank_text(b),
+        if take_blind {
+            "blind kept"
+        } else {
+            "plain kept"
+        }
+    ));
+    Ok(if take_blind {
+        DetectorStage {
+            lag_note: plain.lag_note,
+            ..blind
+        }
+    } else {
+        plain
     })
 }
 
@@ -1991,6 +2161,59 @@ mod tests {
             predicted[0],
             truth[0]
         );
+    }
+
+    /// An observer fitted blind has no component along any other fault's rate
+    /// directions (its correction does not move when f_i steps the rates E_f's column and
+    /// A_c's first change of it give), the others are the plain least squares.
+    #[test]
+    fn a_blind_transient_model_is_orthogonal_to_the_other_faults_rates() {
+        let mut cfg = Config {
+            scenario: rig_flights(1),
+            ..Config::default()
+        };
+        cfg.scenario.duration_s = 60.0;
+        let setup = cfg.setup().unwrap();
+        let rec: Vec<_> =
+            Simulation::new(&setup.plant, &setup.design.lin, &cfg.scenario, None, 3).collect();
+        let scales = CommissionOptions::default().scales_s;
+        let plain = fit_transient(&cfg, &rec, &scales, tms_detection::ObserverSet::EMPTY).unwrap();
+        let blind_4 = tms_detection::ObserverSet::EMPTY.with(3);
+        let blind = fit_transient(&cfg, &rec, &scales, blind_4).unwrap();
+        let lin = &setup.design.lin;
+        let jac = setup
+            .plant
+            .continuous_jacobians(&lin.x0, &lin.u0, &lin.d0, &Vector4::zeros());
+        let directions = blind_directions(&jac.a, &jac.e_f, scales.len());
+        let cosine = |c: &[f64], v: &DVector<f64>| {
+            let c = DVector::from_column_slice(c);
+            c.dot(v).abs() / (c.norm() * v.norm())
+        };
+        assert!(!directions[3].is_empty());
+        let largest = |c: &[f64]| {
+            directions[3]
+                .iter()
+                .map(|v| cosine(c, v))
+                .fold(0.0, f64::max)
+        };
+        assert!(
+            largest(&blind.coefficients[3]) < 1e-9,
+            "{}",
+            largest(&blind.coefficients[3])
+        );
+        assert!(
+            largest(&plain.coefficients[3]) > 1e-3,
+            "the plain fit uses those rates: {}",
+            largest(&plain.coefficients[3])
+        );
+        for j in 0..3 {
+            assert_eq!(
+                blind.coefficients[j],
+                plain.coefficients[j],
+                "observer {}",
+                j + 1
+            );
+        }
     }
 
     /// A sensor lag delays the signature as the sensor delays the temperature.

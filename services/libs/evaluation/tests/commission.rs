@@ -276,8 +276,8 @@ fn commission_and_fly(
 /// A second onset of the Table 2 faults [s]: in cruise (the heat steps down at 12 s; at
 /// 30 s the stack's 65 s time constant still has the controller saturated on the
 /// reference rig), where the commands have left their take-off saturation. At 30 s alone the
-/// campaign missed that the transient model reads a pump degradation into observer 4 at
-/// 1.2-6.6 times its threshold at 60 and 90 s (100 and 1000 Hz): two faults told.
+/// campaign missed that the plain transient model reads a pump degradation into observer
+/// 4 at 1.2-6.6 times its threshold at 60 and 90 s (100 and 1000 Hz): two faults told.
 const CRUISE_ONSET_S: f64 = 75.0;
 
 /// The delay from the onset to the isolation of a fault whose own observers are `own`
@@ -410,6 +410,25 @@ fn quiet_and_fast_on_the_pump_faults(o: &Outcome, flights: usize) {
     assert_eq!(
         o.isolated_1s[1], flights,
         "a 0.2 pump degradation isolated within 1 s"
+    );
+}
+
+#[test]
+fn commissioned_at_50_hz_a_pump_or_fan_fault_is_not_read_by_a_second_observer() {
+    // At 50 Hz the plain transient model read a Table 2 pump degradation into observer 4
+    // at 3.9 times its threshold (and the fan's at 1.3 times), 0.2 s after observer 2
+    // raised: two faults told. The prediction sees it, and observer 4's model is fitted
+    // blind to the other faults' rates.
+    let o = commission_and_fly(&REFERENCE_RIG, 50.0, 5, 2, &[]);
+    quiet_and_fast_on_the_pump_faults(&o, 2);
+    assert_eq!(
+        (o.crossed, o.crossed_cruise),
+        ([0; 4], [0; 4]),
+        "a second observer raised during a Table 2 fault (flights per fault, at 30 s and in cruise)"
+    );
+    assert_eq!(
+        o.isolated_1s[2], 2,
+        "a 0.2 fan degradation isolated within 1 s"
     );
 }
 

@@ -462,7 +462,7 @@ fn fit_transient(
 /// them is not the plant's). Not the default: on the same rig at 200 Hz the plain fit
 /// keeps the others at most 0.9 of their thresholds, and blind it lost observer 4 a
 /// third of its sensitivity (the leak at 1.0-1.8 s against 0.7-1.0 s in 20 flights); the
-/// held-out prediction decides ([`detector_stage`]). Feature layout as
+/// held-out prediction decides ([`blind_where_crossed`]). Feature layout as
 /// [`TransientModel::coefficients`]; commands' rates are not touched.
 fn blind_directions(
     a_c: &tms_plant::Matrix6,

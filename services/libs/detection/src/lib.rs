@@ -279,6 +279,26 @@ impl ObserverSet {
         ObserverSet(self.0 & !(1 << j))
     }
 
+    /// The observers in either set.
+    pub fn union(self, other: ObserverSet) -> Self {
+        ObserverSet(self.0 | other.0)
+    }
+
+    /// The observers of this set that are not in `other`.
+    pub fn minus(self, other: ObserverSet) -> Self {
+        ObserverSet(self.0 & !other.0)
+    }
+
+    /// The 1-based observer numbers joined by `sep` ("1, 4"), "-" for none.
+    pub fn joined(self, sep: &str) -> String {
+        let v: Vec<String> = self.numbers().map(|n| n.to_string()).collect();
+        if v.is_empty() {
+            "-".into()
+        } else {
+            v.join(sep)
+        }
+    }
+
     pub fn contains(self, j: usize) -> bool {
         self.0 & (1 << j) != 0
     }
@@ -308,5 +328,20 @@ impl ObserverSet {
     /// 1-based observer numbers, ascending.
     pub fn numbers(self) -> impl Iterator<Item = usize> {
         (0..4).filter(move |&j| self.contains(j)).map(|j| j + 1)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::ObserverSet;
+
+    #[test]
+    fn observer_sets_combine_and_print_by_number() {
+        let a = ObserverSet::EMPTY.with(0).with(3);
+        let b = ObserverSet::EMPTY.with(3).with(1);
+        assert_eq!(a.union(b), ObserverSet::EMPTY.with(0).with(1).with(3));
+        assert_eq!(a.minus(b), ObserverSet::EMPTY.with(0));
+        assert_eq!(a.joined(", "), "1, 4");
+        assert_eq!(a.minus(a).joined("+"), "-");
     }
 }

@@ -2,8 +2,10 @@
 //! compensation, and print what the leak does in the first second and what healthy flights
 //! peak at. `cargo run --release -p tms-evaluation --example lag_probe -- 200 0.1 3`
 //! (rate, lag filter [s] or "none", flights). Switches: WINDOW_S, GIVEN_LAG (six lags,
-//! comma-separated), ONSET (the faults' onset [s]), SCALES (`lo,hi;lo,hi;...`), FORCE_FIXED, NO_TRANSIENT, NO_DROP, and
-//! TRACE_SEED (with TRACE_FROM, TRACE_EVERY) for one healthy flight's trace instead.
+//! comma-separated), ONSET (the faults' onset [s]), CROSS_TRACE (a fault number: its
+//! ratios every 50 ms from the onset), SCALES (`lo,hi;lo,hi;...`), FORCE_FIXED,
+//! NO_TRANSIENT, NO_DROP, and TRACE_SEED (with TRACE_FROM, TRACE_EVERY) for one healthy
+//! flight's trace instead.
 
 mod probe;
 

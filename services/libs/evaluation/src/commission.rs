@@ -417,29 +417,36 @@ fn fit_transient(
     for i in 0..nf {
         a[(i, i)] += 1e-6;
     }
-    let lin = &setup.design.lin;
-    let jac = setup
-        .plant
-        .continuous_jacobians(&lin.x0, &lin.u0, &lin.d0, &Vector4::zeros());
-    let directions = blind_directions(&jac.a, &jac.e_f, scales_s.len());
+    // The other faults' rate directions, only where an observer is fitted blind.
+    let directions = (!blind.is_empty()).then(|| {
+        let lin = &setup.design.lin;
+        let jac = setup
+            .plant
+            .continuous_jacobians(&lin.x0, &lin.u0, &lin.d0, &Vector4::zeros());
+        blind_directions(&jac.a, &jac.e_f, scales_s.len())
+    });
+    let plain = a.clone().cholesky();
     let mut coefficients: [Vec<f64>; 4] = std::array::from_fn(|_| vec![0.0; nf]);
     for (j, c) in coefficients.iter_mut().enumerate() {
         // Observer j's coefficients x (scaled); a blind one's kept orthogonal to the
         // directions of the other faults: x = P z, P the projector off them, P a P z = P b.
         let b = DVector::from_fn(nf, |i, _| atb[(i, j)] * d[i]);
-        let x = if blind.contains(j) {
-            let p = off_directions(&directions[j], &d);
-            // a's ridge keeps P a P + (I - P) eps' solvable; z off P's range comes out 0.
-            let aj = &p * &a * &p + (DMatrix::<f64>::identity(nf, nf) - &p) * 1e-6;
-            let Some(ch) = aj.cholesky() else {
-                continue;
-            };
-            &p * ch.solve(&(&p * b))
-        } else {
-            let Some(ch) = a.clone().cholesky() else {
-                continue;
-            };
-            ch.solve(&b)
+        let x = match directions.as_ref().filter(|_| blind.contains(j)) {
+            Some(directions) => {
+                let p = off_directions(&directions[j], &d);
+                // a's ridge keeps P a P + (I - P) eps' solvable; z off P's range comes out 0.
+                let aj = &p * &a * &p + (DMatrix::<f64>::identity(nf, nf) - &p) * 1e-6;
+                let Some(ch) = aj.cholesky() else {
+                    continue;
+                };
+                &p * ch.solve(&(&p * b))
+            }
+            None => {
+                let Some(ch) = plain.as_ref() else {
+                    continue;
+                };
+                ch.solve(&b)
+            }
         };
         for i in 0..nf {
             c[i] = x[i] * d[i];
@@ -779,9 +786,7 @@ fn isolation_delay(
         if let Some((step, _)) = run.step(s, Some(f)) {
             if let Some(e) = step.event.filter(|e| e.kind == EventKind::Raise) {
                 if e.observers != own {
-                    let others =
-                        tms_detection::ObserverSet::from_bits(e.observers.bits() & !own.bits());
-                    return Isolation::Crossed(others);
+                    return Isolation::Crossed(e.observers.minus(own));
                 }
                 if first.is_none() {
                     first = Some(s.t_s - t0);
@@ -842,7 +847,7 @@ fn predicted_mdf(
         table2[fault as usize] = fault.reference_magnitude();
         let outcome = isolation_delay(start, *i, holdout, &table2, own, cap_s);
         if let Isolation::Crossed(others) = outcome {
-            crossed = tms_detection::ObserverSet::from_bits(crossed.bits() | others.bits());
+            crossed = crossed.union(others);
             crossed_onsets += 1;
         }
         let delay = outcome.delay();
@@ -1200,11 +1205,7 @@ fn transient_stage(
     } else {
         format!(
             "fitting the transient model, observer(s) {} blind to the other faults' rates",
-            blind
-                .numbers()
-                .map(|n| n.to_string())
-                .collect::<Vec<_>>()
-                .join(", ")
+            blind.joined(", ")
         )
     });
     let model = fit_transient(cfg, fit, &o.scales_s, blind)?;
@@ -1233,7 +1234,7 @@ fn transient_stage(
         } else {
             format!(
                 "observer(s) {} fitted blind to the other faults' rates (theirs raised at another fault's onset otherwise); ",
-                blind.numbers().map(|n| n.to_string()).collect::<Vec<_>>().join(", ")
+                blind.joined(", ")
             )
         },
         before.map(|v| format!("{v:.2}")).join("/"),
@@ -1352,10 +1353,7 @@ fn candidates(
             c.predicted_mdf[0].onsets,
             c.predicted_mdf.map(|m| m.crossed_onsets.to_string()).join("/"),
             c.predicted_mdf
-                .map(|m| {
-                    let v: Vec<String> = m.crossed.numbers().map(|n| n.to_string()).collect();
-                    if v.is_empty() { "-".to_string() } else { v.join("+") }
-                })
+                .map(|m| m.crossed.joined("+"))
                 .join("/")
         ));
     }
@@ -1783,14 +1781,13 @@ fn blind_where_crossed(
     let crossed = chosen
         .predicted_mdf
         .iter()
-        .fold(0u8, |a, m| a | m.crossed.bits());
-    if crossed == 0 || plain.stage.transient.is_none() {
+        .fold(tms_detection::ObserverSet::EMPTY, |a, m| a.union(m.crossed));
+    if crossed.is_empty() || plain.stage.transient.is_none() {
         return Ok(plain);
     }
-    let crossed = tms_detection::ObserverSet::from_bits(crossed);
     progress(&format!(
         "observer(s) {} raised at the onset of another fault in the prediction: the transient model again, theirs blind to the other faults",
-        crossed.numbers().map(|n| n.to_string()).collect::<Vec<_>>().join(", ")
+        crossed.joined(", ")
     ));
     let mut again = cfg.clone();
     again.observer.sensor_lag = setup.config.observer.sensor_lag.clone();

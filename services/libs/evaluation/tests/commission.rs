@@ -349,13 +349,21 @@ fn fly_commissioned(
         }
         for f in Fault::ALL {
             let k = (onset_s * rate_hz) as usize;
-            let inj = FaultInjection::step(f, f.reference_magnitude(), k);
-            let raises = raises_on(&setup, &source, &sim(&[inj], 100 + run)).unwrap();
             let own = tms_detection::ObserverSet::EMPTY.with(f as usize);
-            if raises.iter().any(|(t, set)| *t >= onset_s && *set != own) {
-                out.crossed[f as usize] += 1;
-            }
-            if let Some(d) = isolated_after(&raises, own, onset_s) {
+            // The Table 2 size from `at` [s]: whether another observer raised, the delay
+            // to isolation.
+            let table2_at = |at: f64| {
+                let k = (at * rate_hz) as usize;
+                let inj = FaultInjection::step(f, f.reference_magnitude(), k);
+                let raises = raises_on(&setup, &source, &sim(&[inj], 100 + run)).unwrap();
+                (
+                    raises.iter().any(|(t, set)| *t >= at && *set != own),
+                    isolated_after(&raises, own, at),
+                )
+            };
+            let (crossed, isolated) = table2_at(onset_s);
+            out.crossed[f as usize] += usize::from(crossed);
+            if let Some(d) = isolated {
                 out.delays[f as usize].push(d);
                 out.isolated_1s[f as usize] += usize::from(d <= 1.0);
             }
@@ -364,18 +372,9 @@ fn fly_commissioned(
             if isolated_after(&raises, own, onset_s).is_some_and(|d| d <= 10.0) {
                 out.isolated_tenth[f as usize] += 1;
             }
-            let k = (CRUISE_ONSET_S * rate_hz) as usize;
-            let inj = FaultInjection::step(f, f.reference_magnitude(), k);
-            let raises = raises_on(&setup, &source, &sim(&[inj], 100 + run)).unwrap();
-            if raises
-                .iter()
-                .any(|(t, set)| *t >= CRUISE_ONSET_S && *set != own)
-            {
-                out.crossed_cruise[f as usize] += 1;
-            }
-            if isolated_after(&raises, own, CRUISE_ONSET_S).is_some_and(|d| d <= 1.0) {
-                out.isolated_1s_cruise[f as usize] += 1;
-            }
+            let (crossed, isolated) = table2_at(CRUISE_ONSET_S);
+            out.crossed_cruise[f as usize] += usize::from(crossed);
+            out.isolated_1s_cruise[f as usize] += usize::from(isolated.is_some_and(|d| d <= 1.0));
         }
         let k = (onset_s * rate_hz) as usize;
         let own = tms_detection::ObserverSet::EMPTY.with(Fault::CoolantLeak as usize);

@@ -871,6 +871,13 @@ impl Config {
         if tms_observer::ObserverBank::restarts_settled(&design) {
             detection.restart_settle_samples = Some(0);
         }
+        // The transient model's rates are wrong until its filters have settled
+        // (`TransientModel::settle_s`): nobody votes before, at the start (the threshold
+        // source arms after a restart's re-arm) or after a restarting gap.
+        if let Some(tm) = self.observer.transient.as_ref() {
+            let settle = (tm.settle_s() / t_s).ceil() as usize;
+            detection.restart_settle_samples = Some(detection.restart_settle().max(settle));
+        }
         Ok(Setup {
             config: self.clone(),
             detection,

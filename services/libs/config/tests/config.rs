@@ -329,3 +329,27 @@ fn cpus_are_cpu_numbers_and_a_bad_one_is_named() {
         .to_string();
     assert!(err.contains("cpus") || err.contains("line 2"), "{err}");
 }
+
+/// A transient model's rates start at rest: the detector waits out their settle
+/// (`TransientModel::settle_s`) after a restart and at the start, on any feed rate.
+#[test]
+fn a_transient_model_holds_the_vote_until_its_rates_have_settled() {
+    for t_s in [0.01, 0.001] {
+        let mut c = Config::default();
+        c.plant.t_s = t_s;
+        c.observer.lambda = Some([0.0; 4]);
+        let plain = c.setup().unwrap();
+        let model = tms_observer::transient::TransientModel {
+            scales_s: vec![[0.05, 0.5], [0.5, 2.5]],
+            coefficients: std::array::from_fn(|_| vec![0.0; 17]),
+        };
+        assert_eq!(model.settle_s(), 5.0);
+        c.observer.transient = Some(model);
+        let with = c.setup().unwrap();
+        let settle = (5.0f64 / t_s).ceil() as usize;
+        assert!(plain.detection.restart_settle() < settle);
+        assert_eq!(with.detection.restart_settle(), settle, "t_s {t_s}");
+        let rearm = settle + with.detection.window_samples;
+        assert_eq!(with.detection.restart_rearm_samples(), rearm);
+    }
+}

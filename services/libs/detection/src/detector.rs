@@ -29,11 +29,13 @@ impl ThresholdSource {
     /// Calibrated thresholds, armed after two windows: the first lets the observers'
     /// start decay (they start at x0, so q_0 = W (y_0 - x0), large when the stream
     /// begins away from the design point, mid-flight), then the windows restart empty
-    /// and refill with settled residuals only (as after a worker restart).
+    /// and refill with settled residuals only (as after a worker restart). Later if the
+    /// bank's settle is longer than a window ([`DetectionConfig::restart_settle`], a
+    /// transient model's rates): a restart's re-arm.
     pub fn calibrated(thresholds: [f64; 4], cfg: &DetectionConfig) -> Self {
         ThresholdSource::Fixed {
             thresholds,
-            arm_at: 2 * cfg.window_samples,
+            arm_at: (2 * cfg.window_samples).max(cfg.restart_rearm_samples()),
         }
     }
 
@@ -42,7 +44,7 @@ impl ThresholdSource {
     pub fn calibrated_stats(stats: [ResidualStats; 4], cfg: &DetectionConfig) -> Self {
         ThresholdSource::Calibrated {
             stats,
-            arm_at: 2 * cfg.window_samples,
+            arm_at: (2 * cfg.window_samples).max(cfg.restart_rearm_samples()),
         }
     }
 }
@@ -338,14 +340,16 @@ impl Detector {
     /// windows. The first lets the observer's start transient decay (lambda^M is about
     /// 1e-9 at the defaults), then its window restarts empty and refills with settled
     /// residuals only. The others go on; they are blind to its fault, so nothing is
-    /// isolated wrongly meanwhile.
+    /// isolated wrongly meanwhile. A settle longer than a window (a transient model's
+    /// rates, [`DetectionConfig::restart_settle`]) is waited out instead of the first.
     pub fn restart_observer(&mut self, j: usize, seq: u64) {
         if let Some(ma) = self.ma.get_mut(j) {
             ma.reset();
             self.cusum[j].reset();
             let m = self.cfg.window_samples as u64;
-            self.observer_refill_at[j] = Some(seq + m);
-            self.observer_rearm_at[j] = seq + 2 * m;
+            let settle = m.max(self.cfg.restart_settle() as u64);
+            self.observer_refill_at[j] = Some(seq + settle);
+            self.observer_rearm_at[j] = seq + settle + m;
         }
     }
 

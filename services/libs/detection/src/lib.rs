@@ -169,7 +169,8 @@ pub struct DetectionConfig {
     /// Samples after a restarting gap before the windows restart empty: the observers'
     /// start transient. None: a window (observers that start at x0 and settle, the
     /// matrix form); 0 for a parity bank, which restarts from its first measurement
-    /// with no start transient (`Setup` sets it from the design).
+    /// with no start transient; with a transient model at least its rates' settle
+    /// (`Setup` sets it from the design).
     pub restart_settle_samples: Option<usize>,
 }
 

@@ -371,6 +371,41 @@ fn a_restarted_observer_holds_its_vote_for_a_window() {
     assert!(s.above[3]);
 }
 
+/// With a settle longer than a window (a transient model's rates), a restarted observer
+/// waits that out, then a window.
+#[test]
+fn a_restarted_observer_waits_out_a_longer_settle() {
+    let c = DetectionConfig {
+        window_samples: 4,
+        persistence_samples: 2,
+        restart_settle_samples: Some(10),
+        ..DetectionConfig::default()
+    };
+    let mut d = Detector::new(
+        &c,
+        ThresholdSource::Fixed {
+            thresholds: [1.0; 4],
+            arm_at: 0,
+        },
+    )
+    .unwrap();
+    for k in 0..10 {
+        d.step_seq(k, &[0.1; 4]);
+    }
+    d.restart_observer(3, 10);
+    for k in 10..24 {
+        assert_eq!(d.warming().numbers().collect::<Vec<_>>(), vec![4], "k {k}");
+        let r = if k < 20 { 1e6 } else { 0.1 };
+        let s = d.step_seq(k, &[0.1, 0.1, 0.1, r]);
+        assert!(s.event.is_none() && !s.above[3], "k {k}");
+    }
+    assert!(d.warming().is_empty());
+    let s = d.step_seq(24, &[0.1; 4]);
+    assert!(!s.above[3], "what it settled through is gone");
+    let s = d.step_seq(25, &[0.1, 0.1, 0.1, 9.0]);
+    assert!(s.above[3]);
+}
+
 fn fixed(window: usize, persistence: usize) -> Detector {
     let c = DetectionConfig {
         window_samples: window,
@@ -493,4 +528,31 @@ fn durations_in_seconds_mean_the_same_time_at_any_rate() {
         .unwrap_err()
         .to_string()
         .contains("persistence_s"));
+}
+
+/// A bank whose settle is longer than a window (a transient model's rates, as `Setup`
+/// sets it) is waited out at the start too: calibrated thresholds arm at the settle and
+/// a window, not at two windows; with nothing to settle, at two windows as before.
+#[test]
+fn calibrated_thresholds_arm_after_the_banks_settle_when_it_is_longer() {
+    for (settle, arm) in [(Some(10), 14u64), (Some(0), 8), (None, 8)] {
+        let c = DetectionConfig {
+            window_samples: 4,
+            persistence_samples: 2,
+            restart_settle_samples: settle,
+            ..DetectionConfig::default()
+        };
+        let mut d = Detector::new(&c, ThresholdSource::calibrated([1.0; 4], &c)).unwrap();
+        assert_eq!(d.arm_at(), arm, "settle {settle:?}");
+        for k in 0..arm {
+            let s = d.step(&[5.0; 4]);
+            assert!(!s.armed && s.event.is_none(), "settle {settle:?}, k {k}");
+        }
+        assert!(d.step(&[5.0; 4]).armed);
+        let e = d
+            .step(&[5.0; 4])
+            .event
+            .expect("raises once armed and persistent");
+        assert_eq!(e.k, arm + 1, "settle {settle:?}");
+    }
 }

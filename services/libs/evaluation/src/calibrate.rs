@@ -48,8 +48,10 @@ pub fn calibrate(
 ) -> Result<Calibration, CalibrationError> {
     let d = &setup.detection;
     let r = residuals(setup, samples);
-    let mut cal =
-        Calibration::from_residuals(&r, d, d.window_samples, setup.design.lambdas(), source)?;
+    // The first window, or the bank's settle if longer (a transient model's rates):
+    // what the detector waits out before it votes.
+    let warmup = d.window_samples.max(d.restart_settle());
+    let mut cal = Calibration::from_residuals(&r, d, warmup, setup.design.lambdas(), source)?;
     cal.sample_time_s = Some(setup.t_s());
     Ok(cal)
 }

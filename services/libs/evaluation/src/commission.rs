@@ -351,15 +351,52 @@ fn parity_errors(cfg: &Config, samples: &[Measurement]) -> Result<[Vec<f64>; 4],
     Ok(residuals(&setup, samples.iter().copied()))
 }
 
+/// The channels whose rates a transient model is fitted on.
+///
+/// All eight fit healthy transients best, but a command step moves u, I_pump and w_pump
+/// together, so the least squares' split between them is not the plant's: a pump
+/// degradation (I_pump and w_pump without u) or a fan degradation (w_fan without u_fan)
+/// then reads as a correction of another observer (measured on the reference rig: the
+/// Table 2 pump and fan degradations read by observer 4 too in 20 of 20 flights at 100 and
+/// 1000 Hz). A pump or fan fault moves the speeds and the current first and the
+/// temperatures only through the flow, so a model in the temperatures' and the commands'
+/// rates cannot read it at its onset; it fits the thermocouples' lags, not an unpinned
+/// time constant of the pump or fan. Which holds better on a rig, the held-out
+/// prediction decides ([`without_the_speeds_and_current`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum RateChannels {
+    /// The six measurements and the two commands.
+    All,
+    /// T_fc, T_h_out, T_c_out, u_pump and u_fan.
+    TemperaturesAndCommands,
+}
+
+impl RateChannels {
+    /// Channel `c` of [`tms_observer::transient::CHANNELS`]' layout is fitted.
+    pub fn includes(self, c: usize) -> bool {
+        match self {
+            RateChannels::All => true,
+            RateChannels::TemperaturesAndCommands => matches!(c, 0..=2 | 6 | 7),
+        }
+    }
+
+    pub fn describe(self) -> &'static str {
+        match self {
+            RateChannels::All => "rates of the measurements and commands",
+            RateChannels::TemperaturesAndCommands => "rates of the temperatures and commands only",
+        }
+    }
+}
+
 /// Least-squares fit of the transient model on the fit part: q_j / t_s against the rate
 /// features the bank computes (a zero model gives the raw q and the features), columns
-/// scaled and a tiny ridge so that a feature the data does not move stays at zero. The
-/// observers in `blind` are fitted blind to the other faults ([`blind_directions`]).
+/// scaled and a tiny ridge so that a feature the data does not move stays at zero; only
+/// the rates of `channels` (the others' coefficients are zero).
 fn fit_transient(
     cfg: &Config,
     samples: &[Measurement],
     scales_s: &[[f64; 2]],
-    blind: tms_detection::ObserverSet,
+    channels: RateChannels,
 ) -> Result<TransientModel, ConfigError> {
     let zero = TransientModel {
         scales_s: scales_s.to_vec(),
@@ -402,11 +439,13 @@ fn fit_transient(
             }
         }
     }
-    // Scale each column to unit norm, add a small ridge, solve, unscale.
+    // Scale each column to unit norm (a channel left out: zero, so the ridge keeps its
+    // coefficient at zero), add a small ridge, solve, unscale.
     let d: Vec<f64> = (0..nf)
         .map(|i| {
             let v = ata[(i, i)].sqrt();
-            if v > 0.0 && v.is_finite() {
+            let used = i == 0 || channels.includes((i - 1) % tms_observer::transient::CHANNELS);
+            if used && v > 0.0 && v.is_finite() {
                 1.0 / v
             } else {
                 0.0
@@ -417,37 +456,13 @@ fn fit_transient(
     for i in 0..nf {
         a[(i, i)] += 1e-6;
     }
-    // The other faults' rate directions, only where an observer is fitted blind.
-    let directions = (!blind.is_empty()).then(|| {
-        let lin = &setup.design.lin;
-        let jac = setup
-            .plant
-            .continuous_jacobians(&lin.x0, &lin.u0, &lin.d0, &Vector4::zeros());
-        blind_directions(&jac.a, &jac.e_f, scales_s.len())
-    });
-    let plain = a.clone().cholesky();
+    let Some(ch) = a.cholesky() else {
+        return Ok(zero);
+    };
     let mut coefficients: [Vec<f64>; 4] = std::array::from_fn(|_| vec![0.0; nf]);
     for (j, c) in coefficients.iter_mut().enumerate() {
-        // Observer j's coefficients x (scaled); a blind one's kept orthogonal to the
-        // directions of the other faults: x = P z, P the projector off them, P a P z = P b.
         let b = DVector::from_fn(nf, |i, _| atb[(i, j)] * d[i]);
-        let x = match directions.as_ref().filter(|_| blind.contains(j)) {
-            Some(directions) => {
-                let p = off_directions(&directions[j], &d);
-                // a's ridge keeps P a P + (I - P) eps' solvable; z off P's range comes out 0.
-                let aj = &p * &a * &p + (DMatrix::<f64>::identity(nf, nf) - &p) * 1e-6;
-                let Some(ch) = aj.cholesky() else {
-                    continue;
-                };
-                &p * ch.solve(&(&p * b))
-            }
-            None => {
-                let Some(ch) = plain.as_ref() else {
-                    continue;
-                };
-                ch.solve(&b)
-            }
-        };
+        let x = ch.solve(&b);
         for i in 0..nf {
             c[i] = x[i] * d[i];
         }
@@ -456,67 +471,6 @@ fn fit_transient(
         scales_s: scales_s.to_vec(),
         coefficients,
     })
-}
-
-/// Per observer j, the directions in feature space its transient correction must not
-/// respond along when it is fitted blind: for every other fault i, the rates a step of
-/// f_i gives the measured channels at once (E_f's column i, the continuous one) and the
-/// first change of those rates (A_c times it), in every band. Observer j is designed
-/// blind to f_i; a correction in those rates can read f_i's first transient into q_j
-/// (measured: at 50 Hz a Table 2 pump degradation read as 3.9 times observer 4's
-/// threshold, the fault isolated by observer 2 at once and observer 4 raised 0.2 s
-/// later; healthy command steps move those rates together, and the fit's split between
-/// them is not the plant's). Not the default: on the same rig at 200 Hz the plain fit
-/// keeps the others at most 0.9 of their thresholds, and blind it lost observer 4 a
-/// third of its sensitivity (the leak at 1.0-1.8 s against 0.7-1.0 s in 20 flights); the
-/// held-out prediction decides ([`blind_where_crossed`]). Feature layout as
-/// [`TransientModel::coefficients`]; commands' rates are not touched.
-fn blind_directions(
-    a_c: &tms_plant::Matrix6,
-    e_f: &tms_plant::Matrix6x4,
-    scales: usize,
-) -> [Vec<DVector<f64>>; 4] {
-    let nf = 1 + tms_observer::transient::CHANNELS * scales;
-    std::array::from_fn(|j| {
-        let mut out = Vec::new();
-        for i in (0..4).filter(|i| *i != j) {
-            let e = e_f.column(i).into_owned();
-            for v in [e, a_c * e] {
-                if v.amax() == 0.0 {
-                    continue;
-                }
-                for s in 0..scales {
-                    let mut row = DVector::<f64>::zeros(nf);
-                    for c in 0..6 {
-                        row[1 + s * tms_observer::transient::CHANNELS + c] = v[c];
-                    }
-                    out.push(row);
-                }
-            }
-        }
-        out
-    })
-}
-
-/// The projector off `directions` (feature space) in the fit's scaled coordinates x
-/// (coefficient = x d): I - M+ M with M's rows the directions times d, each normalised.
-fn off_directions(directions: &[DVector<f64>], d: &[f64]) -> DMatrix<f64> {
-    let nf = d.len();
-    let rows: Vec<DVector<f64>> = directions
-        .iter()
-        .map(|v| DVector::from_fn(nf, |i, _| v[i] * d[i]))
-        .filter(|v| v.norm() > 0.0)
-        .map(|v| v.normalize())
-        .collect();
-    let mut p = DMatrix::<f64>::identity(nf, nf);
-    if rows.is_empty() {
-        return p;
-    }
-    let m = DMatrix::from_fn(rows.len(), nf, |r, i| rows[r][i]);
-    if let Ok(pinv) = m.clone().pseudo_inverse(1e-9) {
-        p -= pinv * m;
-    }
-    p
 }
 
 /// What happened on one pass of a detector over held-out data.
@@ -1184,7 +1138,7 @@ fn transient_stage(
     cfg: &Config,
     (fit, holdout): (&[Measurement], &[Measurement]),
     (block, split): (usize, f64),
-    blind: tms_detection::ObserverSet,
+    channels: RateChannels,
     o: &CommissionOptions,
     progress: &(dyn Fn(&str) + Sync),
 ) -> Result<TransientStage, CommissionError> {
@@ -1200,15 +1154,11 @@ fn transient_stage(
     let m_id_hold = block_means(&parity_errors(cfg, holdout)?, block);
 
     // 3. The transient model, kept only if it helps on the held-out part.
-    progress(&if blind.is_empty() {
-        "fitting the transient model (rates of the measurements)".to_string()
-    } else {
-        format!(
-            "fitting the transient model, observer(s) {} blind to the other faults' rates",
-            blind.joined(", ")
-        )
-    });
-    let model = fit_transient(cfg, fit, &o.scales_s, blind)?;
+    progress(&format!(
+        "fitting the transient model ({})",
+        channels.describe()
+    ));
+    let model = fit_transient(cfg, fit, &o.scales_s, channels)?;
     let mut with = cfg.clone();
     with.observer.transient = Some(model.clone());
     let m_tr_fit = block_means(&parity_errors(&with, fit)?, block);
@@ -1228,15 +1178,8 @@ fn transient_stage(
     }
     let keep = !kept.is_empty();
     let transient_note = format!(
-        "{}held-out block-mean RMS (over noise) per observer {} without, {} with it: kept for observer(s) {}",
-        if blind.is_empty() {
-            String::new()
-        } else {
-            format!(
-                "observer(s) {} fitted blind to the other faults' rates (theirs raised at another fault's onset otherwise); ",
-                blind.joined(", ")
-            )
-        },
+        "{}; held-out block-mean RMS (over noise) per observer {} without, {} with it: kept for observer(s) {}",
+        channels.describe(),
         before.map(|v| format!("{v:.2}")).join("/"),
         after.map(|v| format!("{v:.2}")).join("/"),
         if keep {
@@ -1514,10 +1457,10 @@ pub fn commission(
     let (mut cfg, identification) = identify_stage(base, fit, o, progress)?;
     let sensor_lags = lag_stage(&mut cfg, fit, o, progress)?;
     let signature_lags = signature_lags(&cfg, sensor_lags.as_ref());
-    let run = |cfg: Config, blind: tms_detection::ObserverSet| {
+    let run = |cfg: Config, channels: RateChannels| {
         detector_stage(
             base,
-            (cfg, blind),
+            (cfg, channels),
             &signature_lags,
             (fit, holdout),
             (parts.split, source),
@@ -1525,12 +1468,12 @@ pub fn commission(
             progress,
         )
     };
-    let plain = |cfg: Config| run(cfg, tms_detection::ObserverSet::EMPTY);
+    let plain = |cfg: Config| run(cfg, RateChannels::All);
     let stage = match cfg.observer.sensor_lag.clone().filter(|l| l.any()) {
         None => plain(cfg.clone())?,
         Some(lag) => with_or_without_lag_compensation(cfg.clone(), lag, &plain, o, progress)?,
     };
-    let stage = blind_where_crossed(stage, &cfg, &run, progress)?;
+    let stage = without_the_speeds_and_current(stage, &cfg, &run, progress)?;
     progress(&format!("chosen: {}", stage.tried[stage.chosen].0.label));
     assemble(
         stage,
@@ -1711,7 +1654,7 @@ struct DetectorStage {
 
 fn detector_stage(
     base: &Config,
-    (mut cfg, blind): (Config, tms_detection::ObserverSet),
+    (mut cfg, channels): (Config, RateChannels),
     lags: &SignatureLags,
     (fit, holdout): (&[Measurement], &[Measurement]),
     (split, source): (f64, &str),
@@ -1735,13 +1678,13 @@ fn detector_stage(
             .join(", ")
     ));
 
-    // 3. The transient model, the observers in `blind` fitted blind to the other faults.
+    // 3. The transient model, in the rates of `channels`.
     let stage = transient_stage(
         base,
         &cfg,
         (fit, holdout),
         (block, split),
-        blind,
+        channels,
         o,
         progress,
     )?;
@@ -1767,53 +1710,44 @@ fn detector_stage(
     })
 }
 
-/// Where the chosen detector's prediction has a Table 2 fault read by another observer
-/// too, the detector stage again (with the chosen sensor-lag setting) with those
-/// observers' transient model fitted blind to the other faults' rates
-/// ([`blind_directions`]), and whichever ranks better.
-fn blind_where_crossed(
-    plain: DetectorStage,
+/// The detector stage again on the chosen sensor-lag setting with the transient model in
+/// the temperatures' and commands' rates only ([`RateChannels`]), and whichever ranks
+/// better on the held-out onsets (a fault read by another observer first, then the
+/// isolation within 1 s; ties keep the first).
+fn without_the_speeds_and_current(
+    all: DetectorStage,
     cfg: &Config,
-    run: &dyn Fn(Config, tms_detection::ObserverSet) -> Result<DetectorStage, CommissionError>,
+    run: &dyn Fn(Config, RateChannels) -> Result<DetectorStage, CommissionError>,
     progress: &(dyn Fn(&str) + Sync),
 ) -> Result<DetectorStage, CommissionError> {
-    let (chosen, setup, _) = &plain.tried[plain.chosen];
-    let crossed = chosen
-        .predicted_mdf
-        .iter()
-        .fold(tms_detection::ObserverSet::EMPTY, |a, m| a.union(m.crossed));
-    if crossed.is_empty() || plain.stage.transient.is_none() {
-        return Ok(plain);
-    }
-    progress(&format!(
-        "observer(s) {} raised at the onset of another fault in the prediction: the transient model again, theirs blind to the other faults",
-        crossed.joined(", ")
-    ));
+    let (_, setup, _) = &all.tried[all.chosen];
     let mut again = cfg.clone();
     again.observer.sensor_lag = setup.config.observer.sensor_lag.clone();
-    let blind = run(again, crossed)?;
+    let other = run(again, RateChannels::TemperaturesAndCommands)?;
     let (a, b) = (
-        plain.tried[plain.chosen].0.rank(),
-        blind.tried[blind.chosen].0.rank(),
+        all.tried[all.chosen].0.rank(),
+        other.tried[other.chosen].0.rank(),
     );
-    let take_blind = b < a;
+    let take = b < a;
     progress(&format!(
-        "transient model plain: {}; blind: {} (held-out onsets): {}",
+        "transient model in the {}: {}; in the {}: {} (held-out onsets): {} kept",
+        RateChannels::All.describe(),
         rank_text(a),
+        RateChannels::TemperaturesAndCommands.describe(),
         rank_text(b),
-        if take_blind {
-            "blind kept"
+        if take {
+            RateChannels::TemperaturesAndCommands.describe()
         } else {
-            "plain kept"
+            RateChannels::All.describe()
         }
     ));
-    Ok(if take_blind {
+    Ok(if take {
         DetectorStage {
-            lag_note: plain.lag_note,
-            ..blind
+            lag_note: all.lag_note,
+            ..other
         }
     } else {
-        plain
+        all
     })
 }
 
@@ -2160,11 +2094,11 @@ mod tests {
         );
     }
 
-    /// An observer fitted blind has no component along any other fault's rate
-    /// directions (its correction does not move when f_i steps the rates E_f's column and
-    /// A_c's first change of it give), the others are the plain least squares.
+    /// A model in the temperatures' and commands' rates has no coefficient on the
+    /// speeds' and the current's (what a pump or fan fault moves first), where the fit on
+    /// all eight uses them, and it is fitted, not zero.
     #[test]
-    fn a_blind_transient_model_is_orthogonal_to_the_other_faults_rates() {
+    fn a_transient_model_without_the_speeds_and_current_has_none_of_their_rates() {
         let mut cfg = Config {
             scenario: rig_flights(1),
             ..Config::default()
@@ -2174,43 +2108,33 @@ mod tests {
         let rec: Vec<_> =
             Simulation::new(&setup.plant, &setup.design.lin, &cfg.scenario, None, 3).collect();
         let scales = CommissionOptions::default().scales_s;
-        let plain = fit_transient(&cfg, &rec, &scales, tms_detection::ObserverSet::EMPTY).unwrap();
-        let blind_4 = tms_detection::ObserverSet::EMPTY.with(3);
-        let blind = fit_transient(&cfg, &rec, &scales, blind_4).unwrap();
-        let lin = &setup.design.lin;
-        let jac = setup
-            .plant
-            .continuous_jacobians(&lin.x0, &lin.u0, &lin.d0, &Vector4::zeros());
-        let directions = blind_directions(&jac.a, &jac.e_f, scales.len());
-        let cosine = |c: &[f64], v: &DVector<f64>| {
-            let c = DVector::from_column_slice(c);
-            c.dot(v).abs() / (c.norm() * v.norm())
-        };
-        assert!(!directions[3].is_empty());
-        let largest = |c: &[f64]| {
-            directions[3]
+        let all = fit_transient(&cfg, &rec, &scales, RateChannels::All).unwrap();
+        let some =
+            fit_transient(&cfg, &rec, &scales, RateChannels::TemperaturesAndCommands).unwrap();
+        let channels = tms_observer::transient::CHANNELS;
+        let on = |m: &TransientModel, j: usize, wanted: &dyn Fn(usize) -> bool| {
+            m.coefficients[j]
                 .iter()
-                .map(|v| cosine(c, v))
+                .enumerate()
+                .skip(1)
+                .filter(|(i, _)| wanted((i - 1) % channels))
+                .map(|(_, c)| c.abs())
                 .fold(0.0, f64::max)
         };
-        assert!(
-            largest(&blind.coefficients[3]) < 1e-9,
-            "{}",
-            largest(&blind.coefficients[3])
-        );
-        assert!(
-            largest(&plain.coefficients[3]) > 1e-3,
-            "the plain fit uses those rates: {}",
-            largest(&plain.coefficients[3])
-        );
-        for j in 0..3 {
-            assert_eq!(
-                blind.coefficients[j],
-                plain.coefficients[j],
-                "observer {}",
+        let speeds_and_current = |c: usize| (3..=5).contains(&c);
+        let temperatures_and_commands = |c: usize| !speeds_and_current(c);
+        for j in 0..4 {
+            assert_eq!(on(&some, j, &speeds_and_current), 0.0, "observer {}", j + 1);
+            assert!(
+                on(&some, j, &temperatures_and_commands) > 0.0,
+                "observer {}: fitted",
                 j + 1
             );
         }
+        assert!(
+            (0..4).any(|j| on(&all, j, &speeds_and_current) > 0.0),
+            "the fit on all eight uses them"
+        );
     }
 
     /// A sensor lag delays the signature as the sensor delays the temperature.

@@ -38,7 +38,22 @@ pub struct TransientModel {
     pub coefficients: [Vec<f64>; 4],
 }
 
+/// The slowest band's time constants a model's rates need after a (re)start before they
+/// are the rates: its filters start at rest on the first sample, and a band-pass rate
+/// started inside a ramp falls short of the ramp's slope by about e^(-t / slow) (a
+/// seventh after two). Until then the correction is wrong by as much as the transient
+/// it should take out: measured at 1000 Hz on the reference rig, observer 4 at 1.18 of
+/// its threshold 1 s into every healthy flight's take-off, 0.35 at most once armed after
+/// the settle.
+pub const SETTLE_TIME_CONSTANTS: f64 = 2.0;
+
 impl TransientModel {
+    /// How long after a (re)start of the bank its rates are not yet to be trusted [s]
+    /// (`Setup` makes the detector wait it out, at the start and after a restarting gap).
+    pub fn settle_s(&self) -> f64 {
+        SETTLE_TIME_CONSTANTS * self.scales_s.iter().map(|[_, s]| *s).fold(0.0, f64::max)
+    }
+
     /// Features per observer: the constant and eight rates per scale.
     pub fn features(&self) -> usize {
         1 + CHANNELS * self.scales_s.len()

@@ -266,8 +266,8 @@ fn a_short_gap_is_bridged_and_the_windows_go_on() {
 }
 
 /// A detector (window 4, persistence 2, gaps of up to 3 bridged, restart settle
-/// `settle`) armed at once on fixed thresholds 1, fed samples 0..10 at 0.1: samples 10..19
-/// are the gap the tests leave.
+/// `settle`) armed at once on fixed thresholds 1, fed samples 0..10 at 0.1: the gap tests
+/// leave samples 10..19 out, the restart tests go on at 10.
 fn before_a_long_gap(settle: Option<usize>) -> Detector {
     let c = DetectionConfig {
         window_samples: 4,
@@ -337,22 +337,7 @@ fn after_a_restart_with_nothing_to_settle_voting_resumes_a_window_on() {
 
 #[test]
 fn a_restarted_observer_holds_its_vote_for_a_window() {
-    let c = DetectionConfig {
-        window_samples: 4,
-        persistence_samples: 2,
-        ..DetectionConfig::default()
-    };
-    let mut d = Detector::new(
-        &c,
-        ThresholdSource::Fixed {
-            thresholds: [1.0; 4],
-            arm_at: 0,
-        },
-    )
-    .unwrap();
-    for k in 0..10 {
-        d.step_seq(k, &[0.1; 4]);
-    }
+    let mut d = before_a_long_gap(None);
     d.restart_observer(3, 10);
     assert_eq!(d.warming().numbers().collect::<Vec<_>>(), vec![4]);
     // Its start transient (huge, decaying) neither votes nor stays in its window.
@@ -375,23 +360,7 @@ fn a_restarted_observer_holds_its_vote_for_a_window() {
 /// waits that out, then a window.
 #[test]
 fn a_restarted_observer_waits_out_a_longer_settle() {
-    let c = DetectionConfig {
-        window_samples: 4,
-        persistence_samples: 2,
-        restart_settle_samples: Some(10),
-        ..DetectionConfig::default()
-    };
-    let mut d = Detector::new(
-        &c,
-        ThresholdSource::Fixed {
-            thresholds: [1.0; 4],
-            arm_at: 0,
-        },
-    )
-    .unwrap();
-    for k in 0..10 {
-        d.step_seq(k, &[0.1; 4]);
-    }
+    let mut d = before_a_long_gap(Some(10));
     d.restart_observer(3, 10);
     for k in 10..24 {
         assert_eq!(d.warming().numbers().collect::<Vec<_>>(), vec![4], "k {k}");

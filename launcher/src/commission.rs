@@ -125,6 +125,14 @@ fn rig_toml(config: &Config, c: &Commissioning) -> String {
         chosen.peak.map(|p| format!("{p:.2}")).join(", ")
     ));
     head.push_str(&sensor_lag_header(c));
+    head.push_str(&match &c.config.observer.transient {
+        Some(t) => format!(
+            "# [observer.transient]: {}; nobody votes for {:.1} s after the start or a restarting gap (its rates settle).\n",
+            c.transient_note,
+            t.settle_s()
+        ),
+        None => format!("# [observer.transient]: none ({}).\n", c.transient_note),
+    });
     let notes = |section: &str, key: &str| key_note(c, section, key);
     head + &annotated(&config.to_toml(), notes)
 }

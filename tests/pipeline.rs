@@ -1185,6 +1185,12 @@ fn the_commissioned_rig_config_runs_live_as_offline() {
         assert!(dir.path().join("rig").join(f).is_file(), "{f} not written");
     }
     let rig = p("rig/rig.toml");
+    let text = std::fs::read_to_string(&rig).unwrap();
+    assert!(
+        text.contains("# [observer.transient]: rates of the")
+            || text.contains("# [observer.transient]: none"),
+        "rig.toml says which transient model it kept:\n{text}"
+    );
     env.ok(&[
         "simulate",
         "--config",

@@ -68,9 +68,9 @@ impl Gaps {
                 "bridged (the observers stepped through it)".to_string()
             } else {
                 format!(
-                    "longer than [detection] max_bridged_gap_s = {} s: the observers restart and the detector re-arms {:.4} s on (the observers settle, then a window refills)",
+                    "longer than [detection] max_bridged_gap_s = {} s: the observers restart and the detector re-arms {:.4} s on (the observers settle, and a transient model's rates where the gap was too long to bridge them, then a window refills)",
                     setup.config.detection.max_bridged_gap_s,
-                    setup.detection.restart_rearm_samples() as f64 * setup.t_s()
+                    setup.detection.restart_rearm_after(missing) as f64 * setup.t_s()
                 )
             };
             eprintln!(

@@ -873,10 +873,11 @@ impl Config {
         }
         // The transient model's rates are wrong until its filters have settled
         // (`TransientModel::settle_s`): nobody votes before, at the start (the threshold
-        // source arms after a restart's re-arm) or after a restarting gap.
+        // source arms after the longest re-arm) or after a gap too long for the bank to
+        // bridge the rates across (`TransientModel::bridged_gap_s`).
         if let Some(tm) = self.observer.transient.as_ref() {
-            let settle = (tm.settle_s() / t_s).ceil() as usize;
-            detection.restart_settle_samples = Some(detection.restart_settle().max(settle));
+            detection.rates_settle_samples = tm.settle_samples(t_s);
+            detection.rates_bridged_samples = tm.bridged_samples(t_s);
         }
         Ok(Setup {
             config: self.clone(),

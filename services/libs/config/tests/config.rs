@@ -351,5 +351,11 @@ fn a_transient_model_holds_the_vote_until_its_rates_have_settled() {
         assert_eq!(with.detection.restart_settle(), settle, "t_s {t_s}");
         let rearm = settle + with.detection.window_samples;
         assert_eq!(with.detection.restart_rearm_samples(), rearm);
+        // A gap the bank bridges the rates across (up to the slowest band, 2.5 s) waits
+        // out the observers' settle alone; a longer one the rates' too.
+        let bridged = (2.5f64 / t_s + 1e-9).floor() as u64;
+        let plain_settle = plain.detection.restart_settle();
+        assert_eq!(with.detection.restart_settle_after(bridged), plain_settle);
+        assert_eq!(with.detection.restart_settle_after(bridged + 1), settle);
     }
 }

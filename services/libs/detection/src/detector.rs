@@ -515,7 +515,7 @@ impl Detector {
         // start at x0, none for a parity bank that starts from its first measurement),
         // then the windows restart empty and refill before anyone votes again.
         let (settle, w) = (
-            self.cfg.restart_settle() as u64,
+            self.cfg.restart_settle_after(missing) as u64,
             self.cfg.window_samples as u64,
         );
         self.observer_refill_at = [Some(seq + settle); 4];

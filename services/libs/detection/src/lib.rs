@@ -129,6 +129,8 @@ impl DetectionSettings {
             max_gap_samples: (self.max_bridged_gap_s / t_s + 1e-9).floor() as usize,
             one_sided: self.one_sided,
             restart_settle_samples: None,
+            rates_settle_samples: 0,
+            rates_bridged_samples: 0,
         };
         cfg.validate()?;
         Ok(cfg)
@@ -169,9 +171,16 @@ pub struct DetectionConfig {
     /// Samples after a restarting gap before the windows restart empty: the observers'
     /// start transient. None: a window (observers that start at x0 and settle, the
     /// matrix form); 0 for a parity bank, which restarts from its first measurement
-    /// with no start transient; with a transient model at least its rates' settle
-    /// (`Setup` sets it from the design).
+    /// with no start transient (`Setup` sets it from the design).
     pub restart_settle_samples: Option<usize>,
+    /// A transient model's rates start at rest: samples they need before they are the
+    /// rates again after they restart (at the start, after a long gap); 0 without one
+    /// (`Setup` sets both from the model).
+    pub rates_settle_samples: usize,
+    /// The longest restarting gap [samples] the bank bridges its rates across (the
+    /// observers restart, the rates go on through the interpolated gap), so only
+    /// [`DetectionConfig::restart_settle_samples`] is waited out after it.
+    pub rates_bridged_samples: usize,
 }
 
 impl Default for DetectionConfig {
@@ -192,6 +201,8 @@ impl Default for DetectionConfig {
             max_gap_samples: 25,
             one_sided: d.one_sided,
             restart_settle_samples: None,
+            rates_settle_samples: 0,
+            rates_bridged_samples: 0,
         }
     }
 }
@@ -201,15 +212,33 @@ impl DetectionConfig {
         self.clear_after_samples.unwrap_or(self.persistence_samples)
     }
 
-    /// Samples after a restarting gap before the windows restart empty (see
-    /// [`DetectionConfig::restart_settle_samples`]); nobody votes until a window after.
-    pub fn restart_settle(&self) -> usize {
-        self.restart_settle_samples.unwrap_or(self.window_samples)
+    /// Samples after a restarting gap of `missing` samples before the windows restart
+    /// empty (see [`DetectionConfig::restart_settle_samples`]), at least the rates'
+    /// settle where the gap was too long to bridge them; nobody votes until a window
+    /// after.
+    pub fn restart_settle_after(&self, missing: u64) -> usize {
+        let observers = self.restart_settle_samples.unwrap_or(self.window_samples);
+        if missing > self.rates_bridged_samples as u64 {
+            observers.max(self.rates_settle_samples)
+        } else {
+            observers
+        }
     }
 
-    /// Samples from a restarting gap to the first vote: the settle, then a window.
+    /// The longest settle: at the start, or after a gap too long to bridge the rates.
+    pub fn restart_settle(&self) -> usize {
+        self.restart_settle_after(u64::MAX)
+    }
+
+    /// Samples from a restarting gap of `missing` samples to the first vote: the
+    /// settle, then a window.
+    pub fn restart_rearm_after(&self, missing: u64) -> usize {
+        self.restart_settle_after(missing) + self.window_samples
+    }
+
+    /// The longest re-arm (at the start, or after a gap too long to bridge the rates).
     pub fn restart_rearm_samples(&self) -> usize {
-        self.restart_settle() + self.window_samples
+        self.restart_rearm_after(u64::MAX)
     }
 
     /// A run of `missing` samples is bridged (observers step through it, windows go

@@ -525,3 +525,39 @@ fn calibrated_thresholds_arm_after_the_banks_settle_when_it_is_longer() {
         assert_eq!(e.k, arm + 1, "settle {settle:?}");
     }
 }
+
+/// A gap the bank bridged a transient model's rates across restarts with the observers'
+/// settle alone; a longer one waits out the rates' settle too (`rates_*`, set by `Setup`).
+#[test]
+fn a_restart_waits_out_the_rates_settle_only_when_the_gap_was_too_long_to_bridge_them() {
+    for (missing, settle) in [(6u64, 0u64), (12, 10)] {
+        let c = DetectionConfig {
+            window_samples: 4,
+            persistence_samples: 2,
+            max_gap_samples: 3,
+            restart_settle_samples: Some(0),
+            rates_settle_samples: 10,
+            rates_bridged_samples: 6,
+            ..DetectionConfig::default()
+        };
+        assert_eq!(c.restart_settle_after(missing), settle as usize);
+        let mut d = Detector::new(
+            &c,
+            ThresholdSource::Fixed {
+                thresholds: [1.0; 4],
+                arm_at: 0,
+            },
+        )
+        .unwrap();
+        for k in 0..10 {
+            d.step_seq(k, &[0.1; 4]);
+        }
+        let first = 10 + missing;
+        let rearm = first + settle + 4;
+        for k in first..rearm {
+            let s = d.step_seq(k, &[5.0; 4]);
+            assert!(!s.armed && s.event.is_none(), "gap {missing}, k {k}");
+        }
+        assert!(d.step_seq(rearm, &[5.0; 4]).armed, "gap {missing}");
+    }
+}

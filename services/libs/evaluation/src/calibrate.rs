@@ -25,7 +25,7 @@ pub(crate) fn residuals(
             continue;
         };
         if missing > 0 && !bank.across_gap(missing, &s.y, setup.detection.max_gap_samples) {
-            settling = setup.detection.restart_settle();
+            settling = setup.detection.restart_settle_after(missing);
         }
         let out = bank.step(&s.y, &s.u);
         if settling > 0 {

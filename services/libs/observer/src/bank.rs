@@ -331,7 +331,26 @@ impl ObserverBank {
         if bridged {
             self.bridge(missing, y_next);
         } else {
+            // The transient model's rates go on through a gap they can bridge (each lost
+            // sample interpolated, the command held): only the observers restart, and
+            // the detector waits out their settle alone
+            // (`DetectionConfig::rates_bridged_samples`, the same bound).
+            let t_s = self.predictor.plant.p.t_s;
+            let bridges = |t: &crate::TransientModel| missing <= t.bridged_samples(t_s) as u64;
+            let kept = match (self.rates.take(), self.design.transient.as_ref()) {
+                (Some(mut rates), Some(t)) if bridges(t) => {
+                    rates.bridge(missing, y_next);
+                    Some(rates)
+                }
+                (rates, _) => {
+                    self.rates = rates;
+                    None
+                }
+            };
             self.reset();
+            if kept.is_some() {
+                self.rates = kept;
+            }
         }
         bridged
     }

@@ -48,10 +48,33 @@ pub struct TransientModel {
 pub const SETTLE_TIME_CONSTANTS: f64 = 2.0;
 
 impl TransientModel {
-    /// How long after a (re)start of the bank its rates are not yet to be trusted [s]
-    /// (`Setup` makes the detector wait it out, at the start and after a restarting gap).
+    /// How long after a restart of its rates they are not yet to be trusted [s]
+    /// (`Setup` makes the detector wait it out, at the start and after a gap too long
+    /// to bridge them).
     pub fn settle_s(&self) -> f64 {
-        SETTLE_TIME_CONSTANTS * self.scales_s.iter().map(|[_, s]| *s).fold(0.0, f64::max)
+        SETTLE_TIME_CONSTANTS * self.slowest_s()
+    }
+
+    /// [`TransientModel::settle_s`] in samples of `t_s` (rounded up).
+    pub fn settle_samples(&self, t_s: f64) -> usize {
+        (self.settle_s() / t_s - 1e-9).ceil().max(0.0) as usize
+    }
+
+    /// The longest gap the bank bridges the rates across, interpolated, when the
+    /// observers restart [s]: the slowest band's time constant. A straight line through
+    /// a gap that short is what its band sees of most transients; a longer one restarts
+    /// the rates too, and the detector waits out their settle again.
+    pub fn bridged_gap_s(&self) -> f64 {
+        self.slowest_s()
+    }
+
+    /// [`TransientModel::bridged_gap_s`] in samples of `t_s` (rounded down).
+    pub fn bridged_samples(&self, t_s: f64) -> usize {
+        (self.bridged_gap_s() / t_s + 1e-9).floor() as usize
+    }
+
+    fn slowest_s(&self) -> f64 {
+        self.scales_s.iter().map(|[_, s]| *s).fold(0.0, f64::max)
     }
 
     /// Features per observer: the constant and eight rates per scale.
@@ -102,6 +125,8 @@ pub struct RateFeatures {
     lp: Vec<([f64; CHANNELS], [f64; CHANNELS])>,
     /// The same one sample earlier: what the rates are read from.
     lagged: Vec<([f64; CHANNELS], [f64; CHANNELS])>,
+    /// The last sample taken in (what a bridged gap is interpolated from).
+    last: [f64; CHANNELS],
     started: bool,
 }
 
@@ -121,6 +146,7 @@ impl RateFeatures {
                 .collect(),
             lp: vec![([0.0; CHANNELS], [0.0; CHANNELS]); scales_s.len()],
             lagged: vec![([0.0; CHANNELS], [0.0; CHANNELS]); scales_s.len()],
+            last: [0.0; CHANNELS],
             started: false,
         }
     }
@@ -137,7 +163,31 @@ impl RateFeatures {
     /// Takes in one sample.
     #[inline]
     pub fn update(&mut self, y: &Vector6, u: &Vector2) {
-        let v = Self::channels(y, u);
+        self.take(Self::channels(y, u));
+    }
+
+    /// Goes on through `missing` samples that never came, before `y_next`: each one
+    /// interpolated (linearly in time) from the last sample taken to `y_next`, the
+    /// commands held. Nothing to bridge from before the first sample.
+    pub fn bridge(&mut self, missing: u64, y_next: &Vector6) {
+        if !self.started {
+            return;
+        }
+        let (from, to) = (self.last, Self::channels(y_next, &Vector2::zeros()));
+        let n = missing.min(1 << 20);
+        for i in 1..=n {
+            let a = i as f64 / (n + 1) as f64;
+            let mut v = from;
+            for c in 0..6 {
+                v[c] += (to[c] - from[c]) * a;
+            }
+            self.take(v);
+        }
+    }
+
+    #[inline]
+    fn take(&mut self, v: [f64; CHANNELS]) {
+        self.last = v;
         if !self.started {
             for (f, s) in self.lp.iter_mut() {
                 *f = v;

@@ -622,3 +622,55 @@ fn the_banks_prediction_gives_the_estimators_exactly_their_own_result() {
     assert_eq!(linear.nominal_prediction(), None);
     assert_eq!(matrix.nominal_prediction(), None);
 }
+
+/// A restarting gap no longer than the transient model's slowest band restarts the
+/// observers but not the model's rates: they go on through the interpolated gap (a ramp
+/// still reads as its slope after it); a longer gap restarts them at rest too.
+#[test]
+fn a_short_restarting_gap_keeps_the_transient_models_rates() {
+    use tms_observer::TransientModel;
+    let (plant, lin) = setup(PlantParams::default());
+    let model = TransientModel {
+        scales_s: vec![[0.05, 0.5]],
+        coefficients: std::array::from_fn(|_| vec![0.0; 9]),
+    };
+    let t_s = plant.p.t_s;
+    let bridged = model.bridged_samples(t_s) as u64;
+    assert_eq!(bridged, (0.5 / t_s).round() as u64);
+    let cfg = ObserverConfig {
+        lambda: Some([0.0; 4]),
+        transient: Some(model),
+        ..ObserverConfig::paper()
+    };
+    let design = BankDesign::new(&lin, t_s, &cfg).unwrap();
+    let slope_k_per_s = 2.0;
+    let y_at = |k: u64| {
+        let mut y = lin.x0;
+        y[1] += slope_k_per_s * k as f64 * t_s;
+        y
+    };
+    for (missing, kept) in [(bridged, true), (bridged + 1, false)] {
+        let mut bank = ObserverBank::new(&plant, design.clone());
+        for k in 0..3000 {
+            bank.step(&y_at(k), &lin.u0);
+        }
+        let before = bank.rates().unwrap().rate(0, 1);
+        assert!((before - slope_k_per_s).abs() < 1e-3, "{before}");
+        let next = 3000 + missing;
+        assert!(!bank.across_gap(missing, &y_at(next), 25), "a restart");
+        bank.step(&y_at(next), &lin.u0);
+        bank.step(&y_at(next + 1), &lin.u0);
+        let after = bank.rates().unwrap().rate(0, 1);
+        if kept {
+            assert!(
+                (after - slope_k_per_s).abs() < 1e-3,
+                "gap {missing}: {after}"
+            );
+        } else {
+            assert!(
+                after.abs() < 1e-9,
+                "gap {missing}: restarted at rest, {after}"
+            );
+        }
+    }
+}

@@ -622,9 +622,9 @@ impl Aggregation {
             Gap::Restarted { missing } => {
                 // Nobody could vote on them.
                 self.not_armed_samples += missing;
-                let rearm = self.detector.config().restart_rearm_samples();
+                let rearm = self.detector.config().restart_rearm_after(missing);
                 tracing::warn!(
-                    "gap before seq {seq} (t = {t_s:.4} s): {missing} sample(s) missing, longer than [detection] max_bridged_gap_s: windows restart, the detector re-arms {rearm} samples on (the observers settle, then a window refills)"
+                    "gap before seq {seq} (t = {t_s:.4} s): {missing} sample(s) missing, longer than [detection] max_bridged_gap_s: windows restart, the detector re-arms {rearm} samples on (the observers settle, and a transient model's rates where the gap was too long to bridge them, then a window refills)"
                 );
             }
         }

@@ -269,15 +269,24 @@ fn a_short_gap_is_bridged_and_the_windows_go_on() {
 /// `settle`) armed at once on fixed thresholds 1, fed samples 0..10 at 0.1: the gap tests
 /// leave samples 10..19 out, the restart tests go on at 10.
 fn before_a_long_gap(settle: Option<usize>) -> Detector {
-    let c = DetectionConfig {
+    fed_to_ten(&long_gap_config(settle))
+}
+
+/// The config of [`before_a_long_gap`].
+fn long_gap_config(settle: Option<usize>) -> DetectionConfig {
+    DetectionConfig {
         window_samples: 4,
         persistence_samples: 2,
         max_gap_samples: 3,
         restart_settle_samples: settle,
         ..DetectionConfig::default()
-    };
+    }
+}
+
+/// A detector of `c` armed at once on fixed thresholds 1, fed samples 0..10 at 0.1.
+fn fed_to_ten(c: &DetectionConfig) -> Detector {
     let mut d = Detector::new(
-        &c,
+        c,
         ThresholdSource::Fixed {
             thresholds: [1.0; 4],
             arm_at: 0,
@@ -532,26 +541,12 @@ fn calibrated_thresholds_arm_after_the_banks_settle_when_it_is_longer() {
 fn a_restart_waits_out_the_rates_settle_only_when_the_gap_was_too_long_to_bridge_them() {
     for (missing, settle) in [(6u64, 0u64), (12, 10)] {
         let c = DetectionConfig {
-            window_samples: 4,
-            persistence_samples: 2,
-            max_gap_samples: 3,
-            restart_settle_samples: Some(0),
             rates_settle_samples: 10,
             rates_bridged_samples: 6,
-            ..DetectionConfig::default()
+            ..long_gap_config(Some(0))
         };
         assert_eq!(c.restart_settle_after(missing), settle as usize);
-        let mut d = Detector::new(
-            &c,
-            ThresholdSource::Fixed {
-                thresholds: [1.0; 4],
-                arm_at: 0,
-            },
-        )
-        .unwrap();
-        for k in 0..10 {
-            d.step_seq(k, &[0.1; 4]);
-        }
+        let mut d = fed_to_ten(&c);
         let first = 10 + missing;
         let rearm = first + settle + 4;
         for k in first..rearm {

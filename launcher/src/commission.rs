@@ -127,9 +127,10 @@ fn rig_toml(config: &Config, c: &Commissioning) -> String {
     head.push_str(&sensor_lag_header(c));
     head.push_str(&match &c.config.observer.transient {
         Some(t) => format!(
-            "# [observer.transient]: {}; nobody votes for {:.1} s after the start or a restarting gap (its rates settle).\n",
+            "# [observer.transient]: {}; nobody votes for {:.1} s after the start or a gap longer than {:.1} s (its rates settle).\n",
             c.transient_note,
-            t.settle_s()
+            t.settle_s(),
+            t.bridged_gap_s()
         ),
         None => format!("# [observer.transient]: none ({}).\n", c.transient_note),
     });

@@ -306,6 +306,14 @@ impl ObserverBank {
     /// commissioning at 50 Hz, where a burst of three lost samples already restarts,
     /// found no detector that held.
     pub fn reset(&mut self) {
+        self.restart_observers();
+        if let Some(r) = self.rates.as_mut() {
+            r.reset();
+        }
+    }
+
+    /// [`ObserverBank::reset`] but for the transient model's rates, which go on.
+    fn restart_observers(&mut self) {
         self.z = [Vector6::zeros(); 4];
         self.r = [0.0; 4];
         self.prediction = self.design.lin.x0;
@@ -314,9 +322,6 @@ impl ObserverBank {
         self.block = (Vector6::zeros(), Vector2::zeros(), 0);
         self.last = None;
         self.correction = [0.0; 4];
-        if let Some(r) = self.rates.as_mut() {
-            r.reset();
-        }
         if let Some(l) = self.lead.as_mut() {
             l.reset();
         }
@@ -336,20 +341,12 @@ impl ObserverBank {
             // the detector waits out their settle alone
             // (`DetectionConfig::rates_bridged_samples`, the same bound).
             let t_s = self.predictor.plant.p.t_s;
-            let bridges = |t: &crate::TransientModel| missing <= t.bridged_samples(t_s) as u64;
-            let kept = match (self.rates.take(), self.design.transient.as_ref()) {
-                (Some(mut rates), Some(t)) if bridges(t) => {
+            match (self.rates.as_mut(), self.design.transient.as_ref()) {
+                (Some(rates), Some(t)) if missing <= t.bridged_samples(t_s) as u64 => {
                     rates.bridge(missing, y_next);
-                    Some(rates)
+                    self.restart_observers();
                 }
-                (rates, _) => {
-                    self.rates = rates;
-                    None
-                }
-            };
-            self.reset();
-            if kept.is_some() {
-                self.rates = kept;
+                _ => self.reset(),
             }
         }
         bridged
@@ -369,9 +366,7 @@ impl ObserverBank {
         let Some((y0, u)) = self.last else {
             return;
         };
-        let n = missing.min(1 << 20);
-        for i in 1..=n {
-            let a = i as f64 / (n + 1) as f64;
+        for a in crate::transient::gap_fractions(missing) {
             let y = y0 + (y_next - y0) * a;
             self.step(&y, &u);
         }

@@ -173,15 +173,11 @@ impl RateFeatures {
         if !self.started {
             return;
         }
-        let (from, to) = (self.last, Self::channels(y_next, &Vector2::zeros()));
-        let n = missing.min(1 << 20);
-        for i in 1..=n {
-            let a = i as f64 / (n + 1) as f64;
-            let mut v = from;
-            for c in 0..6 {
-                v[c] += (to[c] - from[c]) * a;
-            }
-            self.take(v);
+        let from = self.last;
+        let held = Vector2::new(from[6], from[7]);
+        let to = Self::channels(y_next, &held);
+        for a in gap_fractions(missing) {
+            self.take(std::array::from_fn(|c| from[c] + (to[c] - from[c]) * a));
         }
     }
 
@@ -239,6 +235,13 @@ impl RateFeatures {
         }
         acc
     }
+}
+
+/// Where each of `missing` lost samples lies between the last one and the next, as a
+/// fraction of the way (linear in time): what a bridged gap is interpolated at.
+pub(crate) fn gap_fractions(missing: u64) -> impl Iterator<Item = f64> {
+    let n = missing.min(1 << 20);
+    (1..=n).map(move |i| i as f64 / (n + 1) as f64)
 }
 
 #[cfg(test)]

@@ -3,40 +3,80 @@
 //! median/MAD rule over everything else.
 
 use tms_config::{Config, ConfigError, Setup};
-use tms_detection::{fit_whitening_pole, Calibration, CalibrationError};
+use tms_detection::{fit_whitening_pole, Calibration, CalibrationError, DetectionConfig};
 use tms_observer::ObserverBank;
 use tms_plant::{Measurement, ScenarioConfig, Simulation};
 
-/// The residuals r_j of the bank of `setup` over a measurement stream, placed on the
-/// t_s grid by its timestamps as the live pipeline places it: a short gap is bridged, a
-/// long one restarts the bank and its start transient (what the detector waits out,
-/// `restart_settle`) is left out.
-/// Repeated or backwards timestamps are skipped.
-pub(crate) fn residuals(
+/// One sample of the bank of a setup over a measurement stream ([`bank_pass`]).
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct BankSample {
+    pub t_s: f64,
+    /// The sample's place on the t_s grid.
+    pub seq: u64,
+    /// Samples lost just before it.
+    pub missing: u64,
+    /// The gap before it was bridged (observers stepped through it), not restarting.
+    pub bridged: bool,
+    pub r: [f64; 4],
+}
+
+/// The bank of `setup` over a measurement stream, placed on the t_s grid by its
+/// timestamps as the live pipeline places it (a short gap bridged, a long one
+/// restarting the bank); repeated or backwards timestamps are skipped. The bank does not
+/// depend on the detector: one pass serves every detector of the same observer design
+/// (commissioning's candidates, the calibration and the replays of each).
+pub(crate) fn bank_pass(
     setup: &Setup,
     samples: impl IntoIterator<Item = Measurement>,
-) -> [Vec<f64>; 4] {
+) -> Vec<BankSample> {
     let mut bank = ObserverBank::new(&setup.plant, setup.design.clone());
     let mut grid = sensor_csv::Sequencer::new(setup.t_s());
-    let mut r: [Vec<f64>; 4] = std::array::from_fn(|_| Vec::new());
-    let mut settling = 0usize;
+    let mut out = Vec::new();
     for s in samples {
-        let sensor_csv::Placement::Next { missing, .. } = grid.place(s.t_s) else {
+        let sensor_csv::Placement::Next { seq, missing } = grid.place(s.t_s) else {
             continue;
         };
-        if missing > 0 && !bank.across_gap(missing, &s.y, setup.detection.max_gap_samples) {
-            settling = setup.detection.restart_settle_after(missing);
+        let bridged =
+            missing == 0 || bank.across_gap(missing, &s.y, setup.detection.max_gap_samples);
+        out.push(BankSample {
+            t_s: s.t_s,
+            seq,
+            missing,
+            bridged,
+            r: bank.step(&s.y, &s.u).r,
+        });
+    }
+    out
+}
+
+/// The residuals r_j of a [`bank_pass`] that a detector of `d` votes on: after a
+/// restarting gap its start transient (what the detector waits out, `restart_settle`)
+/// is left out.
+pub(crate) fn settled_residuals(d: &DetectionConfig, pass: &[BankSample]) -> [Vec<f64>; 4] {
+    let mut r: [Vec<f64>; 4] = std::array::from_fn(|_| Vec::with_capacity(pass.len()));
+    let mut settling = 0usize;
+    for s in pass {
+        if !s.bridged {
+            settling = d.restart_settle_after(s.missing);
         }
-        let out = bank.step(&s.y, &s.u);
         if settling > 0 {
             settling -= 1;
             continue;
         }
         for j in 0..4 {
-            r[j].push(out.r[j]);
+            r[j].push(s.r[j]);
         }
     }
     r
+}
+
+/// The residuals r_j of the bank of `setup` over a measurement stream as a detector of
+/// `setup` votes on them ([`bank_pass`], then [`settled_residuals`]).
+pub(crate) fn residuals(
+    setup: &Setup,
+    samples: impl IntoIterator<Item = Measurement>,
+) -> [Vec<f64>; 4] {
+    settled_residuals(&setup.detection, &bank_pass(setup, samples))
 }
 
 /// Thresholds and residual statistics from a healthy measurement stream (the paper's
@@ -46,8 +86,17 @@ pub fn calibrate(
     samples: impl IntoIterator<Item = Measurement>,
     source: &str,
 ) -> Result<Calibration, CalibrationError> {
+    calibrate_on(setup, &bank_pass(setup, samples), source)
+}
+
+/// [`calibrate`] on a [`bank_pass`] of `setup`'s observer design.
+pub(crate) fn calibrate_on(
+    setup: &Setup,
+    pass: &[BankSample],
+    source: &str,
+) -> Result<Calibration, CalibrationError> {
     let d = &setup.detection;
-    let r = residuals(setup, samples);
+    let r = settled_residuals(d, pass);
     // The first window, or the bank's settle if longer (a transient model's rates):
     // what the detector waits out before it votes.
     let warmup = d.window_samples.max(d.restart_settle());

@@ -27,7 +27,7 @@
 //! isolates the Table 2 faults within `fast_within_s` at the most onsets (worst fault
 //! first) is chosen, and of equals the one with the smallest predicted faults.
 
-use crate::calibrate::{calibrate, residuals};
+use crate::calibrate::{bank_pass, calibrate_on, residuals, BankSample};
 use nalgebra::{DMatrix, DVector};
 use rayon::prelude::*;
 use tms_config::{Config, ConfigError, Setup};
@@ -596,10 +596,25 @@ fn replay(
     setup: &Setup,
     source: &ThresholdSource,
     samples: &[Measurement],
+    each: impl FnMut(f64, &DetectorStep, &[f64; 4]),
+) -> Result<Pass, CommissionError> {
+    replay_pass(
+        setup,
+        source,
+        &bank_pass(setup, samples.iter().copied()),
+        each,
+    )
+}
+
+/// [`replay`] on a [`bank_pass`] of `setup`'s observer design: the detector alone, so
+/// candidates that differ only in their detectors share one pass of the bank.
+fn replay_pass(
+    setup: &Setup,
+    source: &ThresholdSource,
+    bank: &[BankSample],
     mut each: impl FnMut(f64, &DetectorStep, &[f64; 4]),
 ) -> Result<Pass, CommissionError> {
-    // Healthy: no signature to read through the sensors' lags.
-    let mut run = Runner::new(setup, source, &[0.0; 6])?;
+    let mut det = Detector::new(&setup.detection, source.clone())?;
     let mut pass = Pass {
         raises: Vec::new(),
         peak: [0.0; 4],
@@ -609,10 +624,11 @@ fn replay(
     // and it cannot raise, but it is no measure of the margin.
     let window = setup.detection.window_samples as u64;
     let mut armed_at: Option<u64> = None;
-    for s in samples {
-        let Some((step, th)) = run.step(s, None) else {
-            continue;
-        };
+    for s in bank {
+        let step = det.step_seq(s.seq, &s.r);
+        let th: [f64; 4] = det
+            .thresholds()
+            .map_or([f64::NAN; 4], |t| std::array::from_fn(|j| t[j].threshold));
         armed_at = match (step.armed, armed_at) {
             (false, _) => None,
             (true, None) => Some(step.k),
@@ -1244,9 +1260,15 @@ fn candidates(
     // 5. Candidates: calibrated on the fit part, validated on the held-out part; each on
     // its own, so side by side (in their order: the result does not depend on the cores).
     let settings = candidate_settings(cfg, o);
+    // They differ only in their detectors: one pass of the bank over each part serves all.
+    let setup = cfg.setup()?;
+    let passes = rayon::join(
+        || bank_pass(&setup, fit.iter().copied()),
+        || bank_pass(&setup, holdout.iter().copied()),
+    );
     let results: Vec<Result<Tried, CommissionError>> = settings
         .into_par_iter()
-        .map(|setting| try_candidate(cfg, setting, (fit, holdout), source, o))
+        .map(|setting| try_candidate(cfg, setting, (&passes.0, &passes.1), source, o))
         .collect();
     let mut tried: Vec<Tried> = Vec::new();
     for c in results {
@@ -1354,7 +1376,7 @@ fn predict(
 fn try_candidate(
     cfg: &Config,
     setting: CandidateSetting,
-    (fit, holdout): (&[Measurement], &[Measurement]),
+    (fit, holdout): (&[BankSample], &[BankSample]),
     source: &str,
     o: &CommissionOptions,
 ) -> Result<(Candidate, Setup, ThresholdSource), CommissionError> {
@@ -1373,11 +1395,11 @@ fn try_candidate(
     c.detection.window_s = window_s;
     c.detection.one_sided = one_sided;
     let setup = c.setup()?;
-    let mut cal = calibrate(&setup, fit.iter().copied(), source)?;
+    let mut cal = calibrate_on(&setup, fit, source)?;
     // The fit part's own worst moments (its transients) set a floor under each linear
     // threshold: `margin` times the peak of its statistic there.
     let th = cal.threshold_source(&setup.detection)?;
-    let on_fit = replay(&setup, &th, fit, |_, _, _| {})?;
+    let on_fit = replay_pass(&setup, &th, fit, |_, _, _| {})?;
     let by: [f64; 4] = match statistic {
         Statistic::Cusum => [1.0; 4],
         Statistic::SignedMean | Statistic::Paper => on_fit.peak.map(|p| {
@@ -1393,9 +1415,9 @@ fn try_candidate(
     let fit_raises = if by == [1.0; 4] {
         on_fit.raises.len()
     } else {
-        replay(&setup, &th, fit, |_, _, _| {})?.raises.len()
+        replay_pass(&setup, &th, fit, |_, _, _| {})?.raises.len()
     };
-    let pass = replay(&setup, &th, holdout, |_, _, _| {})?;
+    let pass = replay_pass(&setup, &th, holdout, |_, _, _| {})?;
     // A CUSUM's thresholds cannot be set from the fit part's peaks (its sums grow with
     // the time they run), so its held-out peak must keep the whole margin itself.
     let keep = match statistic {

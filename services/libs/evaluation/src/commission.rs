@@ -171,6 +171,11 @@ pub struct ModelFit {
     pub with_transient: [f64; 4],
 }
 
+/// What commissioning minimises, in order ([`Candidate::rank`]): onsets read by another
+/// observer too, onsets of the worst fault not isolated fast, all such onsets, the score,
+/// the summed Table 2 delays [s].
+pub type Rank = (usize, usize, usize, f64, f64);
+
 /// A candidate detector and how it did on the held-out data.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Candidate {
@@ -222,7 +227,7 @@ impl Candidate {
     /// must be fast), then summed over the faults, then [`Candidate::score`], then the
     /// Table 2 faults' summed mean delays ([`PredictedMdf::table2_delay_s`]: of two that
     /// miss alike, the nearer).
-    pub fn rank(&self) -> (usize, usize, usize, f64, f64) {
+    pub fn rank(&self) -> Rank {
         let missed = self.predicted_mdf.map(|m| m.onsets - m.fast_onsets);
         (
             self.predicted_mdf.iter().map(|m| m.crossed_onsets).sum(),
@@ -1573,7 +1578,7 @@ fn with_or_without_lag_compensation(
         c.observer.sensor_lag = Some(l.clone());
         stages.push(run(c));
     }
-    let ranks: Vec<Option<(usize, usize, usize, f64, f64)>> = stages
+    let ranks: Vec<Option<Rank>> = stages
         .iter()
         .map(|d| d.as_ref().ok().map(|d| d.tried[d.chosen].0.rank()))
         .collect();
@@ -1585,8 +1590,7 @@ fn with_or_without_lag_compensation(
             }
         }
     }
-    let fmt =
-        |v: &Option<(usize, usize, usize, f64, f64)>| v.map_or("nothing held".into(), rank_text);
+    let fmt = |v: &Option<Rank>| v.map_or("nothing held".into(), rank_text);
     let note = format!(
         "held-out onsets at which a Table 2 fault is read by another observer too, then at which it is not predicted isolated within {} s, then score (mean log10 of predicted MDF / Table 2, lower is better), then the Table 2 faults' mean delays summed (each at most {} s): {}: {}",
         o.fast_within_s,
@@ -1642,7 +1646,7 @@ fn lag_settings(
 }
 
 /// A [`Candidate::rank`] in words.
-fn rank_text((x, w, n, s, d): (usize, usize, usize, f64, f64)) -> String {
+fn rank_text((x, w, n, s, d): Rank) -> String {
     format!("{x} read by another observer, {w} for the worst fault, {n} in all, score {s:.3}, delays {d:.2} s")
 }
 

@@ -104,8 +104,7 @@ pub struct CommissionOptions {
     pub floor_only: bool,
     /// Compensate the two HEX thermocouples to their common lag (see
     /// [`CommissionOptions::sensor_lag_filter_s`] for the others) when both lags are
-    /// known, fitted or estimated, and also try them both led on to
-    /// `sensor_lag_filter_s`; false: each fitted one to `sensor_lag_filter_s`.
+    /// known, fitted or estimated; false: each fitted one to `sensor_lag_filter_s`.
     pub equalize_hex_lags: bool,
 }
 
@@ -1554,10 +1553,9 @@ fn split_recording<'s>(
     })
 }
 
-/// The detector stage run without the fitted lags compensated (they stay recorded: a
-/// fault's predicted signature still goes through them), with them, and with the HEX
-/// thermocouples' common lag led on to the lag filter, and the one kept by
-/// [`Candidate::rank`]: the lead takes the lag out of the faults' signatures but
+/// The detector stage run with the fitted lags compensated and without (they stay
+/// recorded: a fault's predicted signature still goes through them), and the one kept
+/// by [`Candidate::rank`]: the lead takes the lag out of the faults' signatures but
 /// amplifies the sensors' white noise by about lag / filter, and the thresholds are
 /// calibrated on what comes out, so only the held-out prediction can tell.
 fn with_or_without_lag_compensation(
@@ -1567,82 +1565,41 @@ fn with_or_without_lag_compensation(
     o: &CommissionOptions,
     progress: &(dyn Fn(&str) + Sync),
 ) -> Result<DetectorStage, CommissionError> {
-    let settings = lag_settings(&lag, o);
-    let mut stages = Vec::with_capacity(settings.len());
-    for (what, l) in &settings {
-        progress(&format!(
-            "detector {what} (lags {:?} s, filter {} s)",
-            l.lag_s, l.filter_s
-        ));
-        let mut c = cfg.clone();
-        c.observer.sensor_lag = Some(l.clone());
-        stages.push(run(c));
-    }
-    let ranks: Vec<Option<Rank>> = stages
-        .iter()
-        .map(|d| d.as_ref().ok().map(|d| d.tried[d.chosen].0.rank()))
-        .collect();
-    let mut take: Option<usize> = None;
-    for (i, r) in ranks.iter().enumerate() {
-        if let Some(r) = r {
-            if take.is_none_or(|t| ranks[t].is_some_and(|b| *r < b)) {
-                take = Some(i);
-            }
-        }
-    }
-    let fmt = |v: &Option<Rank>| v.map_or("nothing held".into(), rank_text);
+    progress(&format!(
+        "detector with the sensor-lag compensation (lags {:?} s, filter {} s)",
+        lag.lag_s, lag.filter_s
+    ));
+    let with = run(cfg.clone());
+    progress("detector without it");
+    let mut plain = cfg;
+    plain.observer.sensor_lag = Some(tms_observer::SensorLag {
+        compensate: false,
+        ..lag
+    });
+    let without = run(plain);
+    let rank = |d: &Result<DetectorStage, CommissionError>| match d {
+        Ok(d) => Some(d.tried[d.chosen].0.rank()),
+        Err(_) => None,
+    };
+    let (sw, so) = (rank(&with), rank(&without));
+    let take_with = match (sw, so) {
+        (Some(a), Some(b)) => a < b,
+        (Some(_), None) => true,
+        _ => false,
+    };
+    let fmt = |v: Option<Rank>| v.map_or("nothing held".into(), rank_text);
     let note = format!(
-        "held-out onsets at which a Table 2 fault is read by another observer too, then at which it is not predicted isolated within {} s, then score (mean log10 of predicted MDF / Table 2, lower is better), then the Table 2 faults' mean delays summed (each at most {} s): {}: {}",
+        "held-out onsets at which a Table 2 fault is read by another observer too, then at which it is not predicted isolated within {} s, then score (mean log10 of predicted MDF / Table 2, lower is better), then the Table 2 faults' mean delays summed (each at most {} s): {} with the compensation, {} without: {}",
         o.fast_within_s,
         DELAY_CAP * o.fast_within_s,
-        settings
-            .iter()
-            .zip(&ranks)
-            .map(|((what, _), r)| format!("{} {what}", fmt(r)))
-            .collect::<Vec<_>>()
-            .join(", "),
-        match take {
-            Some(0) | None => "not compensated".to_string(),
-            Some(1) => "compensated".to_string(),
-            Some(i) => format!("compensated, {}", &settings[i].0["with ".len()..]),
-        }
+        fmt(sw),
+        fmt(so),
+        if take_with { "compensated" } else { "not compensated" }
     );
     progress(&format!("sensor-lag compensation: {note}"));
-    let mut d = stages.swap_remove(take.unwrap_or(0))?;
+    let mut d = if take_with { with? } else { without? };
     d.lag_note = note;
     Ok(d)
-}
-
-/// The sensor-lag settings the detector stage is run on, in the order a tie keeps: the
-/// measurements as they come, the lags as compensated, then (where the HEX
-/// thermocouples were brought to their common lag, longer than the lag filter) both led
-/// on to the filter: one lag still, the plant's timing between them kept, the leak's
-/// signature sooner by about the common lag less the filter, their noise amplified by
-/// lag / filter. The held-out prediction weighs the two.
-fn lag_settings(
-    lag: &tms_observer::SensorLag,
-    o: &CommissionOptions,
-) -> Vec<(String, tms_observer::SensorLag)> {
-    let mut settings = vec![
-        (
-            "without the compensation".to_string(),
-            tms_observer::SensorLag {
-                compensate: false,
-                ..lag.clone()
-            },
-        ),
-        ("with the compensation".to_string(), lag.clone()),
-    ];
-    if let Some(f) = o.sensor_lag_filter_s.filter(|f| *f < lag.filter_s) {
-        settings.push((
-            format!("with the HEX thermocouples led on to {f} s"),
-            tms_observer::SensorLag {
-                filter_s: f,
-                ..lag.clone()
-            },
-        ));
-    }
-    settings
 }
 
 /// A [`Candidate::rank`] in words.
@@ -2166,29 +2123,6 @@ mod tests {
     /// A model in the temperatures' and commands' rates has no coefficient on the
     /// speeds' and the current's (what a pump or fan fault moves first), where the fit on
     /// all eight uses them, and it is fitted, not zero.
-    #[test]
-    fn the_hex_thermocouples_are_led_on_only_from_a_common_lag_longer_than_the_filter() {
-        let o = CommissionOptions::default();
-        let filter = o.sensor_lag_filter_s.unwrap();
-        let lag = |filter_s: f64| tms_observer::SensorLag {
-            lag_s: [0.0, 0.54, 0.35, 0.0, 0.0, 0.0],
-            filter_s,
-            compensate: true,
-        };
-        let common = lag_settings(&lag(0.445), &o);
-        assert_eq!(common.len(), 3);
-        assert!(!common[0].1.compensate);
-        assert_eq!(common[1].1, lag(0.445));
-        assert_eq!(common[2].1, lag(filter));
-        // Each fitted lag compensated to the filter already: nothing to lead on.
-        assert_eq!(lag_settings(&lag(filter), &o).len(), 2);
-        let none = CommissionOptions {
-            sensor_lag_filter_s: None,
-            ..CommissionOptions::default()
-        };
-        assert_eq!(lag_settings(&lag(0.445), &none).len(), 2);
-    }
-
     #[test]
     fn a_transient_model_without_the_speeds_and_current_has_none_of_their_rates() {
         let mut cfg = Config {

@@ -29,16 +29,26 @@ pub(crate) fn bank_pass(
     setup: &Setup,
     samples: impl IntoIterator<Item = Measurement>,
 ) -> Vec<BankSample> {
+    let mut out = Vec::new();
+    bank_each(setup, samples, |s| out.push(s));
+    out
+}
+
+/// [`bank_pass`] handing each sample to `each` as it comes (nothing kept).
+fn bank_each(
+    setup: &Setup,
+    samples: impl IntoIterator<Item = Measurement>,
+    mut each: impl FnMut(BankSample),
+) {
     let mut bank = ObserverBank::new(&setup.plant, setup.design.clone());
     let mut grid = sensor_csv::Sequencer::new(setup.t_s());
-    let mut out = Vec::new();
     for s in samples {
         let sensor_csv::Placement::Next { seq, missing } = grid.place(s.t_s) else {
             continue;
         };
         let bridged =
             missing == 0 || bank.across_gap(missing, &s.y, setup.detection.max_gap_samples);
-        out.push(BankSample {
+        each(BankSample {
             t_s: s.t_s,
             seq,
             missing,
@@ -46,37 +56,57 @@ pub(crate) fn bank_pass(
             r: bank.step(&s.y, &s.u).r,
         });
     }
-    out
 }
 
-/// The residuals r_j of a [`bank_pass`] that a detector of `d` votes on: after a
-/// restarting gap its start transient (what the detector waits out, `restart_settle`)
-/// is left out.
-pub(crate) fn settled_residuals(d: &DetectionConfig, pass: &[BankSample]) -> [Vec<f64>; 4] {
-    let mut r: [Vec<f64>; 4] = std::array::from_fn(|_| Vec::with_capacity(pass.len()));
-    let mut settling = 0usize;
-    for s in pass {
-        if !s.bridged {
-            settling = d.restart_settle_after(s.missing);
-        }
-        if settling > 0 {
-            settling -= 1;
-            continue;
-        }
-        for j in 0..4 {
-            r[j].push(s.r[j]);
+/// The residuals r_j a detector of `d` votes on, gathered sample by sample: after a
+/// restarting gap the bank's start transient (what the detector waits out,
+/// `restart_settle`) is left out.
+struct SettledResiduals<'d> {
+    d: &'d DetectionConfig,
+    settling: usize,
+    r: [Vec<f64>; 4],
+}
+
+impl<'d> SettledResiduals<'d> {
+    fn new(d: &'d DetectionConfig) -> Self {
+        Self {
+            d,
+            settling: 0,
+            r: std::array::from_fn(|_| Vec::new()),
         }
     }
-    r
+
+    fn push(&mut self, s: &BankSample) {
+        if !s.bridged {
+            self.settling = self.d.restart_settle_after(s.missing);
+        }
+        if self.settling > 0 {
+            self.settling -= 1;
+            return;
+        }
+        for j in 0..4 {
+            self.r[j].push(s.r[j]);
+        }
+    }
+}
+
+/// The residuals r_j of a [`bank_pass`] that a detector of `d` votes on
+/// ([`SettledResiduals`]).
+pub(crate) fn settled_residuals(d: &DetectionConfig, pass: &[BankSample]) -> [Vec<f64>; 4] {
+    let mut out = SettledResiduals::new(d);
+    pass.iter().for_each(|s| out.push(s));
+    out.r
 }
 
 /// The residuals r_j of the bank of `setup` over a measurement stream as a detector of
-/// `setup` votes on them ([`bank_pass`], then [`settled_residuals`]).
+/// `setup` votes on them, without keeping the pass (a long recording's calibration).
 pub(crate) fn residuals(
     setup: &Setup,
     samples: impl IntoIterator<Item = Measurement>,
 ) -> [Vec<f64>; 4] {
-    settled_residuals(&setup.detection, &bank_pass(setup, samples))
+    let mut out = SettledResiduals::new(&setup.detection);
+    bank_each(setup, samples, |s| out.push(&s));
+    out.r
 }
 
 /// Thresholds and residual statistics from a healthy measurement stream (the paper's
@@ -86,7 +116,7 @@ pub fn calibrate(
     samples: impl IntoIterator<Item = Measurement>,
     source: &str,
 ) -> Result<Calibration, CalibrationError> {
-    calibrate_on(setup, &bank_pass(setup, samples), source)
+    calibrate_residuals(setup, residuals(setup, samples), source)
 }
 
 /// [`calibrate`] on a [`bank_pass`] of `setup`'s observer design.
@@ -95,8 +125,16 @@ pub(crate) fn calibrate_on(
     pass: &[BankSample],
     source: &str,
 ) -> Result<Calibration, CalibrationError> {
+    calibrate_residuals(setup, settled_residuals(&setup.detection, pass), source)
+}
+
+/// The calibration of `setup` on its settled residuals `r`.
+fn calibrate_residuals(
+    setup: &Setup,
+    r: [Vec<f64>; 4],
+    source: &str,
+) -> Result<Calibration, CalibrationError> {
     let d = &setup.detection;
-    let r = settled_residuals(d, pass);
     // The first window, or the bank's settle if longer (a transient model's rates):
     // what the detector waits out before it votes.
     let warmup = d.window_samples.max(d.restart_settle());

@@ -13,10 +13,8 @@ pub(crate) struct BankSample {
     pub t_s: f64,
     /// The sample's place on the t_s grid.
     pub seq: u64,
-    /// Samples lost just before it.
+    /// Samples lost just before it (bridged or restarting: `DetectionConfig::bridges`).
     pub missing: u64,
-    /// The gap before it was bridged (observers stepped through it), not restarting.
-    pub bridged: bool,
     pub r: [f64; 4],
 }
 
@@ -46,13 +44,13 @@ fn bank_each(
         let sensor_csv::Placement::Next { seq, missing } = grid.place(s.t_s) else {
             continue;
         };
-        let bridged =
-            missing == 0 || bank.across_gap(missing, &s.y, setup.detection.max_gap_samples);
+        if missing > 0 {
+            bank.across_gap(missing, &s.y, setup.detection.max_gap_samples);
+        }
         each(BankSample {
             t_s: s.t_s,
             seq,
             missing,
-            bridged,
             r: bank.step(&s.y, &s.u).r,
         });
     }
@@ -77,7 +75,7 @@ impl<'d> SettledResiduals<'d> {
     }
 
     fn push(&mut self, s: &BankSample) {
-        if !s.bridged {
+        if !self.d.bridges(s.missing) {
             self.settling = self.d.restart_settle_after(s.missing);
         }
         if self.settling > 0 {

@@ -1220,3 +1220,91 @@ fn the_commissioned_rig_config_runs_live_as_offline() {
     let live = run_max(&env, &name, &["--config", &rig, "--input", &feed]);
     assert_eq!(live, offline, "live and offline events differ");
 }
+
+/// The pid of the child of `parent` whose command line has the word `word`.
+fn child_with(parent: u32, word: &str) -> Option<u32> {
+    std::fs::read_dir("/proc").ok()?.flatten().find_map(|e| {
+        let pid: u32 = e.file_name().to_str()?.parse().ok()?;
+        let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
+        // `pid (comm) state ppid ...`: the comm may hold spaces, the ')' closes it.
+        let ppid: u32 = stat
+            .rsplit_once(')')?
+            .1
+            .split_whitespace()
+            .nth(1)?
+            .parse()
+            .ok()?;
+        let cmd = std::fs::read(format!("/proc/{pid}/cmdline")).ok()?;
+        let has = cmd.split(|b| *b == 0).any(|a| a == word.as_bytes());
+        (ppid == parent && has).then_some(pid)
+    })
+}
+
+/// Waits (20 s at most) for the child of `parent` that runs `service`.
+fn wait_child(parent: u32, service: &str) -> nix::unistd::Pid {
+    let t0 = Instant::now();
+    loop {
+        if let Some(pid) = child_with(parent, service) {
+            return nix::unistd::Pid::from_raw(pid as i32);
+        }
+        assert!(
+            t0.elapsed() < Duration::from_secs(20),
+            "no {service} started"
+        );
+        std::thread::sleep(Duration::from_millis(1));
+    }
+}
+
+/// The launcher starved of CPU (SIGSTOP) from before its aggregator opens its ports until
+/// after a full-speed replay is over: a publisher's samples go with it when it exits, and
+/// a launcher that had not connected to the aggregator's alarms yet lost them all (seen on
+/// CI: 2 cores, the tests side by side, "ended before its stream did"). The aggregator now
+/// stays until the launcher says it read the end: every event of `diagnose` comes out and
+/// the run ends cleanly, with nothing left.
+#[test]
+fn a_launcher_starved_until_after_the_end_still_gets_every_event() {
+    use nix::sys::signal::{kill, Signal};
+    use std::io::Read;
+    let env = Env::new();
+    let dir = tempfile::tempdir().unwrap();
+    let csv = dir.path().join("f2.csv");
+    let csv_s = csv.to_str().unwrap();
+    env.ok(&[
+        "simulate",
+        "--fault",
+        "2",
+        "--seed",
+        "5",
+        "--duration",
+        "14",
+        "--out",
+        csv_s,
+    ]);
+    let offline = events(&env.ok(&["diagnose", csv_s, "--json"]));
+    assert!(!offline.is_empty(), "the feed raises nothing offline");
+    let name = unique_name("starved");
+    let args = [
+        "start", "--speed", "max", "--json", "--name", &name, "--input", csv_s,
+    ];
+    let mut g = spawn_group(&env, &name, &args);
+    let launcher = g.0.id();
+    // The aggregator held before its ports exist; the launcher spawns the rest (the source
+    // last) and looks at the bus, then is stopped: it has never seen the alarm publisher.
+    let aggregator = wait_child(launcher, "aggregator");
+    kill(aggregator, Signal::SIGSTOP).unwrap();
+    wait_child(launcher, "source");
+    std::thread::sleep(Duration::from_millis(300));
+    let pid = nix::unistd::Pid::from_raw(launcher as i32);
+    kill(pid, Signal::SIGSTOP).unwrap();
+    kill(aggregator, Signal::SIGCONT).unwrap();
+    std::thread::sleep(Duration::from_secs(6));
+    kill(pid, Signal::SIGCONT).unwrap();
+    let st = wait_exit(&mut g, Duration::from_secs(60));
+    let (mut out, mut err) = (String::new(), String::new());
+    g.0.stdout.take().unwrap().read_to_string(&mut out).unwrap();
+    g.0.stderr.take().unwrap().read_to_string(&mut err).unwrap();
+    assert!(st.success(), "{err}");
+    assert_eq!(events(&out), offline, "live and offline events differ");
+    std::thread::sleep(Duration::from_millis(100));
+    assert_nothing_left(&name, &[]);
+}

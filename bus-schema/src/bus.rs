@@ -186,6 +186,12 @@ impl Bus {
         self.latest("tap/observers", qos::TAP_BUFFER)
     }
 
+    /// Launcher -> aggregator: how far it read the alarms (the end of the stream
+    /// among them). No history: a restarted aggregator waits for its own end.
+    pub fn alarms_read(&self) -> Result<Pubsub<AlarmsRead>, BusError> {
+        self.latest("alarms/read", 0)
+    }
+
     /// Aggregator -> source.
     pub fn credit(&self) -> Result<Pubsub<Credit>, BusError> {
         self.latest("credit", 1)

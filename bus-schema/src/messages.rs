@@ -300,6 +300,19 @@ pub struct Credit {
     pub processed: u64,
 }
 
+/// An alarm reader (the launcher) -> the aggregator: it has read the alarm stream up to and
+/// including `event_seq`. A publisher's samples go with it when it exits, and a reader that
+/// had not yet connected to it would lose them; so an aggregator told to wait for readers
+/// (`--alarm-subscribers`) stays, after the end of the stream, until they say they read it.
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[repr(C)]
+#[type_name("tms.v1.AlarmsRead")]
+pub struct AlarmsRead {
+    /// The run whose alarms were read (`AlarmMsg::run`).
+    pub run: [u8; 16],
+    pub event_seq: u64,
+}
+
 /// Health levels, as in ROS diagnostics (`diagnostic_msgs/DiagnosticStatus`).
 pub mod level {
     pub const OK: u32 = 0;

@@ -21,7 +21,7 @@ use tms_alarms::RunId;
 use tms_bus_schema::bus::{self, receive, update_connections, Lis, Not, Pub, Pubsub, Sub};
 use tms_bus_schema::clock::monotonic_ns;
 use tms_bus_schema::{
-    alarm_kind, health_reason, level, role, state, AlarmMsg, Bus, HealthMsg, Process,
+    alarm_kind, health_reason, level, role, state, AlarmMsg, AlarmsRead, Bus, HealthMsg, Process,
     ProcessStatus, Shutdown,
 };
 use tms_config::RestartPolicy;
@@ -161,6 +161,9 @@ struct Ports {
     alarm_sub: Sub<AlarmMsg>,
     alarm_events: Lis,
     alarm_wake: Not,
+    /// The word to the aggregator that the end of the stream is read, and its wake-up.
+    alarms_read: Pub<AlarmsRead>,
+    aggregator_wake: Not,
     health_sub: Sub<HealthMsg>,
     health_pub: Pub<HealthMsg>,
     /// The heartbeats of [`Process::MONITORED`], in that order.
@@ -186,6 +189,8 @@ impl Ports {
             alarm_sub: bus::subscriber(&alarms, "alarms")?,
             alarm_events: bus::listener(&bus.event("alarms")?, "alarms")?,
             alarm_wake: bus::notifier(&bus.event("alarms")?, "alarms")?,
+            alarms_read: bus::publisher(&bus.alarms_read()?, "alarms/read")?,
+            aggregator_wake: bus::notifier(&bus.event("residuals")?, "residuals")?,
             health_sub: bus::subscriber(&health, "health")?,
             health_pub: bus::publisher(&health, "health")?,
             last_status: vec![None; status_subs.len()],
@@ -202,6 +207,14 @@ impl Ports {
         while let Some(m) = receive::<AlarmMsg>(&self.alarm_sub)? {
             if m.kind == alarm_kind::END_OF_STREAM {
                 out.end_of_stream = true;
+                // The aggregator stays until it hears this (`--alarm-subscribers`).
+                update_connections(&self.alarms_read);
+                let read = AlarmsRead {
+                    run: m.run,
+                    event_seq: m.event_seq,
+                };
+                let _ = bus::send(&self.alarms_read, read);
+                bus::notify(&self.aggregator_wake);
                 continue;
             }
             if let Some(e) = entry(&m, &self.bus.pipeline) {

@@ -24,8 +24,9 @@ use tms_bus_schema::process::Process;
 use tms_bus_schema::sched::RealTime;
 use tms_bus_schema::tap::{self, Tap};
 use tms_bus_schema::{
-    alarm_kind, flags, health_reason, level, operator_action, qos, role, state, AlarmMsg, Bus,
-    Credit, HealthMsg, Heartbeat, ObserverFrame, OperatorMsg, ProcessStatus, ResidualMsg, Shutdown,
+    alarm_kind, flags, health_reason, level, operator_action, qos, role, state, AlarmMsg,
+    AlarmsRead, Bus, Credit, HealthMsg, Heartbeat, ObserverFrame, OperatorMsg, ProcessStatus,
+    ResidualMsg, Shutdown,
 };
 use tms_config::{Config, Setup};
 use tms_detection::{Detector, EventKind, Gap, ObserverSet, ThresholdSource};
@@ -124,6 +125,8 @@ struct Ports {
     alarms: bus::Pubsub<AlarmMsg>,
     alarm_pub: bus::Pub<AlarmMsg>,
     alarm_events: bus::Not,
+    /// Its alarm readers' word that they read the end of the stream.
+    alarms_read: bus::Sub<AlarmsRead>,
     credit_pub: bus::Pub<Credit>,
     credit_events: bus::Not,
     health_pub: bus::Pub<HealthMsg>,
@@ -150,6 +153,7 @@ impl Ports {
             alarm_pub: bus::publisher(&alarms, "alarms")?,
             alarms,
             alarm_events: bus::notifier(&bus.event("alarms")?, "alarms")?,
+            alarms_read: bus::subscriber(&bus.alarms_read()?, "alarms/read")?,
             credit_pub: bus::publisher(&bus.credit()?, "credit")?,
             credit_events: bus::notifier(&bus.event("credit")?, "credit")?,
             health_pub: bus::publisher(&bus.health()?, "health")?,
@@ -761,20 +765,22 @@ impl Aggregation {
     }
 
     /// The end: everything decided is credited (the source and workers may exit), the
-    /// state saved, the end of the stream announced, the summary written.
-    fn finish(mut self, args: &Args, start_ns: u64) -> Result<()> {
+    /// state saved, the end of the stream announced, the summary written; then it waits
+    /// for its alarm readers to have read the end ([`Aggregation::await_end_read`]).
+    fn finish(mut self, args: &Args, start_ns: u64, shutdown: &Shutdown) -> Result<()> {
         let next_seq = self.aligner.next_seq();
         self.ports.credit(next_seq)?;
         self.state_file.save(&self.state())?;
-        if self.finished {
-            self.ports.alarm(AlarmMsg {
-                event_seq: self.journal.next_seq(),
-                run: self.run.0,
-                k: self.processed,
-                kind: alarm_kind::END_OF_STREAM,
-                t_pub_ns: monotonic_ns(),
-                ..AlarmMsg::default()
-            })?;
+        let end = self.finished.then(|| AlarmMsg {
+            event_seq: self.journal.next_seq(),
+            run: self.run.0,
+            k: self.processed,
+            kind: alarm_kind::END_OF_STREAM,
+            t_pub_ns: monotonic_ns(),
+            ..AlarmMsg::default()
+        });
+        if let Some(end) = end {
+            self.ports.alarm(end)?;
         }
         if let Some(path) = &args.summary {
             let summary = self.summary(start_ns);
@@ -786,6 +792,44 @@ impl Aggregation {
         } else {
             state::RUNNING
         });
+        if let Some(end) = end {
+            self.await_end_read(&end, args.alarm_subscribers, shutdown)?;
+        }
+        Ok(())
+    }
+
+    /// Stays until `readers` alarm readers said they read `end` (at most [`END_READ_WAIT`];
+    /// a shutdown ends the wait). A publisher's samples go with it when it exits: a reader
+    /// that had not connected to it yet (the launcher, starved of CPU while the replay ran
+    /// at full speed) would lose every event and the end of the stream.
+    fn await_end_read(
+        &mut self,
+        end: &AlarmMsg,
+        readers: usize,
+        shutdown: &Shutdown,
+    ) -> Result<()> {
+        let until_ns = monotonic_ns() + END_READ_WAIT.as_nanos() as u64;
+        let mut read = 0;
+        while read < readers {
+            update_connections(&self.ports.alarm_pub);
+            update_connections(&self.ports.alarms_read);
+            while let Some(r) = receive(&self.ports.alarms_read)? {
+                read += usize::from(r.run == end.run && r.event_seq >= end.event_seq);
+            }
+            let now = monotonic_ns();
+            if read >= readers || shutdown.requested() {
+                break;
+            }
+            if now >= until_ns {
+                tracing::warn!(
+                    "the end of the stream was read by {read} of {readers} alarm reader(s) within {} s; exiting",
+                    END_READ_WAIT.as_secs()
+                );
+                break;
+            }
+            bus::wait(&self.ports.wake, Duration::from_millis(qos::POLL_MS))?;
+            self.hb.tick();
+        }
         Ok(())
     }
 
@@ -907,8 +951,12 @@ pub fn run(args: Args) -> Result<()> {
         }
     }
     drop(rt);
-    agg.finish(&args, start_ns)
+    agg.finish(&args, start_ns, &shutdown)
 }
+
+/// How long an aggregator waits, after the end of the stream, for its alarm readers to say
+/// they read it: a live reader does within one of its wake-ups.
+const END_READ_WAIT: Duration = Duration::from_secs(10);
 
 #[cfg(test)]
 mod tests {

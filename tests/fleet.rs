@@ -13,13 +13,13 @@
 
 mod common;
 use common::{
-    assert_nothing_left, free_port, pid_of, spawn_group, status_json, unique_name, wait_exit, Env,
+    assert_nothing_left, finish, free_port, pid_of, spawn_group, status_json, unique_name, Env,
     Group, Kid,
 };
 use nix::sys::signal::{kill, Signal};
 use nix::unistd::Pid;
 use serde_json::Value;
-use std::io::{BufRead, BufReader, Read};
+use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
 use std::process::Stdio;
 use std::sync::mpsc;
@@ -161,15 +161,6 @@ fn until_ends(rx: &mpsc::Receiver<(u64, String)>, names: &[&str], into: &mut Vec
             into.push(serde_json::from_str(&l).expect("tail line is JSON"));
         }
     }
-}
-
-fn finish(g: &mut Group) -> String {
-    let st = wait_exit(g, Duration::from_secs(120));
-    let (mut out, mut err) = (String::new(), String::new());
-    g.0.stdout.take().unwrap().read_to_string(&mut out).unwrap();
-    g.0.stderr.take().unwrap().read_to_string(&mut err).unwrap();
-    assert!(st.success(), "pipeline failed: {err}");
-    out
 }
 
 /// The detection events (raise, clear, estimate) of pipeline `name`'s journal, as its

@@ -14,11 +14,11 @@
 
 mod common;
 use common::{
-    assert_nothing_left, free_port, spawn_group, status_json, unique_name, wait_exit, Env, Group,
-    Kid,
+    assert_nothing_left, finish, free_port, spawn_group, status_json, unique_name, wait_exit, Env,
+    Group, Kid,
 };
 use serde_json::Value;
-use std::io::{BufRead, BufReader, Read};
+use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
 use std::process::Stdio;
 use std::sync::{mpsc, Arc, Mutex};
@@ -225,15 +225,6 @@ impl Fleet {
     fn run_file(&self, name: &str) -> PathBuf {
         self.env.run_dir.path().join(&self.rig).join(name)
     }
-}
-
-fn finish(g: &mut Group) -> String {
-    let st = wait_exit(g, Duration::from_secs(120));
-    let (mut out, mut err) = (String::new(), String::new());
-    g.0.stdout.take().unwrap().read_to_string(&mut out).unwrap();
-    g.0.stderr.take().unwrap().read_to_string(&mut err).unwrap();
-    assert!(st.success(), "pipeline failed: {err}");
-    out
 }
 
 fn json_lines(path: &Path) -> Vec<Value> {

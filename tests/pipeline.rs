@@ -5,8 +5,8 @@
 
 mod common;
 use common::{
-    assert_nothing_left, events, spawn_group, status_json, unique_name, wait_exit, wait_running,
-    Env, Group,
+    assert_nothing_left, events, outputs, spawn_group, status_json, unique_name, wait_exit,
+    wait_running, Env, Group,
 };
 use serde_json::Value;
 use std::path::PathBuf;
@@ -690,11 +690,7 @@ fn a_sigkilled_worker_is_restarted_without_a_false_alarm() {
     let mut g = g;
     let st = wait_exit(&mut g, Duration::from_secs(30));
     assert!(st.success());
-    let mut out = String::new();
-    let mut err = String::new();
-    use std::io::Read;
-    g.0.stdout.take().unwrap().read_to_string(&mut out).unwrap();
-    g.0.stderr.take().unwrap().read_to_string(&mut err).unwrap();
+    let (out, err) = outputs(&mut g);
     assert!(err.contains("health: worker-4"), "{err}");
     let ev = events(&out);
     assert!(!ev.is_empty(), "the leak was not isolated");
@@ -749,10 +745,7 @@ fn a_worker_stopped_for_a_second_loses_nothing() {
     let mut g = g;
     let st = wait_exit(&mut g, Duration::from_secs(30));
     assert!(st.success());
-    let (mut out, mut err) = (String::new(), String::new());
-    use std::io::Read;
-    g.0.stdout.take().unwrap().read_to_string(&mut out).unwrap();
-    g.0.stderr.take().unwrap().read_to_string(&mut err).unwrap();
+    let (out, err) = outputs(&mut g);
     assert!(err.contains("5000 samples decided, 0 missing"), "{err}");
     let ev = events(&out);
     assert!(
@@ -1264,7 +1257,6 @@ fn wait_child(parent: u32, service: &str) -> nix::unistd::Pid {
 #[test]
 fn a_launcher_starved_until_after_the_end_still_gets_every_event() {
     use nix::sys::signal::{kill, Signal};
-    use std::io::Read;
     let env = Env::new();
     let dir = tempfile::tempdir().unwrap();
     let csv = dir.path().join("f2.csv");
@@ -1300,9 +1292,7 @@ fn a_launcher_starved_until_after_the_end_still_gets_every_event() {
     std::thread::sleep(Duration::from_secs(6));
     kill(pid, Signal::SIGCONT).unwrap();
     let st = wait_exit(&mut g, Duration::from_secs(60));
-    let (mut out, mut err) = (String::new(), String::new());
-    g.0.stdout.take().unwrap().read_to_string(&mut out).unwrap();
-    g.0.stderr.take().unwrap().read_to_string(&mut err).unwrap();
+    let (out, err) = outputs(&mut g);
     assert!(st.success(), "{err}");
     assert_eq!(events(&out), offline, "live and offline events differ");
     std::thread::sleep(Duration::from_millis(100));

@@ -9,13 +9,12 @@
 
 mod common;
 use common::{
-    assert_nothing_left, events, health, pid_of, spawn_group, unique_name, wait_exit, wait_running,
-    wait_source_at, Env,
+    assert_nothing_left, events, health, outputs, pid_of, spawn_group, unique_name, wait_exit,
+    wait_running, wait_source_at, Env,
 };
 use nix::sys::signal::{kill, Signal};
 use nix::unistd::Pid;
 use serde_json::Value;
-use std::io::Read;
 use std::time::Duration;
 use tms_bus_schema::clock::monotonic_ns;
 
@@ -87,9 +86,7 @@ fn run(d: Drill) {
         }
     }
     let st = wait_exit(&mut g, Duration::from_secs(60));
-    let (mut out, mut err) = (String::new(), String::new());
-    g.0.stdout.take().unwrap().read_to_string(&mut out).unwrap();
-    g.0.stderr.take().unwrap().read_to_string(&mut err).unwrap();
+    let (out, err) = outputs(&mut g);
     assert!(st.success(), "{err}");
 
     // Reported: the first health event about the victim that is not OK.
@@ -243,9 +240,7 @@ fn with_restart_never_a_dead_worker_stops_the_pipeline_with_a_clear_error() {
     let victim = pid_of(&env, &name, "worker-1");
     kill(Pid::from_raw(victim as i32), Signal::SIGKILL).unwrap();
     let st = wait_exit(&mut g, Duration::from_secs(30));
-    let (mut out, mut err) = (String::new(), String::new());
-    g.0.stdout.take().unwrap().read_to_string(&mut out).unwrap();
-    g.0.stderr.take().unwrap().read_to_string(&mut err).unwrap();
+    let (out, err) = outputs(&mut g);
     assert_eq!(st.code(), Some(1), "{err}");
     assert!(
         err.contains("worker-1 exited") && err.contains("no restart by the policy"),
@@ -324,9 +319,7 @@ fn a_source_that_refuses_its_input_ends_the_pipeline_once_without_a_restart() {
         ],
     );
     let st = wait_exit(&mut g, Duration::from_secs(30));
-    let (mut out, mut err) = (String::new(), String::new());
-    g.0.stdout.take().unwrap().read_to_string(&mut out).unwrap();
-    g.0.stderr.take().unwrap().read_to_string(&mut err).unwrap();
+    let (out, err) = outputs(&mut g);
     assert_eq!(st.code(), Some(1), "{err}");
     assert!(
         err.contains("source exited with exit status: 78")

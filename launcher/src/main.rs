@@ -150,8 +150,10 @@ fn init_logging() {
             .with(filter)
             .with(layer.with_syslog_identifier("tms-fdd".into()))
             .init(),
+        // A child's stderr is its log file: colour codes only on a terminal.
         None => tracing_subscriber::fmt()
             .with_writer(std::io::stderr)
+            .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
             .with_env_filter(filter)
             .init(),
     }

@@ -592,7 +592,32 @@ pub fn run(
         bail!("pipeline `{}` failed: {f}", spec.name);
     }
     if !out.interrupted && !out.end_of_stream {
-        bail!("pipeline `{}` ended before its stream did", spec.name);
+        let said = out
+            .statuses
+            .iter()
+            .find(|(n, _)| n == Process::Aggregator.name())
+            .map_or("no status heard".to_string(), |(_, s)| {
+                format!(
+                    "its last status {}, {} samples decided",
+                    state::name(s.state),
+                    s.samples_in
+                )
+            });
+        let log = procs
+            .iter()
+            .find(|p| p.process() == Process::Aggregator)
+            .map(|p| {
+                format!(
+                    "; its log {}:\n{}",
+                    p.log.display(),
+                    children::tail_of(&p.log)
+                )
+            })
+            .unwrap_or_default();
+        bail!(
+            "pipeline `{}` ended before its stream did: the aggregator's end of the stream never reached the launcher (aggregator: {said}){log}",
+            spec.name
+        );
     }
     let _ = std::io::stdout().flush();
     Ok(out)

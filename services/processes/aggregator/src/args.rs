@@ -20,7 +20,8 @@ pub struct Args {
     #[arg(long)]
     pub run: Option<tms_alarms::RunId>,
     /// Wait for this many alarm subscribers before starting the stream (the launcher
-    /// that prints the events counts as one).
+    /// that prints the events counts as one), and after its end for as many of them to say
+    /// they read it (`alarms/read`; at most 10 s): a publisher's samples go with it.
     #[arg(long, default_value_t = 0)]
     pub alarm_subscribers: usize,
     /// Thresholds from this calibration file instead of the baseline; detection armed

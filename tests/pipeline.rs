@@ -5,7 +5,7 @@
 
 mod common;
 use common::{
-    assert_nothing_left, events, outputs, spawn_group, status_json, unique_name, wait_exit,
+    assert_nothing_left, events, spawn_group, status_json, unique_name, wait_exit, wait_outputs,
     wait_running, Env, Group,
 };
 use serde_json::Value;
@@ -688,9 +688,8 @@ fn a_sigkilled_worker_is_restarted_without_a_false_alarm() {
         std::thread::sleep(Duration::from_millis(50));
     }
     let mut g = g;
-    let st = wait_exit(&mut g, Duration::from_secs(30));
+    let (st, out, err) = wait_outputs(&mut g, Duration::from_secs(30));
     assert!(st.success());
-    let (out, err) = outputs(&mut g);
     assert!(err.contains("health: worker-4"), "{err}");
     let ev = events(&out);
     assert!(!ev.is_empty(), "the leak was not isolated");
@@ -743,9 +742,8 @@ fn a_worker_stopped_for_a_second_loses_nothing() {
     std::thread::sleep(Duration::from_millis(1000));
     nix::sys::signal::kill(pid, nix::sys::signal::Signal::SIGCONT).unwrap();
     let mut g = g;
-    let st = wait_exit(&mut g, Duration::from_secs(30));
+    let (st, out, err) = wait_outputs(&mut g, Duration::from_secs(30));
     assert!(st.success());
-    let (out, err) = outputs(&mut g);
     assert!(err.contains("5000 samples decided, 0 missing"), "{err}");
     let ev = events(&out);
     assert!(
@@ -1214,23 +1212,22 @@ fn the_commissioned_rig_config_runs_live_as_offline() {
     assert_eq!(live, offline, "live and offline events differ");
 }
 
-/// The pid of the child of `parent` whose command line has the word `word`.
+/// The pid of the child of `parent` whose command line has the word `word` (the children
+/// of each of its threads, as the kernel lists them).
 fn child_with(parent: u32, word: &str) -> Option<u32> {
-    std::fs::read_dir("/proc").ok()?.flatten().find_map(|e| {
-        let pid: u32 = e.file_name().to_str()?.parse().ok()?;
-        let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
-        // `pid (comm) state ppid ...`: the comm may hold spaces, the ')' closes it.
-        let ppid: u32 = stat
-            .rsplit_once(')')?
-            .1
-            .split_whitespace()
-            .nth(1)?
-            .parse()
-            .ok()?;
-        let cmd = std::fs::read(format!("/proc/{pid}/cmdline")).ok()?;
-        let has = cmd.split(|b| *b == 0).any(|a| a == word.as_bytes());
-        (ppid == parent && has).then_some(pid)
-    })
+    let tasks = std::fs::read_dir(format!("/proc/{parent}/task")).ok()?;
+    tasks
+        .flatten()
+        .filter_map(|t| std::fs::read_to_string(t.path().join("children")).ok())
+        .flat_map(|c| {
+            c.split_whitespace()
+                .filter_map(|p| p.parse().ok())
+                .collect::<Vec<u32>>()
+        })
+        .find(|pid| {
+            std::fs::read(format!("/proc/{pid}/cmdline"))
+                .is_ok_and(|cmd| cmd.split(|b| *b == 0).any(|a| a == word.as_bytes()))
+        })
 }
 
 /// Waits (20 s at most) for the child of `parent` that runs `service`.
@@ -1291,8 +1288,7 @@ fn a_launcher_starved_until_after_the_end_still_gets_every_event() {
     kill(aggregator, Signal::SIGCONT).unwrap();
     std::thread::sleep(Duration::from_secs(6));
     kill(pid, Signal::SIGCONT).unwrap();
-    let st = wait_exit(&mut g, Duration::from_secs(60));
-    let (out, err) = outputs(&mut g);
+    let (st, out, err) = wait_outputs(&mut g, Duration::from_secs(60));
     assert!(st.success(), "{err}");
     assert_eq!(events(&out), offline, "live and offline events differ");
     std::thread::sleep(Duration::from_millis(100));

@@ -9,7 +9,7 @@
 
 mod common;
 use common::{
-    assert_nothing_left, events, health, outputs, pid_of, spawn_group, unique_name, wait_exit,
+    assert_nothing_left, events, health, pid_of, spawn_group, unique_name, wait_outputs,
     wait_running, wait_source_at, Env,
 };
 use nix::sys::signal::{kill, Signal};
@@ -85,8 +85,7 @@ fn run(d: Drill) {
             kill(pid, Signal::SIGCONT).unwrap();
         }
     }
-    let st = wait_exit(&mut g, Duration::from_secs(60));
-    let (out, err) = outputs(&mut g);
+    let (st, out, err) = wait_outputs(&mut g, Duration::from_secs(60));
     assert!(st.success(), "{err}");
 
     // Reported: the first health event about the victim that is not OK.
@@ -239,8 +238,7 @@ fn with_restart_never_a_dead_worker_stops_the_pipeline_with_a_clear_error() {
     let pids = wait_running(&env, &name);
     let victim = pid_of(&env, &name, "worker-1");
     kill(Pid::from_raw(victim as i32), Signal::SIGKILL).unwrap();
-    let st = wait_exit(&mut g, Duration::from_secs(30));
-    let (out, err) = outputs(&mut g);
+    let (st, out, err) = wait_outputs(&mut g, Duration::from_secs(30));
     assert_eq!(st.code(), Some(1), "{err}");
     assert!(
         err.contains("worker-1 exited") && err.contains("no restart by the policy"),
@@ -318,8 +316,7 @@ fn a_source_that_refuses_its_input_ends_the_pipeline_once_without_a_restart() {
             "--json",
         ],
     );
-    let st = wait_exit(&mut g, Duration::from_secs(30));
-    let (out, err) = outputs(&mut g);
+    let (st, out, err) = wait_outputs(&mut g, Duration::from_secs(30));
     assert_eq!(st.code(), Some(1), "{err}");
     assert!(
         err.contains("source exited with exit status: 78")

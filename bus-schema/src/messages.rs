@@ -308,8 +308,8 @@ pub struct Credit {
 #[repr(C)]
 #[type_name("tms.v1.AlarmsRead")]
 pub struct AlarmsRead {
-    /// The run whose alarms were read (`AlarmMsg::run`).
-    pub run: [u8; 16],
+    /// `AlarmMsg::event_seq` of the last alarm read (numbered over all of a pipeline's
+    /// runs, so it also tells which end was read).
     pub event_seq: u64,
 }
 

@@ -272,15 +272,16 @@ pub fn spawn_group(env: &Env, name: &str, args: &[&str]) -> Group {
 /// Waits (2 min at most) for a background launcher to exit; asserts that it succeeded and
 /// returns its stdout.
 pub fn finish(g: &mut Group) -> String {
-    let st = wait_exit(g, Duration::from_secs(120));
-    let (out, err) = outputs(g);
+    let (st, out, err) = wait_outputs(g, Duration::from_secs(120));
     assert!(st.success(), "pipeline failed: {err}");
     out
 }
 
-/// What an exited background launcher printed: its stdout and its stderr.
-pub fn outputs(g: &mut Group) -> (String, String) {
+/// Waits for a background launcher to exit (at most `limit`); its exit status, stdout and
+/// stderr.
+pub fn wait_outputs(g: &mut Group, limit: Duration) -> (std::process::ExitStatus, String, String) {
     use std::io::Read;
+    let st = wait_exit(g, limit);
     let (mut out, mut err) = (String::new(), String::new());
     if let Some(mut o) = g.0.stdout.take() {
         o.read_to_string(&mut out).unwrap();
@@ -288,7 +289,7 @@ pub fn outputs(g: &mut Group) -> (String, String) {
     if let Some(mut e) = g.0.stderr.take() {
         e.read_to_string(&mut err).unwrap();
     }
-    (out, err)
+    (st, out, err)
 }
 
 pub fn wait_exit(g: &mut Group, limit: Duration) -> std::process::ExitStatus {

@@ -210,7 +210,6 @@ impl Ports {
                 // The aggregator stays until it hears this (`--alarm-subscribers`).
                 update_connections(&self.alarms_read);
                 let read = AlarmsRead {
-                    run: m.run,
                     event_seq: m.event_seq,
                 };
                 let _ = bus::send(&self.alarms_read, read);

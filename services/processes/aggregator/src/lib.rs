@@ -810,27 +810,26 @@ impl Aggregation {
     ) -> Result<()> {
         let until_ns = monotonic_ns() + END_READ_WAIT.as_nanos() as u64;
         let mut read = 0;
-        while read < readers {
+        loop {
+            // A `tail` that comes now still gets the history.
             update_connections(&self.ports.alarm_pub);
             update_connections(&self.ports.alarms_read);
             while let Some(r) = receive(&self.ports.alarms_read)? {
-                read += usize::from(r.run == end.run && r.event_seq >= end.event_seq);
+                read += usize::from(r.event_seq >= end.event_seq);
             }
-            let now = monotonic_ns();
             if read >= readers || shutdown.requested() {
-                break;
+                return Ok(());
             }
-            if now >= until_ns {
+            if monotonic_ns() >= until_ns {
                 tracing::warn!(
                     "the end of the stream was read by {read} of {readers} alarm reader(s) within {} s; exiting",
                     END_READ_WAIT.as_secs()
                 );
-                break;
+                return Ok(());
             }
             bus::wait(&self.ports.wake, Duration::from_millis(qos::POLL_MS))?;
             self.hb.tick();
         }
-        Ok(())
     }
 
     fn summary(&self, start_ns: u64) -> Summary {

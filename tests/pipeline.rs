@@ -1207,6 +1207,18 @@ fn the_commissioned_rig_config_runs_live_as_offline() {
         Some(("raise".into(), 2.into())),
         "{offline:?}"
     );
+    // The commissioned persistence (0.01 s: one sample at 100 Hz), not the base's 0.05 s:
+    // the pump degradation moves I_pump's one-step error at once, so it raises at the
+    // first sample it moves, 0.01 s after the onset (0.05 s with the base's persistence).
+    assert!(
+        text.contains("persistence_s = 0.01") && text.contains("clear_after_s = 0.05"),
+        "rig.toml's persistence and clearing:\n{text}"
+    );
+    let raised_after_s = offline[0]["t"].as_f64().unwrap() - 8.0;
+    assert!(
+        (0.0..0.025).contains(&raised_after_s),
+        "the pump degradation raised {raised_after_s} s after its onset"
+    );
     let name = unique_name("commissioned");
     let live = run_max(&env, &name, &["--config", &rig, "--input", &feed]);
     assert_eq!(live, offline, "live and offline events differ");

@@ -29,6 +29,11 @@ pub struct Args {
     /// factor below its threshold.
     #[arg(long, default_value_t = 1.25)]
     pub validation_margin: f64,
+    /// The commissioned detector raises once a window mean has been over its threshold
+    /// this long [s]; clearing keeps the base config's time. The window is the evidence
+    /// (the paper's 0.05 s guarded thresholds from a short baseline's noise).
+    #[arg(long, default_value_t = tms_evaluation::commission::COMMISSIONED_PERSISTENCE_S)]
+    pub persistence_s: f64,
     /// Base configuration (its [plant] is the starting point of the fit) [default: the
     /// embedded defaults].
     #[arg(long)]
@@ -51,6 +56,7 @@ pub fn run(args: Args) -> Result<()> {
         holdout_fraction: args.holdout,
         margin: args.margin,
         validation_margin: args.validation_margin,
+        persistence_s: Some(args.persistence_s),
         ..CommissionOptions::default()
     };
     let c = tms_evaluation::commission(&base, &samples, &name, &o, &progress)
@@ -203,6 +209,12 @@ fn key_note(c: &Commissioning, section: &str, key: &str) -> Option<String> {
         ("detection", "statistic") => Some(format!("chosen: {}", c.chosen().label)),
         ("detection", "window_s") | ("detection", "kappa") | ("detection", "one_sided") => {
             Some("with the statistic, by the held-out predicted faults".into())
+        }
+        ("detection", "persistence_s") => Some(
+            "raise once the window mean is over its threshold: the window is the evidence".into(),
+        ),
+        ("detection", "clear_after_s") => {
+            Some("the base config's persistence: an alarm clears only once it held below".into())
         }
         ("observer.sensor_lag", "lag_s") => Some(
             "thermocouple lags fitted on the fit part, or estimated where not pinned (0: none)"

@@ -49,6 +49,10 @@ pub const DELAY_CAP: f64 = 4.0;
 /// rig (see [`CommissionOptions::sensor_lag_filter_s`]).
 pub const DEFAULT_LAG_FILTER_S: f64 = 0.1;
 
+/// The persistence a commissioned detector raises after [s] (see
+/// [`CommissionOptions::persistence_s`]).
+pub const COMMISSIONED_PERSISTENCE_S: f64 = 0.01;
+
 /// Settings of a commissioning.
 #[derive(Debug, Clone, PartialEq)]
 pub struct CommissionOptions {
@@ -106,6 +110,15 @@ pub struct CommissionOptions {
     /// [`CommissionOptions::sensor_lag_filter_s`] for the others) when both lags are
     /// known, fitted or estimated; false: each fitted one to `sensor_lag_filter_s`.
     pub equalize_hex_lags: bool,
+    /// The persistence of the commissioned detector [s] (None: the base config's). Its
+    /// statistics are means over a window (0.5-1 s), which move by 1/N of a sample's
+    /// change per sample: a crossing is already a window's worth of evidence, and the
+    /// thresholds sit at `margin` times the fit part's peaks, validated on the held-out
+    /// part (peaks, not persistence). The paper's 0.05 s guarded a threshold from a short
+    /// baseline's noise; here it only delays every alarm by 0.04 s. The clearing keeps the
+    /// base config's time (`clear_after_s`, or its persistence), so an alarm does not
+    /// chatter.
+    pub persistence_s: Option<f64>,
 }
 
 impl Default for CommissionOptions {
@@ -127,6 +140,7 @@ impl Default for CommissionOptions {
             window_fractions: vec![0.5],
             floor_only: true,
             equalize_hex_lags: true,
+            persistence_s: Some(COMMISSIONED_PERSISTENCE_S),
         }
     }
 }
@@ -662,6 +676,17 @@ pub fn raises_on(
     Ok(replay(setup, source, samples, |_, _, _| {})?.raises)
 }
 
+/// Each observer's largest statistic over its threshold on a stream, from a window after
+/// the detector armed, as [`Candidate::peak`] is measured on the held-out part: how close a
+/// healthy stream came to raising.
+pub fn peaks_on(
+    setup: &Setup,
+    source: &ThresholdSource,
+    samples: &[Measurement],
+) -> Result<[f64; 4], CommissionError> {
+    Ok(replay(setup, source, samples, |_, _, _| {})?.peak)
+}
+
 /// Each observer's statistic over its threshold at every sample of a stream (time,
 /// ratios; NaN while not armed), as `diagnose` runs it: what the report's and the
 /// tests' traces are read from.
@@ -1041,6 +1066,13 @@ impl CommissionOptions {
                 "low kappa {} must be > 0",
                 o.low_kappa
             )));
+        }
+        if let Some(p) = o.persistence_s {
+            if !(p.is_finite() && p > 0.0) {
+                return Err(CommissionError::Options(format!(
+                    "persistence {p} s must be > 0"
+                )));
+            }
         }
         if let Some(f) = o.sensor_lag_filter_s {
             if !(f.is_finite() && (0.0..10.0).contains(&f)) {
@@ -1482,6 +1514,11 @@ pub fn commission(
     ));
 
     let (mut cfg, identification) = identify_stage(base, fit, o, progress)?;
+    if let Some(p) = o.persistence_s {
+        let d = &mut cfg.detection;
+        d.clear_after_s = Some(d.clear_after_s.unwrap_or(d.persistence_s));
+        d.persistence_s = p;
+    }
     let sensor_lags = lag_stage(&mut cfg, fit, o, progress)?;
     let signature_lags = signature_lags(&cfg, sensor_lags.as_ref());
     let run = |cfg: Config, channels: RateChannels| {

@@ -14,7 +14,7 @@
 mod rigs;
 
 use tms_config::Config;
-use tms_evaluation::commission::{raises_on, rig_flights};
+use tms_evaluation::commission::{peaks_on, raises_on, rig_flights};
 use tms_evaluation::{commission, CommissionOptions};
 use tms_plant::{Fault, FaultInjection, Simulation};
 
@@ -22,6 +22,10 @@ struct Outcome {
     false_alarms: usize,
     /// The first raise of each healthy flight that raised: (seed, time, observer bits).
     false_alarm_at: Vec<(u64, f64, u8)>,
+    /// Each observer's largest statistic over its threshold in the healthy flights, and
+    /// on the held-out part commissioning validated on.
+    healthy_peak: [f64; 4],
+    holdout_peak: [f64; 4],
     /// Per Table 2 fault: runs isolated by its own observer within 1 s of the onset, no
     /// other observer raising later in the flight ([`isolated_after`]).
     isolated_1s: [usize; 4],
@@ -310,6 +314,8 @@ fn fly_commissioned(
     let mut out = Outcome {
         false_alarms: 0,
         false_alarm_at: Vec::new(),
+        healthy_peak: [0.0; 4],
+        holdout_peak: c.chosen().peak,
         isolated_1s: [0; 4],
         crossed: [0; 4],
         isolated_1s_cruise: [0; 4],
@@ -343,6 +349,10 @@ fn fly_commissioned(
             out.u_at_onset.push([m.u[0], m.u[1]]);
         }
         let raises = raises_on(&setup, &source, &healthy).unwrap();
+        let peak = peaks_on(&setup, &source, &healthy).unwrap();
+        for (h, p) in out.healthy_peak.iter_mut().zip(peak) {
+            *h = h.max(p);
+        }
         out.false_alarms += usize::from(!raises.is_empty());
         if let Some((t, set)) = raises.first() {
             out.false_alarm_at.push((100 + run, *t, set.bits()));
@@ -557,7 +567,9 @@ fn campaign(rig: &Rig, default_rates: &str) {
             o.leak_scan
         );
         eprintln!(
-            "  commands at the onset: {}; chosen: {}; sensor lags: {}",
+            "  largest statistic / threshold, healthy flights {:.2?}, held-out part {:.2?}; commands at the onset: {}; chosen: {}; sensor lags: {}",
+            o.healthy_peak,
+            o.holdout_peak,
             o.commands_at_onset(),
             o.chosen,
             o.lags

@@ -1211,7 +1211,9 @@ fn the_commissioned_rig_config_runs_live_as_offline() {
     // the pump degradation moves I_pump's one-step error at once, so it raises at the
     // first sample it moves, 0.01 s after the onset (0.05 s with the base's persistence).
     assert!(
-        text.contains("persistence_s = 0.01") && text.contains("clear_after_s = 0.05"),
+        text.contains("persistence_s = 0.01")
+            && text.contains("clear_after_s = 0.05")
+            && text.contains("second_raise_after_s = 0.05"),
         "rig.toml's persistence and clearing:\n{text}"
     );
     let raised_after_s = offline[0]["t"].as_f64().unwrap() - 8.0;

@@ -30,8 +30,9 @@ pub struct Args {
     #[arg(long, default_value_t = 1.25)]
     pub validation_margin: f64,
     /// The commissioned detector raises once a window mean has been over its threshold
-    /// this long [s]; clearing keeps the base config's time. The window is the evidence
-    /// (the paper's 0.05 s guarded thresholds from a short baseline's noise).
+    /// this long [s]; clearing, and a second observer's raise beside a raised one, keep
+    /// the base config's persistence. The window is the evidence (the paper's 0.05 s
+    /// guarded thresholds from a short baseline's noise).
     #[arg(long, default_value_t = tms_evaluation::commission::COMMISSIONED_PERSISTENCE_S)]
     pub persistence_s: f64,
     /// Base configuration (its [plant] is the starting point of the fit) [default: the
@@ -216,6 +217,10 @@ fn key_note(c: &Commissioning, section: &str, key: &str) -> Option<String> {
         ("detection", "clear_after_s") => {
             Some("the base config's persistence: an alarm clears only once it held below".into())
         }
+        ("detection", "second_raise_after_s") => Some(
+            "the base config's persistence: a second fault beside a raised one needs as much"
+                .into(),
+        ),
         ("observer.sensor_lag", "lag_s") => Some(
             "thermocouple lags fitted on the fit part, or estimated where not pinned (0: none)"
                 .into(),

@@ -571,7 +571,13 @@ impl Detector {
             let (score, above) = rules[j].decide(m[j], r[j], &mut self.cusum[j]);
             out.m[j] = score;
             out.above[j] = above;
-            match self.persistence[j].update(above) {
+            // A second observer beside one already raised needs its own persistence.
+            let raise_after = if before.without(j).is_empty() {
+                self.cfg.persistence_samples
+            } else {
+                self.cfg.second_raise_samples()
+            };
+            match self.persistence[j].update_raising_after(above, raise_after) {
                 Transition::Raised => {
                     out.raised[j] = true;
                     self.active = self.active.with(j);

@@ -42,6 +42,11 @@ pub struct DetectionSettings {
     pub persistence_s: f64,
     /// How long below the threshold to clear [s] (default: the persistence).
     pub clear_after_s: Option<f64>,
+    /// How long an observer stays above its threshold to raise while another one is
+    /// raised [s] (default: the persistence): telling a second fault beside the first
+    /// takes at least the evidence the first took, and a fault's own transient may brush
+    /// another observer's threshold.
+    pub second_raise_after_s: Option<f64>,
     pub kappa: f64,
     pub c_mad: f64,
     pub eps: f64,
@@ -68,6 +73,7 @@ impl Default for DetectionSettings {
             window_s: 1.0,
             persistence_s: 0.05,
             clear_after_s: None,
+            second_raise_after_s: None,
             kappa: 15.0,
             c_mad: 1.4826,
             eps: 1e-12,
@@ -107,6 +113,10 @@ impl DetectionSettings {
             Some(c) => Some(samples_in(positive("clear_after_s", c)?, t_s)),
             None => None,
         };
+        let second = match self.second_raise_after_s {
+            Some(c) => Some(samples_in(positive("second_raise_after_s", c)?, t_s)),
+            None => None,
+        };
         let arl0 = positive("cusum_arl0_s", self.cusum_arl0_s)?;
         if !(self.max_bridged_gap_s.is_finite() && self.max_bridged_gap_s >= 0.0) {
             return Err(DetectionError::Config(format!(
@@ -118,6 +128,7 @@ impl DetectionSettings {
             window_samples: samples_in(window, t_s),
             persistence_samples: samples_in(persistence, t_s),
             clear_after_samples: clear,
+            second_raise_after_samples: second,
             kappa: self.kappa,
             c_mad: self.c_mad,
             eps: self.eps,
@@ -148,6 +159,9 @@ pub struct DetectionConfig {
     pub persistence_samples: usize,
     /// Consecutive samples below threshold to clear (default: L).
     pub clear_after_samples: Option<usize>,
+    /// Consecutive samples above threshold to raise while another observer is raised
+    /// (default: L; see [`DetectionSettings::second_raise_after_s`]).
+    pub second_raise_after_samples: Option<usize>,
     pub kappa: f64,
     pub c_mad: f64,
     pub eps: f64,
@@ -191,6 +205,7 @@ impl Default for DetectionConfig {
             window_samples: 500,
             persistence_samples: 25,
             clear_after_samples: None,
+            second_raise_after_samples: None,
             kappa: d.kappa,
             c_mad: d.c_mad,
             eps: d.eps,
@@ -210,6 +225,12 @@ impl Default for DetectionConfig {
 impl DetectionConfig {
     pub fn clear_samples(&self) -> usize {
         self.clear_after_samples.unwrap_or(self.persistence_samples)
+    }
+
+    /// Samples above threshold to raise while another observer is raised.
+    pub fn second_raise_samples(&self) -> usize {
+        self.second_raise_after_samples
+            .unwrap_or(self.persistence_samples)
     }
 
     /// Samples after a restarting gap of `missing` samples before the windows restart
@@ -257,6 +278,9 @@ impl DetectionConfig {
         }
         if self.clear_after_samples == Some(0) {
             return bad("clear_after_samples must be >= 1");
+        }
+        if self.second_raise_after_samples == Some(0) {
+            return bad("second_raise_after_samples must be >= 1");
         }
         if self.one_sided && self.statistic == Statistic::Paper {
             return bad("one_sided needs statistic = \"signed-mean\" or \"cusum\" (the paper's statistic is a mean of |r|)");

@@ -39,12 +39,19 @@ impl Persistence {
     /// `run` counts consecutive samples that disagree with the current state.
     #[inline]
     pub fn update(&mut self, above: bool) -> Transition {
+        self.update_raising_after(above, self.raise_after as usize)
+    }
+
+    /// [`Persistence::update`] with another raise count for this sample (a second
+    /// observer raising beside one already raised needs `raise_after` of its own).
+    #[inline]
+    pub fn update_raising_after(&mut self, above: bool, raise_after: usize) -> Transition {
         if above != self.active {
             self.run += 1;
             let needed = if self.active {
                 self.clear_after
             } else {
-                self.raise_after
+                raise_after.clamp(1, u32::MAX as usize) as u32
             };
             if self.run >= needed {
                 self.active = above;

@@ -141,6 +141,48 @@ fn detector_raises_isolates_and_clears() {
     assert!(events[2].observers.is_empty());
 }
 
+/// With a second raise count, an observer raises after one sample when none is raised but
+/// needs four beside a raised one: a three-sample brush of another threshold is not told
+/// as a second fault, a four-sample one is; two crossing at once raise together.
+#[test]
+fn a_second_observer_beside_a_raised_one_needs_its_own_persistence() {
+    let c = DetectionConfig {
+        second_raise_after_samples: Some(4),
+        ..cfg(1)
+    };
+    let th = ThresholdSource::Fixed {
+        thresholds: [1.0; 4],
+        arm_at: 0,
+    };
+    let mut d = Detector::new(&c, th.clone()).unwrap();
+    let mut events = vec![];
+    let mut feed = |r: [f64; 4], n: usize, d: &mut Detector| {
+        for _ in 0..n {
+            if let Some(e) = d.step(&r).event {
+                events.push(e);
+            }
+        }
+    };
+    feed([0.5, 0.5, 0.5, 2.0], 1, &mut d); // observer 4 raises at once (k = 0)
+    feed([2.0, 0.5, 0.5, 2.0], 3, &mut d); // observer 1 brushes for 3 samples: nothing
+    feed([0.5, 0.5, 0.5, 2.0], 2, &mut d);
+    feed([2.0, 0.5, 0.5, 2.0], 4, &mut d); // 4 samples: it joins at the 4th (k = 9)
+    assert_eq!(events.len(), 2, "{events:?}");
+    assert_eq!((events[0].kind, events[0].k), (EventKind::Raise, 0));
+    assert_eq!(events[0].fault, Some(Fault::CoolantLeak));
+    assert_eq!(events[1].k, 9);
+    assert_eq!(
+        events[1].observers.numbers().collect::<Vec<_>>(),
+        vec![1, 4]
+    );
+    let mut d = Detector::new(&c, th).unwrap();
+    let e = d
+        .step(&[2.0, 0.5, 0.5, 2.0])
+        .event
+        .expect("both raise at once");
+    assert_eq!(e.observers.numbers().collect::<Vec<_>>(), vec![1, 4]);
+}
+
 #[test]
 fn baseline_samples_never_vote_and_set_the_thresholds() {
     let c = DetectionConfig {

@@ -115,9 +115,11 @@ pub struct CommissionOptions {
     /// change per sample: a crossing is already a window's worth of evidence, and the
     /// thresholds sit at `margin` times the fit part's peaks, validated on the held-out
     /// part (peaks, not persistence). The paper's 0.05 s guarded a threshold from a short
-    /// baseline's noise; here it only delays every alarm by 0.04 s. The clearing keeps the
-    /// base config's time (`clear_after_s`, or its persistence), so an alarm does not
-    /// chatter.
+    /// baseline's noise; here it only delays every alarm by 0.04 s. The clearing and a
+    /// second observer's raise beside a raised one keep the base config's times
+    /// (`clear_after_s` and `second_raise_after_s`, or its persistence): an alarm does not
+    /// chatter, and a fault's transient brushing another observer's threshold is not told
+    /// as a second fault.
     pub persistence_s: Option<f64>,
 }
 
@@ -1517,6 +1519,7 @@ pub fn commission(
     if let Some(p) = o.persistence_s {
         let d = &mut cfg.detection;
         d.clear_after_s = Some(d.clear_after_s.unwrap_or(d.persistence_s));
+        d.second_raise_after_s = Some(d.second_raise_after_s.unwrap_or(d.persistence_s));
         d.persistence_s = p;
     }
     let sensor_lags = lag_stage(&mut cfg, fit, o, progress)?;

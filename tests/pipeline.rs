@@ -1182,6 +1182,17 @@ fn the_commissioned_rig_config_runs_live_as_offline() {
             || text.contains("# [observer.transient]: none"),
         "rig.toml says which transient model it kept:\n{text}"
     );
+    for fault in [
+        "pump-clog 0.4",
+        "pump-degradation 0.2",
+        "fan-degradation 0.2",
+        "coolant-leak 0.5",
+    ] {
+        assert!(
+            text.contains(&format!("# [detection] {fault}: isolated within 1 s at ")),
+            "rig.toml says how fast the held-out prediction isolates {fault}:\n{text}"
+        );
+    }
     env.ok(&[
         "simulate",
         "--config",

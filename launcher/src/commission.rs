@@ -131,6 +131,9 @@ fn rig_toml(config: &Config, c: &Commissioning) -> String {
         c.candidates.len(),
         chosen.peak.map(|p| format!("{p:.2}")).join(", ")
     ));
+    for line in predicted_speed(c) {
+        head.push_str(&format!("# [detection] {}\n", line.trim_start()));
+    }
     head.push_str(&sensor_lag_header(c));
     head.push_str(&match &c.config.observer.transient {
         Some(t) => format!(
@@ -337,7 +340,54 @@ pub fn summary(c: &Commissioning) -> String {
             }
         ));
     }
+    s.push('\n');
+    for line in predicted_speed(c) {
+        s.push_str(&line);
+        s.push('\n');
+    }
     s
+}
+
+/// What the chosen detector is predicted to do with each Table 2 fault at the held-out
+/// onsets: a heading, then per fault how often it is isolated within 1 s, not within the
+/// time allowed, told as two. Where a fault is slow or blind on this rig, the user reads it
+/// here, not in a flight.
+fn predicted_speed(c: &Commissioning) -> Vec<String> {
+    let chosen = c.chosen();
+    let o = CommissionOptions::default();
+    let Some(n) = chosen.predicted_mdf.first().map(|m| m.onsets) else {
+        return Vec::new();
+    };
+    if !chosen.mdf_predicted {
+        return vec!["held-out prediction: none (no candidate's faults were predicted)".into()];
+    }
+    let mut out = vec![format!(
+        "held-out prediction, each Table 2 fault added at {n} onsets (one every {} s of the held-out part):",
+        o.onset_every_s
+    )];
+    for (f, m) in tms_plant::Fault::ALL.iter().zip(&chosen.predicted_mdf) {
+        let mut line = format!(
+            "  {} {}: isolated within {} s at {} of {}",
+            f.name(),
+            f.reference_magnitude(),
+            o.fast_within_s,
+            m.fast_onsets,
+            m.onsets
+        );
+        if m.blind_onsets > 0 {
+            line += &format!(", not within {} s at {}", o.detect_within_s, m.blind_onsets);
+        }
+        if m.crossed_onsets > 0 {
+            line += &format!(", told as two faults at {}", m.crossed_onsets);
+        }
+        line += &format!(
+            "; mean delay {:.2} s (each onset counted at most {} s)",
+            m.table2_delay_s,
+            tms_evaluation::commission::DELAY_CAP * o.fast_within_s
+        );
+        out.push(line);
+    }
+    out
 }
 
 #[cfg(test)]

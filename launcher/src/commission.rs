@@ -78,10 +78,10 @@ pub fn run(args: Args) -> Result<()> {
     let mut config = c.config.clone();
     config.pipeline.calibration = Some(PathBuf::from("calibration.toml"));
     config.pipeline.allowed_dirs = Vec::new();
-    write(&args.out.join("rig.toml"), &rig_toml(&config, &c))?;
-    let html = crate::commission_report::html(&args.out, &c, args.margin, args.validation_margin)?;
+    write(&args.out.join("rig.toml"), &rig_toml(&config, &c, &o))?;
+    let html = crate::commission_report::html(&args.out, &c, &o)?;
     write(&args.out.join("commissioning.html"), &html)?;
-    println!("{}", summary(&c));
+    println!("{}", summary(&c, &o));
     progress(&format!(
         "wrote {}/rig.toml, calibration.toml, commissioning.html",
         args.out.display()
@@ -94,7 +94,7 @@ fn write(path: &Path, text: &str) -> Result<()> {
 }
 
 /// The commissioned config as TOML, each fitted or chosen value commented with why.
-fn rig_toml(config: &Config, c: &Commissioning) -> String {
+fn rig_toml(config: &Config, c: &Commissioning, o: &CommissionOptions) -> String {
     let mut head = format!(
         "# Commissioned by `launcher commission` on {} ({} samples at {:.1} Hz): fitted on\n# t = {:.1}..{:.1} s, validated on t = {:.1}..{:.1} s (held out).\n",
         c.source,
@@ -131,7 +131,7 @@ fn rig_toml(config: &Config, c: &Commissioning) -> String {
         c.candidates.len(),
         chosen.peak.map(|p| format!("{p:.2}")).join(", ")
     ));
-    for line in predicted_speed(c) {
+    for line in predicted_speed(c, o) {
         head.push_str(&format!("# [detection] {}\n", line.trim_start()));
     }
     head.push_str(&sensor_lag_header(c));
@@ -269,7 +269,7 @@ fn annotated(toml: &str, note: impl Fn(&str, &str) -> Option<String>) -> String 
 }
 
 /// What commissioning decided, as the lines a user reads first.
-pub fn summary(c: &Commissioning) -> String {
+pub fn summary(c: &Commissioning, o: &CommissionOptions) -> String {
     let mut s = String::new();
     s.push_str("| parameter | base | fitted | +- (1 sigma) |\n|---|---:|---:|---:|\n");
     for p in &c.identification.fit.parameters {
@@ -341,7 +341,7 @@ pub fn summary(c: &Commissioning) -> String {
         ));
     }
     s.push('\n');
-    for line in predicted_speed(c) {
+    for line in predicted_speed(c, o) {
         s.push_str(&line);
         s.push('\n');
     }
@@ -352,9 +352,8 @@ pub fn summary(c: &Commissioning) -> String {
 /// onsets: a heading, then per fault how often it is isolated within 1 s, not within the
 /// time allowed, told as two. Where a fault is slow or blind on this rig, the user reads it
 /// here, not in a flight.
-fn predicted_speed(c: &Commissioning) -> Vec<String> {
+fn predicted_speed(c: &Commissioning, o: &CommissionOptions) -> Vec<String> {
     let chosen = c.chosen();
-    let o = CommissionOptions::default();
     let Some(n) = chosen.predicted_mdf.first().map(|m| m.onsets) else {
         return Vec::new();
     };

@@ -6,10 +6,10 @@ use anyhow::{Context, Result};
 use base64::Engine;
 use std::path::Path;
 use tms_evaluation::commission::schedule_name;
-use tms_evaluation::Commissioning;
+use tms_evaluation::{CommissionOptions, Commissioning};
 
 /// The page's text as markdown: the tables of the summary and what each stage measured.
-fn markdown(c: &Commissioning, margin: f64, validation: f64) -> String {
+fn markdown(c: &Commissioning, o: &CommissionOptions) -> String {
     let mut s = format!(
         "# Commissioning of {}\n\n{} samples at {:.1} Hz. Fitted on t = {:.1}..{:.1} s; validated on t = {:.1}..{:.1} s, which no fit has seen.\n\n",
         c.source,
@@ -27,7 +27,7 @@ fn markdown(c: &Commissioning, margin: f64, validation: f64) -> String {
         c.identification.fit.rms_before,
         c.identification.fit.rms_after
     ));
-    s.push_str(&crate::commission::summary(c));
+    s.push_str(&crate::commission::summary(c, o));
     s.push_str("\n## Design\n\n| schedule | block-mean RMS over noise (fit part, fitted plant) |\n|---|---:|\n");
     for d in &c.designs {
         s.push_str(&format!(
@@ -81,15 +81,15 @@ fn markdown(c: &Commissioning, margin: f64, validation: f64) -> String {
             m.onsets
         ));
     }
-    s.push_str(&format!("\nEach linear threshold is at least {margin}x its statistic's peak over the fit part; a candidate holds when it raises nothing on either part and every held-out peak stays {validation}x below its threshold.\n"));
+    s.push_str(&format!("\nEach linear threshold is at least {}x its statistic's peak over the fit part; a candidate holds when it raises nothing on either part and every held-out peak stays {}x below its threshold.\n", o.margin, o.validation_margin));
     s
 }
 
 /// Writes the figures into `dir` and returns the page.
-pub fn html(dir: &Path, c: &Commissioning, margin: f64, validation: f64) -> Result<String> {
-    let figures = tms_figures::write_commissioning(dir, c, validation)
+pub fn html(dir: &Path, c: &Commissioning, o: &CommissionOptions) -> Result<String> {
+    let figures = tms_figures::write_commissioning(dir, c, o.validation_margin)
         .context("drawing the commissioning figures")?;
-    let md = markdown(c, margin, validation);
+    let md = markdown(c, o);
     let mut body = String::new();
     pulldown_cmark::html::push_html(
         &mut body,

@@ -279,7 +279,8 @@ impl Detector {
         };
         Ok(Self {
             ma: std::array::from_fn(|_| MovingAverage::new(cfg.window_samples)),
-            persistence: [Persistence::new(cfg.persistence_samples, cfg.clear_samples()); 4],
+            persistence: [Persistence::new(cfg.persistence_samples, cfg.clear_samples())
+                .with_second_raise(cfg.second_raise_samples()); 4],
             cfg: cfg.clone(),
             source,
             baseline,
@@ -572,12 +573,8 @@ impl Detector {
             out.m[j] = score;
             out.above[j] = above;
             // A second observer beside one already raised needs its own persistence.
-            let raise_after = if before.without(j).is_empty() {
-                self.cfg.persistence_samples
-            } else {
-                self.cfg.second_raise_samples()
-            };
-            match self.persistence[j].update_raising_after(above, raise_after) {
+            let beside = !before.without(j).is_empty();
+            match self.persistence[j].update_beside(above, beside) {
                 Transition::Raised => {
                     out.raised[j] = true;
                     self.active = self.active.with(j);

@@ -109,14 +109,12 @@ impl DetectionSettings {
         }
         let window = positive("window_s", self.window_s)?;
         let persistence = positive("persistence_s", self.persistence_s)?;
-        let clear = match self.clear_after_s {
-            Some(c) => Some(samples_in(positive("clear_after_s", c)?, t_s)),
-            None => None,
+        let optional = |key: &str, v: Option<f64>| {
+            v.map(|v| positive(key, v).map(|v| samples_in(v, t_s)))
+                .transpose()
         };
-        let second = match self.second_raise_after_s {
-            Some(c) => Some(samples_in(positive("second_raise_after_s", c)?, t_s)),
-            None => None,
-        };
+        let clear = optional("clear_after_s", self.clear_after_s)?;
+        let second = optional("second_raise_after_s", self.second_raise_after_s)?;
         let arl0 = positive("cusum_arl0_s", self.cusum_arl0_s)?;
         if !(self.max_bridged_gap_s.is_finite() && self.max_bridged_gap_s >= 0.0) {
             return Err(DetectionError::Config(format!(

@@ -12,6 +12,8 @@ pub enum Transition {
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Persistence {
     raise_after: u32,
+    /// Raise count while another observer is raised ([`Persistence::with_second_raise`]).
+    raise_beside: u32,
     clear_after: u32,
     run: u32,
     active: bool,
@@ -19,8 +21,10 @@ pub struct Persistence {
 
 impl Persistence {
     pub fn new(raise_after: usize, clear_after: usize) -> Self {
+        let raise_after = raise_after.clamp(1, u32::MAX as usize) as u32;
         Self {
-            raise_after: raise_after.clamp(1, u32::MAX as usize) as u32,
+            raise_after,
+            raise_beside: raise_after,
             clear_after: clear_after.clamp(1, u32::MAX as usize) as u32,
             run: 0,
             active: false,
@@ -36,22 +40,29 @@ impl Persistence {
         self.active = false;
     }
 
+    /// The raise count while another observer is raised (a second fault told beside the
+    /// first needs its own evidence); without it, the same as alone.
+    pub fn with_second_raise(mut self, raise_beside: usize) -> Self {
+        self.raise_beside = raise_beside.clamp(1, u32::MAX as usize) as u32;
+        self
+    }
+
     /// `run` counts consecutive samples that disagree with the current state.
     #[inline]
     pub fn update(&mut self, above: bool) -> Transition {
-        self.update_raising_after(above, self.raise_after as usize)
+        self.update_beside(above, false)
     }
 
-    /// [`Persistence::update`] with another raise count for this sample (a second
-    /// observer raising beside one already raised needs `raise_after` of its own).
+    /// [`Persistence::update`] where `beside_raised` says another observer is raised, so a
+    /// raise needs the second count.
     #[inline]
-    pub fn update_raising_after(&mut self, above: bool, raise_after: usize) -> Transition {
+    pub fn update_beside(&mut self, above: bool, beside_raised: bool) -> Transition {
         if above != self.active {
             self.run += 1;
-            let needed = if self.active {
-                self.clear_after
-            } else {
-                raise_after.clamp(1, u32::MAX as usize) as u32
+            let needed = match (self.active, beside_raised) {
+                (true, _) => self.clear_after,
+                (false, false) => self.raise_after,
+                (false, true) => self.raise_beside,
             };
             if self.run >= needed {
                 self.active = above;

@@ -494,10 +494,12 @@ fn fit_transient(
     })
 }
 
+/// Raise events of a pass: (time [s], observers raised after it).
+pub type Raises = Vec<(f64, tms_detection::ObserverSet)>;
+
 /// What happened on one pass of a detector over held-out data.
 struct Pass {
-    /// Raise events: (time, observers raised after it).
-    raises: Vec<(f64, tms_detection::ObserverSet)>,
+    raises: Raises,
     peak: [f64; 4],
 }
 
@@ -674,19 +676,20 @@ pub fn raises_on(
     setup: &Setup,
     source: &ThresholdSource,
     samples: &[Measurement],
-) -> Result<Vec<(f64, tms_detection::ObserverSet)>, CommissionError> {
+) -> Result<Raises, CommissionError> {
     Ok(replay(setup, source, samples, |_, _, _| {})?.raises)
 }
 
-/// Each observer's largest statistic over its threshold on a stream, from a window after
-/// the detector armed, as [`Candidate::peak`] is measured on the held-out part: how close a
-/// healthy stream came to raising.
-pub fn peaks_on(
+/// [`raises_on`] and each observer's largest statistic over its threshold, from a window
+/// after the detector armed, as [`Candidate::peak`] is measured on the held-out part (how
+/// close a healthy stream came to raising), from one replay.
+pub fn raises_and_peaks_on(
     setup: &Setup,
     source: &ThresholdSource,
     samples: &[Measurement],
-) -> Result<[f64; 4], CommissionError> {
-    Ok(replay(setup, source, samples, |_, _, _| {})?.peak)
+) -> Result<(Raises, [f64; 4]), CommissionError> {
+    let pass = replay(setup, source, samples, |_, _, _| {})?;
+    Ok((pass.raises, pass.peak))
 }
 
 /// Each observer's statistic over its threshold at every sample of a stream (time,

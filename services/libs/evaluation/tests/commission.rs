@@ -14,7 +14,7 @@
 mod rigs;
 
 use tms_config::Config;
-use tms_evaluation::commission::{peaks_on, raises_on, rig_flights};
+use tms_evaluation::commission::{raises_and_peaks_on, raises_on, rig_flights};
 use tms_evaluation::{commission, CommissionOptions};
 use tms_plant::{Fault, FaultInjection, Simulation};
 
@@ -348,8 +348,7 @@ fn fly_commissioned(
         if let Some(m) = healthy.iter().find(|m| m.t_s >= onset_s) {
             out.u_at_onset.push([m.u[0], m.u[1]]);
         }
-        let raises = raises_on(&setup, &source, &healthy).unwrap();
-        let peak = peaks_on(&setup, &source, &healthy).unwrap();
+        let (raises, peak) = raises_and_peaks_on(&setup, &source, &healthy).unwrap();
         for (h, p) in out.healthy_peak.iter_mut().zip(peak) {
             *h = h.max(p);
         }

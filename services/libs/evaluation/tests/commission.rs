@@ -46,8 +46,9 @@ struct Outcome {
     predicted_at_rate: [Option<f64>; 4],
     /// Per Table 2 fault: the delay to isolation in each run isolated ([`isolated_after`]), s.
     delays: [Vec<f64>; 4],
-    /// Per scanned leak size: runs isolated by observer 4 within 10 s ([`isolated_after`]).
-    leak_scan: Vec<(f64, usize)>,
+    /// Per fault and scanned size: runs isolated by its own observer within 10 s
+    /// ([`isolated_after`]) of an onset at 30 s and at [`CRUISE_ONSET_S`].
+    size_scan: [Vec<(f64, [usize; 2])>; 4],
     /// The thermocouple lags it fitted or refused, and whether it compensates them.
     lags: String,
     /// The detector commissioning chose.
@@ -68,6 +69,23 @@ impl Outcome {
             format!("{lo:.2}-{hi:.2}")
         };
         format!("pump {}, fan {}", range(0), range(1))
+    }
+
+    /// Per fault and onset (30 s, cruise): the smallest scanned size isolated within 10 s
+    /// in at least 95 % of `flights`, with every larger scanned size (None: not even the
+    /// largest); what the campaign measures of the MDF commissioning predicted.
+    fn measured_mdf(&self, flights: usize) -> [[Option<f64>; 2]; 4] {
+        let need = (0.95 * flights as f64).ceil() as usize;
+        std::array::from_fn(|f| {
+            std::array::from_fn(|at| {
+                let mut scan = self.size_scan[f].clone();
+                scan.sort_by(|a, b| b.0.total_cmp(&a.0));
+                scan.iter()
+                    .take_while(|(_, n)| n[at] >= need)
+                    .last()
+                    .map(|(size, _)| *size)
+            })
+        })
     }
 }
 
@@ -130,7 +148,7 @@ fn commissioned_on_a_third_rig_at_400_hz_it_raises_nothing_on_20_flights() {
 }
 
 /// The config of `flights` reference-rig flights at `rate_hz` with `alter` applied, and
-/// its healthy recording (seed 7): what commissioning is run on.
+/// its healthy recording (seed 7, or COMMISSION_SEED): what commissioning is run on.
 fn rig_recording(
     rate_hz: f64,
     flights: usize,
@@ -142,7 +160,11 @@ fn rig_recording(
     alter(&mut cfg);
     cfg.scenario.rate_hz = Some(rate_hz);
     let setup = cfg.setup().unwrap();
-    let rec = Simulation::new(&setup.plant, &setup.design.lin, &cfg.scenario, None, 7).collect();
+    let seed = std::env::var("COMMISSION_SEED")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(7);
+    let rec = Simulation::new(&setup.plant, &setup.design.lin, &cfg.scenario, None, seed).collect();
     (cfg, rec)
 }
 
@@ -188,7 +210,7 @@ fn commission_and_fly(
     rate_hz: f64,
     commission_flights: usize,
     flights: usize,
-    leak_sizes: &[f64],
+    scan: &SizeScan,
 ) -> Outcome {
     let (cfg, rec) = rig_recording(rate_hz, commission_flights, |c| {
         (rig.alter)(&mut c.scenario)
@@ -274,7 +296,7 @@ fn commission_and_fly(
         );
     }
     assert!(c.chosen().holds && c.chosen().false_alarms == 0);
-    fly_commissioned(&c, rate_hz, flights, leak_sizes)
+    fly_commissioned(&c, rate_hz, flights, scan)
 }
 
 /// A second onset of the Table 2 faults [s]: in cruise (the heat steps down at 12 s; at
@@ -283,6 +305,47 @@ fn commission_and_fly(
 /// campaign missed that the plain transient model reads a pump degradation into observer
 /// 4 at 1.2-6.6 times its threshold at 60 and 90 s (100 and 1000 Hz): two faults told.
 const CRUISE_ONSET_S: f64 = 75.0;
+
+/// The fault sizes a campaign flies besides Table 2 and its tenth, to measure the MDF:
+/// the pump's and fan's as fractions of Table 2, the leak's as sizes.
+struct SizeScan {
+    fractions: Vec<f64>,
+    leak_sizes: Vec<f64>,
+}
+
+impl SizeScan {
+    const NONE: SizeScan = SizeScan {
+        fractions: Vec::new(),
+        leak_sizes: Vec::new(),
+    };
+
+    /// COMMISSION_FRACTIONS (default 0.005,0.01,0.02,0.05,0.1) and COMMISSION_LEAK_SIZES (default
+    /// 0.2,0.3,0.4); "" scans none.
+    fn from_env() -> Self {
+        let list = |key: &str, default: &str| -> Vec<f64> {
+            std::env::var(key)
+                .unwrap_or_else(|_| default.into())
+                .split(',')
+                .filter_map(|r| r.trim().parse().ok())
+                .collect()
+        };
+        SizeScan {
+            fractions: list("COMMISSION_FRACTIONS", "0.005,0.01,0.02,0.05,0.1"),
+            leak_sizes: list("COMMISSION_LEAK_SIZES", "0.2,0.3,0.4"),
+        }
+    }
+
+    fn sizes(&self, f: Fault) -> Vec<f64> {
+        match f {
+            Fault::CoolantLeak => self.leak_sizes.clone(),
+            _ => self
+                .fractions
+                .iter()
+                .map(|x| x * f.reference_magnitude())
+                .collect(),
+        }
+    }
+}
 
 /// The delay from the onset to the isolation of a fault whose own observers are `own`
 /// in a flight's raises: the first raise is `own` alone, at or after the onset, and no
@@ -298,14 +361,15 @@ fn isolated_after(
 }
 
 /// `flights` healthy flights of other seeds (100..) through the commissioned detector,
-/// and as many with each Table 2 fault, a tenth of it and each of `leak_sizes` at 30 s
+/// and as many with each Table 2 fault and a tenth of it at 30 s, each of `scan`'s sizes
+/// at 30 s and at [`CRUISE_ONSET_S`]
 /// (its own [scenario] is the same rig: commissioning rescaled the mismatch to the fitted
 /// [plant] and kept the controller's setpoint).
 fn fly_commissioned(
     c: &tms_evaluation::Commissioning,
     rate_hz: f64,
     flights: usize,
-    leak_sizes: &[f64],
+    scan: &SizeScan,
 ) -> Outcome {
     let flight = one_flight(&c.config);
     let setup = flight.setup().unwrap();
@@ -324,7 +388,12 @@ fn fly_commissioned(
         predicted: c.chosen().predicted_mdf.map(|m| m.median),
         predicted_at_rate: c.chosen().predicted_mdf.map(|m| m.at_rate),
         delays: std::array::from_fn(|_| Vec::new()),
-        leak_scan: leak_sizes.iter().map(|s| (*s, 0)).collect(),
+        size_scan: std::array::from_fn(|f| {
+            scan.sizes(Fault::ALL[f])
+                .into_iter()
+                .map(|s| (s, [0; 2]))
+                .collect()
+        }),
         chosen: c.chosen().label.clone(),
         u_at_onset: Vec::new(),
         lags: format!(
@@ -385,13 +454,16 @@ fn fly_commissioned(
             out.crossed_cruise[f as usize] += usize::from(crossed);
             out.isolated_1s_cruise[f as usize] += usize::from(isolated.is_some_and(|d| d <= 1.0));
         }
-        let k = (onset_s * rate_hz) as usize;
-        let own = tms_detection::ObserverSet::EMPTY.with(Fault::CoolantLeak as usize);
-        for (size, n) in out.leak_scan.iter_mut() {
-            let inj = FaultInjection::step(Fault::CoolantLeak, *size, k);
-            let raises = raises_on(&setup, &source, &sim(&[inj], 100 + run)).unwrap();
-            if isolated_after(&raises, own, onset_s).is_some_and(|d| d <= 10.0) {
-                *n += 1;
+        for f in Fault::ALL {
+            let own = tms_detection::ObserverSet::EMPTY.with(f as usize);
+            for (size, n) in out.size_scan[f as usize].iter_mut() {
+                for (i, at) in [onset_s, CRUISE_ONSET_S].into_iter().enumerate() {
+                    let inj = FaultInjection::step(f, *size, (at * rate_hz) as usize);
+                    let raises = raises_on(&setup, &source, &sim(&[inj], 100 + run)).unwrap();
+                    if isolated_after(&raises, own, at).is_some_and(|d| d <= 10.0) {
+                        n[i] += 1;
+                    }
+                }
             }
         }
     }
@@ -403,7 +475,10 @@ fn commissioned_on_a_200_hz_rig_it_raises_nothing_healthy_and_isolates_the_pump_
     // Ten minutes, as `launcher commission` asks: with six (three flights) the kappa-6
     // detector chosen raised observer 4 once in three healthy flights (seed 102, 78.9 s, a
     // low-flow stretch the shorter recording's fit part did not cover).
-    quiet_and_fast_on_the_pump_faults(&commission_and_fly(&REFERENCE_RIG, 200.0, 5, 3, &[]), 3);
+    quiet_and_fast_on_the_pump_faults(
+        &commission_and_fly(&REFERENCE_RIG, 200.0, 5, 3, &SizeScan::NONE),
+        3,
+    );
 }
 
 /// No healthy flight raised, and the Table 2 pump clog and pump degradation were isolated
@@ -427,7 +502,7 @@ fn commissioned_at_50_hz_a_pump_or_fan_fault_is_not_read_by_a_second_observer() 
     // at 3.9 times its threshold (and the fan's at 1.3 times), 0.2 s after observer 2
     // raised: two faults told. The prediction sees it, and observer 4's model is fitted
     // blind to the other faults' rates.
-    let o = commission_and_fly(&REFERENCE_RIG, 50.0, 5, 2, &[]);
+    let o = commission_and_fly(&REFERENCE_RIG, 50.0, 5, 2, &SizeScan::NONE);
     quiet_and_fast_on_the_pump_faults(&o, 2);
     assert_eq!(
         (o.crossed, o.crossed_cruise),
@@ -454,7 +529,10 @@ fn commissioned_on_another_rig_at_250_and_500_hz_it_raises_nothing_on_20_flights
 
 #[test]
 fn commissioned_on_another_rig_at_500_hz_it_raises_nothing_healthy_and_isolates_the_pump_faults() {
-    quiet_and_fast_on_the_pump_faults(&commission_and_fly(&OTHER_RIG, 500.0, 5, 2, &[]), 2);
+    quiet_and_fast_on_the_pump_faults(
+        &commission_and_fly(&OTHER_RIG, 500.0, 5, 2, &SizeScan::NONE),
+        2,
+    );
 }
 
 #[test]
@@ -495,7 +573,7 @@ fn on_drawn_rigs(seeds: &[u64], flights: usize) {
             &progress,
         )
         .unwrap_or_else(|e| panic!("drawn rig {seed} ({about}): commission refused: {e}"));
-        let o = fly_commissioned(&c, rate, flights, &[]);
+        let o = fly_commissioned(&c, rate, flights, &SizeScan::NONE);
         eprintln!(
             "drawn rig {seed} ({about}): {} false alarm(s) in {flights} healthy flights; commands at the onset {}; isolated (of {flights}, F1..F4): Table 2 within 1 s {:?}, within 10 s {:?}, another observer raised too {:?}, at {CRUISE_ONSET_S} s within 1 s {:?} (another observer too {:?}), a tenth within 10 s {:?}; predicted MDF median {:?}; chosen {}",
             o.false_alarms,
@@ -528,12 +606,7 @@ fn on_drawn_rigs(seeds: &[u64], flights: usize) {
 /// COMMISSION_RATES), printed; no healthy flight may raise.
 fn campaign(rig: &Rig, default_rates: &str) {
     let mut healthy = Vec::new();
-    // COMMISSION_LEAK_SIZES=0.05,0.1,0.2,0.3 scans the leak sizes (none: "").
-    let leak_sizes: Vec<f64> = std::env::var("COMMISSION_LEAK_SIZES")
-        .unwrap_or_else(|_| "0.1,0.2,0.3".into())
-        .split(',')
-        .filter_map(|r| r.trim().parse().ok())
-        .collect();
+    let scan = SizeScan::from_env();
     // COMMISSION_RATES=200 runs one rate.
     let rates: Vec<f64> = std::env::var("COMMISSION_RATES")
         .unwrap_or_else(|_| default_rates.into())
@@ -541,7 +614,7 @@ fn campaign(rig: &Rig, default_rates: &str) {
         .filter_map(|r| r.trim().parse().ok())
         .collect();
     for &rate in &rates {
-        let o = commission_and_fly(rig, rate, 5, 20, &leak_sizes);
+        let o = commission_and_fly(rig, rate, 5, 20, &scan);
         let spread = |v: &[f64]| {
             let mut v = v.to_vec();
             v.sort_by(f64::total_cmp);
@@ -551,7 +624,7 @@ fn campaign(rig: &Rig, default_rates: &str) {
             }
         };
         eprintln!(
-            "{}, {rate} Hz: {} false alarm(s) in 20 healthy flights {:?}; isolated (of 20, F1..F4): Table 2 within 1 s {:?} (another observer raised too in {:?}), at {CRUISE_ONSET_S} s {:?} (another observer too {:?}), a tenth of Table 2 within 10 s {:?}; Table 2 delay min/median/max [s] {:?}; predicted MDF median {:?}, at 95 % of onsets {:?}; leak sizes isolated within 10 s (size, of 20) {:?}",
+            "{}, {rate} Hz: {} false alarm(s) in 20 healthy flights {:?}; isolated (of 20, F1..F4): Table 2 within 1 s {:?} (another observer raised too in {:?}), at {CRUISE_ONSET_S} s {:?} (another observer too {:?}), a tenth of Table 2 within 10 s {:?}; Table 2 delay min/median/max [s] {:?}; predicted MDF median {:?}, at 95 % of onsets {:?}",
             rig.name,
             o.false_alarms,
             o.false_alarm_at,
@@ -563,7 +636,38 @@ fn campaign(rig: &Rig, default_rates: &str) {
             o.delays.iter().map(|d| spread(d)).collect::<Vec<_>>(),
             o.predicted,
             o.predicted_at_rate,
-            o.leak_scan
+        );
+        let sizes = |f: usize| {
+            o.size_scan[f]
+                .iter()
+                .map(|(s, n)| format!("{s:.3}: {}/{}", n[0], n[1]))
+                .collect::<Vec<_>>()
+                .join(", ")
+        };
+        eprintln!(
+            "  sizes isolated within 10 s (size: of 20 at 30 s / at {CRUISE_ONSET_S} s): F1 {}; F2 {}; F3 {}; F4 {}",
+            sizes(0),
+            sizes(1),
+            sizes(2),
+            sizes(3)
+        );
+        let size = |v: Option<f64>| v.map_or("none".to_string(), |v| format!("{v:.4}"));
+        let mdf: Vec<String> = (0..4)
+            .map(|f| {
+                let [a, b] = o.measured_mdf(20)[f];
+                format!(
+                    "F{} {} / {} (predicted {} / {})",
+                    f + 1,
+                    size(a),
+                    size(b),
+                    size(o.predicted[f]),
+                    size(o.predicted_at_rate[f])
+                )
+            })
+            .collect();
+        eprintln!(
+            "  MDF measured (smallest scanned size isolated within 10 s in 95 % of the flights, and every larger one), at 30 s / at {CRUISE_ONSET_S} s, against the predicted median / at 95 % of the held-out onsets: {}",
+            mdf.join("; ")
         );
         eprintln!(
             "  largest statistic / threshold, healthy flights {:.2?}, held-out part {:.2?}; commands at the onset: {}; chosen: {}; sensor lags: {}",

@@ -1193,6 +1193,19 @@ fn the_commissioned_rig_config_runs_live_as_offline() {
             "rig.toml says how fast the held-out prediction isolates {fault}:\n{text}"
         );
     }
+    // Where a Table 2 fault is not seen, it says at which commands: these flights'
+    // descent has the controller's pump nearly stopped, which hides a clog and a leak.
+    let blind: Vec<&str> = text
+        .lines()
+        .filter(|l| l.starts_with("# [detection]") && l.contains("not within 10 s at"))
+        .collect();
+    assert!(!blind.is_empty(), "no fault blind at any onset?\n{text}");
+    for l in blind {
+        assert!(
+            l.contains(" (pump ") && l.contains(" there)"),
+            "a blind fault's commands: {l}"
+        );
+    }
     env.ok(&[
         "simulate",
         "--config",

@@ -348,6 +348,20 @@ pub fn summary(c: &Commissioning, o: &CommissionOptions) -> String {
     s
 }
 
+/// The pump and fan commands over some onsets, "pump 0.10-0.14, fan 0.50" (one value
+/// where they are alike to the digits shown).
+pub fn commands_text(u: [[f64; 2]; 2]) -> String {
+    let range = |[lo, hi]: [f64; 2]| {
+        let (a, b) = (format!("{lo:.2}"), format!("{hi:.2}"));
+        if a == b {
+            a
+        } else {
+            format!("{a}-{b}")
+        }
+    };
+    format!("pump {}, fan {} there", range(u[0]), range(u[1]))
+}
+
 /// What the chosen detector is predicted to do with each Table 2 fault at the held-out
 /// onsets: a heading, then per fault how often it is isolated within 1 s, not within the
 /// time allowed, told as two. Where a fault is slow or blind on this rig, the user reads it
@@ -375,6 +389,9 @@ fn predicted_speed(c: &Commissioning, o: &CommissionOptions) -> Vec<String> {
         );
         if m.blind_onsets > 0 {
             line += &format!(", not within {} s at {}", o.detect_within_s, m.blind_onsets);
+            if let Some(u) = m.blind_commands {
+                line += &format!(" ({})", commands_text(u));
+            }
         }
         if m.crossed_onsets > 0 {
             line += &format!(", told as two faults at {}", m.crossed_onsets);
@@ -392,6 +409,14 @@ fn predicted_speed(c: &Commissioning, o: &CommissionOptions) -> Vec<String> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn commands_text_gives_a_range_or_one_value() {
+        assert_eq!(
+            commands_text([[0.05, 0.1], [0.26, 0.2604]]),
+            "pump 0.05-0.10, fan 0.26 there"
+        );
+    }
 
     #[test]
     fn annotated_comments_the_keys_that_have_a_note_in_their_section() {

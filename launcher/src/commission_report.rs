@@ -65,18 +65,21 @@ fn markdown(c: &Commissioning, o: &CommissionOptions) -> String {
         s.push_str(&format!("| {name} | {lo:.4} | {hi:.4} |\n"));
     }
     s.push_str(&format!(
-        "\n## Predicted smallest faults\n\nThe chosen detector on the held-out data with each fault's model signature added at {} onsets; per fault the smallest size isolated (its own observer raises first, within the time allowed) at the median onset and at 95 % of them, the onsets where even the Table 2 size is not seen, and those where the Table 2 size is isolated within 1 s.\n\n| fault | median onset | 95 % of onsets | blind onsets | Table 2 within 1 s |\n|---|---:|---:|---:|---:|\n",
+        "\n## Predicted smallest faults\n\nThe chosen detector on the held-out data with each fault's model signature added at {} onsets; per fault the smallest size isolated (its own observer raises first, within the time allowed) at the median onset and at 95 % of them, the onsets where even the Table 2 size is not seen (and the commands there), and those where the Table 2 size is isolated within 1 s.\n\n| fault | median onset | 95 % of onsets | blind onsets | Table 2 within 1 s |\n|---|---:|---:|---:|---:|\n",
         c.chosen().predicted_mdf[0].onsets
     ));
     for (f, m) in tms_plant::Fault::ALL.iter().zip(&c.chosen().predicted_mdf) {
         let v = |x: Option<f64>| x.map_or("> Table 2".into(), |x| format!("{x:.2e}"));
         s.push_str(&format!(
-            "| {} | {} | {} | {} of {} | {} of {} |\n",
+            "| {} | {} | {} | {} of {}{} | {} of {} |\n",
             f.name(),
             v(m.median),
             v(m.at_rate),
             m.blind_onsets,
             m.onsets,
+            m.blind_commands
+                .map(|u| format!(" ({})", crate::commission::commands_text(u)))
+                .unwrap_or_default(),
             m.fast_onsets,
             m.onsets
         ));

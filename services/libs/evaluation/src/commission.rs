@@ -812,6 +812,11 @@ pub struct PredictedMdf {
     /// Onsets at which even the Table 2 size was not isolated (e.g. a clog while the
     /// controller has the pump nearly stopped: its drag is then too small to see).
     pub blind_onsets: usize,
+    /// The pump's and the fan's command at those onsets, each as [lowest, highest]
+    /// (None: no blind onset): a pump fault is blind where the controller has the pump
+    /// nearly stopped, a fan fault where the fan is; the user reads where this rig
+    /// cannot see a fault.
+    pub blind_commands: Option<[[f64; 2]; 2]>,
     pub onsets: usize,
     /// Onsets at which the Table 2 size is isolated within
     /// [`CommissionOptions::fast_within_s`] (the 1 s).
@@ -847,6 +852,7 @@ fn predicted_mdf(
     let mut delay_sum_s = 0.0;
     let mut crossed = tms_detection::ObserverSet::EMPTY;
     let mut crossed_onsets = 0;
+    let mut blind_commands: Option<[[f64; 2]; 2]> = None;
     for (i, start) in starts {
         let mut table2 = Vector4::zeros();
         table2[fault as usize] = fault.reference_magnitude();
@@ -870,6 +876,12 @@ fn predicted_mdf(
         };
         if !iso(hi0) {
             per_onset.push(f64::INFINITY);
+            let u = holdout[*i].u;
+            let r = blind_commands.get_or_insert([[u[0], u[0]], [u[1], u[1]]]);
+            for (c, range) in r.iter_mut().enumerate() {
+                range[0] = range[0].min(u[c]);
+                range[1] = range[1].max(u[c]);
+            }
             continue;
         }
         let (mut lo, mut hi) = (lo0, hi0);
@@ -900,6 +912,7 @@ fn predicted_mdf(
         median: quantile(0.5),
         at_rate: quantile(o.rate),
         blind_onsets: per_onset.iter().filter(|v| v.is_infinite()).count(),
+        blind_commands,
         onsets: starts.len(),
         fast_onsets,
         table2_delay_s: delay_sum_s / starts.len().max(1) as f64,

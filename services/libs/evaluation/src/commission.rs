@@ -1865,7 +1865,8 @@ fn identify_stage(
 }
 
 /// The sensor lags a predicted fault's signature is read through ([`SignatureLags`]):
-/// those compensated or recorded in `cfg`, and the estimates of the refused ones.
+/// those compensated or recorded in `cfg`, and the estimates of the refused ones (each
+/// at its value, not at the bound the common lag takes).
 fn signature_lags(cfg: &Config, lags: Option<&LagIdentification>) -> SignatureLags {
     let mut out = cfg
         .observer
@@ -1874,12 +1875,22 @@ fn signature_lags(cfg: &Config, lags: Option<&LagIdentification>) -> SignatureLa
         .map_or([0.0; 6], |l| l.lag_s);
     if let Some(l) = lags {
         for (c, v) in out.iter_mut().enumerate() {
-            if *v == 0.0 {
-                *v = refused_lag_estimate(l, c).unwrap_or(0.0);
+            if let Some(e) = refused_lag_estimate(l, c) {
+                *v = e;
             }
         }
     }
     out
+}
+
+/// Channel `c`'s refused lag estimate less [`REFUSED_LAG_SIGMAS`] standard deviations [s]
+/// (None: no estimate, see [`refused_lag_estimate`]).
+fn refused_lag_bound(lags: &LagIdentification, c: usize) -> Option<f64> {
+    lags.refused
+        .iter()
+        .find(|r| r.key == tms_observer::identify::LAG_KEYS[c])
+        .filter(|r| r.value.is_finite() && r.sigma.is_finite() && r.value > 0.0)
+        .map(|r| r.value - REFUSED_LAG_SIGMAS * r.sigma)
 }
 
 /// Channel `c`'s lag as the refused fit estimated it [s], when the data moved it at all
@@ -1946,7 +1957,7 @@ fn lag_stage(
     {
         Some(eq) => {
             progress(&format!(
-                "sensor lags: the HEX thermocouples compensated to their common lag {:.3} s (T_h_out {:.3} s, T_c_out {:.3} s, fitted or estimated)",
+                "sensor lags: the HEX thermocouples compensated to their common lag {:.3} s (T_h_out {:.3} s, T_c_out {:.3} s: each fitted, or a refused estimate less {REFUSED_LAG_SIGMAS} sigmas)",
                 eq.filter_s, eq.lag_s[1], eq.lag_s[2]
             ));
             eq
@@ -1957,9 +1968,20 @@ fn lag_stage(
     Ok(Some(lags))
 }
 
+/// A refused lag estimate enters the common lag at this many of its standard deviations
+/// below its value (see [`equalized_hex_lags`]).
+pub const REFUSED_LAG_SIGMAS: f64 = 2.0;
+
 /// The two HEX thermocouples (T_h_out, T_c_out) brought to one common lag, the mean of
-/// their lags (each fitted, or estimated where the recording did not pin it): the fast
-/// one lagged, the slow one led. Why: observer 4 weighs T_h_out's one-step error against
+/// their lags (each fitted, or where the recording did not pin it, its estimate less
+/// [`REFUSED_LAG_SIGMAS`] standard deviations): the fast one lagged, the slow one led.
+/// Why the lower bound: a lead on a sensor that lags less than assumed overshoots every
+/// step, and the overshoot reads as a fault; one that lags more is only left slower.
+/// Measured on the reference rig (T_h_out 0.5 s): the recordings of seeds 7-10 put
+/// T_h_out's refused estimate anywhere from 0.29 to 1.13 s (+-0.08-0.24 s), and at
+/// 1000 Hz the 0.73 s of seed 8, taken as it came, led T_h_out past its lag; every
+/// low-flow step then read as a leak, and one of 20 healthy flights raised observer 4
+/// at 1.15 times its threshold (without the common lag, 0.53). Why: observer 4 weighs T_h_out's one-step error against
 /// the air side's, and with lags that differ a leak's first second reads as the air side
 /// cooling before the coolant does, which the model explains away (on a rig with 0.8 and
 /// 0.2 s the leak's residual stayed at its healthy level for the first second). With one
@@ -1971,7 +1993,7 @@ fn equalized_hex_lags(lags: &LagIdentification) -> Option<tms_observer::SensorLa
         if fitted > 0.0 {
             return Some(fitted);
         }
-        refused_lag_estimate(lags, c).filter(|v| *v <= tms_observer::lead::MAX_LAG_S)
+        refused_lag_bound(lags, c).filter(|v| *v > 0.0 && *v <= tms_observer::lead::MAX_LAG_S)
     };
     let (h, c) = (estimate(1)?, estimate(2)?);
     let mut lag_s = [0.0; 6];
@@ -2097,8 +2119,9 @@ mod tests {
     use super::*;
     use tms_plant::{FaultInjection, Simulation};
 
-    /// The HEX thermocouples go to the mean of their lags, a refused one at its estimate;
-    /// an estimate the data does not move at all (infinite sigma) is no lag to equalise.
+    /// The HEX thermocouples go to the mean of their lags, a refused one at its estimate
+    /// less two sigmas; an estimate the data does not move at all (infinite sigma), or
+    /// whose bound is not above zero, is no lag to equalise.
     #[test]
     fn the_hex_lags_are_equalised_to_their_mean_with_a_refused_ones_estimate() {
         let keys = tms_observer::identify::LAG_KEYS;
@@ -2112,7 +2135,7 @@ mod tests {
         lag_s[2] = 0.2;
         let mut lags = LagIdentification {
             fitted: Vec::new(),
-            refused: vec![refused(0, f64::NAN, f64::INFINITY), refused(1, 0.8, 0.3)],
+            refused: vec![refused(0, f64::NAN, f64::INFINITY), refused(1, 0.8, 0.15)],
             lag: tms_observer::SensorLag {
                 lag_s,
                 filter_s: DEFAULT_LAG_FILTER_S,
@@ -2124,11 +2147,17 @@ mod tests {
             rms_after: 1.0,
         };
         let eq = equalized_hex_lags(&lags).unwrap();
-        assert_eq!(eq.lag_s, [0.0, 0.8, 0.2, 0.0, 0.0, 0.0]);
-        assert!((eq.filter_s - 0.5).abs() < 1e-12);
+        // The refused 0.8 +- 0.15 s enters at its lower bound, 0.5 s.
+        assert_eq!(eq.lag_s[0], 0.0);
+        assert!((eq.lag_s[1] - 0.5).abs() < 1e-12, "{:?}", eq.lag_s);
+        assert_eq!(eq.lag_s[2], 0.2);
+        assert!((eq.filter_s - 0.35).abs() < 1e-12);
         assert!(eq.compensate);
         // The compensated channels are left with the common lag.
         assert_eq!(eq.effective_s()[1], eq.effective_s()[2]);
+        // A lower bound at or under zero says nothing of the lag: nothing to equalise.
+        lags.refused[1].sigma = 0.4;
+        assert_eq!(equalized_hex_lags(&lags), None);
         lags.refused[1].sigma = f64::INFINITY;
         assert_eq!(equalized_hex_lags(&lags), None);
     }

@@ -176,9 +176,13 @@ fn sensor_lag_header(c: &Commissioning) -> String {
                     String::new()
                 },
                 if used(r.key) > 0.0 {
-                    "its estimate taken for the common lag of the HEX thermocouples"
+                    format!(
+                        "{:.3} s (its estimate less {} sigmas) taken for the common lag of the HEX thermocouples",
+                        used(r.key),
+                        tms_evaluation::commission::REFUSED_LAG_SIGMAS
+                    )
                 } else {
-                    "0 (uncompensated)"
+                    "0 (uncompensated)".to_string()
                 },
                 r.needs
             ));
@@ -225,7 +229,7 @@ fn key_note(c: &Commissioning, section: &str, key: &str) -> Option<String> {
                 .into(),
         ),
         ("observer.sensor_lag", "lag_s") => Some(
-            "thermocouple lags fitted on the fit part, or estimated where not pinned (0: none)"
+            "thermocouple lags fitted on the fit part, or where not pinned its estimate less two sigmas (0: none)"
                 .into(),
         ),
         ("observer.sensor_lag", "filter_s") => Some(

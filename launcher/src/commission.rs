@@ -167,6 +167,7 @@ fn sensor_lag_header(c: &Commissioning) -> String {
                 .map_or(0.0, |(i, lag)| lag.lag_s[i])
         };
         for r in &l.refused {
+            let taken = used(r.key);
             head.push_str(&format!(
                 "# [observer.sensor_lag] {} NOT fitted{}: {}; it needs {}.\n",
                 r.key,
@@ -175,10 +176,9 @@ fn sensor_lag_header(c: &Commissioning) -> String {
                 } else {
                     String::new()
                 },
-                if used(r.key) > 0.0 {
+                if taken > 0.0 {
                     format!(
-                        "{:.3} s (its estimate less {} sigmas) taken for the common lag of the HEX thermocouples",
-                        used(r.key),
+                        "{taken:.3} s (its estimate less {} sigmas) taken for the common lag of the HEX thermocouples",
                         tms_evaluation::commission::REFUSED_LAG_SIGMAS
                     )
                 } else {

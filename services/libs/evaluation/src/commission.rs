@@ -1883,25 +1883,23 @@ fn signature_lags(cfg: &Config, lags: Option<&LagIdentification>) -> SignatureLa
     out
 }
 
-/// Channel `c`'s refused lag estimate less [`REFUSED_LAG_SIGMAS`] standard deviations [s]
-/// (None: no estimate, see [`refused_lag_estimate`]).
-fn refused_lag_bound(lags: &LagIdentification, c: usize) -> Option<f64> {
+/// Channel `c`'s refused lag fit, when the data moved it at all (finite value and sigma,
+/// positive value): not pinned, but a better model of the sensor than none.
+fn refused_lag(lags: &LagIdentification, c: usize) -> Option<&tms_observer::RefusedParameter> {
     lags.refused
         .iter()
         .find(|r| r.key == tms_observer::identify::LAG_KEYS[c])
         .filter(|r| r.value.is_finite() && r.sigma.is_finite() && r.value > 0.0)
-        .map(|r| r.value - REFUSED_LAG_SIGMAS * r.sigma)
 }
 
-/// Channel `c`'s lag as the refused fit estimated it [s], when the data moved it at all
-/// (finite value and sigma, positive): not pinned, but a better model of the sensor than
-/// none.
+/// Channel `c`'s lag as the refused fit estimated it [s] ([`refused_lag`]).
 fn refused_lag_estimate(lags: &LagIdentification, c: usize) -> Option<f64> {
-    lags.refused
-        .iter()
-        .find(|r| r.key == tms_observer::identify::LAG_KEYS[c])
-        .filter(|r| r.value.is_finite() && r.sigma.is_finite() && r.value > 0.0)
-        .map(|r| r.value)
+    refused_lag(lags, c).map(|r| r.value)
+}
+
+/// That estimate less [`REFUSED_LAG_SIGMAS`] standard deviations [s].
+fn refused_lag_bound(lags: &LagIdentification, c: usize) -> Option<f64> {
+    refused_lag(lags, c).map(|r| r.value - REFUSED_LAG_SIGMAS * r.sigma)
 }
 
 /// Step 1b: the thermocouples' lags at the fitted parameters (fixed schedule, no
@@ -1975,18 +1973,20 @@ pub const REFUSED_LAG_SIGMAS: f64 = 2.0;
 /// The two HEX thermocouples (T_h_out, T_c_out) brought to one common lag, the mean of
 /// their lags (each fitted, or where the recording did not pin it, its estimate less
 /// [`REFUSED_LAG_SIGMAS`] standard deviations): the fast one lagged, the slow one led.
+/// Why: observer 4 weighs T_h_out's one-step error against
+/// the air side's, and with lags that differ a leak's first second reads as the air side
+/// cooling before the coolant does, which the model explains away (on a rig with 0.8 and
+/// 0.2 s the leak's residual stayed at its healthy level for the first second). With one
+/// lag the readings keep the plant's timing between them, and the lead on the slower
+/// sensor amplifies its noise by only slow / common. None: either lag is unknown.
+///
 /// Why the lower bound: a lead on a sensor that lags less than assumed overshoots every
 /// step, and the overshoot reads as a fault; one that lags more is only left slower.
 /// Measured on the reference rig (T_h_out 0.5 s): the recordings of seeds 7-10 put
 /// T_h_out's refused estimate anywhere from 0.29 to 1.13 s (+-0.08-0.24 s), and at
 /// 1000 Hz the 0.73 s of seed 8, taken as it came, led T_h_out past its lag; every
 /// low-flow step then read as a leak, and one of 20 healthy flights raised observer 4
-/// at 1.15 times its threshold (without the common lag, 0.53). Why: observer 4 weighs T_h_out's one-step error against
-/// the air side's, and with lags that differ a leak's first second reads as the air side
-/// cooling before the coolant does, which the model explains away (on a rig with 0.8 and
-/// 0.2 s the leak's residual stayed at its healthy level for the first second). With one
-/// lag the readings keep the plant's timing between them, and the lead on the slower
-/// sensor amplifies its noise by only slow / common. None: either lag is unknown.
+/// at 1.15 times its threshold (without the common lag, 0.53).
 fn equalized_hex_lags(lags: &LagIdentification) -> Option<tms_observer::SensorLag> {
     let estimate = |c: usize| -> Option<f64> {
         let fitted = lags.lag.lag_s[c];

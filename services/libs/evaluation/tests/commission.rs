@@ -77,10 +77,11 @@ impl Outcome {
     fn measured_mdf(&self, flights: usize) -> [[Option<f64>; 2]; 4] {
         let need = (0.95 * flights as f64).ceil() as usize;
         std::array::from_fn(|f| {
+            let mut largest_first = self.size_scan[f].clone();
+            largest_first.sort_by(|a, b| b.0.total_cmp(&a.0));
             std::array::from_fn(|at| {
-                let mut scan = self.size_scan[f].clone();
-                scan.sort_by(|a, b| b.0.total_cmp(&a.0));
-                scan.iter()
+                largest_first
+                    .iter()
                     .take_while(|(_, n)| n[at] >= need)
                     .last()
                     .map(|(size, _)| *size)
@@ -322,16 +323,9 @@ impl SizeScan {
     /// COMMISSION_FRACTIONS (default 0.005,0.01,0.02,0.05,0.1) and COMMISSION_LEAK_SIZES (default
     /// 0.2,0.3,0.4); "" scans none.
     fn from_env() -> Self {
-        let list = |key: &str, default: &str| -> Vec<f64> {
-            std::env::var(key)
-                .unwrap_or_else(|_| default.into())
-                .split(',')
-                .filter_map(|r| r.trim().parse().ok())
-                .collect()
-        };
         SizeScan {
-            fractions: list("COMMISSION_FRACTIONS", "0.005,0.01,0.02,0.05,0.1"),
-            leak_sizes: list("COMMISSION_LEAK_SIZES", "0.2,0.3,0.4"),
+            fractions: env_list("COMMISSION_FRACTIONS", "0.005,0.01,0.02,0.05,0.1"),
+            leak_sizes: env_list("COMMISSION_LEAK_SIZES", "0.2,0.3,0.4"),
         }
     }
 
@@ -345,6 +339,16 @@ impl SizeScan {
                 .collect(),
         }
     }
+}
+
+/// The comma-separated numbers of environment variable `key` (`default` when unset; ""
+/// gives none).
+fn env_list<T: std::str::FromStr>(key: &str, default: &str) -> Vec<T> {
+    std::env::var(key)
+        .unwrap_or_else(|_| default.into())
+        .split(',')
+        .filter_map(|r| r.trim().parse().ok())
+        .collect()
 }
 
 /// The delay from the onset to the isolation of a fault whose own observers are `own`
@@ -539,11 +543,7 @@ fn commissioned_on_another_rig_at_500_hz_it_raises_nothing_healthy_and_isolates_
 #[ignore = "long: 8 rigs drawn at random, 10 minutes each, 4 flights of each kind (cargo test -- --ignored)"]
 fn commissioned_on_8_drawn_rigs_it_raises_nothing_and_isolates_the_pump_and_fan_faults() {
     // COMMISSION_DRAWN=1,2,9 runs those rigs' seeds.
-    let seeds: Vec<u64> = std::env::var("COMMISSION_DRAWN")
-        .unwrap_or_else(|_| "1,2,3,4,5,6,7,8".into())
-        .split(',')
-        .filter_map(|r| r.trim().parse().ok())
-        .collect();
+    let seeds: Vec<u64> = env_list("COMMISSION_DRAWN", "1,2,3,4,5,6,7,8");
     on_drawn_rigs(&seeds, 4);
 }
 
@@ -608,11 +608,7 @@ fn campaign(rig: &Rig, default_rates: &str) {
     let mut healthy = Vec::new();
     let scan = SizeScan::from_env();
     // COMMISSION_RATES=200 runs one rate.
-    let rates: Vec<f64> = std::env::var("COMMISSION_RATES")
-        .unwrap_or_else(|_| default_rates.into())
-        .split(',')
-        .filter_map(|r| r.trim().parse().ok())
-        .collect();
+    let rates: Vec<f64> = env_list("COMMISSION_RATES", default_rates);
     for &rate in &rates {
         let o = commission_and_fly(rig, rate, 5, 20, &scan);
         let spread = |v: &[f64]| {

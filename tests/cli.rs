@@ -384,6 +384,30 @@ fn bad_arguments_are_usage_errors() {
 }
 
 #[test]
+fn a_datasheet_lag_that_is_not_one_is_a_usage_error_naming_it() {
+    for (value, says) in [
+        ("T_hot=0.5", "unknown channel `T_hot`"),
+        ("T_h_out=0.5+-x", "the standard deviation `x`"),
+    ] {
+        let out = launcher(&[
+            "commission",
+            "--from",
+            "/dev/null",
+            "--out",
+            "/dev/null",
+            "--sensor-lag-s",
+            value,
+        ]);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{err}");
+        assert!(
+            err.contains("--sensor-lag-s") && err.contains(says),
+            "{err}"
+        );
+    }
+}
+
+#[test]
 fn deploy_default_config_is_the_embedded_default_and_names_every_key() {
     let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../deploy/default.toml");
     let text = std::fs::read_to_string(path).unwrap();

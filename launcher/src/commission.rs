@@ -39,6 +39,12 @@ pub struct Args {
     /// embedded defaults].
     #[arg(long)]
     pub config: Option<PathBuf>,
+    /// A sensor's lag from its datasheet, CHANNEL=LAG+-SIGMA in seconds (repeatable;
+    /// `T_h_out=0.5+-0.05`): weighed with the recording's own estimate (inverse variances),
+    /// so a lag the recording leaves unpinned is compensated once the two together pin it.
+    /// Without +-SIGMA the lag is taken as exact and the recording is not asked.
+    #[arg(long = "sensor-lag-s", value_name = "CHANNEL=LAG[+-SIGMA]")]
+    pub sensor_lag_s: Vec<tms_observer::identify::LagDatasheet>,
 }
 
 pub fn run(args: Args) -> Result<()> {
@@ -58,6 +64,7 @@ pub fn run(args: Args) -> Result<()> {
         margin: args.margin,
         validation_margin: args.validation_margin,
         persistence_s: Some(args.persistence_s),
+        sensor_lag_datasheet: args.sensor_lag_s,
         ..CommissionOptions::default()
     };
     let c = tms_evaluation::commission(&base, &samples, &name, &o, &progress)
@@ -153,10 +160,23 @@ fn rig_toml(config: &Config, c: &Commissioning, o: &CommissionOptions) -> String
 fn sensor_lag_header(c: &Commissioning) -> String {
     let mut head = String::new();
     if let Some(l) = &c.sensor_lags {
+        for w in &l.datasheet {
+            head.push_str(&format!(
+                "# [observer.sensor_lag] {}.\n",
+                tms_evaluation::commission::datasheet_text(w)
+            ));
+        }
         for p in &l.fitted {
             head.push_str(&format!(
-                "# [observer.sensor_lag] {}: fitted {:.4} +- {:.4} s.\n",
-                p.key, p.value, p.sigma
+                "# [observer.sensor_lag] {}: {} {:.4} +- {:.4} s.\n",
+                p.key,
+                if with_datasheet(l, p.key) {
+                    "datasheet and recording"
+                } else {
+                    "fitted"
+                },
+                p.value,
+                p.sigma
             ));
         }
         let used = |key: &str| -> f64 {
@@ -197,6 +217,11 @@ fn sensor_lag_header(c: &Commissioning) -> String {
     head
 }
 
+/// Whether the lag `key` was weighed with a datasheet's.
+fn with_datasheet(l: &tms_observer::LagIdentification, key: &str) -> bool {
+    l.datasheet.iter().any(|w| w.key == key)
+}
+
 /// Why a key of the commissioned config has its value, by `[section]` and key.
 fn key_note(c: &Commissioning, section: &str, key: &str) -> Option<String> {
     match (section, key) {
@@ -229,7 +254,7 @@ fn key_note(c: &Commissioning, section: &str, key: &str) -> Option<String> {
                 .into(),
         ),
         ("observer.sensor_lag", "lag_s") => Some(
-            "thermocouple lags fitted on the fit part, or where not pinned its estimate less two sigmas (0: none)"
+            "thermocouple lags fitted on the fit part (weighed with --sensor-lag-s where given), or where not pinned its estimate less two sigmas (0: none)"
                 .into(),
         ),
         ("observer.sensor_lag", "filter_s") => Some(
@@ -297,8 +322,13 @@ pub fn summary(c: &Commissioning, o: &CommissionOptions) -> String {
     if let Some(l) = &c.sensor_lags {
         for p in &l.fitted {
             s.push_str(&format!(
-                "| {} | (none) | {:.4} s | {:.4} s ({:.1} %) |\n",
+                "| {} | {} | {:.4} s | {:.4} s ({:.1} %) |\n",
                 p.key,
+                if with_datasheet(l, p.key) {
+                    "datasheet"
+                } else {
+                    "(none)"
+                },
                 p.value,
                 p.sigma,
                 100.0 * p.sigma / p.value.abs().max(1e-300)
@@ -315,6 +345,12 @@ pub fn summary(c: &Commissioning, o: &CommissionOptions) -> String {
                 r.key, r.needs
             ));
         }
+    }
+    for w in c.sensor_lags.iter().flat_map(|l| &l.datasheet) {
+        s.push_str(&format!(
+            "\nsensor lag {}\n",
+            tms_evaluation::commission::datasheet_text(w)
+        ));
     }
     if !c.lag_compensation_note.is_empty() {
         s.push_str(&format!(

@@ -87,6 +87,9 @@ pub struct CommissionOptions {
     /// The sensors' lags known beforehand (a datasheet's, per channel [s]): compensated
     /// with `sensor_lag_filter_s` as they are, not fitted.
     pub sensor_lag_given: Option<[f64; 6]>,
+    /// Sensor lags from a datasheet, each with its standard deviation: weighed with the
+    /// recording's fit of it ([`LagIdentification::with_datasheet`]).
+    pub sensor_lag_datasheet: Vec<tms_observer::identify::LagDatasheet>,
     /// The kappa of the most sensitive signed-mean candidate. The default kappa (15) is
     /// for thresholds from a short per-run baseline, whose MAD scatters several-fold;
     /// commissioning floors every linear threshold at `margin` times the fit part's own
@@ -137,6 +140,7 @@ impl Default for CommissionOptions {
             rate: 0.95,
             sensor_lag_filter_s: Some(DEFAULT_LAG_FILTER_S),
             sensor_lag_given: None,
+            sensor_lag_datasheet: Vec::new(),
             low_kappa: 6.0,
             fast_within_s: 1.0,
             window_fractions: vec![0.5],
@@ -1099,6 +1103,30 @@ impl CommissionOptions {
                 )));
             }
         }
+        let sheets = &o.sensor_lag_datasheet;
+        if let Some((i, d)) = sheets
+            .iter()
+            .enumerate()
+            .find(|(i, d)| sheets[..*i].iter().any(|e| e.channel == d.channel))
+        {
+            return Err(CommissionError::Options(format!(
+                "datasheet lag {} given twice for {} (entries {} and {})",
+                d.lag_s,
+                tms_plant::CHANNELS[d.channel],
+                sheets
+                    .iter()
+                    .position(|e| e.channel == d.channel)
+                    .unwrap_or(0)
+                    + 1,
+                i + 1
+            )));
+        }
+        if !sheets.is_empty() && (o.sensor_lag_filter_s.is_none() || o.sensor_lag_given.is_some()) {
+            return Err(CommissionError::Options(
+                "datasheet lags need the lag fit (a sensor-lag filter, and no lags given outright)"
+                    .into(),
+            ));
+        }
         Ok(())
     }
 }
@@ -1933,7 +1961,14 @@ fn lag_stage(
         filter_s,
         tms_observer::identify::LAG_MAX_RELATIVE_SIGMA,
         |m| progress(&format!("identification: {m}")),
-    )?;
+    )?
+    .with_datasheet(
+        &o.sensor_lag_datasheet,
+        tms_observer::identify::LAG_MAX_RELATIVE_SIGMA,
+    );
+    for w in &lags.datasheet {
+        progress(&format!("sensor lags: {}", datasheet_text(w)));
+    }
     progress(&format!(
         "sensor lags: {}{}; block-mean RMS over noise {:.2} without compensation, {:.2} with",
         lags.fitted
@@ -1964,6 +1999,33 @@ fn lag_stage(
     };
     cfg.observer.sensor_lag = lag.any().then_some(lag);
     Ok(Some(lags))
+}
+
+/// How a datasheet lag was weighed with the recording's: "T_h_out: datasheet 0.500 +-
+/// 0.050 s, recording 0.290 +- 0.080 s (2.2 sigmas apart): 0.441 +- 0.042 s".
+pub fn datasheet_text(w: &tms_observer::identify::LagWeighed) -> String {
+    let d = &w.datasheet;
+    let recording = match w.recording {
+        Some([v, sg]) => format!(
+            ", recording {v:.3} +- {sg:.3} s ({:.1} sigmas apart{})",
+            w.disagreement_sigmas,
+            if w.disagreement_sigmas > 3.0 {
+                ": more than their spreads explain (the fit also takes up the model's own HEX timing, or the datasheet is not this sensor's)"
+            } else {
+                ""
+            }
+        ),
+        None if d.sigma_s == 0.0 => " (exact: the recording is not asked)".into(),
+        None => " (the recording does not estimate it)".into(),
+    };
+    format!(
+        "{}: datasheet {:.3} +- {:.3} s{recording}: {:.3} +- {:.3} s taken",
+        tms_plant::CHANNELS[d.channel],
+        d.lag_s,
+        d.sigma_s,
+        w.combined[0],
+        w.combined[1]
+    )
 }
 
 /// A refused lag estimate enters the common lag at this many of its standard deviations
@@ -2145,6 +2207,7 @@ mod tests {
             blocks: 0,
             rms_before: 1.0,
             rms_after: 1.0,
+            datasheet: Vec::new(),
         };
         let eq = equalized_hex_lags(&lags).unwrap();
         // The refused 0.8 +- 0.15 s enters at its lower bound, 0.5 s.
@@ -2274,5 +2337,42 @@ mod tests {
         assert_eq!(dx, dx_lag, "the lag is the sensor's, not the plant's");
         // A ramp-like fall read through a 0.5 s lag at 0.5 s: well under half of it.
         assert!(dy_lag.abs() < 0.5 * dx.abs() && dy_lag.abs() > 0.1 * dx.abs());
+    }
+
+    #[test]
+    fn datasheet_lags_are_checked_and_said_as_weighed() {
+        let sheet = |s: &str| -> tms_observer::identify::LagDatasheet { s.parse().unwrap() };
+        let twice = CommissionOptions {
+            sensor_lag_datasheet: vec![sheet("T_h_out=0.5+-0.05"), sheet("T_h_out=0.6+-0.05")],
+            ..CommissionOptions::default()
+        };
+        let e = twice.validate().unwrap_err().to_string();
+        assert!(
+            e.contains("given twice for T_h_out (entries 1 and 2)"),
+            "{e}"
+        );
+        let without_fit = CommissionOptions {
+            sensor_lag_datasheet: vec![sheet("T_h_out=0.5+-0.05")],
+            sensor_lag_filter_s: None,
+            ..CommissionOptions::default()
+        };
+        assert!(without_fit.validate().is_err());
+
+        let w = |recording, disagreement_sigmas| tms_observer::identify::LagWeighed {
+            key: "sensor_lag_s.T_c_out",
+            datasheet: sheet("T_c_out=0.3+-0.03"),
+            recording,
+            combined: [0.385, 0.015],
+            disagreement_sigmas,
+        };
+        let t = datasheet_text(&w(Some([0.412, 0.017]), 3.27));
+        assert!(
+            t.starts_with("T_c_out: datasheet 0.300 +- 0.030 s, recording 0.412 +- 0.017 s (3.3 sigmas apart: more than")
+                && t.ends_with(": 0.385 +- 0.015 s taken"),
+            "{t}"
+        );
+        let t = datasheet_text(&w(Some([0.33, 0.02]), 0.8));
+        assert!(t.contains("(0.8 sigmas apart): 0.385"), "{t}");
+        assert!(datasheet_text(&w(None, 0.0)).contains("the recording does not estimate it"));
     }
 }

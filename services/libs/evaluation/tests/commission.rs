@@ -169,6 +169,23 @@ fn rig_recording(
     (cfg, rec)
 }
 
+/// The default options, with the datasheet lags of COMMISSION_LAG_DATASHEET
+/// (`T_h_out=0.5+-0.05`, comma-separated) when set: `launcher commission --sensor-lag-s`.
+fn campaign_options() -> CommissionOptions {
+    let sheets = std::env::var("COMMISSION_LAG_DATASHEET").unwrap_or_default();
+    CommissionOptions {
+        sensor_lag_datasheet: sheets
+            .split(',')
+            .filter(|e| !e.trim().is_empty())
+            .map(|e| {
+                e.parse()
+                    .unwrap_or_else(|m| panic!("COMMISSION_LAG_DATASHEET: {m}"))
+            })
+            .collect(),
+        ..CommissionOptions::default()
+    }
+}
+
 /// Commissioning's progress lines, printed with COMMISSION_PROGRESS=1.
 fn progress(m: &str) {
     if std::env::var_os("COMMISSION_PROGRESS").is_some() {
@@ -224,14 +241,7 @@ fn commission_and_fly(
         scale_of("ua_w_per_k"),
         scale_of("tau_fan_s"),
     );
-    let c = commission(
-        &cfg,
-        &rec,
-        rig.name,
-        &CommissionOptions::default(),
-        &progress,
-    )
-    .unwrap();
+    let c = commission(&cfg, &rec, rig.name, &campaign_options(), &progress).unwrap();
 
     // What the rig's plant is: the fit must find the parameters the simulator scaled.
     let truth = |key: &str, scale: f64| {

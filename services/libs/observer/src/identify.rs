@@ -704,6 +704,8 @@ pub struct LagIdentification {
     /// noise, with no lag in the model and with the fitted ones (about 1: noise only).
     pub rms_before: f64,
     pub rms_after: f64,
+    /// The datasheet lags weighed in ([`LagIdentification::with_datasheet`]).
+    pub datasheet: Vec<LagWeighed>,
 }
 
 /// The HEX temperatures (T_h_out, T_c_out) as the model has them, simulated from the
@@ -839,6 +841,7 @@ pub fn identify_lags(
             blocks: raw0.len(),
             rms_before,
             rms_after,
+            datasheet: Vec::new(),
         };
     loop {
         if chs.is_empty() {
@@ -992,6 +995,157 @@ fn fitted_lags(chs: &[usize], s: &[f64], sig: &[f64]) -> (Vec<FittedParameter>, 
     (fitted, lag_s)
 }
 
+/// A sensor's lag as its datasheet (or a bench test) gives it: the recording's fit is
+/// weighed against it ([`LagIdentification::with_datasheet`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LagDatasheet {
+    /// The channel ([`tms_plant::CHANNELS`]).
+    pub channel: usize,
+    pub lag_s: f64,
+    /// One standard deviation [s]; 0: the lag is known exactly and the recording is not
+    /// asked.
+    pub sigma_s: f64,
+}
+
+impl std::str::FromStr for LagDatasheet {
+    type Err = String;
+
+    /// `CHANNEL=LAG` (known exactly) or `CHANNEL=LAG+-SIGMA` (also `±`), in seconds:
+    /// `T_h_out=0.5+-0.05`.
+    fn from_str(s: &str) -> Result<Self, String> {
+        let (name, value) = s
+            .split_once('=')
+            .ok_or_else(|| format!("`{s}`: expected CHANNEL=LAG or CHANNEL=LAG+-SIGMA [s]"))?;
+        let channel = tms_plant::CHANNELS
+            .iter()
+            .position(|c| *c == name.trim())
+            .ok_or_else(|| {
+                format!(
+                    "`{s}`: unknown channel `{}` (one of {})",
+                    name.trim(),
+                    tms_plant::CHANNELS.join(", ")
+                )
+            })?;
+        let (lag, sigma) = match value.split_once("+-").or_else(|| value.split_once('±')) {
+            Some((l, sg)) => (l, Some(sg)),
+            None => (value, None),
+        };
+        let number = |t: &str, what: &str| -> Result<f64, String> {
+            t.trim()
+                .parse::<f64>()
+                .ok()
+                .filter(|v| v.is_finite() && *v >= 0.0)
+                .ok_or_else(|| {
+                    format!(
+                        "`{s}`: the {what} `{}` is not a number of seconds >= 0",
+                        t.trim()
+                    )
+                })
+        };
+        let lag_s = number(lag, "lag")?;
+        if lag_s == 0.0 {
+            return Err(format!(
+                "`{s}`: a lag must be above 0 s (a sensor without lag needs no entry)"
+            ));
+        }
+        if lag_s > crate::lead::MAX_LAG_S {
+            return Err(format!(
+                "`{s}`: a lag of {lag_s} s is beyond the {} s the compensation leads",
+                crate::lead::MAX_LAG_S
+            ));
+        }
+        let sigma_s = sigma.map_or(Ok(0.0), |t| number(t, "standard deviation"))?;
+        Ok(Self {
+            channel,
+            lag_s,
+            sigma_s,
+        })
+    }
+}
+
+/// How one datasheet lag and the recording's estimate were weighed together.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LagWeighed {
+    pub key: &'static str,
+    pub datasheet: LagDatasheet,
+    /// The recording's estimate and its standard deviation (None: the channel is not
+    /// fitted, or the recording does not move it, or the datasheet's lag is exact).
+    pub recording: Option<[f64; 2]>,
+    /// The two combined (inverse-variance weights): the value used, and its sigma.
+    pub combined: [f64; 2],
+    /// How many combined standard deviations apart the two are (0 without a recording
+    /// estimate): past 3, one of them is wrong.
+    pub disagreement_sigmas: f64,
+}
+
+impl LagIdentification {
+    /// Each datasheet lag weighed with the recording's estimate of it (fitted or refused):
+    /// inverse-variance weights, which is the fit with the datasheet as a Gaussian prior
+    /// while the two channels' residuals stay separate (each reads its own lag). Why:
+    /// 10 minutes of flight leave T_h_out's lag at +-0.08-0.24 s on the reference rig, with
+    /// estimates scattered from 0.29 to 1.13 s for a 0.5 s sensor; a thermocouple's
+    /// datasheet knows it to a few per cent. The combined lag is pinned (compensated as
+    /// fitted) when its relative sigma is within `max_relative_sigma`, else refused with the
+    /// combined estimate.
+    pub fn with_datasheet(mut self, sheets: &[LagDatasheet], max_relative_sigma: f64) -> Self {
+        for d in sheets {
+            let key = LAG_KEYS[d.channel];
+            let recording = self
+                .fitted
+                .iter()
+                .map(|p| (p.key, p.value, p.sigma))
+                .chain(self.refused.iter().map(|r| (r.key, r.value, r.sigma)))
+                .find(|(k, _, _)| *k == key)
+                .filter(|(_, v, sg)| v.is_finite() && sg.is_finite() && *sg > 0.0)
+                .map(|(_, v, sg)| [v, sg])
+                .filter(|_| d.sigma_s > 0.0);
+            let combined = match recording {
+                Some([v, sg]) => {
+                    let (wr, wd) = (sg.powi(-2), d.sigma_s.powi(-2));
+                    [(wr * v + wd * d.lag_s) / (wr + wd), (wr + wd).powf(-0.5)]
+                }
+                None => [d.lag_s, d.sigma_s],
+            };
+            let disagreement_sigmas = recording.map_or(0.0, |[v, sg]| {
+                (v - d.lag_s).abs() / (sg * sg + d.sigma_s * d.sigma_s).sqrt()
+            });
+            let needs = self
+                .refused
+                .iter()
+                .find(|r| r.key == key)
+                .map_or(LAG_NEEDS, |r| r.needs);
+            self.fitted.retain(|p| p.key != key);
+            self.refused.retain(|r| r.key != key);
+            let [value, sigma] = combined;
+            if value > 0.0 && sigma <= max_relative_sigma * value {
+                self.fitted.push(FittedParameter {
+                    key,
+                    nominal: 0.0,
+                    value,
+                    sigma,
+                });
+                self.lag.lag_s[d.channel] = value;
+            } else {
+                self.refused.push(RefusedParameter {
+                    key,
+                    value,
+                    sigma,
+                    needs,
+                });
+                self.lag.lag_s[d.channel] = 0.0;
+            }
+            self.datasheet.push(LagWeighed {
+                key,
+                datasheet: *d,
+                recording,
+                combined,
+                disagreement_sigmas,
+            });
+        }
+        self
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -1102,5 +1256,84 @@ mod tests {
         let fit = gauss_newton(2, e0, residual).unwrap();
         assert!((fit.s[0] - 1.1).abs() < 1e-9 && (fit.s[1] - 0.9).abs() < 1e-9);
         assert!(fit.e.norm() < 1e-9);
+    }
+
+    /// T_h_out refused at 0.29 +- 0.08 s, T_c_out fitted at 0.38 +- 0.02 s: the reference
+    /// rig's 1000 Hz recording of seed 7.
+    fn reference_lags() -> LagIdentification {
+        let mut lag_s = [0.0; 6];
+        lag_s[2] = 0.38;
+        LagIdentification {
+            fitted: vec![FittedParameter {
+                key: LAG_KEYS[2],
+                nominal: 0.0,
+                value: 0.38,
+                sigma: 0.02,
+            }],
+            refused: vec![RefusedParameter {
+                key: LAG_KEYS[1],
+                value: 0.29,
+                sigma: 0.08,
+                needs: LAG_NEEDS,
+            }],
+            lag: crate::SensorLag {
+                lag_s,
+                filter_s: 0.1,
+                compensate: true,
+            },
+            iterations: 1,
+            blocks: 100,
+            rms_before: 2.0,
+            rms_after: 1.0,
+            datasheet: Vec::new(),
+        }
+    }
+
+    #[test]
+    fn a_datasheet_lag_is_weighed_with_the_recordings_and_pins_a_refused_one() {
+        let sheet = |s: &str| -> LagDatasheet { s.parse().unwrap() };
+        let l = reference_lags().with_datasheet(&[sheet("T_h_out=0.5+-0.05")], 0.1);
+        // Inverse variances: (0.29 / 0.0064 + 0.5 / 0.0025) / (1 / 0.0064 + 1 / 0.0025).
+        let (w_r, w_d) = (1.0 / 0.0064, 1.0 / 0.0025);
+        let v = (0.29 * w_r + 0.5 * w_d) / (w_r + w_d);
+        let p = l.fitted.iter().find(|p| p.key == LAG_KEYS[1]).unwrap();
+        assert!((p.value - v).abs() < 1e-12 && (p.sigma - (w_r + w_d).powf(-0.5)).abs() < 1e-12);
+        assert_eq!(l.lag.lag_s[1], p.value, "compensated as fitted");
+        assert!(l.refused.iter().all(|r| r.key != LAG_KEYS[1]));
+        let w = &l.datasheet[0];
+        assert_eq!(w.recording, Some([0.29, 0.08]));
+        assert!((w.disagreement_sigmas - 0.21 / (0.0064f64 + 0.0025).sqrt()).abs() < 1e-12);
+        // T_c_out untouched.
+        assert_eq!(l.lag.lag_s[2], 0.38);
+
+        // A loose datasheet leaves it refused, at the combined estimate (not compensated).
+        let l = reference_lags().with_datasheet(&[sheet("T_h_out=0.5±0.2")], 0.1);
+        let r = l.refused.iter().find(|r| r.key == LAG_KEYS[1]).unwrap();
+        assert!(r.value > 0.29 && r.value < 0.5 && r.sigma < 0.08, "{r:?}");
+        assert_eq!(l.lag.lag_s[1], 0.0);
+
+        // Exact: the recording is not asked; a channel the fit does not cover takes the
+        // datasheet alone.
+        let l = reference_lags()
+            .with_datasheet(&[sheet("T_h_out=0.45"), sheet("w_fan = 0.2+-0.01")], 0.1);
+        assert_eq!((l.lag.lag_s[1], l.lag.lag_s[5]), (0.45, 0.2));
+        assert_eq!(l.datasheet[0].recording, None);
+        assert_eq!(l.datasheet[1].combined, [0.2, 0.01]);
+    }
+
+    #[test]
+    fn a_datasheet_lag_that_is_not_one_is_refused_with_its_text() {
+        for (text, says) in [
+            ("T_h_out", "expected CHANNEL=LAG"),
+            ("T_hot=0.5", "unknown channel `T_hot`"),
+            ("T_h_out=fast", "the lag `fast`"),
+            ("T_h_out=0.5+-", "the standard deviation ``"),
+            ("T_h_out=-0.5", "the lag `-0.5`"),
+            ("T_h_out=0", "above 0 s"),
+            ("T_h_out=90", "beyond"),
+        ] {
+            let e = text.parse::<LagDatasheet>().unwrap_err();
+            assert!(e.contains(says) && e.contains(text), "{text}: {e}");
+        }
     }
 }

@@ -166,19 +166,6 @@ fn sensor_lag_header(c: &Commissioning) -> String {
                 tms_evaluation::commission::datasheet_text(w)
             ));
         }
-        for p in &l.fitted {
-            head.push_str(&format!(
-                "# [observer.sensor_lag] {}: {} {:.4} +- {:.4} s.\n",
-                p.key,
-                if with_datasheet(l, p.key) {
-                    "datasheet and recording"
-                } else {
-                    "fitted"
-                },
-                p.value,
-                p.sigma
-            ));
-        }
         let used = |key: &str| -> f64 {
             tms_observer::identify::LAG_KEYS
                 .iter()
@@ -186,6 +173,28 @@ fn sensor_lag_header(c: &Commissioning) -> String {
                 .zip(c.config.observer.sensor_lag.as_ref())
                 .map_or(0.0, |(i, lag)| lag.lag_s[i])
         };
+        for p in &l.fitted {
+            let taken = used(p.key);
+            head.push_str(&format!(
+                "# [observer.sensor_lag] {}: {} {:.4} +- {:.4} s{}.\n",
+                p.key,
+                if with_datasheet(l, p.key) {
+                    "datasheet and recording"
+                } else {
+                    "fitted"
+                },
+                p.value,
+                p.sigma,
+                if taken > 0.0 && (taken - p.value).abs() > 5e-4 {
+                    format!(
+                        "; {taken:.3} s (less {} sigmas) taken for the common lag of the HEX thermocouples",
+                        tms_evaluation::commission::LAG_BOUND_SIGMAS
+                    )
+                } else {
+                    String::new()
+                }
+            ));
+        }
         for r in &l.refused {
             let taken = used(r.key);
             head.push_str(&format!(
@@ -199,7 +208,7 @@ fn sensor_lag_header(c: &Commissioning) -> String {
                 if taken > 0.0 {
                     format!(
                         "{taken:.3} s (its estimate less {} sigmas) taken for the common lag of the HEX thermocouples",
-                        tms_evaluation::commission::REFUSED_LAG_SIGMAS
+                        tms_evaluation::commission::LAG_BOUND_SIGMAS
                     )
                 } else {
                     "0 (uncompensated)".to_string()
@@ -254,7 +263,7 @@ fn key_note(c: &Commissioning, section: &str, key: &str) -> Option<String> {
                 .into(),
         ),
         ("observer.sensor_lag", "lag_s") => Some(
-            "thermocouple lags fitted on the fit part (weighed with --sensor-lag-s where given), or where not pinned its estimate less two sigmas (0: none)"
+            "thermocouple lags fitted on the fit part, or where weighed with --sensor-lag-s or not pinned, their estimate less two sigmas (0: none)"
                 .into(),
         ),
         ("observer.sensor_lag", "filter_s") => Some(

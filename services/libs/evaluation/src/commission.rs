@@ -1582,6 +1582,9 @@ pub fn commission(
     let plain = |cfg: Config| run(cfg, RateChannels::All);
     let stage = match cfg.observer.sensor_lag.clone().filter(|l| l.any()) {
         None => plain(cfg.clone())?,
+        Some(lag) if !o.sensor_lag_datasheet.is_empty() => {
+            compensated_as_the_datasheet_says(cfg.clone(), lag, &plain, progress)?
+        }
         Some(lag) => with_or_without_lag_compensation(cfg.clone(), lag, &plain, o, progress)?,
     };
     let stage = without_the_speeds_and_current(stage, &cfg, &run, progress)?;
@@ -1682,6 +1685,45 @@ fn with_or_without_lag_compensation(
     );
     progress(&format!("sensor-lag compensation: {note}"));
     let mut d = if take_with { with? } else { without? };
+    d.lag_note = note;
+    Ok(d)
+}
+
+/// The detector stage with the lags compensated, not compared with the stage without:
+/// the user gave a datasheet lag, the sensor's physics. Why not ask the held-out
+/// prediction: measured on the reference rig with its datasheet lags, the prediction tied
+/// the two or chose against the compensation, and the compensation was the faster in the
+/// flights (the leak within 1 s in 16 of 20 flights against 10 on seed 9 at 200 Hz, 19
+/// against 18 on seed 7 at 1000 Hz). Without it only where no compensated candidate
+/// holds.
+fn compensated_as_the_datasheet_says(
+    cfg: Config,
+    lag: tms_observer::SensorLag,
+    run: &dyn Fn(Config) -> Result<DetectorStage, CommissionError>,
+    progress: &(dyn Fn(&str) + Sync),
+) -> Result<DetectorStage, CommissionError> {
+    progress(&format!(
+        "detector with the sensor-lag compensation (lags {:?} s, filter {} s; a datasheet lag given: compensated unless nothing holds)",
+        lag.lag_s, lag.filter_s
+    ));
+    let (mut d, note) = match run(cfg.clone()) {
+        Ok(d) => (d, "a datasheet lag given: compensated".to_string()),
+        Err(e) => {
+            progress(&format!(
+                "sensor-lag compensation: with it {e}; trying without"
+            ));
+            let mut plain = cfg;
+            plain.observer.sensor_lag = Some(tms_observer::SensorLag {
+                compensate: false,
+                ..lag
+            });
+            (
+                run(plain)?,
+                format!("a datasheet lag given, but with the compensation {e}: not compensated"),
+            )
+        }
+    };
+    progress(&format!("sensor-lag compensation: {note}"));
     d.lag_note = note;
     Ok(d)
 }
@@ -1925,9 +1967,9 @@ fn refused_lag_estimate(lags: &LagIdentification, c: usize) -> Option<f64> {
     refused_lag(lags, c).map(|r| r.value)
 }
 
-/// That estimate less [`REFUSED_LAG_SIGMAS`] standard deviations [s].
+/// That estimate less [`LAG_BOUND_SIGMAS`] standard deviations [s].
 fn refused_lag_bound(lags: &LagIdentification, c: usize) -> Option<f64> {
-    refused_lag(lags, c).map(|r| r.value - REFUSED_LAG_SIGMAS * r.sigma)
+    refused_lag(lags, c).map(|r| r.value - LAG_BOUND_SIGMAS * r.sigma)
 }
 
 /// Step 1b: the thermocouples' lags at the fitted parameters (fixed schedule, no
@@ -1990,7 +2032,7 @@ fn lag_stage(
     {
         Some(eq) => {
             progress(&format!(
-                "sensor lags: the HEX thermocouples compensated to their common lag {:.3} s (T_h_out {:.3} s, T_c_out {:.3} s: each fitted, or a refused estimate less {REFUSED_LAG_SIGMAS} sigmas)",
+                "sensor lags: the HEX thermocouples compensated to their common lag {:.3} s (T_h_out {:.3} s, T_c_out {:.3} s: each fitted, or weighed with a datasheet or refused, its estimate less {LAG_BOUND_SIGMAS} sigmas)",
                 eq.filter_s, eq.lag_s[1], eq.lag_s[2]
             ));
             eq
@@ -2028,13 +2070,14 @@ pub fn datasheet_text(w: &tms_observer::identify::LagWeighed) -> String {
     )
 }
 
-/// A refused lag estimate enters the common lag at this many of its standard deviations
-/// below its value (see [`equalized_hex_lags`]).
-pub const REFUSED_LAG_SIGMAS: f64 = 2.0;
+/// A refused lag estimate, or one weighed with a datasheet, enters the common lag at this
+/// many of its standard deviations below its value (see [`equalized_hex_lags`]).
+pub const LAG_BOUND_SIGMAS: f64 = 2.0;
 
 /// The two HEX thermocouples (T_h_out, T_c_out) brought to one common lag, the mean of
-/// their lags (each fitted, or where the recording did not pin it, its estimate less
-/// [`REFUSED_LAG_SIGMAS`] standard deviations): the fast one lagged, the slow one led.
+/// their lags ([`hex_lag_for_lead`]: each fitted, or weighed with a datasheet or not
+/// pinned by the recording, its estimate less [`LAG_BOUND_SIGMAS`] standard deviations):
+/// the fast one lagged, the slow one led.
 /// Why: observer 4 weighs T_h_out's one-step error against
 /// the air side's, and with lags that differ a leak's first second reads as the air side
 /// cooling before the coolant does, which the model explains away (on a rig with 0.8 and
@@ -2048,16 +2091,11 @@ pub const REFUSED_LAG_SIGMAS: f64 = 2.0;
 /// T_h_out's refused estimate anywhere from 0.29 to 1.13 s (+-0.08-0.24 s), and at
 /// 1000 Hz the 0.73 s of seed 8, taken as it came, led T_h_out past its lag; every
 /// low-flow step then read as a leak, and one of 20 healthy flights raised observer 4
-/// at 1.15 times its threshold (without the common lag, 0.53).
+/// at 1.15 times its threshold (without the common lag, 0.53). A datasheet can be as far
+/// off: given as 0.6 +- 0.06 s there, taken at its weighed value 0.61 s, the same flight
+/// raised.
 fn equalized_hex_lags(lags: &LagIdentification) -> Option<tms_observer::SensorLag> {
-    let estimate = |c: usize| -> Option<f64> {
-        let fitted = lags.lag.lag_s[c];
-        if fitted > 0.0 {
-            return Some(fitted);
-        }
-        refused_lag_bound(lags, c).filter(|v| *v > 0.0 && *v <= tms_observer::lead::MAX_LAG_S)
-    };
-    let (h, c) = (estimate(1)?, estimate(2)?);
+    let (h, c) = (hex_lag_for_lead(lags, 1)?, hex_lag_for_lead(lags, 2)?);
     let mut lag_s = [0.0; 6];
     lag_s[1] = h;
     lag_s[2] = c;
@@ -2066,6 +2104,21 @@ fn equalized_hex_lags(lags: &LagIdentification) -> Option<tms_observer::SensorLa
         filter_s: 0.5 * (h + c),
         compensate: true,
     })
+}
+
+/// HEX thermocouple `c`'s lag as the common lag takes it [s]: an exact datasheet's as it
+/// is; one weighed with a datasheet, or refused, at its estimate less
+/// [`LAG_BOUND_SIGMAS`] standard deviations; a fitted one as fitted. None: unknown, or the
+/// bound is not above 0.
+pub fn hex_lag_for_lead(lags: &LagIdentification, c: usize) -> Option<f64> {
+    let weighed = lags.datasheet.iter().find(|w| w.datasheet.channel == c);
+    let lag = match weighed {
+        Some(w) if w.combined[1] == 0.0 => Some(w.combined[0]),
+        Some(w) => Some(w.combined[0] - LAG_BOUND_SIGMAS * w.combined[1]),
+        None if lags.lag.lag_s[c] > 0.0 => Some(lags.lag.lag_s[c]),
+        None => refused_lag_bound(lags, c),
+    };
+    lag.filter(|v| *v > 0.0 && *v <= tms_observer::lead::MAX_LAG_S)
 }
 
 /// The channels of [`Commissioning::envelope`], with their units.
@@ -2223,6 +2276,18 @@ mod tests {
         assert_eq!(equalized_hex_lags(&lags), None);
         lags.refused[1].sigma = f64::INFINITY;
         assert_eq!(equalized_hex_lags(&lags), None);
+
+        // Weighed with a datasheet: pinned, yet led only to its lower bound (a datasheet
+        // can be off too); an exact one as it is.
+        lags.refused[1].sigma = 0.15;
+        let sheet = |s: &str| -> tms_observer::identify::LagDatasheet { s.parse().unwrap() };
+        let l = lags.clone().with_datasheet(&[sheet("T_h_out=0.5+-0.03")], 0.1);
+        let [v, sg] = l.datasheet[0].combined;
+        assert!(l.lag.lag_s[1] == v && sg < 0.03, "pinned: {l:?}");
+        let eq = equalized_hex_lags(&l).unwrap();
+        assert!((eq.lag_s[1] - (v - LAG_BOUND_SIGMAS * sg)).abs() < 1e-12);
+        let l = lags.with_datasheet(&[sheet("T_h_out=0.45")], 0.1);
+        assert_eq!(equalized_hex_lags(&l).unwrap().lag_s[1], 0.45);
     }
 
     /// The predicted signature is the fault's effect on the plant, not its one-step

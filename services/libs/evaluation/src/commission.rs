@@ -2044,7 +2044,7 @@ fn lag_stage(
 }
 
 /// How a datasheet lag was weighed with the recording's: "T_h_out: datasheet 0.500 +-
-/// 0.050 s, recording 0.290 +- 0.080 s (2.2 sigmas apart): 0.441 +- 0.042 s".
+/// 0.050 s, recording 0.290 +- 0.080 s (2.2 sigmas apart): weighed 0.441 +- 0.042 s".
 pub fn datasheet_text(w: &tms_observer::identify::LagWeighed) -> String {
     let d = &w.datasheet;
     let recording = match w.recording {
@@ -2061,7 +2061,7 @@ pub fn datasheet_text(w: &tms_observer::identify::LagWeighed) -> String {
         None => " (the recording does not estimate it)".into(),
     };
     format!(
-        "{}: datasheet {:.3} +- {:.3} s{recording}: {:.3} +- {:.3} s taken",
+        "{}: datasheet {:.3} +- {:.3} s{recording}: weighed {:.3} +- {:.3} s",
         tms_plant::CHANNELS[d.channel],
         d.lag_s,
         d.sigma_s,
@@ -2433,11 +2433,11 @@ mod tests {
         let t = datasheet_text(&w(Some([0.412, 0.017]), 3.27));
         assert!(
             t.starts_with("T_c_out: datasheet 0.300 +- 0.030 s, recording 0.412 +- 0.017 s (3.3 sigmas apart: more than")
-                && t.ends_with(": 0.385 +- 0.015 s taken"),
+                && t.ends_with(": weighed 0.385 +- 0.015 s"),
             "{t}"
         );
         let t = datasheet_text(&w(Some([0.33, 0.02]), 0.8));
-        assert!(t.contains("(0.8 sigmas apart): 0.385"), "{t}");
+        assert!(t.contains("(0.8 sigmas apart): weighed 0.385"), "{t}");
         assert!(datasheet_text(&w(None, 0.0)).contains("the recording does not estimate it"));
     }
 }

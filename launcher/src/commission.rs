@@ -41,11 +41,11 @@ pub struct Args {
     pub config: Option<PathBuf>,
     /// A sensor's lag from its datasheet, CHANNEL=LAG+-SIGMA in seconds (repeatable;
     /// `T_h_out=0.5+-0.05`): weighed with the recording's own estimate (inverse variances),
-    /// so a lag the recording leaves unpinned is pinned by the two together. With one
-    /// given, the lags are compensated (not only where the held-out prediction prefers
-    /// it), each HEX thermocouple led only to its weighed lag less 2 sigmas: a lead past a
-    /// sensor's lag reads as a fault. Without +-SIGMA the lag is exact: the recording is
-    /// not asked and the lag is taken as it is.
+    /// so a lag the recording leaves unpinned is pinned by the two together. Each HEX
+    /// thermocouple is then led only to its weighed lag less 2 sigmas (a lead past a
+    /// sensor's lag reads as a fault), and compensated where the held-out prediction
+    /// prefers it, as without a datasheet. Without +-SIGMA the lag is exact: the
+    /// recording is not asked and the lag is taken as it is.
     #[arg(long = "sensor-lag-s", value_name = "CHANNEL=LAG[+-SIGMA]")]
     pub sensor_lag_s: Vec<tms_observer::identify::LagDatasheet>,
 }

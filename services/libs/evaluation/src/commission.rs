@@ -1582,9 +1582,6 @@ pub fn commission(
     let plain = |cfg: Config| run(cfg, RateChannels::All);
     let stage = match cfg.observer.sensor_lag.clone().filter(|l| l.any()) {
         None => plain(cfg.clone())?,
-        Some(lag) if !o.sensor_lag_datasheet.is_empty() => {
-            compensated_as_the_datasheet_says(cfg.clone(), lag, &plain, progress)?
-        }
         Some(lag) => with_or_without_lag_compensation(cfg.clone(), lag, &plain, o, progress)?,
     };
     let stage = without_the_speeds_and_current(stage, &cfg, &run, progress)?;
@@ -1685,45 +1682,6 @@ fn with_or_without_lag_compensation(
     );
     progress(&format!("sensor-lag compensation: {note}"));
     let mut d = if take_with { with? } else { without? };
-    d.lag_note = note;
-    Ok(d)
-}
-
-/// The detector stage with the lags compensated, not compared with the stage without:
-/// the user gave a datasheet lag, the sensor's physics. Why not ask the held-out
-/// prediction: measured on the reference rig with its datasheet lags, the prediction tied
-/// the two or chose against the compensation, and the compensation was the faster in the
-/// flights (the leak within 1 s in 16 of 20 flights against 10 on seed 9 at 200 Hz, 19
-/// against 18 on seed 7 at 1000 Hz). Without it only where no compensated candidate
-/// holds.
-fn compensated_as_the_datasheet_says(
-    cfg: Config,
-    lag: tms_observer::SensorLag,
-    run: &dyn Fn(Config) -> Result<DetectorStage, CommissionError>,
-    progress: &(dyn Fn(&str) + Sync),
-) -> Result<DetectorStage, CommissionError> {
-    progress(&format!(
-        "detector with the sensor-lag compensation (lags {:?} s, filter {} s; a datasheet lag given: compensated unless nothing holds)",
-        lag.lag_s, lag.filter_s
-    ));
-    let (mut d, note) = match run(cfg.clone()) {
-        Ok(d) => (d, "a datasheet lag given: compensated".to_string()),
-        Err(e) => {
-            progress(&format!(
-                "sensor-lag compensation: with it {e}; trying without"
-            ));
-            let mut plain = cfg;
-            plain.observer.sensor_lag = Some(tms_observer::SensorLag {
-                compensate: false,
-                ..lag
-            });
-            (
-                run(plain)?,
-                format!("a datasheet lag given, but with the compensation {e}: not compensated"),
-            )
-        }
-    };
-    progress(&format!("sensor-lag compensation: {note}"));
     d.lag_note = note;
     Ok(d)
 }
@@ -2281,7 +2239,9 @@ mod tests {
         // can be off too); an exact one as it is.
         lags.refused[1].sigma = 0.15;
         let sheet = |s: &str| -> tms_observer::identify::LagDatasheet { s.parse().unwrap() };
-        let l = lags.clone().with_datasheet(&[sheet("T_h_out=0.5+-0.03")], 0.1);
+        let l = lags
+            .clone()
+            .with_datasheet(&[sheet("T_h_out=0.5+-0.03")], 0.1);
         let [v, sg] = l.datasheet[0].combined;
         assert!(l.lag.lag_s[1] == v && sg < 0.03, "pinned: {l:?}");
         let eq = equalized_hex_lags(&l).unwrap();

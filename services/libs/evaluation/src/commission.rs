@@ -1893,8 +1893,9 @@ fn identify_stage(
 }
 
 /// The sensor lags a predicted fault's signature is read through ([`SignatureLags`]):
-/// those compensated or recorded in `cfg`, and the estimates of the refused ones (each
-/// at its value, not at the bound the common lag takes).
+/// those compensated or recorded in `cfg`, the pinned ones (fitted, or weighed with a
+/// datasheet) and the estimates of the refused ones, each at its value, not at the bound
+/// the common lag takes.
 fn signature_lags(cfg: &Config, lags: Option<&LagIdentification>) -> SignatureLags {
     let mut out = cfg
         .observer
@@ -1903,7 +1904,9 @@ fn signature_lags(cfg: &Config, lags: Option<&LagIdentification>) -> SignatureLa
         .map_or([0.0; 6], |l| l.lag_s);
     if let Some(l) = lags {
         for (c, v) in out.iter_mut().enumerate() {
-            if let Some(e) = refused_lag_estimate(l, c) {
+            if l.lag.lag_s[c] > 0.0 {
+                *v = l.lag.lag_s[c];
+            } else if let Some(e) = refused_lag_estimate(l, c) {
                 *v = e;
             }
         }

@@ -2013,7 +2013,7 @@ pub fn datasheet_text(w: &tms_observer::identify::LagWeighed) -> String {
             ", recording {v:.3} +- {sg:.3} s ({:.1} sigmas apart{})",
             w.disagreement_sigmas,
             if w.disagreement_sigmas > 3.0 {
-                ": more than their spreads explain (the fit also takes up the model's own HEX timing, or the datasheet is not this sensor's)"
+                ", more than their spreads explain: the fit also takes up the model's own HEX timing, or the datasheet is not this sensor's"
             } else {
                 ""
             }
@@ -2053,8 +2053,10 @@ pub const LAG_BOUND_SIGMAS: f64 = 2.0;
 /// 1000 Hz the 0.73 s of seed 8, taken as it came, led T_h_out past its lag; every
 /// low-flow step then read as a leak, and one of 20 healthy flights raised observer 4
 /// at 1.15 times its threshold (without the common lag, 0.53). A datasheet can be as far
-/// off: given as 0.6 +- 0.06 s there, taken at its weighed value 0.61 s, the same flight
-/// raised.
+/// off: given as 0.6 +- 0.06 s there and led to its weighed 0.61 s, the same flight
+/// raised. The bound is not the whole guard: led to it (0.50 s, the rig's lag) and kept
+/// compensated regardless, that flight still raised (1.04 of threshold); the held-out
+/// prediction, which declined the compensation there, is what kept it quiet.
 fn equalized_hex_lags(lags: &LagIdentification) -> Option<tms_observer::SensorLag> {
     let (h, c) = (hex_lag_for_lead(lags, 1)?, hex_lag_for_lead(lags, 2)?);
     let mut lag_s = [0.0; 6];
@@ -2395,7 +2397,7 @@ mod tests {
         };
         let t = datasheet_text(&w(Some([0.412, 0.017]), 3.27));
         assert!(
-            t.starts_with("T_c_out: datasheet 0.300 +- 0.030 s, recording 0.412 +- 0.017 s (3.3 sigmas apart: more than")
+            t.starts_with("T_c_out: datasheet 0.300 +- 0.030 s, recording 0.412 +- 0.017 s (3.3 sigmas apart, more than")
                 && t.ends_with(": weighed 0.385 +- 0.015 s"),
             "{t}"
         );

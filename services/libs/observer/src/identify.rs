@@ -1026,6 +1026,12 @@ impl std::str::FromStr for LagDatasheet {
                     tms_plant::CHANNELS.join(", ")
                 )
             })?;
+        if !LAG_CHANNELS.contains(&channel) {
+            return Err(format!(
+                "`{s}`: only the HEX thermocouples' lags are fitted and compensated ({})",
+                LAG_CHANNELS.map(|c| tms_plant::CHANNELS[c]).join(", ")
+            ));
+        }
         let (lag, sigma) = match value.split_once("+-").or_else(|| value.split_once('±')) {
             Some((l, sg)) => (l, Some(sg)),
             None => (value, None),
@@ -1312,13 +1318,16 @@ mod tests {
         assert!(r.value > 0.29 && r.value < 0.5 && r.sigma < 0.08, "{r:?}");
         assert_eq!(l.lag.lag_s[1], 0.0);
 
-        // Exact: the recording is not asked; a channel the fit does not cover takes the
-        // datasheet alone.
-        let l = reference_lags()
-            .with_datasheet(&[sheet("T_h_out=0.45"), sheet("w_fan = 0.2+-0.01")], 0.1);
-        assert_eq!((l.lag.lag_s[1], l.lag.lag_s[5]), (0.45, 0.2));
+        // Exact: the recording is not asked.
+        let l = reference_lags().with_datasheet(&[sheet("T_h_out=0.45")], 0.1);
+        assert_eq!(l.lag.lag_s[1], 0.45);
         assert_eq!(l.datasheet[0].recording, None);
-        assert_eq!(l.datasheet[1].combined, [0.2, 0.01]);
+        assert_eq!(l.datasheet[0].combined, [0.45, 0.0]);
+        // A channel the recording does not estimate takes the datasheet alone.
+        let mut l = reference_lags();
+        l.refused[0].sigma = f64::INFINITY;
+        let l = l.with_datasheet(&[sheet("T_h_out = 0.45+-0.02")], 0.1);
+        assert_eq!((l.lag.lag_s[1], l.datasheet[0].recording), (0.45, None));
     }
 
     #[test]
@@ -1331,6 +1340,8 @@ mod tests {
             ("T_h_out=-0.5", "the lag `-0.5`"),
             ("T_h_out=0", "above 0 s"),
             ("T_h_out=90", "beyond"),
+            ("T_fc=0.8+-0.1", "only the HEX thermocouples' lags"),
+            ("w_fan=0.2", "(T_h_out, T_c_out)"),
         ] {
             let e = text.parse::<LagDatasheet>().unwrap_err();
             assert!(e.contains(says) && e.contains(text), "{text}: {e}");

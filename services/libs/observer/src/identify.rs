@@ -1080,7 +1080,8 @@ pub struct LagWeighed {
     /// The two combined (inverse-variance weights): the value used, and its sigma.
     pub combined: [f64; 2],
     /// How many combined standard deviations apart the two are (0 without a recording
-    /// estimate): past 3, one of them is wrong.
+    /// estimate): past 3, more than their spreads explain (the fit also takes up the
+    /// model's own HEX timing, or the datasheet is not this sensor's).
     pub disagreement_sigmas: f64,
 }
 
@@ -1089,8 +1090,8 @@ impl LagIdentification {
     /// inverse-variance weights, which is the fit with the datasheet as a Gaussian prior
     /// while the two channels' residuals stay separate (each reads its own lag). Why:
     /// 10 minutes of flight leave T_h_out's lag at +-0.08-0.24 s on the reference rig, with
-    /// estimates scattered from 0.29 to 1.13 s for a 0.5 s sensor; a thermocouple's
-    /// datasheet knows it to a few per cent. The combined lag is pinned (compensated as
+    /// estimates scattered from 0.29 to 1.13 s for a 0.5 s sensor, while a datasheet or a
+    /// bench step test of the sensor gives it directly. The combined lag is pinned (compensated as
     /// fitted) when its relative sigma is within `max_relative_sigma`, else refused with the
     /// combined estimate.
     pub fn with_datasheet(mut self, sheets: &[LagDatasheet], max_relative_sigma: f64) -> Self {

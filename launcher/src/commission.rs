@@ -40,8 +40,9 @@ pub struct Args {
     #[arg(long)]
     pub config: Option<PathBuf>,
     /// A HEX thermocouple's lag from its datasheet, CHANNEL=LAG+-SIGMA in seconds, CHANNEL
-    /// T_h_out or T_c_out (repeatable; `T_h_out=0.5+-0.05`): weighed with the recording's own estimate (inverse variances),
-    /// so a lag the recording leaves unpinned is pinned by the two together. Each HEX
+    /// T_h_out or T_c_out (repeatable; `T_h_out=0.5+-0.05`): weighed with the recording's
+    /// own estimate (inverse variances), so a lag the recording leaves unpinned is pinned
+    /// by the two together. Each HEX
     /// thermocouple is then led only to its weighed lag less 2 sigmas (a lead past a
     /// sensor's lag reads as a fault), and compensated where the held-out prediction
     /// prefers it, as without a datasheet. Without +-SIGMA the lag is exact: the

@@ -1821,9 +1821,15 @@ fn detector_stage(
 }
 
 /// The detector stage again on the chosen sensor-lag setting with the transient model in
-/// the temperatures' and commands' rates only ([`RateChannels`]), and whichever ranks
-/// better on the held-out onsets (a fault read by another observer first, then the
-/// isolation within 1 s; ties keep the first).
+/// the temperatures' and commands' rates only ([`RateChannels`]), kept; the two ranks on
+/// the held-out onsets are reported. Why not the better-ranked one: the prediction adds
+/// the identified model's fault signature, so on a plant the model does not match it can
+/// miss a pump fault that a correction in the speeds' and current's rates reads into
+/// another observer. Measured on the third rig with its datasheet lags: the model in
+/// every rate ranked first, with no second observer predicted, and in the flights the
+/// pump degradation was read by a second observer too in 4 of 20 at 30 s and 5 at 75 s
+/// (none with the temperatures only). Where that model had been kept without a datasheet
+/// (the other rig at 250 Hz) the temperatures only gave the same counts.
 fn without_the_speeds_and_current(
     all: DetectorStage,
     cfg: &Config,
@@ -1838,26 +1844,17 @@ fn without_the_speeds_and_current(
         all.tried[all.chosen].0.rank(),
         other.tried[other.chosen].0.rank(),
     );
-    let take = b < a;
     progress(&format!(
         "transient model in the {}: {}; in the {}: {} (held-out onsets): {} kept",
         RateChannels::All.describe(),
         rank_text(a),
         RateChannels::TemperaturesAndCommands.describe(),
         rank_text(b),
-        if take {
-            RateChannels::TemperaturesAndCommands.describe()
-        } else {
-            RateChannels::All.describe()
-        }
+        RateChannels::TemperaturesAndCommands.describe()
     ));
-    Ok(if take {
-        DetectorStage {
-            lag_note: all.lag_note,
-            ..other
-        }
-    } else {
-        all
+    Ok(DetectorStage {
+        lag_note: all.lag_note,
+        ..other
     })
 }
 

@@ -42,11 +42,10 @@ pub struct Args {
     /// A HEX thermocouple's lag from its datasheet, CHANNEL=LAG+-SIGMA in seconds, CHANNEL
     /// T_h_out or T_c_out (repeatable; `T_h_out=0.5+-0.05`): weighed with the recording's
     /// own estimate (inverse variances), so a lag the recording leaves unpinned is pinned
-    /// by the two together. Each HEX
-    /// thermocouple is then led only to its weighed lag less 2 sigmas (a lead past a
-    /// sensor's lag reads as a fault), and compensated where the held-out prediction
-    /// prefers it, as without a datasheet. Without +-SIGMA the lag is exact: the
-    /// recording is not asked and the lag is taken as it is.
+    /// by the two together. Each HEX thermocouple is then led only to its weighed lag less
+    /// 2 sigmas (a lead past a sensor's lag reads as a fault), and compensated where the
+    /// held-out prediction prefers it, as without a datasheet. Without +-SIGMA the lag is
+    /// exact: the recording is not asked and the lag is taken as it is.
     #[arg(long = "sensor-lag-s", value_name = "CHANNEL=LAG[+-SIGMA]")]
     pub sensor_lag_s: Vec<tms_observer::identify::LagDatasheet>,
 }
@@ -232,7 +231,7 @@ fn sensor_lag_header(c: &Commissioning) -> String {
 
 /// Whether the lag `key` was weighed with a datasheet's.
 fn with_datasheet(l: &tms_observer::LagIdentification, key: &str) -> bool {
-    l.datasheet.iter().any(|w| w.key == key)
+    l.datasheet.iter().any(|w| w.key() == key)
 }
 
 /// Why a key of the commissioned config has its value, by `[section]` and key.

@@ -1104,20 +1104,16 @@ impl CommissionOptions {
             }
         }
         let sheets = &o.sensor_lag_datasheet;
-        if let Some((i, d)) = sheets
-            .iter()
-            .enumerate()
-            .find(|(i, d)| sheets[..*i].iter().any(|e| e.channel == d.channel))
-        {
+        let twice = sheets.iter().enumerate().find_map(|(i, d)| {
+            let first = sheets[..i].iter().position(|e| e.channel == d.channel)?;
+            Some((first, i, d))
+        });
+        if let Some((first, i, d)) = twice {
             return Err(CommissionError::Options(format!(
                 "datasheet lag {} given twice for {} (entries {} and {})",
                 d.lag_s,
                 tms_plant::CHANNELS[d.channel],
-                sheets
-                    .iter()
-                    .position(|e| e.channel == d.channel)
-                    .unwrap_or(0)
-                    + 1,
+                first + 1,
                 i + 1
             )));
         }
@@ -2066,14 +2062,13 @@ fn equalized_hex_lags(lags: &LagIdentification) -> Option<tms_observer::SensorLa
     })
 }
 
-/// HEX thermocouple `c`'s lag as the common lag takes it [s]: an exact datasheet's as it
-/// is; one weighed with a datasheet, or refused, at its estimate less
-/// [`LAG_BOUND_SIGMAS`] standard deviations; a fitted one as fitted. None: unknown, or the
-/// bound is not above 0.
+/// HEX thermocouple `c`'s lag as the common lag takes it [s]: one weighed with a
+/// datasheet, or refused, at its estimate less [`LAG_BOUND_SIGMAS`] standard deviations
+/// (an exact datasheet's sigma is 0: as it is); a fitted one as fitted. None: unknown, or
+/// the bound is not above 0.
 pub fn hex_lag_for_lead(lags: &LagIdentification, c: usize) -> Option<f64> {
     let weighed = lags.datasheet.iter().find(|w| w.datasheet.channel == c);
     let lag = match weighed {
-        Some(w) if w.combined[1] == 0.0 => Some(w.combined[0]),
         Some(w) => Some(w.combined[0] - LAG_BOUND_SIGMAS * w.combined[1]),
         None if lags.lag.lag_s[c] > 0.0 => Some(lags.lag.lag_s[c]),
         None => refused_lag_bound(lags, c),
@@ -2386,7 +2381,6 @@ mod tests {
         assert!(without_fit.validate().is_err());
 
         let w = |recording, disagreement_sigmas| tms_observer::identify::LagWeighed {
-            key: "sensor_lag_s.T_c_out",
             datasheet: sheet("T_c_out=0.3+-0.03"),
             recording,
             combined: [0.385, 0.015],

@@ -1072,7 +1072,6 @@ impl std::str::FromStr for LagDatasheet {
 /// How one datasheet lag and the recording's estimate were weighed together.
 #[derive(Debug, Clone, PartialEq)]
 pub struct LagWeighed {
-    pub key: &'static str,
     pub datasheet: LagDatasheet,
     /// The recording's estimate and its standard deviation (None: the channel is not
     /// fitted, or the recording does not move it, or the datasheet's lag is exact).
@@ -1085,15 +1084,22 @@ pub struct LagWeighed {
     pub disagreement_sigmas: f64,
 }
 
+impl LagWeighed {
+    /// The lag's key in reports ([`LAG_KEYS`]).
+    pub fn key(&self) -> &'static str {
+        LAG_KEYS[self.datasheet.channel]
+    }
+}
+
 impl LagIdentification {
     /// Each datasheet lag weighed with the recording's estimate of it (fitted or refused):
     /// inverse-variance weights, which is the fit with the datasheet as a Gaussian prior
     /// while the two channels' residuals stay separate (each reads its own lag). Why:
     /// 10 minutes of flight leave T_h_out's lag at +-0.08-0.24 s on the reference rig, with
     /// estimates scattered from 0.29 to 1.13 s for a 0.5 s sensor, while a datasheet or a
-    /// bench step test of the sensor gives it directly. The combined lag is pinned (compensated as
-    /// fitted) when its relative sigma is within `max_relative_sigma`, else refused with the
-    /// combined estimate.
+    /// bench step test of the sensor gives it directly. The combined lag is pinned
+    /// (compensated as fitted) when its relative sigma is within `max_relative_sigma`, else
+    /// refused with the combined estimate.
     pub fn with_datasheet(mut self, sheets: &[LagDatasheet], max_relative_sigma: f64) -> Self {
         for d in sheets {
             let key = LAG_KEYS[d.channel];
@@ -1142,7 +1148,6 @@ impl LagIdentification {
                 self.lag.lag_s[d.channel] = 0.0;
             }
             self.datasheet.push(LagWeighed {
-                key,
                 datasheet: *d,
                 recording,
                 combined,
